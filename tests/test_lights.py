@@ -105,3 +105,100 @@ def test_textured_dome_importance_sampling_is_unbiased_and_follows_the_latlong_c
     lat_s, lon_s = lat[4], lon[24]
     sun = np.array([math.cos(lat_s) * math.sin(lon_s), math.sin(lat_s), math.cos(lat_s) * math.cos(lon_s)])
     assert np.mean(wi @ sun > 0.99) > 0.3
+
+
+# --- the light pdf and emission along a ray (multiple importance sampling) ---------------------
+def rotate_x(angle, z=0.0):
+    m = np.eye(4)
+    c, s = math.cos(angle), math.sin(angle)
+    m[1:3, 1:3] = [[c, -s], [s, c]]
+    m[2, 3] = z
+    return m
+
+
+def sphere_grid(n_theta, n_phi):
+    """Midpoint grid over the sphere in (cos θ, φ): equal solid angle 4π / (n_theta n_phi) per cell."""
+    z = 1.0 - 2.0 * (np.arange(n_theta) + 0.5) / n_theta
+    phi = 2 * math.pi * (np.arange(n_phi) + 0.5) / n_phi
+    zz, pp = np.meshgrid(z, phi, indexing="ij")
+    r = np.sqrt(1 - zz ** 2)
+    dirs = np.stack([r * np.cos(pp), r * np.sin(pp), zz], axis=-1).reshape(-1, 3)
+    return dirs, 4 * math.pi / (n_theta * n_phi)
+
+
+def cell_of(dirs, n_theta, n_phi):
+    i = np.clip(((1.0 - dirs[:, 2]) / 2.0 * n_theta).astype(int), 0, n_theta - 1)
+    j = np.clip((np.mod(np.arctan2(dirs[:, 1], dirs[:, 0]), 2 * math.pi) / (2 * math.pi) * n_phi).astype(int),
+                0, n_phi - 1)
+    return i * n_phi + j
+
+
+def mis_tables():
+    tilt = rotate_x(0.4, z=1.5)
+    tilt[0, 3] = 0.3
+    scaled = tilt.copy()
+    scaled[:3, :3] *= 1.5
+    rng = np.random.default_rng(7)
+    tex = (rng.random((12, 24, 3)) ** 3).astype(np.float32)
+    tex[3, 5] = 80.0
+    return {
+        "sphere": L.build_light_table([light("sphere", translate(1.5), radius=0.6)]),
+        "rect": L.build_light_table([light("rect", tilt, width=1.2, height=0.7)]),
+        "disk": L.build_light_table([light("disk", scaled, radius=0.5)]),
+        "distant": L.build_light_table([light("distant", rotate_x(0.3), angle=25.0)]),
+        "dome": L.build_light_table([light("dome")]),
+        "dome_texture": L.build_light_table([light("dome", rotate_x(0.7), texture_file="t.exr")],
+                                            textures={"t.exr": tex}),
+    }
+
+
+@pytest.mark.parametrize("name", ["sphere", "rect", "disk", "distant", "dome", "dome_texture"])
+def test_light_pdf_integrates_to_one_and_matches_the_samplers_histogram(name):
+    table = mis_tables()[name]
+    origin = np.array([[0.05, -0.1, 0.0]])
+    dirs, d_omega = sphere_grid(1200, 2400)
+    pdf = L.pdf_light(table, 0, np.repeat(origin, len(dirs), axis=0), dirs)
+    assert np.all(pdf >= 0)
+    assert pdf.sum() * d_omega == pytest.approx(1.0, abs=4e-3)
+    # Histogram of sampled directions on a coarse grid against ∫ pdf over each cell.
+    nt, nphi = 24, 48
+    expected = np.bincount(cell_of(dirs, nt, nphi), weights=pdf * d_omega, minlength=nt * nphi)
+    n = 200_000
+    wi, _, weight = L.sample_light(table, 0, np.repeat(origin, n, axis=0).astype(np.float32),
+                                   np.random.default_rng(1).random((n, 2)))
+    ok = np.any(weight > 0, axis=1)
+    observed = np.bincount(cell_of(wi[ok].astype(np.float64), nt, nphi), minlength=nt * nphi) / n
+    sigma = np.sqrt(expected * (1 - expected) / n)
+    assert np.all(np.abs(observed - expected) < 5 * sigma + 2e-3 * expected + 2e-5), \
+        np.max(np.abs(observed - expected) - 5 * sigma)
+
+
+@pytest.mark.parametrize("name", ["sphere", "rect", "disk", "distant", "dome", "dome_texture"])
+def test_a_ray_toward_a_light_sample_sees_its_radiance_at_its_distance(name):
+    table = mis_tables()[name]
+    n = 5000
+    points = np.repeat([[0.05, -0.1, 0.0]], n, axis=0)
+    wi, dist, weight = L.sample_light(table, 0, points.astype(np.float32), np.random.default_rng(2).random((n, 2)))
+    ok = np.any(weight > 0, axis=1)
+    le, hit_dist, pdf = L.intersect_light(table, 0, points[ok], wi[ok].astype(np.float64))
+    assert np.all(pdf > 0)
+    np.testing.assert_allclose(le / pdf[:, None], weight[ok], rtol=2e-3)  # weight = Le / pdf
+    np.testing.assert_allclose(hit_dist, np.minimum(dist[ok], 1e30), rtol=1e-3)
+    np.testing.assert_allclose(L.light_emission(table, 0, points[ok], wi[ok]), le)
+
+
+def test_light_pdf_is_zero_off_the_light_behind_it_and_for_delta_lights():
+    lights = [light("rect", translate(2.0), width=1.0, height=1.0), light("distant", angle=0.0),
+              light("sphere", translate(2.0), radius=0.5), light("distant", angle=1.0),
+              light("distant", angle=5.0)]
+    table = L.build_light_table(lights)
+    up, side = np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]])
+    here = np.zeros((1, 3))
+    assert L.pdf_light(table, 0, here, up)[0] == pytest.approx(4.0)  # d² / (A cos) = 4 / 1
+    assert L.pdf_light(table, 0, here, side)[0] == 0.0
+    assert L.pdf_light(table, 0, np.array([[0.0, 0.0, 3.0]]), -up)[0] == 0.0  # the back side emits nothing
+    assert L.pdf_light(table, 1, here, up)[0] == 0.0  # delta distant light
+    assert L.pdf_light(table, 2, np.array([[0.0, 0.0, 2.1]]), up)[0] == 0.0  # inside the sphere
+    le, dist, _ = L.intersect_light(table, 2, here, up)
+    assert dist[0] == pytest.approx(1.5) and le[0, 0] == 1.0
+    assert [L.mis_eligible(table, i) for i in range(5)] == [True, False, True, False, True]

@@ -14,7 +14,13 @@ unnormalized one has that radiance over its disk of ``angle`` degrees (so the fa
 50000 with 0.53° gives an irradiance of about 3.4). A DistantLight with angle 0 is a delta
 light of irradiance ``radiance``. Lat-long dome textures follow the OpenEXR convention
 UsdLux adopts: +Y up, longitude 0 toward +Z and +π/2 toward +X, image column 0 at
-longitude +π.
+longitude +π; they are sampled texel by texel ∝ luminance · sin(polar angle), uniformly in
+(u, v) inside the texel.
+
+``intersect_light`` / ``pdf_light`` / ``light_emission`` are the other side of sampling, for
+multiple importance sampling: for a ray from a point, the light's radiance along it, its
+distance, and the solid-angle density with which the sampler would have picked that
+direction (0 for delta lights).
 """
 
 from __future__ import annotations
@@ -194,6 +200,16 @@ def _search(cdf, start, count, u):
 
 
 @njit(cache=True)
+def _texel_pdf(p_row, p_col, w, h, lat):
+    """Solid-angle density of a direction at latitude ``lat`` inside a texel of probability
+    p_row · p_col, uniform in (u, v) there: dω = (2π/w)(π/h) cos(lat) per texel area."""
+    cos_lat = math.cos(lat)
+    if not cos_lat > 1e-12:
+        return 0.0
+    return p_row * p_col / ((2.0 * math.pi / w) * (math.pi / h) * cos_lat)
+
+
+@njit(cache=True)
 def _sample_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols,
                 row_offsets, totals, px, py, pz, u0, u1, out_w, out_weight):
     """Sample one light from point p; returns the distance (INFINITE for distant/dome)."""
@@ -288,16 +304,20 @@ def _sample_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, 
         prev_c = cdf_cols[base + row * w + col - 1] if col > 0 else 0.0
         p_row = cdf_rows[row0 + row] - prev_r
         p_col = cdf_cols[base + row * w + col] - prev_c
-        # Uniform inside the chosen texel.
-        fu = (col + 0.5) / w
-        fv = (row + 0.5) / h
+        # Uniform in (u, v) inside the chosen texel: what is left of u0 and u1 past the
+        # chosen row and column is again uniform in [0, 1).
+        ju = min(max((u1 - prev_c) / p_col, 0.0), 1.0) if p_col > 0.0 else 0.5
+        jv = min(max((u0 - prev_r) / p_row, 0.0), 1.0) if p_row > 0.0 else 0.5
+        fu = (col + ju) / w
+        fv = (row + jv) / h
         lon = math.pi * (1.0 - 2.0 * fu)
         lat = math.pi * (0.5 - fv)
         lx = math.cos(lat) * math.sin(lon)
         ly = math.sin(lat)
         lz = math.cos(lat) * math.cos(lon)
-        texel_solid = (2.0 * math.pi / w) * (math.pi / h) * max(math.cos(lat), 1e-8)
-        pdf = p_row * p_col / texel_solid
+        pdf = _texel_pdf(p_row, p_col, w, h, lat)
+        if not pdf > 0.0:
+            return 1e30  # a pole: zero solid angle, nothing to weigh
         texel = base + row * w + col
         tr, tg, tb = tex_pixels[texel, 0], tex_pixels[texel, 1], tex_pixels[texel, 2]
     # Local dome direction to world (rotation part of the frame).
@@ -310,6 +330,168 @@ def _sample_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, 
     out_weight[1] = rad[1] * tg / pdf
     out_weight[2] = rad[2] * tb / pdf
     return 1e30
+
+
+@njit(cache=True)
+def _hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols, row_offsets,
+             px, py, pz, wx, wy, wz, out_le):
+    """What a ray from p along unit w sees of one light, and how likely ``_sample_one`` is
+    to pick w: returns (distance, pdf) and writes the emitted radiance into ``out_le``.
+
+    pdf is per unit solid angle at p, 0 where the sampler cannot produce w (off the light,
+    its back side, inside a sphere light, delta lights: point spheres and distant lights
+    of angle 0); then ``out_le`` is 0 and the distance −1. Distant and dome lights are at
+    distance INFINITE. Lights are not geometry: no light hides another."""
+    for c in range(3):
+        out_le[c] = 0.0
+    if kind == DISTANT:
+        if size[2] > 0.5:
+            return -1.0, 0.0
+        zx, zy, zz, _ = _normalize(frame[3, 0], frame[3, 1], frame[3, 2])
+        if wx * zx + wy * zy + wz * zz < size[0] or not size[1] > 0.0:
+            return -1.0, 0.0
+        for c in range(3):
+            out_le[c] = rad[c]
+        return 1e30, 1.0 / size[1]
+    if kind == SPHERE:
+        dx, dy, dz = frame[0, 0] - px, frame[0, 1] - py, frame[0, 2] - pz
+        ux, uy, uz, d = _normalize(dx, dy, dz)
+        r = size[0]
+        if d <= 0.0 or r <= 1e-7 * d or d <= r:
+            return -1.0, 0.0
+        cos_max = math.sqrt(max(0.0, 1.0 - (r * r) / (d * d)))
+        if wx * ux + wy * uy + wz * uz < cos_max:
+            return -1.0, 0.0
+        b = wx * dx + wy * dy + wz * dz
+        disc = b * b - (d * d - r * r)
+        t = max(b - math.sqrt(max(disc, 0.0)), 0.0)
+        for c in range(3):
+            out_le[c] = rad[c]
+        return t, 1.0 / (2.0 * math.pi * (1.0 - cos_max))
+    if kind == RECT or kind == DISK:
+        # Plane through the light's origin spanned by its (scaled) local X and Y.
+        ax, ay, az = frame[1, 0], frame[1, 1], frame[1, 2]
+        bx, by, bz = frame[2, 0], frame[2, 1], frame[2, 2]
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        area_scale = math.sqrt(nx * nx + ny * ny + nz * nz)
+        zx, zy, zz, _ = _normalize(frame[3, 0], frame[3, 1], frame[3, 2])
+        cos_emit = wx * zx + wy * zy + wz * zz  # as in _sample_one: w·Z > 0 faces the light
+        denom = wx * nx + wy * ny + wz * nz
+        if not cos_emit > 0.0 or denom == 0.0:
+            return -1.0, 0.0
+        ox, oy, oz = frame[0, 0] - px, frame[0, 1] - py, frame[0, 2] - pz
+        t = (ox * nx + oy * ny + oz * nz) / denom
+        if not t > 0.0:
+            return -1.0, 0.0
+        qx, qy, qz = px + t * wx - frame[0, 0], py + t * wy - frame[0, 1], pz + t * wz - frame[0, 2]
+        sx = (qx * ax + qy * ay + qz * az) / max(ax * ax + ay * ay + az * az, 1e-300)
+        sy = (qx * bx + qy * by + qz * bz) / max(bx * bx + by * by + bz * bz, 1e-300)
+        if kind == RECT:
+            if abs(sx) > 0.5 * size[0] or abs(sy) > 0.5 * size[1]:
+                return -1.0, 0.0
+            area_local = size[0] * size[1]
+        else:
+            if sx * sx + sy * sy > size[0] * size[0]:
+                return -1.0, 0.0
+            area_local = math.pi * size[0] * size[0]
+        area = area_local * area_scale
+        if not area > 0.0:
+            return -1.0, 0.0
+        for c in range(3):
+            out_le[c] = rad[c]
+        return t, t * t / (area * cos_emit)
+    # DOME: world direction to the dome's local frame (inverse of _sample_one's mapping
+    # for orthogonal axes).
+    lx = ly = lz = 0.0
+    for c in range(3):
+        wc = wx if c == 0 else (wy if c == 1 else wz)
+        lx += wc * frame[1, c]
+        ly += wc * frame[2, c]
+        lz += wc * frame[3, c]
+    lx /= max(frame[1, 0] ** 2 + frame[1, 1] ** 2 + frame[1, 2] ** 2, 1e-300)
+    ly /= max(frame[2, 0] ** 2 + frame[2, 1] ** 2 + frame[2, 2] ** 2, 1e-300)
+    lz /= max(frame[3, 0] ** 2 + frame[3, 1] ** 2 + frame[3, 2] ** 2, 1e-300)
+    lx, ly, lz, n = _normalize(lx, ly, lz)
+    if not n > 0.0:
+        return -1.0, 0.0
+    if tex < 0:
+        for c in range(3):
+            out_le[c] = rad[c]
+        return 1e30, 1.0 / (4.0 * math.pi)
+    base, w, h = tex_offsets[tex, 0], tex_offsets[tex, 1], tex_offsets[tex, 2]
+    row0 = row_offsets[tex]
+    lat = math.asin(min(max(ly, -1.0), 1.0))
+    lon = math.atan2(lx, lz)
+    fu = 0.5 * (1.0 - lon / math.pi)
+    fv = 0.5 - lat / math.pi
+    col = min(max(int(fu * w), 0), w - 1)
+    row = min(max(int(fv * h), 0), h - 1)
+    prev_r = cdf_rows[row0 + row - 1] if row > 0 else 0.0
+    prev_c = cdf_cols[base + row * w + col - 1] if col > 0 else 0.0
+    pdf = _texel_pdf(cdf_rows[row0 + row] - prev_r, cdf_cols[base + row * w + col] - prev_c, w, h, lat)
+    if not pdf > 0.0:
+        return -1.0, 0.0
+    texel = base + row * w + col
+    for c in range(3):
+        out_le[c] = rad[c] * tex_pixels[texel, c]
+    return 1e30, pdf
+
+
+@njit(cache=True, parallel=True)
+def _hit_batch(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols, row_offsets,
+               points, directions, le, dist, pdf):
+    for k in prange(points.shape[0]):
+        dist[k], pdf[k] = _hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols,
+                                   row_offsets, points[k, 0], points[k, 1], points[k, 2], directions[k, 0],
+                                   directions[k, 1], directions[k, 2], le[k])
+
+
+def intersect_light(table: LightTable, index: int, points: np.ndarray, directions: np.ndarray):
+    """Rays from ``points`` along unit ``directions`` against light ``index``.
+
+    Returns (radiance (K,3), dist (K,), pdf (K,)) float64: the emitted radiance seen along
+    each ray, the distance to the light (INFINITE for distant and dome lights, −1 on a
+    miss) and ``pdf_light`` of the direction."""
+    k = len(points)
+    le = np.zeros((k, 3))
+    dist = np.zeros(k)
+    pdf = np.zeros(k)
+    if k:
+        _hit_batch(int(table.kinds[index]), table.radiance[index], table.frames[index], table.sizes[index],
+                   int(table.tex_index[index]), table.tex_pixels, table.tex_offsets, table.tex_cdf_rows,
+                   table.tex_cdf_cols, table.tex_row_offsets, np.ascontiguousarray(points, np.float64),
+                   np.ascontiguousarray(directions, np.float64), le, dist, pdf)
+    return le, dist, pdf
+
+
+def pdf_light(table: LightTable, index: int, points: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Solid-angle density (K,) with which ``sample_light`` picks each direction from each point."""
+    return intersect_light(table, index, points, directions)[2]
+
+
+def light_emission(table: LightTable, index: int, points: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Radiance (K, 3) that light ``index`` sends back along each ray (dome textures looked up)."""
+    return intersect_light(table, index, points, directions)[0]
+
+
+# Distant lights smaller than this solid angle (sr; a disk of about 2.05° across) are
+# sampled by NEE only: their light-sampling density (> 1000 /sr) is far above any hair or
+# Lambert sampling density, so a BSDF-sampled ray would almost never land in them and
+# weigh next to nothing when it did.
+MIS_MIN_DISTANT_SOLID_ANGLE = 1e-3
+
+
+def mis_eligible(table: LightTable, index: int) -> bool:
+    """Whether light ``index`` takes part in MIS (BSDF-sampled rays may pick up its
+    emission): every light except delta lights and distant lights below
+    ``MIS_MIN_DISTANT_SOLID_ANGLE``. Point-like spheres (radius ≤ 1e-7 · distance) have a
+    light pdf of 0 at every point and so stay NEE-only there."""
+    kind = int(table.kinds[index])
+    if kind == DISTANT:
+        return table.sizes[index, 2] < 0.5 and float(table.sizes[index, 1]) >= MIS_MIN_DISTANT_SOLID_ANGLE
+    if kind == SPHERE:
+        return float(table.sizes[index, 0]) > 0.0
+    return True
 
 
 @njit(cache=True, parallel=True)
