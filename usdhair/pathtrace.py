@@ -17,15 +17,30 @@ One sample pass (``render_pass``) is a wavefront, like ``integrator.render_pass`
    component; then a new direction sampled from the vertex's scattering function,
    throughput ``*= f cos θi / pdf``, Russian roulette, and the next batch of rays traced
    (``trace_leaving``: from the hit, starting where the ray leaves the fiber's own
-   cylinder, so a ray through the fiber continues from its far side). Visibility and
+   cylinder, so a ray through the fiber continues from its far side; with MIS this ray
+   also collects the light it reaches, see below). Visibility and
    bounce rays share origin and geometry, so every direction is counted exactly once
    (the white furnace test checks it). Between bounces the wavefront is plain numpy;
    every per-vertex loop runs in a numba ``prange`` kernel, random numbers included.
 
-Light reaches a path only through NEE (rays that leave the scene see nothing), which is
-unbiased for every light type of ``lights.py`` because each samples its whole support;
-camera rays that miss stay black, as in the default integrator. Without BSDF-sampled light
-and MIS, a large dome or sphere light on a narrow lobe converges slowly.
+Light reaches a vertex two ways, combined by multiple importance sampling (Veach &
+Guibas 1995, power heuristic β = 2; ``PathOptions.mis``, on by default): the NEE sample of
+each light is weighted by p_light² / (p_light² + p_bsdf²), p_bsdf the density with which
+the vertex's own sampler (below) would have drawn that direction; and the vertex's
+sampled continuation ray, traced before Russian roulette, picks up the emission
+of every light it reaches before any hair or mesh (``lights.intersect_light``: analytic
+sphere / rect / disk intersection, the dome or a distant light's cone on a miss; lights
+are not geometry and hide nothing), weighted by p_bsdf² / (p_bsdf² + p_light²). Every light
+is sampled once per vertex, so the light-selection probability is 1 and p_light is that
+light's own solid-angle density (``lights.pdf_light``). At the last vertex
+(``max_bounces``) that ray is still traced for its emission. Delta lights (distant lights
+of angle 0, point-like spheres) and distant lights smaller than
+``lights.MIS_MIN_DISTANT_SOLID_ANGLE`` (1e-3 sr, a disk about 2° across) stay NEE-only,
+with weight 1; so do vertices with no sampler (artist without multiple scattering,
+Kajiya–Kay: p_bsdf = 0). With ``mis=False`` light arrives through NEE only, as before
+(unbiased too: each light sampler covers its whole support), and a large dome or sphere
+light on a narrow lobe converges slowly. Camera rays that miss stay black, as in the
+default integrator.
 
 Scattering functions per vertex (the cosine and frame conventions are MODEL.md's):
 
@@ -161,6 +176,7 @@ DIM_LIGHT = 8
 class PathOptions:
     max_bounces: int = DEFAULT_MAX_BOUNCES   # scattering events per path (0: black, 1: direct)
     rr_start: int = DEFAULT_RR_START         # events before Russian roulette may end a path
+    mis: bool = True                         # light + BSDF sampling, power heuristic (False: NEE only)
 
     def __post_init__(self):
         if int(self.max_bounces) < 0:
@@ -169,12 +185,14 @@ class PathOptions:
             raise ValueError("rr_start must be at least 1")
         self.max_bounces = int(self.max_bounces)
         self.rr_start = int(self.rr_start)
+        self.mis = bool(self.mis)
 
     @classmethod
     def from_options(cls, options):
-        """Path options read from a RenderOptions (``max_bounces``, ``rr_start`` if it has them)."""
+        """Path options read from a RenderOptions (``max_bounces``, ``rr_start``, ``mis`` if it has them)."""
         return cls(max_bounces=getattr(options, "max_bounces", DEFAULT_MAX_BOUNCES),
-                   rr_start=getattr(options, "rr_start", DEFAULT_RR_START))
+                   rr_start=getattr(options, "rr_start", DEFAULT_RR_START),
+                   mis=getattr(options, "mis", True))
 
 
 # --- counter-based random numbers -------------------------------------------------------------
@@ -650,9 +668,9 @@ def _cosine_hemisphere(n, u0, u1, out):
 
 @njit(cache=True, fastmath=False, parallel=True)
 def _bounce_kernel(model, item, wr, tangent, normal, h, key, pixel, curve_set, set_rows, rho, derived,
-                   tri_color, seed, wi_out, weight_out, backward_out, u_rr):
+                   tri_color, seed, wi_out, weight_out, backward_out, u_rr, pdf_out):
     """Sample each vertex's continuation: direction, weight f cos / pdf, backward event,
-    and the Russian-roulette number."""
+    the Russian-roulette number, and the sample's solid-angle pdf (0: no sample)."""
     for k in prange(model.shape[0]):
         m = model[k]
         u = np.empty(4)
@@ -660,6 +678,7 @@ def _bounce_kernel(model, item, wr, tangent, normal, h, key, pixel, curve_set, s
             u[j] = uniform(key, pixel[k], DIM_BOUNCE + j)
         u_rr[k] = uniform(key, pixel[k], DIM_RR)
         backward_out[k] = False
+        pdf_out[k] = 0.0
         for c in range(3):
             weight_out[k, c] = 0.0
             wi_out[k, c] = -wr[k, c]
@@ -669,6 +688,8 @@ def _bounce_kernel(model, item, wr, tangent, normal, h, key, pixel, curve_set, s
             for c in range(3):
                 weight_out[k, c] = color[c]  # (color/π) cos / (cos/π)
             backward_out[k] = True
+            pdf_out[k] = max(wi_out[k, 0] * normal[k, 0] + wi_out[k, 1] * normal[k, 1]
+                             + wi_out[k, 2] * normal[k, 2], 0.0) / PI
             continue
         curve = item[k]
         if m == V_ARTIST:
@@ -678,6 +699,7 @@ def _bounce_kernel(model, item, wr, tangent, normal, h, key, pixel, curve_set, s
                                                rho, s, u[0], u[1], u[2], u[3], wi_out[k],
                                                weight_out[k])
             backward_out[k] = abs(phi) < HALF_PI
+            pdf_out[k] = density
         elif m == V_PHYSICAL:
             f = np.empty(3)
             density = physical.sample_into(wr[k], tangent[k], -h[k], derived[curve], u[0], u[1], u[2], u[3],
@@ -688,11 +710,81 @@ def _bounce_kernel(model, item, wr, tangent, normal, h, key, pixel, curve_set, s
                     weight_out[k, c] = f[c] * cos / density
             _, _, phi = fiber_angles(wi_out[k], wr[k], tangent[k])
             backward_out[k] = abs(phi) < HALF_PI
+            pdf_out[k] = density
         for c in range(3):
             if not (weight_out[k, c] >= 0.0 and weight_out[k, c] < math.inf):
                 for cc in range(3):
                     weight_out[k, cc] = 0.0
                 break
+        if not (pdf_out[k] > 0.0 and pdf_out[k] < math.inf):
+            pdf_out[k] = 0.0
+            for c in range(3):
+                weight_out[k, c] = 0.0
+
+
+# --- multiple importance sampling --------------------------------------------------------------
+@njit(cache=True, fastmath=False)
+def _bsdf_pdf(m, curve, wr, tangent, normal, h, curve_set, set_rows, rho, derived, seed, wi):
+    """Solid-angle density with which ``_bounce_kernel`` draws ``wi`` at a vertex (0 for
+    the models that do not continue: artist without multiple scattering, Kajiya–Kay)."""
+    if m == V_MESH:
+        return max(wi[0] * normal[0] + wi[1] * normal[1] + wi[2] * normal[2], 0.0) / PI
+    if m == V_ARTIST:
+        s = curve_set[curve]
+        p = set_rows[s]
+        return artist_pdf(wi, wr, tangent, p, glint_shift(curve, seed, p[L.G_VARIATION]), rho, s)
+    if m == V_PHYSICAL:
+        return physical.pdf(wi, wr, tangent, -h, derived[curve])
+    return 0.0
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _nee_mis_kernel(model, item, wr, tangent, normal, h, position, wi, weight, kind, rad, frame, size, tex,
+                    tex_pixels, tex_offsets, cdf_rows, cdf_cols, row_offsets, curve_set, set_rows, rho,
+                    derived, seed):
+    """Scale each light sample's weight by its power-heuristic MIS weight
+    p_light² / (p_light² + p_bsdf²) (Veach & Guibas 1995, β = 2), in place."""
+    for k in prange(model.shape[0]):
+        if weight[k, 0] == 0.0 and weight[k, 1] == 0.0 and weight[k, 2] == 0.0:
+            continue
+        le = np.empty(3)
+        _, p_light = lights_mod._hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows,
+                                         cdf_cols, row_offsets, position[k, 0], position[k, 1], position[k, 2],
+                                         wi[k, 0], wi[k, 1], wi[k, 2], le)
+        if not p_light > 0.0:
+            continue  # direction the BSDF strategy never counts for this light
+        p_bsdf = _bsdf_pdf(model[k], item[k], wr[k], tangent[k], normal[k], h[k], curve_set, set_rows, rho,
+                           derived, seed, wi[k])
+        if not (p_bsdf > 0.0 and p_bsdf < math.inf):
+            continue
+        a = p_light * p_light
+        w = a / (a + p_bsdf * p_bsdf)
+        for c in range(3):
+            weight[k, c] *= w
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _emission_kernel(position, wi, pdf_bsdf, hit_t, kind, rad, frame, size, tex, tex_pixels, tex_offsets,
+                     cdf_rows, cdf_cols, row_offsets, li_weight, seen):
+    """BSDF-sampled rays that reach one light before any hair or mesh (``hit_t``: the bounce
+    ray's closest hit, inf on a miss): add Le · w / p_bsdf to ``li_weight``, w the power
+    heuristic p_bsdf² / (p_bsdf² + p_light²), and mark them ``seen``."""
+    for k in prange(position.shape[0]):
+        pb = pdf_bsdf[k]
+        if not pb > 0.0:
+            continue
+        le = np.empty(3)
+        t, p_light = lights_mod._hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols,
+                                         row_offsets, position[k, 0], position[k, 1], position[k, 2],
+                                         wi[k, 0], wi[k, 1], wi[k, 2], le)
+        if not p_light > 0.0:
+            continue
+        if hit_t[k] < t * (1.0 - 1e-4):
+            continue  # hair or a mesh in front of the light (as NEE's shadow rays, tfar = 0.9999 d)
+        w = pb * pb / (pb * pb + p_light * p_light) / pb
+        for c in range(3):
+            li_weight[k, c] += le[c] * w
+        seen[k] = True
 
 
 # --- the wavefront -----------------------------------------------------------------------------
@@ -890,6 +982,20 @@ def _visible(prepared, vertices, wi, dist, weight):
     return live & ~result.blocked & (result.n_cross == 0)
 
 
+def _light_args(table, index):
+    """The per-light arguments of ``lights._hit_one`` kernels, in its order."""
+    return (int(table.kinds[index]), table.radiance[index], table.frames[index], table.sizes[index],
+            int(table.tex_index[index]), table.tex_pixels, table.tex_offsets, table.tex_cdf_rows,
+            table.tex_cdf_cols, table.tex_row_offsets)
+
+
+def _add_to_film(film, pixel, acc):
+    for c, name in enumerate(film_mod.COMPONENTS):
+        rows = np.nonzero(np.any(acc[:, c] != 0.0, axis=1))[0]
+        if len(rows):
+            film.add_unique(name, pixel[rows], acc[rows, c])
+
+
 def render_pass(prepared, camera_model, film, sample_index, options, stats, path_options=None):
     """Trace one path per pixel (pass ``sample_index``) and add its light into ``film``.
 
@@ -913,6 +1019,9 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
     flat = getattr(options, "curve_shape", "round") == "flat"
     v = _vertices_from_hits(hits, hit_pixels, rays.directions, hit_pixels.astype(np.int64),
                             np.ones((k, 3)), hits.kind[hit_pixels] == 2, np.zeros(k, bool), flat)
+    table = prepared.lights
+    mis_lights = [li for li in range(n_lights) if po.mis and lights_mod.mis_eligible(table, li)]
+    mis_set = set(mis_lights)
     for bounce in range(po.max_bounces):
         first = bounce == 0
         model = shading.vertex_model(v.kind, v.item)
@@ -930,16 +1039,21 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
             with Timer(stats, "shadow"):
                 visible = _visible(prepared, v, wi, dist, weight)
             stats.shadow_rays += int(np.count_nonzero(np.any(weight > 0, axis=1)))
+            wi64 = wi.astype(np.float64)
+            weight64 = weight.astype(np.float64)
+            if li in mis_set:
+                with Timer(stats, "lights"):
+                    _nee_mis_kernel(model, v.item, v.wr, v.tangent, v.normal, v.h, v.position, wi64, weight64,
+                                    *_light_args(table, li), shading.curve_set, shading.set_rows, shading.rho,
+                                    shading.derived, np.int64(GLINT_SEED))
             with Timer(stats, "shade"):
-                _nee_kernel(model, v.item, v.wr, v.tangent, v.normal, v.h, wi.astype(np.float64),
-                            weight.astype(np.float64), visible, v.throughput, first, v.first_mesh,
+                _nee_kernel(model, v.item, v.wr, v.tangent, v.normal, v.h, wi64,
+                            weight64, visible, v.throughput, first, v.first_mesh,
                             v.backward, shading.single, shading.kajiya, shading.curve_set, shading.set_rows,
                             shading.rho, shading.derived, shading.tri_color, np.int64(GLINT_SEED), acc)
-        for c, name in enumerate(film_mod.COMPONENTS):
-            rows = np.nonzero(np.any(acc[:, c] != 0.0, axis=1))[0]
-            if len(rows):
-                film.add_unique(name, v.pixel[rows], acc[rows, c])
-        if bounce + 1 == po.max_bounces:
+        _add_to_film(film, v.pixel, acc)
+        last = bounce + 1 == po.max_bounces
+        if last and not mis_lights:
             break
 
         # Continue: sample, weight, Russian roulette, trace the next vertices.
@@ -947,10 +1061,42 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
         weight = np.empty((len(model), 3))
         backward_event = np.empty(len(model), np.bool_)
         u_rr = np.empty(len(model))
+        pdf_bsdf = np.empty(len(model))
         with Timer(stats, "sample"):
             _bounce_kernel(model, v.item, v.wr, v.tangent, v.normal, v.h, key, v.pixel, shading.curve_set,
                            shading.set_rows, shading.rho, shading.derived, shading.tri_color,
-                           np.int64(GLINT_SEED), wi, weight, backward_event, u_rr)
+                           np.int64(GLINT_SEED), wi, weight, backward_event, u_rr, pdf_bsdf)
+        traced = None
+        if mis_lights:
+            # The bounce ray of every sample (before Russian roulette: the light it reaches
+            # belongs to this vertex's direct light) picks up the MIS lights it reaches.
+            live = np.nonzero(np.any(weight > 0.0, axis=1))[0]
+            if len(live) == 0:
+                break
+            vl = v.take(live)
+            own = np.where(vl.kind == 1, vl.item, -1).astype(np.int32)
+            with Timer(stats, "bounce"):
+                traced = trace_leaving(prepared.embree, vl.origin, wi[live], own, vl.radius, vl.tangent, vl.offset)
+            _count(stats, "bounce_rays", len(live))
+            hit_t = np.where(traced.kind != 0, traced.t.astype(np.float64), np.inf)
+            li_weight = np.zeros((len(live), 3))
+            seen = np.zeros(len(live), np.bool_)
+            with Timer(stats, "lights"):
+                for li in mis_lights:
+                    _emission_kernel(vl.position, wi[live], pdf_bsdf[live], hit_t, *_light_args(table, li),
+                                     li_weight, seen)
+            if seen.any():
+                acc = np.zeros((len(live), N_FILM, 3))
+                with Timer(stats, "shade"):
+                    _nee_kernel(model[live], vl.item, vl.wr, vl.tangent, vl.normal, vl.h, wi[live], li_weight,
+                                seen, vl.throughput, first, vl.first_mesh, vl.backward, shading.single,
+                                shading.kajiya, shading.curve_set, shading.set_rows, shading.rho,
+                                shading.derived, shading.tri_color, np.int64(GLINT_SEED), acc)
+                _add_to_film(film, vl.pixel, acc)
+            if last:
+                break
+            slot = np.full(len(model), -1, np.int64)
+            slot[live] = np.arange(len(live))
         v.throughput = v.throughput * weight
         if not first:
             v.backward = v.backward | backward_event
@@ -964,11 +1110,15 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
             break
         _record_max(stats, "max_throughput", v.throughput[alive].max())
         v = v.take(alive)
-        wi = wi[alive]
-        own = np.where(v.kind == 1, v.item, -1).astype(np.int32)
-        with Timer(stats, "bounce"):
-            nxt = trace_leaving(prepared.embree, v.origin, wi, own, v.radius, v.tangent, v.offset)
-        _count(stats, "bounce_rays", len(wi))
+        if traced is not None:
+            nxt = type(traced)(*(field[slot[alive]] for field in traced))
+            wi = wi[alive]
+        else:
+            wi = wi[alive]
+            own = np.where(v.kind == 1, v.item, -1).astype(np.int32)
+            with Timer(stats, "bounce"):
+                nxt = trace_leaving(prepared.embree, v.origin, wi, own, v.radius, v.tangent, v.offset)
+            _count(stats, "bounce_rays", len(wi))
         hit = np.nonzero(nxt.kind != 0)[0]
         if len(hit) == 0:
             break
@@ -1034,8 +1184,9 @@ def render(session, spp=None, path_options=None, checkpoint=None, resume=False, 
     film = None
     if resume and checkpoint is not None and os.path.exists(checkpoint):
         film, saved = load_checkpoint(checkpoint)
-        for name in ("integrator", "seed", "resolution", "max_bounces", "rr_start", "curve_shape"):
-            if saved.get(name) != meta[name]:
+        for name in ("integrator", "seed", "resolution", "max_bounces", "rr_start", "curve_shape", "mis"):
+            # Checkpoints from before MIS existed were rendered with NEE only.
+            if saved.get(name, False if name == "mis" else None) != meta[name]:
                 raise ValueError(f"{checkpoint}: checkpoint {name} {saved.get(name)!r} differs from {meta[name]!r}")
     if film is None:
         film = film_mod.Film(width, height)
@@ -1054,4 +1205,4 @@ def render(session, spp=None, path_options=None, checkpoint=None, resume=False, 
     return session.finish_frame(
         film, stats, integrator="path", bounce_rays=getattr(stats, "bounce_rays", 0),
         max_throughput=getattr(stats, "max_throughput", 0.0), max_bounces=po.max_bounces,
-        rr_start=po.rr_start)
+        rr_start=po.rr_start, mis=po.mis)
