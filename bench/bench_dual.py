@@ -4,7 +4,7 @@ Usage (from the repository root):
 
     .venv/bin/python bench/bench_dual.py                 # every section
     .venv/bin/python bench/bench_dual.py --section shade # one of: cold build shade resolution
-                                                         #   quadrature norm merge slab variants
+                                                         #   quadrature norm merge slab variants backscatter grooms
 
 Sections:
 - cold:       first table build and first shade in a fresh process with an empty numba
@@ -17,7 +17,11 @@ Sections:
 - merge:      what merging per-strand primvar variation into at most max_sets costs;
 - slab:       dual scattering vs Monte Carlo on slabs of parallel hair (energy out);
 - variants:   the same slab comparison for the formula variants MODEL.md left open
-              (fs_scatter broadening, the π on fback_scatter) — evidence for dual.py's choices.
+              (fs_scatter broadening, the π on fback_scatter) — evidence for dual.py's choices;
+- backscatter: the slab with other local backscatter models (complete layer series, the
+              stack of hair actually behind the point) in place of Zinke's A_b;
+- grooms:     Zinke's A_b and the complete series against the path tracer on the bundled
+              grooms (bench_error's setups; the path references are cached).
 """
 
 import argparse
@@ -360,15 +364,107 @@ def section_variants(photons):
         print(f"  depth {depth:.0f}, light {theta:+d}/{azimuth}: " + "; ".join(line))
 
 
+# --- backscatter models: what the local term A_b could be (the product uses Zinke's) -------
+
+def layer_reflectance(af, ab, n_behind, r_end=0.0):
+    """1D layer model (Zinke 2008, sec. 4: every crossing sends af forward and ab back):
+    the reflectance R_n of a stack of n hairs over an end of reflectance ``r_end``, by
+    adding one hair at a time, R_{k+1} = ab + af² R_k / (1 − ab R_k). Returns
+    (n_behind + 1, 3): R_0 … R_n."""
+    r = np.full(3, r_end, float)
+    out = [r.copy()]
+    for _ in range(n_behind):
+        r = ab + af * af * r / np.maximum(1.0 - ab * r, 1e-12)
+        out.append(r.copy())
+    return np.array(out)
+
+
+def complete_series_backscatter(af, ab, a_b_table, lam_behind):
+    """Every order of the half-space series Zinke truncates after three backscatters:
+    R∞ − ab, R∞ the fixed point of the adding step, in closed form
+    [(1 + ab² − af²) − √((1 + ab² − af²)² − 4ab²)] / (2ab) (= 1 when af + ab = 1)."""
+    s = 1.0 + ab * ab - af * af
+    r_inf = np.where(ab > 1e-12, (s - np.sqrt(np.maximum(s * s - 4 * ab * ab, 0.0))) / (2 * np.maximum(ab, 1e-300)), 0.0)
+    return np.broadcast_to(np.maximum(r_inf - ab, 0.0), lam_behind.shape + (3,))
+
+
+def stack_behind_backscatter(af, ab, a_b_table, lam_behind):
+    """The layer series over the hair actually behind the point (Poisson number of hairs
+    with mean lam_behind along the light direction) instead of a half-space:
+    A_b(n) = R_{n+1} − ab = af² R_n / (1 − ab R_n), averaged over n."""
+    n_max = int(lam_behind.max() + 12 * math.sqrt(lam_behind.max()) + 12)
+    r = layer_reflectance(af, ab, n_max)[:n_max]                      # (n, 3)
+    a_b_n = af * af * r / np.maximum(1.0 - ab * r, 1e-12)
+    n = np.arange(n_max)
+    log_p = (-lam_behind[..., None] + n * np.log(np.maximum(lam_behind[..., None], 1e-300))
+             - np.cumsum(np.log(np.maximum(n, 1))))
+    return np.einsum("dqn,nc->dqc", np.exp(log_p), a_b_n)
+
+
+BACKSCATTER_MODELS = {"Zinke (product)": None, "complete series": complete_series_backscatter,
+                      "stack behind": stack_behind_backscatter}
+BACKSCATTER_CONFIGS = SLAB_CONFIGS + ((0.5, 20, 60), (12.0, 20, 60), (4.0, 60, 40))
+
+
+def section_backscatter(photons):
+    print(f"== local backscatter models on the slab ({photons} photons): DS/MC multiple, top / bottom")
+    for name, row in (("forward-dominated", td.forward_row()), ("artist (schema fallbacks)", td.artist_row())):
+        scene = td.slab_scene(row)
+        print(f"  {name}")
+        for depth, theta, azimuth in BACKSCATTER_CONFIGS:
+            wi = td.direction(D(theta), D(azimuth))
+            mc = td.monte_carlo_energy(scene, wi, depth, photons, seed=2)[:, 1]
+            line = []
+            for label, model in BACKSCATTER_MODELS.items():
+                ratio = td.dual_scattering_energy(scene, wi, depth, backscatter=model)[:, 1] / mc
+                line.append(f"{label}: {np.round(ratio[0], 2)} / {np.round(ratio[1], 2)}")
+            print(f"    depth {depth:4.1f}, light {theta:+d}/{azimuth}: " + "; ".join(line), flush=True)
+
+
+def section_grooms(path_spp, resolution=64, dual_spp=64):
+    """Zinke's A_b against the complete series on the bundled grooms: converged dual
+    (exact shadows) against a path-traced reference of the same look (bench_error's
+    setups and cached references), beauty energy over hair pixels, per channel."""
+    import types
+    import bench_error as B
+    import error_lib as E
+    args = types.SimpleNamespace(ref_spp=path_spp, cache=B.parse_args([]).cache)
+    print(f"== backscatter models on the bundled grooms, {resolution}^2: dual {dual_spp} spp / path "
+          f"{path_spp} spp (2 seeds), beauty energy over hair pixels (R G B)")
+    logs = {label: [] for label in ("Zinke (product)", "complete series")}
+    for groom in ("straight", "curly", "furball"):
+        for light in ("front", "side", "back"):
+            setup = B.Setup(groom, light, resolution)
+            ref = B.path_reference(setup, args)
+            tables = setup.session._prepared.dual_tables
+            zinke = tables.A_b.copy()
+            line = []
+            for label in logs:
+                if label == "complete series":
+                    tables.A_b[...] = complete_series_backscatter(tables.af, tables.ab, None, tables.af[..., 0])
+                images = setup.dual(dual_spp, 3)
+                tables.A_b[...] = zinke
+                ratio = setup.pixels.values(images, "beauty").sum(axis=0) / ref.values["beauty"].sum(axis=0)
+                logs[label].extend(np.abs(np.log(ratio)))
+                line.append(f"{label} {np.round(ratio, 2)}")
+            print(f"  {groom:8s} {light:5s}: " + "; ".join(line), flush=True)
+            setup.close()
+    for label, values in logs.items():
+        print(f"  {label}: mean |log(dual/path)| {np.mean(values):.3f}, max {np.max(values):.3f}")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--section", default="all")
     parser.add_argument("--photons", type=int, default=1_000_000)
+    parser.add_argument("--path-spp", type=int, default=256, help="grooms: path reference spp")
     args = parser.parse_args()
     sections = {
         "cold": section_cold, "build": section_build, "shade": section_shade, "resolution": section_resolution,
         "quadrature": section_quadrature, "norm": section_norm, "merge": section_merge,
         "slab": lambda: section_slab(args.photons), "variants": lambda: section_variants(args.photons // 4),
+        "backscatter": lambda: section_backscatter(args.photons // 5),
+        "grooms": lambda: section_grooms(args.path_spp),
     }
     chosen = list(sections) if args.section == "all" else args.section.split(",")
     for name in chosen:

@@ -604,7 +604,7 @@ def monte_carlo_energy(scene, wi, depth, n_photons, seed):
     return slab_monte_carlo(p, scene.tables.rho_max[0], n_photons, depth, wi, lobe_prob, pdf, cdf, seed)
 
 
-def dual_scattering_energy(scene, wi, depth, n_theta=32, n_az=48, n_depth=16):
+def dual_scattering_energy(scene, wi, depth, n_theta=32, n_az=48, n_depth=16, backscatter=None):
     """Energy leaving the slab according to dual scattering, as a renderer would see it:
     out[side, (direct/max ρ, multiple), rgb].
 
@@ -612,7 +612,12 @@ def dual_scattering_energy(scene, wi, depth, n_theta=32, n_az=48, n_depth=16):
     density (cos θr/|ωr_z|)·exp(−z cos θr/|ωr_z|); its shadow path toward the light
     crosses n ~ Poisson(z_light cos θi / wi_z) hairs, all at inclination θi, giving
     log Tf = n log af(θi), σ̄f² = n β̄f²(θi) (the trace layer's sums); the pixel is
-    cos θi · Σ components. Flux out = ∫ radiance |ωr_z| dωr."""
+    cos θi · Σ components. Flux out = ∫ radiance |ωr_z| dωr.
+
+    ``backscatter`` (experiments with other A_b models, bench_dual.py --section backscatter):
+    a function (af_i, ab_i, a_b_table_i, lam_behind) → A_b (…, 3), where lam_behind (dirs,
+    depth) is the mean number of hairs behind the point along the light direction; the
+    volumeDiffuse component (∝ A_b) is rescaled from the table's A_b to it."""
     theta_i = math.asin(wi[0])
     af, beta2 = dual.shadow_tables(scene.tables)
     af_i, beta2_i = np.empty(3), np.empty(3)
@@ -634,6 +639,14 @@ def dual_scattering_energy(scene, wi, depth, n_theta=32, n_az=48, n_depth=16):
     z_light = np.where(wr[:, 2:3] > 0, z_hit, depth - z_hit)
     lam = z_light * math.cos(theta_i) / wi[2]
     n_max = int(lam.max() + 12 * math.sqrt(lam.max()) + 12)
+    ab_scale = None
+    if backscatter is not None:
+        ab_i, a_b_i = np.empty(3), np.empty(3)
+        dual_tables.interp_rgb(scene.tables.ab, 0, theta_i, ab_i)
+        dual_tables.interp_rgb(scene.tables.A_b, 0, theta_i, a_b_i)
+        lam_behind = (depth - z_light) * math.cos(theta_i) / wi[2]
+        wanted = backscatter(af_i, ab_i, a_b_i, lam_behind)
+        ab_scale = np.where(a_b_i > 0, wanted / np.where(a_b_i > 0, a_b_i, 1.0), 0.0)  # (dirs, depth, 3)
     n = np.arange(n_max)
     log_p = -lam[..., None] + n * np.log(np.maximum(lam[..., None], 1e-300)) - np.cumsum(np.log(np.maximum(n, 1)))
     prob = np.exp(log_p)                                 # (dirs, depth, n)
@@ -645,6 +658,8 @@ def dual_scattering_energy(scene, wi, depth, n_theta=32, n_az=48, n_depth=16):
                           shadow[:, None] * np.log(af_i), shadow[:, None] * beta2_i,
                           (shadow == 0).astype(np.float64), curve=strand).astype(np.float64)
         out = out.reshape(len(wr), n_max, 6, 3)
+        if ab_scale is not None:
+            out[:, :, 4, :] *= ab_scale[:, q][:, None, :]
         radiance += math.cos(theta_i) * np.einsum("d,dn,dnxc->dxc", w_y[:, q], prob[:, q], out)
     rho_i = np.interp(theta_i, scene.tables.theta, scene.tables.rho_max[0])
     result = np.zeros((2, 2, 3))

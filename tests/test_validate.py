@@ -268,8 +268,9 @@ def test_valid_primvar_overrides_are_silent():
     primvars = UsdGeom.PrimvarsAPI(hair(stage))
     primvars.CreatePrimvar("hair:specular:color", Sdf.ValueTypeNames.Color3fArray,
                            UsdGeom.Tokens.uniform).Set([(1, 0.5, 0.2), (0.1, 0.1, 0.1)])
+    # (a glint scale of 2 would make the normalized set backward-dominated, a warning)
     primvars.CreatePrimvar("hair:glints:scale", Sdf.ValueTypeNames.FloatArray,
-                           UsdGeom.Tokens.constant).Set([2.0])
+                           UsdGeom.Tokens.constant).Set([0.5])
     assert check_stage(stage) == []
 
 
@@ -537,6 +538,47 @@ def test_renders_black(setup, black):
         assert "renders black" in found[0].message
     else:
         assert found == []
+
+
+def _backward_dominated(prim, prefix="hair:"):
+    """A look whose normalized function sends most energy backward (broad R and TRT)."""
+    prim.GetAttribute(f"{prefix}specular:scale").Set(1.0)
+    prim.GetAttribute(f"{prefix}subspecular:scale").Set(1.0)
+    prim.GetAttribute(f"{prefix}transmission:scale").Set(0.25)
+
+
+def test_backward_dominated_multiple_scattering_set_warns():
+    stage = make_stage()
+    _backward_dominated(hair(stage))
+    found = by(check_stage(stage), "usdhair:DualScatteringFidelity")
+    assert [(f.severity, f.code, f.prim_path) for f in found] == [
+        ("warning", "BackwardDominatedMultipleScattering", HAIR)]
+    assert "every curve" in found[0].message and "backward-dominated" in found[0].message
+    af = float(found[0].message.split("af = ")[1].split()[0])
+    assert 0.2 < af < validate.FORWARD_FRACTION_WARN
+
+
+def test_dual_fidelity_reads_the_multiple_scattering_set_only():
+    stage = make_stage()
+    prim = hair(stage)
+    _backward_dominated(prim)
+    _unlink(prim)
+    prim.GetAttribute("hair:ms:transmission:scale").Set(2.0)  # the fallbacks are forward-dominated
+    assert by(check_stage(stage), "usdhair:DualScatteringFidelity") == []
+    _backward_dominated(prim, "hair:ms:")
+    assert len(by(check_stage(stage), "usdhair:DualScatteringFidelity")) == 1
+    prim.GetAttribute("hair:multipleScattering:enable").Set(False)
+    assert by(check_stage(stage), "usdhair:DualScatteringFidelity") == []
+
+
+def test_dual_fidelity_counts_the_curves_a_primvar_makes_backward_dominated():
+    stage = make_stage()
+    prim = hair(stage)
+    primvar = UsdGeom.PrimvarsAPI(prim).CreatePrimvar(
+        "hair:transmission:scale", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform)
+    primvar.Set([0.02, 2.0])  # the second curve keeps the (forward-dominated) fallback look
+    found = by(check_stage(stage), "usdhair:DualScatteringFidelity")
+    assert len(found) == 1 and "1 of 2 curves" in found[0].message
 
 
 def test_per_curve_override_keeps_the_hair_lit():

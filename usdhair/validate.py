@@ -632,6 +632,70 @@ def _check_black(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Fin
     return findings
 
 
+# Below this forward fraction of the normalized multiple-scattering function (brightest
+# channel, θ = 0) dual scattering misses much of the multiple scattering: on the slab of
+# docs/dual_scattering.md ("Where dual scattering holds") DS/MC is 0.4-0.9 at af = 0.62,
+# 0.2-0.7 at af = 0.49 and
+# 0.1-0.35 at af = 0.3, against 0.75-1.15 at af = 0.74 (bench_dual.py --section fidelity).
+FORWARD_FRACTION_WARN = 0.6
+
+
+@functools.lru_cache(maxsize=256)
+def _forward_fraction(row_bytes: bytes, db: float) -> float:
+    """af(θ = 0) of the brightest channel of one normalized multiple-scattering set."""
+    from usdhair.shading import dual_tables
+
+    row = np.frombuffer(row_bytes, np.float64)
+    tables = dual_tables.build_one_set(row, db, n_theta=3)   # θ = −90°, 0°, 90°
+    af, ab = tables["af"][1], tables["ab"][1]
+    if not np.any(af + ab > 0.0):
+        return 1.0  # a set that scatters nothing is RendersBlack's concern, not this one
+    return float(af[int(np.argmax(af + ab))])
+
+
+def _check_dual_fidelity(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Finding]:
+    """A multiple-scattering set whose normalized function sends most energy backward, where
+    dual scattering under-estimates the multiple scattering several times over."""
+    from usdhair import params as params_mod
+    from usdhair.shading import layout as L
+
+    if not _is_curves(prim):
+        return []
+    counts_attr = UsdGeom.BasisCurves(prim).GetCurveVertexCountsAttr()
+    attrs = [attr for attr, _ in _hair_attributes(prim)]
+    findings = []
+    for code in times.codes(counts_attr, *attrs):
+        counts = counts_attr.Get(code)
+        if not counts:
+            continue
+        try:
+            values = params_mod.read_curve_params(prim, code, len(counts))
+        except Exception:  # noqa: BLE001 - malformed values are ParameterLimits' findings
+            continue
+        on = (values.model == L.MODEL_ARTIST) & (values.ms[:, L.MS_ENABLE] > 0.5)
+        if not on.any():
+            continue
+        keys = np.concatenate([values.ms_single[on].astype(np.float64),
+                               values.ms[on, L.MS_BACKWARD_DENSITY:L.MS_BACKWARD_DENSITY + 1]], axis=1)
+        unique, curves = np.unique(keys, axis=0, return_counts=True)
+        worst, affected = 1.0, 0
+        for key, n in zip(unique, curves):
+            af = _forward_fraction(np.ascontiguousarray(key[:-1]).tobytes(), float(key[-1]))
+            if af < FORWARD_FRACTION_WARN:
+                worst, affected = min(worst, af), affected + int(n)
+        if affected:
+            share = "every curve" if affected == int(on.sum()) else f"{affected} of {int(on.sum())} curves"
+            findings.append(_prim_finding(
+                check, prim, "BackwardDominatedMultipleScattering",
+                f"the multiple-scattering set of {share} is backward-dominated (normalized "
+                f"forward fraction af = {worst:.2f} < {FORWARD_FRACTION_WARN} at normal "
+                "incidence): dual scattering under-estimates its multiple scattering several "
+                "times over (docs/dual_scattering.md). Raise Transmission or lower Specular and "
+                "Subspecular in the multiple-scattering set (unlink it to keep the direct look), "
+                "or check against --integrator path", time=code))
+    return findings
+
+
 def _check_without_api(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Finding]:
     """Limits, tokens and override rules for curves without the API (the API's own
     validators cover curves with it)."""
@@ -1046,6 +1110,10 @@ CHECKS: tuple[Check, ...] = (
     Check("usdhair:RendersBlack",
           "Some lobe of the hair can reflect light (not every scale or color is zero).",
           "warning", _check_black, SCHEMA_TYPE_NAME, True),
+    Check("usdhair:DualScatteringFidelity",
+          "The normalized multiple-scattering set is not backward-dominated (forward "
+          "fraction at least 0.6), where dual scattering holds (docs/dual_scattering.md).",
+          "warning", _check_dual_fidelity, SCHEMA_TYPE_NAME, True),
     Check("usdhair:StrandOverrides",
           "On BasisCurves without HairShadingAPI, the primvars:hair:* overrides (which "
           "usdhair still reads) pass the same checks as on curves with it.",
