@@ -4,7 +4,7 @@ Usage (from the repository root):
 
     .venv/bin/python bench/bench_dual.py                 # every section
     .venv/bin/python bench/bench_dual.py --section shade # one of: cold build shade resolution
-                                                         #   quadrature norm merge slab variants backscatter grooms
+                                                         #   quadrature norm merge slab variants backscatter fidelity grooms
 
 Sections:
 - cold:       first table build and first shade in a fresh process with an empty numba
@@ -20,6 +20,7 @@ Sections:
               (fs_scatter broadening, the π on fback_scatter) — evidence for dual.py's choices;
 - backscatter: the slab with other local backscatter models (complete layer series, the
               stack of hair actually behind the point) in place of Zinke's A_b;
+- fidelity:   the slab error against the forward fraction af of the set (Transmission swept);
 - grooms:     Zinke's A_b and the complete series against the path tracer on the bundled
               grooms (bench_error's setups; the path references are cached).
 """
@@ -421,6 +422,31 @@ def section_backscatter(photons):
             print(f"    depth {depth:4.1f}, light {theta:+d}/{azimuth}: " + "; ".join(line), flush=True)
 
 
+FIDELITY_TT_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+
+
+def section_fidelity(photons):
+    """How dual scattering's slab error follows the forward fraction af of the normalized
+    set: the forward-dominated fibers with Transmission scaled (validate.py's
+    FORWARD_FRACTION_WARN is read off this table)."""
+    print(f"== DS/MC multiple against af(0) of the brightest channel ({photons} photons); top / bottom")
+    for tt in FIDELITY_TT_SCALES:
+        row = td.forward_row()
+        row[L.TT_SCALE] = tt
+        scene = td.slab_scene(row)
+        t = scene.tables
+        mid = t.af.shape[1] // 2
+        brightest = int(np.argmax(t.af[0, mid] + t.ab[0, mid]))
+        line = []
+        for depth, theta, azimuth in ((1.0, 20, 60), (2.0, -40, 80), (4.0, 20, 60)):
+            wi = td.direction(D(theta), D(azimuth))
+            mc = td.monte_carlo_energy(scene, wi, depth, photons, seed=2)[:, 1]
+            ratio = td.dual_scattering_energy(scene, wi, depth)[:, 1] / mc
+            line.append(f"depth {depth:.0f}: {np.round(ratio[0], 2)} / {np.round(ratio[1], 2)}")
+        print(f"  Transmission scale {tt:4.2f}: af(0) = {t.af[0, mid, brightest]:.2f}; " + "; ".join(line),
+              flush=True)
+
+
 def section_grooms(path_spp, resolution=64, dual_spp=64):
     """Zinke's A_b against the complete series on the bundled grooms: converged dual
     (exact shadows) against a path-traced reference of the same look (bench_error's
@@ -465,6 +491,7 @@ def main():
         "slab": lambda: section_slab(args.photons), "variants": lambda: section_variants(args.photons // 4),
         "backscatter": lambda: section_backscatter(args.photons // 5),
         "grooms": lambda: section_grooms(args.path_spp),
+        "fidelity": lambda: section_fidelity(args.photons // 10),
     }
     chosen = list(sections) if args.section == "all" else args.section.split(",")
     for name in chosen:

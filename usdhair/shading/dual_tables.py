@@ -113,14 +113,19 @@ def _longitudinal_integrand(p, lobe, theta_i, theta_h):
 
 
 @njit(cache=True, fastmath=False)
-def longitudinal_integral(p, lobe, theta_i, gl_x, gl_w):
-    """∫ M′X(θh) cos²θr / cos²θd dθr over θr ∈ [−π/2, π/2] for incidence θi."""
+def theta_h_quadrature(center, width, theta_i, gl_x, gl_w):
+    """Composite Gauss–Legendre nodes in θh over the θh that θi reaches (θr ∈ [−π/2, π/2]),
+    panels split at ``_panel_breaks`` and at most MAX_PANEL_THETA long. Returns (nodes,
+    weights, count); the weights include dθr = 2 dθh, so Σ w·F(θh) = ∫ F dθr."""
     lo = 0.5 * (theta_i - HALF_PI)
     hi = 0.5 * (theta_i + HALF_PI)
-    alpha, beta = lobe_offset_width(p, lobe)
     breaks = np.empty(N_BREAKS)
-    _panel_breaks(alpha, beta, theta_i, lo, hi, breaks)
-    total = 0.0
+    _panel_breaks(center, width, theta_i, lo, hi, breaks)
+    order = gl_x.shape[0]
+    capacity = (N_BREAKS + int(HALF_PI / MAX_PANEL_THETA) + 1) * order
+    nodes = np.empty(capacity)
+    weights = np.empty(capacity)
+    count = 0
     for b in range(N_BREAKS - 1):
         a0 = breaks[b]
         length = breaks[b + 1] - a0
@@ -130,9 +135,22 @@ def longitudinal_integral(p, lobe, theta_i, gl_x, gl_w):
         h = length / n_sub
         for sub in range(n_sub):
             mid = a0 + (sub + 0.5) * h
-            for q in range(gl_x.shape[0]):
-                total += gl_w[q] * 0.5 * h * _longitudinal_integrand(p, lobe, theta_i, mid + 0.5 * h * gl_x[q])
-    return 2.0 * total  # dθr = 2 dθh
+            for q in range(order):
+                nodes[count] = mid + 0.5 * h * gl_x[q]
+                weights[count] = gl_w[q] * h  # 0.5·h (panel) × 2 (dθr = 2 dθh)
+                count += 1
+    return nodes, weights, count
+
+
+@njit(cache=True, fastmath=False)
+def longitudinal_integral(p, lobe, theta_i, gl_x, gl_w):
+    """∫ M′X(θh) cos²θr / cos²θd dθr over θr ∈ [−π/2, π/2] for incidence θi."""
+    alpha, beta = lobe_offset_width(p, lobe)
+    nodes, weights, count = theta_h_quadrature(alpha, beta, theta_i, gl_x, gl_w)
+    total = 0.0
+    for k in range(count):
+        total += weights[k] * _longitudinal_integrand(p, lobe, theta_i, nodes[k])
+    return total
 
 
 @njit(cache=True, fastmath=False)
@@ -317,27 +335,14 @@ def lobe_integral(theta_i, center, sigma, gl_x, gl_w):
     """Z = ∫ g(σ, θh − c) / cos²θd · cos θr dωr over the sphere (g unit area), for incidence θi.
 
     The lobe is constant in φ (2π); θr = 2θh − θi so dθr = 2 dθh."""
-    lo = 0.5 * (theta_i - HALF_PI)
-    hi = 0.5 * (theta_i + HALF_PI)
-    breaks = np.empty(N_BREAKS)
-    _panel_breaks(center, sigma, theta_i, lo, hi, breaks)
-    inv_norm = 1.0 / (sigma * SQRT_TWO_PI)
+    nodes, weights, count = theta_h_quadrature(center, sigma, theta_i, gl_x, gl_w)
     total = 0.0
-    for b in range(N_BREAKS - 1):
-        a0 = breaks[b]
-        length = breaks[b + 1] - a0
-        if length <= 0.0:
-            continue
-        n_sub = int(math.ceil(length / MAX_PANEL_THETA))
-        h = length / n_sub
-        for sub in range(n_sub):
-            mid = a0 + (sub + 0.5) * h
-            for q in range(gl_x.shape[0]):
-                th = mid + 0.5 * h * gl_x[q]
-                x = (th - center) / sigma
-                c = math.cos(2.0 * th - theta_i)
-                total += gl_w[q] * 0.5 * h * math.exp(-0.5 * x * x) * c * c * inv_cos2_theta_d(th - theta_i)
-    return 2.0 * PI * 2.0 * total * inv_norm
+    for k in range(count):
+        th = nodes[k]
+        x = (th - center) / sigma
+        c = math.cos(2.0 * th - theta_i)
+        total += weights[k] * math.exp(-0.5 * x * x) * c * c * inv_cos2_theta_d(th - theta_i)
+    return 2.0 * PI * total / (sigma * SQRT_TWO_PI)
 
 
 @njit(cache=True, fastmath=False)
