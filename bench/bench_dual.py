@@ -48,7 +48,7 @@ D = math.radians
 
 def bench_sets():
     base = td.artist_row()
-    yield "artist (schema fallbacks)", base
+    yield "backward-dominated artist row", base
     yield "forward-dominated", td.forward_row()
     p = base.copy()
     p[[L.R_ROUGHNESS, L.TT_ROUGHNESS, L.TRT_ROUGHNESS, L.TT_SPREAD, L.G_SPREAD]] = 0.0
@@ -267,7 +267,7 @@ SLAB_CONFIGS = ((1.0, 20, 60), (2.0, -40, 80), (2.0, 10, 70), (4.0, 20, 60))
 
 def section_slab(photons):
     print(f"== slab of parallel hair: dual scattering vs Monte Carlo ({photons} photons), energy out")
-    for name, row in (("forward-dominated", td.forward_row()), ("artist (schema fallbacks)", td.artist_row())):
+    for name, row in (("forward-dominated", td.forward_row()), ("backward-dominated artist row", td.artist_row())):
         scene = td.slab_scene(row)
         t = scene.tables
         print(f"  {name}: af(0) = {np.round(t.af[0, t.af.shape[1] // 2], 3)}, "
@@ -409,7 +409,7 @@ BACKSCATTER_CONFIGS = SLAB_CONFIGS + ((0.5, 20, 60), (12.0, 20, 60), (4.0, 60, 4
 
 def section_backscatter(photons):
     print(f"== local backscatter models on the slab ({photons} photons): DS/MC multiple, top / bottom")
-    for name, row in (("forward-dominated", td.forward_row()), ("artist (schema fallbacks)", td.artist_row())):
+    for name, row in (("forward-dominated", td.forward_row()), ("backward-dominated artist row", td.artist_row())):
         scene = td.slab_scene(row)
         print(f"  {name}")
         for depth, theta, azimuth in BACKSCATTER_CONFIGS:

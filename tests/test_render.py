@@ -258,3 +258,14 @@ def test_glint_pattern_is_part_of_the_look_not_of_the_seed():
     a, b = per_strand
     assert a.sum() > 0
     assert np.corrcoef(a, b)[0, 1] > 0.95
+
+
+def test_render_prints_validation_warnings_and_renders_anyway(tmp_path):
+    path = tmp_path / "backward.usda"
+    build_sheet_stage(path, look={"hair:glints:scale": 2.0}).Save()  # backward-dominated set
+    out = tmp_path / "backward.exr"
+    proc = run_cli("render", path, "-o", out, "--spp", 1, "--no-preview")
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if "DualScatteringFidelity" in line]
+    assert len(lines) == 1 and lines[0].startswith("usdhair: warning: validation: ")
+    assert "/World/Hair" in lines[0] and out.exists()

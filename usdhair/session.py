@@ -108,6 +108,9 @@ class RenderSession:
                 f"{len(errors)} validation error(s); fix them or pass --skip-invalid", errors,
                 file=self.stage.GetRootLayer().identifier)
         skipped = validate.prims_to_skip(findings)
+        for finding in findings:
+            if finding.severity == "warning":  # shown, never blocking (usdhair validate: all)
+                self.warnings.append("validation: " + finding.format().removeprefix("warning: "))
         for finding in errors:
             action = "skipped" if finding.prim_path in skipped else "clamped"
             self.warnings.append(f"skip-invalid ({action}): {finding.format()}")
@@ -138,7 +141,7 @@ class RenderSession:
         elif self._params_dirty:
             # Validation ran at the geometry sync; edited values are clamped to the
             # schema's hard limits by params.py, with a warning each.
-            self.warnings = [w for w in self.warnings if w.startswith("skip-invalid")]
+            self.warnings = [w for w in self.warnings if w.startswith(("skip-invalid", "validation"))]
             self.scene.params = scene_mod.extract_params(self.stage, self.scene, self._time(),
                                                          warnings=self.warnings)
             stats.add("sync", time.perf_counter() - t0)

@@ -690,8 +690,8 @@ def _check_dual_fidelity(check: Check, prim: Usd.Prim, times: TimeSelection) -> 
                 f"the multiple-scattering set of {share} is backward-dominated (normalized "
                 f"forward fraction af = {worst:.2f} < {FORWARD_FRACTION_WARN} at normal "
                 "incidence): dual scattering under-estimates its multiple scattering several "
-                "times over (docs/dual_scattering.md). Raise Transmission or lower Specular and "
-                "Subspecular in the multiple-scattering set (unlink it to keep the direct look), "
+                "times over (docs/dual_scattering.md). Raise Transmission or lower Specular, "
+                "Subspecular and Glints in the multiple-scattering set (unlink it to keep the direct look), "
                 "or check against --integrator path", time=code))
     return findings
 
