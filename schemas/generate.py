@@ -12,12 +12,18 @@ usdGenSchema (shipped inside usd-core, needs jinja2) does the work; two fixes fo
   resource plugin needs ``Root``/``ResourcePath`` of ``.`` and an empty ``LibraryPath``;
 - usd-core 26.11 keeps only the first sentence of each ``doc`` (as ``userDocBrief``), cutting at
   abbreviations such as "et al."; the full doc is copied back so ``GetDocumentation()`` is complete.
+
+plugInfo.json also holds plugin entries usdGenSchema knows nothing of: the ``"Type": "python"``
+plugin ``usdhair`` whose ``Info.Validators`` declares the validators (docs/validation.md). They
+are kept as committed, after the generated schema entry; tests/test_validate.py checks that
+block against ``usdhair.validate.CHECKS``.
 """
 
 from __future__ import annotations
 
 import argparse
 import inspect
+import json
 import pathlib
 import subprocess
 import sys
@@ -55,8 +61,34 @@ def _copy_full_docs(source: pathlib.Path, generated: pathlib.Path) -> None:
     gen.Save()
 
 
+def _split_plug_info(text: str) -> tuple[str, dict]:
+    """(leading '#' comment lines, parsed JSON) of a plugInfo.json text."""
+    lines = text.splitlines(keepends=True)
+    header = "".join(line for line in lines if line.lstrip().startswith("#"))
+    body = "".join(line for line in lines if not line.lstrip().startswith("#"))
+    return header, json.loads(body)
+
+
+def _library_name() -> str:
+    """The schema's libraryName: the Name usdGenSchema gives its plugin entry."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(SOURCE))  # held: a spec does not keep its layer alive
+    return layer.GetPrimAtPath("/GLOBAL").customData["libraryName"]
+
+
+def _extra_plugins() -> list[dict]:
+    """The committed plugInfo.json's entries that are not usdGenSchema's schema entry."""
+    committed = OUTPUT_DIR / "plugInfo.json"
+    if not committed.exists():
+        return []
+    plugins = _split_plug_info(committed.read_text())[1].get("Plugins", [])
+    return [plugin for plugin in plugins if plugin.get("Name") != _library_name()]
+
+
 def generate(out_dir: pathlib.Path) -> None:
     """Run usdGenSchema on the source into ``out_dir`` and apply the fixes above."""
+    extras = _extra_plugins()  # read first: usdGenSchema rewrites the file in place
     out_dir.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "pxr.Usd.usdGenSchema", str(SOURCE), str(out_dir)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -66,7 +98,13 @@ def generate(out_dir: pathlib.Path) -> None:
     text = plug.read_text()
     for old, new in _PLACEHOLDERS.items():
         text = text.replace(old, new)
-    plug.write_text(text)
+    # usdGenSchema keeps other entries of an existing file but forces them to "resource";
+    # put the committed ones back as they were. Same layout as usdGenSchema's own dump.
+    header, info = _split_plug_info(text)
+    info["Plugins"] = [plugin for plugin in info.get("Plugins", [])
+                       if plugin.get("Name") == _library_name()] + extras
+    plug.write_text(header + json.dumps(info, indent=4, sort_keys=True, separators=(", ", ": "))
+                    + text[len(text.rstrip()):])
     _copy_full_docs(SOURCE, out_dir / "generatedSchema.usda")
 
 

@@ -922,3 +922,135 @@ def test_unopenable_files_exit_2_with_one_line(tmp_path, capfd, name, content):
     assert len(lines) == 1, captured.err
     assert lines[0].startswith(f"error: {path}: ")
     assert "Traceback" not in captured.err
+
+
+# --- the validators as a USD plugin (plugInfo.json "Validators") ----------------------
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+PLUG_INFO = REPO / "usdhair" / "schema" / "plugInfo.json"
+
+
+def _plug_info_plugins() -> dict:
+    text = "".join(line for line in PLUG_INFO.read_text().splitlines(keepends=True)
+                   if not line.lstrip().startswith("#"))
+    return {plugin["Name"]: plugin for plugin in json.loads(text)["Plugins"]}
+
+
+def test_plug_info_declares_the_validators_exactly_as_checks_does():
+    plugins = _plug_info_plugins()
+    plugin = plugins[validate.PLUGIN_NAME]
+    assert plugin["Type"] == "python"  # USD loads it with `import usdhair`
+    # Plug keys plugins by their root: the same root as the schema entry would drop one.
+    assert plugin["Root"] != plugins["usdHair"]["Root"]
+    declared = plugin["Info"]["Validators"]
+    # USD names them "<plugin>:<entry>"; compare with CHECKS itself, field by field.
+    expected = {}
+    for check in validate.CHECKS:
+        plugin_name, entry = check.name.split(":", 1)
+        assert plugin_name == validate.PLUGIN_NAME
+        expected[entry] = {"doc": check.doc, "keywords": [validate.KEYWORD],
+                           "schemaTypes": [] if check.is_stage_check else [check.schema_type],
+                           "isTimeDependent": check.time_dependent}
+    assert declared == expected, (
+        "plugInfo.json's usdhair Validators block drifted from validate.CHECKS; the block "
+        "should read:\n" + json.dumps(validate.plug_info_validators(), indent=4))
+    assert validate.plug_info_validators() == expected
+
+
+def test_registered_metadata_equals_checks():
+    registry = UsdValidation.ValidationRegistry()
+    for check in validate.CHECKS:
+        metadata = registry.GetOrLoadValidatorByName(check.name).GetMetadata()
+        assert (str(metadata.name), metadata.doc, [str(k) for k in metadata.GetKeywords()],
+                [str(t) for t in metadata.GetSchemaTypes()], metadata.isTimeDependent) == (
+            check.name, check.doc, [validate.KEYWORD],
+            [] if check.is_stage_check else [check.schema_type], check.time_dependent)
+
+
+_OUT_OF_LIMIT_USDA = """#usda 1.0
+(
+    defaultPrim = "World"
+    metersPerUnit = 0.01
+    upAxis = "Y"
+)
+def Xform "World"
+{
+    def BasisCurves "hair" (
+        prepend apiSchemas = ["HairShadingAPI"]
+    )
+    {
+        uniform token type = "linear"
+        int[] curveVertexCounts = [2]
+        point3f[] points = [(0, 0, 0), (0, 1, 0)]
+        float[] widths = [0.01] (interpolation = "constant")
+        float hair:specular:scale = -1
+    }
+    def Camera "cam" {}
+    def DistantLight "sun" {}
+}
+"""
+
+# Runs in a fresh interpreter: a USD tool that knows nothing of usdhair but the plugin path.
+_TOOL_SCRIPT = """
+import json, sys
+from pxr import Usd, UsdValidation
+registry = UsdValidation.ValidationRegistry()
+before = [(str(m.name), m.doc, [str(k) for k in m.GetKeywords()],
+           [str(t) for t in m.GetSchemaTypes()], m.isTimeDependent)
+          for m in registry.GetValidatorMetadataForKeyword("usdhair")]
+imported_before = "usdhair" in sys.modules
+stage = Usd.Stage.Open(sys.argv[1])
+errors = UsdValidation.ValidationContext(keywords=["usdhair"]).Validate(stage)
+found = sorted((str(e.GetIdentifier()), str(s.GetProperty().GetPath()))
+               for e in errors if str(e.GetName()) == "OutOfHardLimits" for s in e.GetSites())
+fixers = [f.name for f in registry.GetOrLoadValidatorByName(
+    "usdhair:ParameterLimits").GetFixers()]
+print(json.dumps({"metadata": sorted(before), "imported_before": imported_before,
+                  "imported_after": "usdhair" in sys.modules, "found": found,
+                  "fixers": fixers}))
+"""
+
+
+def _run_tool(tmp_path, script, env_update):
+    import os
+    import subprocess
+    import sys
+
+    path = tmp_path / "out_of_limit.usda"
+    path.write_text(_OUT_OF_LIMIT_USDA)
+    env = {**os.environ, "PYTHONPATH": str(REPO), **env_update}
+    proc = subprocess.run([sys.executable, "-c", script, str(path)], env=env, cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1]), proc.stderr
+
+
+def test_a_tool_with_only_the_plugin_path_finds_and_runs_the_validators(tmp_path):
+    assert "import usdhair" not in _TOOL_SCRIPT
+    result, stderr = _run_tool(tmp_path, _TOOL_SCRIPT,
+                               {"PXR_PLUGINPATH_NAME": str(PLUG_INFO.parent)})
+    # (1) the metadata, before anything of usdhair is imported ...
+    assert not result["imported_before"]
+    assert result["metadata"] == sorted(
+        [check.name, check.doc, [validate.KEYWORD],
+         [] if check.is_stage_check else [check.schema_type], check.time_dependent]
+        for check in validate.CHECKS)
+    # (2) ... and the validation context loads the plugin and runs the implementations.
+    assert result["imported_after"]
+    assert result["found"] == [["usdhair:ParameterLimits.OutOfHardLimits",
+                                "/World/hair.hair:specular:scale"]]
+    assert result["fixers"] == [validate.CLAMP_FIXER]
+    assert "Error" not in stderr, stderr
+
+
+def test_a_registry_created_before_usdhair_is_imported_still_gets_the_validators(tmp_path):
+    # No plugin path: the registry exists before `import usdhair` registers the plugin, so
+    # it never reads the plugInfo block; the import registers the metadata itself.
+    script = ("from pxr import UsdValidation\nUsdValidation.ValidationRegistry()\n"
+              "import usdhair\n" + _TOOL_SCRIPT)
+    env = {"PXR_PLUGINPATH_NAME": ""}
+    result, _ = _run_tool(tmp_path, script, env)
+    assert result["found"] == [["usdhair:ParameterLimits.OutOfHardLimits",
+                                "/World/hair.hair:specular:scale"]]
+    assert len(result["metadata"]) == len(validate.CHECKS)
+    assert result["fixers"] == [validate.CLAMP_FIXER]

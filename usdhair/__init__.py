@@ -4,6 +4,12 @@ Importing the package registers the ``HairShadingAPI`` schema plugin with USD. R
 only takes effect if it happens before anything touches the schema registry (a typed prim
 defined, a stage opened, ``Usd.SchemaRegistry()`` called); a late registration is silently
 ignored by USD, so we check the result and fail loudly instead.
+
+The same plugInfo.json declares the ``usdhair:*`` validators for UsdValidation in a
+``"Type": "python"`` plugin named ``usdhair``: a tool with usdhair/schema on
+PXR_PLUGINPATH_NAME sees their metadata without importing anything of ours, and USD imports
+this package the first time it needs one. So importing the package registers their
+implementations too (by importing :mod:`usdhair.validate`), whoever imports it first.
 """
 
 from __future__ import annotations
@@ -43,3 +49,12 @@ def render(stage_or_path, **options):
     from usdhair import integrator as _integrator
 
     return _integrator.render(stage_or_path, **options)
+
+
+def _register_validators() -> None:
+    # USD loads the "usdhair" validator plugin with a plain `import usdhair`, a no-op once
+    # the package is imported, so the registration cannot wait for a later import.
+    from usdhair import validate  # noqa: F401  (registers the validators on import)
+
+
+_register_validators()

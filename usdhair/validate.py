@@ -1182,20 +1182,56 @@ def _stage_task(check: Check):
     return task
 
 
+PLUGIN_NAME = KEYWORD
+"""The ``"Type": "python"`` plugin in usdhair/schema/plugInfo.json that declares the
+validators (its ``Info.Validators``). USD names a plugin's validators
+``<plugin>:<entry>`` and loads the plugin by importing the module of that name, so it is
+``usdhair``: the package, whose import imports this module."""
+
+
+def plug_info_validators() -> dict:
+    """The ``Info.Validators`` block of the ``usdhair`` plugin, as CHECKS defines it.
+
+    The block in plugInfo.json must equal this (a test compares them); it is what USD
+    reports for our validators before anything of usdhair is imported.
+    """
+    return {check.name.split(":", 1)[1]: {
+                "doc": check.doc,
+                "keywords": [KEYWORD],
+                "schemaTypes": [] if check.is_stage_check else [check.schema_type],
+                "isTimeDependent": check.time_dependent}
+            for check in CHECKS}
+
+
 def _register() -> None:
+    """Register every check's task function and fixers with UsdValidation.
+
+    When the registry was created with the ``usdhair`` plugin known (the plugin on
+    PXR_PLUGINPATH_NAME, or registered by ``import usdhair`` before anything created the
+    registry), USD already holds the metadata from plugInfo.json and only the
+    implementations are added. Otherwise (the registry predates our plugin) each
+    validator is registered with its metadata built from CHECKS, as plugInfo states it.
+    """
     registry = UsdValidation.ValidationRegistry()
+    declared = {str(m.name) for m in registry.GetValidatorMetadataForPlugin(PLUGIN_NAME)}
+    plug_info = plug_info_validators()
     for check in CHECKS:
         if registry.HasValidator(check.name):
             continue  # module reloaded: USD keeps the first registration
-        metadata = UsdValidation.ValidatorMetadata(
-            name=check.name, doc=check.doc, keywords=[KEYWORD],
-            schemaTypes=[] if check.is_stage_check else [check.schema_type],
-            isTimeDependent=check.time_dependent)
+        task = _stage_task(check) if check.is_stage_check else _prim_task(check)
         fixers = [make() for make in check.fixers]
+        if check.name in declared:
+            if check.is_stage_check:
+                registry.RegisterPluginStageValidator(check.name, task, fixers)
+            else:
+                registry.RegisterPluginPrimValidator(check.name, task, fixers)
+            continue
+        metadata = UsdValidation.ValidatorMetadata(
+            name=check.name, **plug_info[check.name.split(":", 1)[1]])
         if check.is_stage_check:
-            registry.RegisterStageValidator(metadata, _stage_task(check), fixers)
+            registry.RegisterStageValidator(metadata, task, fixers)
         else:
-            registry.RegisterPrimValidator(metadata, _prim_task(check), fixers)
+            registry.RegisterPrimValidator(metadata, task, fixers)
 
 
 _register()
