@@ -271,9 +271,9 @@ def test_high_quality_robust_build_counts_the_same():
 
 
 @pytest.mark.parametrize("shape", ["round", "ribbons"])
-def test_exclude_item_and_triangle_blocks(shape):
-    n_fibers = 6
-    scene = _fiber_stack(n_fibers, 0.05, "bspline", shape, triangle_below=True)
+def test_exclude_item_only_at_the_start_and_triangle_blocks(shape):
+    n_fibers, spacing = 6, 0.05
+    scene = _fiber_stack(n_fibers, spacing, "bspline", shape, triangle_below=True)
     origins, directions = _rays_through_stack(0.0)
     # Camera rays still see the round tube (and the triangle below it).
     hits = T.trace_primary(scene, origins, directions)
@@ -281,11 +281,49 @@ def test_exclude_item_and_triangle_blocks(shape):
     np.testing.assert_allclose(hits.t, 0.5 - depth, atol=1e-5)
     paths = _shadow(scene, origins, directions, af=0.5, exclude=103)
     assert paths.blocked.all()
-    # Stopping short of the triangle: not blocked, and fiber 103 is skipped.
+    # Far from the ray's start the excluded strand is an ordinary crossing (a curl of it).
     paths = _shadow(scene, origins, directions, af=0.5, exclude=103, tfar=0.5 + 0.3 + 0.2)
     assert not paths.blocked.any()
-    assert list(paths.n_cross) == [n_fibers - 1] * len(origins)
-    np.testing.assert_allclose(paths.log_tf, (n_fibers - 1) * math.log(0.5), rtol=1e-5)
+    assert list(paths.n_cross) == [n_fibers] * len(origins)
+    # Rays that start on fiber 103's top surface (its shading points) skip its own chord
+    # and count the two fibers below it; without the exclusion they count three.
+    start = origins.copy()
+    start[:, 2] = -3 * spacing + depth + 1e-4
+    for exclude, expected in ((103, 2), (-1, 3)):
+        paths = _shadow(scene, start, directions, af=0.5, exclude=exclude, tfar=2.5 * spacing + 0.1)
+        assert list(paths.n_cross) == [expected] * len(origins), (exclude, paths.n_cross)
+        np.testing.assert_allclose(paths.log_tf, expected * math.log(0.5), rtol=1e-5)
+    scene.close()
+
+
+@pytest.mark.parametrize("shape", ["round", "flat", "ribbons"])
+def test_a_strand_that_curls_back_shadows_itself(shape):
+    # One strand (item 7) as a hairpin: along +x at z = 0, then back along -x at z = -0.3.
+    points = np.array([(-1, 0, 0), (1, 0, 0), (1, 0, -0.3), (-1, 0, -0.3)], np.float32)
+    scene = E.EmbreeScene(shadow_ribbons=shape == "ribbons")
+    scene.add_curves(points, np.full(4, R_SHADOW, np.float32), np.array([0, 1, 2], np.uint32),
+                     "linear", "round" if shape == "ribbons" else shape, np.full(3, 7, np.int32))
+    scene.commit()
+    start = np.array([[x, 0.0, R_SHADOW + 1e-4] for x in (-0.5, 0.1, 0.6)])
+    down = np.tile([0.0, 0.0, -1.0], (3, 1))
+    paths = _shadow(scene, start, down, af=0.5, exclude=7, tfar=1.0)
+    assert list(paths.n_cross) == [1, 1, 1]      # its own chord skipped, the far leg counted
+    paths = _shadow(scene, start, down, af=0.5, exclude=7, tfar=0.2)
+    assert list(paths.n_cross) == [0, 0, 0]
+    scene.close()
+
+
+def test_dedupe_ring_keeps_long_walks_exact():
+    # More fibers than the dedupe ring holds: every fiber still counted exactly once.
+    n_fibers = 40
+    scene = _fiber_stack(n_fibers, 2 * R_SHADOW * (1 + 1e-3), "bspline", "round")
+    origins, directions = _rays_through_stack(30.0)
+    for capacity in (4, 256):
+        paths = T.shadow_paths(scene, origins.astype(np.float32), directions.astype(np.float32),
+                               np.inf, np.full(len(origins), -1), np.zeros(200, np.int32),
+                               np.full((1, 9, 3), 0.99), np.zeros((1, 9, 3)), -1e30,
+                               max_crossings=capacity)
+        assert list(paths.n_cross) == [n_fibers] * len(origins), capacity
     scene.close()
 
 

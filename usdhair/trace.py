@@ -394,13 +394,15 @@ C_EXCLUDE = 12       # item to ignore (the fiber the ray starts on)
 C_REC_ITEM = 13      # address of the crossings' items (int32, capacity)
 C_REC_T = 14         # address of the crossings' t (float32, capacity)
 C_CAPACITY = 15
-C_COUNT = 16         # crossings recorded (<= capacity)
+C_COUNT = 16         # crossings recorded so far (the ring holds the last `capacity`)
 C_N_CROSS = 17       # crossings counted
 C_ACC = 18           # address of float64[7]: log_tf[3], sigma2[3], cutoff
 C_TERMINATED = 19    # 1 once Tf fell below the cutoff (the filter accepted a hit to stop)
 C_MESHES_OPAQUE = 20  # 0: walk through triangles (hair-only transmittance)
 C_WORDS = 21
 ACC_CUTOFF = 6
+ACC_TNEAR = 7        # the ray's tnear: the excluded fiber's chord is measured from it
+ACC_WORDS = 8
 
 _RAY_BYTES = 48
 _ARGS_OFFSET = 48    # RTCOccludedArguments, 32 bytes
@@ -434,8 +436,6 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
         return True  # opaque: let Embree stop here
     vertices, indices, items = _curve_arrays(row)
     item = items[prim]
-    if item == ctx[C_EXCLUDE]:
-        return False
     if row[GT_SHAPE] == SHAPE_ROUND:
         # A round tube reports where the ray enters and where it leaves; count entries.
         if ngx * dx + ngy * dy + ngz * dz >= 0.0:
@@ -462,16 +462,26 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
                     (ctx[C_N_GEOM], embree.GT_COLUMNS))[geom, GT_MAX_RADIUS]
     tolerance = max(DEDUPE_RADII * radius / max(sine_across, DEDUPE_MIN_SINE) / length,
                     DEDUPE_RELATIVE_T * t)
-    rec_item = carray(address_as_pointer(ctx[C_REC_ITEM], np.int32), (ctx[C_CAPACITY],))
-    rec_t = carray(address_as_pointer(ctx[C_REC_T], np.float32), (ctx[C_CAPACITY],))
+    # The fiber being shaded: only its own chord at the ray's start is skipped; where the
+    # same strand comes back across the ray (curls) it shadows like any other hair.
+    if item == ctx[C_EXCLUDE]:
+        start = carray(address_as_pointer(ctx[C_ACC], np.float64), (ACC_WORDS,))[ACC_TNEAR]
+        if t - start <= tolerance:
+            return False
+    capacity = ctx[C_CAPACITY]
+    rec_item = carray(address_as_pointer(ctx[C_REC_ITEM], np.int32), (capacity,))
+    rec_t = carray(address_as_pointer(ctx[C_REC_T], np.float32), (capacity,))
     count = ctx[C_COUNT]
-    for k in range(count):
+    for k in range(min(count, capacity)):
         if rec_item[k] == item and abs(rec_t[k] - t) <= tolerance:
             return False
-    if count < ctx[C_CAPACITY]:
-        rec_item[count] = item
-        rec_t[count] = t
-        ctx[C_COUNT] = count + 1
+    # A ring of the last `capacity` crossings: repeated reports of one crossing come from
+    # the same or neighbouring primitives, close together in traversal order, so the ring
+    # still catches them on walks longer than it.
+    slot = count % capacity
+    rec_item[slot] = item
+    rec_t[slot] = t
+    ctx[C_COUNT] = count + 1
     ctx[C_N_CROSS] += 1
     # theta_k = asin(D . T); tables on [-pi/2, pi/2] (MODEL.md, dual scattering).
     theta = math.asin(sine_along)
@@ -483,7 +493,7 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
     n_theta = ctx[C_N_THETA]
     af = carray(address_as_pointer(ctx[C_AF], np.float64), (n_sets, n_theta, 3))
     beta2 = carray(address_as_pointer(ctx[C_BETA2], np.float64), (n_sets, n_theta, 3))
-    acc = carray(address_as_pointer(ctx[C_ACC], np.float64), (7,))
+    acc = carray(address_as_pointer(ctx[C_ACC], np.float64), (ACC_WORDS,))
     below = True
     for c in range(3):
         acc[c] += math.log(max(_lookup(af, s, n_theta, theta, c), LOG_FLOOR))
@@ -533,7 +543,7 @@ def _shadow_kernel(occluded, filter_address, scene, table, origins, directions, 
         ctx32 = block[_CTX_OFFSET:].view(np.uint32)
         rec_item = np.empty(capacity, np.int32)
         rec_t = np.empty(capacity, np.float32)
-        acc = np.zeros(7, np.float64)
+        acc = np.zeros(ACC_WORDS, np.float64)
         ray_address = block.ctypes.data
         args32[0] = RTC_RAY_QUERY_FLAG_INCOHERENT
         args32[1] = RTC_FEATURE_FLAG_ALL
@@ -571,6 +581,7 @@ def _shadow_kernel(occluded, filter_address, scene, table, origins, directions, 
             for c in range(6):
                 acc[c] = 0.0
             acc[ACC_CUTOFF] = cutoff
+            acc[ACC_TNEAR] = tnear[r]
             call_void3(occluded, scene, ray_address, ray_address + _ARGS_OFFSET)
             # Embree sets tfar to -inf when it accepted a hit: a mesh, or our early stop.
             blocked[r] = f32[W_TFAR] == -np.inf and ctx[C_TERMINATED] == 0
@@ -613,14 +624,16 @@ def shadow_paths(scene, origins, directions, tfar, exclude_item, item_set, af_ta
     root -> tip tangent) and table set ``s = item_set[item]``,
     ``log(max(af_table[s, theta_k], 1e-30))`` to ``log_tf`` and ``beta2_table[s, theta_k]``
     to ``sigma2``, per channel, linear in theta on the uniform grid [-pi/2, pi/2] of
-    ``af_table.shape[1]`` points (tables are (n_sets, n_theta, 3)). Crossings of
-    ``exclude_item[r]`` (the fiber the ray starts on; -1 for none) are skipped.
+    ``af_table.shape[1]`` points (tables are (n_sets, n_theta, 3)). ``exclude_item[r]`` is
+    the fiber the ray starts on (-1 for none; see below).
 
     One crossing per fiber crossed: a round tube counts where the ray enters (front
     face), never where it leaves, and hits of the same fiber closer along the ray than
     ``2 r_max / max(sin, 0.1)`` are one crossing (repeated reports of one hit, neighbouring
     segments at a joint); ``r_max`` is the largest radius of that geometry, ``sin`` that of
-    the angle between ray and fiber. ``t`` and ``tfar`` are in units of |direction|.
+    the angle between ray and fiber. ``exclude_item[r]`` is skipped only within that
+    distance of the ray's start (its own chord); a curl of the same strand further along
+    the ray counts. ``t`` and ``tfar`` are in units of |direction|.
 
     Early stop: the query ends as soon as every channel of ``log_tf`` is below
     ``log_tf_cutoff``. Every term is log af <= 0 (af is an energy fraction, <= 1), so the
@@ -629,8 +642,9 @@ def shadow_paths(scene, origins, directions, tfar, exclude_item, item_set, af_ta
     fraction of its unshadowed value. ``sigma2`` and ``n_cross`` cover only the crossings
     met so far (in BVH order, not by distance), and an opaque blocker further on may be
     missed (``blocked`` False while Tf is already negligible). On a blocked ray the other
-    outputs cover only the crossings found before the blocker. Crossings beyond
-    ``max_crossings`` per ray are still counted but can no longer be deduplicated.
+    outputs cover only the crossings found before the blocker. Deduplication looks at the
+    last ``max_crossings`` crossings of the ray (a ring), so long walks stay exact as long
+    as a repeated report follows its first within that many crossings.
 
     Scenes built with ``shadow_ribbons=True`` trace these rays against ray-facing ribbons
     (same silhouette as the tubes, one hit per crossing, faster) unless ``ribbons=False``
