@@ -16,6 +16,10 @@ from __future__ import annotations
 
 import pathlib
 
+from usdhair import numba_cache as _numba_cache
+
+_numba_cache.configure()  # before any module compiles a kernel (see numba_cache.py)
+
 __version__ = "0.1.0"
 
 SCHEMA_NAME = "HairShadingAPI"

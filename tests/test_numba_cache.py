@@ -1,0 +1,48 @@
+"""The numba cache directory follows every numba-using source of usdhair (numba_cache.py):
+an edit to a module whose kernels others inline cannot leave stale compiled code behind."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+
+import usdhair  # noqa: F401  (configures the cache before numba compiles anything)
+from usdhair import hashing, numba_cache
+from usdhair.shading import dual_tables
+
+
+def _copy_package(tmp_path):
+    root = tmp_path / "usdhair"
+    shutil.copytree(numba_cache.PACKAGE_ROOT, root, ignore=shutil.ignore_patterns("__pycache__"))
+    return root
+
+
+def test_key_changes_with_any_numba_module_and_only_with_those(tmp_path):
+    root = _copy_package(tmp_path)
+    before = numba_cache.sources_key(root)
+    assert numba_cache.sources_key(root) == before
+    cli = root / "cli.py"
+    assert b"numba" not in cli.read_bytes()
+    cli.write_text(cli.read_text() + "\n# an edit that compiles nothing\n")
+    assert numba_cache.sources_key(root) == before
+    # artist.py's lobes are inlined by dual_tables' kernels: editing it alone must move the key.
+    artist = root / "shading" / "artist.py"
+    artist.write_text(artist.read_text() + "\n# changed lobes\n")
+    assert numba_cache.sources_key(root) != before
+
+
+def test_kernels_are_cached_under_the_keyed_directory():
+    directory = str(numba_cache.cache_dir())
+    from numba.core import config
+
+    assert config.CACHE_DIR == directory == os.environ["NUMBA_CACHE_DIR"]
+    for kernel in (hashing.mix64, dual_tables.build_set_kernel):
+        assert kernel._cache._cache_path.startswith(directory + os.sep), kernel
+
+
+def test_subprocesses_use_the_same_directory_not_a_nested_one():
+    code = "import usdhair; from numba.core import config; print(config.CACHE_DIR)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str(numba_cache.cache_dir())

@@ -1,0 +1,67 @@
+"""Where numba keeps usdhair's compiled kernels: a directory named after our sources.
+
+numba's on-disk cache (``@njit(cache=True)``) checks only the source file of the function
+it compiled, not the modules whose njit functions that one inlines: editing
+``shading/artist.py`` leaves the cached table kernels of ``shading/dual_tables.py`` on the
+old lobes (numba issues #1833, #9483; reproduced in review). So the cache directory is keyed
+by a hash of every usdhair module that uses numba: any edit to one of them starts a fresh
+cache, and no kernel can outlive the code it inlined. Set before numba compiles anything
+(``usdhair/__init__`` imports this first); the previous cache directories are removed.
+
+``USDHAIR_NUMBA_CACHE`` (or ``NUMBA_CACHE_DIR``) chooses the parent directory; the default
+is ``usdhair/__pycache__/numba``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pathlib
+import re
+import shutil
+import sys
+
+PACKAGE_ROOT = pathlib.Path(__file__).resolve().parent
+BASE_ENV = "USDHAIR_NUMBA_CACHE"
+_KEY = re.compile(r"[0-9a-f]{16}")
+
+
+def sources_key(root: pathlib.Path = PACKAGE_ROOT) -> str:
+    """16 hex digits from the path and bytes of every module under ``root`` using numba."""
+    digest = hashlib.sha1(sys.version.encode())
+    for path in sorted(root.rglob("*.py")):
+        data = path.read_bytes()
+        if b"numba" in data:
+            digest.update(path.relative_to(root).as_posix().encode())
+            digest.update(data)
+    return digest.hexdigest()[:16]
+
+
+def cache_dir(root: pathlib.Path = PACKAGE_ROOT) -> pathlib.Path:
+    base = os.environ.get(BASE_ENV) or os.environ.get("NUMBA_CACHE_DIR")
+    base = pathlib.Path(base) if base else root / "__pycache__" / "numba"
+    return base / sources_key(root)
+
+
+def _remove_stale(directory: pathlib.Path) -> None:
+    """Drop the cache directories of earlier sources (ours only: 16-hex names)."""
+    try:
+        for sibling in directory.parent.iterdir():
+            if sibling != directory and sibling.is_dir() and _KEY.fullmatch(sibling.name):
+                shutil.rmtree(sibling, ignore_errors=True)
+    except OSError:
+        pass
+
+
+def configure() -> pathlib.Path:
+    """Point numba at this sources' cache directory (idempotent); returns it."""
+    directory = cache_dir()
+    if not directory.exists():
+        _remove_stale(directory)
+    # Children (tests, CLI subprocesses) must derive the same directory, not nest in it.
+    os.environ.setdefault(BASE_ENV, str(directory.parent))
+    os.environ["NUMBA_CACHE_DIR"] = str(directory)
+    config = sys.modules.get("numba.core.config")
+    if config is not None:  # numba already imported: its config read the old value
+        config.CACHE_DIR = str(directory)
+    return directory
