@@ -28,8 +28,9 @@ The voxel grid treats crossings as a Poisson process of the local density: direc
 the expected crossings.
 
 Every method stops a path once every channel of Tf is below ``exp(log_tf_cutoff)`` (e^-20
-for 'exact', e^-10 for the others): the light that path could still forward-scatter is
-below that fraction of the unshadowed light. Tf is carried as log Tf throughout, so paths
+for 'exact', e^-10 for the others): the multiple scattering that path could still carry is
+Tf · df · (2āf + π·db·A_b) of the irradiance, at most about 3·exp(cutoff) of it (an energy
+bound; docs/shadows.md). Tf is carried as log Tf throughout, so paths
 of thousands of crossings neither underflow nor produce NaN.
 """
 

@@ -638,8 +638,8 @@ def shadow_paths(scene, origins, directions, tfar, exclude_item, item_set, af_ta
     Early stop: the query ends as soon as every channel of ``log_tf`` is below
     ``log_tf_cutoff``. Every term is log af <= 0 (af is an energy fraction, <= 1), so the
     true log Tf is at most the reported one and Tf < exp(log_tf_cutoff) (2e-9 for -20):
-    the forward-scattered light, proportional to Tf, is then wrong by less than that
-    fraction of its unshadowed value. ``sigma2`` and ``n_cross`` cover only the crossings
+    the multiple scattering, Tf · df · (2āf + π·db·A_b) of the irradiance, is then wrong by
+    at most about 3·exp(log_tf_cutoff) of it (docs/shadows.md). ``sigma2`` and ``n_cross`` cover only the crossings
     met so far (in BVH order, not by distance), and an opaque blocker further on may be
     missed (``blocked`` False while Tf is already negligible). On a blocked ray the other
     outputs cover only the crossings found before the blocker. Deduplication looks at the
