@@ -186,6 +186,62 @@ def test_methods_agree_with_exact_on_a_small_slab():
     scene.close()
 
 
+def test_every_method_reads_the_crossed_fibers_set_and_signed_inclination():
+    """Half the fibers reversed (tip to root along -x) and in a second set, light tilted
+    along the fibers: a crossing must use *its* fiber's set at *its* signed θ = asin(D·T).
+    The tables are strongly asymmetric in θ and differ per set, so a method that used the
+    shading point's set or |θ| would be off by 20-60 % in Tf."""
+    n_y, n_z = 40, 6
+    curves = _slab(n_y, n_z, 2.5 * RADIUS, 3 * RADIUS, jitter=0.6 * RADIUS, shift_layers=True)
+    reverse = (np.arange(len(curves)) % 2).astype(bool)
+    curves = [c[::-1] if r else c for c, r in zip(curves, reverse)]
+    batch = _batch(curves)
+    scene = _embree([batch], ribbons=True)
+    light = np.array([0.5, 0.0, 1.0]) / math.sqrt(1.25)
+    theta = math.asin(light[0])                   # +26.6° at a +x fibre, −26.6° at a reversed one
+    grid = np.linspace(-math.pi / 2, math.pi / 2, 181)
+    af = np.stack([np.stack([0.7 + 0.25 * np.sin(grid)] * 3, 1),
+                   np.stack([0.5 - 0.3 * np.sin(grid)] * 3, 1)])
+    af[:, :, 1] *= 0.9
+    tables = S.ShadowTables(reverse.astype(np.int32), af, np.full(af.shape, 0.01))
+    lights, world = _distant(light), SimpleNamespace(curves=[batch])
+    lowest = np.arange((n_z - 1) * n_y + 5, n_z * n_y - 5)
+    rows = np.repeat(np.nonzero(np.isin(batch.segment_item, lowest))[0], 2)
+    u = np.random.default_rng(4).uniform(0, 1, len(rows))
+    query = _hair_queries(None, batch, light, rows, u)
+
+    def walk(table_af, method="exact", **options):
+        t = S.ShadowTables(tables.item_set, table_af, tables.beta2)
+        return S.make_shadows(method, scene, world, lights, t, log_tf_cutoff=-1e30, **options).trace(0, query)
+
+    # Crossings of each kind, counted with tables that see only that kind.
+    one = np.ones_like(af)
+    n_forward = -walk(np.stack([np.full_like(af[0], math.e ** -1), one[1]])).log_tf[:, 0]
+    n_reversed = -walk(np.stack([one[0], np.full_like(af[1], math.e ** -1)])).log_tf[:, 0]
+    assert n_forward.mean() > 1.0 and n_reversed.mean() > 1.0
+    # θ at a +x fibre is +θ, at a reversed fibre −θ: set 0 there gives 0.81, set 1 0.65.
+    expected = (n_forward[:, None] * np.log([np.interp(theta, grid, af[0, :, c]) for c in range(3)])
+                + n_reversed[:, None] * np.log([np.interp(-theta, grid, af[1, :, c]) for c in range(3)]))
+    exact = walk(af)
+    np.testing.assert_allclose(exact.log_tf, expected, rtol=1e-4, atol=1e-5)
+    ribbons = walk(af, "ribbons")
+    np.testing.assert_allclose(ribbons.log_tf, expected, rtol=1e-4, atol=1e-5)
+    # The approximate methods (measured 1.10-1.16x for vertex, 1.14-1.23x for the voxel
+    # grid's Poisson estimate) are far nearer the right answer than the ones with θ's sign
+    # or the sets swapped (both ~3.9x off here).
+    wrong = (n_forward[:, None] * np.log([np.interp(-theta, grid, af[0, :, c]) for c in range(3)])
+             + n_reversed[:, None] * np.log([np.interp(theta, grid, af[1, :, c]) for c in range(3)]))
+    swapped = (n_forward[:, None] * np.log([np.interp(theta, grid, af[1, :, c]) for c in range(3)])
+               + n_reversed[:, None] * np.log([np.interp(-theta, grid, af[0, :, c]) for c in range(3)]))
+    right = np.exp(exact.log_tf).mean(0)
+    for name, options in (("vertex", {}), ("voxel", dict(target_voxels=40_000, start_offset=0.0))):
+        got = np.exp(walk(af, name, **options).log_tf).mean(0)
+        assert np.all(np.abs(got / right - 1) < 0.3), (name, got / right)
+        for other in (wrong, swapped):
+            assert np.all(np.abs(np.log(got / np.exp(other).mean(0))) > 2 * np.abs(np.log(got / right))), name
+    scene.close()
+
+
 def test_vertex_cache_is_exact_at_the_vertices():
     # Curved B-spline fibers above a curved one; knots on the curve, not control points.
     rng = np.random.default_rng(5)
