@@ -8,9 +8,13 @@ stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import os
+import signal
 import sys
+import tempfile
 import time
 
 
@@ -34,6 +38,35 @@ def _positive_int(text):
     if value < 1:
         raise argparse.ArgumentTypeError("must be at least 1")
     return value
+
+
+def _non_negative_int(text):
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError("must be at least 0")
+    return value
+
+
+_MAX_SEED = 2**63 - 1  # numpy seeds any non-negative int; keep it to one int64
+
+
+def _seed(text):
+    value = int(text)
+    if not 0 <= value <= _MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be between 0 and {_MAX_SEED}")
+    return value
+
+
+def _finite_float(text):
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
+def _header_int(value):
+    """EXR header ints are 32-bit: larger values (a big seed) go in as text."""
+    return value if -2**31 <= value < 2**31 else str(value)
 
 
 def _aov_list(values):
@@ -85,6 +118,179 @@ def _working_space():
     return None
 
 
+def _known_aovs():
+    from usdhair import film
+
+    return film.COMPONENTS + (film.BEAUTY, film.DEPTH, film.ALPHA) + film.BEAUTY_ALIASES
+
+
+def _check_aovs(aovs):
+    if not aovs:
+        return
+    from usdhair import film
+
+    known = _known_aovs()
+    unknown = [a for a in aovs if a not in known]
+    if unknown:
+        raise UsageError(f"--aov: unknown AOV {unknown[0]!r} (component layers: {', '.join(film.COMPONENTS)}; "
+                         "beauty and depth are always written)")
+
+
+def _check_output_path(path, what="output"):
+    """Fail before rendering when ``path`` cannot be written: not .exr, a directory, or a
+    directory that cannot be created or written to."""
+    from usdhair.errors import OutputError
+
+    if what == "output" and os.path.splitext(path)[1].lower() != ".exr":
+        raise OutputError("the output must be an .exr file (the PNG preview is written beside it)", file=path)
+    if os.path.isdir(path):
+        raise OutputError("is a directory", file=path)
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(parent):  # the nearest ancestor that exists must take new files
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise OutputError(f"cannot create its directory: {parent!r} is a file", file=path)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"directory {parent!r} is not writable", file=path)
+
+
+def _make_directory_for(path):
+    from usdhair.errors import OutputError
+
+    directory = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(directory, exist_ok=True)
+    except OSError as error:
+        raise OutputError(f"cannot create directory {directory!r}: {error.strerror}", file=path) from None
+
+
+def _check_checkpoint(args):
+    """Checkpoint options: the path integrator only; a file that can be written; on
+    --resume an existing file that loads as a checkpoint (else one line, before rendering)."""
+    if args.integrator != "path":
+        if args.checkpoint or args.resume or args.checkpoint_every:
+            raise UsageError("--checkpoint, --resume and --checkpoint-every need --integrator path")
+        return
+    if args.resume and not args.checkpoint:
+        raise UsageError("--resume needs --checkpoint PATH")
+    if args.checkpoint_every and not args.checkpoint:
+        raise UsageError("--checkpoint-every needs --checkpoint PATH")
+    if not args.checkpoint:
+        return
+    _check_output_path(args.checkpoint, "checkpoint")
+    if args.resume and not os.path.exists(args.checkpoint):
+        print(f"usdhair: warning: {args.checkpoint}: no checkpoint yet; --resume starts from 0 samples",
+              file=sys.stderr)
+    elif args.resume:
+        from usdhair import pathtrace
+        from usdhair.errors import StageError
+
+        try:
+            pathtrace.load_checkpoint(args.checkpoint)
+        except KeyboardInterrupt:
+            raise
+        except Exception as error:  # a truncated, foreign or corrupt file: say so, keep it
+            reason = " ".join(str(error).split()) or type(error).__name__
+            raise StageError(f"not a usdhair checkpoint that can be resumed ({type(error).__name__}: "
+                             f"{reason})", file=args.checkpoint) from None
+    _make_directory_for(args.checkpoint)
+
+
+def _check_composition(stage, path):
+    """A sublayer or reference that did not load means missing content: refuse to render."""
+    from usdhair.errors import StageError
+
+    errors = list(stage.GetCompositionErrors()) if hasattr(stage, "GetCompositionErrors") else []
+    if errors:
+        first = " ".join(str(errors[0]).split())
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        raise StageError(f"composition error: {first}{more}", file=path)
+
+
+def _with_light_context(error, session):
+    """A texture the light table could not read names only the image; add the stage, the
+    light prim and the attribute that point at it."""
+    from usdhair.errors import SceneError
+
+    scene = getattr(session, "scene", None)
+    if error.prim or scene is None:
+        return error
+    for light in scene.lights:
+        if light.texture_file and error.file == light.texture_file:
+            return SceneError(f"{light.texture_file}: {error.message}", file=scene.stage_path,
+                              prim=light.prim_path, attribute="inputs:texture:file")
+    return error
+
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Hold Ctrl-C for the block (the renames that publish the outputs); ``caught`` is
+    true afterwards if one arrived."""
+    caught = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    except ValueError:  # not the main thread: nothing to defer
+        yield caught
+        return
+    try:
+        yield caught
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _temporary_beside(path, suffix):
+    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=f".part{suffix}",
+                               dir=os.path.dirname(os.path.abspath(path)))
+    os.close(fd)
+    return tmp
+
+
+def _write_outputs(out_path, preview_path, images, metadata):
+    """Write the EXR (and PNG preview) to temporaries, then rename them over the targets
+    together with Ctrl-C held: a failure or an interrupt leaves the old files as they were.
+    Returns True if a Ctrl-C arrived while the files were being published."""
+    from usdhair import output
+    from usdhair.errors import OutputError
+
+    _make_directory_for(out_path)
+    temporaries = []
+    try:
+        try:
+            tmp_exr = _temporary_beside(out_path, ".exr")
+            temporaries.append(tmp_exr)
+            if preview_path:
+                tmp_png = _temporary_beside(preview_path, ".png")
+                temporaries.append(tmp_png)
+        except OSError as error:
+            raise OutputError(f"cannot create a file beside it: {error.strerror}", file=out_path) from None
+        try:
+            output.write_exr(tmp_exr, images, metadata)
+        except output.OutputError as error:  # name the target, not the temporary
+            raise OutputError(f"cannot write: {error.reason}", file=out_path) from None
+        if preview_path:
+            beauty = images["beauty"]
+            try:
+                output.write_preview(tmp_png, beauty[..., :3], alpha=beauty[..., 3],
+                                     source_colorspace=_working_space())
+            except output.OutputError as error:
+                raise OutputError(f"cannot write: {error.reason}", file=preview_path) from None
+        pairs = [(tmp_exr, out_path)] + ([(tmp_png, preview_path)] if preview_path else [])
+        for _tmp, target in pairs:
+            if os.path.isdir(target):
+                raise OutputError("is a directory", file=target)
+        with _sigint_deferred() as caught:
+            for tmp, target in pairs:
+                try:
+                    os.replace(tmp, target)
+                except OSError as error:
+                    raise OutputError(f"cannot replace: {error.strerror}", file=target) from None
+        return bool(caught)
+    finally:
+        for tmp in temporaries:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+
+
 def _default_output(stage_path, scene_settings):
     products = scene_settings.products if scene_settings is not None else []
     for _path, name, _vars in products:
@@ -95,17 +301,24 @@ def _default_output(stage_path, scene_settings):
 
 
 def cmd_render(args) -> int:
-    from usdhair import output
-    from usdhair.errors import ValidationFailed
+    from usdhair.errors import SceneError, ValidationFailed
     from usdhair.integrator import RenderOptions
     from usdhair.scene import open_stage
     from usdhair.session import RenderSession
 
     t0 = time.perf_counter()
+    # Everything that can be checked before rendering is: a bad option or output path
+    # must not cost a render (and must never touch an existing output).
+    aovs = _aov_list(args.aov)
+    _check_aovs(aovs)
+    if args.output:
+        _check_output_path(args.output)
+    _check_checkpoint(args)
     stage = open_stage(args.stage)
+    _check_composition(stage, args.stage)
     progress = _ProgressBar(sys.stderr) if (sys.stderr.isatty() and not args.json and not args.quiet) else None
     options = RenderOptions(spp=args.spp, seed=args.seed, resolution=args.resolution,
-                            camera=args.camera, aovs=_aov_list(args.aov), time=args.frame,
+                            camera=args.camera, aovs=aovs, time=args.frame,
                             curve_shape=args.curve_shape, skip_invalid=args.skip_invalid,
                             shadows=args.shadows,
                             progress=progress)
@@ -114,8 +327,6 @@ def cmd_render(args) -> int:
         if args.integrator == "path":
             from usdhair import pathtrace
 
-            if args.resume and not args.checkpoint:
-                raise UsageError("--resume needs --checkpoint PATH")
             result = pathtrace.render(
                 session, spp=args.spp,
                 path_options=pathtrace.PathOptions(max_bounces=args.max_bounces, rr_start=args.rr_start),
@@ -125,6 +336,10 @@ def cmd_render(args) -> int:
             result = session.render()
     except ValueError as error:  # e.g. a checkpoint made with other options
         raise UsageError(str(error)) from error
+    except SceneError as error:
+        raise _with_light_context(error, session) from None
+    except MemoryError:
+        raise UsageError("out of memory (lower --resolution, or render fewer AOVs)") from None
     except ValidationFailed as failure:
         for finding in failure.findings:
             print(finding.format(), file=sys.stderr)
@@ -135,30 +350,30 @@ def cmd_render(args) -> int:
     for warning in result.stats["warnings"]:
         print(f"usdhair: warning: {warning}", file=sys.stderr)
     out_path = args.output or _default_output(args.stage, session.scene.settings if session.scene else None)
+    if not args.output:
+        _check_output_path(out_path)
     stats = result.stats
     metadata = {
         "usdhair:stage": os.path.abspath(args.stage),
         "usdhair:spp": args.spp,
-        "usdhair:seed": args.seed,
+        "usdhair:seed": _header_int(args.seed),
         "usdhair:frame": "default" if args.frame is None else float(args.frame),
         "usdhair:curveShape": args.curve_shape,
         "usdhair:shadows": args.shadows,
         "usdhair:integrator": args.integrator,
-        "usdhair:cameraRays": stats["camera_rays"],
-        "usdhair:shadowRays": stats["shadow_rays"],
+        "usdhair:cameraRays": _header_int(stats["camera_rays"]),
+        "usdhair:shadowRays": _header_int(stats["shadow_rays"]),
     }
     for phase, seconds in stats["phases"].items():
         metadata[f"usdhair:time:{phase}"] = round(float(seconds), 4)
     t_out = time.perf_counter()
-    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
-    output.write_exr(out_path, dict(result), metadata)
-    outputs = [os.path.abspath(out_path)]
-    if not args.no_preview:
-        preview = os.path.splitext(out_path)[0] + ".png"
-        beauty = result["beauty"]
-        output.write_preview(preview, beauty[..., :3], alpha=beauty[..., 3],
-                             source_colorspace=_working_space())
-        outputs.append(os.path.abspath(preview))
+    preview = None if args.no_preview else os.path.splitext(out_path)[0] + ".png"
+    interrupted = _write_outputs(out_path, preview, dict(result), metadata)
+    outputs = [os.path.abspath(p) for p in (out_path, preview) if p]
+    if interrupted:
+        print(f"usdhair: interrupted; the render had finished and {', '.join(outputs)} were written",
+              file=sys.stderr)
+        return 130
     stats["phases"]["output"] = time.perf_counter() - t_out
     stats["phases"]["total"] = time.perf_counter() - t0
     summary = {"outputs": outputs, "peak_memory_mb": round(_peak_memory_mb(), 1), **stats}
@@ -180,8 +395,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--camera", help="camera prim path (default: the render settings camera)")
     r.add_argument("--resolution", type=_resolution, help="WIDTHxHEIGHT (default: render settings)")
     r.add_argument("--spp", type=_positive_int, default=4, help="pixel samples (default 4)")
-    r.add_argument("--seed", type=int, default=0, help="random seed; same seed, same image")
-    r.add_argument("--frame", type=float, help="time code to render (default: the default time)")
+    r.add_argument("--seed", type=_seed, default=0, help="random seed; same seed, same image")
+    r.add_argument("--frame", type=_finite_float, help="time code to render (default: the default time)")
     r.add_argument("--aov", action="append", help="component layers to write (repeat or comma-separate)")
     r.add_argument("--curve-shape", choices=("round", "flat"), default="round",
                    help="trace hair as round tubes or flat ray-facing ribbons")
@@ -191,12 +406,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="dual: dual scattering (default); path: the path-traced reference")
     r.add_argument("--max-bounces", type=_positive_int, default=16,
                    help="path integrator: scattering events per path (default 16)")
-    r.add_argument("--rr-start", type=int, default=3,
+    r.add_argument("--rr-start", type=_positive_int, default=3,
                    help="path integrator: events before Russian roulette starts (default 3)")
     r.add_argument("--checkpoint", help="path integrator: .npz film checkpoint to write (and resume from)")
     r.add_argument("--resume", action="store_true",
                    help="path integrator: continue from --checkpoint up to --spp samples")
-    r.add_argument("--checkpoint-every", type=int, default=0,
+    r.add_argument("--checkpoint-every", type=_non_negative_int, default=0,
                    help="path integrator: also write the checkpoint every N samples")
     r.add_argument("--skip-invalid", action="store_true",
                    help="render a stage with validation errors: skip invalid prims, clamp values")
@@ -232,7 +447,7 @@ def main(argv=None) -> int:
         print(f"usdhair: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("usdhair: interrupted; nothing was written", file=sys.stderr)
+        print("usdhair: interrupted; no image was written (existing outputs are untouched)", file=sys.stderr)
         return 130
 
 

@@ -35,6 +35,8 @@ import numpy as np
 import OpenImageIO as oiio
 import PyOpenColorIO as ocio
 
+from usdhair import errors as _errors
+
 BEAUTY = "beauty"
 DEPTH = "depth"
 _BEAUTY_CHANNELS = ("R", "G", "B", "A")
@@ -43,13 +45,15 @@ _LAYER_SUFFIXES = ("R", "G", "B")
 _DEFAULT_CONFIG_URI = "ocio://default"
 
 
-class OutputError(Exception):
-    """An image could not be written to ``path``; ``reason`` says why."""
+class OutputError(_errors.OutputError):
+    """An image could not be written to ``path``; ``reason`` says why. A
+    ``usdhair.errors.UsdHairError``, so the command line reports it as one line
+    (``<path>: cannot write: <reason>``)."""
 
     def __init__(self, path: str | os.PathLike, reason: str):
         self.path = os.fspath(path)
         self.reason = reason
-        super().__init__(f"cannot write {self.path!r}: {reason}")
+        super().__init__(f"cannot write: {reason}", file=self.path)
 
 
 # --------------------------------------------------------------------------- EXR
@@ -297,6 +301,8 @@ def _atomic_write(path: str, suffix: str, write: Callable[[str], None]) -> None:
     directory = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(directory):
         raise OutputError(path, f"directory {directory!r} does not exist")
+    if os.path.isdir(path):
+        raise OutputError(path, "it is a directory")
     try:
         # The suffix keeps a name OIIO recognises; the leading dot hides the temporary.
         fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=f".tmp{suffix}",

@@ -127,6 +127,7 @@ class ParamSpec:
 
 
 _KIND_OF_TYPE = {"float": "float", "color3f": "color", "bool": "bool", "token": "token"}
+_TYPE_OF_KIND = {kind: type_name for type_name, kind in _KIND_OF_TYPE.items()}
 
 
 @functools.cache
@@ -307,6 +308,7 @@ class _PrimReader:
         value = attribute.Get(self.time)
         if value is None:
             return spec.fallback[None, :]
+        self._check_authored_type(spec, attribute)
         if spec.kind == "token":
             return self._token_codes(spec, [value], attribute)
         return self._numeric(spec, value, attribute).reshape(1, spec.width)
@@ -333,6 +335,22 @@ class _PrimReader:
                                          f"interpolation needs {expected}"
                                          + (" (one per curve)" if interpolation == "uniform" else ""))
         return codes
+
+    def _check_authored_type(self, spec, attribute) -> None:
+        """The strongest authored spec must have the schema's value type: USD reports the
+        schema type for a builtin attribute whatever a layer declares, and reads the
+        layer's value anyway (an ``int`` where a ``bool`` belongs, a ``float[]`` for a
+        ``color3f``). Roles may differ (``float3`` for ``color3f``)."""
+        from pxr import Sdf
+
+        expected = Sdf.ValueTypeNames.Find(_TYPE_OF_KIND[spec.kind])
+        for prop in attribute.GetPropertyStack(self.time):
+            authored = getattr(prop, "typeName", None)
+            if authored:
+                if authored.type != expected.type:
+                    raise self._error(attribute, f"is authored as {authored}, but the schema type is "
+                                                 f"{expected}")
+                return
 
     def _numeric(self, spec, value, attribute) -> np.ndarray:
         try:

@@ -50,6 +50,7 @@ curves, so it is not used for those.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import re
 import sys
@@ -65,6 +66,8 @@ FALLBACK_WIDTH = 0.01          # brief/contract: width used when a curves prim a
 FALLBACK_DISPLAY_COLOR = 0.18  # mid grey, the usual default albedo
 
 CURVE_BASES = ("linear", "bezier", "bspline", "catmullRom")
+CURVE_WRAPS = ("nonperiodic", "periodic", "pinned")
+MAX_PIXELS = 64_000_000        # the largest image a render accepts (as the --resolution option)
 LIGHT_KINDS = ("distant", "sphere", "rect", "disk", "dome")
 
 
@@ -357,7 +360,7 @@ def extract_scene(stage, time=None, *, camera_path=None, prims=None, skip=(), wa
 
     settings = _read_render_settings(stage, time, file)
     camera_prim = _choose_camera(stage, camera_path, settings, found.cameras, file)
-    camera = _read_camera(camera_prim, time, xforms) if camera_prim is not None else None
+    camera = _read_camera(camera_prim, time, xforms, file) if camera_prim is not None else None
 
     params = _params.read_params_bulk(curve_prims, time, warnings=collected)
     return Scene(
@@ -459,6 +462,65 @@ def _length_scale(matrix: np.ndarray) -> float:
 
 def _where(prim, attribute_name, file):
     return {"file": file, "prim": str(prim.GetPath()), "attribute": attribute_name}
+
+
+def _points_array(value, prim, attribute_name, file) -> np.ndarray:
+    """(N, 3) float32 points; ``SceneError`` if they are not 3-vectors or not finite."""
+    try:
+        points = np.array(value if value is not None else [], np.float32)
+        if points.size == 0:
+            points = points.reshape(0, 3)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError
+    except (TypeError, ValueError):
+        raise SceneError(f"value of type {type(value).__name__} is not an array of 3-vectors",
+                         **_where(prim, attribute_name, file)) from None
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise SceneError(f"{int(bad.sum())} of {points.shape[0]} points are NaN or infinite "
+                         f"(first: point {int(np.flatnonzero(bad)[0])})", **_where(prim, attribute_name, file))
+    return points
+
+
+def _number(prim, attribute, time, file, *, minimum=None, positive=False, finite=True) -> float:
+    """An authored (or fallback) scalar as a float, checked; ``SceneError`` naming the attribute."""
+    value = attribute.Get(time)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise SceneError(f"value {value!r} of type {type(value).__name__} is not a number",
+                         **_where(prim, attribute.GetName(), file)) from None
+    if finite and not math.isfinite(number):
+        raise SceneError(f"is {number}, not a finite number", **_where(prim, attribute.GetName(), file))
+    if positive and not number > 0:
+        raise SceneError(f"is {number:g}, must be greater than 0", **_where(prim, attribute.GetName(), file))
+    if minimum is not None and not number >= minimum:
+        raise SceneError(f"is {number:g}, must be at least {minimum:g}", **_where(prim, attribute.GetName(), file))
+    return number
+
+
+def _vector(prim, attribute, time, file, size, *, minimum=None) -> np.ndarray:
+    """An authored (or fallback) ``size``-vector as float64, finite and >= ``minimum``."""
+    value = attribute.Get(time)
+    try:
+        vector = np.array(value, np.float64).reshape(size)
+    except (TypeError, ValueError):
+        raise SceneError(f"value {value!r} of type {type(value).__name__} is not a {size}-vector",
+                         **_where(prim, attribute.GetName(), file)) from None
+    if not np.isfinite(vector).all():
+        raise SceneError(f"is {tuple(vector.tolist())}, not finite", **_where(prim, attribute.GetName(), file))
+    if minimum is not None and (vector < minimum).any():
+        raise SceneError(f"is {tuple(vector.tolist())}, components must be at least {minimum:g}",
+                         **_where(prim, attribute.GetName(), file))
+    return vector
+
+
+def _finite_matrix(xforms, prim, file) -> np.ndarray:
+    matrix = _matrix(xforms, prim)
+    if not np.isfinite(matrix).all():
+        raise SceneError("the world transform is not finite (NaN or infinite xformOp values)",
+                         **_where(prim, "xformOpOrder", file))
+    return matrix
 
 
 # --------------------------------------------------------------------------------------
@@ -570,8 +632,12 @@ def _read_curves(prim, time, xforms, curve_offset, file) -> CurveBatch | None:
 
     curves = UsdGeom.BasisCurves(prim)
     curve_type = str(curves.GetTypeAttr().Get(time))
+    if curve_type not in ("linear", "cubic"):
+        raise SceneError(f"unsupported type '{curve_type}' (linear or cubic)", **_where(prim, "type", file))
     basis = "linear" if curve_type == "linear" else str(curves.GetBasisAttr().Get(time))
     wrap = str(curves.GetWrapAttr().Get(time))
+    if wrap not in CURVE_WRAPS:
+        raise SceneError(f"unsupported wrap '{wrap}' ({', '.join(CURVE_WRAPS)})", **_where(prim, "wrap", file))
     if basis not in CURVE_BASES:
         raise SceneError(f"unsupported basis '{basis}' (bezier, bspline or catmullRom)",
                          **_where(prim, "basis", file))
@@ -582,7 +648,7 @@ def _read_curves(prim, time, xforms, curve_offset, file) -> CurveBatch | None:
         when = "the default time" if time.IsDefault() else f"time {time.GetValue():g}"
         raise SceneError(f"no points at {when} (time-sampled only? render a frame)",
                          **_where(prim, "points", file))
-    points = np.array(points_value if points_value is not None else [], np.float32).reshape(-1, 3)
+    points = _points_array(points_value, prim, "points", file)
     if counts.shape[0] == 0 and points.shape[0] == 0:
         return None
     if np.any(counts < 1):
@@ -674,7 +740,7 @@ def _read_mesh(prim, time, xforms, tri_offset, file) -> MeshBatch:
     from pxr import UsdGeom
 
     mesh = UsdGeom.Mesh(prim)
-    points = np.array(mesh.GetPointsAttr().Get(time) or [], np.float32).reshape(-1, 3)
+    points = _points_array(mesh.GetPointsAttr().Get(time), prim, "points", file)
     counts = np.array(mesh.GetFaceVertexCountsAttr().Get(time) or [], np.int64)
     indices = np.array(mesh.GetFaceVertexIndicesAttr().Get(time) or [], np.int64)
     if int(counts.sum()) != indices.shape[0]:
@@ -737,11 +803,13 @@ def _triangle_colors(prim, time, face, corners, triangles, counts, n_points, fil
 # Camera, lights, settings
 # --------------------------------------------------------------------------------------
 def _choose_camera(stage, camera_path, settings, cameras, file):
-    from pxr import UsdGeom
+    from pxr import Sdf, UsdGeom
 
     for path, origin in ((camera_path, "camera_path"), (settings.camera_path, "render settings camera")):
         if path is None:
             continue
+        if not Sdf.Path.IsValidPathString(str(path)) or not Sdf.Path(str(path)).IsAbsolutePath():
+            raise SceneError(f"not an absolute prim path ({origin})", file=file, prim=str(path))
         prim = stage.GetPrimAtPath(str(path))
         if not prim or not prim.IsA(UsdGeom.Camera):
             raise SceneError(f"no camera at this path ({origin})", file=file, prim=str(path))
@@ -749,19 +817,28 @@ def _choose_camera(stage, camera_path, settings, cameras, file):
     return cameras[0] if cameras else None
 
 
-def _read_camera(prim, time, xforms) -> Camera:
+def _read_camera(prim, time, xforms, file=None) -> Camera:
     from pxr import UsdGeom
 
     camera = UsdGeom.Camera(prim)
-    near, far = camera.GetClippingRangeAttr().Get(time)
+    file = file if file is not None else _stage_file(prim.GetStage())
+    projection = str(camera.GetProjectionAttr().Get(time))
+    if projection not in ("perspective", "orthographic"):
+        raise SceneError(f"unsupported projection '{projection}' (perspective or orthographic)",
+                         **_where(prim, "projection", file))
+    clipping = camera.GetClippingRangeAttr()
+    near, far = _vector(prim, clipping, time, file, 2)
+    if not 0 <= near < far or (projection == "perspective" and near == 0):
+        raise SceneError(f"({near:g}, {far:g}) is not a clipping range (need 0 {'<' if projection == 'perspective' else '<='} "
+                         "near < far)", **_where(prim, clipping.GetName(), file))
     return Camera(
-        prim_path=str(prim.GetPath()), to_world=_matrix(xforms, prim),
-        projection=str(camera.GetProjectionAttr().Get(time)),
-        focal_length=float(camera.GetFocalLengthAttr().Get(time)),
-        horizontal_aperture=float(camera.GetHorizontalApertureAttr().Get(time)),
-        vertical_aperture=float(camera.GetVerticalApertureAttr().Get(time)),
-        horizontal_aperture_offset=float(camera.GetHorizontalApertureOffsetAttr().Get(time)),
-        vertical_aperture_offset=float(camera.GetVerticalApertureOffsetAttr().Get(time)),
+        prim_path=str(prim.GetPath()), to_world=_finite_matrix(xforms, prim, file),
+        projection=projection,
+        focal_length=_number(prim, camera.GetFocalLengthAttr(), time, file, positive=projection == "perspective"),
+        horizontal_aperture=_number(prim, camera.GetHorizontalApertureAttr(), time, file, positive=True),
+        vertical_aperture=_number(prim, camera.GetVerticalApertureAttr(), time, file, positive=True),
+        horizontal_aperture_offset=_number(prim, camera.GetHorizontalApertureOffsetAttr(), time, file),
+        vertical_aperture_offset=_number(prim, camera.GetVerticalApertureOffsetAttr(), time, file),
         clipping_range=(float(near), float(far)))
 
 
@@ -785,23 +862,28 @@ def _read_light(prim, time, xforms, file, warnings) -> Light | None:
                                    "ignored", file=file, prim=str(prim.GetPath())).format())
         return None
     api = UsdLux.LightAPI(prim)
-    intensity = float(api.GetIntensityAttr().Get(time))
-    exposure = float(api.GetExposureAttr().Get(time))
-    color = np.array(api.GetColorAttr().Get(time), np.float32)
-    radiance = intensity * 2.0 ** exposure * color.astype(np.float64)
-    if api.GetEnableColorTemperatureAttr().Get(time):
-        temperature = float(api.GetColorTemperatureAttr().Get(time))
-        radiance = radiance * np.array(UsdLux.BlackbodyTemperatureAsRgb(temperature), np.float64)
-    record = Light(prim_path=str(prim.GetPath()), kind=kind, to_world=_matrix(xforms, prim),
+    # Negative or non-finite emission would turn the image negative or NaN: refuse it.
+    intensity = _number(prim, api.GetIntensityAttr(), time, file, minimum=0.0)
+    exposure = _number(prim, api.GetExposureAttr(), time, file)
+    color = _vector(prim, api.GetColorAttr(), time, file, 3, minimum=0.0).astype(np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):
+        radiance = intensity * 2.0 ** exposure * color.astype(np.float64)
+        if api.GetEnableColorTemperatureAttr().Get(time):
+            temperature = _number(prim, api.GetColorTemperatureAttr(), time, file, positive=True)
+            radiance = radiance * np.array(UsdLux.BlackbodyTemperatureAsRgb(temperature), np.float64)
+    if not (np.abs(radiance) <= np.finfo(np.float32).max).all():  # also false for NaN
+        raise SceneError(f"intensity {intensity:g} with exposure {exposure:g} overflows (radiance is "
+                         "not a finite float)", **_where(prim, api.GetExposureAttr().GetName(), file))
+    record = Light(prim_path=str(prim.GetPath()), kind=kind, to_world=_finite_matrix(xforms, prim, file),
                    radiance=radiance.astype(np.float32), intensity=intensity, exposure=exposure,
                    color=color, normalize=bool(api.GetNormalizeAttr().Get(time)))
     if kind == "distant":
-        record.angle = float(light.GetAngleAttr().Get(time))
+        record.angle = _number(prim, light.GetAngleAttr(), time, file, minimum=0.0)
     elif kind in ("sphere", "disk"):
-        record.radius = float(light.GetRadiusAttr().Get(time))
+        record.radius = _number(prim, light.GetRadiusAttr(), time, file, minimum=0.0)
     elif kind == "rect":
-        record.width = float(light.GetWidthAttr().Get(time))
-        record.height = float(light.GetHeightAttr().Get(time))
+        record.width = _number(prim, light.GetWidthAttr(), time, file, minimum=0.0)
+        record.height = _number(prim, light.GetHeightAttr(), time, file, minimum=0.0)
     if kind in ("rect", "dome"):
         record.texture_file = _resolved_asset(prim, light.GetTextureFileAttr(), time, file)
     if kind == "dome":
@@ -815,7 +897,21 @@ def _resolved_asset(prim, attribute, time, file) -> str | None:
         return None
     if not asset.resolvedPath:
         raise SceneError(f"file '{asset.path}' not found", **_where(prim, attribute.GetName(), file))
-    return os.path.abspath(asset.resolvedPath)
+    resolved = os.path.abspath(asset.resolvedPath)
+    reason = _unreadable_image(resolved)
+    if reason:
+        raise SceneError(f"file '{asset.path}' ({resolved}) {reason}", **_where(prim, attribute.GetName(), file))
+    return resolved
+
+
+def _unreadable_image(path) -> str | None:
+    """Why ``path`` cannot be a texture file at all (None if it may be). The pixels (and so
+    the format) are read when the light table is built."""
+    if os.path.isdir(path):
+        return "is a directory, not an image"
+    if not os.access(path, os.R_OK):
+        return "is not readable (permission denied)"
+    return None
 
 
 def _read_render_settings(stage, time, file) -> RenderSettings:
@@ -830,7 +926,6 @@ def _read_render_settings(stage, time, file) -> RenderSettings:
     if not settings:
         return RenderSettings()
 
-    resolution = settings.GetResolutionAttr().Get(time)
     camera_targets = settings.GetCameraRel().GetForwardedTargets()
     products, aovs = [], []
     for product_path in settings.GetProductsRel().GetForwardedTargets():
@@ -847,9 +942,14 @@ def _read_render_settings(stage, time, file) -> RenderSettings:
             names.append(str(var.GetSourceNameAttr().Get(time)))
         products.append((str(product_path), str(product.GetProductNameAttr().Get(time)), names))
         aovs += [name for name in names if name not in aovs]
+    prim = settings.GetPrim()
+    width, height = (int(v) for v in _vector(prim, settings.GetResolutionAttr(), time, file, 2))
+    if width < 1 or height < 1 or width * height > MAX_PIXELS:
+        raise SceneError(f"({width}, {height}) is not a usable resolution (each at least 1, at most "
+                         f"{MAX_PIXELS} pixels)", **_where(prim, "resolution", file))
     return RenderSettings(
         settings_path=str(settings.GetPath()),
-        resolution=(int(resolution[0]), int(resolution[1])),
+        resolution=(width, height),
         camera_path=str(camera_targets[0]) if camera_targets else None,
         aovs=aovs, products=products,
-        pixel_aspect_ratio=float(settings.GetPixelAspectRatioAttr().Get(time)))
+        pixel_aspect_ratio=_number(prim, settings.GetPixelAspectRatioAttr(), time, file, positive=True))
