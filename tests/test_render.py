@@ -199,6 +199,12 @@ def test_cli_path_integrator_checkpoints_and_resumes(tmp_path, sheet_file):
     clash = run_cli("render", sheet_file, "-o", out, "--integrator", "path", "--spp", 4,
                     "--max-bounces", 5, "--checkpoint", ckpt, "--resume", "--no-preview")
     assert clash.returncode == 2 and "max_bounces" in clash.stderr and "Traceback" not in clash.stderr
+    assert output.read_exr_metadata(out)["usdhair:mis"] == "on"
+    no_mis = run_cli("render", sheet_file, "-o", out, "--integrator", "path", "--spp", 4,
+                     "--max-bounces", 3, "--checkpoint", ckpt, "--resume", "--no-mis", "--no-preview")
+    assert no_mis.returncode == 2 and "mis" in no_mis.stderr  # a checkpoint keeps its mode
+    dual = run_cli("render", sheet_file, "-o", out, "--no-mis", "--no-preview")
+    assert dual.returncode == 2 and "--integrator path" in dual.stderr
 
 
 def test_frame_selects_time_sampled_parameters_and_points(tmp_path):

@@ -1054,3 +1054,27 @@ def test_a_registry_created_before_usdhair_is_imported_still_gets_the_validators
                                 "/World/hair.hair:specular:scale"]]
     assert len(result["metadata"]) == len(validate.CHECKS)
     assert result["fixers"] == [validate.CLAMP_FIXER]
+
+
+# --- what the renderer refuses when it reads the stage ----------------------------------
+
+def test_validate_reports_what_the_renderer_refuses_to_read():
+    stage = make_stage()
+    UsdGeom.Camera(stage.GetPrimAtPath("/World/cam")).GetFocalLengthAttr().Set(0.0)
+    found = by(check_stage(stage), "usdhair:SceneReadable")
+    assert [(f.severity, f.code, f.prim_path, f.attribute) for f in found] == [
+        ("error", "Unrenderable", "/World/cam", "focalLength")]
+    # Other tooling gets it through UsdValidation too.
+    context = UsdValidation.ValidationContext(keywords=["usdhair"])
+    names = {str(e.GetValidator().GetMetadata().name) for e in context.Validate(stage)}
+    assert "usdhair:SceneReadable" in names
+
+
+def test_reader_check_stays_quiet_when_another_check_already_reports_the_error():
+    stage = make_stage()
+    hair(stage).GetAttribute("hair:specular:scale").Set(-3.0)   # ParameterLimits' error
+    found = check_stage(stage)
+    assert by(found, "usdhair:ParameterLimits") and not by(found, "usdhair:SceneReadable")
+    context = UsdValidation.ValidationContext(keywords=["usdhair"])
+    names = {str(e.GetValidator().GetMetadata().name) for e in context.Validate(stage)}
+    assert "usdhair:ParameterLimits" in names and "usdhair:SceneReadable" not in names

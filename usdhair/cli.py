@@ -168,8 +168,9 @@ def _check_checkpoint(args):
     """Checkpoint options: the path integrator only; a file that can be written; on
     --resume an existing file that loads as a checkpoint (else one line, before rendering)."""
     if args.integrator != "path":
-        if args.checkpoint or args.resume or args.checkpoint_every:
-            raise UsageError("--checkpoint, --resume and --checkpoint-every need --integrator path")
+        if args.checkpoint or args.resume or args.checkpoint_every or args.no_mis:
+            raise UsageError("--checkpoint, --resume, --checkpoint-every and --no-mis need "
+                             "--integrator path")
         return
     if args.resume and not args.checkpoint:
         raise UsageError("--resume needs --checkpoint PATH")
@@ -329,7 +330,8 @@ def cmd_render(args) -> int:
 
             result = pathtrace.render(
                 session, spp=args.spp,
-                path_options=pathtrace.PathOptions(max_bounces=args.max_bounces, rr_start=args.rr_start),
+                path_options=pathtrace.PathOptions(max_bounces=args.max_bounces, rr_start=args.rr_start,
+                                                   mis=not args.no_mis),
                 checkpoint=args.checkpoint, resume=args.resume,
                 checkpoint_every=args.checkpoint_every)
         else:
@@ -361,6 +363,8 @@ def cmd_render(args) -> int:
         "usdhair:curveShape": args.curve_shape,
         "usdhair:shadows": args.shadows,
         "usdhair:integrator": args.integrator,
+        **({"usdhair:mis": "off" if args.no_mis else "on",
+            "usdhair:maxBounces": args.max_bounces} if args.integrator == "path" else {}),
         "usdhair:cameraRays": _header_int(stats["camera_rays"]),
         "usdhair:shadowRays": _header_int(stats["shadow_rays"]),
     }
@@ -408,6 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="path integrator: scattering events per path (default 16)")
     r.add_argument("--rr-start", type=_positive_int, default=3,
                    help="path integrator: events before Russian roulette starts (default 3)")
+    r.add_argument("--no-mis", action="store_true",
+                   help="path integrator: light sampling only, no multiple importance sampling "
+                   "with the scattering function (MIS is on by default; docs/rendering.md)")
     r.add_argument("--checkpoint", help="path integrator: .npz film checkpoint to write (and resume from)")
     r.add_argument("--resume", action="store_true",
                    help="path integrator: continue from --checkpoint up to --spp samples")

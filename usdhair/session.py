@@ -100,7 +100,8 @@ class RenderSession:
             return set()
         from usdhair import validate
 
-        findings = validate.check_stage(self.stage, time=self.options.time, stock=False)
+        findings = validate.check_stage(self.stage, time=self.options.time, stock=False,
+                                        for_render=True)
         self.findings = findings
         errors = [f for f in findings if f.severity == "error"]
         if errors and not self.options.skip_invalid:

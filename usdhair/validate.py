@@ -945,6 +945,35 @@ def _check_lights(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[
                            "renderer adds a light of its own")]
 
 
+def _check_scene_readable(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
+    """What the renderer refuses when it reads the stage (camera, render settings, light
+    and mesh values, curve tokens...), when no other usdhair check has an error to show
+    for it: so `usdhair validate` never passes a stage `usdhair render` rejects, and the
+    same problem is not reported twice. Renders skip this check (they read the stage
+    right after and report the same error)."""
+    targets = list(_traverse(stage))
+    if any(f.severity == "error" for f in _usdhair_findings(stage, targets, times)):
+        return []
+    return _scene_refusal(check, stage, times)
+
+
+def _scene_refusal(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
+    """The first refusal of the renderer's reader (usdhair.scene), as an error finding."""
+    from usdhair.errors import UsdHairError
+    from usdhair.scene import extract_scene
+
+    # No frame: the earliest value of every attribute (its first sample, else its default),
+    # so a points cache animated without a default is read at its first frame.
+    time = Usd.TimeCode.EarliestTime() if times.frame is None else Usd.TimeCode(times.frame)
+    try:
+        with quiet_usd_stderr():
+            extract_scene(stage, time)
+    except UsdHairError as error:
+        return [Finding("error", check.name, error.file or _root_layer(stage), error.prim or "/",
+                        error.attribute, times.frame, error.message, "Unrenderable")]
+    return []
+
+
 # ---------------------------------------------------------------------------------------
 # Fixers
 # ---------------------------------------------------------------------------------------
@@ -1136,7 +1165,15 @@ CHECKS: tuple[Check, ...] = (
     Check("usdhair:Lights",
           "The stage has at least one UsdLux light.",
           "warning", _check_lights),
+    Check("usdhair:SceneReadable",
+          "The renderer can read the stage: camera, render settings, lights, meshes and "
+          "curves hold values it accepts (its first refusal is reported).",
+          "error", _check_scene_readable),
 )
+
+# Run after every other check, only when they found no error; a render skips them (it
+# reads the stage itself right afterwards and reports the same refusal).
+_LAST_RESORT = ("usdhair:SceneReadable",)
 
 _CHECKS_BY_NAME = {check.name: check for check in CHECKS}
 
@@ -1308,8 +1345,22 @@ def _resolve_prims(stage: Usd.Stage, prims) -> tuple[list[Usd.Prim], list[Findin
     return found, missing
 
 
+def _usdhair_findings(stage: Usd.Stage, targets, times: TimeSelection) -> list[Finding]:
+    """Every usdhair check but the last-resort reader check, on the stage and ``targets``."""
+    findings = []
+    for check in CHECKS:
+        if check.is_stage_check and check.name not in _LAST_RESORT:
+            findings += _run_check(check, stage, times)
+    prim_checks = [check for check in CHECKS if not check.is_stage_check]
+    for prim in targets:
+        for check in prim_checks:
+            if check.applies_to(prim):
+                findings += _run_check(check, prim, times)
+    return findings
+
+
 def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
-                stock: bool = True) -> list[Finding]:
+                stock: bool = True, for_render: bool = False) -> list[Finding]:
     """Validate what is about to be rendered; returns findings sorted errors first.
 
     time:  check values as they resolve at this frame only (None: the default value and
@@ -1318,20 +1369,18 @@ def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
            light) still run, stock stage- and layer-level validators do not.
     stock: also run every other validator registered with UsdValidation (UsdGeom,
            UsdShade, core ... as installed), reported with USD's own severity.
+    for_render: leave out the checks a render performs itself (reading the scene).
     """
     times = TimeSelection(frame=None if time is None else float(time))
     if prims is None:
         targets, findings = list(_traverse(stage)), []
     else:
         targets, findings = _resolve_prims(stage, prims)
-    for check in CHECKS:
-        if check.is_stage_check:
-            findings += _run_check(check, stage, times)
-    prim_checks = [check for check in CHECKS if not check.is_stage_check]
-    for prim in targets:
-        for check in prim_checks:
-            if check.applies_to(prim):
-                findings += _run_check(check, prim, times)
+    findings += _usdhair_findings(stage, targets, times)
+    # The reader's refusal only when nothing above explains it (it would repeat them).
+    if not for_render and not any(f.severity == "error" for f in findings):
+        check = _CHECKS_BY_NAME["usdhair:SceneReadable"]
+        findings += _run_check(dataclasses.replace(check, run=_scene_refusal), stage, times)
     if stock:
         context = UsdValidation.ValidationContext(_stock_metadata(), False)
         if prims is None:
