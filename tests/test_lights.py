@@ -202,3 +202,20 @@ def test_light_pdf_is_zero_off_the_light_behind_it_and_for_delta_lights():
     le, dist, _ = L.intersect_light(table, 2, here, up)
     assert dist[0] == pytest.approx(1.5) and le[0, 0] == 1.0
     assert [L.mis_eligible(table, i) for i in range(5)] == [True, False, True, False, True]
+
+
+def test_truncated_dome_texture_is_an_error_not_black_rows(tmp_path):
+    import OpenImageIO as oiio
+
+    from usdhair.errors import SceneError
+    from usdhair.lights import load_texture
+
+    path = tmp_path / "env.exr"
+    image = oiio.ImageBuf(oiio.ImageSpec(64, 32, 3, oiio.FLOAT))
+    oiio.ImageBufAlgo.fill(image, (0.5, 0.25, 1.0))
+    assert image.write(str(path))
+    assert load_texture(str(path)).mean() > 0.5
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) * 2 // 3])
+    with pytest.raises(SceneError, match="env.exr"):
+        load_texture(str(path))

@@ -356,3 +356,29 @@ def test_path_options_are_checked():
     with pytest.raises(ValueError):
         P.PathOptions(rr_start=0)
     assert P.PathOptions.from_options(RenderOptions()).max_bounces == P.DEFAULT_MAX_BOUNCES
+
+
+def test_load_checkpoint_names_a_file_that_is_not_one(tmp_path):
+    for name, data in (("garbage.npz", b"not a zip"), ("foreign.npz", None)):
+        path = tmp_path / name
+        if data is None:
+            np.savez(path, something=np.zeros(3))
+        else:
+            path.write_bytes(data)
+        with pytest.raises(ValueError, match="not a usdhair checkpoint"):
+            P.load_checkpoint(path)
+
+
+def test_failed_checkpoint_save_leaves_no_temporary_file(tmp_path, monkeypatch):
+    from usdhair import film as film_mod
+
+    def broken(file, *args, **kwargs):
+        with open(file, "wb") as handle:   # half a file, then the disk fills up
+            handle.write(b"PK partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", broken)
+    path = tmp_path / "part.npz"
+    with pytest.raises(OSError):
+        P.save_checkpoint(path, film_mod.Film(4, 4), seed=0)
+    assert list(tmp_path.iterdir()) == []

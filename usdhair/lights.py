@@ -75,6 +75,8 @@ def load_texture(path: str) -> np.ndarray:
     if buf.has_error:
         raise SceneError(f"cannot read dome texture: {buf.geterror()}", file=path)
     pixels = buf.get_pixels(oiio.FLOAT)
+    if buf.has_error:  # e.g. a truncated EXR: missing scanlines would read as black rows
+        raise SceneError(f"cannot read dome texture: {buf.geterror()}", file=path)
     if pixels is None or pixels.ndim != 3:
         raise SceneError("dome texture is not a 2D image", file=path)
     if pixels.shape[2] == 1:

@@ -109,6 +109,7 @@ import json
 import math
 import os
 import time
+import zipfile
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -1137,16 +1138,37 @@ def save_checkpoint(path, film, **meta):
     info = {"version": CHECKPOINT_VERSION, "width": film.width, "height": film.height,
             "samples": film.samples, "meta": meta}
     tmp = path + ".tmp.npz"
-    np.savez(tmp, coverage=film.coverage, depth=film.depth, info=np.array(json.dumps(info)), **arrays)
-    os.replace(tmp, path)
+    try:
+        np.savez(tmp, coverage=film.coverage, depth=film.depth, info=np.array(json.dumps(info)), **arrays)
+        os.replace(tmp, path)
+    except BaseException:  # full disk, Ctrl-C: leave no temporary file behind
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def load_checkpoint(path):
-    """(film, meta) from a ``save_checkpoint`` file; the film continues where it stopped."""
+    """(film, meta) from a ``save_checkpoint`` file; the film continues where it stopped.
+
+    A file that is not one (truncated, foreign, another version) raises ValueError naming it."""
+    try:
+        return _read_checkpoint(path)
+    except _VersionMismatch as error:
+        raise ValueError(str(error)) from None
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as error:
+        raise ValueError(f"{os.fspath(path)}: not a usdhair checkpoint ({type(error).__name__}: "
+                         f"{error})") from None
+
+
+class _VersionMismatch(Exception):
+    pass
+
+
+def _read_checkpoint(path):
     with np.load(os.fspath(path), allow_pickle=False) as data:
         info = json.loads(str(data["info"]))
         if info.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(f"{path}: checkpoint version {info.get('version')} is not {CHECKPOINT_VERSION}")
+            raise _VersionMismatch(f"{path}: checkpoint version {info.get('version')} is not {CHECKPOINT_VERSION}")
         film = film_mod.Film(info["width"], info["height"])
         film.samples = int(info["samples"])
         film.coverage[:] = data["coverage"]
