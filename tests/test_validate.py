@@ -1078,3 +1078,17 @@ def test_reader_check_stays_quiet_when_another_check_already_reports_the_error()
     context = UsdValidation.ValidationContext(keywords=["usdhair"])
     names = {str(e.GetValidator().GetMetadata().name) for e in context.Validate(stage)}
     assert "usdhair:ParameterLimits" in names and "usdhair:SceneReadable" not in names
+
+
+def test_hair_attribute_authored_with_another_type_is_one_clear_error(tmp_path):
+    path = tmp_path / "typed.usda"
+    make_stage(path).Save()
+    text = path.read_text().replace('prepend apiSchemas = ["HairShadingAPI"]\n    )\n    {',
+                                    'prepend apiSchemas = ["HairShadingAPI"]\n    )\n    {\n'
+                                    '        string hair:specular:scale = "big"', 1)
+    assert 'string hair:specular:scale' in text
+    path.write_text(text)
+    found = ours(check_stage(Usd.Stage.Open(str(path))))
+    assert [(f.validator, f.code, f.attribute) for f in found] == [
+        ("usdhair:ParameterOverrides", "AuthoredType", "hair:specular:scale")]
+    assert "authored as string" in found[0].message and "validator failed" not in found[0].message

@@ -327,6 +327,15 @@ def _numbers(value, width: int) -> np.ndarray:
     return array.reshape(-1, 3) if width == 3 else array.reshape(-1)
 
 
+def _authored_type(attr: Usd.Attribute) -> Sdf.ValueTypeName:
+    """The type the strongest spec authors (a schema attribute reports the schema's type
+    from GetTypeName even where a layer defines it as, say, a string)."""
+    for spec in attr.GetPropertyStack():
+        if spec.typeName:
+            return spec.typeName
+    return attr.GetTypeName()
+
+
 def _effective(prim: Usd.Prim, name: str, code: Usd.TimeCode) -> np.ndarray:
     """Every value parameter ``name`` takes on ``prim`` at ``code``, over all its curves.
 
@@ -340,7 +349,10 @@ def _effective(prim: Usd.Prim, name: str, code: Usd.TimeCode) -> np.ndarray:
         value = primvar.ComputeFlattened(code)
     if value is None:
         attr = prim.GetAttribute(name)
-        value = attr.Get(code) if attr else None
+        # An attribute authored with another type is ParameterOverrides' AuthoredType error;
+        # the other checks see the fallback instead of failing on it.
+        if attr and _authored_type(attr).type == param.type_name.type:
+            value = attr.Get(code)
     if value is None:
         value = param.fallback
     category = _category(param.type_name)
@@ -399,7 +411,8 @@ def _check_limits(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Fi
     for attr, param in _hair_attributes(prim):
         if _category(param.type_name) not in ("number", "vec3"):
             continue
-        if _category(attr.GetTypeName()) != _category(param.type_name):
+        if (_category(attr.GetTypeName()) != _category(param.type_name)
+                or _authored_type(attr).type != attr.GetTypeName().type):
             continue  # usdhair:ParameterOverrides reports the wrong type
         override = attr.GetName().startswith(_PRIMVARS_PREFIX)
         what = f"{param.label}{' override' if override else ''}"
@@ -493,6 +506,11 @@ def _check_overrides(check: Check, prim: Usd.Prim, times: TimeSelection) -> list
             continue
         if name not in params:
             unknown(attr, name)
+        elif _authored_type(attr).type != params[name].type_name.type:
+            findings.append(_attr_finding(
+                check, attr, "AuthoredType",
+                f"{name} is authored as {_authored_type(attr)}, but the schema type is "
+                f"{params[name].type_name}: the renderer refuses it"))
         elif not has_api:
             findings.append(_attr_finding(
                 check, attr, "IgnoredWithoutApi",
