@@ -184,11 +184,12 @@ STAGE_CASES = [
      ["{stage}:/World/Dome.inputs:texture:file", "directory"]),
     ("hair_string_in_float", "s.usda", stage_text(hair='string hair:specular:roughness = "rough"'), [], 1,
      ["validation error"]),
-    # silent: int read as a bool, string as a token
-    ("hair_int_in_bool", "s.usda", stage_text(hair="int hair:multipleScattering:linked = 3"), [], 2,
-     ["{stage}:/World/Hair.hair:multipleScattering:linked", "authored as int"]),
-    ("hair_string_in_token", "s.usda", stage_text(hair='string hair:model = "physical"'), [], 2,
-     ["{stage}:/World/Hair.hair:model", "authored as string"]),
+    # silent once: int read as a bool, string as a token (now validation's AuthoredType,
+    # whose finding names the attribute: tests/test_validate.py)
+    ("hair_int_in_bool", "s.usda", stage_text(hair="int hair:multipleScattering:linked = 3"), [], 1,
+     ["validation error"]),
+    ("hair_string_in_token", "s.usda", stage_text(hair='string hair:model = "physical"'), [], 1,
+     ["validation error"]),
     ("hair_float_array_in_color", "s.usda", stage_text(hair="float[] hair:specular:color = [1, 2]"), [], 1,
      ["validation error"]),
     ("primvar_wrong_length", "s.usda",
