@@ -31,6 +31,11 @@ def test_key_changes_with_any_numba_module_and_only_with_those(tmp_path):
     artist = root / "shading" / "artist.py"
     artist.write_text(artist.read_text() + "\n# changed lobes\n")
     assert numba_cache.sources_key(root) != before
+    # layout.py imports no numba, but its column constants are frozen into every kernel.
+    again = numba_cache.sources_key(root)
+    layout = root / "shading" / "layout.py"
+    layout.write_text(layout.read_text() + "\n# moved a column\n")
+    assert numba_cache.sources_key(root) != again
 
 
 def test_kernels_are_cached_under_the_keyed_directory():

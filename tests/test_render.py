@@ -275,3 +275,20 @@ def test_render_prints_validation_warnings_and_renders_anyway(tmp_path):
     lines = [line for line in proc.stderr.splitlines() if "DualScatteringFidelity" in line]
     assert len(lines) == 1 and lines[0].startswith("usdhair: warning: validation: ")
     assert "/World/Hair" in lines[0] and out.exists()
+
+
+def test_ctrl_c_while_the_command_starts_exits_quietly(tmp_path):
+    import pathlib
+    import signal
+    import time
+
+    exe = pathlib.Path(sys.executable).with_name("usdhair")
+    example = pathlib.Path(__file__).resolve().parents[1] / "examples" / "straight.usda"
+    out = tmp_path / "never.exr"
+    proc = subprocess.Popen([str(exe), "render", str(example), "-o", str(out)],
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(0.2)                      # inside `import usdhair` (pxr, numpy, validators)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert "interrupted" in err and not out.exists()

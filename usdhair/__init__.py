@@ -14,9 +14,38 @@ implementations too (by importing :mod:`usdhair.validate`), whoever imports it f
 
 from __future__ import annotations
 
+import os
 import pathlib
+import signal
+import sys
 
-from usdhair import numba_cache as _numba_cache
+
+def _quiet_interrupt_while_importing() -> None:
+    """For the ``usdhair`` command: a Ctrl-C while the package imports (pxr, numpy, the
+    validators: about half a second) ends it with one line and exit 130, as during a render,
+    not a traceback. ``cli.main`` gives Python its KeyboardInterrupt back."""
+    if os.path.basename(sys.argv[0] if sys.argv else "") != "usdhair":
+        return
+
+    def interrupted(*_):
+        sys.stderr.write("usdhair: interrupted while starting; nothing was written\n")
+        os._exit(130)
+
+    global _import_interrupt_handler
+    try:
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not ignored
+            signal.signal(signal.SIGINT, interrupted)
+            _import_interrupt_handler = interrupted
+    except ValueError:  # not the main thread
+        pass
+
+
+_import_interrupt_handler = None
+
+
+_quiet_interrupt_while_importing()
+
+from usdhair import numba_cache as _numba_cache  # noqa: E402
 
 _numba_cache.configure()  # before any module compiles a kernel (see numba_cache.py)
 

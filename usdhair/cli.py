@@ -437,6 +437,11 @@ def main(argv=None) -> int:
     from usdhair.errors import UsdHairError
 
     argv = list(sys.argv[1:] if argv is None else argv)
+    import usdhair
+
+    if (usdhair._import_interrupt_handler is not None
+            and signal.getsignal(signal.SIGINT) is usdhair._import_interrupt_handler):
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # see usdhair/__init__.py
     parser = build_parser()
     try:
         # validate and groom own their argument parsing (and --help).

@@ -6,7 +6,8 @@ it compiled, not the modules whose njit functions that one inlines: editing
 old lobes (numba issues #1833, #9483; reproduced in review). So the cache directory is keyed
 by a hash of every usdhair module that uses numba: any edit to one of them starts a fresh
 cache, and no kernel can outlive the code it inlined. Set before numba compiles anything
-(``usdhair/__init__`` imports this first); the previous cache directories are removed.
+(``usdhair/__init__`` imports this first); cache directories of other sources are removed
+once they have gone unused for an hour.
 
 ``USDHAIR_NUMBA_CACHE`` (or ``NUMBA_CACHE_DIR``) chooses the parent directory; the default
 is ``usdhair/__pycache__/numba``.
@@ -20,18 +21,23 @@ import pathlib
 import re
 import shutil
 import sys
+import time
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parent
 BASE_ENV = "USDHAIR_NUMBA_CACHE"
 _KEY = re.compile(r"[0-9a-f]{16}")
+_USES_NUMBA = re.compile(rb"^\s*(?:from numba\b|import numba\b)", re.MULTILINE)
 
 
 def sources_key(root: pathlib.Path = PACKAGE_ROOT) -> str:
-    """16 hex digits from the path and bytes of every module under ``root`` using numba."""
+    """16 hex digits from the path and bytes of every module under ``root`` that imports
+    numba, and of everything in shading/ (constants such as layout.py's columns are frozen
+    into the kernels); a module that feeds no kernel cannot make one stale."""
     digest = hashlib.sha1(sys.version.encode())
     for path in sorted(root.rglob("*.py")):
         data = path.read_bytes()
-        if b"numba" in data:
+        # shading/ also holds layout.py, whose constants numba freezes into the kernels.
+        if _USES_NUMBA.search(data) or path.parent.name == "shading":
             digest.update(path.relative_to(root).as_posix().encode())
             digest.update(data)
     return digest.hexdigest()[:16]
@@ -43,11 +49,17 @@ def cache_dir(root: pathlib.Path = PACKAGE_ROOT) -> pathlib.Path:
     return base / sources_key(root)
 
 
+STALE_AFTER_SECONDS = 3600.0
+
+
 def _remove_stale(directory: pathlib.Path) -> None:
-    """Drop the cache directories of earlier sources (ours only: 16-hex names)."""
+    """Drop the cache directories of earlier sources (ours only: 16-hex names) untouched for
+    an hour: a process still running older sources may be writing to its own."""
+    now = time.time()
     try:
         for sibling in directory.parent.iterdir():
-            if sibling != directory and sibling.is_dir() and _KEY.fullmatch(sibling.name):
+            if (sibling != directory and sibling.is_dir() and _KEY.fullmatch(sibling.name)
+                    and now - sibling.stat().st_mtime > STALE_AFTER_SECONDS):
                 shutil.rmtree(sibling, ignore_errors=True)
     except OSError:
         pass
