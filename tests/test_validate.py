@@ -1092,3 +1092,12 @@ def test_hair_attribute_authored_with_another_type_is_one_clear_error(tmp_path):
     assert [(f.validator, f.code, f.attribute) for f in found] == [
         ("usdhair:ParameterOverrides", "AuthoredType", "hair:specular:scale")]
     assert "authored as string" in found[0].message and "validator failed" not in found[0].message
+
+
+def test_curves_whose_widths_are_all_zero_warn():
+    stage = make_stage()
+    UsdGeom.BasisCurves(hair(stage)).GetWidthsAttr().Set([0.0])
+    found = by(check_stage(stage), "usdhair:CurveTopology")
+    assert [(f.severity, f.code, f.attribute) for f in found] == [("warning", "ZeroWidths", "widths")]
+    UsdGeom.BasisCurves(hair(stage)).GetWidthsAttr().Set([0.01])
+    assert by(check_stage(stage), "usdhair:CurveTopology") == []

@@ -786,6 +786,11 @@ def _check_topology(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[
                     check, widths_attr, "NegativeWidths",
                     f"{negative.size} of {w.size} widths are negative (first: element "
                     f"{negative[0]} = {_fmt(w[negative[0]])})", code))
+            if np.all(w == 0.0):
+                findings.append(_attr_finding(
+                    check, widths_attr, "ZeroWidths",
+                    "every width is 0: these curves are invisible (no ray can hit them)", code,
+                    severity="warning"))
     return findings
 
 
