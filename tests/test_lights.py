@@ -219,3 +219,25 @@ def test_truncated_dome_texture_is_an_error_not_black_rows(tmp_path):
     path.write_bytes(data[: len(data) * 2 // 3])
     with pytest.raises(SceneError, match="env.exr"):
         load_texture(str(path))
+
+
+def test_a_scaled_dome_keeps_only_its_rotation():
+    # Non-uniform scale on a dome used to warp directions without the Jacobian: light
+    # sampling and emission along rays (the two halves of MIS) then integrated to different
+    # irradiance (review: +37 % in a render). Only the rotation may count.
+    rng = np.random.default_rng(2)
+    tex = (rng.random((12, 24, 3)) ** 3).astype(np.float32)
+    turn = rotate_x(0.6)
+    warped = turn.copy()
+    warped[:3, :3] = turn[:3, :3] @ np.diag([1.0, 3.0, 1.0])
+    point = np.zeros((1, 3))
+    dirs, cell = sphere_grid(360, 720)
+    values = []
+    for m in (turn, warped):
+        table = L.build_light_table([light("dome", m, texture_file="sky.exr")], textures={"sky.exr": tex})
+        e_nee, _, _ = irradiance(table, 0, normal=(0.0, 1.0, 0.0), n=200_000)
+        le = L.light_emission(table, 0, np.repeat(point, len(dirs), 0), dirs)[:, 0]
+        e_rays = float((le * np.maximum(dirs[:, 1], 0.0)).sum() * cell)
+        assert e_nee == pytest.approx(e_rays, rel=2e-2)
+        values.append(e_rays)
+    assert values[1] == pytest.approx(values[0], rel=1e-3)

@@ -105,8 +105,9 @@ def test_both_modes_are_deterministic_and_small_distant_lights_stay_nee_only():
     # A 1° distant light (2.4e-4 sr) is below lights.MIS_MIN_DISTANT_SOLID_ANGLE: bit-identical.
     small = lit(distant_angle=1.0)
     np.testing.assert_array_equal(render(small, 2, 0, True)["beauty"], render(small, 2, 0, False)["beauty"])
-    # A 20° one takes part: another estimate of the same image.
-    wide = lit(distant_angle=20.0)
+    # A 120° one takes part: another estimate of the same image (at 20° the BSDF half
+    # carried 0.3 % of the beauty, too little for this check to see it missing; review).
+    wide = lit(distant_angle=120.0)
     on, off = render(wide, 16, 0, True), render(wide, 16, 1, False)
     assert not np.array_equal(on["beauty"], off["beauty"])
     assert sums(on)["beauty"] == pytest.approx(sums(off)["beauty"], rel=0.03)

@@ -104,6 +104,13 @@ def build_light_table(lights, textures=None) -> LightTable:
         m = np.asarray(light.to_world, dtype=np.float64)
         frames[i, 0] = m[:3, 3]
         frames[i, 1:] = m[:3, :3].T  # rows: world images of the local X, Y, Z axes
+        if kind == DOME:
+            # A dome is a direction map: only its rotation (and mirroring) counts. A sheared
+            # or non-uniformly scaled frame would warp directions without the Jacobian in
+            # the sampling pdf (NEE and MIS then disagree; found in review), so keep the
+            # nearest orthonormal frame (polar decomposition).
+            u, _, vt = np.linalg.svd(m[:3, :3])
+            frames[i, 1:] = (u @ vt).T
         ax, ay, az = (np.linalg.norm(m[:3, k]) for k in range(3))
         rad = np.asarray(light.radiance, dtype=np.float64)
         kinds[i] = kind
