@@ -241,3 +241,14 @@ def test_a_scaled_dome_keeps_only_its_rotation():
         assert e_nee == pytest.approx(e_rays, rel=2e-2)
         values.append(e_rays)
     assert values[1] == pytest.approx(values[0], rel=1e-3)
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+def test_tiny_sphere_lights_are_continuous_across_the_point_threshold(normalize):
+    # Around radius = 1e-7 · distance the sampler switches to a point branch; the
+    # irradiance must not jump there (it did by 1e13, review).
+    values = []
+    for radius in (1.01e-7, 0.99e-7):
+        table = L.build_light_table([light("sphere", translate(1.0), radius=radius, normalize=normalize)])
+        values.append(irradiance(table, 0, n=2000)[0])
+    assert values[1] == pytest.approx(values[0], rel=1e-2)

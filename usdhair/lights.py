@@ -245,9 +245,12 @@ def _sample_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, 
         if d <= 0.0:
             return 0.0
         if r <= 1e-7 * d:
-            # Point light: intensity / d² (treated as normalized).
+            # Too small for the cone sampler: the sphere's small-angle limit, radiance times
+            # its solid angle π r²/d², so the light does not jump at the threshold (review);
+            # radius 0 exactly is a point light of intensity rad.
+            scale = 1.0 / (d * d) if r <= 0.0 else math.pi * r * r / (d * d)
             for c in range(3):
-                out_weight[c] = rad[c] / (d * d)
+                out_weight[c] = rad[c] * scale
             out_w[0], out_w[1], out_w[2] = ux, uy, uz
             return d
         if d <= r:
