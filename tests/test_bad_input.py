@@ -411,3 +411,68 @@ def test_ctrl_c_during_render_keeps_the_old_output(tmp_path):
     assert "Traceback" not in err and "interrupted" in err, err
     assert out.read_bytes() == GOOD_EXR and (tmp_path / "out.png").read_bytes() == GOOD_PNG
     assert sorted(os.listdir(tmp_path)) == ["out.exr", "out.png", "s.usda"]
+
+
+def test_a_failed_png_publish_rolls_the_exr_back(tmp_path, monkeypatch, capsys):
+    # Review: the EXR used to stay replaced when the PNG rename failed after it.
+    import usdhair.cli as cli
+
+    stage = write_stage(tmp_path, "s.usda", stage_text())
+    out, png = tmp_path / "shot.exr", tmp_path / "shot.png"
+    out.write_bytes(b"old exr")
+    png.write_bytes(b"old png")
+    real_replace = os.replace
+
+    def replace(src, dst):
+        if os.fspath(dst) == str(png):
+            raise PermissionError(13, "Permission denied")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(cli.os, "replace", replace)
+    code = cli.main(["render", str(stage), "-o", str(out), "--spp", "1", "-q"])
+    err = capsys.readouterr().err
+    assert code == 2 and "nothing was published" in err, err
+    assert out.read_bytes() == b"old exr" and png.read_bytes() == b"old png"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.usda", "shot.exr", "shot.png"]
+
+
+PERSPECTIVE = 'token projection = "perspective"\n        float focalLength = 50'
+
+# Valid stages a production user authors, that a too-eager check once refused (review).
+GOOD_CASES = [
+    ("huge_final_with_a_preview_resolution", stage_text(resolution="(8192, 8192)"), ["--resolution", "16x16"]),
+    ("perspective_near_0", stage_text().replace('token projection = "orthographic"', PERSPECTIVE)
+     .replace("(0.1, 100)", "(0, 100)"), []),
+    ("far_at_infinity", stage_text().replace("(0.1, 100)", "(0.1, inf)"), []),
+    ("missing_asset_on_an_inactive_prim", stage_text(lights='''
+    def Xform "Switched" (
+        active = false
+        prepend references = @./not_here.usda@
+    )
+    {
+    }'''), []),
+]
+
+
+@pytest.mark.parametrize("name, content, extra", GOOD_CASES, ids=[case[0] for case in GOOD_CASES])
+def test_valid_stages_still_render_and_validate(tmp_path, capsys, name, content, extra):
+    stage = write_stage(tmp_path, "s.usda", content)
+    out = tmp_path / "out.exr"
+    code, _, err = run(["render", stage, "-o", out, "--spp", 1, "-q", "--no-preview", *extra], capsys)
+    assert code == 0 and out.exists(), err
+    from pxr import Usd
+
+    from usdhair.validate import check_stage
+
+    findings = [f for f in check_stage(Usd.Stage.Open(str(stage)), stock=False)
+                if f.severity == "error"]
+    assert findings == [], findings
+
+
+def test_validate_refuses_the_corrupt_dome_texture_render_refuses(tmp_path, capsys):
+    (tmp_path / "env.exr").write_text("garbage")
+    stage = write_stage(tmp_path, "s.usda", stage_text(lights=dome("./env.exr")))
+    code, _, err = run(["render", stage, "-o", tmp_path / "o.exr", "--spp", 1, "-q"], capsys)
+    assert code == 2 and "dome texture" in err
+    code, out, err = run(["validate", stage], capsys)
+    assert code == 1 and "usdhair:SceneReadable" in out and "dome texture" in out, out + err

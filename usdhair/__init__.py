@@ -23,7 +23,7 @@ import sys
 def _quiet_interrupt_while_importing() -> None:
     """For the ``usdhair`` command: a Ctrl-C while the package imports (pxr, numpy, the
     validators: about half a second) ends it with one line and exit 130, as during a render,
-    not a traceback. ``cli.main`` gives Python its KeyboardInterrupt back."""
+    not a traceback. The end of this module gives Python its KeyboardInterrupt back."""
     if os.path.basename(sys.argv[0] if sys.argv else "") != "usdhair":
         return
 
@@ -91,3 +91,13 @@ def _register_validators() -> None:
 
 
 _register_validators()
+
+
+def _end_quiet_interrupt() -> None:
+    # Only the import is covered: afterwards Ctrl-C is Python's KeyboardInterrupt again,
+    # whatever script imported us (a wrapper named usdhair keeps its own except/finally).
+    if _import_interrupt_handler is not None and signal.getsignal(signal.SIGINT) is _import_interrupt_handler:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+_end_quiet_interrupt()

@@ -197,11 +197,26 @@ def _check_checkpoint(args):
     _make_directory_for(args.checkpoint)
 
 
+def _under_inactive_prim(stage, error) -> bool:
+    """Deactivating a prim is how a missing asset is switched off: its arcs do not count."""
+    try:
+        path = error.rootSite.path.GetPrimPath()
+    except AttributeError:
+        return False
+    while not path.isEmpty and path != path.absoluteRootPath:
+        prim = stage.GetPrimAtPath(path)
+        if prim and not prim.IsActive():
+            return True
+        path = path.GetParentPath()
+    return False
+
+
 def _check_composition(stage, path):
     """A sublayer or reference that did not load means missing content: refuse to render."""
     from usdhair.errors import StageError
 
     errors = list(stage.GetCompositionErrors()) if hasattr(stage, "GetCompositionErrors") else []
+    errors = [error for error in errors if not _under_inactive_prim(stage, error)]
     if errors:
         first = " ".join(str(errors[0]).split())
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
@@ -228,6 +243,9 @@ def _sigint_deferred():
     """Hold Ctrl-C for the block (the renames that publish the outputs); ``caught`` is
     true afterwards if one arrived."""
     caught = []
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # nohup, `&`: stays ignored
+        yield caught
+        return
     try:
         previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
     except ValueError:  # not the main thread: nothing to defer
@@ -244,6 +262,48 @@ def _temporary_beside(path, suffix):
                                dir=os.path.dirname(os.path.abspath(path)))
     os.close(fd)
     return tmp
+
+
+def _publish(pairs):
+    """Rename each temporary over its target, all or none: the old targets are hard-linked
+    aside first, and if a later rename fails the earlier ones are rolled back (an EXR
+    never stays published beside the old PNG)."""
+    from usdhair.errors import OutputError
+
+    saved = []   # per target: (existed, hard-linked copy of the old file or None)
+    try:
+        for _tmp, target in pairs:
+            backup = None
+            existed = os.path.exists(target)
+            if existed:
+                backup = _temporary_beside(target, ".bak")
+                os.remove(backup)
+                try:
+                    os.link(target, backup)
+                except OSError:
+                    backup = None   # no hard links here: this one cannot be rolled back
+            saved.append((existed, backup))
+        for k, (tmp, target) in enumerate(pairs):
+            try:
+                os.replace(tmp, target)
+            except OSError as error:
+                kept = True
+                for (_, earlier), (existed, backup) in zip(pairs[:k], saved[:k]):
+                    try:
+                        if backup:
+                            os.replace(backup, earlier)
+                        elif not existed:
+                            os.remove(earlier)
+                        else:
+                            kept = False
+                    except OSError:
+                        kept = False
+                state = "nothing was published" if kept else "some files were already replaced"
+                raise OutputError(f"cannot replace: {error.strerror} ({state})", file=target) from None
+    finally:
+        for _existed, backup in saved:
+            if backup and os.path.exists(backup):
+                os.remove(backup)
 
 
 def _write_outputs(out_path, preview_path, images, metadata):
@@ -280,11 +340,7 @@ def _write_outputs(out_path, preview_path, images, metadata):
             if os.path.isdir(target):
                 raise OutputError("is a directory", file=target)
         with _sigint_deferred() as caught:
-            for tmp, target in pairs:
-                try:
-                    os.replace(tmp, target)
-                except OSError as error:
-                    raise OutputError(f"cannot replace: {error.strerror}", file=target) from None
+            _publish(pairs)
         return bool(caught)
     finally:
         for tmp in temporaries:
@@ -437,11 +493,6 @@ def main(argv=None) -> int:
     from usdhair.errors import UsdHairError
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    import usdhair
-
-    if (usdhair._import_interrupt_handler is not None
-            and signal.getsignal(signal.SIGINT) is usdhair._import_interrupt_handler):
-        signal.signal(signal.SIGINT, signal.default_int_handler)  # see usdhair/__init__.py
     parser = build_parser()
     try:
         # validate and groom own their argument parsing (and --help).

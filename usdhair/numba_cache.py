@@ -70,6 +70,11 @@ def configure() -> pathlib.Path:
     directory = cache_dir()
     if not directory.exists():
         _remove_stale(directory)
+    else:
+        try:  # in use: keeps other versions' cleanup (an hour unused) away from it
+            os.utime(directory)
+        except OSError:
+            pass
     # Children (tests, CLI subprocesses) must derive the same directory, not nest in it.
     os.environ.setdefault(BASE_ENV, str(directory.parent))
     os.environ["NUMBA_CACHE_DIR"] = str(directory)

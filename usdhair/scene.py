@@ -827,10 +827,16 @@ def _read_camera(prim, time, xforms, file=None) -> Camera:
         raise SceneError(f"unsupported projection '{projection}' (perspective or orthographic)",
                          **_where(prim, "projection", file))
     clipping = camera.GetClippingRangeAttr()
-    near, far = _vector(prim, clipping, time, file, 2)
-    if not 0 <= near < far or (projection == "perspective" and near == 0):
-        raise SceneError(f"({near:g}, {far:g}) is not a clipping range (need 0 {'<' if projection == 'perspective' else '<='} "
-                         "near < far)", **_where(prim, clipping.GetName(), file))
+    value = clipping.Get(time)
+    try:
+        near, far = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise SceneError(f"value {value!r} is not a clipping range",
+                         **_where(prim, clipping.GetName(), file)) from None
+    # 0 ≤ near < far; far may be +inf (a ray tracer has no depth buffer to protect).
+    if not (math.isfinite(near) and 0 <= near < far) or math.isnan(far):
+        raise SceneError(f"({near:g}, {far:g}) is not a clipping range (need 0 <= near < far)",
+                         **_where(prim, clipping.GetName(), file))
     return Camera(
         prim_path=str(prim.GetPath()), to_world=_finite_matrix(xforms, prim, file),
         projection=projection,
@@ -944,9 +950,11 @@ def _read_render_settings(stage, time, file) -> RenderSettings:
         aovs += [name for name in names if name not in aovs]
     prim = settings.GetPrim()
     width, height = (int(v) for v in _vector(prim, settings.GetResolutionAttr(), time, file, 2))
-    if width < 1 or height < 1 or width * height > MAX_PIXELS:
-        raise SceneError(f"({width}, {height}) is not a usable resolution (each at least 1, at most "
-                         f"{MAX_PIXELS} pixels)", **_where(prim, "resolution", file))
+    if width < 1 or height < 1:
+        raise SceneError(f"({width}, {height}) is not a usable resolution (each at least 1)",
+                         **_where(prim, "resolution", file))
+    # Too many pixels is refused only when this resolution is the one rendered
+    # (session.begin_frame): a --resolution preview of an 8K final is fine.
     return RenderSettings(
         settings_path=str(settings.GetPath()),
         resolution=(width, height),

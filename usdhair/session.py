@@ -222,6 +222,13 @@ class RenderSession:
             raise SceneError("no camera to render from (add a UsdGeom.Camera or pass --camera)",
                              file=self.stage.GetRootLayer().identifier)
         width, height = self.options.resolution or scene.settings.resolution
+        from usdhair.scene import MAX_PIXELS
+
+        if self.options.resolution is None and width * height > MAX_PIXELS:
+            raise SceneError(
+                f"({width}, {height}) is more than {MAX_PIXELS} pixels; pass a "
+                "smaller --resolution", file=self.stage.GetRootLayer().identifier,
+                prim=scene.settings.settings_path, attribute="resolution")
         return CameraModel.from_scene_camera(scene.camera, width, height,
                                              scene.settings.pixel_aspect_ratio)
 

@@ -988,12 +988,20 @@ def _scene_refusal(check: Check, stage: Usd.Stage, times: TimeSelection) -> list
     # No frame: the earliest value of every attribute (its first sample, else its default),
     # so a points cache animated without a default is read at its first frame.
     time = Usd.TimeCode.EarliestTime() if times.frame is None else Usd.TimeCode(times.frame)
+    from usdhair.lights import build_light_table
+
     try:
         with quiet_usd_stderr():
-            extract_scene(stage, time)
+            scene = extract_scene(stage, time)
+            build_light_table(scene.lights)   # reads the dome textures, as a render does
     except UsdHairError as error:
-        return [Finding("error", check.name, error.file or _root_layer(stage), error.prim or "/",
-                        error.attribute, times.frame, error.message, "Unrenderable")]
+        file = error.file or _root_layer(stage)
+        prim = stage.GetPrimAtPath(error.prim) if error.prim and Sdf.Path.IsValidPathString(error.prim) else None
+        attr = prim.GetAttribute(error.attribute) if prim and error.attribute else None
+        if attr and attr.HasAuthoredValue():
+            file = _attr_layer(attr, time)   # the layer that authored the refused value
+        return [Finding("error", check.name, file, error.prim or "/", error.attribute, times.frame,
+                        error.message, "Unrenderable")]
     return []
 
 
