@@ -476,3 +476,19 @@ def test_validate_refuses_the_corrupt_dome_texture_render_refuses(tmp_path, caps
     assert code == 2 and "dome texture" in err
     code, out, err = run(["validate", stage], capsys)
     assert code == 1 and "usdhair:SceneReadable" in out and "dome texture" in out, out + err
+
+
+def test_a_render_product_path_that_cannot_be_written_is_refused_before_rendering(tmp_path, capsys):
+    (tmp_path / "afile").write_text("not a directory")
+    text = stage_text(settings="        rel products = </Render/Product>").replace('''def "Render"
+{''', f'''def "Render"
+{{
+    def RenderProduct "Product"
+    {{
+        token productName = "{tmp_path}/afile/shot.exr"
+    }}''')
+    stage = write_stage(tmp_path, "s.usda", text)
+    start = time.perf_counter()
+    code, _, err = run(["render", stage, "--spp", 100000, "-q"], capsys)   # would take minutes
+    assert code == 2 and "afile" in err, err
+    assert time.perf_counter() - start < 30

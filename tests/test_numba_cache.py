@@ -51,3 +51,14 @@ def test_subprocesses_use_the_same_directory_not_a_nested_one():
     code = "import usdhair; from numba.core import config; print(config.CACHE_DIR)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == str(numba_cache.cache_dir())
+
+
+def test_a_read_only_base_falls_back_to_the_users_cache_still_keyed(tmp_path):
+    blocker = tmp_path / "afile"
+    blocker.write_text("a file where the cache directory would go")
+    env = dict(os.environ, USDHAIR_NUMBA_CACHE=str(blocker / "cache"), XDG_CACHE_HOME=str(tmp_path / "xdg"))
+    env.pop("NUMBA_CACHE_DIR", None)
+    code = "import usdhair; from numba.core import config; print(config.CACHE_DIR)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    expected = tmp_path / "xdg" / "usdhair" / "numba" / numba_cache.sources_key()
+    assert out.stdout.strip() == str(expected)

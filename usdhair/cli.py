@@ -380,7 +380,16 @@ def cmd_render(args) -> int:
                             shadows=args.shadows,
                             progress=progress)
     session = RenderSession(stage, options)
+    early = None
     try:
+        if not args.output:
+            # The output comes from the stage's RenderProduct: read it and check the path
+            # before spending the render on it.
+            from usdhair.integrator import Stats
+
+            early = Stats()
+            session.sync(early)
+            _check_output_path(_default_output(args.stage, session.scene.settings))
         if args.integrator == "path":
             from usdhair import pathtrace
 
@@ -408,9 +417,10 @@ def cmd_render(args) -> int:
     for warning in result.stats["warnings"]:
         print(f"usdhair: warning: {warning}", file=sys.stderr)
     out_path = args.output or _default_output(args.stage, session.scene.settings if session.scene else None)
-    if not args.output:
-        _check_output_path(out_path)
     stats = result.stats
+    if early is not None:  # the sync (extraction, BVH, tables) ran before the render's clock
+        for phase, seconds in early.phases.items():
+            stats["phases"][phase] = stats["phases"].get(phase, 0.0) + seconds
     metadata = {
         "usdhair:stage": os.path.abspath(args.stage),
         "usdhair:spp": args.spp,

@@ -21,6 +21,7 @@ import pathlib
 import re
 import shutil
 import sys
+import tempfile
 import time
 
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parent
@@ -65,10 +66,27 @@ def _remove_stale(directory: pathlib.Path) -> None:
         pass
 
 
+def _writable(directory: pathlib.Path) -> bool:
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=directory):
+            return True
+    except OSError:
+        return False
+
+
 def configure() -> pathlib.Path:
-    """Point numba at this sources' cache directory (idempotent); returns it."""
+    """Point numba at this sources' cache directory (idempotent); returns it.
+
+    A read-only install (site-packages owned by root) falls back to the user's cache
+    directory, still keyed: numba would otherwise fall back to its own, unkeyed one."""
     directory = cache_dir()
-    if not directory.exists():
+    fresh = not directory.exists()
+    if fresh and not _writable(directory):
+        user = pathlib.Path(os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache")
+        directory = user / "usdhair" / "numba" / directory.name
+        fresh = not directory.exists()
+    if fresh:
         _remove_stale(directory)
     else:
         try:  # in use: keeps other versions' cleanup (an hour unused) away from it
