@@ -6,7 +6,8 @@ One sample pass (``render_pass``) is a wavefront over every pixel:
 2. for each light, one light sample per hit (``lights.sample_light``), and one shadow path
    from every hit toward it (``usdhair.shadows``, method ``RenderOptions.shadows``, see
    docs/shadows.md): opaque meshes block, every hair crossing contributes ``āf(θk)`` to
-   ``log Tf`` and ``β̄f²(θk)`` to ``σ̄f²`` (the fiber being shaded is excluded);
+   ``log Tf`` and ``β̄f²(θk)`` to ``σ̄f²`` (the fiber being shaded is excluded along its
+   own chord; a curl of the same strand counts);
 3. each hit is shaded by the model its curve asks for (``shading`` table below), on plain
    arrays; the contribution ``f · Li/pdf · cos θi`` goes to the component's film buffer.
 
