@@ -1101,3 +1101,15 @@ def test_curves_whose_widths_are_all_zero_warn():
     assert [(f.severity, f.code, f.attribute) for f in found] == [("warning", "ZeroWidths", "widths")]
     UsdGeom.BasisCurves(hair(stage)).GetWidthsAttr().Set([0.01])
     assert by(check_stage(stage), "usdhair:CurveTopology") == []
+
+
+def test_area_lights_of_zero_area_warn():
+    stage = make_stage()
+    rect = UsdLux.RectLight.Define(stage, "/World/rect")
+    rect.CreateWidthAttr(0.0)
+    UsdLux.SphereLight.Define(stage, "/World/point").CreateRadiusAttr(0.0)   # a point light: fine
+    found = by(check_stage(stage), "usdhair:Lights")
+    assert [(f.severity, f.code, f.prim_path, f.attribute) for f in found] == [
+        ("warning", "ZeroAreaLight", "/World/rect", "inputs:width")]
+    rect.GetWidthAttr().Set(1.0)
+    assert by(check_stage(stage), "usdhair:Lights") == []

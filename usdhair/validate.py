@@ -961,11 +961,24 @@ def _check_camera(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[
 
 
 def _check_lights(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
-    if any(prim.HasAPI(UsdLux.LightAPI) for prim in _traverse(stage)):
-        return []
-    return [_stage_finding(check, stage, "NoLight",
-                           "the stage has no UsdLux light: the hair renders black unless the "
-                           "renderer adds a light of its own")]
+    lights = [prim for prim in _traverse(stage) if prim.HasAPI(UsdLux.LightAPI)]
+    if not lights:
+        return [_stage_finding(check, stage, "NoLight",
+                               "the stage has no UsdLux light: the hair renders black unless the "
+                               "renderer adds a light of its own")]
+    findings = []
+    for prim in lights:   # an area light of zero area emits nothing (a sphere of radius 0 is a point)
+        sizes = ([UsdLux.RectLight(prim).GetWidthAttr(), UsdLux.RectLight(prim).GetHeightAttr()]
+                 if prim.IsA(UsdLux.RectLight) else
+                 [UsdLux.DiskLight(prim).GetRadiusAttr()] if prim.IsA(UsdLux.DiskLight) else [])
+        for attr in sizes:
+            for code in times.codes(attr):
+                if attr.Get(code) == 0:
+                    findings.append(_attr_finding(
+                        check, attr, "ZeroAreaLight",
+                        f"{attr.GetName()} is 0: this {prim.GetTypeName()} has no area and emits "
+                        "nothing", code, severity="warning"))
+    return findings
 
 
 def _check_scene_readable(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
@@ -1194,7 +1207,7 @@ CHECKS: tuple[Check, ...] = (
           "The stage has a camera, and render settings and products point at one.",
           "error", _check_camera),
     Check("usdhair:Lights",
-          "The stage has at least one UsdLux light.",
+          "The stage has at least one UsdLux light, and no rect or disk light of zero area.",
           "warning", _check_lights),
     Check("usdhair:SceneReadable",
           "The renderer can read the stage: camera, render settings, lights, meshes and "
