@@ -242,6 +242,7 @@ CHECKPOINT_CASES = [  # --resume from a file that is not a checkpoint: tb (BadZi
     ("truncated", lambda good: good[: len(good) // 2]),
     ("foreign_npz", None),
     ("text", lambda good: b"garbage"),
+    ("empty", lambda good: b""),   # np.load raises EOFError
 ]
 
 

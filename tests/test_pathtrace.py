@@ -359,13 +359,13 @@ def test_path_options_are_checked():
 
 
 def test_load_checkpoint_names_a_file_that_is_not_one(tmp_path):
-    for name, data in (("garbage.npz", b"not a zip"), ("foreign.npz", None)):
+    for name, data in (("garbage.npz", b"not a zip"), ("empty.npz", b""), ("foreign.npz", None)):
         path = tmp_path / name
         if data is None:
             np.savez(path, something=np.zeros(3))
         else:
             path.write_bytes(data)
-        with pytest.raises(ValueError, match="not a usdhair checkpoint"):
+        with pytest.raises(P.CheckpointError, match="not a usdhair checkpoint"):
             P.load_checkpoint(path)
 
 

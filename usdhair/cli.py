@@ -188,12 +188,8 @@ def _check_checkpoint(args):
 
         try:
             pathtrace.load_checkpoint(args.checkpoint)
-        except KeyboardInterrupt:
-            raise
-        except Exception as error:  # a truncated, foreign or corrupt file: say so, keep it
-            reason = " ".join(str(error).split()) or type(error).__name__
-            raise StageError(f"not a usdhair checkpoint that can be resumed ({type(error).__name__}: "
-                             f"{reason})", file=args.checkpoint) from None
+        except pathtrace.CheckpointError as error:  # say so before rendering, keep the file
+            raise StageError(f"{error.reason}; cannot resume from it", file=args.checkpoint) from None
     _make_directory_for(args.checkpoint)
 
 

@@ -1147,28 +1147,33 @@ def save_checkpoint(path, film, **meta):
         raise
 
 
+class CheckpointError(ValueError):
+    """A file ``load_checkpoint`` cannot continue from; ``reason`` says why."""
+
+    def __init__(self, path, reason):
+        self.path, self.reason = os.fspath(path), reason
+        super().__init__(f"{self.path}: {reason}")
+
+
 def load_checkpoint(path):
     """(film, meta) from a ``save_checkpoint`` file; the film continues where it stopped.
 
-    A file that is not one (truncated, foreign, another version) raises ValueError naming it."""
+    A file that is not one (empty, truncated, foreign, another version) raises
+    CheckpointError naming it."""
     try:
         return _read_checkpoint(path)
-    except _VersionMismatch as error:
-        raise ValueError(str(error)) from None
-    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as error:
-        raise ValueError(f"{os.fspath(path)}: not a usdhair checkpoint ({type(error).__name__}: "
-                         f"{error})") from None
-
-
-class _VersionMismatch(Exception):
-    pass
+    except CheckpointError:
+        raise
+    except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as error:
+        raise CheckpointError(path, f"not a usdhair checkpoint ({type(error).__name__}: "
+                                    f"{' '.join(str(error).split())})") from None
 
 
 def _read_checkpoint(path):
     with np.load(os.fspath(path), allow_pickle=False) as data:
         info = json.loads(str(data["info"]))
         if info.get("version") != CHECKPOINT_VERSION:
-            raise _VersionMismatch(f"{path}: checkpoint version {info.get('version')} is not {CHECKPOINT_VERSION}")
+            raise CheckpointError(path, f"checkpoint version {info.get('version')} is not {CHECKPOINT_VERSION}")
         film = film_mod.Film(info["width"], info["height"])
         film.samples = int(info["samples"])
         film.coverage[:] = data["coverage"]
