@@ -4,8 +4,8 @@ numba's on-disk cache (``@njit(cache=True)``) checks only the source file of the
 it compiled, not the modules whose njit functions that one inlines: editing
 ``shading/artist.py`` leaves the cached table kernels of ``shading/dual_tables.py`` on the
 old lobes (numba issues #1833, #9483; reproduced in review). So the cache directory is keyed
-by a hash of every usdhair module that uses numba: any edit to one of them starts a fresh
-cache, and no kernel can outlive the code it inlined. Set before numba compiles anything
+by a hash of every usdhair module that imports numba and of everything in shading/: any edit
+to one of them starts a fresh cache, and no kernel can outlive the code it inlined. Set before numba compiles anything
 (``usdhair/__init__`` imports this first); cache directories of other sources are removed
 once they have gone unused for an hour.
 
@@ -37,7 +37,6 @@ def sources_key(root: pathlib.Path = PACKAGE_ROOT) -> str:
     digest = hashlib.sha1(sys.version.encode())
     for path in sorted(root.rglob("*.py")):
         data = path.read_bytes()
-        # shading/ also holds layout.py, whose constants numba freezes into the kernels.
         if _USES_NUMBA.search(data) or path.parent.name == "shading":
             digest.update(path.relative_to(root).as_posix().encode())
             digest.update(data)

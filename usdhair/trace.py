@@ -396,7 +396,7 @@ C_REC_T = 14         # address of the crossings' t (float32, capacity)
 C_CAPACITY = 15
 C_COUNT = 16         # crossings recorded so far (the ring holds the last `capacity`)
 C_N_CROSS = 17       # crossings counted
-C_ACC = 18           # address of float64[7]: log_tf[3], sigma2[3], cutoff
+C_ACC = 18           # address of float64[ACC_WORDS]: log_tf[3], sigma2[3], cutoff, tnear
 C_TERMINATED = 19    # 1 once Tf fell below the cutoff (the filter accepted a hit to stop)
 C_MESHES_OPAQUE = 20  # 0: walk through triangles (hair-only transmittance)
 C_WORDS = 21
@@ -462,12 +462,11 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
                     (ctx[C_N_GEOM], embree.GT_COLUMNS))[geom, GT_MAX_RADIUS]
     tolerance = max(DEDUPE_RADII * radius / max(sine_across, DEDUPE_MIN_SINE) / length,
                     DEDUPE_RELATIVE_T * t)
+    acc = carray(address_as_pointer(ctx[C_ACC], np.float64), (ACC_WORDS,))
     # The fiber being shaded: only its own chord at the ray's start is skipped; where the
     # same strand comes back across the ray (curls) it shadows like any other hair.
-    if item == ctx[C_EXCLUDE]:
-        start = carray(address_as_pointer(ctx[C_ACC], np.float64), (ACC_WORDS,))[ACC_TNEAR]
-        if t - start <= tolerance:
-            return False
+    if item == ctx[C_EXCLUDE] and t - acc[ACC_TNEAR] <= tolerance:
+        return False
     capacity = ctx[C_CAPACITY]
     rec_item = carray(address_as_pointer(ctx[C_REC_ITEM], np.int32), (capacity,))
     rec_t = carray(address_as_pointer(ctx[C_REC_T], np.float32), (capacity,))
@@ -493,7 +492,6 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
     n_theta = ctx[C_N_THETA]
     af = carray(address_as_pointer(ctx[C_AF], np.float64), (n_sets, n_theta, 3))
     beta2 = carray(address_as_pointer(ctx[C_BETA2], np.float64), (n_sets, n_theta, 3))
-    acc = carray(address_as_pointer(ctx[C_ACC], np.float64), (ACC_WORDS,))
     below = True
     for c in range(3):
         acc[c] += math.log(max(_lookup(af, s, n_theta, theta, c), LOG_FLOOR))
