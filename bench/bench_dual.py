@@ -380,13 +380,18 @@ def layer_reflectance(af, ab, n_behind, r_end=0.0):
     return np.array(out)
 
 
-def complete_series_backscatter(af, ab, a_b_table, lam_behind):
+def complete_series(af, ab):
     """Every order of the half-space series Zinke truncates after three backscatters:
     R∞ − ab, R∞ the fixed point of the adding step, in closed form
     [(1 + ab² − af²) − √((1 + ab² − af²)² − 4ab²)] / (2ab) (= 1 when af + ab = 1)."""
     s = 1.0 + ab * ab - af * af
     r_inf = np.where(ab > 1e-12, (s - np.sqrt(np.maximum(s * s - 4 * ab * ab, 0.0))) / (2 * np.maximum(ab, 1e-300)), 0.0)
-    return np.broadcast_to(np.maximum(r_inf - ab, 0.0), lam_behind.shape + (3,))
+    return np.maximum(r_inf - ab, 0.0)
+
+
+def complete_series_backscatter(af, ab, a_b_table, lam_behind):
+    """The slab harness's A_b model for the complete series (the same at every depth)."""
+    return np.broadcast_to(complete_series(af, ab), lam_behind.shape + (3,))
 
 
 def stack_behind_backscatter(af, ab, a_b_table, lam_behind):
@@ -467,7 +472,7 @@ def section_grooms(path_spp, resolution=64, dual_spp=64):
             line = []
             for label in logs:
                 if label == "complete series":
-                    tables.A_b[...] = complete_series_backscatter(tables.af, tables.ab, None, tables.af[..., 0])
+                    tables.A_b[...] = complete_series(tables.af, tables.ab)
                 images = setup.dual(dual_spp, 3)
                 tables.A_b[...] = zinke
                 ratio = setup.pixels.values(images, "beauty").sum(axis=0) / ref.values["beauty"].sum(axis=0)

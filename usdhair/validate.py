@@ -506,10 +506,10 @@ def _check_overrides(check: Check, prim: Usd.Prim, times: TimeSelection) -> list
             continue
         if name not in params:
             unknown(attr, name)
-        elif _authored_type(attr).type != params[name].type_name.type:
+        elif (authored := _authored_type(attr)).type != params[name].type_name.type:
             findings.append(_attr_finding(
                 check, attr, "AuthoredType",
-                f"{name} is authored as {_authored_type(attr)}, but the schema type is "
+                f"{name} is authored as {authored}, but the schema type is "
                 f"{params[name].type_name}: the renderer refuses it"))
         elif not has_api:
             findings.append(_attr_finding(
@@ -652,9 +652,9 @@ def _check_black(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Fin
 
 # Below this forward fraction of the normalized multiple-scattering function (brightest
 # channel, θ = 0) dual scattering misses much of the multiple scattering: on the slab of
-# docs/dual_scattering.md ("Where dual scattering holds") DS/MC is 0.4-0.9 at af = 0.62,
-# 0.2-0.7 at af = 0.49 and
-# 0.1-0.35 at af = 0.3, against 0.75-1.15 at af = 0.74 (bench_dual.py --section fidelity).
+# docs/dual_scattering.md ("Where dual scattering holds") DS/MC is 0.47-1.04 at af = 0.62,
+# 0.27-0.70 at af = 0.49 and 0.08-0.35 at af = 0.30, against 0.75-1.16 at af = 0.74
+# (two or more free paths deep; bench_dual.py --section fidelity).
 FORWARD_FRACTION_WARN = 0.6
 
 
@@ -996,13 +996,12 @@ def _check_scene_readable(check: Check, stage: Usd.Stage, times: TimeSelection) 
 def _scene_refusal(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
     """The first refusal of the renderer's reader (usdhair.scene), as an error finding."""
     from usdhair.errors import UsdHairError
+    from usdhair.lights import build_light_table
     from usdhair.scene import extract_scene
 
     # No frame: the earliest value of every attribute (its first sample, else its default),
     # so a points cache animated without a default is read at its first frame.
     time = Usd.TimeCode.EarliestTime() if times.frame is None else Usd.TimeCode(times.frame)
-    from usdhair.lights import build_light_table
-
     try:
         with quiet_usd_stderr():
             scene = extract_scene(stage, time)
@@ -1215,9 +1214,9 @@ CHECKS: tuple[Check, ...] = (
           "error", _check_scene_readable),
 )
 
-# Run after every other check, only when they found no error; a render skips them (it
+# Runs after every other check, only when they found no error; a render skips it (it
 # reads the stage itself right afterwards and reports the same refusal).
-_LAST_RESORT = ("usdhair:SceneReadable",)
+_READER_CHECK = "usdhair:SceneReadable"
 
 _CHECKS_BY_NAME = {check.name: check for check in CHECKS}
 
@@ -1390,10 +1389,10 @@ def _resolve_prims(stage: Usd.Stage, prims) -> tuple[list[Usd.Prim], list[Findin
 
 
 def _usdhair_findings(stage: Usd.Stage, targets, times: TimeSelection) -> list[Finding]:
-    """Every usdhair check but the last-resort reader check, on the stage and ``targets``."""
+    """Every usdhair check but the reader check (_READER_CHECK), on the stage and ``targets``."""
     findings = []
     for check in CHECKS:
-        if check.is_stage_check and check.name not in _LAST_RESORT:
+        if check.is_stage_check and check.name != _READER_CHECK:
             findings += _run_check(check, stage, times)
     prim_checks = [check for check in CHECKS if not check.is_stage_check]
     for prim in targets:
@@ -1423,7 +1422,7 @@ def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
     findings += _usdhair_findings(stage, targets, times)
     # The reader's refusal only when nothing above explains it (it would repeat them).
     if not for_render and not any(f.severity == "error" for f in findings):
-        check = _CHECKS_BY_NAME["usdhair:SceneReadable"]
+        check = _CHECKS_BY_NAME[_READER_CHECK]
         findings += _run_check(dataclasses.replace(check, run=_scene_refusal), stage, times)
     if stock:
         context = UsdValidation.ValidationContext(_stock_metadata(), False)
