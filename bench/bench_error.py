@@ -26,7 +26,7 @@ Sections, each with its own, named reference (all errors over hair pixels, error
 2. ``tables``: dual with other table resolutions (n_theta), quadratures and lobe-norm grids,
    against n_theta = 1441 with every quadrature 2-4x finer (the **table reference**),
    same samples (seed 2), so the difference is the tables' alone.
-3. ``shadows``: shadow-path methods and early-termination cutoffs (usdhair.shadows) against
+3. ``shadows``: shadow-path methods and early-termination cutoffs (usdhair.embree.shadows) against
    'exact' walking every crossing (cutoff -1e9, the **shadow reference**), same samples.
 4. ``spp``: the default renderer (RenderOptions defaults) at increasing spp against its own
    high-spp render (**default reference**): noise against time.
@@ -62,10 +62,11 @@ sys.path.insert(0, str(HERE))
 
 import error_lib as E  # noqa: E402
 
-from usdhair import pathtrace, shadows as shadows_mod  # noqa: E402
-from usdhair.integrator import RenderOptions  # noqa: E402
-from usdhair.pathtrace import PathOptions  # noqa: E402
-from usdhair.session import RenderSession  # noqa: E402
+from usdhair.integrators import path as pathtrace  # noqa: E402
+from usdhair.embree import shadows as shadows_mod
+from usdhair.rendering.options import RenderOptions# noqa: E402
+from usdhair.integrators.path import PathOptions  # noqa: E402
+from usdhair.rendering.session import RenderSession  # noqa: E402
 from usdhair.shading import dual_tables  # noqa: E402
 
 # 64 events: no path of the bundled grooms lives longer (256 adds nothing, measured by

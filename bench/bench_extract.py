@@ -22,8 +22,8 @@ import numpy as np
 import usdhair  # noqa: F401  (registers the schema first)
 from pxr import Sdf, Usd, UsdGeom, Vt
 
-from usdhair import params as P
-from usdhair import scene as S
+from usdhair.usd import params as P
+from usdhair.usd import scene as S
 
 
 def write_groom(path: pathlib.Path, n_curves: int, n_prims: int, seed: int = 1) -> int:

@@ -29,9 +29,9 @@ import argparse
 import numpy as np
 
 import usdhair  # noqa: F401
-from usdhair import pathtrace as P
-from usdhair.integrator import RenderOptions
-from usdhair.session import RenderSession
+from usdhair.integrators import path as P
+from usdhair.rendering.options import RenderOptions
+from usdhair.rendering.session import RenderSession
 
 EXAMPLE = "examples/lookdev_9lights.usda"
 

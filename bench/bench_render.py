@@ -28,10 +28,11 @@ import time
 import numpy as np
 
 import usdhair  # noqa: F401
-from usdhair import groom, trace
-from usdhair.camera import CameraModel
-from usdhair.integrator import RenderOptions
-from usdhair.session import RenderSession
+from usdhair import groom
+from usdhair.embree import trace
+from usdhair.rendering.camera import CameraModel
+from usdhair.rendering.options import RenderOptions
+from usdhair.rendering.session import RenderSession
 
 
 def peak_mb():
@@ -96,7 +97,7 @@ def best_render(session, repeat):
 
 
 def bench_example(path, res, spp, repeat):
-    from usdhair.scene import open_stage
+    from usdhair.usd.scene import open_stage
     stage = open_stage(str(path))
     opts = RenderOptions(validate=False)
     if res:

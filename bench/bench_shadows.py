@@ -10,7 +10,7 @@ deactivated; one light at a time is switched on: ``front`` (from the camera side
 ``back`` (distant, 1 degree, as the bundled key light) and ``soft`` (a sphere light
 subtending 30 degrees, in front and to the left), so each timing is for one light.
 
-Methods: ``exact``, ``ribbons``, ``vertex``, ``voxel`` (usdhair.shadows), optionally with
+Methods: ``exact``, ``ribbons``, ``vertex``, ``voxel`` (usdhair.embree.shadows), optionally with
 ``:cutoff=C`` (log Tf at which a path stops; default -20 for exact, -10 for the others),
 ``:voxels=N`` (voxel count), ``:start=S`` (voxels skipped at the start of a march),
 ``:tf=mean`` (voxel transmittance model), comma-separated.
@@ -49,10 +49,12 @@ sys.path.insert(0, str(ROOT))
 
 from pxr import Gf, Usd, UsdGeom, UsdLux  # noqa: E402
 
-from usdhair import groom, shadows, trace  # noqa: E402
-from usdhair.camera import CameraModel  # noqa: E402
-from usdhair.integrator import RenderOptions  # noqa: E402
-from usdhair.session import RenderSession  # noqa: E402
+from usdhair import groom  # noqa: E402
+from usdhair.embree import shadows
+from usdhair.embree import trace
+from usdhair.rendering.camera import CameraModel  # noqa: E402
+from usdhair.rendering.options import RenderOptions# noqa: E402
+from usdhair.rendering.session import RenderSession  # noqa: E402
 
 LIGHTS = {"front": (0.0, 0.25, 1.0), "side": (1.0, 0.25, 0.0), "back": (0.0, 0.25, -1.0),
           "soft": (-0.7, 0.35, 0.7)}

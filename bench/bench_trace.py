@@ -29,7 +29,8 @@ import time
 import numba
 import numpy as np
 
-from usdhair import embree, trace
+from usdhair.embree import binding as embree
+from usdhair.embree import trace
 
 SEGMENTS = 16
 POINTS_PER_CURVE = SEGMENTS + 3

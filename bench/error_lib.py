@@ -122,8 +122,8 @@ def black_meshes(stage):
 
 def hair_mask(session, width: int, height: int, passes: int = 16) -> np.ndarray:
     """(H*W,) bool: pixels where ≥ half of ``passes`` camera samples hit hair and none a mesh."""
-    from usdhair import trace
-    from usdhair.camera import CameraModel
+    from usdhair.embree import trace
+    from usdhair.rendering.camera import CameraModel
 
     camera = CameraModel.from_scene_camera(session.scene.camera, width, height,
                                            session.scene.settings.pixel_aspect_ratio)

@@ -16,7 +16,7 @@ usdGenSchema (shipped inside usd-core, needs jinja2) does the work; two fixes fo
 plugInfo.json also holds plugin entries usdGenSchema knows nothing of: the ``"Type": "python"``
 plugin ``usdhair`` whose ``Info.Validators`` declares the validators (docs/validation.md). They
 are kept as committed, after the generated schema entry; tests/test_validate.py checks that
-block against ``usdhair.validate.CHECKS``.
+block against ``usdhair.usd.validate.CHECKS``.
 """
 
 from __future__ import annotations

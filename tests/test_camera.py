@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from usdhair.camera import CameraModel
+from usdhair.rendering.camera import CameraModel
 
 
 def camera(projection="perspective", to_world=None, **kw):

@@ -5,7 +5,7 @@ import ctypes
 import numpy as np
 import pytest
 
-from usdhair import embree as E
+from usdhair.embree import binding as E
 
 
 def _triangle_scene():

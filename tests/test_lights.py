@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from usdhair import lights as L
+from usdhair.rendering import lights as L
 
 
 def light(kind, to_world=None, radiance=(1.0, 1.0, 1.0), **kw):
@@ -208,7 +208,7 @@ def test_truncated_dome_texture_is_an_error_not_black_rows(tmp_path):
     import OpenImageIO as oiio
 
     from usdhair.errors import SceneError
-    from usdhair.lights import load_texture
+    from usdhair.rendering.lights import load_texture
 
     path = tmp_path / "env.exr"
     image = oiio.ImageBuf(oiio.ImageSpec(64, 32, 3, oiio.FLOAT))

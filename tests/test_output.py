@@ -6,8 +6,8 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from usdhair import output
-from usdhair.output import OutputError, read_exr, read_exr_metadata, write_exr, write_preview
+from usdhair.rendering import output
+from usdhair.rendering.output import OutputError, read_exr, read_exr_metadata, write_exr, write_preview
 
 H, W = 6, 9
 

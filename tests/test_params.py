@@ -1,4 +1,4 @@
-"""Per-curve parameter resolution (usdhair.params) against hand-computed values.
+"""Per-curve parameter resolution (usdhair.usd.params) against hand-computed values.
 
 Expected fallbacks and limits are copied by hand from schemas/usdHair/schema.usda.
 """
@@ -11,7 +11,7 @@ import pytest
 import usdhair  # noqa: F401  (registers the schema before pxr is used)
 from pxr import Sdf, Usd, UsdGeom
 
-from usdhair import params as P
+from usdhair.usd import params as P
 from usdhair.errors import SceneError
 from usdhair.shading import layout as L
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from conftest import build_sheet_stage
-from usdhair import pathtrace as P
-from usdhair.film import COMPONENTS
-from usdhair.integrator import RenderOptions
-from usdhair.session import RenderSession
+from usdhair.integrators import path as P
+from usdhair.rendering.film import COMPONENTS
+from usdhair.rendering.options import RenderOptions
+from usdhair.rendering.session import RenderSession
 from usdhair.shading import dual_tables as DT
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles
@@ -370,7 +370,7 @@ def test_load_checkpoint_names_a_file_that_is_not_one(tmp_path):
 
 
 def test_failed_checkpoint_save_leaves_no_temporary_file(tmp_path, monkeypatch):
-    from usdhair import film as film_mod
+    from usdhair.rendering import film as film_mod
 
     def broken(file, *args, **kwargs):
         with open(file, "wb") as handle:   # half a file, then the disk fills up

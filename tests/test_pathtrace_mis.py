@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from test_pathtrace import block_stage
-from usdhair import pathtrace as P
-from usdhair.film import COMPONENTS
-from usdhair.integrator import RenderOptions
-from usdhair.session import RenderSession
+from usdhair.integrators import path as P
+from usdhair.rendering.film import COMPONENTS
+from usdhair.rendering.options import RenderOptions
+from usdhair.rendering.session import RenderSession
 
 
 def render(stage, spp, seed, mis, max_bounces=3, checkpoint=None, resume=False):

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from conftest import build_sheet_stage
-from usdhair import output
-from usdhair.film import COMPONENTS
-from usdhair.integrator import RenderOptions
-from usdhair.session import RenderSession
+from usdhair.rendering import output
+from usdhair.rendering.film import COMPONENTS
+from usdhair.rendering.options import RenderOptions
+from usdhair.rendering.session import RenderSession
 
 SINGLE = ("specular", "transmission", "subspecular", "glints")
 

@@ -1,4 +1,4 @@
-"""Stage extraction (usdhair.scene) against hand-computed arrays.
+"""Stage extraction (usdhair.usd.scene) against hand-computed arrays.
 
 Curve points are authored as P_i = (i, 0, 0), i the prim-wide point index, so an expanded
 point's x is the authored index it copies (pinned phantoms reflect: 2·x0 − x1).
@@ -11,7 +11,7 @@ import usdhair  # noqa: F401  (registers the schema before pxr is used)
 from pxr import Sdf, Usd, UsdGeom, UsdLux
 
 from usdhair.errors import SceneError, StageError
-from usdhair.scene import extract_params, extract_scene, open_stage
+from usdhair.usd.scene import extract_params, extract_scene, open_stage
 
 
 def stage_from(text: str):

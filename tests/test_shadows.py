@@ -6,11 +6,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from usdhair import embree as E
-from usdhair import lights as lights_mod
-from usdhair import shadows as S
-from usdhair import trace as T
-from usdhair.scene import CurveBatch, Light
+from usdhair.embree import binding as E
+from usdhair.rendering import lights as lights_mod
+from usdhair.embree import shadows as S
+from usdhair.embree import trace as T
+from usdhair.usd.scene import CurveBatch, Light
 
 RADIUS = 0.02
 
@@ -428,8 +428,8 @@ def _old_shadow_block(prepared):
 
 
 def test_exact_method_reproduces_the_old_shadow_paths_bit_for_bit(small_groom):
-    from usdhair.integrator import RenderOptions
-    from usdhair.session import RenderSession
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.session import RenderSession
 
     options = RenderOptions(spp=1, resolution=(40, 30), validate=False, shadows="exact")
     with RenderSession(small_groom, options) as session:
@@ -444,8 +444,8 @@ def test_exact_method_reproduces_the_old_shadow_paths_bit_for_bit(small_groom):
 
 
 def test_every_method_renders_and_the_default_is_measured(small_groom):
-    from usdhair.integrator import RenderOptions
-    from usdhair.session import RenderSession
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.session import RenderSession
 
     assert RenderOptions().shadows == S.DEFAULT_METHOD
     with pytest.raises(ValueError, match="shadows must be one of"):

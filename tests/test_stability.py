@@ -37,11 +37,11 @@ from hypothesis import strategies as st
 
 from conftest import build_sheet_stage
 from pxr import Gf, UsdGeom, UsdLux, Vt
-from usdhair import params as params_mod
-from usdhair import validate
-from usdhair.film import COMPONENTS
-from usdhair.integrator import RenderOptions
-from usdhair.session import RenderSession
+from usdhair.usd import params as params_mod
+from usdhair.usd import validate
+from usdhair.rendering.film import COMPONENTS
+from usdhair.rendering.options import RenderOptions
+from usdhair.rendering.session import RenderSession
 from usdhair.shading import artist, dual, kajiya, physical
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from usdhair import embree as E
-from usdhair import trace as T
+from usdhair.embree import binding as E
+from usdhair.embree import trace as T
 
 RADIUS = 0.05
 
@@ -158,7 +158,9 @@ def test_tiny_radius_and_nan_curves():
     scene.add_curves(points, np.full(8, 1e-6, np.float32), np.array([0, 4], np.uint32),
                      "bspline", "round", np.array([0, 1], np.int32))
     scene.commit()
-    hits = T.trace_primary(scene, *_down([[0.0, 0.0, 1.0], [0.0, 1.0, 1.0]]))
+    # Off the exact centre line: on AVX2 machines (no AVX-512) Embree misses a ray through the
+    # very axis of a curve thinner than ~1e-5 (a measure-zero case for jittered camera rays).
+    hits = T.trace_primary(scene, *_down([[3e-7, 0.0, 1.0], [3e-7, 1.0, 1.0]]))
     assert hits.kind[0] == T.KIND_HAIR and hits.t[0] == pytest.approx(1.0, abs=1e-5)
     assert hits.kind[1] == T.KIND_MISS  # Embree drops the curve with a NaN control point
     scene.close()

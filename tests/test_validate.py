@@ -1,4 +1,4 @@
-"""Tests of usdhair.validate: every validator fires on a stage built to trigger it and is
+"""Tests of usdhair.usd.validate: every validator fires on a stage built to trigger it and is
 silent on a clean one; fixers; the UsdValidation registry; the `validate` command."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import pathlib
 import pytest
 
 import usdhair  # noqa: F401  (registers the schema before any stage work)
-from usdhair import validate
-from usdhair.validate import Finding, check_stage, main
+from usdhair.usd import validate
+from usdhair.usd.validate import Finding, check_stage, main
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdValidation
 
@@ -275,7 +275,7 @@ def test_valid_primvar_overrides_are_silent():
 
 
 def test_overrides_on_curves_without_the_api_are_checked_too():
-    # usdhair.params reads primvars:hair:* whether or not the prim has the API.
+    # usdhair.usd.params reads primvars:hair:* whether or not the prim has the API.
     stage = make_stage()
     curves = _define_curves(stage, "/World/groom", api=False)
     prim = curves.GetPrim()

@@ -9,7 +9,7 @@ The same plugInfo.json declares the ``usdhair:*`` validators for UsdValidation i
 ``"Type": "python"`` plugin named ``usdhair``: a tool with usdhair/schema on
 PXR_PLUGINPATH_NAME sees their metadata without importing anything of ours, and USD imports
 this package the first time it needs one. So importing the package registers their
-implementations too (by importing :mod:`usdhair.validate`), whoever imports it first.
+implementations too (by importing :mod:`usdhair.usd.validate`), whoever imports it first.
 """
 
 from __future__ import annotations
@@ -77,17 +77,17 @@ _register_schema()
 def render(stage_or_path, **options):
     """Render a stage (a ``Usd.Stage`` or a path) and return the film: ``{aov: array}``.
 
-    See :func:`usdhair.integrator.render` for the options.
+    See :func:`usdhair.render` for the options.
     """
-    from usdhair import integrator as _integrator
+    from usdhair.rendering import session as _session
 
-    return _integrator.render(stage_or_path, **options)
+    return _session.render(stage_or_path, **options)
 
 
 def _register_validators() -> None:
     # USD loads the "usdhair" validator plugin with a plain `import usdhair`, a no-op once
     # the package is imported, so the registration cannot wait for a later import.
-    from usdhair import validate  # noqa: F401  (registers the validators on import)
+    from usdhair.usd import validate  # noqa: F401  (registers the validators on import)
 
 
 _register_validators()

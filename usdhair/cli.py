@@ -109,7 +109,7 @@ _WORKING_SPACES = ("Linear Rec.709 (sRGB)", "lin_rec709_scene", "lin_rec709", "U
 
 
 def _working_space():
-    from usdhair import output
+    from usdhair.rendering import output
 
     config = output.load_ocio_config()
     for name in _WORKING_SPACES:
@@ -119,7 +119,7 @@ def _working_space():
 
 
 def _known_aovs():
-    from usdhair import film
+    from usdhair.rendering import film
 
     return film.COMPONENTS + (film.BEAUTY, film.DEPTH, film.ALPHA) + film.BEAUTY_ALIASES
 
@@ -127,7 +127,7 @@ def _known_aovs():
 def _check_aovs(aovs):
     if not aovs:
         return
-    from usdhair import film
+    from usdhair.rendering import film
 
     known = _known_aovs()
     unknown = [a for a in aovs if a not in known]
@@ -183,7 +183,7 @@ def _check_checkpoint(args):
         print(f"usdhair: warning: {args.checkpoint}: no checkpoint yet; --resume starts from 0 samples",
               file=sys.stderr)
     elif args.resume:
-        from usdhair import pathtrace
+        from usdhair.integrators import path as pathtrace
         from usdhair.errors import StageError
 
         try:
@@ -306,7 +306,7 @@ def _write_outputs(out_path, preview_path, images, metadata):
     """Write the EXR (and PNG preview) to temporaries, then rename them over the targets
     together with Ctrl-C held: a failure or an interrupt leaves the old files as they were.
     Returns True if a Ctrl-C arrived while the files were being published."""
-    from usdhair import output
+    from usdhair.rendering import output
     from usdhair.errors import OutputError
 
     _make_directory_for(out_path)
@@ -355,9 +355,9 @@ def _default_output(stage_path, scene_settings):
 
 def cmd_render(args) -> int:
     from usdhair.errors import SceneError, ValidationFailed
-    from usdhair.integrator import RenderOptions
-    from usdhair.scene import open_stage
-    from usdhair.session import RenderSession
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.usd.scene import open_stage
+    from usdhair.rendering.session import RenderSession
 
     t0 = time.perf_counter()
     # Everything that can be checked before rendering is: a bad option or output path
@@ -381,13 +381,13 @@ def cmd_render(args) -> int:
         if not args.output:
             # The output comes from the stage's RenderProduct: read it and check the path
             # before spending the render on it.
-            from usdhair.integrator import Stats
+            from usdhair.rendering.options import Stats
 
             early = Stats()
             session.sync(early)
             _check_output_path(_default_output(args.stage, session.scene.settings))
         if args.integrator == "path":
-            from usdhair import pathtrace
+            from usdhair.integrators import path as pathtrace
 
             result = pathtrace.render(
                 session, spp=args.spp,
@@ -503,7 +503,7 @@ def main(argv=None) -> int:
     try:
         # validate and groom own their argument parsing (and --help).
         if argv and argv[0] == "validate":
-            from usdhair import validate
+            from usdhair.usd import validate
 
             return int(validate.main(argv[1:]) or 0)
         if argv and argv[0] == "groom":

@@ -44,8 +44,8 @@ from make_gallery import OUT, grid, label, over_background, save_png, to_display
 
 from pxr import Gf, Sdf, Usd, UsdGeom  # noqa: E402
 from usdhair import groom  # noqa: E402
-from usdhair.integrator import RenderOptions  # noqa: E402
-from usdhair.session import RenderSession  # noqa: E402
+from usdhair.rendering.options import RenderOptions# noqa: E402
+from usdhair.rendering.session import RenderSession  # noqa: E402
 
 HAIR = "/World/Hair"
 KEY = "/World/Lights/Key"

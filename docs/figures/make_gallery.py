@@ -29,10 +29,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 import usdhair  # noqa: E402  (registers the schema before pxr opens a stage)
-from usdhair import output  # noqa: E402
-from usdhair.integrator import RenderOptions  # noqa: E402
-from usdhair.scene import open_stage  # noqa: E402
-from usdhair.session import RenderSession  # noqa: E402
+from usdhair.rendering import output  # noqa: E402
+from usdhair.rendering.options import RenderOptions# noqa: E402
+from usdhair.usd.scene import open_stage  # noqa: E402
+from usdhair.rendering.session import RenderSession  # noqa: E402
 
 OUT = pathlib.Path(__file__).resolve().parent
 EXAMPLES = ROOT / "examples"

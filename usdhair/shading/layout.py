@@ -1,6 +1,6 @@
 """Column layout of the packed per-curve parameter arrays.
 
-Scene extraction (``usdhair.params``) resolves every artist parameter of every curve
+Scene extraction (``usdhair.usd.params``) resolves every artist parameter of every curve
 into flat ``float32`` arrays, one row per curve; the shading kernels read them by the
 column indices below and know nothing of USD. Angles are stored in **radians** here
 (the schema authors degrees), colors as three consecutive columns.

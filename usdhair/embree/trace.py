@@ -1,7 +1,7 @@
 """numba kernels that push ray batches through Embree: camera hits and shadow paths.
 
 Every per-ray loop runs in nopython code (``prange`` over chunks of rays), calling
-``rtcIntersect1`` / ``rtcOccluded1`` through their addresses (``usdhair.embree``); no Python
+``rtcIntersect1`` / ``rtcOccluded1`` through their addresses (``usdhair.embree.binding``); no Python
 runs per ray. Embree structs live in a small 16-byte aligned scratch block per chunk.
 
 Conventions of the returned hits (the fiber frame itself is MODEL.md's):
@@ -22,7 +22,7 @@ Conventions of the returned hits (the fiber frame itself is MODEL.md's):
   round and flat shade alike.
 - ``segment``: the global curve segment (``EmbreeScene`` numbering: segments of the curve
   geometries in the order they were added), with ``u`` its parameter: enough to interpolate
-  anything stored per segment end (``usdhair.shadows`` vertex cache). -1 off hair.
+  anything stored per segment end (``usdhair.embree.shadows`` vertex cache). -1 off hair.
 - Rays whose origin or direction is not finite, whose direction is zero, or whose interval
   is empty or NaN are misses (Embree is not called for them).
 """
@@ -36,8 +36,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import carray, cfunc, njit, prange, types
 
-from usdhair import embree
-from usdhair.embree import (
+from usdhair.embree import binding as embree
+from usdhair.embree.binding import (
     BASIS_BEZIER, BASIS_BSPLINE, BASIS_LINEAR, GEOM_KIND_CURVES, GEOM_KIND_TRIANGLES, GT_BASIS,
     GT_INDEX_PTR, GT_ITEM_PTR, GT_KIND, GT_MAX_RADIUS, GT_PRIM_COUNT, GT_SEGMENT_OFFSET, GT_SHAPE,
     GT_VERTEX_COUNT, GT_VERTEX_PTR, HITN_GEOM_ID, HITN_NG_X, HITN_NG_Y, HITN_NG_Z, HITN_PRIM_ID,

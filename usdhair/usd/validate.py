@@ -4,7 +4,7 @@ Importing this module registers every usdhair validator with USD's
 ``UsdValidation.ValidationRegistry`` under the keyword ``usdhair`` (names ``usdhair:*``), so
 any USD tooling in the same process can run them::
 
-    import usdhair.validate
+    import usdhair.usd.validate
     from pxr import UsdValidation
     errors = UsdValidation.ValidationContext(keywords=["usdhair"]).Validate(stage)
 
@@ -36,7 +36,7 @@ import numpy as np
 import usdhair  # registers the schema before any stage work
 from usdhair import SCHEMA_NAME, SCHEMA_TYPE_NAME
 from usdhair.errors import StageError
-from usdhair.scene import open_stage, quiet_usd_stderr, tf_error_reason
+from usdhair.usd.scene import open_stage, quiet_usd_stderr, tf_error_reason
 
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdValidation
 
@@ -295,7 +295,7 @@ def _param_of(attr_name: str) -> HairParam | None:
 
 def _hair_primvars(prim: Usd.Prim) -> list[UsdGeom.Primvar]:
     """The authored primvars:hair:* that reach ``prim``: its own and the constant ones it
-    inherits from ancestors (USD primvar inheritance), as usdhair.params reads them."""
+    inherits from ancestors (USD primvar inheritance), as usdhair.usd.params reads them."""
     return [primvar for primvar in UsdGeom.PrimvarsAPI(prim).FindPrimvarsWithInheritance()
             if str(primvar.GetPrimvarName()).startswith(_PARAM_PREFIX)
             and primvar.HasAuthoredValue()]
@@ -484,7 +484,7 @@ def _check_tokens(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Fi
 
 
 def _check_overrides(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Finding]:
-    """Unknown hair:* names, and primvar overrides usdhair.params would refuse: wrong type,
+    """Unknown hair:* names, and primvar overrides usdhair.usd.params would refuse: wrong type,
     interpolation or elementSize, or an inherited constant that is not one value."""
     if not _is_curves(prim):
         return []
@@ -674,7 +674,7 @@ def _forward_fraction(row_bytes: bytes, db: float) -> float:
 def _check_dual_fidelity(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Finding]:
     """A multiple-scattering set whose normalized function sends most energy backward, where
     dual scattering under-estimates the multiple scattering several times over."""
-    from usdhair import params as params_mod
+    from usdhair.usd import params as params_mod
     from usdhair.shading import layout as L
 
     if not _is_curves(prim):
@@ -994,10 +994,10 @@ def _check_scene_readable(check: Check, stage: Usd.Stage, times: TimeSelection) 
 
 
 def _scene_refusal(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
-    """The first refusal of the renderer's reader (usdhair.scene), as an error finding."""
+    """The first refusal of the renderer's reader (usdhair.usd.scene), as an error finding."""
     from usdhair.errors import UsdHairError
-    from usdhair.lights import build_light_table
-    from usdhair.scene import extract_scene
+    from usdhair.rendering.lights import build_light_table
+    from usdhair.usd.scene import extract_scene
 
     # No frame: the earliest value of every attribute (its first sample, else its default),
     # so a points cache animated without a default is read at its first frame.
@@ -1435,7 +1435,7 @@ def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
     return sorted(set(findings), key=_sort_key)
 
 
-# Errors usdhair.params repairs on its own when told to (--skip-invalid): it replaces
+# Errors usdhair.usd.params repairs on its own when told to (--skip-invalid): it replaces
 # non-finite values by the fallback and clamps to the hard limits, and the shading floors
 # tiny widths. Every other usdhair error leaves its prim unrenderable.
 _REPAIRABLE_CODES = frozenset({"OutOfHardLimits", "NonFiniteValue", "ZeroWidth"})

@@ -21,7 +21,7 @@ class RenderDelegate:
 
     def populate(self, scene) -> None:
         """Build the Embree scene for ``scene`` from scratch and commit it."""
-        from usdhair.embree import EmbreeScene
+        from usdhair.embree.binding import EmbreeScene
 
         self.close()
         self.embree = EmbreeScene(shadow_ribbons=self.shadow_ribbons)

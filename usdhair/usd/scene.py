@@ -1,7 +1,7 @@
 """Stage extraction: a USD stage becomes a ``Scene`` of plain numpy arrays.
 
 This is the renderer's "sync" phase (DESIGN.md). pxr objects never leave this module and
-``usdhair.params``; everything downstream reads the records below.
+``usdhair.usd.params``; everything downstream reads the records below.
 
 Steps of ``extract_scene``:
 
@@ -15,7 +15,7 @@ Steps of ``extract_scene``:
    World transforms come from one ``UsdGeom.XformCache`` at the time code.
 3. Render settings (``UsdRender``), then the camera: the ``camera_path`` argument, else
    the settings' camera, else the first camera found.
-4. The per-curve shading parameters (``usdhair.params``), which ``extract_params`` can
+4. The per-curve shading parameters (``usdhair.usd.params``), which ``extract_params`` can
    re-read alone after a parameter edit, without touching geometry.
 
 Matrices here use the column-vector convention, ``world = M @ [x, y, z, 1]`` (USD's
@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from usdhair import params as _params
+from usdhair.usd import params as _params
 from usdhair.errors import SceneError, StageError
 
 DEFAULT_RESOLUTION = (640, 480)
@@ -236,7 +236,7 @@ class Scene:
         camera: the render camera or None.
         lights: visible, supported lights.
         settings: the render settings.
-        params: the resolved per-curve parameters (``usdhair.params.CurveParams``), one row
+        params: the resolved per-curve parameters (``usdhair.usd.params.CurveParams``), one row
             per global curve index; ``params.prim_index`` is the batch index.
         n_curves, n_triangles: totals over the batches.
         meters_per_unit, up_axis: stage metadata (``'Y'`` or ``'Z'``).

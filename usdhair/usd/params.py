@@ -144,7 +144,7 @@ def schema_specs() -> dict[str, ParamSpec]:
         type_name = str(attr.GetTypeName())
         kind = _KIND_OF_TYPE.get(type_name)
         if kind is None:
-            raise RuntimeError(f"usdhair.params: schema attribute {name} has unsupported type {type_name}")
+            raise RuntimeError(f"usdhair.usd.params: schema attribute {name} has unsupported type {type_name}")
         width = 3 if kind == "color" else 1
         tokens = tuple(str(t) for t in (attr.GetMetadata("allowedTokens") or ()))
         fallback_value = attr.GetFallbackValue()

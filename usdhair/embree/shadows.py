@@ -43,9 +43,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from usdhair import embree as embree_mod
-from usdhair import lights as lights_mod
-from usdhair import trace
+from usdhair.embree import binding as embree_mod
+from usdhair.rendering import lights as lights_mod
+from usdhair.embree import trace
 
 METHODS = ("exact", "ribbons", "vertex", "voxel")
 DEFAULT_METHOD = "ribbons"   # RenderOptions.shadows: chosen by docs/shadows.md

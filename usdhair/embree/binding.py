@@ -498,7 +498,7 @@ class EmbreeScene:
     """Curves and triangle meshes in Embree, built once per :meth:`commit`.
 
     Geometry ids are Embree's ``geomID``s. Every hit names an ``item``: the global curve or
-    triangle index the caller gave for that primitive. The kernels in ``usdhair.trace`` read
+    triangle index the caller gave for that primitive. The kernels in ``usdhair.embree.trace`` read
     :attr:`handle` and :attr:`geometry_table` (see the ``GT_*`` columns), and for shadow
     rays :attr:`shadow_handle` / :attr:`shadow_geometry_table`.
 

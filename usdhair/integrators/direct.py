@@ -4,7 +4,7 @@ One sample pass (``render_pass``) is a wavefront over every pixel:
 
 1. camera rays for the pass (``camera.CameraModel``), traced once (``trace.trace_primary``);
 2. for each light, one light sample per hit (``lights.sample_light``), and one shadow path
-   from every hit toward it (``usdhair.shadows``, method ``RenderOptions.shadows``, see
+   from every hit toward it (``usdhair.embree.shadows``, method ``RenderOptions.shadows``, see
    docs/shadows.md): opaque meshes block, every hair crossing contributes ``āf(θk)`` to
    ``log Tf`` and ``β̄f²(θk)`` to ``σ̄f²`` (the fiber being shaded is excluded along its
    own chord; a curl of the same strand counts);
@@ -26,12 +26,11 @@ shading arrays, so a parameter edit re-shades without re-reading geometry or reb
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from usdhair import lights as lights_mod
+from usdhair.rendering import lights as lights_mod
+from usdhair.rendering.options import Timer
 from usdhair.shading import layout as L
 from usdhair.shading.artist import GLINT_SEED
 
@@ -39,62 +38,6 @@ from usdhair.shading.artist import GLINT_SEED
 # (multiple scattering off, physical or Kajiya–Kay models). 0.5 sits in the middle of the
 # āf values of typical artist settings (docs/rendering.md); it only shapes hair shadows.
 DEFAULT_CROSSING_TRANSMITTANCE = 0.5
-
-
-@dataclass
-class RenderOptions:
-    spp: int = 4
-    seed: int = 0
-    resolution: tuple | None = None     # (width, height); None: render settings, else 640x480
-    camera: str | None = None           # camera prim path; None: render settings camera
-    aovs: list | None = None            # component layers to write; None: RenderVars, else all
-    time: float | None = None           # USD time code; None: the default time
-    curve_shape: str = "round"          # 'round' tubes or 'flat' ray-facing ribbons
-    skip_invalid: bool = False          # render a stage with validation errors anyway
-    validate: bool = True
-    progress: object = None             # callable(done, total) or None
-    shadows: str = "ribbons"            # shadow method (usdhair.shadows.METHODS, docs/shadows.md)
-
-    def __post_init__(self):
-        if self.spp < 1:
-            raise ValueError("spp must be at least 1")
-        if self.curve_shape not in ("round", "flat"):
-            raise ValueError("curve_shape must be 'round' or 'flat'")
-        from usdhair.shadows import METHODS
-
-        if self.shadows not in METHODS:
-            raise ValueError(f"shadows must be one of {', '.join(METHODS)}")
-
-
-class RenderResult(dict):
-    """``{aov: (H, W, C) float32}`` plus ``stats`` (timings per phase, rays traced...)."""
-
-    def __init__(self, images, stats):
-        super().__init__(images)
-        self.stats = stats
-
-
-@dataclass
-class Stats:
-    phases: dict = field(default_factory=dict)
-    camera_rays: int = 0
-    shadow_rays: int = 0
-
-    def add(self, phase, seconds):
-        self.phases[phase] = self.phases.get(phase, 0.0) + seconds
-
-
-class Timer:
-    """``with Timer(stats, phase):`` adds the block's wall time to ``stats`` under ``phase``."""
-
-    def __init__(self, stats, phase):
-        self.stats, self.phase = stats, phase
-
-    def __enter__(self):
-        self.start = time.perf_counter()
-
-    def __exit__(self, *exc):
-        self.stats.add(self.phase, time.perf_counter() - self.start)
 
 
 def _cos_theta(wi, tangent):
@@ -108,8 +51,8 @@ def _cos_theta(wi, tangent):
 
 def render_pass(prepared, camera_model, film, sample_index, options, stats):
     """Trace and shade one sample for every pixel, adding into ``film``."""
-    from usdhair import trace
-    from usdhair.shadows import ShadowQuery
+    from usdhair.embree import trace
+    from usdhair.embree.shadows import ShadowQuery
 
     rays = camera_model.generate(sample_index, options.spp, options.seed)
     with Timer(stats, "trace"):
@@ -226,18 +169,3 @@ def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, di
         px = pixels[sel]
         for c, name in enumerate(names):
             film.add_unique(name, px, comps[:, c, :] * w)
-
-
-def render(stage_or_path, **options) -> RenderResult:
-    """Render a stage (``Usd.Stage`` or a file path) and return ``{aov: (H, W, C)}``.
-
-    Keyword options are the fields of :class:`RenderOptions` (``spp``, ``seed``,
-    ``resolution``, ``camera``, ``aovs``, ``time``, ``curve_shape``, ``skip_invalid``...).
-    The result's ``stats`` holds timings per phase and ray counts."""
-    from usdhair.scene import open_stage
-    from usdhair.session import RenderSession
-
-    stage = open_stage(stage_or_path) if isinstance(stage_or_path, (str, bytes)) or hasattr(
-        stage_or_path, "__fspath__") else stage_or_path
-    with RenderSession(stage, RenderOptions(**options)) as session:
-        return session.render()

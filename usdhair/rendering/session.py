@@ -21,11 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usdhair import film as film_mod
-from usdhair import lights as lights_mod
+from usdhair.rendering import film as film_mod
+from usdhair.rendering import lights as lights_mod
 from usdhair.errors import SceneError, ValidationFailed
-from usdhair.integrator import (DEFAULT_CROSSING_TRANSMITTANCE, RenderOptions, RenderResult, Stats,
-                            render_pass)
+from usdhair.rendering.options import RenderOptions, RenderResult, Stats
+from usdhair.integrators.direct import DEFAULT_CROSSING_TRANSMITTANCE, render_pass
 from usdhair.shading import layout as L
 
 
@@ -44,7 +44,7 @@ class Prepared:
     af_table: np.ndarray            # (m + 1, n_theta, 3) float32
     beta2_table: np.ndarray
     physical_derived: object
-    shadows: object = None          # shadow method (usdhair.shadows), made by _prepare
+    shadows: object = None          # shadow method (usdhair.embree.shadows), made by _prepare
 
 
 def _is_shading_property(path) -> bool:
@@ -98,7 +98,7 @@ class RenderSession:
         errors (no defaultPrim, no metersPerUnit) do not stop a render."""
         if not self.options.validate:
             return set()
-        from usdhair import validate
+        from usdhair.usd import validate
 
         findings = validate.check_stage(self.stage, time=self.options.time, stock=False,
                                         for_render=True)
@@ -118,7 +118,7 @@ class RenderSession:
         return skipped
 
     def sync(self, stats: Stats | None = None) -> None:
-        from usdhair import scene as scene_mod
+        from usdhair.usd import scene as scene_mod
 
         stats = stats if stats is not None else Stats()
 
@@ -132,7 +132,7 @@ class RenderSession:
             stats.add("sync", time.perf_counter() - t0)
             t1 = time.perf_counter()
             if self._delegate is None:
-                from usdhair.delegate import RenderDelegate
+                from usdhair.rendering.delegate import RenderDelegate
 
                 self._delegate = RenderDelegate(self.options.curve_shape)
             self._delegate.populate(self.scene)
@@ -188,7 +188,7 @@ class RenderSession:
             from usdhair.shading import physical
 
             physical_derived = physical.derive(params.physical)
-        from usdhair import shadows as shadows_mod
+        from usdhair.embree import shadows as shadows_mod
 
         light_table = lights_mod.build_light_table(scene.lights)
         method = self.options.shadows
@@ -214,7 +214,7 @@ class RenderSession:
 
     def begin_frame(self, stats: Stats):
         """Sync, check there is a camera, and return the frame's ``CameraModel``."""
-        from usdhair.camera import CameraModel
+        from usdhair.rendering.camera import CameraModel
 
         self.sync(stats)
         scene = self.scene
@@ -222,7 +222,7 @@ class RenderSession:
             raise SceneError("no camera to render from (add a UsdGeom.Camera or pass --camera)",
                              file=self.stage.GetRootLayer().identifier)
         width, height = self.options.resolution or scene.settings.resolution
-        from usdhair.scene import MAX_PIXELS
+        from usdhair.usd.scene import MAX_PIXELS
 
         if self.options.resolution is None and width * height > MAX_PIXELS:
             raise SceneError(
@@ -276,3 +276,16 @@ class RenderSession:
     def __exit__(self, *exc):
         self.close()
 
+
+def render(stage_or_path, **options) -> RenderResult:
+    """Render a stage (``Usd.Stage`` or a file path) and return ``{aov: (H, W, C)}``.
+
+    Keyword options are the fields of :class:`RenderOptions` (``spp``, ``seed``,
+    ``resolution``, ``camera``, ``aovs``, ``time``, ``curve_shape``, ``skip_invalid``...).
+    The result's ``stats`` holds timings per phase and ray counts."""
+    from usdhair.usd.scene import open_stage
+
+    stage = open_stage(stage_or_path) if isinstance(stage_or_path, (str, bytes)) or hasattr(
+        stage_or_path, "__fspath__") else stage_or_path
+    with RenderSession(stage, RenderOptions(**options)) as session:
+        return session.render()

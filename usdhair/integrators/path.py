@@ -115,10 +115,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numba import njit, prange
 
-from usdhair import film as film_mod
+from usdhair.rendering import film as film_mod
 from usdhair.hashing import GOLDEN_GAMMA, mix64, mix64_py, unit_float
-from usdhair.integrator import Timer
-from usdhair import lights as lights_mod
+from usdhair.rendering.options import Timer
+from usdhair.rendering import lights as lights_mod
 from usdhair.shading import layout as L
 from usdhair.shading import physical
 from usdhair.shading.artist import (GLINT_SEED, N_COMPONENTS as N_ARTIST, eval_components, eval_total, glint_shift,
@@ -933,7 +933,7 @@ def trace_leaving(embree, origins, directions, own_item, own_radius, own_tangent
     within its tube's reach (a thicker or curved stretch) is skipped by tracing on from
     just past it, at most ``SELF_SKIP_ATTEMPTS`` times; a ray still on its own fiber then
     counts as a miss."""
-    from usdhair import trace
+    from usdhair.embree import trace
 
     origins = np.ascontiguousarray(origins, np.float32)
     directions = np.ascontiguousarray(directions, np.float32)
@@ -964,7 +964,7 @@ def _visible(prepared, vertices, wi, dist, weight):
     neither (the white furnace test fails by several percent otherwise); as in the default
     integrator, hair rays leave a little toward the light and ignore their own fiber (its
     far-field scattering function already accounts for light that crosses it)."""
-    from usdhair import trace
+    from usdhair.embree import trace
 
     live = np.any(weight > 0, axis=1)
     if not live.any():
@@ -1002,7 +1002,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
 
     ``options``: a RenderOptions (``seed`` is read; ``max_bounces`` / ``rr_start`` too when
     present); ``path_options`` overrides those two."""
-    from usdhair import trace
+    from usdhair.embree import trace
 
     po = path_options or PathOptions.from_options(options)
     seed = int(options.seed)
@@ -1199,7 +1199,7 @@ def render(session, spp=None, path_options=None, checkpoint=None, resume=False, 
     and an existing checkpoint, its film is continued (its seed, bounces and resolution
     must match these options, else ValueError). Returns a RenderResult like
     ``RenderSession.render``."""
-    from usdhair.integrator import Stats
+    from usdhair.rendering.options import Stats
 
     options = session.options
     po = path_options or PathOptions.from_options(options)

@@ -1,0 +1,1 @@
+"""Embree: the ctypes binding, the numba ray loops and the shadow-path methods."""

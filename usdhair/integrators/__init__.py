@@ -1,0 +1,1 @@
+"""Integrators: the default one (direct light through shadow paths) and the path tracer."""

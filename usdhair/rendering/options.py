@@ -1,0 +1,63 @@
+"""What a render is asked for (``RenderOptions``) and what it returns (``RenderResult``,
+``Stats``): plain types shared by the session, the integrators and the CLI."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+
+@dataclass
+class RenderOptions:
+    spp: int = 4
+    seed: int = 0
+    resolution: tuple | None = None     # (width, height); None: render settings, else 640x480
+    camera: str | None = None           # camera prim path; None: render settings camera
+    aovs: list | None = None            # component layers to write; None: RenderVars, else all
+    time: float | None = None           # USD time code; None: the default time
+    curve_shape: str = "round"          # 'round' tubes or 'flat' ray-facing ribbons
+    skip_invalid: bool = False          # render a stage with validation errors anyway
+    validate: bool = True
+    progress: object = None             # callable(done, total) or None
+    shadows: str = "ribbons"            # shadow method (usdhair.embree.shadows.METHODS, docs/shadows.md)
+
+    def __post_init__(self):
+        if self.spp < 1:
+            raise ValueError("spp must be at least 1")
+        if self.curve_shape not in ("round", "flat"):
+            raise ValueError("curve_shape must be 'round' or 'flat'")
+        from usdhair.embree.shadows import METHODS
+
+        if self.shadows not in METHODS:
+            raise ValueError(f"shadows must be one of {', '.join(METHODS)}")
+
+
+class RenderResult(dict):
+    """``{aov: (H, W, C) float32}`` plus ``stats`` (timings per phase, rays traced...)."""
+
+    def __init__(self, images, stats):
+        super().__init__(images)
+        self.stats = stats
+
+
+@dataclass
+class Stats:
+    phases: dict = field(default_factory=dict)
+    camera_rays: int = 0
+    shadow_rays: int = 0
+
+    def add(self, phase, seconds):
+        self.phases[phase] = self.phases.get(phase, 0.0) + seconds
+
+
+class Timer:
+    """``with Timer(stats, phase):`` adds the block's wall time to ``stats`` under ``phase``."""
+
+    def __init__(self, stats, phase):
+        self.stats, self.phase = stats, phase
+
+    def __enter__(self):
+        self.start = time.perf_counter()
+
+    def __exit__(self, *exc):
+        self.stats.add(self.phase, time.perf_counter() - self.start)

@@ -1,0 +1,1 @@
+"""The USD side: schema parameters, stage extraction into a ``Scene``, validation."""
