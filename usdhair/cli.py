@@ -492,6 +492,8 @@ def build_parser() -> argparse.ArgumentParser:
     # Listed for --help; main() hands their arguments to the modules themselves.
     sub.add_parser("validate", help="run the pipeline checks (usdhair validate --help)")
     sub.add_parser("groom", help="write a procedural groom stage (usdhair groom --help)")
+    sub.add_parser("lookdev", help="look-dev a stage in the browser (usdhair lookdev --help)")
+    sub.add_parser("turntable", help="render a 360-degree turntable (usdhair turntable --help)")
     return parser
 
 
@@ -510,6 +512,11 @@ def main(argv=None) -> int:
             from usdhair import groom
 
             return int(groom.main(argv[1:]) or 0)
+        if argv and argv[0] in ("lookdev", "turntable"):
+            from usdhair.lookdev import commands
+
+            run = commands.lookdev_main if argv[0] == "lookdev" else commands.turntable_main
+            return int(run(argv[1:]) or 0)
         args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except (UsdHairError, UsageError) as error:

@@ -1,0 +1,225 @@
+"""usdhair lookdev: the controls come from the schema, the server checks every edit,
+the token gates every request, and a saved look renders from the CLI what the edit
+renders in memory. The page in a real browser: tests/test_lookdev_browser.py."""
+
+import hashlib
+import os
+
+import numpy as np
+import pytest
+
+pytest.importorskip("starlette")
+pytest.importorskip("httpx")
+
+import usdhair  # noqa: E402,F401  (registers the schema)
+from pxr import Usd  # noqa: E402
+from starlette.testclient import TestClient  # noqa: E402
+from starlette.websockets import WebSocketDisconnect  # noqa: E402
+
+from usdhair.lookdev import controls  # noqa: E402
+from usdhair.lookdev.commands import frame_path  # noqa: E402
+
+ROUGHNESS = "hair:specular:roughness"
+
+
+@pytest.fixture
+def lookdev(sheet_file):
+    """A running app over the sheet stage (32 px wide, 2 spp) and its test client."""
+    from usdhair.lookdev.app import build_app
+    from usdhair.lookdev.live import LiveView
+    from usdhair.usd.scene import open_stage
+
+    look_path = str(sheet_file.with_suffix(".look.usda"))
+    view = LiveView(open_stage(sheet_file), look_path=look_path, spp=2, width=32)
+    app, routes = build_app(view, look_path, "secret-token")
+    with TestClient(app) as client:
+        yield client, view, routes, look_path
+    view.close()
+
+
+def _post(client, path, body):
+    return client.post(path, json=body, headers={"X-Usdhair-Token": "secret-token"})
+
+
+# ------------------------------------------------------------------ controls from the schema
+def test_controls_follow_the_prim_definition():
+    definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(usdhair.SCHEMA_NAME)
+    names = [n for n in definition.GetPropertyNames() if definition.GetAttributeDefinition(n)]
+    table = controls.controls()
+    assert sorted(table) == sorted(names)
+    for name in names:
+        attr = definition.GetAttributeDefinition(name)
+        control = table[name]
+        assert control.group == attr.GetMetadata("displayGroup")
+        assert control.label == attr.GetMetadata("displayName")
+        hard = (attr.GetMetadata("limits") or {}).get("hard", {})
+        if control.kind == "float" and "maximum" in hard:
+            assert control.hard[1] == pytest.approx(hard["maximum"])
+    grouped = {n for panel in controls.panels() for n in panel["controls"]}
+    assert grouped == set(names)
+    assert controls.panels()[0]["controls"] == [controls.MODEL_ATTRIBUTE]
+
+
+def test_model_and_link_decide_what_is_shown():
+    table = controls.controls()
+    assert table["hair:physical:ior"].models == ("physical",)
+    assert table["hair:kajiyaKay:specular:scale"].models == ("kajiyaKay",)
+    assert table[ROUGHNESS].models == ("artist",)
+    assert table["hair:ms:specular:roughness"].unlinked_only
+    assert not table[ROUGHNESS].unlinked_only
+
+
+@pytest.mark.parametrize("name, value, words", [
+    (ROUGHNESS, 400.0, "above the hard maximum 90"),
+    (ROUGHNESS, -1, "below the hard minimum 0"),
+    (ROUGHNESS, "abc", "needs a number"),
+    (ROUGHNESS, True, "needs a number"),
+    (ROUGHNESS, float("nan"), "finite"),
+    ("hair:specular:color", [1, 2], "three numbers"),
+    ("hair:specular:color", [1, -0.5, 0], "below the hard minimum"),
+    ("hair:multipleScattering:linked", 1, "true or false"),
+    ("hair:model", "toon", "not one of artist"),
+    ("hair:nothing", 1.0, "not a HairShadingAPI attribute"),
+])
+def test_check_edit_refuses(name, value, words):
+    with pytest.raises(controls.EditError, match=words):
+        controls.check_edit(name, value)
+
+
+def test_check_edit_converts():
+    assert controls.check_edit(ROUGHNESS, 12) == 12.0
+    assert controls.check_edit("hair:specular:color", [0, 0.5, 2]) == [0.0, 0.5, 2.0]
+    assert controls.check_edit("hair:model", "physical") == "physical"
+
+
+def test_frame_path():
+    assert frame_path("out/turn.####.png", 7) == "out/turn.0007.png"
+    assert frame_path("turn.png", 12) == "turn.0012.png"
+
+
+# ------------------------------------------------------------------ the app
+def test_token_is_required(lookdev):
+    client, *_ = lookdev
+    assert client.get("/").status_code == 403
+    assert client.get("/?token=wrong").status_code == 403
+    assert client.get("/api/state").status_code == 403
+    assert client.get("/static/app.js").status_code == 403
+    assert client.get("/render/current.png").status_code == 403
+    with pytest.raises(WebSocketDisconnect):
+        with client.websocket_connect("/ws") as ws:
+            ws.receive_text()
+    page = client.get("/?token=secret-token")
+    assert page.status_code == 200 and "secret-token" in page.text
+    assert client.get("/static/app.js?token=secret-token").status_code == 200
+
+
+def test_only_own_assets_are_served(lookdev):
+    client, *_ = lookdev
+    for path in ("/static/index.html", "/static/..%2Fapp.py", "/static/../app.py", "/static/%2Fetc%2Fpasswd"):
+        assert client.get(path + "?token=secret-token").status_code == 404
+
+
+def test_bad_edit_is_a_message_and_the_session_carries_on(lookdev):
+    client, view, routes, _ = lookdev
+    prim = view.prims[0]
+    answer = _post(client, "/api/edit", {"prim": prim, "name": ROUGHNESS, "value": 400})
+    assert answer.status_code == 400
+    assert "hard maximum 90" in answer.json()["error"]
+    assert _post(client, "/api/edit", {"prim": "/etc/passwd", "name": ROUGHNESS, "value": 1}).status_code == 400
+    assert _post(client, "/api/edit", {"name": ROUGHNESS}).status_code == 400
+    assert client.post("/api/edit?token=secret-token", content=b"not json").status_code == 400
+    assert view.look.state() == {}
+    ok = _post(client, "/api/edit", {"prim": prim, "name": ROUGHNESS, "value": 20})
+    assert ok.status_code == 200 and ok.json()["state"]["values"][ROUGHNESS] == 20.0
+    frame = view.wait_for(generation=view.generation)
+    assert frame.png.startswith(b"\x89PNG")
+
+
+def test_frames_stream_over_the_websocket(lookdev):
+    client, view, *_ = lookdev
+    view.wait_for(1)
+    with client.websocket_connect("/ws?token=secret-token") as ws:
+        meta = ws.receive_json()
+        assert meta["type"] == "frame" and meta["spp"] >= 1
+        assert ws.receive_bytes().startswith(b"\x89PNG")
+
+
+def test_edit_changes_the_image_and_undo_restores_it(lookdev):
+    client, view, *_ = lookdev
+    prim = view.prims[0]
+    before = view.wait_for().png
+    _post(client, "/api/edit", {"prim": prim, "name": "hair:specular:scale", "value": 3.0})
+    edited = view.wait_for(generation=view.generation).png
+    assert edited != before
+    state = _post(client, "/api/undo", {}).json()["state"]
+    assert state["values"]["hair:specular:scale"] == pytest.approx(0.05)
+    assert not state["canUndo"] and state["canRedo"]
+    assert view.wait_for(generation=view.generation).png == before
+    state = _post(client, "/api/redo", {}).json()["state"]
+    assert state["values"]["hair:specular:scale"] == 3.0
+
+
+def test_slider_gesture_is_one_undo_step(lookdev):
+    client, view, *_ = lookdev
+    prim = view.prims[0]
+    for value in (10, 11, 12):
+        _post(client, "/api/edit", {"prim": prim, "name": ROUGHNESS, "value": value, "gesture": "g1"})
+    state = _post(client, "/api/undo", {}).json()["state"]
+    assert state["values"][ROUGHNESS] == pytest.approx(7.0) and not state["canUndo"]
+
+
+def test_save_writes_a_look_the_cli_validates_and_renders(lookdev, sheet_file, tmp_path):
+    from usdhair import cli
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.output import read_exr
+    from usdhair.rendering.session import RenderSession
+
+    client, view, _, look_path = lookdev
+    prim = view.prims[0]
+    source_digest = hashlib.sha256(sheet_file.read_bytes()).hexdigest()
+    for name, value in ((ROUGHNESS, 18.0), ("hair:transmission:color", [0.2, 0.5, 0.9])):
+        assert _post(client, "/api/edit", {"prim": prim, "name": name, "value": value}).status_code == 200
+    saved = _post(client, "/api/save", {}).json()
+    assert saved["result"] == look_path and not saved["state"]["modified"]
+    assert hashlib.sha256(sheet_file.read_bytes()).hexdigest() == source_digest
+    assert not [n for n in os.listdir(tmp_path) if n.endswith(".tmp")]
+
+    assert cli.main(["validate", look_path]) == 0
+    out = tmp_path / "look.exr"
+    assert cli.main(["render", look_path, "--spp", "2", "-o", str(out), "--no-preview", "-q"]) == 0
+
+    # The same edits authored straight into the source stage, rendered in memory.
+    stage = Usd.Stage.Open(str(sheet_file))
+    stage.GetPrimAtPath(prim).GetAttribute(ROUGHNESS).Set(18.0)
+    from pxr import Gf
+
+    stage.GetPrimAtPath(prim).GetAttribute("hair:transmission:color").Set(Gf.Vec3f(0.2, 0.5, 0.9))
+    with RenderSession(stage, RenderOptions(spp=2)) as session:
+        expected = session.render()["beauty"]
+    np.testing.assert_array_equal(read_exr(out)["beauty"], expected)
+
+
+def test_contact_sheet_is_nine_tiles(lookdev):
+    client, view, *_ = lookdev
+    answer = client.get("/contact-sheet.png?token=secret-token")
+    assert answer.status_code == 200 and answer.content.startswith(b"\x89PNG")
+    width, height = int.from_bytes(answer.content[16:20], "big"), int.from_bytes(answer.content[20:24], "big")
+    assert width == 3 * 192 and height == 3 * 192   # the sheet stage is square
+
+
+def test_turntable_writes_every_frame(sheet_file, tmp_path):
+    from usdhair import cli
+
+    pattern = str(tmp_path / "turn.####.png")
+    assert cli.main(["turntable", str(sheet_file), "--frames", "3", "--spp", "1", "--width", "24",
+                     "-o", pattern, "-q"]) == 0
+    frames = sorted(p.name for p in tmp_path.glob("turn.*.png"))
+    assert frames == ["turn.0001.png", "turn.0002.png", "turn.0003.png"]
+    assert (tmp_path / "turn.0001.png").read_bytes() != (tmp_path / "turn.0002.png").read_bytes()
+
+
+def test_turntable_bad_rig_is_one_line(sheet_file, tmp_path, capsys):
+    from usdhair import cli
+
+    assert cli.main(["turntable", str(sheet_file), "--rig", "disco", "-o", str(tmp_path / "t.png")]) == 2
+    assert "unknown light rig 'disco'" in capsys.readouterr().err

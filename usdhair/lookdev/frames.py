@@ -1,0 +1,53 @@
+"""Frames for the page: float images to display-referred 8-bit PNG bytes in memory.
+
+The display transform is the one the CLI's preview PNG uses
+(``usdhair.rendering.output.display_transform`` from the renderer's working space), so
+the page shows what ``usdhair render`` writes. The beauty is premultiplied over black,
+which is what the page shows behind the hair. PNG is encoded here with ``zlib`` (fast
+level: a 512×512 frame takes a few milliseconds) because OpenImageIO writes only to files.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+
+import numpy as np
+
+
+def to_display(rgb_linear: np.ndarray) -> np.ndarray:
+    """(H, W, 3) scene-linear -> (H, W, 3) uint8 through the preview's OCIO view."""
+    from usdhair.cli import _working_space
+    from usdhair.rendering import output
+
+    encoded = output.display_transform(np.ascontiguousarray(rgb_linear[..., :3]),
+                                       source_colorspace=_working_space())
+    return np.floor(np.clip(encoded, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return (struct.pack(">I", len(data)) + kind + data
+            + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+
+def encode_png(rgb8: np.ndarray, level: int = 1) -> bytes:
+    """(H, W, 3) uint8 -> PNG file bytes (8-bit RGB, no filtering)."""
+    rgb8 = np.ascontiguousarray(rgb8, np.uint8)
+    height, width, channels = rgb8.shape
+    if channels != 3:
+        raise ValueError(f"encode_png needs (H, W, 3), got {rgb8.shape}")
+    rows = np.concatenate([np.zeros((height, 1), np.uint8), rgb8.reshape(height, width * 3)], axis=1)
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header)
+            + _chunk(b"IDAT", zlib.compress(rows.tobytes(), level)) + _chunk(b"IEND", b""))
+
+
+def tile(images: list[np.ndarray], columns: int) -> np.ndarray:
+    """Lay equal-sized (H, W, 3) images out in a grid, row by row (black where short)."""
+    height, width, channels = images[0].shape
+    rows = -(-len(images) // columns)
+    sheet = np.zeros((rows * height, columns * width, channels), images[0].dtype)
+    for index, image in enumerate(images):
+        r, c = divmod(index, columns)
+        sheet[r * height:(r + 1) * height, c * width:(c + 1) * width] = image
+    return sheet

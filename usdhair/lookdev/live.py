@@ -1,0 +1,221 @@
+"""The live view: one stage, its look layer, and a progressive render that restarts on
+every change.
+
+One worker thread owns the rendering; every change (an edit, undo, the camera, the
+rig, the AOV shown) goes through :meth:`LiveView.change`, which waits for the batch in
+flight, applies the change under the same lock and restarts the refinement. Renders
+go through ``RenderSession`` only: the session's change tracking decides what is
+re-read (see docs/lookdev.md for what each edit costs today).
+
+Refinement: batches of 1, 1, 2, 4, 8... samples, each a ``session.render()`` with its
+own seed, averaged with weights equal to their sample counts, up to ``spp`` samples.
+A batch is short, so a change waits at most one batch.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from usdhair.errors import UsdHairError
+from usdhair.lookdev import frames
+from usdhair.lookdev.look_layer import LookLayer
+from usdhair.lookdev.staging import CAMERA, Staging
+
+BATCHES = (1, 1, 2, 4, 8, 16, 32)
+_SEED_STRIDE = 1_000_003       # batch k renders with seed + k * stride: distinct samples
+
+
+@dataclass
+class Frame:
+    version: int                # bumps on every published image
+    generation: int             # bumps on every change (a new accumulation)
+    png: bytes
+    spp: int
+    target_spp: int
+    seconds: float              # since the change that started this generation
+    aov: str
+    warnings: list = field(default_factory=list)
+
+
+def curve_prims(stage) -> list[str]:
+    from pxr import UsdGeom
+
+    return [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
+
+
+class LiveView:
+    def __init__(self, stage, *, look_path: str | None = None, spp: int = 16, width: int = 512,
+                 seed: int = 0, shadows: str = "ribbons"):
+        from usdhair.rendering.options import RenderOptions
+        from usdhair.rendering.session import RenderSession
+
+        self.stage = stage
+        self.look = LookLayer(stage, look_path)
+        self.staging = Staging(stage)
+        self.prims = curve_prims(stage)
+        self.target_spp = int(spp)
+        self.seed = int(seed)
+        self.aov = "beauty"
+        self.resolution = _resolution(stage, width)
+        self.options = RenderOptions(spp=1, seed=seed, resolution=self.resolution, camera=CAMERA,
+                                     skip_invalid=True, shadows=shadows)
+        self.session = RenderSession(stage, self.options)
+        self._cond = threading.Condition(threading.RLock())
+        self._count_lock = threading.Lock()
+        self._waiting = 0                # changes queued behind the batch in flight
+        self._stopped = False
+        self._listeners = []
+        self._generation = 0
+        self._restart()
+        self.frame: Frame | None = None
+        self.error: str | None = None
+        self._version = 0
+        self._thread = threading.Thread(target=self._run, name="usdhair-lookdev", daemon=True)
+        self._thread.start()
+
+    # -- changes --------------------------------------------------------------------------
+    def change(self, apply, *args, **kwargs):
+        """Run ``apply(*args)`` with the render paused, then restart the refinement.
+        Exceptions from ``apply`` propagate (the view keeps its previous state)."""
+        return self._paused(True, apply, *args, **kwargs)
+
+    def read(self, fn, *args):
+        """Run ``fn(*args)`` against the stage with the render paused; nothing restarts."""
+        return self._paused(False, fn, *args)
+
+    def _paused(self, restart, fn, *args, **kwargs):
+        # Announce the wait first: the worker yields the lock to a waiting change
+        # instead of starting its next batch.
+        with self._count_lock:
+            self._waiting += 1
+        with self._cond:
+            try:
+                result = fn(*args, **kwargs)
+                if restart:
+                    self._restart()
+            finally:
+                with self._count_lock:
+                    self._waiting -= 1
+                self._cond.notify_all()
+        return result
+
+    def _restart(self):
+        self._generation += 1
+        self._sum = None
+        self._spp_done = 0
+        self._batch = 0
+        self._started = time.perf_counter()
+
+    def set_aov(self, aov: str) -> None:
+        from usdhair.rendering.film import BEAUTY, COMPONENTS
+
+        if aov not in (BEAUTY, *COMPONENTS):
+            raise UsdHairError(f"unknown AOV {aov!r}; choose from beauty, {', '.join(COMPONENTS)}")
+        with self._cond:
+            self.aov = aov
+            if self._sum is not None:     # same samples, another layer: no re-render
+                self._publish()
+
+    def subscribe(self, callback) -> None:
+        """``callback()`` is called (from the worker thread) after each new frame."""
+        self._listeners.append(callback)
+
+    def unsubscribe(self, callback) -> None:
+        if callback in self._listeners:
+            self._listeners.remove(callback)
+
+    # -- rendering ------------------------------------------------------------------------
+    def _run(self):
+        while True:
+            with self._cond:
+                while not self._stopped and (self._waiting or self._spp_done >= self.target_spp):
+                    self._cond.wait()
+                if self._stopped:
+                    return
+                try:
+                    self._render_batch()
+                    self.error = None
+                except UsdHairError as error:
+                    self.error = str(error)
+                    self._spp_done = self.target_spp      # wait for the next change
+                    self._notify()
+            time.sleep(0)   # let a waiting change take the lock
+
+    def _render_batch(self):
+        batch = min(BATCHES[min(self._batch, len(BATCHES) - 1)], self.target_spp - self._spp_done)
+        self.options.spp = batch
+        self.options.seed = self.seed + self._batch * _SEED_STRIDE
+        images = self.session.render()
+        weighted = {name: image.astype(np.float64) * batch for name, image in images.items()
+                    if name != "depth"}
+        if self._sum is None:
+            self._sum = weighted
+        else:
+            for name, image in weighted.items():
+                self._sum[name] += image
+        self._spp_done += batch
+        self._batch += 1
+        self._warnings = list(images.stats.get("warnings", []))
+        self._publish()
+
+    def image(self, aov: str | None = None) -> np.ndarray:
+        """The current accumulated (H, W, C) float32 image of ``aov``."""
+        return (self._sum[aov or self.aov] / max(self._spp_done, 1)).astype(np.float32)
+
+    def _publish(self):
+        rgb = self.image()[..., :3]
+        self._version += 1
+        self.frame = Frame(version=self._version, generation=self._generation,
+                           png=frames.encode_png(frames.to_display(rgb)), spp=self._spp_done,
+                           target_spp=self.target_spp, seconds=time.perf_counter() - self._started,
+                           aov=self.aov, warnings=getattr(self, "_warnings", []))
+        self._notify()
+
+    def _notify(self):
+        for callback in list(self._listeners):
+            callback()
+
+    def wait_for(self, spp: int | None = None, generation: int | None = None, timeout: float = 120.0) -> Frame:
+        """Block until the current generation (or ``generation``) has ``spp`` samples
+        (default: the target); for tests, benchmarks and the turntable."""
+        deadline = time.monotonic() + timeout
+        want = self.target_spp if spp is None else spp
+        while time.monotonic() < deadline:
+            frame = self.frame
+            gen = self._generation if generation is None else generation
+            if self.error and self._spp_done >= self.target_spp:
+                raise UsdHairError(self.error)
+            if frame is not None and frame.generation >= gen and frame.spp >= min(want, self.target_spp):
+                return frame
+            time.sleep(0.005)
+        raise TimeoutError(f"no {want}-spp frame within {timeout:g} s")
+
+    @property
+    def generation(self) -> int:
+        return self._generation
+
+    def close(self):
+        with self._cond:
+            self._stopped = True
+            self._cond.notify_all()
+        self._thread.join(timeout=30)
+        self.session.close()
+
+
+def _resolution(stage, width: int) -> tuple[int, int]:
+    """``width`` pixels across at the render settings' aspect (640×480 without)."""
+    from usdhair.usd.scene import DEFAULT_RESOLUTION
+    from pxr import UsdRender
+
+    w, h = DEFAULT_RESOLUTION
+    for prim in stage.Traverse():
+        if prim.IsA(UsdRender.Settings):
+            value = UsdRender.Settings(prim).GetResolutionAttr().Get()
+            if value is not None and value[0] > 0 and value[1] > 0:
+                w, h = int(value[0]), int(value[1])
+            break
+    return int(width), max(1, round(width * h / w))
