@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("starlette")
-pytest.importorskip("httpx")
+pytest.importorskip("httpx2")  # what starlette.testclient drives
 
 import usdhair  # noqa: E402,F401  (registers the schema)
 from pxr import Usd  # noqa: E402

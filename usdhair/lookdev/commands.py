@@ -6,7 +6,6 @@ import argparse
 import os
 import re
 import secrets
-import socket
 import sys
 
 from usdhair.errors import OutputError, UsdHairError
@@ -55,24 +54,12 @@ def lookdev_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _listen(host: str, port: int) -> socket.socket:
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    try:
-        sock.bind((host, port))
-    except OSError as error:
-        sock.close()
-        raise UsdHairError(f"cannot listen on {host}:{port}: {error.strerror}") from None
-    sock.listen(64)
-    return sock
-
-
 def lookdev_main(argv) -> int:
     args = lookdev_parser().parse_args(argv)
     import uvicorn
 
     from usdhair.lookdev.app import build_app
+    from usdhair.lookdev.server import listen
     from usdhair.lookdev.live import LiveView
     from usdhair.usd.scene import open_stage
 
@@ -83,7 +70,7 @@ def lookdev_main(argv) -> int:
     view = LiveView(stage, look_path=look_path, spp=args.spp, width=args.width)
     token = secrets.token_urlsafe(24)
     app, _ = build_app(view, look_path, token)
-    sock = _listen(args.host, args.port)
+    sock = listen(args.host, args.port)
     host, port = sock.getsockname()[:2]
     shown = f"[{host}]" if ":" in host else host
     url = f"http://{shown}:{port}/?token={token}"
@@ -96,7 +83,7 @@ def lookdev_main(argv) -> int:
         import webbrowser
 
         webbrowser.open(url)
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", ws="websockets"))
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", ws="websockets-sansio"))
     try:
         server.run(sockets=[sock])
     finally:

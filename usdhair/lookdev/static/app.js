@@ -93,12 +93,13 @@ function buildControl(name) {
     slider.min = lo; slider.max = hi; slider.step = (hi - lo) / 1000;
     const entry = numberInput(0);
     let gesture = null;
-    slider.addEventListener("pointerdown", () => { gesture = "g" + (++gestureCounter); });
+    slider.addEventListener("pointerdown", () => { gesture = "g" + (++gestureCounter); row.dragging = true; });
+    slider.addEventListener("pointerup", () => { row.dragging = false; });
     slider.addEventListener("input", () => {
       entry.value = Number(slider.value).toPrecision(4) * 1;
       sendEdit(name, Number(slider.value), gesture || "k" + (++gestureCounter), row);
     });
-    slider.addEventListener("change", () => { gesture = null; });
+    slider.addEventListener("change", () => { gesture = null; row.dragging = false; });
     entry.addEventListener("change", () => {
       const v = entry.value.trim() === "" ? NaN : Number(entry.value);
       sendEdit(name, Number.isFinite(v) ? v : entry.value, null, row);
@@ -194,9 +195,7 @@ function applyState(next) {
   $("save").textContent = state.modified ? "Save look *" : "Save look";
   $("swap-a").disabled = !state.hasSnapshot;
   document.querySelectorAll(".control").forEach((row) => {
-    if (!row.contains(document.activeElement) || row.querySelector("input[type=range]") !== document.activeElement) {
-      row.setValue(state.values[row.dataset.name]);
-    }
+    if (!row.dragging) row.setValue(state.values[row.dataset.name]);   // not under the user's hand
   });
   updateVisibility();
 }
