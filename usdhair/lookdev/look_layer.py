@@ -43,6 +43,13 @@ class LookLayer:
 
         self.stage = stage
         self.layer = Sdf.Layer.CreateAnonymous("usdhair-look.usda")
+        # An empty 'over' per curves prim up front: a prim spec appearing later is a
+        # resync, which the render session counts as a geometry change.
+        from pxr import UsdGeom
+
+        for prim in stage.Traverse():
+            if prim.IsA(UsdGeom.BasisCurves):
+                Sdf.CreatePrimInLayer(self.layer, prim.GetPath())
         session = stage.GetSessionLayer()
         session.subLayerPaths.insert(0, self.layer.identifier)
         self._undo: list[_Edit] = []
@@ -162,6 +169,7 @@ class LookLayer:
         source = self.stage.GetRootLayer()
         out = Sdf.Layer.CreateAnonymous("usdhair-look-export.usda")
         out.TransferContent(self.layer)
+        out.RemoveInertSceneDescription()     # the empty overs of prims never edited
         source_path = source.realPath or source.identifier
         try:
             reference = os.path.relpath(source_path, os.path.dirname(os.path.abspath(path)))

@@ -60,6 +60,9 @@ function sendEdit(name, value, gesture, row) {
   });
 }
 
+// Values come back as float32: show 0.7, not 0.699999988.
+function shortNumber(v) { return Number(Number(v).toPrecision(5)); }
+
 function numberInput(value) {
   const input = document.createElement("input");
   input.type = "number";
@@ -105,13 +108,14 @@ function buildControl(name) {
       sendEdit(name, Number.isFinite(v) ? v : entry.value, null, row);
     });
     row.append(slider, entry);
-    row.setValue = (v) => { slider.value = v; entry.value = v; };
+    row.setValue = (v) => { slider.value = v; entry.value = shortNumber(v); };
   } else if (control.kind === "color") {
     const picker = document.createElement("input");
     picker.type = "color";
     const entries = document.createElement("span");
     const fields = [0, 1, 2].map(() => numberInput(0));
-    fields.forEach((f) => { f.style.width = "50px"; entries.appendChild(f); });
+    entries.className = "rgb";
+    fields.forEach((f) => entries.appendChild(f));
     picker.addEventListener("input", () => {
       const rgb = fromHex(picker.value);
       fields.forEach((f, i) => { f.value = rgb[i].toFixed(3); });
@@ -121,7 +125,7 @@ function buildControl(name) {
       sendEdit(name, fields.map((x) => Number(x.value)), null, row);
     }));
     row.append(picker, entries);
-    row.setValue = (v) => { picker.value = toHex(v); fields.forEach((f, i) => { f.value = +v[i].toFixed(4); }); };
+    row.setValue = (v) => { picker.value = toHex(v); fields.forEach((f, i) => { f.value = shortNumber(v[i]); }); };
   } else if (control.kind === "bool") {
     const box = document.createElement("input");
     box.type = "checkbox";

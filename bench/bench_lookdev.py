@@ -1,0 +1,122 @@
+"""Look-dev latency: edit -> first updated image (1 spp) and -> the 16-spp image, through
+the same ``LiveView`` the web app uses (so through ``RenderSession``'s public API).
+
+    .venv/bin/python bench/bench_lookdev.py [--width 512] [--spp 16] [--repeat 2]
+        [--strands 20000] [--skip-groom] [--stage examples/straight.usda ...]
+
+For each stage: the first render, then per kind of edit (single-scattering parameter,
+multiple-scattering parameter, light rig, camera orbit) the wall time from the change
+to the first image and to the full image, and how many geometry / parameter syncs the
+session ran (a geometry sync re-reads the stage and rebuilds the BVH). Each edit is made
+after the previous one has converged, so no batch is in flight. ``--repeat`` repeats
+every edit with alternating values to show the noise of this shared machine. Targets
+(issue 12, 20k strands at 512x512): single-scattering edit <= 0.25 s to 1 spp and <= 2 s
+to 16 spp, multiple-scattering edit <= 0.5 s, light edit or orbit <= 0.5 s with no BVH
+rebuild. Results are written up in docs/lookdev.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EDITS = (
+    ("single-scattering", "hair:specular:roughness", (12.0, 7.0)),
+    ("multiple-scattering", "hair:multipleScattering:forwardDensity", (0.5, 0.7)),
+)
+
+
+def measure(view, apply, *args):
+    syncs = dict(view.session.syncs)
+    cpu = time.process_time()
+    start = time.perf_counter()
+    view.change(apply, *args)
+    generation = view.generation
+    view.wait_for(1, generation=generation, timeout=1800)
+    first = time.perf_counter() - start
+    view.wait_for(generation=generation, timeout=1800)
+    full = time.perf_counter() - start
+    cpu = time.process_time() - cpu
+    after = view.session.syncs
+    return {"first": round(first, 3), "full": round(full, 3), "full_cpu": round(cpu, 3),
+            "geometry_syncs": after["geometry"] - syncs["geometry"],
+            "param_syncs": after["params"] - syncs["params"]}
+
+
+def bench_stage(path, width, spp, repeat):
+    from usdhair.lookdev.live import LiveView
+    from usdhair.usd.scene import open_stage
+
+    stage = open_stage(path)
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        view = LiveView(stage, look_path=os.path.join(tmp, "look.usda"), spp=spp, width=width)
+        try:
+            view.wait_for(1, timeout=1800)
+            first = time.perf_counter() - start
+            view.wait_for(timeout=1800)
+            result = {"stage": os.path.relpath(path, ROOT) if path.startswith(ROOT) else os.path.basename(path),
+                      "curves": int(view.session.scene.n_curves), "resolution": list(view.resolution),
+                      "spp": spp, "first_render": {"first": round(first, 3),
+                                                   "full": round(time.perf_counter() - start, 3)},
+                      "edits": {}}
+            prim = view.prims[0]
+            rows = []
+            for r in range(repeat):
+                for kind, name, values in EDITS:
+                    rows.append((kind, measure(view, view.look.set, prim, name, values[r % 2])))
+                rows.append(("light rig", measure(view, view.staging.set_rig,
+                                                  "lookdev:left" if r % 2 == 0 else "stage")))
+                rows.append(("camera orbit", measure(view, view.staging.orbit, 20.0, 0.0)))
+            for kind, row in rows:
+                result["edits"].setdefault(kind, []).append(row)
+        finally:
+            view.close()
+    return result
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--width", type=int, default=512)
+    parser.add_argument("--spp", type=int, default=16)
+    parser.add_argument("--repeat", type=int, default=2)
+    parser.add_argument("--strands", type=int, default=20000)
+    parser.add_argument("--skip-groom", action="store_true", help="only the bundled example(s)")
+    parser.add_argument("--stage", action="append",
+                        help="stage to measure (repeatable; default examples/straight.usda)")
+    args = parser.parse_args(argv)
+    stages = args.stage or [os.path.join(ROOT, "examples", "straight.usda")]
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        if not args.skip_groom:
+            groom = os.path.join(tmp, f"wavy_{args.strands}.usda")
+            subprocess.run([sys.executable, "-m", "usdhair", "groom", "--kind", "wavy", "--strands",
+                            str(args.strands), "-o", groom], check=True, stdout=subprocess.DEVNULL)
+            stages = stages + [groom]
+        for path in stages:
+            result = bench_stage(path, args.width, args.spp, args.repeat)
+            results.append(result)
+            print(json.dumps(result), flush=True)
+    print("\nstage                       edit                  first (s)        full (s)         "
+          "full CPU (s)     geometry/param syncs")
+    for result in results:
+        name = f"{result['stage']} ({result['curves']} curves)"
+        fr = result["first_render"]
+        print(f"{name:27s} first render          {fr['first']:<16} {fr['full']:<16}")
+        for kind, rows in result["edits"].items():
+            first = " / ".join(f"{r['first']:.2f}" for r in rows)
+            full = " / ".join(f"{r['full']:.2f}" for r in rows)
+            cpu = " / ".join(f"{r['full_cpu']:.2f}" for r in rows)
+            syncs = " / ".join(f"{r['geometry_syncs']}/{r['param_syncs']}" for r in rows)
+            print(f"{'':27s} {kind:21s} {first:16s} {full:16s} {cpu:16s} {syncs}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
