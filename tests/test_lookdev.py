@@ -223,3 +223,41 @@ def test_turntable_bad_rig_is_one_line(sheet_file, tmp_path, capsys):
 
     assert cli.main(["turntable", str(sheet_file), "--rig", "disco", "-o", str(tmp_path / "t.png")]) == 2
     assert "unknown light rig 'disco'" in capsys.readouterr().err
+
+
+def test_rigs_and_orbit_change_only_the_session_layer(lookdev, sheet_file):
+    client, view, _, look_path = lookdev
+    source = sheet_file.read_bytes()
+    assert _post(client, "/api/rig", {"rig": "dome"}).status_code == 200
+    view.wait_for(generation=view.generation)
+    assert [light.kind for light in view.session.scene.lights] == ["dome"]
+    assert _post(client, "/api/rig", {"rig": "stage"}).status_code == 200
+    view.wait_for(generation=view.generation)
+    assert [light.prim_path for light in view.session.scene.lights] == ["/World/Key"]
+    assert _post(client, "/api/rig", {"rig": "../../etc"}).status_code == 400
+
+    before = view.session.scene.camera.to_world.copy()
+    assert _post(client, "/api/orbit", {"yaw": 90, "pitch": 0}).status_code == 200
+    view.wait_for(generation=view.generation)
+    after = view.session.scene.camera.to_world
+    assert not np.allclose(before, after)
+    assert _post(client, "/api/orbit", {"yaw": "x"}).status_code == 400
+    assert _post(client, "/api/orbit", {"zoom": 0}).status_code == 400
+    assert view.look.state() == {} and sheet_file.read_bytes() == source
+
+
+def test_lookdev_bad_input_is_one_line(tmp_path, capsys):
+    from usdhair import cli
+
+    assert cli.main(["lookdev", str(tmp_path / "missing.usda"), "--no-browser"]) == 2
+    err = capsys.readouterr().err
+    assert "missing.usda: no such file" in err and "Traceback" not in err
+    bad_look = tmp_path / "bad.look.usda"
+    bad_look.write_text("#usda 1.0\nover \"World\" {\n")
+    from conftest import build_sheet_stage
+
+    build_sheet_stage(tmp_path / "s.usda")
+    assert cli.main(["turntable", str(tmp_path / "s.usda"), "--look", str(bad_look),
+                     "-o", str(tmp_path / "t.png")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.look.usda: cannot read the look layer" in err and "Traceback" not in err

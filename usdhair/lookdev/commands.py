@@ -123,7 +123,7 @@ def frame_path(pattern: str, index: int) -> str:
 def turntable_main(argv) -> int:
     args = turntable_parser().parse_args(argv)
     from usdhair.lookdev import staging as staging_mod
-    from usdhair.lookdev.live import _resolution
+    from usdhair.lookdev.live import view_resolution
     from usdhair.lookdev.look_layer import LookLayer
     from usdhair.rendering import output
     from usdhair.rendering.options import RenderOptions
@@ -145,7 +145,7 @@ def turntable_main(argv) -> int:
         LookLayer(stage, args.look)
     stage_rig = staging_mod.Staging(stage)
     stage_rig.set_rig(args.rig)
-    options = RenderOptions(spp=args.spp, seed=args.seed, resolution=_resolution(stage, args.width),
+    options = RenderOptions(spp=args.spp, seed=args.seed, resolution=view_resolution(stage, args.width),
                             camera=staging_mod.CAMERA, skip_invalid=True)
     yaw0, pitch, distance = stage_rig.home
     with RenderSession(stage, options) as session:

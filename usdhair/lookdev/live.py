@@ -14,6 +14,7 @@ A batch is short, so a change waits at most one batch.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from usdhair.lookdev.staging import CAMERA, Staging
 
 BATCHES = (1, 1, 2, 4, 8, 16, 32)
 _SEED_STRIDE = 1_000_003       # batch k renders with seed + k * stride: distinct samples
+log = logging.getLogger("usdhair.lookdev")
 
 
 @dataclass
@@ -60,7 +62,7 @@ class LiveView:
         self.target_spp = int(spp)
         self.seed = int(seed)
         self.aov = "beauty"
-        self.resolution = _resolution(stage, width)
+        self.resolution = view_resolution(stage, width)
         self.options = RenderOptions(spp=1, seed=seed, resolution=self.resolution, camera=CAMERA,
                                      skip_invalid=True, shadows=shadows)
         self.session = RenderSession(stage, self.options)
@@ -139,9 +141,12 @@ class LiveView:
                 try:
                     self._render_batch()
                     self.error = None
-                except UsdHairError as error:
-                    self.error = str(error)
-                    self._spp_done = self.target_spp      # wait for the next change
+                except Exception as error:    # shown in the page; the next change retries
+                    if not isinstance(error, UsdHairError):
+                        log.exception("look-dev render failed")
+                    self.error = str(error) if isinstance(error, UsdHairError) else (
+                        f"internal error: {type(error).__name__}: {error}")
+                    self._spp_done = self.target_spp
                     self._notify()
             time.sleep(0)   # let a waiting change take the lock
 
@@ -206,7 +211,7 @@ class LiveView:
         self.session.close()
 
 
-def _resolution(stage, width: int) -> tuple[int, int]:
+def view_resolution(stage, width: int) -> tuple[int, int]:
     """``width`` pixels across at the render settings' aspect (640×480 without)."""
     from usdhair.usd.scene import DEFAULT_RESOLUTION
     from pxr import UsdRender

@@ -62,9 +62,14 @@ class LookLayer:
     def _load(self, path: str) -> None:
         """Take the opinions of a look saved earlier (its sublayers are the source, not
         part of the look)."""
-        from pxr import Sdf
+        from pxr import Sdf, Tf
 
-        saved = Sdf.Layer.FindOrOpen(path)
+        try:
+            saved = Sdf.Layer.FindOrOpen(path)
+        except Tf.ErrorException as error:
+            from usdhair.usd.scene import tf_error_reason
+
+            raise SceneError(f"cannot read the look layer: {tf_error_reason(error)}", file=path) from None
         if saved is None:
             raise SceneError("cannot read the look layer", file=path)
         for prim_path, name, value in _authored(saved):

@@ -46,17 +46,24 @@ def _rig(name: str):
     return rigs[name]
 
 
-def _look_at(eye, target) -> "Gf.Matrix4d":
+def _frame(z_axis, position=(0.0, 0.0, 0.0)):
+    """A transform whose local +Z points along ``z_axis``, +Y as close to world up as it
+    can be, its origin at ``position``."""
     from pxr import Gf
 
-    z = np.asarray(eye, float) - np.asarray(target, float)   # the camera looks down -Z
-    z /= np.linalg.norm(z)
+    z = np.asarray(z_axis, float)
+    z = z / np.linalg.norm(z)
     up = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.999 else np.array([0.0, 0.0, -1.0])
     x = np.cross(up, z)
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
-    rows = [[*x, 0.0], [*y, 0.0], [*z, 0.0], [*np.asarray(eye, float), 1.0]]
+    rows = [[*x, 0.0], [*y, 0.0], [*z, 0.0], [*np.asarray(position, float), 1.0]]
     return Gf.Matrix4d(*np.array(rows).ravel().tolist())
+
+
+def _look_at(eye, target):
+    # Cameras look down their -Z.
+    return _frame(np.asarray(eye, float) - np.asarray(target, float), eye)
 
 
 class Staging:
@@ -178,19 +185,6 @@ class Staging:
                 light.CreateIntensityAttr(value)
                 light.CreateNormalizeAttr(True)
                 light.CreateColorAttr(Gf.Vec3f(1.0, 0.97, 0.92))
-                light.AddTransformOp().Set(_facing(world))
+                light.AddTransformOp().Set(_frame(world))   # a distant light shines down its -Z
         self.rig = name
 
-
-def _facing(toward_light):
-    """A transform whose -Z (the way a UsdLux distant light shines) points away from
-    ``toward_light``."""
-    from pxr import Gf
-
-    z = np.asarray(toward_light, float)
-    z = z / np.linalg.norm(z)
-    up = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.99 else np.array([0.0, 0.0, -1.0])
-    x = np.cross(up, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return Gf.Matrix4d(*np.array([[*x, 0.0], [*y, 0.0], [*z, 0.0], [0.0, 0.0, 0.0, 1.0]]).ravel().tolist())
