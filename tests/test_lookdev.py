@@ -261,3 +261,25 @@ def test_lookdev_bad_input_is_one_line(tmp_path, capsys):
                      "-o", str(tmp_path / "t.png")]) == 2
     err = capsys.readouterr().err
     assert "bad.look.usda: cannot read the look layer" in err and "Traceback" not in err
+
+
+def test_frames_are_the_preview_png(tmp_path):
+    """The page's frames: the preview's display transform, PNG-encoded losslessly."""
+    from usdhair.cli import _working_space
+    from usdhair.lookdev import frames
+    from usdhair.rendering import output
+
+    rng = np.random.default_rng(1)
+    rgb = (rng.random((20, 30, 3)) * 2.0).astype(np.float32)
+    rgb[:8] = 0.0
+    rgb[9, 4] = (np.nan, 0.3, np.inf)
+    expected = np.floor(np.clip(output.display_transform(rgb, source_colorspace=_working_space()),
+                                0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    display = frames.to_display(rgb)
+    np.testing.assert_array_equal(display, expected)
+    path = tmp_path / "frame.png"
+    path.write_bytes(frames.encode_png(display))
+    import OpenImageIO as oiio
+
+    decoded = oiio.ImageBuf(str(path)).get_pixels(oiio.UINT8)
+    np.testing.assert_array_equal(decoded, display)

@@ -9,20 +9,44 @@ level: a 512×512 frame takes a few milliseconds) because OpenImageIO writes onl
 
 from __future__ import annotations
 
+import functools
 import struct
 import zlib
 
 import numpy as np
 
 
-def to_display(rgb_linear: np.ndarray) -> np.ndarray:
-    """(H, W, 3) scene-linear -> (H, W, 3) uint8 through the preview's OCIO view."""
+@functools.cache
+def _processor():
+    """The preview's OCIO processor, built once: building it (the ACES 2.0 view's
+    tables) costs far more than applying it to a 512×512 frame."""
+    import PyOpenColorIO as ocio
+
     from usdhair.cli import _working_space
     from usdhair.rendering import output
 
-    encoded = output.display_transform(np.ascontiguousarray(rgb_linear[..., :3]),
-                                       source_colorspace=_working_space())
-    return np.floor(np.clip(encoded, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    config = output.load_ocio_config()
+    display = config.getDefaultDisplay()
+    transform = ocio.DisplayViewTransform(src=_working_space() or ocio.ROLE_SCENE_LINEAR,
+                                          display=display, view=config.getDefaultView(display))
+    return config.getProcessor(transform).getDefaultCPUProcessor()
+
+
+def to_display(rgb_linear: np.ndarray) -> np.ndarray:
+    """(H, W, 3) scene-linear -> (H, W, 3) uint8 through the preview's OCIO view
+    (``output.display_transform`` with the CLI's working space, then 8-bit rounding)."""
+    values = np.array(rgb_linear[..., :3], dtype=np.float32, copy=True)
+    values[~np.isfinite(values)] = 0.0       # as the preview does
+    flat = values.reshape(-1, 3)
+    # The view costs microseconds a pixel; the black background is transformed once.
+    lit = np.any(flat != 0.0, axis=1)
+    black = np.zeros((1, 3), np.float32)
+    _processor().applyRGB(black)
+    shaded = np.ascontiguousarray(flat[lit])
+    _processor().applyRGB(shaded)
+    flat[:] = black
+    flat[lit] = shaded
+    return np.floor(np.clip(values, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
