@@ -111,8 +111,9 @@ class LookdevApp:
     async def index(self, request):
         with open(os.path.join(STATIC, "index.html"), encoding="utf-8") as stream:
             html = stream.read()
+        # no-referrer: the token in the URL must not leak to a link the page opens.
         return HTMLResponse(html.replace("__TOKEN__", self.token),
-                            headers={"Cache-Control": "no-store"})
+                            headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"})
 
     async def asset(self, request):
         name = request.path_params["name"]

@@ -7,9 +7,9 @@ flight, applies the change under the same lock and restarts the refinement. Rend
 go through ``RenderSession`` only: the session's change tracking decides what is
 re-read (see docs/lookdev.md for what each edit costs today).
 
-Refinement: batches of 1, 1, 2, 4, 8... samples, each a ``session.render()`` with its
+Refinement: batches of 1, 1, 2, then 4 samples, each a ``session.render()`` with its
 own seed, averaged with weights equal to their sample counts, up to ``spp`` samples.
-A batch is short, so a change waits at most one batch.
+Batches stay small because a change waits for the batch in flight.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from usdhair.lookdev import frames
 from usdhair.lookdev.look_layer import LookLayer
 from usdhair.lookdev.staging import CAMERA, Staging
 
-BATCHES = (1, 1, 2, 4, 8, 16, 32)
+BATCHES = (1, 1, 2, 4)          # the last size repeats
 _SEED_STRIDE = 1_000_003       # batch k renders with seed + k * stride: distinct samples
 log = logging.getLogger("usdhair.lookdev")
 
