@@ -45,6 +45,7 @@ def measure(view, apply, *args):
     cpu = time.process_time() - cpu
     after = view.session.syncs
     return {"first": round(first, 3), "full": round(full, 3), "full_cpu": round(cpu, 3),
+            "first_batch_phases": {k: round(v, 3) for k, v in view.first_phases.items()},
             "geometry_syncs": after["geometry"] - syncs["geometry"],
             "param_syncs": after["params"] - syncs["params"]}
 
@@ -60,11 +61,13 @@ def bench_stage(path, width, spp, repeat):
         try:
             view.wait_for(1, timeout=1800)
             first = time.perf_counter() - start
+            first_phases = dict(view.first_phases)
             view.wait_for(timeout=1800)
             result = {"stage": os.path.relpath(path, ROOT) if path.startswith(ROOT) else os.path.basename(path),
                       "curves": int(view.session.scene.n_curves), "resolution": list(view.resolution),
                       "spp": spp, "first_render": {"first": round(first, 3),
-                                                   "full": round(time.perf_counter() - start, 3)},
+                                                   "full": round(time.perf_counter() - start, 3),
+                                                   "first_batch_phases": first_phases},
                       "edits": {}}
             prim = view.prims[0]
             rows = []
@@ -74,6 +77,8 @@ def bench_stage(path, width, spp, repeat):
                 rows.append(("light rig", measure(view, view.staging.set_rig,
                                                   "lookdev:left" if r % 2 == 0 else "stage")))
                 rows.append(("camera orbit", measure(view, view.staging.orbit, 20.0, 0.0)))
+                for kind, row in rows[-4:]:      # progress, for long runs
+                    print(f"# {os.path.basename(path)} {kind}: {json.dumps(row)}", file=sys.stderr, flush=True)
             for kind, row in rows:
                 result["edits"].setdefault(kind, []).append(row)
         finally:

@@ -44,16 +44,17 @@ def main() -> int:
         try:
             with BackgroundServer(view, look_path) as server:
                 prim = view.prims[0]
-                view.wait_for()
+                view.wait_for(timeout=1800)
                 post(server, "/api/keep-a", {})
                 for name, value in (("hair:transmission:color", [0.95, 0.8, 0.45]),
                                     ("hair:subspecular:color", [0.9, 0.7, 0.4]),
                                     ("hair:transmission:scale", 4.0)):
                     post(server, "/api/edit", {"prim": prim, "name": name, "value": value})
-                view.wait_for(generation=view.generation)
+                view.wait_for(generation=view.generation, timeout=1800)
                 with sync_playwright() as p:
                     chromium = browser.launch(p)
                     page = chromium.new_page(viewport={"width": 1280, "height": 760})
+                    page.set_default_timeout(600_000)
                     page.goto(server.url)
                     page.wait_for_selector("body[data-ready='1'][data-spp='16']")
                     page.locator("#image-a").evaluate(

@@ -74,6 +74,7 @@ class LiveView:
         self._generation = 0
         self._restart()
         self.frame: Frame | None = None
+        self.first_phases: dict = {}     # session phases of the first batch after the last change
         self.error: str | None = None
         self._version = 0
         self._thread = threading.Thread(target=self._run, name="usdhair-lookdev", daemon=True)
@@ -162,6 +163,8 @@ class LiveView:
         else:
             for name, image in weighted.items():
                 self._sum[name] += image
+        if self._batch == 0:   # what the session did for the change (sync, bvh, tables, render)
+            self.first_phases = dict(images.stats.get("phases", {}))
         self._spp_done += batch
         self._batch += 1
         self._warnings = list(images.stats.get("warnings", []))
