@@ -283,3 +283,20 @@ def test_frames_are_the_preview_png(tmp_path):
 
     decoded = oiio.ImageBuf(str(path)).get_pixels(oiio.UINT8)
     np.testing.assert_array_equal(decoded, display)
+
+
+def test_saved_look_loads_back_and_undo_of_a_load_is_empty(sheet_file, tmp_path):
+    from usdhair.lookdev.look_layer import LookLayer
+
+    stage = Usd.Stage.Open(str(sheet_file))
+    look = LookLayer(stage)
+    look.set("/World/Hair", ROUGHNESS, 21.0)
+    look.set("/World/Hair", "hair:model", "kajiyaKay")
+    path = str(tmp_path / "sheet.look.usda")
+    look.save(path)
+    again = LookLayer(Usd.Stage.Open(str(sheet_file)), path)
+    assert again.state() == look.state() and not again.modified and not again.can_undo
+    assert again.value("/World/Hair", ROUGHNESS) == 21.0
+    # The saved text holds the edits only, over the source as its sublayer.
+    text = open(path).read()
+    assert "@sheet.usda@" in text and text.count("hair:") == 2
