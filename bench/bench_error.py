@@ -10,7 +10,7 @@ light at a time, ``front`` (from the camera side), ``side`` or ``back`` (error_l
 
 Sections, each with its own, named reference (all errors over hair pixels, error_lib):
 
-1. ``dual_vs_path``: the path tracer (``pathtrace.render``, 64 bounces, Russian roulette
+1. ``dual_vs_path``: the path tracer (``PathIntegrator``, 64 bounces, Russian roulette
    from 3) and dual scattering (``shadows='exact'``, the visibility the path tracer uses)
    at increasing spp, against the **path reference**: two path renders of ``--ref-spp``/2
    passes with seeds 0 and 1 (checkpointed in ``--cache``, resumed and extended on the
@@ -172,8 +172,8 @@ class Setup:
 
     def path(self, spp, seed, path_options=PATH_OPTIONS, checkpoint=None):
         self.session.options.seed = seed
-        return pathtrace.render(self.session, spp=spp, path_options=path_options,
-                                checkpoint=checkpoint, resume=checkpoint is not None)
+        return self.session.render(pathtrace.PathIntegrator(path_options), spp=spp,
+                                   checkpoint=checkpoint, resume=checkpoint is not None)
 
     def close(self):
         self.session.close()
@@ -475,7 +475,7 @@ def warm_up():
         for model in ("artist", "physical", "kajiyaKay"):
             E.set_model(stage, model)
             session.render()
-            pathtrace.render(session, spp=1, path_options=PATH_OPTIONS)
+            session.render(pathtrace.PathIntegrator(PATH_OPTIONS), spp=1)
         E.set_model(stage, "artist")
         with E.table_choices(46, COARSE_QUADRATURE, None):
             session.invalidate(geometry=False)

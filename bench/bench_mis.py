@@ -59,7 +59,7 @@ def render(stage, res, spp, seed, mis, repeat=1):
     best = np.inf
     with RenderSession(stage, options) as session:
         for _ in range(repeat):
-            result = P.render(session, path_options=P.PathOptions(mis=mis))
+            result = session.render(P.PathIntegrator(P.PathOptions(mis=mis)))
             best = min(best, float(result.stats["phases"]["render"]))
     return result["beauty"].astype(np.float64), best
 

@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 
 from conftest import build_sheet_stage
+from usdhair.integrators import checkpoint as C
 from usdhair.integrators import path as P
+from usdhair.integrators import sampling as S
+from usdhair.shading import artist as A
 from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import RenderOptions
 from usdhair.rendering.session import RenderSession
@@ -48,7 +51,7 @@ def direction(theta, phi=0.3):
 def sample(row, rho, wr, n, seed, shift=0.0):
     u = np.random.default_rng(seed).random((n, 4))
     rep = lambda a: np.ascontiguousarray(np.broadcast_to(a, (n,) + np.shape(a)), np.float64)
-    return P.artist_sample_kernel(rep(wr), rep(TANGENT), rep(row), np.full(n, shift), rho,
+    return A.artist_sample_kernel(rep(wr), rep(TANGENT), rep(row), np.full(n, shift), rho,
                                   np.zeros(n, np.int32), u)
 
 
@@ -70,7 +73,7 @@ def sphere_quadrature(wr, n_theta=700, n_phi=1400):
 def eval_pdf(row, rho, wi, wr, shift=0.0):
     n = len(wi)
     rep = lambda a: np.ascontiguousarray(np.broadcast_to(a, (n,) + np.shape(a)), np.float64)
-    return P.artist_eval_pdf_kernel(np.ascontiguousarray(wi, np.float64), rep(wr), rep(TANGENT), rep(row),
+    return A.artist_eval_pdf_kernel(np.ascontiguousarray(wi, np.float64), rep(wr), rep(TANGENT), rep(row),
                                     np.full(n, shift), rho, np.zeros(n, np.int32))
 
 
@@ -78,9 +81,9 @@ def eval_pdf(row, rho, wi, wr, shift=0.0):
 def test_normal_quantile_inverts_the_cdf_into_the_far_tails():
     p = np.concatenate([10.0 ** -np.arange(1, 300, 7.0), np.linspace(0.01, 0.99, 50)])
     for q in p:
-        x = P.normal_quantile(q)
-        assert P.normal_cdf(x) == pytest.approx(q, rel=1e-9)
-        assert P.normal_cdf(-P.normal_quantile(1 - q)) == pytest.approx(q, rel=1e-6, abs=1e-15)
+        x = S.normal_quantile(q)
+        assert S.normal_cdf(x) == pytest.approx(q, rel=1e-9)
+        assert S.normal_cdf(-S.normal_quantile(1 - q)) == pytest.approx(q, rel=1e-6, abs=1e-15)
 
 
 @pytest.mark.parametrize("mean,sigma,lo,hi", [(0.0, 1.0, -1.0, 2.0), (95 * DEG, 2 * DEG, -90 * DEG, 90 * DEG),
@@ -88,24 +91,24 @@ def test_normal_quantile_inverts_the_cdf_into_the_far_tails():
 def test_truncated_normal_samples_follow_its_cdf(mean, sigma, lo, hi):
     # Including intervals 2.5 and 20 standard deviations into one tail.
     u = (np.arange(4000) + 0.5) / 4000
-    x = np.array([P.sample_truncated_normal(q, mean, sigma, lo, hi) for q in u])
+    x = np.array([S.sample_truncated_normal(q, mean, sigma, lo, hi) for q in u])
     assert np.all((x >= lo) & (x <= hi)) and np.all(np.diff(x) >= 0)
     a, b = (lo - mean) / sigma, (hi - mean) / sigma
     for q, xi in zip(u[::400], x[::400]):
         z = (xi - mean) / sigma
-        lower = P.truncated_mass(a, z) / P.truncated_mass(a, b)
+        lower = S.truncated_mass(a, z) / S.truncated_mass(a, b)
         assert lower == pytest.approx(q, rel=1e-6, abs=1e-9)
 
 
 def test_uniforms_are_a_pure_function_of_key_pixel_and_dimension():
-    key = P.pass_key(3, 5, 1)
+    key = S.pass_key(3, 5, 1)
     pixels = np.arange(20000, dtype=np.int64)
-    a = P.uniforms(key, pixels, 0, 4)
-    b = P.uniforms(key, pixels[::-1].copy(), 0, 4)[::-1]
+    a = S.uniforms(key, pixels, 0, 4)
+    b = S.uniforms(key, pixels[::-1].copy(), 0, 4)[::-1]
     np.testing.assert_array_equal(a, b)  # independent of which other paths are alive
-    np.testing.assert_array_equal(a[:, 2:], P.uniforms(key, pixels, 2, 2))
-    assert not np.array_equal(a, P.uniforms(P.pass_key(3, 5, 2), pixels, 0, 4))
-    assert not np.array_equal(a, P.uniforms(P.pass_key(4, 5, 1), pixels, 0, 4))
+    np.testing.assert_array_equal(a[:, 2:], S.uniforms(key, pixels, 2, 2))
+    assert not np.array_equal(a, S.uniforms(S.pass_key(3, 5, 2), pixels, 0, 4))
+    assert not np.array_equal(a, S.uniforms(S.pass_key(4, 5, 1), pixels, 0, 4))
     assert abs(a.mean() - 0.5) < 0.005 and a.min() >= 0 and a.max() < 1
     assert abs(np.corrcoef(a[:, 0], a[:, 1])[0, 1]) < 0.02
 
@@ -157,7 +160,7 @@ def test_normalized_set_conserves_energy_in_its_brightest_channel(variation):
         shifts = np.random.default_rng(j).uniform(-variation, variation, n)
         u = np.random.default_rng(j + 1).random((n, 4))
         rep = lambda a: np.ascontiguousarray(np.broadcast_to(a, (n,) + np.shape(a)), np.float64)
-        _, _, weight, _ = P.artist_sample_kernel(rep(direction(theta)), rep(TANGENT), rep(row), shifts,
+        _, _, weight, _ = A.artist_sample_kernel(rep(direction(theta)), rep(TANGENT), rep(row), shifts,
                                                  ones, np.zeros(n, np.int32), u)
         albedo = weight.mean(axis=0) / tables.rho_max[0, j]
         err = weight.std(axis=0).max() / math.sqrt(n) / tables.rho_max[0, j]
@@ -193,8 +196,8 @@ def test_black_set_scatters_nothing():
 def render(stage, spp=2, seed=0, max_bounces=4, checkpoint=None, resume=False, **kw):
     options = RenderOptions(spp=spp, seed=seed, validate=False, **kw)
     with RenderSession(stage, options) as session:
-        return P.render(session, path_options=P.PathOptions(max_bounces=max_bounces),
-                        checkpoint=checkpoint, resume=resume)
+        return session.render(P.PathIntegrator(P.PathOptions(max_bounces=max_bounces)),
+                              checkpoint=checkpoint, resume=resume)
 
 
 def dual(stage, spp=2, **kw):
@@ -247,10 +250,10 @@ def test_resume_from_a_checkpoint_is_bit_identical(tmp_path):
     whole = render(stage, spp=4, checkpoint=tmp_path / "whole.npz")
     part = tmp_path / "part.npz"
     first = render(stage, spp=2, checkpoint=part)
-    film, meta = P.load_checkpoint(part)
+    film, meta = C.load_checkpoint(part)
     assert film.samples == 2 and meta["max_bounces"] == 4 and meta["seed"] == 0
     resumed = render(stage, spp=4, checkpoint=part, resume=True)
-    assert resumed.stats["spp"] == 4 and P.load_checkpoint(part)[0].samples == 4
+    assert resumed.stats["spp"] == 4 and C.load_checkpoint(part)[0].samples == 4
     for name in ("beauty", "depth") + COMPONENTS:
         np.testing.assert_array_equal(resumed[name], whole[name])
     assert not np.array_equal(first["beauty"], whole["beauty"])
@@ -355,7 +358,7 @@ def test_path_options_are_checked():
         P.PathOptions(max_bounces=-1)
     with pytest.raises(ValueError):
         P.PathOptions(rr_start=0)
-    assert P.PathOptions.from_options(RenderOptions()).max_bounces == P.DEFAULT_MAX_BOUNCES
+    assert P.PathIntegrator().settings()["max_bounces"] == P.DEFAULT_MAX_BOUNCES
 
 
 def test_load_checkpoint_names_a_file_that_is_not_one(tmp_path):
@@ -365,8 +368,8 @@ def test_load_checkpoint_names_a_file_that_is_not_one(tmp_path):
             np.savez(path, something=np.zeros(3))
         else:
             path.write_bytes(data)
-        with pytest.raises(P.CheckpointError, match="not a usdhair checkpoint"):
-            P.load_checkpoint(path)
+        with pytest.raises(C.CheckpointError, match="not a usdhair checkpoint"):
+            C.load_checkpoint(path)
 
 
 def test_failed_checkpoint_save_leaves_no_temporary_file(tmp_path, monkeypatch):
@@ -380,5 +383,5 @@ def test_failed_checkpoint_save_leaves_no_temporary_file(tmp_path, monkeypatch):
     monkeypatch.setattr(np, "savez", broken)
     path = tmp_path / "part.npz"
     with pytest.raises(OSError):
-        P.save_checkpoint(path, film_mod.Film(4, 4), seed=0)
+        C.save_checkpoint(path, film_mod.Film(4, 4), seed=0)
     assert list(tmp_path.iterdir()) == []

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from test_pathtrace import block_stage
+from usdhair.integrators import checkpoint as C
 from usdhair.integrators import path as P
 from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import RenderOptions
@@ -13,8 +14,8 @@ from usdhair.rendering.session import RenderSession
 
 def render(stage, spp, seed, mis, max_bounces=3, checkpoint=None, resume=False):
     with RenderSession(stage, RenderOptions(spp=spp, seed=seed, validate=False)) as session:
-        return P.render(session, path_options=P.PathOptions(max_bounces=max_bounces, mis=mis),
-                        checkpoint=checkpoint, resume=resume)
+        return session.render(P.PathIntegrator(P.PathOptions(max_bounces=max_bounces, mis=mis)),
+                              checkpoint=checkpoint, resume=resume)
 
 
 def write_sky(path):
@@ -120,6 +121,6 @@ def test_resume_keeps_the_mis_setting_and_is_bit_identical(tmp_path):
     render(stage, 1, 0, True, checkpoint=part)
     resumed = render(stage, 3, 0, True, checkpoint=part, resume=True)
     np.testing.assert_array_equal(resumed["beauty"], whole["beauty"])
-    assert P.load_checkpoint(part)[1]["mis"] is True
+    assert C.load_checkpoint(part)[1]["mis"] is True
     with pytest.raises(ValueError, match="mis"):
         render(stage, 4, 0, False, checkpoint=part, resume=True)

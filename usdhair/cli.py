@@ -183,12 +183,12 @@ def _check_checkpoint(args):
         print(f"usdhair: warning: {args.checkpoint}: no checkpoint yet; --resume starts from 0 samples",
               file=sys.stderr)
     elif args.resume:
-        from usdhair.integrators import path as pathtrace
+        from usdhair.integrators import checkpoint
         from usdhair.errors import StageError
 
         try:
-            pathtrace.load_checkpoint(args.checkpoint)
-        except pathtrace.CheckpointError as error:  # say so before rendering, keep the file
+            checkpoint.load_checkpoint(args.checkpoint)
+        except checkpoint.CheckpointError as error:  # say so before rendering, keep the file
             raise StageError(f"{error.reason}; cannot resume from it", file=args.checkpoint) from None
     _make_directory_for(args.checkpoint)
 
@@ -389,11 +389,10 @@ def cmd_render(args) -> int:
         if args.integrator == "path":
             from usdhair.integrators import path as pathtrace
 
-            result = pathtrace.render(
-                session, spp=args.spp,
-                path_options=pathtrace.PathOptions(max_bounces=args.max_bounces, rr_start=args.rr_start,
-                                                   mis=not args.no_mis),
-                checkpoint=args.checkpoint, resume=args.resume,
+            result = session.render(
+                pathtrace.PathIntegrator(pathtrace.PathOptions(max_bounces=args.max_bounces,
+                                                               rr_start=args.rr_start, mis=not args.no_mis)),
+                spp=args.spp, checkpoint=args.checkpoint, resume=args.resume,
                 checkpoint_every=args.checkpoint_every)
         else:
             result = session.render()

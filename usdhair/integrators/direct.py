@@ -49,6 +49,25 @@ def _cos_theta(wi, tangent):
     return np.minimum(np.linalg.norm(cross, axis=1), 1.0).astype(np.float32)
 
 
+class DirectIntegrator:
+    """The default integrator behind the integrator protocol (``usdhair.integrators.base``)."""
+
+    name = "dual"
+    resumable = False  # the camera pattern is stratified over the total sample count
+
+    def settings(self):
+        return {}
+
+    def checkpoint_defaults(self):
+        return {}
+
+    def render_pass(self, prepared, camera_model, film, sample_index, options, stats):
+        render_pass(prepared, camera_model, film, sample_index, options, stats)
+
+    def summary(self, stats):
+        return {}
+
+
 def render_pass(prepared, camera_model, film, sample_index, options, stats):
     """Trace and shade one sample for every pixel, adding into ``film``."""
     from usdhair.embree import trace

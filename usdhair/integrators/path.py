@@ -105,28 +105,23 @@ a checkpoint, then N − k passes give bit-identical films.
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import time
-import zipfile
 from dataclasses import asdict, dataclass
 
 import numpy as np
 from numba import njit, prange
 
+from usdhair.integrators.sampling import cosine_hemisphere, pass_key, uniform
 from usdhair.rendering import film as film_mod
-from usdhair.hashing import GOLDEN_GAMMA, mix64, mix64_py, unit_float
-from usdhair.rendering.options import Timer
 from usdhair.rendering import lights as lights_mod
+from usdhair.rendering.options import Timer
 from usdhair.shading import layout as L
 from usdhair.shading import physical
-from usdhair.shading.artist import (GLINT_SEED, N_COMPONENTS as N_ARTIST, eval_components, eval_total, glint_shift,
-                                    lobe_offset_width, lobe_weight, m_prime, n_prime, G as LOBE_G,
-                                    TT as LOBE_TT)
+from usdhair.shading.artist import (GLINT_SEED, N_COMPONENTS as N_ARTIST, artist_norm_eval, artist_pdf,
+                                    artist_sample, eval_components, glint_shift)
 from usdhair.shading.frame import fiber_angles
 from usdhair.shading.kajiya import eval_components as kajiya_components
-from usdhair.shading.lobes import COS2_THETA_D_FLOOR, PI, SQRT_TWO_PI, TWO_PI, floored_width
+from usdhair.shading.lobes import PI
 
 HALF_PI = 0.5 * math.pi
 
@@ -135,7 +130,6 @@ DEFAULT_RR_START = 3
 # Any spp that is not a perfect square makes CameraModel use its R2 sequence, whose pass
 # s does not depend on the total: a reference can be continued to any sample count.
 PROGRESSIVE_PATTERN_SPP = 2
-CHECKPOINT_VERSION = 1
 
 # Film components, by index (film.COMPONENTS order).
 C_SPECULAR = film_mod.COMPONENTS.index("specular")
@@ -162,11 +156,6 @@ V_KAJIYA = 4          # first vertex only
 SELF_CHORD_RADII = 2.0
 SELF_MIN_SINE = 0.05
 SELF_SKIP_ATTEMPTS = 3
-# Lobe-selection heuristic: cos²θ / cos²θd at the lobe centre, floored so no lobe with
-# energy is starved.
-SELECTION_FACTOR_FLOOR = 0.02
-RHO_TINY = 1e-250
-
 # Hash-RNG dimensions per bounce: continuation (4), Russian roulette (1), then two per light.
 DIM_BOUNCE = 0
 DIM_RR = 4
@@ -187,44 +176,6 @@ class PathOptions:
         self.max_bounces = int(self.max_bounces)
         self.rr_start = int(self.rr_start)
         self.mis = bool(self.mis)
-
-    @classmethod
-    def from_options(cls, options):
-        """Path options read from a RenderOptions (``max_bounces``, ``rr_start``, ``mis`` if it has them)."""
-        return cls(max_bounces=getattr(options, "max_bounces", DEFAULT_MAX_BOUNCES),
-                   rr_start=getattr(options, "rr_start", DEFAULT_RR_START),
-                   mis=getattr(options, "mis", True))
-
-
-# --- counter-based random numbers -------------------------------------------------------------
-# splitmix64 (usdhair.hashing) as a hash of (key, pixel, dimension).
-
-
-def pass_key(seed, sample_index, bounce):
-    """The hash key of one (seed, pass, bounce): every random number of that bounce derives from it."""
-    golden = int(GOLDEN_GAMMA)
-    z = mix64_py(int(seed) * golden + 0x5A17)
-    z = mix64_py(z + (int(sample_index) + 1) * golden)
-    z = mix64_py(z + (int(bounce) + 1) * golden)
-    return np.uint64(z)
-
-
-@njit(cache=True, fastmath=False)
-def uniform(key, pixel, dim):
-    """Uniform number in [0, 1): dimension ``dim`` of ``pixel`` under ``key`` (``pass_key``)."""
-    base = mix64(key + np.uint64(pixel) * GOLDEN_GAMMA)
-    h = mix64(base + np.uint64(dim + 1) * GOLDEN_GAMMA)
-    return unit_float(h)
-
-
-@njit(cache=True, fastmath=False, parallel=True)
-def uniforms(key, pixels, first_dim, n_dims):
-    """(K, n_dims) uniform numbers in [0, 1): dimension ``first_dim + j`` of each pixel."""
-    out = np.empty((pixels.shape[0], n_dims))
-    for k in prange(pixels.shape[0]):
-        for j in range(n_dims):
-            out[k, j] = uniform(key, pixels[k], first_dim + j)
-    return out
 
 
 @njit(cache=True, fastmath=False, parallel=True)
@@ -251,312 +202,6 @@ def sample_light(table, index, points, key, pixels, first_dim):
                       table.tex_offsets, table.tex_cdf_rows, table.tex_cdf_cols, table.tex_row_offsets,
                       table.tex_total, np.ascontiguousarray(points, np.float32), wi, dist, weight)
     return wi, dist, weight
-
-
-# --- truncated normal distributions ------------------------------------------------------------
-# Inverse standard normal CDF: P. J. Acklam's rational approximation (relative error
-# 1.15e-9), refined by Halley steps on math.erfc to double precision.
-_ACKLAM_A = (-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02,
-             1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00)
-_ACKLAM_B = (-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02,
-             6.680131188771972e+01, -1.328068155288572e+01)
-_ACKLAM_C = (-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00,
-             -2.549732539343734e+00, 4.374664141464968e+00, 2.938163982698783e+00)
-_ACKLAM_D = (7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00,
-             3.754408661907416e+00)
-_ACKLAM_LOW = 0.02425
-_INV_SQRT2 = 1.0 / math.sqrt(2.0)
-
-
-@njit(cache=True, fastmath=False)
-def normal_cdf(x):
-    """Φ(x), accurate in relative terms in the lower tail (via erfc)."""
-    return 0.5 * math.erfc(-x * _INV_SQRT2)
-
-
-@njit(cache=True, fastmath=False)
-def normal_quantile(p):
-    """Φ⁻¹(p) for p in (0, 1)."""
-    if not p > 0.0:
-        return -40.0
-    if not p < 1.0:
-        return 40.0
-    a, b, c, d = _ACKLAM_A, _ACKLAM_B, _ACKLAM_C, _ACKLAM_D
-    if p < _ACKLAM_LOW:
-        q = math.sqrt(-2.0 * math.log(p))
-        x = ((((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5])
-             / ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1.0))
-    elif p <= 1.0 - _ACKLAM_LOW:
-        q = p - 0.5
-        r = q * q
-        x = ((((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * q
-             / (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0))
-    else:
-        q = math.sqrt(-2.0 * math.log1p(-p))
-        x = -((((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5])
-              / ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1.0))
-    for _ in range(2):
-        if abs(x) > 37.0:
-            break  # exp(x²/2) would overflow; the approximation is already close there
-        e = normal_cdf(x) - p
-        u = e * SQRT_TWO_PI * math.exp(0.5 * x * x)
-        x = x - u / (1.0 + 0.5 * x * u)
-    return x
-
-
-@njit(cache=True, fastmath=False)
-def truncated_mass(a, b):
-    """Φ(b) − Φ(a) for standardized bounds a ≤ b, computed on the lower tail side."""
-    if a >= 0.0:
-        a, b = -b, -a
-    return max(normal_cdf(b) - normal_cdf(a), 0.0)
-
-
-@njit(cache=True, fastmath=False)
-def sample_truncated_normal(u, mean, sigma, lo, hi):
-    """x ~ N(mean, sigma²) restricted to [lo, hi], by inversion of the CDF (u in [0, 1))."""
-    a = (lo - mean) / sigma
-    b = (hi - mean) / sigma
-    flip = a >= 0.0
-    if flip:
-        a, b = -b, -a
-    fa = normal_cdf(a)
-    fb = normal_cdf(b)
-    v = 1.0 - u if flip else u  # so x still grows with u (keeps stratification)
-    z = normal_quantile(fa + v * (fb - fa)) if fb > fa else 0.5 * (a + b)
-    z = min(max(z, a), b)
-    if flip:
-        z = -z
-    return mean + sigma * z
-
-
-# --- the normalized artist function: evaluation, sampling, pdf ---------------------------------
-@njit(cache=True, fastmath=False)
-def rho_at(rho_table, set_index, theta):
-    """max_rgb ρ(θ) of a set, linear between the dual tables' uniform θ samples."""
-    n = rho_table.shape[1]
-    x = (theta + HALF_PI) / PI * (n - 1)
-    if not x > 0.0:
-        return rho_table[set_index, 0]
-    if x >= n - 1:
-        return rho_table[set_index, n - 1]
-    i = int(x)
-    f = x - i
-    return (1.0 - f) * rho_table[set_index, i] + f * rho_table[set_index, i + 1]
-
-
-@njit(cache=True, fastmath=False)
-def _azimuthal_mass(p, lobe, shift):
-    """∫ N′X(φ) dφ over the circle (analytic)."""
-    if lobe == LOBE_TT:
-        g = floored_width(p[L.TT_SPREAD])
-        return g * SQRT_TWO_PI * truncated_mass(-PI / g, PI / g)
-    if lobe == LOBE_G:
-        g = floored_width(p[L.G_SPREAD])
-        center = float(p[L.G_ANGLE]) + shift
-        return 2.0 * g * SQRT_TWO_PI * truncated_mass(-center / g, (PI - center) / g)
-    return 4.0  # ∫ cos(φ/2) over (−π, π]
-
-
-@njit(cache=True, fastmath=False)
-def _selection_factor(center, width, theta_r, rho_table, set_index):
-    """≈ E[cos²θi / (cos²θd ρ(θi))] under the lobe's truncated Gaussian in θi.
-
-    Averaged over its mean and mean ± one standard deviation (of the truncated
-    distribution, clamped to the sphere): the rest of f′s_norm cos θi that M′X N′X leave
-    out, so lobes are picked roughly by the energy they carry. Only efficiency depends on
-    it; floored so that no lobe with energy is starved."""
-    a = (-HALF_PI - center) / width
-    b = (HALF_PI - center) / width
-    z = max(truncated_mass(a, b), 1e-300)
-    pa = math.exp(-0.5 * a * a)
-    pb = math.exp(-0.5 * b * b)
-    inv = 1.0 / (z * SQRT_TWO_PI)
-    mean_z = (pa - pb) * inv
-    var_z = max(1.0 + (a * pa - b * pb) * inv - mean_z * mean_z, 0.0)
-    mean = min(max(center + width * mean_z, -HALF_PI), HALF_PI)
-    sd = width * math.sqrt(var_z)
-    total = 0.0
-    for k in range(3):
-        t = min(max(mean + (k - 1) * sd, -HALF_PI), HALF_PI)
-        cd = math.cos(0.5 * (theta_r - t))
-        rho = max(rho_at(rho_table, set_index, t), RHO_TINY)
-        total += math.cos(t) ** 2 / (max(cd * cd, COS2_THETA_D_FLOOR) * rho)
-    rho_mean = max(rho_at(rho_table, set_index, mean), RHO_TINY)
-    return max(total / 3.0, SELECTION_FACTOR_FLOOR / rho_mean)
-
-
-@njit(cache=True, fastmath=False)
-def artist_lobe_table(p, shift, theta_r, rho_table, set_index, prob, mass):
-    """Selection probability ``prob[X]`` and ``mass[X]`` = ∫M′X dθi · ∫N′X dφ for outgoing θr.
-
-    Returns False when no lobe carries energy (a black set)."""
-    total = 0.0
-    for x in range(N_ARTIST):
-        alpha, beta = lobe_offset_width(p, x)
-        center = 2.0 * alpha - theta_r
-        width = 2.0 * beta
-        m_theta = width * SQRT_TWO_PI * truncated_mass((-HALF_PI - center) / width,
-                                                      (HALF_PI - center) / width)
-        mass[x] = m_theta * _azimuthal_mass(p, x, shift)
-        w = max(lobe_weight(p, x, 0), lobe_weight(p, x, 1), lobe_weight(p, x, 2))
-        prob[x] = 0.0
-        if mass[x] > 0.0 and w > 0.0:
-            prob[x] = w * mass[x] * _selection_factor(center, width, theta_r, rho_table, set_index)
-        total += prob[x]
-    if not (total > 0.0 and total < math.inf):
-        for x in range(N_ARTIST):
-            prob[x] = 0.0
-        return False
-    for x in range(N_ARTIST):
-        prob[x] /= total
-    return True
-
-
-@njit(cache=True, fastmath=False)
-def artist_pdf_angles(theta_i, theta_r, phi, p, shift, prob, mass):
-    """Density of ``artist_sample`` in the (θi, φ) measure, given the lobe table."""
-    theta_h = 0.5 * (theta_i + theta_r)
-    density = 0.0
-    for x in range(N_ARTIST):
-        if prob[x] > 0.0:
-            density += prob[x] * m_prime(p, x, theta_h) * n_prime(p, x, phi, shift) / mass[x]
-    return density
-
-
-@njit(cache=True, fastmath=False)
-def artist_norm_eval(theta_i, theta_r, phi, p, shift, rho_table, set_index, out):
-    """out[c] = f′s_norm = f′s / max_rgb ρ(θi); returns False (out = 0) for a black θi."""
-    rho = rho_at(rho_table, set_index, theta_i)
-    if not rho > RHO_TINY:
-        for c in range(3):
-            out[c] = 0.0
-        return False
-    eval_total(theta_i, theta_r, phi, p, shift, out)
-    for c in range(3):
-        out[c] /= rho
-    return True
-
-
-@njit(cache=True, fastmath=False)
-def _frame_across(wr, tangent):
-    """(ok, u, a, b): unit tangent u, unit a = ωr across the fiber, b = u × a (φ grows from a to b)."""
-    ux, uy, uz = float(tangent[0]), float(tangent[1]), float(tangent[2])
-    n = math.sqrt(ux * ux + uy * uy + uz * uz)
-    if not (n > 0.0 and n < math.inf):
-        return False, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-    ux, uy, uz = ux / n, uy / n, uz / n
-    rx, ry, rz = float(wr[0]), float(wr[1]), float(wr[2])
-    along = rx * ux + ry * uy + rz * uz
-    ax, ay, az = rx - along * ux, ry - along * uy, rz - along * uz
-    an = math.sqrt(ax * ax + ay * ay + az * az)
-    if not an > 1e-9:
-        # ωr along the fiber: φ is undefined; any perpendicular is as good.
-        ax, ay, az = (1.0, 0.0, 0.0) if abs(ux) < 0.9 else (0.0, 1.0, 0.0)
-        along = ax * ux + ay * uy + az * uz
-        ax, ay, az = ax - along * ux, ay - along * uy, az - along * uz
-        an = math.sqrt(ax * ax + ay * ay + az * az)
-    ax, ay, az = ax / an, ay / an, az / an
-    bx, by, bz = uy * az - uz * ay, uz * ax - ux * az, ux * ay - uy * ax
-    return True, (ux, uy, uz), (ax, ay, az), (bx, by, bz)
-
-
-@njit(cache=True, fastmath=False)
-def artist_sample(wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, wi_out, weight_out):
-    """Draw ωi for the normalized set; writes ωi and the weight f′s_norm cos θi / pdf.
-
-    Returns (pdf per solid angle, θi, θr, φ); pdf 0 (weight 0) when nothing scatters."""
-    for c in range(3):
-        weight_out[c] = 0.0
-        wi_out[c] = -float(wr[c])
-    ok, uu, aa, bb = _frame_across(wr, tangent)
-    if not ok:
-        return 0.0, 0.0, 0.0, 0.0
-    _, theta_r, _ = fiber_angles(wr, wr, tangent)
-    prob = np.empty(N_ARTIST)
-    mass = np.empty(N_ARTIST)
-    if not artist_lobe_table(p, shift, theta_r, rho_table, set_index, prob, mass):
-        return 0.0, 0.0, theta_r, 0.0
-    # 1. the lobe
-    lobe = N_ARTIST - 1
-    acc = 0.0
-    for x in range(N_ARTIST):
-        acc += prob[x]
-        if u0 < acc and prob[x] > 0.0:
-            lobe = x
-            break
-    while prob[lobe] == 0.0:
-        lobe -= 1  # u0 rounded past the last lobe with energy
-    # 2. θi from M′X: Gaussian in θi of mean 2α − θr, width 2β, truncated to the sphere
-    alpha, beta = lobe_offset_width(p, lobe)
-    theta_i = sample_truncated_normal(u1, 2.0 * alpha - theta_r, 2.0 * beta, -HALF_PI, HALF_PI)
-    # 3. φ from N′X
-    if lobe == LOBE_TT:
-        g = floored_width(p[L.TT_SPREAD])
-        x = sample_truncated_normal(u2, 0.0, g, -PI, PI)  # offset from straight through
-        phi = x - PI if x > 0.0 else x + PI
-    elif lobe == LOBE_G:
-        g = floored_width(p[L.G_SPREAD])
-        y = sample_truncated_normal(u2, float(p[L.G_ANGLE]) + shift, g, 0.0, PI)
-        phi = y if u3 < 0.5 else -y
-    else:
-        phi = 2.0 * math.asin(min(max(2.0 * u2 - 1.0, -1.0), 1.0))
-    density = artist_pdf_angles(theta_i, theta_r, phi, p, shift, prob, mass)
-    st = math.sin(theta_i)
-    ct = math.cos(theta_i)
-    cp = math.cos(phi)
-    sp = math.sin(phi)
-    for c in range(3):
-        wi_out[c] = st * uu[c] + ct * (cp * aa[c] - sp * bb[c])
-    if not density > 0.0:
-        return 0.0, theta_i, theta_r, phi
-    f = np.empty(3)
-    artist_norm_eval(theta_i, theta_r, phi, p, shift, rho_table, set_index, f)
-    for c in range(3):
-        weight_out[c] = f[c] * ct * ct / density  # f cos θi / (density / cos θi)
-    return density / max(ct, 1e-300), theta_i, theta_r, phi
-
-
-@njit(cache=True, fastmath=False)
-def artist_pdf(wi, wr, tangent, p, shift, rho_table, set_index):
-    """Per-solid-angle density with which ``artist_sample`` draws ``wi``."""
-    theta_i, theta_r, phi = fiber_angles(wi, wr, tangent)
-    prob = np.empty(N_ARTIST)
-    mass = np.empty(N_ARTIST)
-    if not artist_lobe_table(p, shift, theta_r, rho_table, set_index, prob, mass):
-        return 0.0
-    return artist_pdf_angles(theta_i, theta_r, phi, p, shift, prob, mass) / max(math.cos(theta_i), 1e-300)
-
-
-@njit(cache=True, fastmath=False, parallel=True)
-def artist_sample_kernel(wr, tangent, rows, shifts, rho_table, sets, u):
-    """Batch ``artist_sample`` (K directions): (wi (K, 3), pdf (K,), weight (K, 3), angles (K, 3))."""
-    k_count = wr.shape[0]
-    wi = np.empty((k_count, 3))
-    density = np.empty(k_count)
-    weight = np.empty((k_count, 3))
-    angles = np.empty((k_count, 3))
-    for k in prange(k_count):
-        d, ti, tr, ph = artist_sample(wr[k], tangent[k], rows[k], shifts[k], rho_table, sets[k],
-                                      u[k, 0], u[k, 1], u[k, 2], u[k, 3], wi[k], weight[k])
-        density[k] = d
-        angles[k, 0] = ti
-        angles[k, 1] = tr
-        angles[k, 2] = ph
-    return wi, density, weight, angles
-
-
-@njit(cache=True, fastmath=False, parallel=True)
-def artist_eval_pdf_kernel(wi, wr, tangent, rows, shifts, rho_table, sets):
-    """Batch f′s_norm (K, 3) and ``artist_pdf`` (K,) at given directions."""
-    k_count = wi.shape[0]
-    f = np.empty((k_count, 3))
-    density = np.empty(k_count)
-    for k in prange(k_count):
-        ti, tr, ph = fiber_angles(wi[k], wr[k], tangent[k])
-        artist_norm_eval(ti, tr, ph, rows[k], shifts[k], rho_table, sets[k], f[k])
-        density[k] = artist_pdf(wi[k], wr[k], tangent[k], rows[k], shifts[k], rho_table, sets[k])
-    return f, density
 
 
 # --- per-vertex kernels -----------------------------------------------------------------------
@@ -648,25 +293,6 @@ def _nee_kernel(model, item, wr, tangent, normal, h, wi, li_weight, visible, thr
             acc[k, component, c] += throughput[k, c] * total[c] * li_weight[k, c]
 
 
-@njit(cache=True, fastmath=False)
-def _cosine_hemisphere(n, u0, u1, out):
-    """Cosine-distributed direction about unit ``n`` (Malley: a disk sample lifted)."""
-    r = math.sqrt(u0)
-    a = TWO_PI * u1
-    x = r * math.cos(a)
-    y = r * math.sin(a)
-    z = math.sqrt(max(0.0, 1.0 - u0))
-    # Orthonormal basis (Duff et al. 2017, "Building an orthonormal basis, revisited").
-    sign = 1.0 if n[2] >= 0.0 else -1.0
-    a_ = -1.0 / (sign + n[2])
-    b_ = n[0] * n[1] * a_
-    t0, t1, t2 = 1.0 + sign * n[0] * n[0] * a_, sign * b_, -sign * n[0]
-    s0, s1, s2 = b_, sign + n[1] * n[1] * a_, -n[1]
-    out[0] = x * t0 + y * s0 + z * n[0]
-    out[1] = x * t1 + y * s1 + z * n[1]
-    out[2] = x * t2 + y * s2 + z * n[2]
-
-
 @njit(cache=True, fastmath=False, parallel=True)
 def _bounce_kernel(model, item, wr, tangent, normal, h, key, pixel, curve_set, set_rows, rho, derived,
                    tri_color, seed, wi_out, weight_out, backward_out, u_rr, pdf_out):
@@ -684,7 +310,7 @@ def _bounce_kernel(model, item, wr, tangent, normal, h, key, pixel, curve_set, s
             weight_out[k, c] = 0.0
             wi_out[k, c] = -wr[k, c]
         if m == V_MESH:
-            _cosine_hemisphere(normal[k], u[0], u[1], wi_out[k])
+            cosine_hemisphere(normal[k], u[0], u[1], wi_out[k])
             color = tri_color[item[k]]
             for c in range(3):
                 weight_out[k, c] = color[c]  # (color/π) cos / (cos/π)
@@ -899,15 +525,6 @@ def _vertices_from_hits(hits, sel, directions, pixel, throughput, first_mesh, ba
                      wr=wr)
 
 
-def _count(stats, name, n):
-    # Stats has no field for bounce rays; counted as a plain attribute.
-    setattr(stats, name, getattr(stats, name, 0) + int(n))
-
-
-def _record_max(stats, name, value):
-    setattr(stats, name, max(getattr(stats, name, 0.0), float(value)))
-
-
 def _exit_distance(directions, tangent, offset, radius):
     """Distance along each ray from the hit to where it leaves its own fiber's cylinder.
 
@@ -997,14 +614,36 @@ def _add_to_film(film, pixel, acc):
             film.add_unique(name, pixel[rows], acc[rows, c])
 
 
-def render_pass(prepared, camera_model, film, sample_index, options, stats, path_options=None):
+class PathIntegrator:
+    """The path tracer behind the integrator protocol (``usdhair.integrators.base``)."""
+
+    name = "path"
+    resumable = True   # the camera's progressive pattern: pass s does not depend on the total
+
+    def __init__(self, options: PathOptions | None = None):
+        self.options = options or PathOptions()
+
+    def settings(self):
+        return asdict(self.options)
+
+    def checkpoint_defaults(self):
+        return {"mis": False}  # checkpoints from before MIS existed were rendered with NEE only
+
+    def render_pass(self, prepared, camera_model, film, sample_index, options, stats):
+        render_pass(prepared, camera_model, film, sample_index, options, stats, self.options)
+
+    def summary(self, stats):
+        return {"integrator": self.name, "bounce_rays": stats.bounce_rays,
+                "max_throughput": stats.max_throughput, **asdict(self.options)}
+
+
+def render_pass(prepared, camera_model, film, sample_index, options, stats, path_options):
     """Trace one path per pixel (pass ``sample_index``) and add its light into ``film``.
 
-    ``options``: a RenderOptions (``seed`` is read; ``max_bounces`` / ``rr_start`` too when
-    present); ``path_options`` overrides those two."""
+    ``options``: the session's RenderOptions (``seed``, ``curve_shape``)."""
     from usdhair.embree import trace
 
-    po = path_options or PathOptions.from_options(options)
+    po = path_options
     seed = int(options.seed)
     rays = camera_model.generate(sample_index, PROGRESSIVE_PATTERN_SPP, seed)
     with Timer(stats, "trace"):
@@ -1017,7 +656,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
         return
     shading = _Shading.from_prepared(prepared)
     k = len(hit_pixels)
-    flat = getattr(options, "curve_shape", "round") == "flat"
+    flat = options.curve_shape == "flat"
     v = _vertices_from_hits(hits, hit_pixels, rays.directions, hit_pixels.astype(np.int64),
                             np.ones((k, 3)), hits.kind[hit_pixels] == 2, np.zeros(k, bool), flat)
     table = prepared.lights
@@ -1078,7 +717,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
             own = np.where(vl.kind == 1, vl.item, -1).astype(np.int32)
             with Timer(stats, "bounce"):
                 traced = trace_leaving(prepared.embree, vl.origin, wi[live], own, vl.radius, vl.tangent, vl.offset)
-            _count(stats, "bounce_rays", len(live))
+            stats.bounce_rays += len(live)
             hit_t = np.where(traced.kind != 0, traced.t.astype(np.float64), np.inf)
             li_weight = np.zeros((len(live), 3))
             seen = np.zeros(len(live), np.bool_)
@@ -1109,7 +748,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
         alive = np.nonzero(np.any(v.throughput > 0.0, axis=1))[0]
         if len(alive) == 0:
             break
-        _record_max(stats, "max_throughput", v.throughput[alive].max())
+        stats.max_throughput = max(stats.max_throughput, float(v.throughput[alive].max()))
         v = v.take(alive)
         if traced is not None:
             nxt = type(traced)(*(field[slot[alive]] for field in traced))
@@ -1119,7 +758,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
             own = np.where(v.kind == 1, v.item, -1).astype(np.int32)
             with Timer(stats, "bounce"):
                 nxt = trace_leaving(prepared.embree, v.origin, wi, own, v.radius, v.tangent, v.offset)
-            _count(stats, "bounce_rays", len(wi))
+            stats.bounce_rays += len(wi)
         hit = np.nonzero(nxt.kind != 0)[0]
         if len(hit) == 0:
             break
@@ -1127,109 +766,3 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
                                 v.first_mesh[hit], v.backward[hit], flat)
 
 
-# --- checkpoints -------------------------------------------------------------------------------
-def save_checkpoint(path, film, **meta):
-    """Write the film's sums and sample count, with ``meta`` (JSON-able: seed, options...), to .npz.
-
-    Written to a temporary file first and renamed, so an interrupted save never leaves a
-    broken checkpoint behind."""
-    path = os.fspath(path)
-    arrays = {f"component_{name}": buf for name, buf in film.components.items()}
-    info = {"version": CHECKPOINT_VERSION, "width": film.width, "height": film.height,
-            "samples": film.samples, "meta": meta}
-    tmp = path + ".tmp.npz"
-    try:
-        np.savez(tmp, coverage=film.coverage, depth=film.depth, info=np.array(json.dumps(info)), **arrays)
-        os.replace(tmp, path)
-    except BaseException:  # full disk, Ctrl-C: leave no temporary file behind
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
-class CheckpointError(ValueError):
-    """A file ``load_checkpoint`` cannot continue from; ``reason`` says why."""
-
-    def __init__(self, path, reason):
-        self.path, self.reason = os.fspath(path), reason
-        super().__init__(f"{self.path}: {reason}")
-
-
-def load_checkpoint(path):
-    """(film, meta) from a ``save_checkpoint`` file; the film continues where it stopped.
-
-    A file that is not one (empty, truncated, foreign, another version) raises
-    CheckpointError naming it."""
-    try:
-        return _read_checkpoint(path)
-    except CheckpointError:
-        raise
-    except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as error:
-        raise CheckpointError(path, f"not a usdhair checkpoint ({type(error).__name__}: "
-                                    f"{' '.join(str(error).split())})") from None
-
-
-def _read_checkpoint(path):
-    with np.load(os.fspath(path), allow_pickle=False) as data:
-        info = json.loads(str(data["info"]))
-        if info.get("version") != CHECKPOINT_VERSION:
-            raise CheckpointError(path, f"checkpoint version {info.get('version')} is not {CHECKPOINT_VERSION}")
-        film = film_mod.Film(info["width"], info["height"])
-        film.samples = int(info["samples"])
-        film.coverage[:] = data["coverage"]
-        film.depth[:] = data["depth"]
-        for name in film.components:
-            key = f"component_{name}"
-            if key in data:
-                film.components[name][:] = data[key]
-    return film, info["meta"]
-
-
-def _checkpoint_meta(options, po, width, height):
-    return {"integrator": "path", "seed": int(options.seed), "resolution": [int(width), int(height)],
-            "camera": options.camera, "time": options.time, "curve_shape": options.curve_shape,
-            **asdict(po)}
-
-
-def render(session, spp=None, path_options=None, checkpoint=None, resume=False, checkpoint_every=0):
-    """Render a session's stage with the path tracer, optionally through a checkpoint.
-
-    ``spp``: total passes wanted (default ``session.options.spp``). ``checkpoint``: .npz
-    path, written every ``checkpoint_every`` passes (0: only at the end); with ``resume``
-    and an existing checkpoint, its film is continued (its seed, bounces and resolution
-    must match these options, else ValueError). Returns a RenderResult like
-    ``RenderSession.render``."""
-    from usdhair.rendering.options import Stats
-
-    options = session.options
-    po = path_options or PathOptions.from_options(options)
-    spp = int(options.spp if spp is None else spp)
-    stats = Stats()
-    camera_model = session.begin_frame(stats)
-    width, height = camera_model.width, camera_model.height
-    meta = _checkpoint_meta(options, po, width, height)
-    film = None
-    if resume and checkpoint is not None and os.path.exists(checkpoint):
-        film, saved = load_checkpoint(checkpoint)
-        for name in ("integrator", "seed", "resolution", "max_bounces", "rr_start", "curve_shape", "mis"):
-            # Checkpoints from before MIS existed were rendered with NEE only.
-            if saved.get(name, False if name == "mis" else None) != meta[name]:
-                raise ValueError(f"{checkpoint}: checkpoint {name} {saved.get(name)!r} differs from {meta[name]!r}")
-    if film is None:
-        film = film_mod.Film(width, height)
-    prepared = session.prepared
-    t0 = time.perf_counter()
-    for s in range(film.samples, spp):
-        render_pass(prepared, camera_model, film, s, options, stats, po)
-        film.end_pass()
-        if checkpoint is not None and checkpoint_every and film.samples % checkpoint_every == 0:
-            save_checkpoint(checkpoint, film, **meta)
-        if options.progress:
-            options.progress(s + 1, spp)
-    stats.add("render", time.perf_counter() - t0)
-    if checkpoint is not None:
-        save_checkpoint(checkpoint, film, **meta)
-    return session.finish_frame(
-        film, stats, integrator="path", bounce_rays=getattr(stats, "bounce_rays", 0),
-        max_throughput=getattr(stats, "max_throughput", 0.0), max_bounces=po.max_bounces,
-        rr_start=po.rr_start, mis=po.mis)

@@ -45,6 +45,8 @@ class Stats:
     phases: dict = field(default_factory=dict)
     camera_rays: int = 0
     shadow_rays: int = 0
+    bounce_rays: int = 0          # path tracer: continuation rays traced
+    max_throughput: float = 0.0   # path tracer: largest path throughput after Russian roulette
 
     def add(self, phase, seconds):
         self.phases[phase] = self.phases.get(phase, 0.0) + seconds

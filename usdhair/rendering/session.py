@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -25,7 +26,8 @@ from usdhair.rendering import film as film_mod
 from usdhair.rendering import lights as lights_mod
 from usdhair.errors import SceneError, ValidationFailed
 from usdhair.rendering.options import RenderOptions, RenderResult, Stats
-from usdhair.integrators.direct import DEFAULT_CROSSING_TRANSMITTANCE, render_pass
+from usdhair.integrators import checkpoint as checkpoint_mod
+from usdhair.integrators.direct import DEFAULT_CROSSING_TRANSMITTANCE, DirectIntegrator
 from usdhair.shading import layout as L
 
 
@@ -248,19 +250,48 @@ class RenderSession:
         }
         return RenderResult(film.images(aovs), {**stats_summary, **summary})
 
-    def render(self) -> RenderResult:
-        """Render the frame with the dual-scattering integrator."""
+    def render(self, integrator=None, *, spp=None, checkpoint=None, resume=False,
+               checkpoint_every=0) -> RenderResult:
+        """Render the frame with ``integrator`` (``usdhair.integrators.base.Integrator``;
+        default: the dual-scattering ``DirectIntegrator``).
+
+        ``spp``: passes wanted (default ``options.spp``). ``checkpoint``: .npz path the film
+        is written to every ``checkpoint_every`` passes (0: only at the end); with
+        ``resume`` and an existing checkpoint its film is continued (its seed, resolution
+        and integrator settings must match, else ValueError). Checkpoints need an
+        integrator whose passes do not depend on the total (``resumable``)."""
+        integrator = integrator if integrator is not None else DirectIntegrator()
+        if checkpoint is not None and not integrator.resumable:
+            raise ValueError(f"the {integrator.name} integrator cannot continue a checkpointed film")
+        spp = int(self.options.spp if spp is None else spp)
         stats = Stats()
         camera_model = self.begin_frame(stats)
-        film = film_mod.Film(camera_model.width, camera_model.height)
+        width, height = camera_model.width, camera_model.height
+        film = None
+        if checkpoint is not None:
+            options = self.options
+            expected = {"integrator": integrator.name, "seed": int(options.seed),
+                        "resolution": [int(width), int(height)], "curve_shape": options.curve_shape,
+                        **integrator.settings()}
+            meta = {**expected, "camera": options.camera, "time": options.time}
+            if resume and os.path.exists(checkpoint):
+                film, saved = checkpoint_mod.load_checkpoint(checkpoint)
+                checkpoint_mod.check_compatible(checkpoint, saved, expected,
+                                                integrator.checkpoint_defaults())
+        if film is None:
+            film = film_mod.Film(width, height)
         t0 = time.perf_counter()
-        for s in range(self.options.spp):
-            render_pass(self._prepared, camera_model, film, s, self.options, stats)
+        for s in range(film.samples, spp):
+            integrator.render_pass(self._prepared, camera_model, film, s, self.options, stats)
             film.end_pass()
+            if checkpoint is not None and checkpoint_every and film.samples % checkpoint_every == 0:
+                checkpoint_mod.save_checkpoint(checkpoint, film, **meta)
             if self.options.progress:
-                self.options.progress(s + 1, self.options.spp)
+                self.options.progress(s + 1, spp)
         stats.add("render", time.perf_counter() - t0)
-        return self.finish_frame(film, stats)
+        if checkpoint is not None:
+            checkpoint_mod.save_checkpoint(checkpoint, film, **meta)
+        return self.finish_frame(film, stats, **integrator.summary(stats))
 
     def close(self) -> None:
         if self._listener is not None:

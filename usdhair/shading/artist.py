@@ -44,9 +44,11 @@ import numpy as np
 from numba import njit, prange
 
 from usdhair.hashing import GOLDEN_GAMMA, mix64, unit_float
+from usdhair.integrators.sampling import sample_truncated_normal, truncated_mass
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles
-from usdhair.shading.lobes import PI, floored_width, g_unit_height, inv_cos2_theta_d, wrap_angle
+from usdhair.shading.lobes import (COS2_THETA_D_FLOOR, PI, SQRT_TWO_PI, floored_width, g_unit_height,
+                                   inv_cos2_theta_d, wrap_angle)
 
 COMPONENT_NAMES = ("specular", "transmission", "subspecular", "glints")
 # The glint pattern is part of the look, not of the sampling: renderers hash strands with
@@ -174,3 +176,243 @@ def shade(wi, wr, tangent, curve, single, seed):
     if k_count and (curve.min() < 0 or curve.max() >= single.shape[0]):
         raise IndexError("curve index out of range of the single-scattering array")
     return shade_kernel(wi, wr, tangent, curve, single, np.int64(seed))
+
+# --- sampling the normalized set f′s_norm = f′s / max_rgb ρ(θi) ------------------------------
+# What the path tracer continues artist paths with (usdhair.shading.dual's model; ρ from the
+# dual tables). One lobe X is picked with probability ∝ max_rgb(CX·IX) · ∫M′X dθi · ∫N′X dφ
+# times a cos²θ/(cos²θd ρ) factor at the lobe, θi drawn from M′X (a truncated Gaussian) and
+# φ from N′X; the pdf is the whole mixture, so the weight f cos θi / pdf is unbiased
+# whatever the selection probabilities (docs/rendering.md).
+HALF_PI = 0.5 * math.pi
+# Lobe-selection heuristic: cos²θ / cos²θd at the lobe centre, floored so no lobe with
+# energy is starved.
+SELECTION_FACTOR_FLOOR = 0.02
+RHO_TINY = 1e-250
+
+
+@njit(cache=True, fastmath=False)
+def rho_at(rho_table, set_index, theta):
+    """max_rgb ρ(θ) of a set, linear between the dual tables' uniform θ samples."""
+    n = rho_table.shape[1]
+    x = (theta + HALF_PI) / PI * (n - 1)
+    if not x > 0.0:
+        return rho_table[set_index, 0]
+    if x >= n - 1:
+        return rho_table[set_index, n - 1]
+    i = int(x)
+    f = x - i
+    return (1.0 - f) * rho_table[set_index, i] + f * rho_table[set_index, i + 1]
+
+
+@njit(cache=True, fastmath=False)
+def _azimuthal_mass(p, lobe, shift):
+    """∫ N′X(φ) dφ over the circle (analytic)."""
+    if lobe == TT:
+        g = floored_width(p[L.TT_SPREAD])
+        return g * SQRT_TWO_PI * truncated_mass(-PI / g, PI / g)
+    if lobe == G:
+        g = floored_width(p[L.G_SPREAD])
+        center = float(p[L.G_ANGLE]) + shift
+        return 2.0 * g * SQRT_TWO_PI * truncated_mass(-center / g, (PI - center) / g)
+    return 4.0  # ∫ cos(φ/2) over (−π, π]
+
+
+@njit(cache=True, fastmath=False)
+def _selection_factor(center, width, theta_r, rho_table, set_index):
+    """≈ E[cos²θi / (cos²θd ρ(θi))] under the lobe's truncated Gaussian in θi.
+
+    Averaged over its mean and mean ± one standard deviation (of the truncated
+    distribution, clamped to the sphere): the rest of f′s_norm cos θi that M′X N′X leave
+    out, so lobes are picked roughly by the energy they carry. Only efficiency depends on
+    it; floored so that no lobe with energy is starved."""
+    a = (-HALF_PI - center) / width
+    b = (HALF_PI - center) / width
+    z = max(truncated_mass(a, b), 1e-300)
+    pa = math.exp(-0.5 * a * a)
+    pb = math.exp(-0.5 * b * b)
+    inv = 1.0 / (z * SQRT_TWO_PI)
+    mean_z = (pa - pb) * inv
+    var_z = max(1.0 + (a * pa - b * pb) * inv - mean_z * mean_z, 0.0)
+    mean = min(max(center + width * mean_z, -HALF_PI), HALF_PI)
+    sd = width * math.sqrt(var_z)
+    total = 0.0
+    for k in range(3):
+        t = min(max(mean + (k - 1) * sd, -HALF_PI), HALF_PI)
+        cd = math.cos(0.5 * (theta_r - t))
+        rho = max(rho_at(rho_table, set_index, t), RHO_TINY)
+        total += math.cos(t) ** 2 / (max(cd * cd, COS2_THETA_D_FLOOR) * rho)
+    rho_mean = max(rho_at(rho_table, set_index, mean), RHO_TINY)
+    return max(total / 3.0, SELECTION_FACTOR_FLOOR / rho_mean)
+
+
+@njit(cache=True, fastmath=False)
+def artist_lobe_table(p, shift, theta_r, rho_table, set_index, prob, mass):
+    """Selection probability ``prob[X]`` and ``mass[X]`` = ∫M′X dθi · ∫N′X dφ for outgoing θr.
+
+    Returns False when no lobe carries energy (a black set)."""
+    total = 0.0
+    for x in range(N_COMPONENTS):
+        alpha, beta = lobe_offset_width(p, x)
+        center = 2.0 * alpha - theta_r
+        width = 2.0 * beta
+        m_theta = width * SQRT_TWO_PI * truncated_mass((-HALF_PI - center) / width,
+                                                      (HALF_PI - center) / width)
+        mass[x] = m_theta * _azimuthal_mass(p, x, shift)
+        w = max(lobe_weight(p, x, 0), lobe_weight(p, x, 1), lobe_weight(p, x, 2))
+        prob[x] = 0.0
+        if mass[x] > 0.0 and w > 0.0:
+            prob[x] = w * mass[x] * _selection_factor(center, width, theta_r, rho_table, set_index)
+        total += prob[x]
+    if not (total > 0.0 and total < math.inf):
+        for x in range(N_COMPONENTS):
+            prob[x] = 0.0
+        return False
+    for x in range(N_COMPONENTS):
+        prob[x] /= total
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def artist_pdf_angles(theta_i, theta_r, phi, p, shift, prob, mass):
+    """Density of ``artist_sample`` in the (θi, φ) measure, given the lobe table."""
+    theta_h = 0.5 * (theta_i + theta_r)
+    density = 0.0
+    for x in range(N_COMPONENTS):
+        if prob[x] > 0.0:
+            density += prob[x] * m_prime(p, x, theta_h) * n_prime(p, x, phi, shift) / mass[x]
+    return density
+
+
+@njit(cache=True, fastmath=False)
+def artist_norm_eval(theta_i, theta_r, phi, p, shift, rho_table, set_index, out):
+    """out[c] = f′s_norm = f′s / max_rgb ρ(θi); returns False (out = 0) for a black θi."""
+    rho = rho_at(rho_table, set_index, theta_i)
+    if not rho > RHO_TINY:
+        for c in range(3):
+            out[c] = 0.0
+        return False
+    eval_total(theta_i, theta_r, phi, p, shift, out)
+    for c in range(3):
+        out[c] /= rho
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def _frame_across(wr, tangent):
+    """(ok, u, a, b): unit tangent u, unit a = ωr across the fiber, b = u × a (φ grows from a to b)."""
+    ux, uy, uz = float(tangent[0]), float(tangent[1]), float(tangent[2])
+    n = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if not (n > 0.0 and n < math.inf):
+        return False, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    ux, uy, uz = ux / n, uy / n, uz / n
+    rx, ry, rz = float(wr[0]), float(wr[1]), float(wr[2])
+    along = rx * ux + ry * uy + rz * uz
+    ax, ay, az = rx - along * ux, ry - along * uy, rz - along * uz
+    an = math.sqrt(ax * ax + ay * ay + az * az)
+    if not an > 1e-9:
+        # ωr along the fiber: φ is undefined; any perpendicular is as good.
+        ax, ay, az = (1.0, 0.0, 0.0) if abs(ux) < 0.9 else (0.0, 1.0, 0.0)
+        along = ax * ux + ay * uy + az * uz
+        ax, ay, az = ax - along * ux, ay - along * uy, az - along * uz
+        an = math.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / an, ay / an, az / an
+    bx, by, bz = uy * az - uz * ay, uz * ax - ux * az, ux * ay - uy * ax
+    return True, (ux, uy, uz), (ax, ay, az), (bx, by, bz)
+
+
+@njit(cache=True, fastmath=False)
+def artist_sample(wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, wi_out, weight_out):
+    """Draw ωi for the normalized set; writes ωi and the weight f′s_norm cos θi / pdf.
+
+    Returns (pdf per solid angle, θi, θr, φ); pdf 0 (weight 0) when nothing scatters."""
+    for c in range(3):
+        weight_out[c] = 0.0
+        wi_out[c] = -float(wr[c])
+    ok, uu, aa, bb = _frame_across(wr, tangent)
+    if not ok:
+        return 0.0, 0.0, 0.0, 0.0
+    _, theta_r, _ = fiber_angles(wr, wr, tangent)
+    prob = np.empty(N_COMPONENTS)
+    mass = np.empty(N_COMPONENTS)
+    if not artist_lobe_table(p, shift, theta_r, rho_table, set_index, prob, mass):
+        return 0.0, 0.0, theta_r, 0.0
+    # 1. the lobe
+    lobe = N_COMPONENTS - 1
+    acc = 0.0
+    for x in range(N_COMPONENTS):
+        acc += prob[x]
+        if u0 < acc and prob[x] > 0.0:
+            lobe = x
+            break
+    while prob[lobe] == 0.0:
+        lobe -= 1  # u0 rounded past the last lobe with energy
+    # 2. θi from M′X: Gaussian in θi of mean 2α − θr, width 2β, truncated to the sphere
+    alpha, beta = lobe_offset_width(p, lobe)
+    theta_i = sample_truncated_normal(u1, 2.0 * alpha - theta_r, 2.0 * beta, -HALF_PI, HALF_PI)
+    # 3. φ from N′X
+    if lobe == TT:
+        g = floored_width(p[L.TT_SPREAD])
+        x = sample_truncated_normal(u2, 0.0, g, -PI, PI)  # offset from straight through
+        phi = x - PI if x > 0.0 else x + PI
+    elif lobe == G:
+        g = floored_width(p[L.G_SPREAD])
+        y = sample_truncated_normal(u2, float(p[L.G_ANGLE]) + shift, g, 0.0, PI)
+        phi = y if u3 < 0.5 else -y
+    else:
+        phi = 2.0 * math.asin(min(max(2.0 * u2 - 1.0, -1.0), 1.0))
+    density = artist_pdf_angles(theta_i, theta_r, phi, p, shift, prob, mass)
+    st = math.sin(theta_i)
+    ct = math.cos(theta_i)
+    cp = math.cos(phi)
+    sp = math.sin(phi)
+    for c in range(3):
+        wi_out[c] = st * uu[c] + ct * (cp * aa[c] - sp * bb[c])
+    if not density > 0.0:
+        return 0.0, theta_i, theta_r, phi
+    f = np.empty(3)
+    artist_norm_eval(theta_i, theta_r, phi, p, shift, rho_table, set_index, f)
+    for c in range(3):
+        weight_out[c] = f[c] * ct * ct / density  # f cos θi / (density / cos θi)
+    return density / max(ct, 1e-300), theta_i, theta_r, phi
+
+
+@njit(cache=True, fastmath=False)
+def artist_pdf(wi, wr, tangent, p, shift, rho_table, set_index):
+    """Per-solid-angle density with which ``artist_sample`` draws ``wi``."""
+    theta_i, theta_r, phi = fiber_angles(wi, wr, tangent)
+    prob = np.empty(N_COMPONENTS)
+    mass = np.empty(N_COMPONENTS)
+    if not artist_lobe_table(p, shift, theta_r, rho_table, set_index, prob, mass):
+        return 0.0
+    return artist_pdf_angles(theta_i, theta_r, phi, p, shift, prob, mass) / max(math.cos(theta_i), 1e-300)
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def artist_sample_kernel(wr, tangent, rows, shifts, rho_table, sets, u):
+    """Batch ``artist_sample`` (K directions): (wi (K, 3), pdf (K,), weight (K, 3), angles (K, 3))."""
+    k_count = wr.shape[0]
+    wi = np.empty((k_count, 3))
+    density = np.empty(k_count)
+    weight = np.empty((k_count, 3))
+    angles = np.empty((k_count, 3))
+    for k in prange(k_count):
+        d, ti, tr, ph = artist_sample(wr[k], tangent[k], rows[k], shifts[k], rho_table, sets[k],
+                                      u[k, 0], u[k, 1], u[k, 2], u[k, 3], wi[k], weight[k])
+        density[k] = d
+        angles[k, 0] = ti
+        angles[k, 1] = tr
+        angles[k, 2] = ph
+    return wi, density, weight, angles
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def artist_eval_pdf_kernel(wi, wr, tangent, rows, shifts, rho_table, sets):
+    """Batch f′s_norm (K, 3) and ``artist_pdf`` (K,) at given directions."""
+    k_count = wi.shape[0]
+    f = np.empty((k_count, 3))
+    density = np.empty(k_count)
+    for k in prange(k_count):
+        ti, tr, ph = fiber_angles(wi[k], wr[k], tangent[k])
+        artist_norm_eval(ti, tr, ph, rows[k], shifts[k], rho_table, sets[k], f[k])
+        density[k] = artist_pdf(wi[k], wr[k], tangent[k], rows[k], shifts[k], rho_table, sets[k])
+    return f, density
