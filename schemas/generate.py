@@ -1,27 +1,34 @@
 """Generate (or check) the registered schema files from ``schemas/usdHair/schema.usda``.
 
-    python schemas/generate.py            # regenerate usdhair/schema/{plugInfo.json,generatedSchema.usda}
-                                          # and the reference page docs/schema.md
+    python schemas/generate.py            # regenerate usdhair/schema/{plugInfo.json,generatedSchema.usda},
+                                          # usdhair/shading/layout.py and docs/schema.md
     python schemas/generate.py --check    # exit 1 when any of them drifted from the source
 
 It lives outside the package so that it never imports usdhair (whose import registers the very
-files this script writes).
+files this script writes); it loads the one schema reader, usdhair/usd/hair_schema.py (which
+imports nothing of usdhair), by path.
 
 usdGenSchema (shipped inside usd-core, needs jinja2) does the work; two fixes follow it:
 - plugInfo.json keeps ``@PLUG_INFO_...@`` placeholders meant for a CMake install; a codeless
   resource plugin needs ``Root``/``ResourcePath`` of ``.`` and an empty ``LibraryPath``;
 - usd-core 26.11 keeps only the first sentence of each ``doc`` (as ``userDocBrief``), cutting at
-  abbreviations such as "et al."; the full doc is copied back so ``GetDocumentation()`` is complete.
+  abbreviations such as "et al."; the full doc is copied back so ``GetDocumentation()`` is complete,
+  and so is each attribute's ``usdhair`` customData (role, unit, packing), which it drops.
+
+usdhair/shading/layout.py, the packed column constants the kernels use and the table that says
+where the reader packs each attribute, is written from the same customData (docs/schema.md,
+"Packing").
 
 plugInfo.json also holds plugin entries usdGenSchema knows nothing of: the ``"Type": "python"``
 plugin ``usdhair`` whose ``Info.Validators`` declares the validators (docs/validation.md). They
 are kept as committed, after the generated schema entry; tests/test_validate.py checks that
-block against ``usdhair.usd.validate.CHECKS``.
+block against ``usdhair.usd.validation.CHECKS``.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import inspect
 import json
 import pathlib
@@ -34,6 +41,8 @@ SOURCE = REPO_ROOT / "schemas" / "usdHair" / "schema.usda"
 OUTPUT_DIR = REPO_ROOT / "usdhair" / "schema"
 GENERATED = ("plugInfo.json", "generatedSchema.usda")
 DOCS_PAGE = REPO_ROOT / "docs" / "schema.md"
+LAYOUT = REPO_ROOT / "usdhair" / "shading" / "layout.py"
+READER = REPO_ROOT / "usdhair" / "usd" / "hair_schema.py"
 
 _PLACEHOLDERS = {
     '"@PLUG_INFO_LIBRARY_PATH@"': '""',
@@ -58,6 +67,9 @@ def _copy_full_docs(source: pathlib.Path, generated: pathlib.Path) -> None:
             if src_attr is not None and src_attr.documentation:
                 attr_spec.documentation = src_attr.documentation
                 attr_spec.customData = {**attr_spec.customData, "userDocBrief": src_attr.documentation}
+            if src_attr is not None and "usdhair" in src_attr.customData:
+                attr_spec.SetInfo("customData", {**attr_spec.customData,
+                                                 "usdhair": src_attr.customData["usdhair"]})
     gen.Save()
 
 
@@ -165,6 +177,136 @@ def schema_reference() -> str:
                 f"{_format_value(attr.default)} | {_format_range(limits.get('hard', {}))} | "
                 f"{_format_range(limits.get('soft', {}))} | {doc} |")
         lines.append("")
+    lines += _packing_reference(layer)
+    return "\n".join(lines)
+
+
+def _packing_reference(layer) -> list[str]:
+    """The "Packing" section: each attribute's usdhair customData, as the renderer uses it."""
+    params = _reader().params_from_layer(layer)
+    lines = [
+        "## Packing", "",
+        "Each attribute's `customData` dictionary `usdhair` says how the renderer uses it; the",
+        "packed column constants (`usdhair/shading/layout.py`) and the reader's table are",
+        "generated from it, and the reader and the validators read it through",
+        "`usdhair/usd/hair_schema.py`:", "",
+        "- `role`: `color` (three columns), `width` (a lobe width: 0 would be a delta lobe, which",
+        "  `usdhair validate` refuses), `angle`, `amount`, `switch` (bool) or `choice` (token);",
+        "- `unit`: `degrees` (packed in radians); absent for unitless values;",
+        "- `array`, `column`, `index`: the packed array, the column constant and its first column;",
+        "- `input`: instead of a column, the resolution step the value feeds (the link, the model,",
+        "  the physical absorption).", "",
+        "| Attribute | Role | Unit | Packed as |", "|---|---|---|---|"]
+    for param in params.values():
+        packed = (f"`{param.array}[{param.column}]`" if param.array is not None
+                  else f"input `{param.input}`")
+        lines.append(f"| `{param.name}` | {param.role} | {param.unit or '—'} | {packed} |")
+    lines.append("")
+    return lines
+
+
+def _reader():
+    """usdhair/usd/hair_schema.py, loaded by path (importing usdhair would register the plugin)."""
+    spec = importlib.util.spec_from_file_location("_usdhair_hair_schema", READER)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def _upper_snake(word: str) -> str:
+    return "".join("_" + c if c.isupper() else c.upper() for c in word).lstrip("_")
+
+
+_LAYOUT_DOC = '''"""Column layout of the packed per-curve parameter arrays.
+
+Generated by ``python schemas/generate.py`` from ``schemas/usdHair/schema.usda`` (each
+attribute's ``usdhair`` customData: docs/schema.md, "Packing"); do not edit by hand (a test
+fails when it is stale).
+
+Scene extraction (``usdhair.usd.params``) resolves every artist parameter of every curve
+into flat ``float32`` arrays, one row per curve; the shading kernels read them by the
+column indices below and know nothing of USD. Angles are stored in **radians** here
+(the schema authors degrees), colors as three consecutive columns.
+
+Arrays a ``Scene`` carries (``n`` = number of curves in the whole scene), and
+``model`` (n,) int32, one of the MODEL_* codes:
+'''
+
+
+def layout_source() -> str:
+    """The text of usdhair/shading/layout.py, made from the schema source alone."""
+    from pxr import Sdf
+
+    reader = _reader()
+    layer = Sdf.Layer.FindOrOpen(str(SOURCE))
+    params = reader.params_from_layer(layer)
+    table = reader.array_table(layer)
+    arrays, derived = table["arrays"], table["derived"]
+
+    def layout_of(array):
+        if array not in arrays:
+            raise reader.SchemaTableError(f"array {array!r} is not declared in the class customData")
+        return arrays[array].get("layout", array)
+
+    # (layout array) -> {index: (constant, width, comment)}
+    arrays = dict(sorted(arrays.items(), key=lambda item: int(item[1]["order"])))
+    columns: dict[str, dict[int, tuple]] = {name: {} for name in arrays if layout_of(name) == name}
+    shared: dict[str, list] = {}
+    for param in params.values():
+        if param.array is None:
+            continue
+        comment = param.name + (", radians" if param.degrees else "")
+        entry = (param.column, param.width, comment)
+        if layout_of(param.array) != param.array:
+            shared.setdefault(layout_of(param.array), []).append((param.index, entry))
+            continue
+        columns[param.array][param.index] = entry
+    for name, spec in derived.items():
+        width = 3 if spec.get("role") == "color" else 1
+        columns[spec["array"]][int(spec["index"])] = (name, width, spec.get("doc", ""))
+    for layout, copies in shared.items():  # the copies must use the columns of their layout
+        for index, (column, width, _) in copies:
+            own = columns[layout].get(index)
+            if own is None or own[:2] != (column, width):
+                raise reader.SchemaTableError(f"column {column} at {index} is not {layout}'s")
+
+    lines = [_LAYOUT_DOC]
+    for array, spec in arrays.items():
+        size = arrays[layout_of(array)].get("prefix", "").upper()
+        lines.append(f"- ``{array}`` (n, {size}_SIZE): {spec['doc']}")
+    lines[-1] += "\n\"\"\"\n"
+    model = params["hair:model"]
+    lines += [f"MODEL_{_upper_snake(token)} = {i}" for i, token in enumerate(model.tokens)]
+    lines.append(f"MODEL_NAMES = {tuple(model.tokens)!r}")
+    sizes = {}
+    for array in columns:
+        prefix = arrays[array]["prefix"]
+        lines += ["", f"# --- {array}: {arrays[array]['doc']}"]
+        at = 0
+        for index in sorted(columns[array]):
+            column, width, comment = columns[array][index]
+            if index != at:
+                raise reader.SchemaTableError(f"{array}: column {at} is missing or doubled ({column})")
+            span = f" ({index}..{index + width - 1})" if width > 1 else ""
+            lines.append(f"{column} = {index}  # {comment}{span}")
+            at += width
+        sizes[array] = f"{prefix}_SIZE"
+        lines.append(f"{prefix}_SIZE = {at}")
+    lines += ["", "# Where the reader packs each attribute: (attribute, array, first column, width).",
+              "PACKING = ("]
+    for param in params.values():
+        if param.array is not None:
+            lines.append(f"    ({param.name!r}, {param.array!r}, {param.column}, {param.width}),")
+    lines += [")", "", "# Attributes that feed a resolution step instead of a column: attribute -> input.",
+              "RESOLUTION_INPUTS = {"]
+    lines += [f"    {p.name!r}: {p.input!r}," for p in params.values() if p.input is not None]
+    lines += ["}", "", "ARRAY_SIZES = {"]
+    lines += [f"    {array!r}: {sizes[layout_of(array)]}," for array in arrays]
+    lines += ["}", "",
+              "# docs/model.md: widths below 0.5 degrees act as 0.5 degrees (the soft minimum of the",
+              "# roughness attributes).",
+              "ROUGHNESS_FLOOR = 0.5 * 3.141592653589793 / 180.0", ""]
     return "\n".join(lines)
 
 
@@ -177,6 +319,8 @@ def drift() -> list[str]:
                  if (tmp_dir / name).read_text() != (OUTPUT_DIR / name).read_text()]
     if not DOCS_PAGE.exists() or DOCS_PAGE.read_text() != schema_reference():
         stale.append(str(DOCS_PAGE.relative_to(REPO_ROOT)))
+    if not LAYOUT.exists() or LAYOUT.read_text() != layout_source():
+        stale.append(str(LAYOUT.relative_to(REPO_ROOT)))
     return stale
 
 
@@ -195,7 +339,8 @@ def main(argv=None) -> int:
     generate(OUTPUT_DIR)
     DOCS_PAGE.parent.mkdir(exist_ok=True)
     DOCS_PAGE.write_text(schema_reference())
-    print(f"usdhair: wrote {', '.join(GENERATED)} to {OUTPUT_DIR} and {DOCS_PAGE}")
+    LAYOUT.write_text(layout_source())
+    print(f"usdhair: wrote {', '.join(GENERATED)} to {OUTPUT_DIR}, {DOCS_PAGE} and {LAYOUT}")
     return 0
 
 

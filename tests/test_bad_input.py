@@ -463,7 +463,7 @@ def test_valid_stages_still_render_and_validate(tmp_path, capsys, name, content,
     assert code == 0 and out.exists(), err
     from pxr import Usd
 
-    from usdhair.usd.validate import check_stage
+    from usdhair.usd.validation import check_stage
 
     findings = [f for f in check_stage(Usd.Stage.Open(str(stage)), stock=False)
                 if f.severity == "error"]

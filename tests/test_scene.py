@@ -63,6 +63,25 @@ TOPOLOGY = {
     ("catmullRom", "pinned"): ([2, 3], [[-1, 0, 1, 2], [1, 2, 3, 4, 5]], [1, 2], [0, 4, 5]),
 }
 
+@pytest.mark.parametrize("basis", ["linear", "bezier", "bspline", "catmullRom"])
+@pytest.mark.parametrize("wrap", ["nonperiodic", "periodic", "pinned"])
+def test_reader_and_validator_agree_on_every_vertex_count(basis, wrap):
+    # One validity table: a count the validator calls invalid is refused by the reader, and
+    # every count it accepts is read (a 2-point periodic linear curve used to be read).
+    from usdhair.usd.validation import check_stage
+
+    for count in range(0, 11):
+        stage = stage_from(curves_usda("c", basis=basis, wrap=wrap, counts=[count]))
+        invalid = any(f.code == "InvalidVertexCount" for f in check_stage(stage, stock=False))
+        try:
+            extract_scene(stage)
+            refused = False
+        except SceneError as error:
+            refused = True
+            assert error.attribute == "curveVertexCounts"
+        assert refused == invalid, (basis, wrap, count)
+
+
 # Varying widths: authored values per segment end, and the expected width per expanded point.
 VARYING = {
     ("linear", "nonperiodic"): ([1, 2, 3, 4, 5], [[1, 2], [3, 4, 5]]),

@@ -112,3 +112,50 @@ def test_generated_files_and_reference_page_match_the_source():
     out = subprocess.run([sys.executable, str(REPO / "schemas" / "generate.py"), "--check"],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def _generator():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_generate", REPO / "schemas" / "generate.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_layout_columns_are_the_schema_packing():
+    # What the kernels index is what the schema declares: every packed attribute's column
+    # constant in usdhair.shading.layout has the schema's index, and the arrays are tiled.
+    from usdhair.shading import layout
+    from usdhair.usd import hair_schema
+
+    params = hair_schema.hair_params()
+    placed = 0
+    for param in params.values():
+        if param.array is None:
+            assert param.input in layout.RESOLUTION_INPUTS.values(), param.name
+            continue
+        assert getattr(layout, param.column) == param.index, param.name
+        assert (param.name, param.array, param.index, param.width) in layout.PACKING
+        placed += 1
+    assert placed == len(layout.PACKING)
+    assert layout.MODEL_NAMES == params["hair:model"].tokens
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ('string column = "R_SCALE"\n                int index = 3', 'string column = "R_SCALE"\n                int index = 4',
+     "missing or doubled|is not single's"),
+    ('string role = "width"', 'string role = "wide"', "needs a role"),
+])
+def test_generator_refuses_an_inconsistent_packing(tmp_path, monkeypatch, old, new, message):
+    from usdhair.usd import hair_schema
+
+    generate = _generator()
+    text = (REPO / "schemas" / "usdHair" / "schema.usda").read_text()
+    assert old in text
+    source = tmp_path / "schema.usda"
+    source.write_text(text.replace(old, new, 1))
+    monkeypatch.setattr(generate, "SOURCE", source)
+    with pytest.raises(Exception, match=message) as caught:
+        generate.layout_source()
+    assert type(caught.value).__name__ == hair_schema.SchemaTableError.__name__

@@ -1,4 +1,4 @@
-"""Tests of usdhair.usd.validate: every validator fires on a stage built to trigger it and is
+"""Tests of usdhair.usd.validation: every validator fires on a stage built to trigger it and is
 silent on a clean one; fixers; the UsdValidation registry; the `validate` command."""
 
 from __future__ import annotations
@@ -7,11 +7,12 @@ import json
 import math
 import pathlib
 
+import numpy as np
 import pytest
 
 import usdhair  # noqa: F401  (registers the schema before any stage work)
-from usdhair.usd import validate
-from usdhair.usd.validate import Finding, check_stage, main
+from usdhair.usd import validation as validate
+from usdhair.usd.validation import Finding, check_stage, main
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdValidation
 
@@ -82,13 +83,9 @@ def test_schema_fallbacks_lie_inside_their_own_hard_limits():
     params = validate.hair_params()
     assert len(params) > 50
     for param in params.values():
-        if param.minimum is None and param.maximum is None:
-            continue
-        value = validate._numbers(param.fallback, param.width)
-        if param.minimum is not None:
-            assert (value >= param.minimum).all(), param.name
-        if param.maximum is not None:
-            assert (value <= param.maximum).all(), param.name
+        value = param.fallback
+        assert (value >= param.hard_min).all(), param.name
+        assert (value <= param.hard_max).all(), param.name
         if param.is_width:
             assert (value > 0).all(), param.name
 
@@ -103,14 +100,15 @@ def test_limits_come_from_the_schema_source():
     for attr in spec.attributes:
         hard = (attr.GetInfo("limits") or {}).get("hard", {})
         param = params[attr.name]
-        for bound, got in (("minimum", param.minimum), ("maximum", param.maximum)):
+        for bound, got in (("minimum", param.hard_min), ("maximum", param.hard_max)):
             if bound in hard:
-                assert got is not None and tuple(got.reshape(-1)) == pytest.approx(
+                assert tuple(got.reshape(-1)) == pytest.approx(
                     tuple(Gf.Vec3d(hard[bound])) if hasattr(hard[bound], "__len__")
                     else (hard[bound],)), attr.name
                 checked += 1
             else:
-                assert got is None, attr.name
+                assert np.isinf(got).all(), attr.name
+        # Widths are declared by role; today they are exactly the Roughness and Spread controls.
         assert param.is_width == (attr.GetInfo("displayName") in ("Roughness", "Spread"))
     assert checked > 60
 

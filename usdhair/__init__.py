@@ -9,7 +9,7 @@ The same plugInfo.json declares the ``usdhair:*`` validators for UsdValidation i
 ``"Type": "python"`` plugin named ``usdhair``: a tool with usdhair/schema on
 PXR_PLUGINPATH_NAME sees their metadata without importing anything of ours, and USD imports
 this package the first time it needs one. So importing the package registers their
-implementations too (by importing :mod:`usdhair.usd.validate`), whoever imports it first.
+implementations too (by importing :mod:`usdhair.usd.validation`), whoever imports it first.
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def render(stage_or_path, **options):
 def _register_validators() -> None:
     # USD loads the "usdhair" validator plugin with a plain `import usdhair`, a no-op once
     # the package is imported, so the registration cannot wait for a later import.
-    from usdhair.usd import validate  # noqa: F401  (registers the validators on import)
+    from usdhair.usd import validation  # noqa: F401  (registers the validators on import)
 
 
 _register_validators()

@@ -98,7 +98,7 @@ class RenderSession:
         errors (no defaultPrim, no metersPerUnit) do not stop a render."""
         if not self.options.validate:
             return set()
-        from usdhair.usd import validate
+        from usdhair.usd import validation as validate
 
         findings = validate.check_stage(self.stage, time=self.options.time, stock=False,
                                         for_render=True)

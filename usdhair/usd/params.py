@@ -1,9 +1,9 @@
 """Per-curve artist parameters: read from USD, resolve, pack into arrays.
 
-Pure reading and resolving; no geometry. The schema registry (the ``HairShadingAPI``
-prim definition, generated from ``schemas/usdHair/schema.usda``) is the only source of
-attribute names, types, fallbacks, hard limits and units, so the reader cannot drift from
-the schema. The packed columns are ``usdhair.shading.layout``'s.
+Pure reading and resolving; no geometry. The schema (``schemas/usdHair/schema.usda``, read
+through ``usdhair.usd.hair_schema``) is the only source of attribute names, types, fallbacks,
+hard limits, units and packed columns (``usdhair.shading.layout``, generated from it), so
+the reader cannot drift from the schema.
 
 For every curve of a BasisCurves prim, each ``hair:*`` attribute resolves, strongest
 first, to:
@@ -23,9 +23,8 @@ Then, in this order:
   hard limits (``limits = {hard = {...}}``, the dictionary ``Usd.Attribute.GetHardLimits``
   reads); each replacement or clamp is reported in the optional ``warnings`` list. The
   validator reports the same values as errors; ``--skip-invalid`` renders rely on this;
-- attributes whose documentation says "in degrees" are converted to radians (the
-  volumeDiffuse roughness is a unitless width multiplier and stays as is); bools become
-  1.0 / 0.0; tokens become indices into their ``allowedTokens``;
+- attributes whose schema unit is degrees (customData ``usdhair:unit``) are converted to
+  radians; bools become 1.0 / 0.0; tokens become indices into their ``allowedTokens``;
 - the link is resolved: ``ms_single`` rows equal ``single`` where
   ``hair:multipleScattering:linked`` is true, else the ``hair:ms:*`` values;
 - the physical absorption ``sigma_a`` is resolved from ``hair:physical:colorMode``
@@ -38,8 +37,6 @@ token) raises ``SceneError`` naming the file, the prim and the attribute.
 
 from __future__ import annotations
 
-import functools
-import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -48,14 +45,9 @@ import numpy as np
 import usdhair
 from usdhair.errors import SceneError
 from usdhair.shading import layout
+from usdhair.usd import hair_schema
 
-ARRAY_WIDTHS = {
-    "single": layout.SINGLE_SIZE,
-    "ms_single": layout.SINGLE_SIZE,
-    "ms": layout.MS_SIZE,
-    "physical": layout.PHYS_SIZE,
-    "kajiya": layout.KK_SIZE,
-}
+ARRAY_WIDTHS = layout.ARRAY_SIZES
 
 
 # --------------------------------------------------------------------------------------
@@ -100,120 +92,13 @@ class CurveParams:
 
 
 # --------------------------------------------------------------------------------------
-# The schema table, read once from the registry
+# The schema table (usdhair.usd.hair_schema) and where each attribute lands (layout.PACKING,
+# generated from the schema). The raw hair:ms:* set ("ms_single") goes to a scratch array
+# that the link resolution reads.
 # --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ParamSpec:
-    """One ``HairShadingAPI`` attribute as the registry defines it.
-
-    Attributes:
-        name:     attribute name, e.g. ``hair:specular:roughness``.
-        kind:     ``'float'`` | ``'color'`` | ``'bool'`` | ``'token'``.
-        width:    number of columns (3 for colors, else 1).
-        fallback: (width,) float64 in schema units, or the token index for tokens.
-        hard_min, hard_max: (width,) float64 hard limits, ±inf where the schema has none.
-        degrees:  the schema documents the value "in degrees" (stored in radians).
-        tokens:   the allowed tokens (token attributes only).
-    """
-
-    name: str
-    kind: str
-    width: int
-    fallback: np.ndarray
-    hard_min: np.ndarray
-    hard_max: np.ndarray
-    degrees: bool
-    tokens: tuple = ()
-
-
-_KIND_OF_TYPE = {"float": "float", "color3f": "color", "bool": "bool", "token": "token"}
-_TYPE_OF_KIND = {kind: type_name for type_name, kind in _KIND_OF_TYPE.items()}
-
-
-@functools.cache
-def schema_specs() -> dict[str, ParamSpec]:
-    """Every ``HairShadingAPI`` attribute, keyed by name, from the schema registry."""
-    from pxr import Usd
-
-    definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(usdhair.SCHEMA_NAME)
-    specs = {}
-    for name in definition.GetPropertyNames():
-        attr = definition.GetAttributeDefinition(name)
-        if not attr:
-            continue
-        type_name = str(attr.GetTypeName())
-        kind = _KIND_OF_TYPE.get(type_name)
-        if kind is None:
-            raise RuntimeError(f"usdhair.usd.params: schema attribute {name} has unsupported type {type_name}")
-        width = 3 if kind == "color" else 1
-        tokens = tuple(str(t) for t in (attr.GetMetadata("allowedTokens") or ()))
-        fallback_value = attr.GetFallbackValue()
-        if kind == "token":
-            fallback = np.array([tokens.index(str(fallback_value))], np.float64)
-        else:
-            fallback = np.array(fallback_value, np.float64).reshape(width)
-        hard = (attr.GetMetadata("limits") or {}).get("hard", {})
-        specs[name] = ParamSpec(
-            name=name, kind=kind, width=width, fallback=fallback,
-            hard_min=_limit(hard.get("minimum"), width, -math.inf),
-            hard_max=_limit(hard.get("maximum"), width, math.inf),
-            degrees="in degrees" in (attr.GetDocumentation() or ""),
-            tokens=tokens)
-    return specs
-
-
-def _limit(value, width: int, missing: float) -> np.ndarray:
-    if value is None:
-        return np.full(width, missing)
-    return np.array(value, np.float64).reshape(width)
-
-
-# Where each attribute lands: (attribute, array, first column, width). The raw hair:ms:*
-# set goes to a scratch array "ms_raw" that the link resolution reads.
-def _build_destinations():
-    L = layout
-    rows = []
-    for lobe, attr, column, width in L.SINGLE_COLUMNS:
-        rows.append((f"hair:{lobe}:{attr}", "single", column, width))
-        rows.append((f"hair:ms:{lobe}:{attr}", "ms_raw", column, width))
-    rows += [
-        ("hair:multipleScattering:enable", "ms", L.MS_ENABLE, 1),
-        ("hair:multipleScattering:forwardDensity", "ms", L.MS_FORWARD_DENSITY, 1),
-        ("hair:multipleScattering:backwardDensity", "ms", L.MS_BACKWARD_DENSITY, 1),
-        ("hair:volumeDiffuse:color", "ms", L.VD_COLOR, 3),
-        ("hair:volumeDiffuse:scale", "ms", L.VD_SCALE, 1),
-        ("hair:volumeDiffuse:angularOffset", "ms", L.VD_OFFSET, 1),
-        ("hair:volumeDiffuse:roughness", "ms", L.VD_ROUGHNESS, 1),
-        ("hair:volumeTransmission:color", "ms", L.VT_COLOR, 3),
-        ("hair:volumeTransmission:scale", "ms", L.VT_SCALE, 1),
-        ("hair:physical:ior", "physical", L.PHYS_IOR, 1),
-        ("hair:physical:roughness", "physical", L.PHYS_BETA_M, 1),
-        ("hair:physical:spread", "physical", L.PHYS_BETA_N, 1),
-        ("hair:physical:angularOffset", "physical", L.PHYS_ALPHA, 1),
-        ("hair:kajiyaKay:diffuse:color", "kajiya", L.KK_DIFFUSE_COLOR, 3),
-        ("hair:kajiyaKay:diffuse:scale", "kajiya", L.KK_DIFFUSE_SCALE, 1),
-        ("hair:kajiyaKay:specular:color", "kajiya", L.KK_SPECULAR_COLOR, 3),
-        ("hair:kajiyaKay:specular:scale", "kajiya", L.KK_SPECULAR_SCALE, 1),
-        ("hair:kajiyaKay:specular:roughness", "kajiya", L.KK_SPECULAR_ROUGHNESS, 1),
-        ("hair:kajiyaKay:specular:angularOffset", "kajiya", L.KK_SPECULAR_OFFSET, 1),
-    ]
-    return tuple(rows)
-
-
-DESTINATIONS = _build_destinations()
-
-# Attributes that are not columns but inputs of a resolution step (scratch arrays).
-RESOLUTION_INPUTS = {
-    "hair:multipleScattering:linked": "linked",
-    "hair:model": "model",
-    "hair:physical:colorMode": "color_mode",
-    "hair:physical:melanin": "melanin",
-    "hair:physical:redMelanin": "red_melanin",
-    "hair:physical:absorption": "absorption",
-    "hair:physical:color": "color",
-}
-
-COLOR_MODES = ("melanin", "absorption", "color")
+schema_specs = hair_schema.hair_params
+DESTINATIONS = layout.PACKING
+RESOLUTION_INPUTS = layout.RESOLUTION_INPUTS
 
 
 # --------------------------------------------------------------------------------------
@@ -234,7 +119,7 @@ def read_params_bulk(prims_and_counts: Sequence, time, *, warnings: list | None 
     ``prims_and_counts``: ``(Usd.Prim, n_curves)`` pairs; row ``offset .. offset + n`` of
     the result belongs to pair ``i`` and has ``prim_index == i``.
     """
-    time = _time_code(time)
+    time = time_code(time)
     pairs = [(prim, int(n)) for prim, n in prims_and_counts]
     total = sum(n for _, n in pairs)
     specs = schema_specs()
@@ -242,7 +127,7 @@ def read_params_bulk(prims_and_counts: Sequence, time, *, warnings: list | None 
     scratch = {"ms_raw": np.zeros((total, layout.SINGLE_SIZE), np.float32)}
     for name in RESOLUTION_INPUTS.values():
         scratch[name] = np.zeros((total, 3), np.float64)
-    targets = {name: getattr(out, name) for name in ARRAY_WIDTHS} | scratch
+    targets = {name: getattr(out, name) for name in ARRAY_WIDTHS} | scratch | {"ms_single": scratch["ms_raw"]}
 
     offset = 0
     for index, (prim, n) in enumerate(pairs):
@@ -263,7 +148,8 @@ def read_params_bulk(prims_and_counts: Sequence, time, *, warnings: list | None 
     return out
 
 
-def _time_code(time):
+def time_code(time):
+    """``time`` as a ``Usd.TimeCode`` (None: the default time)."""
     from pxr import Usd
 
     if isinstance(time, Usd.TimeCode):
@@ -343,7 +229,7 @@ class _PrimReader:
         ``color3f``). Roles may differ (``float3`` for ``color3f``)."""
         from pxr import Sdf
 
-        expected = Sdf.ValueTypeNames.Find(_TYPE_OF_KIND[spec.kind])
+        expected = Sdf.ValueTypeNames.Find(spec.type_name)
         for prop in attribute.GetPropertyStack(self.time):
             authored = getattr(prop, "typeName", None)
             if authored:
@@ -417,10 +303,8 @@ def _fmt(values: np.ndarray) -> str:
     return parts[0] if len(parts) == 1 else "(" + ", ".join(parts) + ")"
 
 
-def _to_packed_units(spec: ParamSpec, values: np.ndarray) -> np.ndarray:
-    if spec.degrees:
-        return np.radians(values)
-    return values
+def _to_packed_units(spec: hair_schema.Param, values: np.ndarray) -> np.ndarray:
+    return spec.packed(values)
 
 
 # --------------------------------------------------------------------------------------
@@ -434,14 +318,15 @@ def _resolve_sigma_a(out: CurveParams, scratch: dict) -> None:
     from usdhair.shading import physical  # lazily: only physical renders need it
 
     mode = scratch["color_mode"][:, 0].astype(np.int64)
+    modes = schema_specs()["hair:physical:colorMode"].tokens
     sigma = np.zeros((out.n, 3), np.float64)
-    rows = physical_rows & (mode == COLOR_MODES.index("melanin"))
+    rows = physical_rows & (mode == modes.index("melanin"))
     if rows.any():
         sigma[rows] = physical.sigma_a_from_melanin(scratch["melanin"][rows, 0],
                                                     scratch["red_melanin"][rows, 0])
-    rows = physical_rows & (mode == COLOR_MODES.index("absorption"))
+    rows = physical_rows & (mode == modes.index("absorption"))
     sigma[rows] = scratch["absorption"][rows]
-    rows = physical_rows & (mode == COLOR_MODES.index("color"))
+    rows = physical_rows & (mode == modes.index("color"))
     if rows.any():
         sigma[rows] = physical.sigma_a_from_color(
             scratch["color"][rows], out.physical[rows, layout.PHYS_BETA_N].astype(np.float64))

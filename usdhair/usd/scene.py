@@ -1,6 +1,6 @@
 """Stage extraction: a USD stage becomes a ``Scene`` of plain numpy arrays.
 
-This is the renderer's "sync" phase (DESIGN.md). pxr objects never leave this module and
+This is the renderer's "sync" phase (docs/architecture.md). pxr objects never leave this module and
 ``usdhair.usd.params``; everything downstream reads the records below.
 
 Steps of ``extract_scene``:
@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdhair.usd import params as _params
+from usdhair.usd import topology
 from usdhair.errors import SceneError, StageError
 
 DEFAULT_RESOLUTION = (640, 480)
@@ -330,7 +331,7 @@ def extract_scene(stage, time=None, *, camera_path=None, prims=None, skip=(), wa
     """
     from pxr import UsdGeom
 
-    time = _params._time_code(time)
+    time = _params.time_code(time)
     collected = [] if warnings is None else warnings
     found = _traverse(stage, time, prims, skip)
     xforms = UsdGeom.XformCache(time)
@@ -591,19 +592,6 @@ def _curve_layout(counts: np.ndarray, basis: str, wrap: str) -> _CurveLayout:
                         w=w, point_offset=point_offset, authored_offset=authored_offset)
 
 
-def _valid_counts(layout: _CurveLayout) -> np.ndarray:
-    """Per curve: at least one segment, and the count fits the vstep (UsdGeomBasisCurves
-    validity table: nonperiodic (n - 4) % vstep == 0, periodic n % vstep == 0)."""
-    counts = layout.counts
-    if layout.periodic:
-        fits = counts % layout.vstep == 0
-    elif layout.pinned:
-        fits = np.ones(counts.shape[0], bool)
-    else:
-        fits = (counts - layout.order) % layout.vstep == 0
-    return fits & (layout.segments >= 1) & (counts >= 2)
-
-
 def _varying_to_points(layout: _CurveLayout, basis: str, values: np.ndarray) -> np.ndarray:
     """Per-segment-end (varying) values placed on the authored points (module doc)."""
     counts = layout.counts
@@ -660,14 +648,14 @@ def _read_curves(prim, time, xforms, curve_offset, file) -> CurveBatch | None:
                          f"{points.shape[0]} points", **_where(prim, "curveVertexCounts", file))
 
     layout = _curve_layout(counts, basis, wrap)
-    bad = np.flatnonzero(~_valid_counts(layout)
+    valid, rule = topology.valid_vertex_counts(counts, curve_type, basis, wrap)
+    # The expansion must give the segments USD counts (a guard on _curve_layout itself).
+    bad = np.flatnonzero(~valid | (layout.segments < 1)
                          | (layout.segments != np.array(curves.ComputeSegmentCounts(time), np.int64)))
     if bad.size:
         first = int(bad[0])
-        kind = "linear" if basis == "linear" else f"cubic {basis}"
-        raise SceneError(f"curve {first} has {int(counts[first])} points, not a valid count for {wrap} "
-                         f"{kind} curves ({bad.size} invalid curve(s))",
-                         **_where(prim, "curveVertexCounts", file))
+        raise SceneError(f"curve {first} has {int(counts[first])} points: {rule} ({bad.size} invalid "
+                         "curve(s))", **_where(prim, "curveVertexCounts", file))
 
     matrix = _matrix(xforms, prim)
     widths = _read_widths(curves, prim, time, layout, basis, file)
