@@ -8,13 +8,10 @@ stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
-import signal
 import sys
-import tempfile
 import time
 
 
@@ -136,34 +133,6 @@ def _check_aovs(aovs):
                          "beauty and depth are always written)")
 
 
-def _check_output_path(path, what="output"):
-    """Fail before rendering when ``path`` cannot be written: not .exr, a directory, or a
-    directory that cannot be created or written to."""
-    from usdhair.errors import OutputError
-
-    if what == "output" and os.path.splitext(path)[1].lower() != ".exr":
-        raise OutputError("the output must be an .exr file (the PNG preview is written beside it)", file=path)
-    if os.path.isdir(path):
-        raise OutputError("is a directory", file=path)
-    parent = os.path.dirname(os.path.abspath(path))
-    while not os.path.exists(parent):  # the nearest ancestor that exists must take new files
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise OutputError(f"cannot create its directory: {parent!r} is a file", file=path)
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputError(f"directory {parent!r} is not writable", file=path)
-
-
-def _make_directory_for(path):
-    from usdhair.errors import OutputError
-
-    directory = os.path.dirname(os.path.abspath(path))
-    try:
-        os.makedirs(directory, exist_ok=True)
-    except OSError as error:
-        raise OutputError(f"cannot create directory {directory!r}: {error.strerror}", file=path) from None
-
-
 def _check_checkpoint(args):
     """Checkpoint options: the path integrator only; a file that can be written; on
     --resume an existing file that loads as a checkpoint (else one line, before rendering)."""
@@ -178,7 +147,9 @@ def _check_checkpoint(args):
         raise UsageError("--checkpoint-every needs --checkpoint PATH")
     if not args.checkpoint:
         return
-    _check_output_path(args.checkpoint, "checkpoint")
+    from usdhair.rendering import publish
+
+    publish.check_target(args.checkpoint)
     if args.resume and not os.path.exists(args.checkpoint):
         print(f"usdhair: warning: {args.checkpoint}: no checkpoint yet; --resume starts from 0 samples",
               file=sys.stderr)
@@ -190,7 +161,7 @@ def _check_checkpoint(args):
             pathtrace.load_checkpoint(args.checkpoint)
         except pathtrace.CheckpointError as error:  # say so before rendering, keep the file
             raise StageError(f"{error.reason}; cannot resume from it", file=args.checkpoint) from None
-    _make_directory_for(args.checkpoint)
+    publish.make_directory_for(args.checkpoint)
 
 
 def _under_inactive_prim(stage, error) -> bool:
@@ -234,114 +205,42 @@ def _with_light_context(error, session):
     return error
 
 
-@contextlib.contextmanager
-def _sigint_deferred():
-    """Hold Ctrl-C for the block (the renames that publish the outputs); ``caught`` is
-    true afterwards if one arrived."""
-    caught = []
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # nohup, `&`: stays ignored
-        yield caught
-        return
-    try:
-        previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
-    except ValueError:  # not the main thread: nothing to defer
-        yield caught
-        return
-    try:
-        yield caught
-    finally:
-        signal.signal(signal.SIGINT, previous)
+def _check_outputs(out_path, preview, checkpoint):
+    """Before rendering: the EXR, its preview and the checkpoint can be published, and
+    the checkpoint is none of the images (it would replace one of them)."""
+    from usdhair.rendering import publish
+
+    publish.check_target(out_path, suffixes=(".exr",))
+    if preview and os.path.isdir(preview):
+        raise publish.OutputError(preview, "it is a directory")
+    if checkpoint:
+        publish.refuse_inputs(checkpoint, [out_path, preview], "checkpoint")
 
 
-def _temporary_beside(path, suffix):
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=f".part{suffix}",
-                               dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    return tmp
+def _check_inputs_kept(stage, scene, targets):
+    """No output of this render may be one of its inputs: the stage's layers (root,
+    sublayers, references) and the textures its lights read."""
+    from usdhair.rendering import publish
+
+    inputs = [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath]
+    inputs += [light.texture_file for light in scene.lights if light.texture_file]
+    for what, path in targets:
+        if path:
+            publish.refuse_inputs(path, inputs, what)
 
 
-def _publish(pairs):
-    """Rename each temporary over its target, all or none: the old targets are hard-linked
-    aside first, and if a later rename fails the earlier ones are rolled back (an EXR
-    never stays published beside the old PNG)."""
-    from usdhair.errors import OutputError
+def _publish_outputs(out_path, preview, images, metadata):
+    """The EXR and its PNG preview, published together (rendering/publish.py): a failure or
+    a signal leaves the old pair as it was. Returns publish.Published."""
+    from usdhair.rendering import output, publish
 
-    saved = []   # per target: (existed, hard-linked copy of the old file or None)
-    try:
-        for _tmp, target in pairs:
-            backup = None
-            existed = os.path.exists(target)
-            if existed:
-                backup = _temporary_beside(target, ".bak")
-                os.remove(backup)
-                try:
-                    os.link(target, backup)
-                except OSError:
-                    backup = None   # no hard links here: this one cannot be rolled back
-            saved.append((existed, backup))
-        for k, (tmp, target) in enumerate(pairs):
-            try:
-                os.replace(tmp, target)
-            except OSError as error:
-                kept = True
-                for (_, earlier), (existed, backup) in zip(pairs[:k], saved[:k]):
-                    try:
-                        if backup:
-                            os.replace(backup, earlier)
-                        elif not existed:
-                            os.remove(earlier)
-                        else:
-                            kept = False
-                    except OSError:
-                        kept = False
-                state = "nothing was published" if kept else "some files were already replaced"
-                raise OutputError(f"cannot replace: {error.strerror} ({state})", file=target) from None
-    finally:
-        for _existed, backup in saved:
-            if backup and os.path.exists(backup):
-                os.remove(backup)
-
-
-def _write_outputs(out_path, preview_path, images, metadata):
-    """Write the EXR (and PNG preview) to temporaries, then rename them over the targets
-    together with Ctrl-C held: a failure or an interrupt leaves the old files as they were.
-    Returns True if a Ctrl-C arrived while the files were being published."""
-    from usdhair.rendering import output
-    from usdhair.errors import OutputError
-
-    _make_directory_for(out_path)
-    temporaries = []
-    try:
-        try:
-            tmp_exr = _temporary_beside(out_path, ".exr")
-            temporaries.append(tmp_exr)
-            if preview_path:
-                tmp_png = _temporary_beside(preview_path, ".png")
-                temporaries.append(tmp_png)
-        except OSError as error:
-            raise OutputError(f"cannot create a file beside it: {error.strerror}", file=out_path) from None
-        try:
-            output.write_exr(tmp_exr, images, metadata)
-        except output.OutputError as error:  # name the target, not the temporary
-            raise OutputError(f"cannot write: {error.reason}", file=out_path) from None
-        if preview_path:
-            beauty = images["beauty"]
-            try:
-                output.write_preview(tmp_png, beauty[..., :3], alpha=beauty[..., 3],
-                                     source_colorspace=_working_space())
-            except output.OutputError as error:
-                raise OutputError(f"cannot write: {error.reason}", file=preview_path) from None
-        pairs = [(tmp_exr, out_path)] + ([(tmp_png, preview_path)] if preview_path else [])
-        for _tmp, target in pairs:
-            if os.path.isdir(target):
-                raise OutputError("is a directory", file=target)
-        with _sigint_deferred() as caught:
-            _publish(pairs)
-        return bool(caught)
-    finally:
-        for tmp in temporaries:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
+    publish.make_directory_for(out_path)
+    files = [output.exr_file(out_path, images, metadata)]
+    if preview:
+        beauty = images["beauty"]
+        files.append(output.preview_file(preview, beauty[..., :3], alpha=beauty[..., 3],
+                                         source_colorspace=_working_space()))
+    return publish.publish_files(files)
 
 
 def _default_output(stage_path, scene_settings):
@@ -353,9 +252,13 @@ def _default_output(stage_path, scene_settings):
     return base + ".exr"
 
 
+def _preview_of(out_path, args):
+    return None if args.no_preview else os.path.splitext(out_path)[0] + ".png"
+
+
 def cmd_render(args) -> int:
     from usdhair.errors import SceneError, ValidationFailed
-    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.options import RenderOptions, Stats
     from usdhair.usd.scene import open_stage
     from usdhair.rendering.session import RenderSession
 
@@ -365,7 +268,7 @@ def cmd_render(args) -> int:
     aovs = _aov_list(args.aov)
     _check_aovs(aovs)
     if args.output:
-        _check_output_path(args.output)
+        _check_outputs(args.output, _preview_of(args.output, args), args.checkpoint)
     _check_checkpoint(args)
     stage = open_stage(args.stage)
     _check_composition(stage, args.stage)
@@ -376,16 +279,17 @@ def cmd_render(args) -> int:
                             shadows=args.shadows,
                             progress=progress)
     session = RenderSession(stage, options)
-    early = None
     try:
+        # Read the scene first: the output may come from the stage's RenderProduct, and
+        # no output may replace one of the render's inputs. Checked before rendering.
+        early = Stats()
+        session.sync(early)
+        out_path = args.output or _default_output(args.stage, session.scene.settings)
+        preview = _preview_of(out_path, args)
         if not args.output:
-            # The output comes from the stage's RenderProduct: read it and check the path
-            # before spending the render on it.
-            from usdhair.rendering.options import Stats
-
-            early = Stats()
-            session.sync(early)
-            _check_output_path(_default_output(args.stage, session.scene.settings))
+            _check_outputs(out_path, preview, args.checkpoint)
+        _check_inputs_kept(stage, session.scene, [("output", out_path), ("preview", preview),
+                                                  ("checkpoint", args.checkpoint)])
         if args.integrator == "path":
             from usdhair.integrators import path as pathtrace
 
@@ -412,11 +316,12 @@ def cmd_render(args) -> int:
         session.close()
     for warning in result.stats["warnings"]:
         print(f"usdhair: warning: {warning}", file=sys.stderr)
-    out_path = args.output or _default_output(args.stage, session.scene.settings if session.scene else None)
     stats = result.stats
-    if early is not None:  # the sync (extraction, BVH, tables) ran before the render's clock
-        for phase, seconds in early.phases.items():
-            stats["phases"][phase] = stats["phases"].get(phase, 0.0) + seconds
+    # The sync (extraction, BVH, tables) ran before the render's clock: its phases first.
+    phases = dict(early.phases)
+    for phase, seconds in stats["phases"].items():
+        phases[phase] = phases.get(phase, 0.0) + seconds
+    stats["phases"] = phases
     metadata = {
         "usdhair:stage": os.path.abspath(args.stage),
         "usdhair:spp": args.spp,
@@ -433,13 +338,14 @@ def cmd_render(args) -> int:
     for phase, seconds in stats["phases"].items():
         metadata[f"usdhair:time:{phase}"] = round(float(seconds), 4)
     t_out = time.perf_counter()
-    preview = None if args.no_preview else os.path.splitext(out_path)[0] + ".png"
-    interrupted = _write_outputs(out_path, preview, dict(result), metadata)
-    outputs = [os.path.abspath(p) for p in (out_path, preview) if p]
-    if interrupted:
+    published = _publish_outputs(out_path, preview, dict(result), metadata)
+    outputs = [os.path.abspath(p) for p in published.targets]
+    if published.leftovers:
+        print(f"usdhair: warning: could not remove {', '.join(published.leftovers)}", file=sys.stderr)
+    if published.signum:
         print(f"usdhair: interrupted; the render had finished and {', '.join(outputs)} were written",
               file=sys.stderr)
-        return 130
+        return 128 + published.signum
     stats["phases"]["output"] = time.perf_counter() - t_out
     stats["phases"]["total"] = time.perf_counter() - t0
     summary = {"outputs": outputs, "peak_memory_mb": round(_peak_memory_mb(), 1), **stats}
@@ -497,6 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from usdhair.errors import UsdHairError
+    from usdhair.rendering.publish import Interrupted, WriteFailed
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -512,9 +419,15 @@ def main(argv=None) -> int:
             return int(groom.main(argv[1:]) or 0)
         args = parser.parse_args(argv)
         return int(args.func(args) or 0)
+    except WriteFailed as error:  # the render finished; writing it failed (full disk...)
+        print(f"usdhair: error: {error}", file=sys.stderr)
+        return 1
     except (UsdHairError, UsageError) as error:
         print(f"usdhair: error: {error}", file=sys.stderr)
         return 2
+    except Interrupted as interrupted:  # a signal while a file was being written
+        print(f"usdhair: interrupted; no image was written; {interrupted.state}", file=sys.stderr)
+        return interrupted.exit_code
     except KeyboardInterrupt:
         print("usdhair: interrupted; no image was written (existing outputs are untouched)", file=sys.stderr)
         return 130

@@ -1131,20 +1131,29 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
 def save_checkpoint(path, film, **meta):
     """Write the film's sums and sample count, with ``meta`` (JSON-able: seed, options...), to .npz.
 
-    Written to a temporary file first and renamed, so an interrupted save never leaves a
-    broken checkpoint behind."""
-    path = os.fspath(path)
+    Published like the images (rendering/publish.py): a verified temporary renamed over
+    ``path``, so a failed or interrupted save never leaves a broken checkpoint behind."""
+    from usdhair.rendering import publish
+
     arrays = {f"component_{name}": buf for name, buf in film.components.items()}
     info = {"version": CHECKPOINT_VERSION, "width": film.width, "height": film.height,
             "samples": film.samples, "meta": meta}
-    tmp = path + ".tmp.npz"
+    publish.write_file(os.fspath(path), lambda tmp: np.savez(tmp, coverage=film.coverage, depth=film.depth,
+                                                             info=np.array(json.dumps(info)), **arrays),
+                       suffix=".npz", verify=publish.verify_npz)
+
+
+def _save_checkpoint_or_warn(session, path, film, meta):
+    """A checkpoint that cannot be written (full disk) must not cost the render: warn once
+    per reason and go on; the previous checkpoint stays as it was."""
+    from usdhair.rendering import publish
+
     try:
-        np.savez(tmp, coverage=film.coverage, depth=film.depth, info=np.array(json.dumps(info)), **arrays)
-        os.replace(tmp, path)
-    except BaseException:  # full disk, Ctrl-C: leave no temporary file behind
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+        save_checkpoint(path, film, **meta)
+    except publish.OutputError as error:
+        warning = f"{error} (the render went on; the previous checkpoint, if any, is untouched)"
+        if warning not in session.warnings:
+            session.warnings.append(warning)
 
 
 class CheckpointError(ValueError):
@@ -1223,12 +1232,12 @@ def render(session, spp=None, path_options=None, checkpoint=None, resume=False, 
         render_pass(prepared, camera_model, film, s, options, stats, po)
         film.end_pass()
         if checkpoint is not None and checkpoint_every and film.samples % checkpoint_every == 0:
-            save_checkpoint(checkpoint, film, **meta)
+            _save_checkpoint_or_warn(session, checkpoint, film, meta)
         if options.progress:
             options.progress(s + 1, spp)
     stats.add("render", time.perf_counter() - t0)
     if checkpoint is not None:
-        save_checkpoint(checkpoint, film, **meta)
+        _save_checkpoint_or_warn(session, checkpoint, film, meta)
     return session.finish_frame(
         film, stats, integrator="path", bounce_rays=getattr(stats, "bounce_rays", 0),
         max_throughput=getattr(stats, "max_throughput", 0.0), max_bounces=po.max_bounces,

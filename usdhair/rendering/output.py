@@ -20,22 +20,23 @@ through the config's default display and view (for the built-in config: display
 ``sRGB - Display``, view ``ACES 2.0 - SDR 100 nits (Rec.709)``) and is quantized to
 8 bits.
 
-Both writers are atomic: the image is written to a temporary file in the target's
-directory, flushed to disk, then renamed over the target, so a reader never sees a
-half-written file and a failed write leaves any previous file untouched.
+:func:`exr_file` and :func:`preview_file` describe a file for ``publish.publish_files``
+(encoded once, read back before it replaces anything); :func:`write_exr` and
+:func:`write_preview` publish one file that way, so a reader never sees a half-written
+image and a failed write leaves any previous file untouched.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 
 import numpy as np
 import OpenImageIO as oiio
 import PyOpenColorIO as ocio
 
-from usdhair import errors as _errors
+from usdhair.rendering import publish
+from usdhair.rendering.publish import OutputError
 
 BEAUTY = "beauty"
 DEPTH = "depth"
@@ -43,17 +44,6 @@ _BEAUTY_CHANNELS = ("R", "G", "B", "A")
 _DEPTH_CHANNEL = "Z"
 _LAYER_SUFFIXES = ("R", "G", "B")
 _DEFAULT_CONFIG_URI = "ocio://default"
-
-
-class OutputError(_errors.OutputError):
-    """An image could not be written to ``path``; ``reason`` says why. A
-    ``usdhair.errors.UsdHairError``, so the command line reports it as one line
-    (``<path>: cannot write: <reason>``)."""
-
-    def __init__(self, path: str | os.PathLike, reason: str):
-        self.path = os.fspath(path)
-        self.reason = reason
-        super().__init__(f"cannot write: {reason}", file=self.path)
 
 
 # --------------------------------------------------------------------------- EXR
@@ -77,6 +67,14 @@ def write_exr(path: str | os.PathLike, aovs: Mapping[str, np.ndarray],
     when the arrays are inconsistent, a metadata value has an unsupported type, or the
     file cannot be written; an existing file at ``path`` is then left as it was.
     """
+    file = exr_file(path, aovs, metadata, half=half, compression=compression)
+    publish.write_file(file.target, file.write, suffix=file.suffix, verify=file.verify)
+
+
+def exr_file(path: str | os.PathLike, aovs: Mapping[str, np.ndarray],
+             metadata: Mapping[str, str | float | int] | None = None,
+             *, half: bool = False, compression: str = "zip") -> publish.FileWrite:
+    """The EXR :func:`write_exr` writes, as a file to publish (with other files)."""
     path = os.fspath(path)
     pixels, names = _pack_layers(path, aovs)
     height, width, nchannels = pixels.shape
@@ -91,7 +89,8 @@ def write_exr(path: str | os.PathLike, aovs: Mapping[str, np.ndarray],
     for key, value in (metadata or {}).items():
         spec.attribute(key, _header_value(path, key, value))
 
-    _atomic_write(path, ".exr", lambda tmp: _oiio_write(tmp, spec, pixels))
+    return publish.FileWrite(path, lambda tmp: _oiio_write(tmp, spec, pixels), ".exr",
+                             lambda tmp: _oiio_verify(tmp, spec))
 
 
 def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -230,6 +229,15 @@ def write_preview(path: str | os.PathLike, rgb_linear: np.ndarray,
     un-premultiplied before the view transform. See the module docstring for which
     color spaces are used.
     """
+    file = preview_file(path, rgb_linear, alpha, config, display, view, source_colorspace)
+    publish.write_file(file.target, file.write, suffix=file.suffix, verify=file.verify)
+
+
+def preview_file(path: str | os.PathLike, rgb_linear: np.ndarray,
+                 alpha: np.ndarray | None = None, config=None,
+                 display: str | None = None, view: str | None = None,
+                 source_colorspace: str | None = None) -> publish.FileWrite:
+    """The PNG :func:`write_preview` writes, as a file to publish (with other files)."""
     path = os.fspath(path)
     rgb = np.asarray(rgb_linear, dtype=np.float32)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or 0 in rgb.shape:
@@ -254,7 +262,8 @@ def write_preview(path: str | os.PathLike, rgb_linear: np.ndarray,
     spec = oiio.ImageSpec(width, height, nchannels, oiio.UINT8)
     if alpha is not None:
         spec.alpha_channel = 3
-    _atomic_write(path, ".png", lambda tmp: _oiio_write(tmp, spec, pixels))
+    return publish.FileWrite(path, lambda tmp: _oiio_write(tmp, spec, pixels), ".png",
+                             lambda tmp: _oiio_verify(tmp, spec))
 
 
 def _quantize_8bit(values: np.ndarray) -> np.ndarray:
@@ -278,6 +287,24 @@ def _oiio_write(filename: str, spec: oiio.ImageSpec, pixels: np.ndarray) -> None
         raise RuntimeError(out.geterror() or "closing the image failed")
 
 
+def _oiio_verify(filename: str, spec: oiio.ImageSpec) -> None:
+    """Read the whole file back: a truncated or short-written image fails here, before it
+    can replace anything."""
+    inp = oiio.ImageInput.open(filename)
+    if inp is None:
+        raise RuntimeError(f"the written file does not read back ({' '.join(oiio.geterror().split())})")
+    try:
+        got = inp.spec()
+        if (got.width, got.height, got.nchannels) != (spec.width, spec.height, spec.nchannels):
+            raise RuntimeError(f"the written file reads back as {got.width}x{got.height}x{got.nchannels}, "
+                               f"not {spec.width}x{spec.height}x{spec.nchannels}")
+        pixels = inp.read_image(spec.format)
+        if pixels is None or inp.has_error:
+            raise RuntimeError(f"the written pixels do not read back ({' '.join(inp.geterror().split())})")
+    finally:
+        inp.close()
+
+
 def _oiio_read(path, pixels: bool = True):
     path = os.fspath(path)
     inp = oiio.ImageInput.open(path)
@@ -293,63 +320,3 @@ def _oiio_read(path, pixels: bool = True):
     if data is not None:
         data = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     return spec, data
-
-
-def _atomic_write(path: str, suffix: str, write: Callable[[str], None]) -> None:
-    """Run ``write(tmp)`` on a temporary file beside ``path``, flush it to disk, then
-    rename it over ``path``. On failure the temporary is removed and ``path`` untouched."""
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise OutputError(path, f"directory {directory!r} does not exist")
-    if os.path.isdir(path):
-        raise OutputError(path, "it is a directory")
-    try:
-        # The suffix keeps a name OIIO recognises; the leading dot hides the temporary.
-        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=f".tmp{suffix}",
-                                   dir=directory)
-    except OSError as error:
-        raise OutputError(path, f"cannot create a file in {directory!r}: {error.strerror}") from error
-    os.close(fd)
-    try:
-        write(tmp)
-        _fsync_file(tmp)
-        # mkstemp makes the file private (0600); give it the mode a plain open() would.
-        os.chmod(tmp, 0o666 & ~_current_umask())
-        os.replace(tmp, path)
-    except BaseException as error:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        if isinstance(error, Exception) and not isinstance(error, OutputError):
-            raise OutputError(path, str(error) or type(error).__name__) from error
-        raise
-    _fsync_directory(directory)
-
-
-def _fsync_file(filename: str) -> None:
-    fd = os.open(filename, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_directory(directory: str) -> None:
-    # Makes the rename itself durable; not possible on every platform, never fatal.
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _current_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

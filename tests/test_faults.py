@@ -1,0 +1,336 @@
+"""Outputs survive every failure (issue 13): a full disk, a file-size limit, a folder that
+will not let files be removed, signals while publishing, two renders publishing at once,
+and a checkpoint aimed at one of the render's own files. Each case checks the exit code,
+the one line the user sees, that the previous outputs are byte for byte what they were,
+and that no temporary is left.
+
+Without root: the full disk is a fake writer (ENOSPC at fsync, as delayed allocation
+reports it), the size limit a real ``RLIMIT_FSIZE`` in a subprocess, signals real signals
+sent to a subprocess whose writer is slowed down at the moment under test.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import pathlib
+import resource
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from usdhair import cli
+from usdhair.rendering import output, publish
+
+EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
+STAGE = EXAMPLES / "straight.usda"
+FAST = ["--spp", "1", "--resolution", "16x12", "-q"]
+GOOD_EXR = b"a good image from an earlier render"
+GOOD_PNG = b"its preview"
+
+
+@pytest.fixture
+def shot(tmp_path):
+    """A folder holding a good out.exr/out.png pair from an earlier render."""
+    (tmp_path / "out.exr").write_bytes(GOOD_EXR)
+    (tmp_path / "out.png").write_bytes(GOOD_PNG)
+    return tmp_path
+
+
+def assert_pair_untouched(folder, extra=()):
+    assert (folder / "out.exr").read_bytes() == GOOD_EXR
+    assert (folder / "out.png").read_bytes() == GOOD_PNG
+    assert sorted(os.listdir(folder)) == sorted(["out.exr", "out.png", *extra])
+
+
+def run(argv, capsys):
+    code = cli.main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return code, captured.err
+
+
+def one_error_line(err):
+    assert "Traceback" not in err and "Warning:" not in err, err
+    lines = [line for line in err.splitlines() if line.strip() and not line.startswith("usdhair: warning")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+# --------------------------------------------------------------------------- full disk, size limit
+
+def test_a_full_disk_is_an_error_and_keeps_the_previous_pair(shot, capsys, monkeypatch):
+    real_fsync = os.fsync
+
+    def full(fd):  # ext4 with delayed allocation reports ENOSPC when the data is flushed
+        real_fsync(fd)
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(publish.os, "fsync", full)
+    code, err = run(["render", STAGE, "-o", shot / "out.exr", *FAST], capsys)
+    line = one_error_line(err)
+    assert code == 1, err
+    assert f"{shot / 'out.exr'}: cannot write: No space left on device" in line, line
+    assert_pair_untouched(shot)
+
+
+def test_a_writer_that_reports_success_on_a_short_file_is_caught(shot, capsys, monkeypatch):
+    real_write = output._oiio_write
+
+    def truncating(filename, spec, pixels):  # what a size limit did: OK returned, half a file
+        real_write(filename, spec, pixels)
+        with open(filename, "r+b") as f:
+            f.truncate(os.path.getsize(filename) // 2)
+
+    monkeypatch.setattr(output, "_oiio_write", truncating)
+    code, err = run(["render", STAGE, "-o", shot / "out.exr", *FAST], capsys)
+    line = one_error_line(err)
+    assert code == 1 and f"{shot / 'out.exr'}: cannot write:" in line, err
+    assert_pair_untouched(shot)
+
+
+def _limit_file_size():
+    resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+
+
+def test_a_file_size_limit_is_an_error_and_keeps_the_previous_pair(shot):
+    proc = subprocess.run([sys.executable, "-m", "usdhair", "render", str(STAGE), "-o", str(shot / "out.exr"),
+                           "--spp", "1", "--resolution", "64x48", "-q"],
+                          capture_output=True, text=True, preexec_fn=_limit_file_size, timeout=300)
+    line = one_error_line(proc.stderr)
+    assert proc.returncode == 1, proc.stderr
+    assert f"{shot / 'out.exr'}: cannot write" in line, line
+    assert_pair_untouched(shot)
+
+
+def test_a_full_disk_loses_the_checkpoint_not_the_render(tmp_path, capsys, monkeypatch):
+    def full(file, *args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(np, "savez", full)
+    checkpoint = tmp_path / "ck.npz"
+    code, err = run(["render", STAGE, "-o", tmp_path / "out.exr", *FAST, "--integrator", "path",
+                     "--checkpoint", checkpoint, "--checkpoint-every", "1"], capsys)
+    assert code == 0, err
+    assert "Traceback" not in err
+    warnings = [line for line in err.splitlines() if "ck.npz" in line]
+    assert len(warnings) == 1 and "No space left on device" in warnings[0], err
+    assert output.read_exr(tmp_path / "out.exr")["beauty"].shape == (12, 16, 4)
+    assert sorted(os.listdir(tmp_path)) == ["out.exr", "out.png"]
+
+
+# --------------------------------------------------------------------------- a checkpoint over an input
+
+def _dome_stage(tmp_path):
+    texture = tmp_path / "env.exr"
+    output.write_exr(texture, {"beauty": np.full((4, 8, 4), 0.5, np.float32)})
+    text = STAGE.read_text().replace('def Xform "World"', f'''def DomeLight "Dome"
+{{
+    asset inputs:texture:file = @{texture}@
+}}
+
+def Xform "World"''', 1)
+    stage = tmp_path / "dome.usda"
+    stage.write_text(text)
+    return stage, texture
+
+
+@pytest.mark.parametrize("target", ["stage", "texture", "output", "preview"])
+def test_a_checkpoint_over_one_of_the_renders_own_files_is_refused_before_rendering(
+        tmp_path, capsys, target):
+    stage, texture = _dome_stage(tmp_path)
+    out = tmp_path / "out.exr"
+    out.write_bytes(GOOD_EXR)
+    (tmp_path / "out.png").write_bytes(GOOD_PNG)
+    checkpoint = {"stage": stage, "texture": texture, "output": out, "preview": tmp_path / "out.png"}[target]
+    before = {name: (tmp_path / name).read_bytes() for name in os.listdir(tmp_path)}
+    start = time.perf_counter()
+    code, err = run(["render", stage, "-o", out, "--spp", "100000", "-q", "--integrator", "path",
+                     "--checkpoint", checkpoint], capsys)   # the render would take hours
+    line = one_error_line(err)
+    assert code == 2 and f"{checkpoint}: cannot write: the checkpoint would overwrite" in line, line
+    assert time.perf_counter() - start < 60
+    assert {name: (tmp_path / name).read_bytes() for name in os.listdir(tmp_path)} == before
+
+
+def test_an_output_over_an_input_texture_is_refused(tmp_path, capsys):
+    stage, texture = _dome_stage(tmp_path)
+    before = texture.read_bytes()
+    code, err = run(["render", stage, "-o", texture, *FAST], capsys)
+    line = one_error_line(err)
+    assert code == 2 and f"{texture}: cannot write: the output would overwrite" in line, line
+    assert texture.read_bytes() == before
+
+
+# --------------------------------------------------------------------------- a folder that keeps files
+
+def test_a_folder_that_does_not_let_files_be_removed_is_refused_before_rendering(shot, capsys, monkeypatch):
+    real_unlink = os.unlink
+
+    def refuse_in_shot(path, *args, **kwargs):
+        if os.path.dirname(os.path.abspath(path)) == str(shot):
+            raise PermissionError(errno.EPERM, os.strerror(errno.EPERM))
+        return real_unlink(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "unlink", refuse_in_shot)
+    monkeypatch.setattr(os, "remove", refuse_in_shot)
+    code, err = run(["render", STAGE, "-o", shot / "out.exr", *FAST], capsys)
+    line = one_error_line(err)
+    assert code == 2 and "does not let them be removed" in line, line
+    probes = [name for name in os.listdir(shot) if name.startswith(".usdhair-probe-")]
+    assert len(probes) == 1 and probes[0] in line, line   # the only file left, and it is named
+    assert (shot / probes[0]).stat().st_size == 0
+    monkeypatch.undo()
+    (shot / probes[0]).unlink()
+    assert_pair_untouched(shot)
+
+
+def test_cleanup_that_fails_after_the_checks_names_what_is_left(shot, monkeypatch):
+    """Removal refused only once writing has started: the failure is still one error, and
+    it names the file it could not remove."""
+    real_unlink = os.unlink
+
+    def refuse_parts(path, *args, **kwargs):
+        if ".part" in os.path.basename(path):
+            raise PermissionError(errno.EPERM, os.strerror(errno.EPERM))
+        return real_unlink(path, *args, **kwargs)
+
+    def broken(tmp):
+        with open(tmp, "wb") as f:
+            f.write(b"half")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "unlink", refuse_parts)
+    with pytest.raises(publish.WriteFailed) as info:
+        publish.write_file(str(shot / "out.exr"), broken, suffix=".exr")
+    left = [name for name in os.listdir(shot) if ".part" in name]
+    assert len(left) == 1 and left[0] in str(info.value) and "could not remove" in str(info.value)
+
+
+# --------------------------------------------------------------------------- signals
+
+DRIVER = textwrap.dedent("""
+    import os, sys, time
+    import numpy as np
+    from usdhair import cli
+    from usdhair.rendering import output
+
+    moment = sys.argv[1]
+
+    def pause():
+        print("NOW", flush=True)
+        time.sleep(30)
+
+    if moment == "writing":
+        real_write = output._oiio_write
+        def write(filename, spec, pixels):
+            real_write(filename, spec, pixels)   # a complete temporary, not yet renamed
+            pause()
+        output._oiio_write = write
+    elif moment == "renaming":
+        real_replace = os.replace
+        def replace(src, dst):
+            real_replace(src, dst)
+            if dst.endswith(".exr"):             # between the EXR's and the PNG's rename
+                pause()
+        os.replace = replace
+    elif moment == "checkpoint":
+        real_savez = np.savez
+        def savez(file, *args, **kwargs):
+            real_savez(file, *args, **kwargs)
+            pause()
+        np.savez = savez
+    sys.exit(cli.main(sys.argv[2:]))
+""")
+
+
+def _interrupt_at(moment, signum, argv):
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER, moment, *map(str, argv)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "NOW", proc.communicate()
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_while_writing_removes_the_temporaries_and_keeps_the_pair(shot, signum):
+    code, err = _interrupt_at("writing", signum, ["render", STAGE, "-o", shot / "out.exr", *FAST])
+    line = one_error_line(err)
+    assert code == 128 + signum, err
+    assert "interrupted; no image was written" in line and "are as they were" in line, line
+    assert_pair_untouched(shot)
+
+
+def test_a_signal_while_renaming_finishes_the_pair_and_says_so(shot):
+    code, err = _interrupt_at("renaming", signal.SIGTERM, ["render", STAGE, "-o", shot / "out.exr", *FAST])
+    line = one_error_line(err)
+    assert code == 128 + signal.SIGTERM, err
+    assert "the render had finished" in line and str(shot / "out.png") in line, line
+    assert (shot / "out.exr").read_bytes() != GOOD_EXR and (shot / "out.png").read_bytes() != GOOD_PNG
+    assert output.read_exr(shot / "out.exr")["beauty"].shape == (12, 16, 4)
+    assert sorted(os.listdir(shot)) == ["out.exr", "out.png"]
+
+
+def test_a_signal_during_a_checkpoint_save_leaves_the_old_checkpoint_and_no_temporary(tmp_path):
+    checkpoint = tmp_path / "ck.npz"
+    checkpoint.write_bytes(b"an older checkpoint")
+    code, err = _interrupt_at("checkpoint", signal.SIGTERM,
+                              ["render", STAGE, "-o", tmp_path / "out.exr", *FAST, "--integrator", "path",
+                               "--checkpoint", checkpoint])
+    line = one_error_line(err)
+    assert code == 128 + signal.SIGTERM, err
+    assert f"no image was written; {checkpoint} is as it was" in line, line
+    assert checkpoint.read_bytes() == b"an older checkpoint"
+    assert sorted(os.listdir(tmp_path)) == ["ck.npz"]
+
+
+# --------------------------------------------------------------------------- two renders at once
+
+PUBLISHER = textwrap.dedent("""
+    import os, sys, time
+    from usdhair.rendering import publish
+
+    folder, tag, pause = sys.argv[1], sys.argv[2], float(sys.argv[3])
+    real_replace = os.replace
+    def replace(src, dst):
+        real_replace(src, dst)
+        if dst.endswith(".exr"):
+            print("RENAMED", flush=True)
+            time.sleep(pause)          # a slow file system between the two renames
+    os.replace = replace
+
+    def writer(text):
+        def write(tmp):
+            with open(tmp, "w") as f:
+                f.write(text)
+        return write
+
+    files = [publish.FileWrite(os.path.join(folder, "out." + ext), writer(tag + " " + ext), "." + ext)
+             for ext in ("exr", "png")]
+    publish.publish_files(files)
+""")
+
+
+def test_two_renders_publishing_the_same_pair_never_mix_it(tmp_path):
+    first = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(tmp_path), "A", "2.0"],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert first.stdout.readline().strip() == "RENAMED"
+        # The second publisher starts while the first is between its two renames.
+        second = subprocess.run([sys.executable, "-c", PUBLISHER, str(tmp_path), "B", "0"],
+                                capture_output=True, text=True, timeout=60)
+        assert second.returncode == 0, second.stderr
+        assert first.wait(timeout=60) == 0
+    finally:
+        first.kill()
+    assert (tmp_path / "out.exr").read_text() == "B exr"
+    assert (tmp_path / "out.png").read_text() == "B png"
+    assert sorted(os.listdir(tmp_path)) == ["out.exr", "out.png"]   # the lock file goes too
