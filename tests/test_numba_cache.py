@@ -4,9 +4,11 @@ an edit to a module whose kernels others inline cannot leave stale compiled code
 from __future__ import annotations
 
 import os
+import pathlib
 import shutil
 import subprocess
 import sys
+import time
 
 import usdhair  # noqa: F401  (configures the cache before numba compiles anything)
 from usdhair import hashing, numba_cache
@@ -62,3 +64,49 @@ def test_a_read_only_base_falls_back_to_the_users_cache_still_keyed(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     expected = tmp_path / "xdg" / "usdhair" / "numba" / numba_cache.sources_key()
     assert out.stdout.strip() == str(expected)
+
+
+def _import_with_cache_base(base):
+    env = dict(os.environ, USDHAIR_NUMBA_CACHE=str(base))
+    env.pop("NUMBA_CACHE_DIR", None)
+    code = "import usdhair; from numba.core import config; print(config.CACHE_DIR)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    return pathlib.Path(out.stdout.strip())
+
+
+def _make_old(directory, stamped):
+    directory.mkdir()
+    (directory / "data.txt").write_text("keep me")
+    if stamped:
+        (directory / numba_cache.STAMP).write_text("")
+    hours_ago = time.time() - 3 * numba_cache.STALE_AFTER_SECONDS
+    os.utime(directory, (hours_ago, hours_ago))
+
+
+def test_only_stale_directories_the_package_created_are_removed(tmp_path):
+    """A user's directory named with 16 hex digits is never removed by ``import usdhair``
+    (it used to be, under NUMBA_CACHE_DIR); an old stamped cache of other sources is."""
+    users = tmp_path / "0123456789abcdef"
+    ours = tmp_path / "fedcba9876543210"
+    _make_old(users, stamped=False)
+    _make_old(ours, stamped=True)
+    created = _import_with_cache_base(tmp_path)
+    assert created == tmp_path / numba_cache.sources_key()
+    assert (created / numba_cache.STAMP).is_file()          # the new one is marked as ours
+    assert (users / "data.txt").read_text() == "keep me"
+    assert not ours.exists()
+
+
+def test_a_symlinked_lookalike_is_not_followed(tmp_path):
+    target = tmp_path / "elsewhere"
+    target.mkdir()
+    (target / numba_cache.STAMP).write_text("")
+    (target / "data.txt").write_text("keep me")
+    base = tmp_path / "base"
+    base.mkdir()
+    link = base / "0123456789abcdef"
+    link.symlink_to(target, target_is_directory=True)
+    hours_ago = time.time() - 3 * numba_cache.STALE_AFTER_SECONDS
+    os.utime(link, (hours_ago, hours_ago), follow_symlinks=False)
+    _import_with_cache_base(base)
+    assert link.is_symlink() and (target / "data.txt").read_text() == "keep me"

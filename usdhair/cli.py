@@ -1,8 +1,9 @@
 """The ``usdhair`` command: argument parsing only; the work is in the modules it calls.
 
 Exit codes: 0 success; 1 the stage has validation errors (nothing written) or a render
-failed; 2 bad input (a file that will not open, a bad option). Errors are one line on
-stderr, never a traceback.
+failed (its files could not be written: a full disk, a size limit); 2 bad input (a file
+that will not open, a bad option, an output that cannot be written); 128 + N a signal N
+(130: Ctrl-C). Errors are one line on stderr, never a traceback.
 """
 
 from __future__ import annotations

@@ -7,7 +7,8 @@ old lobes (numba issues #1833, #9483; reproduced in review). So the cache direct
 by a hash of every usdhair module that imports numba and of everything in shading/: any edit
 to one of them starts a fresh cache, and no kernel can outlive the code it inlined. Set before numba compiles anything
 (``usdhair/__init__`` imports this first); cache directories of other sources are removed
-once they have gone unused for an hour.
+once they have gone unused for an hour, but only those this module created (they hold the
+stamp file ``STAMP``): a user's directory that merely has a 16-hex-digit name is never touched.
 
 ``USDHAIR_NUMBA_CACHE`` (or ``NUMBA_CACHE_DIR``) chooses the parent directory; the default
 is ``usdhair/__pycache__/numba``.
@@ -50,24 +51,33 @@ def cache_dir(root: pathlib.Path = PACKAGE_ROOT) -> pathlib.Path:
 
 
 STALE_AFTER_SECONDS = 3600.0
+STAMP = ".usdhair-numba-cache"  # written into every cache directory this module creates
+
+
+def _ours(directory: pathlib.Path) -> bool:
+    stamp = directory / STAMP
+    return (_KEY.fullmatch(directory.name) is not None and not directory.is_symlink()
+            and directory.is_dir() and stamp.is_file() and not stamp.is_symlink())
 
 
 def _remove_stale(directory: pathlib.Path) -> None:
-    """Drop the cache directories of earlier sources (ours only: 16-hex names) untouched for
-    an hour: a process still running older sources may be writing to its own."""
+    """Drop the cache directories of earlier sources that we created (stamped) and that
+    went untouched for an hour: a process still running older sources may be writing to
+    its own."""
     now = time.time()
     try:
         for sibling in directory.parent.iterdir():
-            if (sibling != directory and sibling.is_dir() and _KEY.fullmatch(sibling.name)
-                    and now - sibling.stat().st_mtime > STALE_AFTER_SECONDS):
+            if sibling != directory and _ours(sibling) and now - sibling.stat().st_mtime > STALE_AFTER_SECONDS:
                 shutil.rmtree(sibling, ignore_errors=True)
     except OSError:
         pass
 
 
-def _writable(directory: pathlib.Path) -> bool:
+def _create(directory: pathlib.Path) -> bool:
+    """Create the cache directory with its stamp; False if it cannot be written."""
     try:
         directory.mkdir(parents=True, exist_ok=True)
+        (directory / STAMP).write_text("numba cache directory created by usdhair (usdhair/numba_cache.py)\n")
         with tempfile.TemporaryFile(dir=directory):
             return True
     except OSError:
@@ -81,10 +91,12 @@ def configure() -> pathlib.Path:
     directory, still keyed: numba would otherwise fall back to its own, unkeyed one."""
     directory = cache_dir()
     fresh = not directory.exists()
-    if fresh and not _writable(directory):
+    if fresh and not _create(directory):
         user = pathlib.Path(os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache")
         directory = user / "usdhair" / "numba" / directory.name
         fresh = not directory.exists()
+        if fresh:
+            _create(directory)
     if fresh:
         _remove_stale(directory)
     else:
