@@ -12,6 +12,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import time
 
@@ -20,15 +21,49 @@ class UsageError(Exception):
     """A bad combination of options (exit code 2)."""
 
 
+_MAX_PIXELS = 64_000_000
+
+
 def _resolution(text):
     try:
         w, h = text.lower().split("x")
         w, h = int(w), int(h)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}")
-    if w < 1 or h < 1 or w * h > 64_000_000:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    if w < 1 or h < 1 or w * h > _MAX_PIXELS:
         raise argparse.ArgumentTypeError(f"resolution out of range: {text!r}")
     return w, h
+
+
+def _res_pair(values):
+    """``--res W H`` (husk's spelling) as a (W, H) pair, with --resolution's limits."""
+    try:
+        w, h = int(values[0]), int(values[1])
+    except ValueError:
+        raise UsageError(f"--res: expected two whole numbers, got {' '.join(values)!r}") from None
+    if w < 1 or h < 1 or w * h > _MAX_PIXELS:
+        raise UsageError(f"--res: resolution out of range: {w} {h}")
+    return w, h
+
+
+def _threads(text):
+    import numba
+
+    value = _positive_int(text)
+    if value > numba.config.NUMBA_NUM_THREADS:
+        raise argparse.ArgumentTypeError(
+            f"at most {numba.config.NUMBA_NUM_THREADS} on this machine (numba's thread pool), got {value}")
+    return value
+
+
+_VERBOSITY = range(0, 3)
+
+
+def _verbosity(text):
+    value = int(text)
+    if value not in _VERBOSITY:
+        raise argparse.ArgumentTypeError(f"must be 0, 1 or 2, got {value}")
+    return value
 
 
 def _positive_int(text):
@@ -77,7 +112,7 @@ def _aov_list(values):
 
 
 class _ProgressBar:
-    """A one-line progress bar on a terminal; silent otherwise."""
+    """A one-line progress bar, redrawn after every pass (for a terminal)."""
 
     def __init__(self, stream):
         self.stream = stream
@@ -88,10 +123,63 @@ class _ProgressBar:
         filled = int(width * done / total)
         elapsed = time.perf_counter() - self.start
         self.stream.write(f"\rrendering [{'#' * filled}{'.' * (width - filled)}] "
-                          f"{done}/{total} samples {elapsed:6.1f}s")
+                          f"{done}/{total} samples {elapsed:6.1f}s{_eta(elapsed, done, total)}")
         if done == total:
             self.stream.write("\n")
         self.stream.flush()
+
+
+class _ProgressLines:
+    """Plain progress lines for a log file or a farm's capture (no terminal): one before
+    the first pass, then one every ``period`` seconds at most."""
+
+    def __init__(self, stream, period=10.0):
+        self.stream = stream
+        self.period = period
+        self.start = time.perf_counter()
+        self.last = None
+
+    def __call__(self, done, total):
+        now = time.perf_counter()
+        if self.last is not None and now - self.last < self.period and done != 0:
+            return
+        self.last = now
+        elapsed = now - self.start
+        self.stream.write(f"usdhair: {done}/{total} samples, {elapsed:.1f} s elapsed{_eta(elapsed, done, total)}\n")
+        self.stream.flush()
+
+
+def _eta(elapsed, done, total):
+    if done == 0 or done == total:
+        return ""
+    return f", ETA {elapsed / done * (total - done):.1f} s"
+
+
+def _progress_for(args):
+    """A bar on a terminal, plain periodic lines otherwise; none for -v 0 or --json."""
+    if args.json or args.verbose == 0:
+        return None
+    return _ProgressBar(sys.stderr) if sys.stderr.isatty() else _ProgressLines(sys.stderr)
+
+
+_FRAME_TOKEN = re.compile(r"\$F([1-9]?)|#+")
+
+
+def _expand_frame_tokens(name, frame):
+    """husk's ``$F``, ``$F2``...``$F9`` and usdrecord's ``####`` in an output name: the
+    frame number, zero-padded to the digit or the number of #."""
+    if not _FRAME_TOKEN.search(name):
+        return name
+    if frame is None:
+        raise UsageError(f"{name}: the name has a frame token ($F, $F4, ####); give --frame")
+    if frame != int(frame):
+        raise UsageError(f"{name}: a frame token needs a whole frame number, got --frame {frame:g}")
+
+    def digits(match):
+        pad = len(match.group(0)) if match.group(0).startswith("#") else int(match.group(1) or 1)
+        return f"{int(frame):0{pad}d}"
+
+    return _FRAME_TOKEN.sub(digits, name)
 
 
 def _peak_memory_mb():
@@ -257,6 +345,32 @@ def _preview_of(out_path, args):
     return None if args.no_preview else os.path.splitext(out_path)[0] + ".png"
 
 
+def _settle_options(args):
+    """Options that depend on each other: -q / -v, --res / --resolution, --threads,
+    frame tokens in -o. Bad combinations are a UsageError before anything is read."""
+    if args.quiet and args.verbose not in (None, 0):
+        raise UsageError("-q and -v/--verbose disagree; give one of them")
+    args.verbose = 0 if args.quiet else (1 if args.verbose is None else args.verbose)
+    if args.res is not None:
+        if args.resolution is not None:
+            raise UsageError("give --resolution WxH or --res W H, not both")
+        args.resolution = _res_pair(args.res)
+    if args.output:
+        args.output = _expand_frame_tokens(args.output, args.frame)
+    if args.threads:
+        import numba
+
+        numba.set_num_threads(args.threads)
+
+
+def _print_settings(args, session, out_path):
+    scene = session.scene
+    width, height = args.resolution or scene.settings.resolution
+    print(f"usdhair: rendering {args.stage} to {out_path}: {width}x{height}, {args.spp} spp, "
+          f"integrator {args.integrator}, shadows {args.shadows}, seed {args.seed}, "
+          f"{args.threads or 'all'} threads", file=sys.stderr)
+
+
 def cmd_render(args) -> int:
     from usdhair.errors import SceneError, ValidationFailed
     from usdhair.rendering.options import RenderOptions, Stats
@@ -266,6 +380,7 @@ def cmd_render(args) -> int:
     t0 = time.perf_counter()
     # Everything that can be checked before rendering is: a bad option or output path
     # must not cost a render (and must never touch an existing output).
+    _settle_options(args)
     aovs = _aov_list(args.aov)
     _check_aovs(aovs)
     if args.output:
@@ -273,7 +388,7 @@ def cmd_render(args) -> int:
     _check_checkpoint(args)
     stage = open_stage(args.stage)
     _check_composition(stage, args.stage)
-    progress = _ProgressBar(sys.stderr) if (sys.stderr.isatty() and not args.json and not args.quiet) else None
+    progress = _progress_for(args)
     options = RenderOptions(spp=args.spp, seed=args.seed, resolution=args.resolution,
                             camera=args.camera, aovs=aovs, time=args.frame,
                             curve_shape=args.curve_shape, skip_invalid=args.skip_invalid,
@@ -285,12 +400,17 @@ def cmd_render(args) -> int:
         # no output may replace one of the render's inputs. Checked before rendering.
         early = Stats()
         session.sync(early)
-        out_path = args.output or _default_output(args.stage, session.scene.settings)
+        out_path = args.output or _expand_frame_tokens(_default_output(args.stage, session.scene.settings),
+                                                       args.frame)
         preview = _preview_of(out_path, args)
         if not args.output:
             _check_outputs(out_path, preview, args.checkpoint)
         _check_inputs_kept(stage, session.scene, [("output", out_path), ("preview", preview),
                                                   ("checkpoint", args.checkpoint)])
+        if args.verbose >= 2:
+            _print_settings(args, session, out_path)
+        if progress:
+            progress(0, args.spp)
         if args.integrator == "path":
             from usdhair.integrators import path as pathtrace
 
@@ -352,7 +472,7 @@ def cmd_render(args) -> int:
     summary = {"outputs": outputs, "peak_memory_mb": round(_peak_memory_mb(), 1), **stats}
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
-    elif not args.quiet:
+    elif args.verbose >= 1:
         phases = ", ".join(f"{k} {v:.2f}s" for k, v in stats["phases"].items())
         print(f"usdhair: wrote {', '.join(outputs)} ({phases})")
     return 0
@@ -360,13 +480,16 @@ def cmd_render(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="usdhair", description="USD-native art-directable hair rendering")
+    parser.add_argument("--version", action="version", version=f"usdhair {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a stage to EXR (+ PNG preview)")
     r.add_argument("stage", help="a USD stage (.usda/.usdc/.usdz)")
-    r.add_argument("-o", "--output", help="EXR path (default: the render product name, else <stage>.exr)")
+    r.add_argument("-o", "--output", help="EXR path (default: the render product name, else <stage>.exr); "
+                   "$F, $F2...$F9 and #### become the --frame number, zero-padded")
     r.add_argument("--camera", help="camera prim path (default: the render settings camera)")
     r.add_argument("--resolution", type=_resolution, help="WIDTHxHEIGHT (default: render settings)")
+    r.add_argument("--res", nargs=2, metavar=("W", "H"), help="the resolution as two numbers (husk's form)")
     r.add_argument("--spp", type=_positive_int, default=4, help="pixel samples (default 4)")
     r.add_argument("--seed", type=_seed, default=0, help="random seed; same seed, same image")
     r.add_argument("--frame", type=_finite_float, help="time code to render (default: the default time)")
@@ -393,13 +516,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="render a stage with validation errors: skip invalid prims, clamp values")
     r.add_argument("--no-preview", action="store_true", help="do not write the PNG preview")
     r.add_argument("--json", action="store_true", help="print a machine-readable summary")
-    r.add_argument("-q", "--quiet", action="store_true")
+    r.add_argument("-j", "--threads", type=_threads,
+                   help="threads for the numba kernels (default: every core numba sees)")
+    r.add_argument("-v", "--verbose", type=_verbosity, metavar="LEVEL",
+                   help="0: errors and warnings only; 1: also progress (a bar on a terminal, a line "
+                   "every 10 s otherwise) and the summary line (default); 2: also the settings first")
+    r.add_argument("-q", "--quiet", action="store_true", help="the same as -v 0")
     r.set_defaults(func=cmd_render)
 
     # Listed for --help; main() hands their arguments to the modules themselves.
     sub.add_parser("validate", help="run the pipeline checks (usdhair validate --help)")
     sub.add_parser("groom", help="write a procedural groom stage (usdhair groom --help)")
     return parser
+
+
+def _version():
+    from usdhair import __version__
+
+    return __version__
 
 
 def main(argv=None) -> int:

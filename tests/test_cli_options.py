@@ -1,0 +1,114 @@
+"""The render command's pipeline flags (issue 11): --version, -j/--threads, -v/--verbose,
+--res W H, progress without a terminal, frame tokens in -o. Every bad value is one line
+and exit code 2 with nothing written."""
+
+from __future__ import annotations
+
+import io
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from usdhair import __version__, cli
+from usdhair.rendering import output
+
+STAGE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "straight.usda"
+FAST = ["--spp", "1", "--resolution", "16x12", "--no-preview"]
+
+
+def run(argv, capsys):
+    try:
+        code = cli.main([str(a) for a in argv])
+    except SystemExit as exit_:  # argparse
+        code = exit_.code
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def refused(argv, capsys, tmp_path, expected):
+    code, _, err = run(argv, capsys)
+    lines = [line for line in err.splitlines() if line.strip() and not line.startswith("usage")
+             and not line.startswith(" ")]
+    assert code == 2 and "Traceback" not in err, err
+    assert len(lines) == 1 and expected in lines[0], err
+    assert not [p for p in os.listdir(tmp_path) if p.endswith((".exr", ".png"))]
+
+
+def test_version():
+    proc = subprocess.run([sys.executable, "-m", "usdhair", "--version"], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"usdhair {__version__}", proc
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["--threads", "0"], "--threads"),
+    (["--threads", "100000"], "at most"),
+    (["-j", "two"], "-j/--threads"),
+    (["-v", "3"], "must be 0, 1 or 2"),
+    (["-q", "-v", "2"], "disagree"),
+    (["--res", "16", "0"], "--res: resolution out of range"),
+    (["--res", "16", "x"], "--res: expected two whole numbers"),
+    (["--res", "16", "12", "--resolution", "8x8"], "not both"),
+    (["-o", "{tmp}/shot.$F4.exr"], "give --frame"),
+    (["-o", "{tmp}/shot.####.exr", "--frame", "1.5"], "whole frame number"),
+], ids=["threads_0", "threads_too_many", "threads_text", "verbose_3", "quiet_and_verbose", "res_0",
+        "res_text", "res_and_resolution", "token_without_frame", "token_fractional_frame"])
+def test_bad_values_are_one_line_and_nothing_is_written(tmp_path, capsys, argv, expected):
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    if "-o" not in argv:
+        argv += ["-o", str(tmp_path / "x.exr")]
+    refused(["render", STAGE, "--spp", "1", *argv], capsys, tmp_path, expected)
+
+
+@pytest.mark.parametrize("name, frame, expected", [
+    ("shot.$F4.exr", "12", "shot.0012.exr"),
+    ("shot.$F.exr", "12", "shot.12.exr"),
+    ("shot.####.exr", "7", "shot.0007.exr"),
+    ("shot_$F2_#.exr", "-3", "shot_-3_-3.exr"),
+])
+def test_frame_tokens_in_the_output_name(tmp_path, capsys, name, frame, expected):
+    code, _, err = run(["render", STAGE, "-o", tmp_path / name, "--frame", frame, *FAST, "-q"], capsys)
+    assert code == 0, err
+    assert sorted(os.listdir(tmp_path)) == [expected]
+
+
+def test_res_and_threads_render(tmp_path, capsys):
+    import numba
+
+    before = numba.get_num_threads()
+    try:
+        code, _, err = run(["render", STAGE, "-o", tmp_path / "x.exr", "--spp", "1", "--res", "20", "10",
+                            "-j", "1", "-q", "--no-preview"], capsys)
+        assert code == 0, err
+        assert numba.get_num_threads() == 1
+    finally:
+        numba.set_num_threads(before)
+    assert output.read_exr(tmp_path / "x.exr")["beauty"].shape == (10, 20, 4)
+
+
+def test_without_a_terminal_progress_is_plain_lines_and_verbose_2_shows_the_settings(tmp_path, capsys):
+    code, out, err = run(["render", STAGE, "-o", tmp_path / "x.exr", "--spp", "2", "--resolution", "16x12",
+                          "--no-preview", "-v", "2"], capsys)
+    assert code == 0, err
+    lines = err.splitlines()
+    assert lines[0].startswith(f"usdhair: rendering {STAGE} to {tmp_path / 'x.exr'}: 16x12, 2 spp"), err
+    assert lines[1].startswith("usdhair: 0/2 samples, "), err      # before the first pass
+    assert "\r" not in err and "usdhair: wrote" in out
+
+
+def test_progress_lines_are_periodic_with_an_eta():
+    stream = io.StringIO()
+    progress = cli._ProgressLines(stream, period=0.0)
+    for done in range(5):
+        progress(done, 4)
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 5
+    assert lines[0].startswith("usdhair: 0/4 samples") and "ETA" not in lines[0]
+    assert "ETA" in lines[2] and "ETA" not in lines[4]
+    quiet = io.StringIO()
+    slow = cli._ProgressLines(quiet, period=3600.0)
+    for done in range(5):
+        slow(done, 4)
+    assert len(quiet.getvalue().splitlines()) == 1   # only the first, within the period
