@@ -15,8 +15,10 @@ distant key chosen to show the component (a back light for the two transmission
 components) and a dim dome. One ``RenderSession`` per sheet re-shades after each edit
 without rebuilding the geometry; every cell starts from the unedited look.
 
-For each cell the script prints measurements of the component's AOV (docs/components.md
-quotes them):
+For each cell the script prints measurements of the component's AOV and writes them to
+``components.json`` beside it (docs/components.md quotes them; tests/test_figures.py
+checks every quoted number against that file and re-renders one cell to check the file
+against the code):
 
 - ``Peak``: 99.5th percentile of the AOV luminance over the hair's pixels;
 - ``Relative peak``: for width and offset controls, the same against a render whose lobe
@@ -31,6 +33,7 @@ quotes them):
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pathlib
 import sys
@@ -44,7 +47,7 @@ from make_gallery import OUT, grid, label, over_background, save_png, to_display
 
 from pxr import Gf, Sdf, Usd, UsdGeom  # noqa: E402
 from usdhair import groom  # noqa: E402
-from usdhair.rendering.options import RenderOptions# noqa: E402
+from usdhair.rendering.options import RenderOptions  # noqa: E402
 from usdhair.rendering.session import RenderSession  # noqa: E402
 
 HAIR = "/World/Hair"
@@ -393,6 +396,20 @@ def report(sheet: Sheet, results) -> None:
         print(line)
 
 
+NUMBERS = OUT / "components.json"
+
+
+def numbers(sheet: Sheet, results) -> dict:
+    """The sheet's measurements as written to components.json: control -> cell -> numbers
+    (NaN, where a number does not apply, as null), and the bit-identity lines."""
+    def clean(value):
+        return None if isinstance(value, float) and not np.isfinite(value) else value
+
+    rows = {row.control: {text: {k: clean(v) for k, v in m.items()} for text, _, m in cells}
+            for row, cells in zip(sheet.rows, results)}
+    return {"aov": sheet.aov, "rows": rows, "same": check_same(sheet, results)}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", help="comma-separated sheet names (default: all)")
@@ -401,6 +418,8 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     load_at_start = os.getloadavg()[0]
     total_size = 0
+    # --only updates those sheets' numbers and keeps the others'.
+    recorded = json.loads(NUMBERS.read_text()) if wanted and NUMBERS.exists() else {}
     for sheet in SHEETS:
         if wanted and sheet.name not in wanted:
             continue
@@ -412,8 +431,10 @@ def main(argv=None) -> int:
         print(f"\ncomponents_{sheet.name}.png: {cells} renders in {time.perf_counter() - t0:.1f} s, "
               f"{size / 1e3:.0f} KB")
         report(sheet, results)
+        recorded[sheet.name] = numbers(sheet, results)
+    NUMBERS.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
     print(f"\ntotal {time.perf_counter() - started:.1f} s, {total_size / 1e6:.2f} MB of PNG; "
-          f"load average {load_at_start:.1f} at start, {os.getloadavg()[0]:.1f} at end")
+          f"load average {load_at_start:.1f} at start, {os.getloadavg()[0]:.1f} at end; numbers in {NUMBERS.name}")
     return 0
 
 

@@ -9,13 +9,16 @@ variant of the ``lighting`` variant set on /World/Lights, into a labelled 3x3 co
 sheet. Every image is composited over a dark grey background and written through the
 OCIO display view (docs/rendering.md, "Outputs") as docs/figures/gallery_*.png.
 
-The script prints a markdown table of render times for docs/gallery.md. The helpers
+The script prints a markdown table of render times for docs/gallery.md and writes the
+same numbers to ``gallery.json`` beside it (tests/test_figures.py checks the page
+against that file). The helpers
 here (``over_background``, ``to_display``, ``label``, ``save_png``) are shared with
 make_component_sheets.py.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import platform
@@ -30,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 import usdhair  # noqa: E402  (registers the schema before pxr opens a stage)
 from usdhair.rendering import output  # noqa: E402
-from usdhair.rendering.options import RenderOptions# noqa: E402
+from usdhair.rendering.options import RenderOptions  # noqa: E402
 from usdhair.usd.scene import open_stage  # noqa: E402
 from usdhair.rendering.session import RenderSession  # noqa: E402
 
@@ -177,8 +180,12 @@ def warm_up() -> float:
     return time.perf_counter() - start
 
 
+NUMBERS = OUT / "gallery.json"
+
+
 def main() -> int:
     started = time.perf_counter()
+    cpu_started = time.process_time()
     load_at_start = os.getloadavg()[0]
     warm = warm_up()
     print(f"warm-up (numba kernels load/compile): {warm:.1f} s")
@@ -186,13 +193,24 @@ def main() -> int:
     # Look-dev tiles: 216 px at 16 spp. Less noise compresses better, which keeps the
     # 3x3 sheet under 400 KB (320 px tiles at 4 spp made 0.9 MB).
     rows += render_lookdev(spp=LOOKDEV_SPP, tile_size=LOOKDEV_TILE)
+    load_at_end = os.getloadavg()[0]
     print()
     print(f"Machine: {platform.processor() or platform.machine()}, "
           f"{len(os.sched_getaffinity(0))} cores, Python {platform.python_version()}, "
-          f"load average {load_at_start:.1f} at start, {os.getloadavg()[0]:.1f} at end "
+          f"load average {load_at_start:.1f} at start, {load_at_end:.1f} at end "
           f"(other work on the machine slows every figure down)")
     print(markdown_table(rows))
-    print(f"\ntotal {time.perf_counter() - started:.1f} s (warm-up {warm:.1f} s)")
+    total, cpu = time.perf_counter() - started, time.process_time() - cpu_started
+    print(f"\ntotal {total:.1f} s wall, {cpu:.0f} s CPU (warm-up {warm:.1f} s)")
+    NUMBERS.write_text(json.dumps({
+        "renders": [{"name": name, "resolution": list(stats["resolution"]), "curves": stats["curves"],
+                     "spp": stats["spp"], "seconds": round(seconds, 2),
+                     "sample_passes": round(stats["phases"].get("render", 0.0), 2)}
+                    for name, seconds, stats in rows],
+        "total_seconds": round(total, 1), "cpu_seconds": round(cpu), "warm_up_seconds": round(warm, 1),
+        "load_average": [round(load_at_start, 1), round(load_at_end, 1)],
+        "cores": len(os.sched_getaffinity(0)), "python": platform.python_version(),
+    }, indent=1) + "\n")
     return 0
 
 
