@@ -18,20 +18,29 @@ CHECKPOINT_VERSION = 1
 def save_checkpoint(path, film, **meta):
     """Write the film's sums and sample count, with ``meta`` (JSON-able: seed, options...), to .npz.
 
-    Written to a temporary file first and renamed, so an interrupted save never leaves a
-    broken checkpoint behind."""
-    path = os.fspath(path)
+    Published like the images (rendering/publish.py): a verified temporary renamed over
+    ``path``, so a failed or interrupted save never leaves a broken checkpoint behind."""
+    from usdhair.rendering import publish
+
     arrays = {f"component_{name}": buf for name, buf in film.components.items()}
     info = {"version": CHECKPOINT_VERSION, "width": film.width, "height": film.height,
             "samples": film.samples, "meta": meta}
-    tmp = path + ".tmp.npz"
+    publish.write_file(os.fspath(path), lambda tmp: np.savez(tmp, coverage=film.coverage, depth=film.depth,
+                                                             info=np.array(json.dumps(info)), **arrays),
+                       suffix=".npz", verify=publish.verify_npz)
+
+
+def save_checkpoint_or_warn(warnings, path, film, meta):
+    """A checkpoint that cannot be written (full disk) must not cost the render: append a
+    warning once per reason to ``warnings`` and go on; the previous checkpoint stays as it was."""
+    from usdhair.rendering import publish
+
     try:
-        np.savez(tmp, coverage=film.coverage, depth=film.depth, info=np.array(json.dumps(info)), **arrays)
-        os.replace(tmp, path)
-    except BaseException:  # full disk, Ctrl-C: leave no temporary file behind
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+        save_checkpoint(path, film, **meta)
+    except publish.OutputError as error:
+        warning = f"{error} (the render went on; the previous checkpoint, if any, is untouched)"
+        if warning not in warnings:
+            warnings.append(warning)
 
 
 class CheckpointError(ValueError):

@@ -285,12 +285,12 @@ class RenderSession:
             integrator.render_pass(self._prepared, camera_model, film, s, self.options, stats)
             film.end_pass()
             if checkpoint is not None and checkpoint_every and film.samples % checkpoint_every == 0:
-                checkpoint_mod.save_checkpoint(checkpoint, film, **meta)
+                checkpoint_mod.save_checkpoint_or_warn(self.warnings, checkpoint, film, meta)
             if self.options.progress:
                 self.options.progress(s + 1, spp)
         stats.add("render", time.perf_counter() - t0)
         if checkpoint is not None:
-            checkpoint_mod.save_checkpoint(checkpoint, film, **meta)
+            checkpoint_mod.save_checkpoint_or_warn(self.warnings, checkpoint, film, meta)
         return self.finish_frame(film, stats, **integrator.summary(stats))
 
     def close(self) -> None:
