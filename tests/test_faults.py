@@ -75,6 +75,7 @@ def test_a_full_disk_is_an_error_and_keeps_the_previous_pair(shot, capsys, monke
     line = one_error_line(err)
     assert code == 1, err
     assert f"{shot / 'out.exr'}: cannot write: No space left on device" in line, line
+    assert f"{shot / 'out.exr'} and {shot / 'out.png'} are as they were" in line, line
     assert_pair_untouched(shot)
 
 

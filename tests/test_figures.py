@@ -28,7 +28,8 @@ COMPONENT_CLAIMS = [
     "(relative peak {specular/Roughness/3°/relative_peak:.2f}, {specular/Roughness/7°/relative_peak:.2f}, "
     "{specular/Roughness/15°/relative_peak:.2f}, {specular/Roughness/25°/relative_peak:.2f};",
     "(mean {specular/Roughness/3°/mean:.3f} at 3 degrees, {specular/Roughness/25°/mean:.3f} at 25)",
-    "rises from row {specular/Angular Offset/-10°/centre:.0f} to row {specular/Angular Offset/5°/centre:.0f}, "
+    "rises from row {specular/Angular Offset/-10°/centre:.0f} to row "
+    "{specular/Angular Offset/5°/centre:.0f}, "
     "at the same brightness (relative peak {specular/Angular Offset/-10°/relative_peak:.2f} to "
     "{specular/Angular Offset/5°/relative_peak:.2f})",
     "(mean {transmission/Roughness/1.5°/mean:.3f} to {transmission/Roughness/14°/mean:.3f}), while the "
@@ -49,7 +50,8 @@ COMPONENT_CLAIMS = [
     "keeps it above the Specular (row {subspecular/Angular Offset/7.5°/centre:.0f} against "
     "{specular/Scale/1x/centre:.0f})",
     "merge into a sheen (mean {glints/Spread/2°/mean:.4f} to {glints/Spread/24°/mean:.4f})",
-    "fewer strands catch one (mean {glints/Angle/35°/mean:.4f} at 35 degrees, {glints/Angle/50°/mean:.4f} at 50)",
+    "fewer strands catch one (mean {glints/Angle/35°/mean:.4f} at 35 degrees, "
+    "{glints/Angle/50°/mean:.4f} at 50)",
     "(mean {glints/Variation/0°/mean:.4f} at 0, {glints/Variation/90°/mean:.4f} at 90)",
     "(centre row {volume_diffuse/Angular Offset/-10°/centre:.0f} at -10 degrees, "
     "{volume_diffuse/Angular Offset/20°/centre:.0f} at +20), keeping its total light (mean "

@@ -119,6 +119,8 @@ class _ProgressBar:
         self.start = time.perf_counter()
 
     def __call__(self, done, total):
+        if done == 0:  # the first pass starts: time (and the ETA) from here
+            self.start = time.perf_counter()
         width = 30
         filled = int(width * done / total)
         elapsed = time.perf_counter() - self.start
@@ -141,11 +143,14 @@ class _ProgressLines:
 
     def __call__(self, done, total):
         now = time.perf_counter()
+        if done == 0:  # the first pass starts: time (and the ETA) from here
+            self.start = now
         if self.last is not None and now - self.last < self.period and done != 0:
             return
         self.last = now
         elapsed = now - self.start
-        self.stream.write(f"usdhair: {done}/{total} samples, {elapsed:.1f} s elapsed{_eta(elapsed, done, total)}\n")
+        state = "starting" if done == 0 else f"{elapsed:.1f} s elapsed{_eta(elapsed, done, total)}"
+        self.stream.write(f"usdhair: {done}/{total} samples, {state}\n")
         self.stream.flush()
 
 
@@ -243,8 +248,8 @@ def _check_checkpoint(args):
         print(f"usdhair: warning: {args.checkpoint}: no checkpoint yet; --resume starts from 0 samples",
               file=sys.stderr)
     elif args.resume:
-        from usdhair.integrators import path as pathtrace
         from usdhair.errors import StageError
+        from usdhair.integrators import path as pathtrace
 
         try:
             pathtrace.load_checkpoint(args.checkpoint)
@@ -374,8 +379,8 @@ def _print_settings(args, session, out_path):
 def cmd_render(args) -> int:
     from usdhair.errors import SceneError, ValidationFailed
     from usdhair.rendering.options import RenderOptions, Stats
-    from usdhair.usd.scene import open_stage
     from usdhair.rendering.session import RenderSession
+    from usdhair.usd.scene import open_stage
 
     t0 = time.perf_counter()
     # Everything that can be checked before rendering is: a bad option or output path

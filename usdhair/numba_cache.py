@@ -3,10 +3,10 @@
 numba's on-disk cache (``@njit(cache=True)``) checks only the source file of the function
 it compiled, not the modules whose njit functions that one inlines: editing
 ``shading/artist.py`` leaves the cached table kernels of ``shading/dual_tables.py`` on the
-old lobes (numba issues #1833, #9483; reproduced in review). So the cache directory is keyed
-by a hash of every usdhair module that imports numba and of everything in shading/: any edit
-to one of them starts a fresh cache, and no kernel can outlive the code it inlined. Set before numba compiles anything
-(``usdhair/__init__`` imports this first); cache directories of other sources are removed
+old lobes (numba issues #1833, #9483). So the cache directory is keyed by a hash of every
+usdhair module that imports numba and of everything in shading/: any edit to one of them
+starts a fresh cache, and no kernel can outlive the code it inlined. Set before numba
+compiles anything (``usdhair/__init__`` imports this first); cache directories of other sources are removed
 once they have gone unused for an hour, but only those this module created (they hold the
 stamp file ``STAMP``): a user's directory that merely has a 16-hex-digit name is never touched.
 

@@ -434,7 +434,8 @@ def main(argv=None) -> int:
         recorded[sheet.name] = numbers(sheet, results)
     NUMBERS.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
     print(f"\ntotal {time.perf_counter() - started:.1f} s, {total_size / 1e6:.2f} MB of PNG; "
-          f"load average {load_at_start:.1f} at start, {os.getloadavg()[0]:.1f} at end; numbers in {NUMBERS.name}")
+          f"load average {load_at_start:.1f} at start, {os.getloadavg()[0]:.1f} at end; "
+          f"numbers in {NUMBERS.name}")
     return 0
 
 

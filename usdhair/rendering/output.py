@@ -186,7 +186,7 @@ def _header_value(path: str, key: str, value) -> str | float | int:
 
 # --------------------------------------------------------------------------- preview
 
-def load_ocio_config(config: "ocio.Config | str | os.PathLike | None" = None) -> ocio.Config:
+def load_ocio_config(config: ocio.Config | str | os.PathLike | None = None) -> ocio.Config:
     """The OCIO config to use: ``config`` (object, file path or ``ocio://`` URI),
     else ``$OCIO``, else OCIO's built-in default config."""
     if isinstance(config, ocio.Config):

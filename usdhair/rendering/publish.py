@@ -234,6 +234,10 @@ def publish_files(files: Sequence[FileWrite], *, lock: bool = True) -> Published
             guard.commit()
             left = _remove(temporaries)
             raise Interrupted(interrupted.signum, _untouched(files, left)) from None
+        except WriteFailed as error:  # before any rename: say that the targets are as they were
+            guard.commit()
+            left = _remove(temporaries)
+            raise WriteFailed(error.path, f"{error.reason}; {_untouched(files, left)}") from None
         except OutputError as error:
             guard.commit()
             left = _remove(temporaries)
