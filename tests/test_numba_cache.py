@@ -25,9 +25,12 @@ def test_key_changes_with_any_numba_module_and_only_with_those(tmp_path):
     root = _copy_package(tmp_path)
     before = numba_cache.sources_key(root)
     assert numba_cache.sources_key(root) == before
-    cli = root / "cli.py"
-    assert b"numba" not in cli.read_bytes()
-    cli.write_text(cli.read_text() + "\n# an edit that compiles nothing\n")
+    errors = root / "errors.py"
+    assert b"numba" not in errors.read_bytes()
+    errors.write_text(errors.read_text() + "\n# an edit that compiles nothing\n")
+    assert numba_cache.sources_key(root) == before
+    # A function-local import (the CLI sizing numba's thread pool) defines no kernel either.
+    errors.write_text(errors.read_text() + "\ndef threads():\n    import numba\n\n    return numba\n")
     assert numba_cache.sources_key(root) == before
     # artist.py's lobes are inlined by dual_tables' kernels: editing it alone must move the key.
     artist = root / "shading" / "artist.py"

@@ -28,7 +28,8 @@ import time
 PACKAGE_ROOT = pathlib.Path(__file__).resolve().parent
 BASE_ENV = "USDHAIR_NUMBA_CACHE"
 _KEY = re.compile(r"[0-9a-f]{16}")
-_USES_NUMBA = re.compile(rb"^\s*(?:from numba\b|import numba\b)", re.MULTILINE)
+# Top-level imports only: a function that imports numba to size its thread pool compiles nothing.
+_USES_NUMBA = re.compile(rb"^(?:from numba\b|import numba\b)", re.MULTILINE)
 
 
 def sources_key(root: pathlib.Path = PACKAGE_ROOT) -> str:
