@@ -467,7 +467,7 @@ def section_grooms(path_spp, resolution=64, dual_spp=64):
         for light in ("front", "side", "back"):
             setup = B.Setup(groom, light, resolution)
             ref = B.path_reference(setup, args)
-            tables = setup.session._prepared.dual_tables
+            tables = setup.session.prepared.shading.get("dual").tables
             zinke = tables.A_b.copy()
             line = []
             for label in logs:

@@ -342,25 +342,26 @@ LOBE_NORM_SECONDS = {}   # grid -> seconds of its first (only) build in this pro
 def build_seconds(setup, n_theta, quadrature, lobe_norm):
     """Wall seconds to build the scene's table sets with these choices; the lobe-norm
     grid, built once per process, is timed apart (LOBE_NORM_SECONDS)."""
-    tables = setup.session._prepared.dual_tables
-    with E.table_choices(n_theta, quadrature, lobe_norm):
-        dual_tables.lobe_norm_table()     # built (and timed) by render_with_tables' first call
-        start = time.perf_counter()
-        from usdhair.shading import dual
+    from usdhair.shading import dual
 
-        dual.build_tables(tables.rows, tables.db)
-        return time.perf_counter() - start, len(tables.rows)
+    tables = setup.session.prepared.shading.get("dual").tables
+    settings = E.table_settings(n_theta, quadrature, lobe_norm)
+    dual_tables.lobe_norm_table(*(settings.lobe_norm_grid or ()))  # built (and timed) by render_with_tables
+    start = time.perf_counter()
+    dual.build_tables(tables.rows, tables.db, n_theta=settings.n_theta, quadrature=settings.quadrature,
+                      lobe_norm_grid=settings.lobe_norm_grid)
+    return time.perf_counter() - start, len(tables.rows)
 
 
 def render_with_tables(setup, spp, n_theta, quadrature, lobe_norm):
-    with E.table_choices(n_theta, quadrature, lobe_norm):
-        grid = tuple(lobe_norm or DEFAULT_NORM)
-        start = time.perf_counter()
-        dual_tables.lobe_norm_table()
-        LOBE_NORM_SECONDS.setdefault(grid, time.perf_counter() - start)
-        setup.session.invalidate(geometry=False)
-        result = setup.dual(spp, LADDER_SEED, shadows="exact")
-    setup.session.invalidate(geometry=False)          # back to the default tables
+    grid = tuple(lobe_norm or DEFAULT_NORM)
+    start = time.perf_counter()
+    dual_tables.lobe_norm_table(*grid)
+    LOBE_NORM_SECONDS.setdefault(grid, time.perf_counter() - start)
+    result = setup.dual(spp, LADDER_SEED, shadows="exact",
+                        dual_tables=E.table_settings(n_theta, quadrature, lobe_norm))
+    setup.session.options.dual_tables = None           # back to the default (cached) tables
+    setup.session.invalidate(geometry=False)
     setup.session.sync()
     return result
 
@@ -383,15 +384,10 @@ def section_tables(setup, args, rows, summary):
 # --- section 3: shadows ----------------------------------------------------------------------
 def section_shadows(setup, args, rows, summary):
     setup.dual(1, LADDER_SEED, shadows="exact")
-    setup.session._delegate.ensure_shadow_ribbons()
-    prepared = setup.session._prepared
-    tables = shadows_mod.ShadowTables(prepared.curve_shadow_set, prepared.af_table,
-                                      prepared.beta2_table)
     reference, ref_label = None, None
     for label, method, cutoff in args.shadow_choices:
         options = {} if cutoff is None else {"log_tf_cutoff": cutoff}
-        prepared.shadows = shadows_mod.make_shadows(method, prepared.embree, prepared.scene,
-                                                    prepared.lights, tables, **options)
+        shadows = setup.session.set_shadow_method(method, **options)
         setup.session.options.spp, setup.session.options.seed = args.compare_spp, LADDER_SEED
         result = setup.session.render()
         if reference is None:
@@ -399,7 +395,7 @@ def section_shadows(setup, args, rows, summary):
             ref_label = f"dual, {label} ({args.compare_spp} spp, same samples)"
         errors = {aov: E.compare(setup.pixels.values(result, aov), reference[aov])
                   for aov in E.REPORT_AOVS}
-        build = float(sum(getattr(prepared.shadows, "build_seconds", {}).values()))
+        build = float(sum(getattr(shadows, "build_seconds", {}).values()))
         rows.append(row("shadows", setup, label, args.compare_spp, render_seconds(result),
                         ref_label, errors, shadow_seconds=float(result.stats["phases"].get("shadow", 0.0)),
                         build_seconds=build))
@@ -477,9 +473,10 @@ def warm_up():
             session.render()
             session.render(pathtrace.PathIntegrator(PATH_OPTIONS), spp=1)
         E.set_model(stage, "artist")
-        with E.table_choices(46, COARSE_QUADRATURE, None):
-            session.invalidate(geometry=False)
-            session.render()
+        session.options.dual_tables = E.table_settings(46, COARSE_QUADRATURE, None)
+        session.invalidate(geometry=False)
+        session.render()
+        session.options.dual_tables = None
 
 
 # --- report ----------------------------------------------------------------------------------

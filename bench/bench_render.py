@@ -49,10 +49,10 @@ def bench(kind, strands, res, spp, curve_shape):
         # Trace-only ceiling on the same camera rays.
         cam = CameraModel.from_scene_camera(session.scene.camera, res, res)
         rays = cam.generate(0, 1, 0)
-        trace.trace_primary(session._delegate.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
+        trace.trace_primary(session.prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
         t1 = time.perf_counter()
         for _ in range(3):
-            trace.trace_primary(session._delegate.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
+            trace.trace_primary(session.prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
         trace_rate = 3 * len(rays.origins) / (time.perf_counter() - t1)
         prim = next(p for p in stage.Traverse() if p.GetTypeName() == "BasisCurves")
         prim.GetAttribute("hair:specular:roughness").Set(11.0)

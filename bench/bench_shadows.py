@@ -152,7 +152,7 @@ class _Recorder:
 
 
 def hair_mask(session, width, height):
-    prepared = session._prepared
+    prepared = session.prepared
     camera = CameraModel.from_scene_camera(session.scene.camera, width, height,
                                            session.scene.settings.pixel_aspect_ratio)
     rays = camera.generate(0, 1, 0)
@@ -180,8 +180,7 @@ def bench_scene(spec, light_names, method_specs, resolution, spp, seed, repeat=1
             for name, prim in bench_lights.items():
                 prim.SetActive(name == light_name)
             session.sync()
-            session._delegate.ensure_shadow_ribbons()
-            prepared = session._prepared
+            prepared = session.prepared
             tables = shadows.ShadowTables(prepared.curve_shadow_set, prepared.af_table,
                                           prepared.beta2_table)
             mask = hair_mask(session, *resolution)
@@ -190,11 +189,10 @@ def bench_scene(spec, light_names, method_specs, resolution, spp, seed, repeat=1
                 name, method_options = parse_method(spec_m)
 
                 def make():
-                    return shadows.make_shadows(name, prepared.embree, prepared.scene,
-                                                prepared.lights, tables, **method_options)
+                    return session.set_shadow_method(name, **method_options)
 
                 # First render: caches built on the way (numba compiled by warm_up()).
-                prepared.shadows = make()
+                make()
                 images = session.render()
                 cold = images.stats["phases"].get("shadow", 0.0)
                 build = sum(prepared.shadows.build_seconds.values())

@@ -21,7 +21,6 @@ same expectation give the per-pixel variance of one of them as mean((A − B)²)
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import math
 import pathlib
@@ -131,7 +130,7 @@ def hair_mask(session, width: int, height: int, passes: int = 16) -> np.ndarray:
     mesh = np.zeros(width * height)
     for s in range(passes):
         rays = camera.generate(s, passes, 12345)
-        hits = trace.trace_primary(session._prepared.embree, rays.origins, rays.directions,
+        hits = trace.trace_primary(session.prepared.embree, rays.origins, rays.directions,
                                    rays.tnear, rays.tfar)
         hair += hits.kind == trace.KIND_HAIR
         mesh += hits.kind == trace.KIND_MESH
@@ -231,27 +230,13 @@ def source_hash(extra: str = "") -> str:
     return digest.hexdigest()[:12]
 
 
-@contextlib.contextmanager
-def table_choices(n_theta: int | None = None, quadrature: dict | None = None,
-                  lobe_norm: tuple | None = None):
-    """Make the session's dual-scattering tables use another θ resolution, quadrature or
-    lobe-normalization grid while the block runs (the session always asks for the
-    defaults: ``dual.build_tables(rows, db, cache=...)``). The table cache is bypassed, so
-    every prepare inside the block rebuilds; call ``session.invalidate(geometry=False)``
-    before rendering."""
+def table_settings(n_theta: int | None = None, quadrature: dict | None = None,
+                   lobe_norm: tuple | None = None):
+    """``RenderOptions.dual_tables`` for another θ resolution, quadrature or
+    lobe-normalization grid (None: the default of each). Such tables are built apart from
+    the session's cache of default ones; call ``session.invalidate(geometry=False)`` after
+    setting them."""
     from usdhair.shading import dual, dual_tables
 
-    saved = (dual.build_tables, dual_tables.build_one_set, dual_tables.lobe_norm_table)
-    one_set = saved[1] if not quadrature else functools.partial(saved[1], quadrature=quadrature)
-    norm = saved[2] if not lobe_norm else functools.partial(saved[2], *lobe_norm)
-
-    def build(rows, db, cache=None, n_theta_=None):
-        return saved[0](rows, db, cache=None, n_theta=n_theta or dual_tables.N_THETA)
-
-    dual.build_tables = build
-    dual_tables.build_one_set = one_set
-    dual_tables.lobe_norm_table = norm
-    try:
-        yield
-    finally:
-        dual.build_tables, dual_tables.build_one_set, dual_tables.lobe_norm_table = saved
+    return dual.TableSettings(n_theta=n_theta or dual_tables.N_THETA, quadrature=quadrature or None,
+                              lobe_norm_grid=tuple(lobe_norm) if lobe_norm else None)

@@ -95,11 +95,11 @@ def test_session_rerenders_a_parameter_edit_without_rebuilding_geometry():
     stage = build_sheet_stage(ms=False)
     with RenderSession(stage, RenderOptions(spp=1, validate=False)) as session:
         first = session.render()
-        embree = session._delegate.embree
+        embree = session.prepared.embree
         stage.GetPrimAtPath("/World/Hair").GetAttribute("hair:specular:scale").Set(0.0)
         second = session.render()
         assert session.syncs == {"geometry": 1, "params": 1}
-        assert session._delegate.embree is embree  # same BVH
+        assert session.prepared.embree is embree  # same BVH
         assert first["specular"].max() > 0 and second["specular"].max() == 0
         np.testing.assert_array_equal(first["transmission"], second["transmission"])
         stage.GetPrimAtPath("/World/Hair").GetAttribute("points").Set(
@@ -292,3 +292,54 @@ def test_ctrl_c_while_the_command_starts_exits_quietly(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert "interrupted" in err and not out.exists()
+
+
+# --- the integrator protocol and the shading-model registry ------------------------------------
+def test_every_curve_is_shaded_by_exactly_one_registered_model():
+    from types import SimpleNamespace
+
+    from usdhair.shading import layout as L
+    from usdhair.shading import models
+
+    model = np.array([L.MODEL_ARTIST, L.MODEL_ARTIST, L.MODEL_PHYSICAL, L.MODEL_KAJIYA_KAY, 99], np.int32)
+    ms = np.zeros((5, L.MS_SIZE), np.float32)
+    ms[0, L.MS_ENABLE] = 1.0
+    params = SimpleNamespace(model=model, ms=ms)
+    claims = np.array([m.claims(params) for m in models.MODELS])
+    assert claims.sum(axis=0).tolist() == [1, 1, 1, 1, 0]   # an unknown model id: unshaded
+    names = [models.MODELS[i].name for i in claims[:, :4].argmax(axis=0)]
+    assert names == ["dual", "artist", "physical", "kajiya"]
+    for m in models.MODELS:
+        assert set(m.components) <= set(COMPONENTS) and set(m.path.components) <= set(COMPONENTS)
+        continues = (m.path.scatter, m.path.sample, m.path.pdf)
+        assert all(f is None for f in continues) or all(f is not None for f in continues), m.name
+
+
+def test_session_render_runs_any_integrator_pass_by_pass(tmp_path):
+    from usdhair.integrators.direct import DirectIntegrator
+
+    class Counting(DirectIntegrator):
+        name = "counting"
+
+        def __init__(self):
+            self.passes = []
+
+        def render_pass(self, prepared, camera_model, film, sample_index, options, stats):
+            self.passes.append(sample_index)
+            super().render_pass(prepared, camera_model, film, sample_index, options, stats)
+
+        def summary(self, stats):
+            return {"integrator": self.name, "passes": len(self.passes)}
+
+    stage = build_sheet_stage(ms=True)
+    with RenderSession(stage, RenderOptions(spp=3, validate=False)) as session:
+        default = session.render()
+        counting = Counting()
+        result = session.render(counting)
+        with pytest.raises(ValueError, match="cannot continue a checkpointed film"):
+            session.render(Counting(), checkpoint=tmp_path / "c.npz")
+    assert counting.passes == [0, 1, 2] and result.stats["passes"] == 3
+    assert result.stats["integrator"] == "counting" and "integrator" not in default.stats
+    for aov in default:
+        np.testing.assert_array_equal(result[aov], default[aov])
+    assert not (tmp_path / "c.npz").exists()

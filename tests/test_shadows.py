@@ -413,34 +413,84 @@ def small_groom():
     return groom.build_groom_stage("straight", 150)
 
 
-def _old_shadow_block(prepared):
-    """The integrator's shadow call before shadow methods existed."""
+def _walk_crossings(embree, origins, directions, tfar, exclude, item_set, af, beta2):
+    """Brute-force reference for the exact shadow walk, one closest hit at a time.
 
-    class Old:
-        def trace(self, light_index, query):
-            paths = T.shadow_paths(prepared.embree, query.origins, query.directions,
-                                   query.tfar, query.exclude, prepared.curve_shadow_set,
-                                   prepared.af_table, prepared.beta2_table, -20.0)
-            return S.ShadowResult(paths.blocked, paths.log_tf, paths.sigma2,
-                                  (paths.n_cross == 0).astype(np.float32), paths.n_cross)
+    Each ray is traced again from just past every hit: a mesh blocks it, a round tube's
+    exit (normal along the ray) and a second report of the same fiber within one chord
+    (2 r / max(sin, 0.1)) are not crossings, the ray's own fiber is skipped within its
+    chord at the start; every other hair hit adds log af(θ) and β̄f²(θ), θ = asin(D·T),
+    by numpy's interpolation on the tables' θ grid."""
+    n = len(origins)
+    grid = np.linspace(-math.pi / 2, math.pi / 2, af.shape[1])
+    blocked = np.zeros(n, bool)
+    log_tf = np.zeros((n, 3))
+    sigma2 = np.zeros((n, 3))
+    n_cross = np.zeros(n, int)
+    for r in range(n):
+        tnear, last_item, last_t = 0.0, -1, -np.inf
+        for _ in range(10000):
+            hit = T.trace_primary(embree, origins[r:r + 1], directions[r:r + 1], np.float32(tnear),
+                                  np.float32(tfar[r]))
+            if hit.kind[0] == T.KIND_MISS:
+                break
+            if hit.kind[0] == T.KIND_MESH:
+                blocked[r] = True
+                break
+            t, item = float(hit.t[0]), int(hit.item[0])
+            tnear = t * (1.0 + 1e-6) + 1e-7
+            sine_along = float(np.clip(directions[r] @ hit.tangent[0], -1.0, 1.0))
+            chord = 2.0 * float(hit.radius[0]) / max(math.sqrt(1.0 - sine_along ** 2), 0.1)
+            if directions[r] @ hit.normal[0] >= 0.0:
+                continue  # leaving a tube
+            if item == exclude[r] and t <= chord:
+                continue  # the fiber the ray starts on
+            if item == last_item and t - last_t <= chord:
+                continue  # the same crossing reported again
+            last_item, last_t = item, t
+            theta = math.asin(sine_along)
+            row = item_set[item]
+            n_cross[r] += 1
+            for c in range(3):
+                log_tf[r, c] += math.log(max(np.interp(theta, grid, af[row, :, c]), 1e-30))
+                sigma2[r, c] += np.interp(theta, grid, beta2[row, :, c])
+    return blocked, log_tf, sigma2, n_cross
 
-    return Old()
 
-
-def test_exact_method_reproduces_the_old_shadow_paths_bit_for_bit(small_groom):
-    from usdhair.rendering.options import RenderOptions
+def test_exact_method_matches_a_brute_force_walk_of_the_groom(small_groom):
+    from usdhair.rendering.options import RenderOptions, Stats
     from usdhair.rendering.session import RenderSession
 
-    options = RenderOptions(spp=1, resolution=(40, 30), validate=False, shadows="exact")
+    options = RenderOptions(spp=1, resolution=(120, 90), validate=False, shadows="exact")
     with RenderSession(small_groom, options) as session:
-        new = session.render()
-        assert not session._prepared.embree.has_ribbons
-        session._prepared.shadows = _old_shadow_block(session._prepared)
-        old = session.render()
-    assert set(new) == set(old)
-    for aov in new:
-        assert np.array_equal(new[aov], old[aov]), aov
-    assert new["volumeTransmission"].max() > 0 and new["volumeDiffuse"].max() > 0
+        camera = session.begin_frame(Stats())
+        prepared = session.prepared
+        assert prepared.shadows.name == "exact" and not prepared.embree.has_ribbons
+        rays = camera.generate(0, 1, 0)
+        hits = T.trace_primary(prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
+        hair = np.nonzero(hits.kind == T.KIND_HAIR)[0]
+        hair = hair[::max(1, len(hair) // 150)][:150]
+        assert len(hair) > 100
+        u = np.random.default_rng(3).random((len(hair), 2))
+        wi, dist, _ = lights_mod.sample_light(prepared.lights, 0, hits.position[hair], u)
+        origins = (hits.position[hair] + wi * (hits.radius[hair] * 1e-2)[:, None]).astype(np.float32)
+        tfar = np.minimum(dist, 1e6).astype(np.float32)
+        query = S.ShadowQuery(origins, wi, tfar, hits.item[hair], hits.segment[hair], hits.u[hair])
+        tables = S.ShadowTables(prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table)
+        exact = S.ExactShadows(prepared.embree, tables, log_tf_cutoff=-1e30).trace(0, query)
+        ref = _walk_crossings(prepared.embree, origins, wi, tfar, hits.item[hair], prepared.curve_shadow_set,
+                              prepared.af_table.astype(np.float64), prepared.beta2_table.astype(np.float64))
+    blocked, log_tf, sigma2, n_cross = ref
+    assert n_cross.max() >= 3 and n_cross.min() == 0   # rays through the groom and clear ones
+    np.testing.assert_array_equal(exact.blocked, blocked)
+    # A few rays may differ by a crossing where two fibers touch (the walk's dedupe reads
+    # the geometry's largest radius, the reference the hit's).
+    same = exact.crossings == n_cross
+    assert same.mean() >= 0.97 and np.abs(exact.crossings - n_cross).max() <= 1, (
+        exact.crossings[~same], n_cross[~same])
+    np.testing.assert_allclose(exact.log_tf[same], log_tf[same], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(exact.sigma2[same], sigma2[same], rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(exact.direct[same], (n_cross[same] == 0).astype(np.float32))
 
 
 def test_every_method_renders_and_the_default_is_measured(small_groom):
@@ -455,8 +505,8 @@ def test_every_method_renders_and_the_default_is_measured(small_groom):
         options = RenderOptions(spp=1, resolution=(40, 30), validate=False, shadows=method)
         with RenderSession(small_groom, options) as session:
             images[method] = session.render()
-            assert session._prepared.shadows.name == method
-            assert session._prepared.embree.has_ribbons == S.uses_ribbons(method)
+            assert session.prepared.shadows.name == method
+            assert session.prepared.embree.has_ribbons == S.uses_ribbons(method)
     reference = images["exact"]["beauty"]
     for method, image in images.items():
         assert np.all(np.isfinite(image["beauty"])), method

@@ -460,9 +460,9 @@ def _deposit(vertices, first, item, basis, item_set, af, beta2, origin, size, di
             fx, fy, fz = gx - ix, gy - iy, gz - iz
             values[0] = n
             for c in range(3):
-                a = trace._lookup(af, s, n_theta, theta, c)
+                a = trace.table_lookup(af, s, n_theta, theta, c)
                 values[1 + c] = n * (-math.log(max(a, trace.LOG_FLOOR)) if mean_log else 1.0 - a)
-                values[4 + c] = n * trace._lookup(beta2, s, n_theta, theta, c)
+                values[4 + c] = n * trace.table_lookup(beta2, s, n_theta, theta, c)
             for corner in range(8):
                 cx_ = ix + (corner & 1)
                 cy_ = iy + ((corner >> 1) & 1)

@@ -411,7 +411,7 @@ _BLOCK_BYTES = _CTX_OFFSET + 8 * C_WORDS
 
 
 @njit(cache=True, fastmath=False)
-def _lookup(table, s, n_theta, theta, channel):
+def table_lookup(table, s, n_theta, theta, channel):
     """Table value at ``theta``, linear on the uniform grid [-pi/2, pi/2] of n_theta points."""
     if n_theta == 1:
         return table[s, 0, channel]
@@ -494,8 +494,8 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
     beta2 = carray(address_as_pointer(ctx[C_BETA2], np.float64), (n_sets, n_theta, 3))
     below = True
     for c in range(3):
-        acc[c] += math.log(max(_lookup(af, s, n_theta, theta, c), LOG_FLOOR))
-        acc[3 + c] += _lookup(beta2, s, n_theta, theta, c)
+        acc[c] += math.log(max(table_lookup(af, s, n_theta, theta, c), LOG_FLOOR))
+        acc[3 + c] += table_lookup(beta2, s, n_theta, theta, c)
         below = below and acc[c] < acc[ACC_CUTOFF]
     if below:
         ctx[C_TERMINATED] = 1

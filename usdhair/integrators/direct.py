@@ -1,4 +1,4 @@
-"""The integrator: camera samples, lights, shadow paths, shading, AOV accumulation.
+"""The default integrator: camera samples, lights, shadow paths, shading, AOV accumulation.
 
 One sample pass (``render_pass``) is a wavefront over every pixel:
 
@@ -8,10 +8,11 @@ One sample pass (``render_pass``) is a wavefront over every pixel:
    docs/shadows.md): opaque meshes block, every hair crossing contributes ``āf(θk)`` to
    ``log Tf`` and ``β̄f²(θk)`` to ``σ̄f²`` (the fiber being shaded is excluded along its
    own chord; a curl of the same strand counts);
-3. each hit is shaded by the model its curve asks for (``shading`` table below), on plain
-   arrays; the contribution ``f · Li/pdf · cos θi`` goes to the component's film buffer.
+3. each hit is shaded by its curve's model (``usdhair.shading.models``: ``shade`` of the
+   registry entry), on plain arrays; the contribution ``f · Li/pdf · cos θi`` goes to the
+   component's film buffer.
 
-Which model shades what, and how the shadow path enters:
+How the shadow path enters (``ShadingModel.reads_shadow_terms``):
 
 - artist, multiple scattering on: ``dual.shade`` (single scattering × directFraction, plus
   Hair Volume Diffuse and Hair Volume Transmission from Tf and σ̄f²);
@@ -31,17 +32,12 @@ import numpy as np
 
 from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.options import Timer
-from usdhair.shading import layout as L
-from usdhair.shading.artist import GLINT_SEED
-
-# Transmittance of one fiber crossing for hairs that carry no dual-scattering table
-# (multiple scattering off, physical or Kajiya–Kay models). 0.5 sits in the middle of the
-# āf values of typical artist settings (docs/rendering.md); it only shapes hair shadows.
-DEFAULT_CROSSING_TRANSMITTANCE = 0.5
+from usdhair.shading.interface import ShadingPoints
+from usdhair.shading.models import MODELS
 
 
 def _cos_theta(wi, tangent):
-    """cos θi = |ωi × u|, the longitudinal cosine of the hair measure (MODEL.md).
+    """cos θi = |ωi × u|, the longitudinal cosine of the hair measure (docs/model.md).
 
     The cross product keeps grazing light: √(1 − (ωi·u)²) in float32 rounds to 0 for a
     light within 1e-4 rad of the tangent."""
@@ -82,7 +78,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
     film.add_coverage(hit_pixels, hits.t[hit_pixels] * rays.depth_scale[hit_pixels])
     if len(hit_pixels) == 0 or len(prepared.lights) == 0:
         return
-    hair = hits.kind[hit_pixels] == 1
+    hair = hits.kind[hit_pixels] == trace.KIND_HAIR
     hair_px = hit_pixels[hair]
     mesh_px = hit_pixels[~hair]
     pixels = np.concatenate([hair_px, mesh_px])
@@ -123,8 +119,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
         weight = weight * visible[:, None]
         with Timer(stats, "shade"):
             _shade_hair(prepared, film, hits, hair_px, wi[:n_hair], wr[:n_hair],
-                        weight[:n_hair], log_tf[:n_hair], sigma2[:n_hair], direct[:n_hair],
-                        options)
+                        weight[:n_hair], log_tf[:n_hair], sigma2[:n_hair], direct[:n_hair])
             if len(mesh_px):
                 _shade_mesh(prepared, film, hits, mesh_px, wi[n_hair:], normal[n_hair:],
                             weight[n_hair:], log_tf[n_hair:])
@@ -137,54 +132,28 @@ def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):
     film.add_unique("diffuse", pixels, color * (1.0 / math.pi) * weight * cos * tf)
 
 
-def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, direct_fraction,
-                options):
+def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, direct_fraction):
+    """Each hair point shaded by its curve's model (``usdhair.shading.models``)."""
     if len(pixels) == 0:
         return
     curve = hits.item[pixels]
     tangent = hits.tangent[pixels]
+    h = hits.h[pixels]
     cos_i = _cos_theta(wi, tangent)
     scaled = weight * cos_i[:, None]
-    params = prepared.params
-    model = params.model[curve]
-    ms_on = prepared.curve_dual_set[curve] >= 0
+    shading = prepared.shading
+    which = shading.curve_model[curve]
     tf = np.exp(log_tf)
-    groups = []
-    sel = np.nonzero((model == L.MODEL_ARTIST) & ms_on)[0]
-    if len(sel):
-        from usdhair.shading import dual
-
-        direct = direct_fraction[sel]
-        comps = dual.shade(wi[sel], wr[sel], tangent[sel], curve[sel], params.single,
-                           params.ms_single, params.ms, prepared.curve_dual_set,
-                           prepared.dual_tables, log_tf[sel], sigma2[sel], direct, GLINT_SEED)
-        groups.append((sel, comps, dual.COMPONENT_NAMES, None))
-    sel = np.nonzero((model == L.MODEL_ARTIST) & ~ms_on)[0]
-    if len(sel):
-        from usdhair.shading import artist
-
-        comps = artist.shade(wi[sel], wr[sel], tangent[sel], curve[sel], params.single, GLINT_SEED)
-        groups.append((sel, comps, artist.COMPONENT_NAMES, tf[sel]))
-    sel = np.nonzero(model == L.MODEL_PHYSICAL)[0]
-    if len(sel):
-        from usdhair.shading import physical
-
-        # trace measures h along D × T (D the camera ray), physical.py along wo⊥ × T with
-        # wo = −D: the same axis with the opposite sign (tests/test_render.py checks it).
-        h = -hits.h[pixels][sel]
-        comps = physical.shade(wi[sel], wr[sel], tangent[sel], h, curve[sel],
-                               prepared.physical_derived)
-        groups.append((sel, comps, physical.COMPONENT_NAMES, tf[sel]))
-    sel = np.nonzero(model == L.MODEL_KAJIYA_KAY)[0]
-    if len(sel):
-        from usdhair.shading import kajiya
-
-        comps = kajiya.shade(wi[sel], wr[sel], tangent[sel], curve[sel], params.kajiya, options.seed)
-        groups.append((sel, comps, kajiya.COMPONENT_NAMES, tf[sel]))
-    for sel, comps, names, attenuation in groups:
+    for index, model in enumerate(MODELS):
+        sel = np.nonzero(which == index)[0]
+        if len(sel) == 0:
+            continue
+        points = ShadingPoints(wi[sel], wr[sel], tangent[sel], h[sel], curve[sel], log_tf[sel], sigma2[sel],
+                               direct_fraction[sel])
+        comps = model.shade(shading.data[index], points)
         w = scaled[sel]
-        if attenuation is not None:
-            w = w * attenuation
+        if not model.reads_shadow_terms:
+            w = w * tf[sel]
         px = pixels[sel]
-        for c, name in enumerate(names):
+        for c, name in enumerate(model.components):
             film.add_unique(name, px, comps[:, c, :] * w)

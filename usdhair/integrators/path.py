@@ -5,7 +5,7 @@ vertex, hair treated as opaque scattering geometry (the fiber's far-field scatte
 function replaces any interior transport, as in pbrt and Cycles), ``max_bounces``
 scattering events at most and Russian roulette on the path throughput.
 
-One sample pass (``render_pass``) is a wavefront, like ``integrator.render_pass``:
+One sample pass (``render_pass``) is a wavefront, like the default integrator's:
 
 1. camera rays (``camera.CameraModel``; always its progressive R2 pattern, which does not
    depend on the total sample count, so a render can be stopped and continued), traced
@@ -42,7 +42,7 @@ Kajiya–Kay: p_bsdf = 0). With ``mis=False`` light arrives through NEE only, as
 light on a narrow lobe converges slowly. Camera rays that miss stay black, as in the
 default integrator.
 
-Scattering functions per vertex (the cosine and frame conventions are MODEL.md's):
+Scattering functions per vertex (the cosine and frame conventions are docs/model.md's):
 
 - **artist, multiple scattering on**: the first vertex's NEE uses the artist
   single-scattering set f′s, not normalized (exactly dual scattering's ``fs_direct``);
@@ -64,15 +64,9 @@ Scattering functions per vertex (the cosine and frame conventions are MODEL.md's
   bounce, ``h_physical = −h_trace``.
 - **meshes**: Lambert with the triangle's display color, cosine-sampled continuation.
 
-Sampling the normalized artist function (``artist_sample``): one lobe X ∈ {R, TT, TRT, G}
-is picked with probability ∝ max_rgb(CX·IX) · ∫M′X dθi · ∫N′X dφ · cos²θ̂/(cos²θ̂d ρ(θ̂))
-(the last factor evaluated at the lobe's centre θ̂ = 2αX − θr, floored); θi from M′X,
-which in θi is a Gaussian of mean 2αX − θr and width 2βX, truncated to [−π/2, π/2]; φ
-from N′X: cos(φ/2) by inversion (R, TRT), a Gaussian around |φ| = π (TT) or around
-±(Gangle + shift) (G), truncated to the circle. The pdf is the full mixture
-``Σ_X P_X M′X N′X / (∫M′X ∫N′X)`` in (θi, φ), divided by cos θi per solid angle, so the
-weight ``f cos θi / pdf`` is unbiased whatever the selection probabilities are (each
-lobe's density covers the whole sphere).
+Each hair vertex is shaded through its curve's model in the registry
+(``usdhair.shading.models``, the ``PathKernels`` of ``usdhair.shading.interface``); the
+normalized artist set is sampled by ``usdhair.shading.artist.artist_sample``.
 
 Component split (film.COMPONENTS; the beauty stays their sum):
 
@@ -98,9 +92,9 @@ scattering, the same estimate as the default integrator for hair that casts no s
 Determinism: every random number is a hash (splitmix64) of (seed, pass, bounce, pixel,
 dimension), so a pass is a pure function of its index, and the numbers a path uses at
 bounce k do not depend on ``max_bounces`` or on how many other paths are alive: more
-bounces only add (non-negative) contributions, pixel for pixel. ``save_checkpoint`` /
-``load_checkpoint`` store the film's float64 sums, so N passes in one go and k passes,
-a checkpoint, then N − k passes give bit-identical films.
+bounces only add (non-negative) contributions, pixel for pixel; with checkpoints
+(``RenderSession.render(PathIntegrator(), checkpoint=...)``, ``usdhair.integrators.checkpoint``)
+N passes in one go and k passes, a checkpoint, then N − k passes give bit-identical films.
 """
 
 from __future__ import annotations
@@ -111,17 +105,15 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numba import njit, prange
 
-from usdhair.integrators.sampling import cosine_hemisphere, pass_key, uniform
+from usdhair.embree import trace
+from usdhair.integrators.sampling import cosine_hemisphere, pass_key, uniform, uniforms
 from usdhair.rendering import film as film_mod
 from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.options import Timer
-from usdhair.shading import layout as L
-from usdhair.shading import physical
-from usdhair.shading.artist import (GLINT_SEED, N_COMPONENTS as N_ARTIST, artist_norm_eval, artist_pdf,
-                                    artist_sample, eval_components, glint_shift)
-from usdhair.shading.frame import fiber_angles
-from usdhair.shading.kajiya import eval_components as kajiya_components
+from usdhair.shading import models
+from usdhair.shading.frame import fiber_angles, longitudinal_cos
 from usdhair.shading.lobes import PI
+from usdhair.shading.models import MODELS, NO_MODEL
 
 HALF_PI = 0.5 * math.pi
 
@@ -131,24 +123,15 @@ DEFAULT_RR_START = 3
 # s does not depend on the total: a reference can be continued to any sample count.
 PROGRESSIVE_PATTERN_SPP = 2
 
-# Film components, by index (film.COMPONENTS order).
-C_SPECULAR = film_mod.COMPONENTS.index("specular")
-C_TRANSMISSION = film_mod.COMPONENTS.index("transmission")
-C_SUBSPECULAR = film_mod.COMPONENTS.index("subspecular")
-C_GLINTS = film_mod.COMPONENTS.index("glints")
+# Film components of paths past the camera's vertex, by index (film.COMPONENTS order); the
+# camera's vertex fills its model's own (shading.interface.PathKernels.components).
 C_VOLUME_DIFFUSE = film_mod.COMPONENTS.index("volumeDiffuse")
 C_VOLUME_TRANSMISSION = film_mod.COMPONENTS.index("volumeTransmission")
-C_RESIDUAL = film_mod.COMPONENTS.index("residual")
 C_DIFFUSE = film_mod.COMPONENTS.index("diffuse")
 N_FILM = len(film_mod.COMPONENTS)
 
-# What scatters at a vertex.
-V_NONE = -1
-V_MESH = 0
-V_ARTIST = 1          # artist, multiple scattering on: f′s_norm of its set
-V_ARTIST_SINGLE = 2   # artist, multiple scattering off: first vertex only
-V_PHYSICAL = 3
-V_KAJIYA = 4          # first vertex only
+# What scatters at a vertex: a hair's model (index into shading.models.MODELS), NO_MODEL, or:
+MESH = -2
 
 # Hits of the camera's own fiber within this many radii / sin(ray, fiber) of a bounce
 # ray's origin are its own tube (entry/exit of the fiber it leaves); the sine is floored
@@ -179,15 +162,13 @@ class PathOptions:
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _light_kernel(key, pixels, first_dim, kind, rad, frame, size, tex, tex_pixels, tex_offsets,
-                  cdf_rows, cdf_cols, row_offsets, totals, points, wi, dist, weight):
+def _light_kernel(key, pixels, first_dim, light, points, wi, dist, weight):
     """``lights.sample_light`` with its two numbers drawn here (one kernel launch, not two)."""
     for k in prange(points.shape[0]):
         u0 = uniform(key, pixels[k], first_dim)
         u1 = uniform(key, pixels[k], first_dim + 1)
-        dist[k] = lights_mod._sample_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows,
-                                         cdf_cols, row_offsets, totals, points[k, 0], points[k, 1],
-                                         points[k, 2], u0, u1, wi[k], weight[k])
+        dist[k] = lights_mod.sample_one(light, points[k, 0], points[k, 1], points[k, 2], u0, u1, wi[k],
+                                        weight[k])
 
 
 def sample_light(table, index, points, key, pixels, first_dim):
@@ -197,202 +178,124 @@ def sample_light(table, index, points, key, pixels, first_dim):
     dist = np.zeros(n, np.float32)
     weight = np.zeros((n, 3), np.float32)
     if n:
-        _light_kernel(key, pixels, first_dim, int(table.kinds[index]), table.radiance[index],
-                      table.frames[index], table.sizes[index], int(table.tex_index[index]), table.tex_pixels,
-                      table.tex_offsets, table.tex_cdf_rows, table.tex_cdf_cols, table.tex_row_offsets,
-                      table.tex_total, np.ascontiguousarray(points, np.float32), wi, dist, weight)
+        _light_kernel(key, pixels, first_dim, lights_mod.one_light(table, index),
+                      np.ascontiguousarray(points, np.float32), wi, dist, weight)
     return wi, dist, weight
 
 
-# --- per-vertex kernels -----------------------------------------------------------------------
-@njit(cache=True, fastmath=False)
-def _longitudinal_cos(w, t):
-    """cos θ = |ω × u| in float64 (√(1 − (ω·u)²) loses grazing light)."""
-    wx, wy, wz = np.float64(w[0]), np.float64(w[1]), np.float64(w[2])
-    tx, ty, tz = np.float64(t[0]), np.float64(t[1]), np.float64(t[2])
-    cx, cy, cz = wy * tz - wz * ty, wz * tx - wx * tz, wx * ty - wy * tx
-    return min(math.sqrt(cx * cx + cy * cy + cz * cz), 1.0)
+# --- per-vertex kernels: what every model shares; the models' own are in usdhair.shading --------
+@njit(cache=True, fastmath=False, parallel=True)
+def _add_lobes(acc, rows, component, lobes, wi, tangent, throughput, li_weight):
+    """The camera's vertices ``rows``: ``throughput · f · cos θi · Li/pdf`` of one light per
+    lobe j into film component ``component[j]`` (``lobes`` (len(rows), n, 3))."""
+    for j in prange(rows.shape[0]):
+        k = rows[j]
+        cos = longitudinal_cos(wi[k], tangent[k])
+        for x in range(lobes.shape[1]):
+            for c in range(3):
+                acc[k, component[x], c] += throughput[k, c] * lobes[j, x, c] * cos * li_weight[k, c]
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _nee_kernel(model, item, wr, tangent, normal, h, wi, li_weight, visible, throughput, first,
-                first_mesh, backward, single, kajiya, curve_set, set_rows, rho, derived,
-                tri_color, seed, acc):
-    """Add ``throughput · f · cos · Li/pdf`` of one light to acc[k, component] for every vertex.
-
-    ``first``: the vertices are the camera's (direct lobes); else the component is the
-    path's volume or diffuse component (module docstring)."""
-    for k in prange(model.shape[0]):
-        if not visible[k]:
-            continue
-        m = model[k]
-        lw0 = float(li_weight[k, 0])
-        lw1 = float(li_weight[k, 1])
-        lw2 = float(li_weight[k, 2])
-        if lw0 == 0.0 and lw1 == 0.0 and lw2 == 0.0:
-            continue
-        total = np.zeros(3)
-        if m == V_MESH:
-            cos = max(wi[k, 0] * normal[k, 0] + wi[k, 1] * normal[k, 1] + wi[k, 2] * normal[k, 2], 0.0)
-            color = tri_color[item[k]]
-            for c in range(3):
-                total[c] = color[c] / PI * cos
-            # A mesh reflection turns the light back: backscatter, unless the camera saw a mesh.
-            component = C_DIFFUSE if (first or first_mesh[k]) else C_VOLUME_DIFFUSE
+def _add_scattered(acc, rows, f, wi, wr, tangent, throughput, li_weight, first_mesh, backward):
+    """Later hair vertices ``rows``: ``throughput · f cos θi · Li/pdf`` into the path's
+    component (diffuse after a mesh at the camera, else volumeDiffuse when an event after
+    the first, this one included, scattered backward, else volumeTransmission)."""
+    for j in prange(rows.shape[0]):
+        k = rows[j]
+        cos = longitudinal_cos(wi[k], tangent[k])
+        _, _, phi = fiber_angles(wi[k], wr[k], tangent[k])
+        if first_mesh[k]:
+            component = C_DIFFUSE
+        elif backward[k] or abs(phi) < HALF_PI:
+            component = C_VOLUME_DIFFUSE
         else:
-            curve = item[k]
-            cos = _longitudinal_cos(wi[k], tangent[k])
-            theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
-            if first:
-                # The camera's vertex: its own lobes, one component each.
-                if m == V_ARTIST or m == V_ARTIST_SINGLE:
-                    p = single[curve]
-                    lobes = np.empty((N_ARTIST, 3))
-                    eval_components(theta_i, theta_r, phi, p, glint_shift(curve, seed, p[L.G_VARIATION]), lobes)
-                    for c in range(3):
-                        acc[k, C_SPECULAR, c] += throughput[k, 0 + c] * lobes[0, c] * cos * li_weight[k, c]
-                        acc[k, C_TRANSMISSION, c] += throughput[k, c] * lobes[1, c] * cos * li_weight[k, c]
-                        acc[k, C_SUBSPECULAR, c] += throughput[k, c] * lobes[2, c] * cos * li_weight[k, c]
-                        acc[k, C_GLINTS, c] += throughput[k, c] * lobes[3, c] * cos * li_weight[k, c]
-                elif m == V_PHYSICAL:
-                    lobes = np.empty((physical.N_COMPONENTS, 3))
-                    physical.eval_lobes(wi[k], wr[k], tangent[k], -h[k], derived[curve], lobes)
-                    for c in range(3):
-                        acc[k, C_SPECULAR, c] += throughput[k, c] * lobes[0, c] * cos * li_weight[k, c]
-                        acc[k, C_TRANSMISSION, c] += throughput[k, c] * lobes[1, c] * cos * li_weight[k, c]
-                        acc[k, C_SUBSPECULAR, c] += throughput[k, c] * lobes[2, c] * cos * li_weight[k, c]
-                        acc[k, C_RESIDUAL, c] += throughput[k, c] * lobes[3, c] * cos * li_weight[k, c]
-                elif m == V_KAJIYA:
-                    lobes = np.empty((2, 3))
-                    kajiya_components(theta_i, theta_r, kajiya[curve], lobes)
-                    for c in range(3):
-                        acc[k, C_DIFFUSE, c] += throughput[k, c] * lobes[0, c] * cos * li_weight[k, c]
-                        acc[k, C_SPECULAR, c] += throughput[k, c] * lobes[1, c] * cos * li_weight[k, c]
-                continue
-            if m == V_ARTIST:
-                s = curve_set[curve]
-                p = set_rows[s]
-                artist_norm_eval(theta_i, theta_r, phi, p, glint_shift(curve, seed, p[L.G_VARIATION]),
-                                 rho, s, total)
-            elif m == V_PHYSICAL:
-                lobes = np.empty((physical.N_COMPONENTS, 3))
-                physical.eval_lobes(wi[k], wr[k], tangent[k], -h[k], derived[curve], lobes)
-                for c in range(3):
-                    total[c] = lobes[0, c] + lobes[1, c] + lobes[2, c] + lobes[3, c]
-            else:
-                continue
-            for c in range(3):
-                total[c] *= cos
-            if first_mesh[k]:
-                component = C_DIFFUSE
-            elif backward[k] or abs(phi) < HALF_PI:
-                component = C_VOLUME_DIFFUSE
-            else:
-                component = C_VOLUME_TRANSMISSION
+            component = C_VOLUME_TRANSMISSION
         for c in range(3):
-            acc[k, component, c] += throughput[k, c] * total[c] * li_weight[k, c]
+            acc[k, component, c] += throughput[k, c] * (f[j, c] * cos) * li_weight[k, c]
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _bounce_kernel(model, item, wr, tangent, normal, h, key, pixel, curve_set, set_rows, rho, derived,
-                   tri_color, seed, wi_out, weight_out, backward_out, u_rr, pdf_out):
-    """Sample each vertex's continuation: direction, weight f cos / pdf, backward event,
-    the Russian-roulette number, and the sample's solid-angle pdf (0: no sample)."""
-    for k in prange(model.shape[0]):
-        m = model[k]
-        u = np.empty(4)
-        for j in range(4):
-            u[j] = uniform(key, pixel[k], DIM_BOUNCE + j)
-        u_rr[k] = uniform(key, pixel[k], DIM_RR)
-        backward_out[k] = False
-        pdf_out[k] = 0.0
+def _add_mesh(acc, rows, wi, normal, item, tri_color, throughput, li_weight, first, first_mesh):
+    """Mesh vertices ``rows``: Lambert with the triangle's color. A mesh reflection turns
+    the light back: volumeDiffuse, unless the camera saw a mesh (diffuse)."""
+    for j in prange(rows.shape[0]):
+        k = rows[j]
+        cos = max(wi[k, 0] * normal[k, 0] + wi[k, 1] * normal[k, 1] + wi[k, 2] * normal[k, 2], 0.0)
+        color = tri_color[item[k]]
+        component = C_DIFFUSE if (first or first_mesh[k]) else C_VOLUME_DIFFUSE
         for c in range(3):
-            weight_out[k, c] = 0.0
-            wi_out[k, c] = -wr[k, c]
-        if m == V_MESH:
-            cosine_hemisphere(normal[k], u[0], u[1], wi_out[k])
-            color = tri_color[item[k]]
-            for c in range(3):
-                weight_out[k, c] = color[c]  # (color/π) cos / (cos/π)
-            backward_out[k] = True
-            pdf_out[k] = max(wi_out[k, 0] * normal[k, 0] + wi_out[k, 1] * normal[k, 1]
-                             + wi_out[k, 2] * normal[k, 2], 0.0) / PI
-            continue
-        curve = item[k]
-        if m == V_ARTIST:
-            s = curve_set[curve]
-            p = set_rows[s]
-            density, _, _, phi = artist_sample(wr[k], tangent[k], p, glint_shift(curve, seed, p[L.G_VARIATION]),
-                                               rho, s, u[0], u[1], u[2], u[3], wi_out[k],
-                                               weight_out[k])
-            backward_out[k] = abs(phi) < HALF_PI
-            pdf_out[k] = density
-        elif m == V_PHYSICAL:
-            f = np.empty(3)
-            density = physical.sample_into(wr[k], tangent[k], -h[k], derived[curve], u[0], u[1], u[2], u[3],
-                                           wi_out[k], f)
-            if density > 0.0:
-                cos = _longitudinal_cos(wi_out[k], tangent[k])
-                for c in range(3):
-                    weight_out[k, c] = f[c] * cos / density
-            _, _, phi = fiber_angles(wi_out[k], wr[k], tangent[k])
-            backward_out[k] = abs(phi) < HALF_PI
-            pdf_out[k] = density
+            acc[k, component, c] += throughput[k, c] * (color[c] / PI * cos) * li_weight[k, c]
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _mesh_sample(rows, normal, item, tri_color, u, wi_out, weight_out, pdf_out, backward_out):
+    """Cosine-sampled continuation of mesh vertices ``rows``."""
+    for j in prange(rows.shape[0]):
+        k = rows[j]
+        cosine_hemisphere(normal[k], u[k, 0], u[k, 1], wi_out[k])
+        color = tri_color[item[k]]
         for c in range(3):
-            if not (weight_out[k, c] >= 0.0 and weight_out[k, c] < math.inf):
+            weight_out[k, c] = color[c]  # (color/π) cos / (cos/π)
+        backward_out[k] = True
+        pdf_out[k] = max(wi_out[k, 0] * normal[k, 0] + wi_out[k, 1] * normal[k, 1]
+                         + wi_out[k, 2] * normal[k, 2], 0.0) / PI
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _mesh_pdf(rows, normal, wi, out):
+    for j in prange(rows.shape[0]):
+        k = rows[j]
+        out[k] = max(wi[k, 0] * normal[k, 0] + wi[k, 1] * normal[k, 1] + wi[k, 2] * normal[k, 2], 0.0) / PI
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _checked_samples(weight, pdf):
+    """Samples with a weight that is not finite and ≥ 0, or a pdf not in (0, ∞), are no sample."""
+    for k in prange(weight.shape[0]):
+        for c in range(3):
+            if not (weight[k, c] >= 0.0 and weight[k, c] < math.inf):
                 for cc in range(3):
-                    weight_out[k, cc] = 0.0
+                    weight[k, cc] = 0.0
                 break
-        if not (pdf_out[k] > 0.0 and pdf_out[k] < math.inf):
-            pdf_out[k] = 0.0
+        if not (pdf[k] > 0.0 and pdf[k] < math.inf):
+            pdf[k] = 0.0
             for c in range(3):
-                weight_out[k, c] = 0.0
+                weight[k, c] = 0.0
 
 
 # --- multiple importance sampling --------------------------------------------------------------
-@njit(cache=True, fastmath=False)
-def _bsdf_pdf(m, curve, wr, tangent, normal, h, curve_set, set_rows, rho, derived, seed, wi):
-    """Solid-angle density with which ``_bounce_kernel`` draws ``wi`` at a vertex (0 for
-    the models that do not continue: artist without multiple scattering, Kajiya–Kay)."""
-    if m == V_MESH:
-        return max(wi[0] * normal[0] + wi[1] * normal[1] + wi[2] * normal[2], 0.0) / PI
-    if m == V_ARTIST:
-        s = curve_set[curve]
-        p = set_rows[s]
-        return artist_pdf(wi, wr, tangent, p, glint_shift(curve, seed, p[L.G_VARIATION]), rho, s)
-    if m == V_PHYSICAL:
-        return physical.pdf(wi, wr, tangent, -h, derived[curve])
-    return 0.0
-
-
 @njit(cache=True, fastmath=False, parallel=True)
-def _nee_mis_kernel(model, item, wr, tangent, normal, h, position, wi, weight, kind, rad, frame, size, tex,
-                    tex_pixels, tex_offsets, cdf_rows, cdf_cols, row_offsets, curve_set, set_rows, rho,
-                    derived, seed):
-    """Scale each light sample's weight by its power-heuristic MIS weight
-    p_light² / (p_light² + p_bsdf²) (Veach & Guibas 1995, β = 2), in place."""
-    for k in prange(model.shape[0]):
+def _light_pdf_kernel(position, wi, weight, light):
+    """p_light of each light sample's direction (0 where the sample carries nothing)."""
+    out = np.zeros(position.shape[0])
+    for k in prange(position.shape[0]):
         if weight[k, 0] == 0.0 and weight[k, 1] == 0.0 and weight[k, 2] == 0.0:
             continue
         le = np.empty(3)
-        _, p_light = lights_mod._hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows,
-                                         cdf_cols, row_offsets, position[k, 0], position[k, 1], position[k, 2],
-                                         wi[k, 0], wi[k, 1], wi[k, 2], le)
-        if not p_light > 0.0:
+        _, out[k] = lights_mod.hit_one(light, position[k, 0], position[k, 1], position[k, 2],
+                                       wi[k, 0], wi[k, 1], wi[k, 2], le)
+    return out
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _mis_scale(weight, p_light, p_bsdf):
+    """Scale each light sample's weight by its power-heuristic MIS weight
+    p_light² / (p_light² + p_bsdf²) (Veach & Guibas 1995, β = 2), in place."""
+    for k in prange(weight.shape[0]):
+        if not p_light[k] > 0.0:
             continue  # direction the BSDF strategy never counts for this light
-        p_bsdf = _bsdf_pdf(model[k], item[k], wr[k], tangent[k], normal[k], h[k], curve_set, set_rows, rho,
-                           derived, seed, wi[k])
-        if not (p_bsdf > 0.0 and p_bsdf < math.inf):
+        pb = p_bsdf[k]
+        if not (pb > 0.0 and pb < math.inf):
             continue
-        a = p_light * p_light
-        w = a / (a + p_bsdf * p_bsdf)
+        a = p_light[k] * p_light[k]
+        w = a / (a + pb * pb)
         for c in range(3):
             weight[k, c] *= w
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _emission_kernel(position, wi, pdf_bsdf, hit_t, kind, rad, frame, size, tex, tex_pixels, tex_offsets,
-                     cdf_rows, cdf_cols, row_offsets, li_weight, seen):
+def _emission_kernel(position, wi, pdf_bsdf, hit_t, light, li_weight, seen):
     """BSDF-sampled rays that reach one light before any hair or mesh (``hit_t``: the bounce
     ray's closest hit, inf on a miss): add Le · w / p_bsdf to ``li_weight``, w the power
     heuristic p_bsdf² / (p_bsdf² + p_light²), and mark them ``seen``."""
@@ -401,9 +304,8 @@ def _emission_kernel(position, wi, pdf_bsdf, hit_t, kind, rad, frame, size, tex,
         if not pb > 0.0:
             continue
         le = np.empty(3)
-        t, p_light = lights_mod._hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols,
-                                         row_offsets, position[k, 0], position[k, 1], position[k, 2],
-                                         wi[k, 0], wi[k, 1], wi[k, 2], le)
+        t, p_light = lights_mod.hit_one(light, position[k, 0], position[k, 1], position[k, 2],
+                                        wi[k, 0], wi[k, 1], wi[k, 2], le)
         if not p_light > 0.0:
             continue
         if hit_t[k] < t * (1.0 - 1e-4):
@@ -417,54 +319,97 @@ def _emission_kernel(position, wi, pdf_bsdf, hit_t, kind, rad, frame, size, tex,
 # --- the wavefront -----------------------------------------------------------------------------
 @dataclass
 class _Shading:
-    """The arrays the vertex kernels read, in the dtypes they are compiled for."""
-    single: np.ndarray
-    kajiya: np.ndarray
-    model: np.ndarray
-    curve_set: np.ndarray
-    set_rows: np.ndarray
-    rho: np.ndarray
-    derived: np.ndarray
-    tri_color: np.ndarray
+    """The shading table (``usdhair.shading.models``) as the vertex kernels read it."""
+
+    table: models.ShadingTable
+    tri_color: np.ndarray     # (T, 3) float32, at least one row
+    components: tuple         # per model: film indices of its path lobes
 
     @classmethod
     def from_prepared(cls, prepared):
-        params = prepared.params
-        tables = prepared.dual_tables
-        if tables is not None and len(tables.rows):
-            set_rows = np.ascontiguousarray(tables.rows, np.float64)
-            rho = np.ascontiguousarray(tables.rho_max, np.float64)
-        else:
-            set_rows = np.zeros((1, L.SINGLE_SIZE))
-            rho = np.zeros((1, 2))
-        derived = prepared.physical_derived
-        derived = (np.zeros((1, physical.DERIVED_SIZE)) if derived is None
-                   else np.ascontiguousarray(derived, np.float64))
         tri = prepared.triangle_color
         tri = np.zeros((1, 3), np.float32) if len(tri) == 0 else np.ascontiguousarray(tri, np.float32)
-        n = len(params.model)
-        return cls(
-            single=np.ascontiguousarray(params.single, np.float32) if n else np.zeros((1, L.SINGLE_SIZE), np.float32),
-            kajiya=np.ascontiguousarray(params.kajiya, np.float32) if n else np.zeros((1, L.KK_SIZE), np.float32),
-            model=np.asarray(params.model, np.int32),
-            curve_set=np.ascontiguousarray(prepared.curve_dual_set, np.int32) if n else np.full(1, -1, np.int32),
-            set_rows=set_rows, rho=rho, derived=derived, tri_color=tri)
+        components = tuple(np.array([film_mod.COMPONENTS.index(name) for name in model.path.components], np.int64)
+                           for model in MODELS)
+        return cls(prepared.shading, tri, components)
 
     def vertex_model(self, kind, item):
-        """What scatters at each hit (V_*)."""
-        out = np.full(len(kind), V_NONE, np.int8)
-        out[kind == 2] = V_MESH
-        hair = np.nonzero(kind == 1)[0]
+        """What scatters at each hit: MESH, a model index (``MODELS``) or NO_MODEL."""
+        out = np.full(len(kind), NO_MODEL, np.int8)
+        out[kind == trace.KIND_MESH] = MESH
+        hair = np.nonzero(kind == trace.KIND_HAIR)[0]
         if len(hair):
-            curve = item[hair]
-            pm = self.model[curve]
-            ms = self.curve_set[curve] >= 0
-            v = np.full(len(hair), V_NONE, np.int8)
-            v[(pm == L.MODEL_ARTIST) & ms] = V_ARTIST
-            v[(pm == L.MODEL_ARTIST) & ~ms] = V_ARTIST_SINGLE
-            v[pm == L.MODEL_PHYSICAL] = V_PHYSICAL
-            v[pm == L.MODEL_KAJIYA_KAY] = V_KAJIYA
-            out[hair] = v
+            out[hair] = self.table.curve_model[item[hair]]
+        return out
+
+    def continues(self, vertex_model):
+        """Vertices whose paths go on past the camera's vertex: meshes and models with a sampler."""
+        out = vertex_model == MESH
+        for index, model in enumerate(MODELS):
+            if model.path.sample is not None:
+                out |= vertex_model == index
+        return out
+
+    def add_direct(self, v, vertex_model, wi, li_weight, visible, first, acc):
+        """One light's ``throughput · f · cos θi · Li/pdf`` at every visible vertex into
+        ``acc`` (K, N_FILM, 3): the model's own lobes at the camera's vertex (``first``),
+        the function it continues with later."""
+        active = visible & np.any(li_weight != 0.0, axis=1)
+        rows = np.nonzero(active & (vertex_model == MESH))[0]
+        if len(rows):
+            _add_mesh(acc, rows, wi, v.normal, v.item, self.tri_color, v.throughput, li_weight, first,
+                      v.first_mesh)
+        for index, model in enumerate(MODELS):
+            if not (first or model.path.scatter is not None):
+                continue
+            rows = np.nonzero(active & (vertex_model == index))[0]
+            if len(rows) == 0:
+                continue
+            args = (self.table.data[index], v.item[rows], wi[rows], v.wr[rows], v.tangent[rows], v.h[rows])
+            if first:
+                _add_lobes(acc, rows, self.components[index], model.path.lobes(*args), wi, v.tangent,
+                           v.throughput, li_weight)
+            else:
+                _add_scattered(acc, rows, model.path.scatter(*args), wi, v.wr, v.tangent, v.throughput,
+                               li_weight, v.first_mesh, v.backward)
+
+    def sample(self, v, vertex_model, key):
+        """Each vertex's continuation: (wi, weight f cos θi / pdf, backward event, the
+        Russian-roulette number, the solid-angle pdf; 0: no sample)."""
+        n = len(vertex_model)
+        u = uniforms(key, v.pixel, DIM_BOUNCE, 4)
+        u_rr = uniforms(key, v.pixel, DIM_RR, 1)[:, 0]
+        wi = -v.wr
+        weight = np.zeros((n, 3))
+        pdf = np.zeros(n)
+        backward = np.zeros(n, np.bool_)
+        rows = np.nonzero(vertex_model == MESH)[0]
+        if len(rows):
+            _mesh_sample(rows, v.normal, v.item, self.tri_color, u, wi, weight, pdf, backward)
+        for index, model in enumerate(MODELS):
+            if model.path.sample is None:
+                continue
+            rows = np.nonzero(vertex_model == index)[0]
+            if len(rows):
+                wi[rows], weight[rows], pdf[rows], backward[rows] = model.path.sample(
+                    self.table.data[index], v.item[rows], v.wr[rows], v.tangent[rows], v.h[rows], u[rows])
+        _checked_samples(weight, pdf)
+        return wi, weight, backward, u_rr, pdf
+
+    def pdf(self, v, vertex_model, wi, where):
+        """Solid-angle density with which ``sample`` draws ``wi``, at the vertices ``where``
+        (0 elsewhere and for models whose paths end)."""
+        out = np.zeros(len(vertex_model))
+        rows = np.nonzero(where & (vertex_model == MESH))[0]
+        if len(rows):
+            _mesh_pdf(rows, v.normal, wi, out)
+        for index, model in enumerate(MODELS):
+            if model.path.pdf is None:
+                continue
+            rows = np.nonzero(where & (vertex_model == index))[0]
+            if len(rows):
+                out[rows] = model.path.pdf(self.table.data[index], v.item[rows], wi[rows], v.wr[rows],
+                                           v.tangent[rows], v.h[rows])
         return out
 
 
@@ -499,7 +444,7 @@ def _ray_origins(hits, sel):
     fiber's own tube, ``trace_leaving``), meshes a little above the face."""
     pos = hits.position[sel].astype(np.float64)
     out = pos + hits.normal[sel].astype(np.float64) * (_offset_scale(pos) * 10.0)[:, None]
-    hair = hits.kind[sel] == 1
+    hair = hits.kind[sel] == trace.KIND_HAIR
     out[hair] = pos[hair]
     return out
 
@@ -550,8 +495,6 @@ def trace_leaving(embree, origins, directions, own_item, own_radius, own_tangent
     within its tube's reach (a thicker or curved stretch) is skipped by tracing on from
     just past it, at most ``SELF_SKIP_ATTEMPTS`` times; a ray still on its own fiber then
     counts as a miss."""
-    from usdhair.embree import trace
-
     origins = np.ascontiguousarray(origins, np.float32)
     directions = np.ascontiguousarray(directions, np.float32)
     exit_t, sine = _exit_distance(directions.astype(np.float64), own_tangent, own_offset, own_radius)
@@ -560,11 +503,11 @@ def trace_leaving(embree, origins, directions, own_item, own_radius, own_tangent
     hits = trace.trace_primary(embree, origins, directions, tnear, np.inf)
     limit = (SELF_CHORD_RADII / np.maximum(sine, SELF_MIN_SINE) + 1.0) * own_radius
     for attempt in range(SELF_SKIP_ATTEMPTS + 1):
-        own = np.nonzero(hair & (hits.kind == 1) & (hits.item == own_item) & (hits.t <= limit))[0]
+        own = np.nonzero(hair & (hits.kind == trace.KIND_HAIR) & (hits.item == own_item) & (hits.t <= limit))[0]
         if len(own) == 0:
             break
         if attempt == SELF_SKIP_ATTEMPTS:
-            hits.kind[own] = 0
+            hits.kind[own] = trace.KIND_MISS
             break
         again_near = (hits.t[own] * (1.0 + 1e-5) + 1e-2 * own_radius[own]).astype(np.float32)
         again = trace.trace_primary(embree, origins[own], directions[own], again_near, np.inf)
@@ -581,12 +524,10 @@ def _visible(prepared, vertices, wi, dist, weight):
     neither (the white furnace test fails by several percent otherwise); as in the default
     integrator, hair rays leave a little toward the light and ignore their own fiber (its
     far-field scattering function already accounts for light that crosses it)."""
-    from usdhair.embree import trace
-
     live = np.any(weight > 0, axis=1)
     if not live.any():
         return live
-    hair = vertices.kind == 1
+    hair = vertices.kind == trace.KIND_HAIR
     origin = vertices.origin.copy()
     scale = _offset_scale(origin[hair])
     origin[hair] += wi[hair] * (vertices.radius[hair] * 1e-2 + scale)[:, None]
@@ -598,13 +539,6 @@ def _visible(prepared, vertices, wi, dist, weight):
     result = trace.shadow_paths(prepared.embree, origin.astype(np.float32), wi, tfar, exclude,
                                 np.zeros(1, np.int32), opaque, opaque, -20.0, ribbons=False)
     return live & ~result.blocked & (result.n_cross == 0)
-
-
-def _light_args(table, index):
-    """The per-light arguments of ``lights._hit_one`` kernels, in its order."""
-    return (int(table.kinds[index]), table.radiance[index], table.frames[index], table.sizes[index],
-            int(table.tex_index[index]), table.tex_pixels, table.tex_offsets, table.tex_cdf_rows,
-            table.tex_cdf_cols, table.tex_row_offsets)
 
 
 def _add_to_film(film, pixel, acc):
@@ -641,15 +575,13 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
     """Trace one path per pixel (pass ``sample_index``) and add its light into ``film``.
 
     ``options``: the session's RenderOptions (``seed``, ``curve_shape``)."""
-    from usdhair.embree import trace
-
     po = path_options
     seed = int(options.seed)
     rays = camera_model.generate(sample_index, PROGRESSIVE_PATTERN_SPP, seed)
     with Timer(stats, "trace"):
         hits = trace.trace_primary(prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
     stats.camera_rays += len(rays.origins)
-    hit_pixels = np.nonzero(hits.kind != 0)[0]
+    hit_pixels = np.nonzero(hits.kind != trace.KIND_MISS)[0]
     film.add_coverage(hit_pixels, hits.t[hit_pixels] * rays.depth_scale[hit_pixels])
     n_lights = len(prepared.lights)
     if len(hit_pixels) == 0 or n_lights == 0 or po.max_bounces == 0:
@@ -658,14 +590,14 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
     k = len(hit_pixels)
     flat = options.curve_shape == "flat"
     v = _vertices_from_hits(hits, hit_pixels, rays.directions, hit_pixels.astype(np.int64),
-                            np.ones((k, 3)), hits.kind[hit_pixels] == 2, np.zeros(k, bool), flat)
+                            np.ones((k, 3)), hits.kind[hit_pixels] == trace.KIND_MESH, np.zeros(k, bool), flat)
     table = prepared.lights
     mis_lights = [li for li in range(n_lights) if po.mis and lights_mod.mis_eligible(table, li)]
     mis_set = set(mis_lights)
     for bounce in range(po.max_bounces):
         first = bounce == 0
         model = shading.vertex_model(v.kind, v.item)
-        scatters = (model != V_NONE) if first else np.isin(model, (V_MESH, V_ARTIST, V_PHYSICAL))
+        scatters = (model != NO_MODEL) if first else shading.continues(model)
         if not scatters.all():
             v = v.take(scatters)
             model = model[scatters]
@@ -683,29 +615,18 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
             weight64 = weight.astype(np.float64)
             if li in mis_set:
                 with Timer(stats, "lights"):
-                    _nee_mis_kernel(model, v.item, v.wr, v.tangent, v.normal, v.h, v.position, wi64, weight64,
-                                    *_light_args(table, li), shading.curve_set, shading.set_rows, shading.rho,
-                                    shading.derived, np.int64(GLINT_SEED))
+                    p_light = _light_pdf_kernel(v.position, wi64, weight64, lights_mod.one_light(table, li))
+                    _mis_scale(weight64, p_light, shading.pdf(v, model, wi64, p_light > 0.0))
             with Timer(stats, "shade"):
-                _nee_kernel(model, v.item, v.wr, v.tangent, v.normal, v.h, wi64,
-                            weight64, visible, v.throughput, first, v.first_mesh,
-                            v.backward, shading.single, shading.kajiya, shading.curve_set, shading.set_rows,
-                            shading.rho, shading.derived, shading.tri_color, np.int64(GLINT_SEED), acc)
+                shading.add_direct(v, model, wi64, weight64, visible, first, acc)
         _add_to_film(film, v.pixel, acc)
         last = bounce + 1 == po.max_bounces
         if last and not mis_lights:
             break
 
         # Continue: sample, weight, Russian roulette, trace the next vertices.
-        wi = np.empty((len(model), 3))
-        weight = np.empty((len(model), 3))
-        backward_event = np.empty(len(model), np.bool_)
-        u_rr = np.empty(len(model))
-        pdf_bsdf = np.empty(len(model))
         with Timer(stats, "sample"):
-            _bounce_kernel(model, v.item, v.wr, v.tangent, v.normal, v.h, key, v.pixel, shading.curve_set,
-                           shading.set_rows, shading.rho, shading.derived, shading.tri_color,
-                           np.int64(GLINT_SEED), wi, weight, backward_event, u_rr, pdf_bsdf)
+            wi, weight, backward_event, u_rr, pdf_bsdf = shading.sample(v, model, key)
         traced = None
         if mis_lights:
             # The bounce ray of every sample (before Russian roulette: the light it reaches
@@ -714,24 +635,21 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
             if len(live) == 0:
                 break
             vl = v.take(live)
-            own = np.where(vl.kind == 1, vl.item, -1).astype(np.int32)
+            own = np.where(vl.kind == trace.KIND_HAIR, vl.item, -1).astype(np.int32)
             with Timer(stats, "bounce"):
                 traced = trace_leaving(prepared.embree, vl.origin, wi[live], own, vl.radius, vl.tangent, vl.offset)
             stats.bounce_rays += len(live)
-            hit_t = np.where(traced.kind != 0, traced.t.astype(np.float64), np.inf)
+            hit_t = np.where(traced.kind != trace.KIND_MISS, traced.t.astype(np.float64), np.inf)
             li_weight = np.zeros((len(live), 3))
             seen = np.zeros(len(live), np.bool_)
             with Timer(stats, "lights"):
                 for li in mis_lights:
-                    _emission_kernel(vl.position, wi[live], pdf_bsdf[live], hit_t, *_light_args(table, li),
+                    _emission_kernel(vl.position, wi[live], pdf_bsdf[live], hit_t, lights_mod.one_light(table, li),
                                      li_weight, seen)
             if seen.any():
                 acc = np.zeros((len(live), N_FILM, 3))
                 with Timer(stats, "shade"):
-                    _nee_kernel(model[live], vl.item, vl.wr, vl.tangent, vl.normal, vl.h, wi[live], li_weight,
-                                seen, vl.throughput, first, vl.first_mesh, vl.backward, shading.single,
-                                shading.kajiya, shading.curve_set, shading.set_rows, shading.rho,
-                                shading.derived, shading.tri_color, np.int64(GLINT_SEED), acc)
+                    shading.add_direct(vl, model[live], wi[live], li_weight, seen, first, acc)
                 _add_to_film(film, vl.pixel, acc)
             if last:
                 break
@@ -755,11 +673,11 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
             wi = wi[alive]
         else:
             wi = wi[alive]
-            own = np.where(v.kind == 1, v.item, -1).astype(np.int32)
+            own = np.where(v.kind == trace.KIND_HAIR, v.item, -1).astype(np.int32)
             with Timer(stats, "bounce"):
                 nxt = trace_leaving(prepared.embree, v.origin, wi, own, v.radius, v.tangent, v.offset)
             stats.bounce_rays += len(wi)
-        hit = np.nonzero(nxt.kind != 0)[0]
+        hit = np.nonzero(nxt.kind != trace.KIND_MISS)[0]
         if len(hit) == 0:
             break
         v = _vertices_from_hits(nxt, hit, wi.astype(np.float32), v.pixel[hit], v.throughput[hit],

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -58,6 +59,29 @@ class LightTable:
 
     def __len__(self):
         return len(self.kinds)
+
+
+class OneLight(NamedTuple):
+    """One light of a LightTable as the numba samplers read it (``sample_one``, ``hit_one``)."""
+
+    kind: int
+    radiance: np.ndarray     # (3,) float32
+    frame: np.ndarray        # (4, 3) float32
+    size: np.ndarray         # (3,) float32
+    tex: int                 # row into the texture atlas, -1 without texture
+    tex_pixels: np.ndarray   # the table's whole atlas (every light shares it)
+    tex_offsets: np.ndarray
+    cdf_rows: np.ndarray
+    cdf_cols: np.ndarray
+    row_offsets: np.ndarray
+    totals: np.ndarray
+
+
+def one_light(table: LightTable, index: int) -> OneLight:
+    """Light ``index`` of ``table`` for a numba kernel."""
+    return OneLight(int(table.kinds[index]), table.radiance[index], table.frames[index], table.sizes[index],
+                    int(table.tex_index[index]), table.tex_pixels, table.tex_offsets, table.tex_cdf_rows,
+                    table.tex_cdf_cols, table.tex_row_offsets, table.tex_total)
 
 
 def _luminance(rgb):
@@ -219,9 +243,10 @@ def _texel_pdf(p_row, p_col, w, h, lat):
 
 
 @njit(cache=True)
-def _sample_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols,
-                row_offsets, totals, px, py, pz, u0, u1, out_w, out_weight):
-    """Sample one light from point p; returns the distance (INFINITE for distant/dome)."""
+def sample_one(light, px, py, pz, u0, u1, out_w, out_weight):
+    """Sample ``light`` (a ``OneLight``) from point p: writes ωi and the weight Li/pdf,
+    returns the distance (INFINITE for distant/dome)."""
+    kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols, row_offsets, totals = light
     for c in range(3):
         out_weight[c] = 0.0
     out_w[0] = 0.0
@@ -345,15 +370,16 @@ def _sample_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, 
 
 
 @njit(cache=True)
-def _hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols, row_offsets,
-             px, py, pz, wx, wy, wz, out_le):
-    """What a ray from p along unit w sees of one light, and how likely ``_sample_one`` is
-    to pick w: returns (distance, pdf) and writes the emitted radiance into ``out_le``.
+def hit_one(light, px, py, pz, wx, wy, wz, out_le):
+    """What a ray from p along unit w sees of ``light`` (a ``OneLight``), and how likely
+    ``sample_one`` is to pick w: returns (distance, pdf) and writes the emitted radiance
+    into ``out_le``.
 
     pdf is per unit solid angle at p, 0 where the sampler cannot produce w (off the light,
     its back side, inside a sphere light, delta lights: point spheres and distant lights
     of angle 0); then ``out_le`` is 0 and the distance −1. Distant and dome lights are at
     distance INFINITE. Lights are not geometry: no light hides another."""
+    kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols, row_offsets, _ = light
     for c in range(3):
         out_le[c] = 0.0
     if kind == DISTANT:
@@ -387,7 +413,7 @@ def _hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf
         nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
         area_scale = math.sqrt(nx * nx + ny * ny + nz * nz)
         zx, zy, zz, _ = _normalize(frame[3, 0], frame[3, 1], frame[3, 2])
-        cos_emit = wx * zx + wy * zy + wz * zz  # as in _sample_one: w·Z > 0 faces the light
+        cos_emit = wx * zx + wy * zy + wz * zz  # as in sample_one: w·Z > 0 faces the light
         denom = wx * nx + wy * ny + wz * nz
         if not cos_emit > 0.0 or denom == 0.0:
             return -1.0, 0.0
@@ -412,7 +438,7 @@ def _hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf
         for c in range(3):
             out_le[c] = rad[c]
         return t, t * t / (area * cos_emit)
-    # DOME: world direction to the dome's local frame (inverse of _sample_one's mapping
+    # DOME: world direction to the dome's local frame (inverse of sample_one's mapping
     # for orthogonal axes).
     lx = ly = lz = 0.0
     for c in range(3):
@@ -450,12 +476,10 @@ def _hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf
 
 
 @njit(cache=True, parallel=True)
-def _hit_batch(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols, row_offsets,
-               points, directions, le, dist, pdf):
+def _hit_batch(light, points, directions, le, dist, pdf):
     for k in prange(points.shape[0]):
-        dist[k], pdf[k] = _hit_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols,
-                                   row_offsets, points[k, 0], points[k, 1], points[k, 2], directions[k, 0],
-                                   directions[k, 1], directions[k, 2], le[k])
+        dist[k], pdf[k] = hit_one(light, points[k, 0], points[k, 1], points[k, 2], directions[k, 0],
+                                  directions[k, 1], directions[k, 2], le[k])
 
 
 def intersect_light(table: LightTable, index: int, points: np.ndarray, directions: np.ndarray):
@@ -469,9 +493,7 @@ def intersect_light(table: LightTable, index: int, points: np.ndarray, direction
     dist = np.zeros(k)
     pdf = np.zeros(k)
     if k:
-        _hit_batch(int(table.kinds[index]), table.radiance[index], table.frames[index], table.sizes[index],
-                   int(table.tex_index[index]), table.tex_pixels, table.tex_offsets, table.tex_cdf_rows,
-                   table.tex_cdf_cols, table.tex_row_offsets, np.ascontiguousarray(points, np.float64),
+        _hit_batch(one_light(table, index), np.ascontiguousarray(points, np.float64),
                    np.ascontiguousarray(directions, np.float64), le, dist, pdf)
     return le, dist, pdf
 
@@ -507,12 +529,10 @@ def mis_eligible(table: LightTable, index: int) -> bool:
 
 
 @njit(cache=True, parallel=True)
-def _sample_batch(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows, cdf_cols,
-                  row_offsets, totals, points, u, wi, dist, weight):
+def _sample_batch(light, points, u, wi, dist, weight):
     for k in prange(points.shape[0]):
-        dist[k] = _sample_one(kind, rad, frame, size, tex, tex_pixels, tex_offsets, cdf_rows,
-                              cdf_cols, row_offsets, totals, points[k, 0], points[k, 1],
-                              points[k, 2], u[k, 0], u[k, 1], wi[k], weight[k])
+        dist[k] = sample_one(light, points[k, 0], points[k, 1], points[k, 2], u[k, 0], u[k, 1], wi[k],
+                             weight[k])
 
 
 def sample_light(table: LightTable, index: int, points: np.ndarray, u: np.ndarray):
@@ -522,10 +542,6 @@ def sample_light(table: LightTable, index: int, points: np.ndarray, u: np.ndarra
     dist = np.zeros(k, np.float32)
     weight = np.zeros((k, 3), np.float32)
     if k:
-        _sample_batch(int(table.kinds[index]), table.radiance[index], table.frames[index],
-                      table.sizes[index], int(table.tex_index[index]), table.tex_pixels,
-                      table.tex_offsets, table.tex_cdf_rows, table.tex_cdf_cols,
-                      table.tex_row_offsets, table.tex_total,
-                      np.ascontiguousarray(points, np.float32), np.ascontiguousarray(u, np.float64),
-                      wi, dist, weight)
+        _sample_batch(one_light(table, index), np.ascontiguousarray(points, np.float32),
+                      np.ascontiguousarray(u, np.float64), wi, dist, weight)
     return wi, dist, weight

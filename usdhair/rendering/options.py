@@ -20,6 +20,7 @@ class RenderOptions:
     validate: bool = True
     progress: object = None             # callable(done, total) or None
     shadows: str = "ribbons"            # shadow method (usdhair.embree.shadows.METHODS, docs/shadows.md)
+    dual_tables: object = None          # shading.dual.TableSettings to measure table convergence; None: defaults
 
     def __post_init__(self):
         if self.spp < 1:

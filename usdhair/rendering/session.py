@@ -3,10 +3,11 @@
 - **sync** reads the stage: geometry, camera, lights and settings when geometry changed;
   only the shading parameters when only ``hair:`` attributes (or their ``primvars:hair:``
   overrides) changed. A ``Usd.Notice.ObjectsChanged`` listener tells the two apart.
-- **commit** rebuilds the Embree scene (only after a geometry change) and the shading
-  arrays: dual-scattering tables per distinct parameter set (cached, so an edit rebuilds
-  only the sets it changed), physical-model constants.
-- **execute** (``render``) runs the sample passes into a fresh film.
+- **commit** rebuilds the Embree scene (only after a geometry change) and each shading
+  model's data (``usdhair.shading.models``): dual-scattering tables per distinct parameter
+  set (cached, so an edit rebuilds only the sets it changed), physical-model constants.
+- **execute** (``render``) runs an integrator's sample passes (``usdhair.integrators``:
+  the default ``DirectIntegrator`` or ``PathIntegrator``) into a fresh film.
 
     session = RenderSession(stage, RenderOptions(spp=4))
     images = session.render()
@@ -27,8 +28,8 @@ from usdhair.rendering import lights as lights_mod
 from usdhair.errors import SceneError, ValidationFailed
 from usdhair.rendering.options import RenderOptions, RenderResult, Stats
 from usdhair.integrators import checkpoint as checkpoint_mod
-from usdhair.integrators.direct import DEFAULT_CROSSING_TRANSMITTANCE, DirectIntegrator
-from usdhair.shading import layout as L
+from usdhair.integrators.direct import DirectIntegrator
+from usdhair.shading import models
 
 
 @dataclass
@@ -40,12 +41,10 @@ class Prepared:
     lights: lights_mod.LightTable
     params: object
     triangle_color: np.ndarray
-    curve_dual_set: np.ndarray      # (n,) int32 dual table set per curve, -1: no multiple scattering
-    dual_tables: object
+    shading: models.ShadingTable    # per curve its shading model, per model its prepared data
     curve_shadow_set: np.ndarray    # (n,) int32 row of af/beta2 tables a crossing of this curve reads
     af_table: np.ndarray            # (m + 1, n_theta, 3) float32
     beta2_table: np.ndarray
-    physical_derived: object
     shadows: object = None          # shadow method (usdhair.embree.shadows), made by _prepare
 
 
@@ -67,7 +66,7 @@ class RenderSession:
         self.warnings = []
         self._delegate = None
         self._prepared = None
-        self._dual_cache = None   # dual.TableCache, created when a scene needs tables
+        self._model_cache = {}    # shading models' caches across commits (dual: its TableCache)
         self._geometry_dirty = True
         self._params_dirty = True
         self._listener = Tf.Notice.Register(Usd.Notice.ObjectsChanged, self._on_objects_changed, stage)
@@ -160,53 +159,35 @@ class RenderSession:
     def _prepare(self) -> Prepared:
         scene = self.scene
         params = scene.params
-        n = scene.n_curves
-        curve_dual_set = np.full(n, -1, np.int32)
-        dual_tables = None
-        af_rows = []
-        beta_rows = []
-        artist_ms = (params.model == L.MODEL_ARTIST) & (params.ms[:, L.MS_ENABLE] > 0.5) if n else np.zeros(0, bool)
-        if np.any(artist_ms):
-            from usdhair.shading import dual
-
-            ms = params.ms.copy()
-            ms[~artist_ms, L.MS_ENABLE] = 0.0  # other models carry no multiple scattering
-            set_rows, set_db, curve_dual_set = dual.assign_sets(params.ms_single, ms)
-            if self._dual_cache is None:
-                self._dual_cache = dual.TableCache()
-            dual_tables = dual.build_tables(set_rows, set_db, cache=self._dual_cache)
-            af, beta2 = dual.shadow_tables(dual_tables)
-            af_rows.append(af.astype(np.float32))
-            beta_rows.append(beta2.astype(np.float32))
-        n_theta = af_rows[0].shape[1] if af_rows else 2
-        default_row = len(af_rows[0]) if af_rows else 0
-        af_rows.append(np.full((1, n_theta, 3), DEFAULT_CROSSING_TRANSMITTANCE, np.float32))
-        beta_rows.append(np.zeros((1, n_theta, 3), np.float32))
-        af_table = np.ascontiguousarray(np.concatenate(af_rows), np.float32)
-        beta2_table = np.ascontiguousarray(np.concatenate(beta_rows), np.float32)
-        curve_shadow_set = np.where(curve_dual_set >= 0, curve_dual_set, default_row).astype(np.int32)
-        physical_derived = None
-        if n and np.any(params.model == L.MODEL_PHYSICAL):
-            from usdhair.shading import physical
-
-            physical_derived = physical.derive(params.physical)
-        from usdhair.embree import shadows as shadows_mod
-
+        shading = models.prepare(params, self.options, self._model_cache)
+        curve_shadow_set, af_table, beta2_table = shading.crossing_tables()
         light_table = lights_mod.build_light_table(scene.lights)
-        method = self.options.shadows
-        if shadows_mod.uses_ribbons(method) and self.options.curve_shape == "round":
-            self._delegate.ensure_shadow_ribbons()   # flat curves are ribbons already
-        shadows = shadows_mod.make_shadows(
-            method, self._delegate.embree, scene, light_table,
-            shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table))
-        return Prepared(
+        prepared = Prepared(
             scene=scene, embree=self._delegate.embree,
             lights=light_table,
-            params=params, triangle_color=self._delegate.triangle_color,
-            curve_dual_set=curve_dual_set, dual_tables=dual_tables,
+            params=params, triangle_color=self._delegate.triangle_color, shading=shading,
             curve_shadow_set=curve_shadow_set, af_table=af_table, beta2_table=beta2_table,
-            physical_derived=physical_derived, shadows=shadows,
         )
+        prepared.shadows = self._make_shadows(prepared, self.options.shadows)
+        return prepared
+
+    def _make_shadows(self, prepared, method, **method_options):
+        from usdhair.embree import shadows as shadows_mod
+
+        if shadows_mod.uses_ribbons(method) and self.options.curve_shape == "round":
+            self._delegate.ensure_shadow_ribbons()   # flat curves are ribbons already
+        return shadows_mod.make_shadows(
+            method, prepared.embree, prepared.scene, prepared.lights,
+            shadows_mod.ShadowTables(prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table),
+            **method_options)
+
+    def set_shadow_method(self, method: str, **method_options):
+        """Trace the prepared frame's shadows with ``method`` and its options (e.g.
+        ``log_tf_cutoff``), to compare methods on one commit; the next prepare goes back
+        to ``options.shadows``. Returns the shadow method (its ``build_seconds``...)."""
+        self.sync()
+        self._prepared.shadows = self._make_shadows(self._prepared, method, **method_options)
+        return self._prepared.shadows
 
     # -- execute -----------------------------------------------------------------------
     @property

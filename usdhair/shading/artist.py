@@ -39,6 +39,7 @@ Pieces for dual scattering (all ``@njit``, scalar, ``lobe`` ∈ {R, TT, TRT, G})
 """
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
@@ -47,6 +48,7 @@ from usdhair.hashing import GOLDEN_GAMMA, mix64, unit_float
 from usdhair.integrators.sampling import sample_truncated_normal, truncated_mass
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles
+from usdhair.shading.interface import PathKernels, ShadingModel
 from usdhair.shading.lobes import (COS2_THETA_D_FLOOR, PI, SQRT_TWO_PI, floored_width, g_unit_height,
                                    inv_cos2_theta_d, wrap_angle)
 
@@ -416,3 +418,85 @@ def artist_eval_pdf_kernel(wi, wr, tangent, rows, shifts, rho_table, sets):
         artist_norm_eval(ti, tr, ph, rows[k], shifts[k], rho_table, sets[k], f[k])
         density[k] = artist_pdf(wi[k], wr[k], tangent[k], rows[k], shifts[k], rho_table, sets[k])
     return f, density
+
+
+# --- batch kernels of the path tracer (float64) ------------------------------------------------
+@njit(cache=True, fastmath=False, parallel=True)
+def lobes_kernel(single, curve, wi, wr, tangent, seed):
+    """f′X (K, 4, 3) of each point's own curve row of ``single`` (not normalized)."""
+    out = np.empty((wi.shape[0], N_COMPONENTS, 3))
+    for k in prange(wi.shape[0]):
+        row = curve[k]
+        p = single[row]
+        theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
+        eval_components(theta_i, theta_r, phi, p, glint_shift(row, seed, p[L.G_VARIATION]), out[k])
+    return out
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def norm_eval_kernel(set_rows, rho_table, curve_set, curve, wi, wr, tangent, seed):
+    """f′s_norm (K, 3) of each point's set (``curve_set[curve]``, a row of ``set_rows``)."""
+    out = np.empty((wi.shape[0], 3))
+    for k in prange(wi.shape[0]):
+        s = curve_set[curve[k]]
+        p = set_rows[s]
+        theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
+        artist_norm_eval(theta_i, theta_r, phi, p, glint_shift(curve[k], seed, p[L.G_VARIATION]),
+                         rho_table, s, out[k])
+    return out
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def norm_sample_kernel(set_rows, rho_table, curve_set, curve, wr, tangent, u, seed):
+    """``artist_sample`` per point: (wi, weight, pdf, backward)."""
+    k_count = wr.shape[0]
+    wi = np.empty((k_count, 3))
+    weight = np.empty((k_count, 3))
+    density = np.empty(k_count)
+    backward = np.empty(k_count, np.bool_)
+    for k in prange(k_count):
+        s = curve_set[curve[k]]
+        p = set_rows[s]
+        d, _, _, phi = artist_sample(wr[k], tangent[k], p, glint_shift(curve[k], seed, p[L.G_VARIATION]),
+                                     rho_table, s, u[k, 0], u[k, 1], u[k, 2], u[k, 3], wi[k], weight[k])
+        backward[k] = abs(phi) < HALF_PI
+        density[k] = d
+    return wi, weight, density, backward
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def norm_pdf_kernel(set_rows, rho_table, curve_set, curve, wi, wr, tangent, seed):
+    """``artist_pdf`` per point (K,)."""
+    out = np.empty(wi.shape[0])
+    for k in prange(wi.shape[0]):
+        s = curve_set[curve[k]]
+        p = set_rows[s]
+        out[k] = artist_pdf(wi[k], wr[k], tangent[k], p, glint_shift(curve[k], seed, p[L.G_VARIATION]),
+                            rho_table, s)
+    return out
+
+
+# --- the model (usdhair.shading.interface): artist with multiple scattering off ----------------
+class ArtistData(NamedTuple):
+    single: np.ndarray   # (n, SINGLE_SIZE) float32, per curve
+
+
+def _claims(params):
+    return (params.model == L.MODEL_ARTIST) & ~(params.ms[:, L.MS_ENABLE] > 0.5)
+
+
+def _prepare(params, curves, context):
+    return ArtistData(np.ascontiguousarray(params.single, np.float32))
+
+
+def _shade(data, points):
+    return shade(points.wi, points.wr, points.tangent, points.curve, data.single, GLINT_SEED)
+
+
+def path_lobes(data, curve, wi, wr, tangent, h):
+    """The artist lobes at the camera's vertex (the ``PathKernels.lobes`` of both artist models)."""
+    return lobes_kernel(data.single, curve, wi, wr, tangent, np.int64(GLINT_SEED))
+
+
+MODEL = ShadingModel(name="artist", claims=_claims, prepare=_prepare, components=COMPONENT_NAMES,
+                     shade=_shade, path=PathKernels(COMPONENT_NAMES, path_lobes))

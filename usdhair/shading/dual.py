@@ -37,16 +37,19 @@ and ``sigma2 = Σ β̄f²(θk)`` from ``dual_tables.shadow_tables`` and sets
 """
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
 from usdhair.shading import layout as L
-from usdhair.shading.artist import N_COMPONENTS as N_SINGLE, eval_components, glint_shift
-from usdhair.shading.dual_tables import (DualTables, TableCache, build_tables, lerp_rgb, lobe_center,  # noqa: F401
+from usdhair.shading import artist
+from usdhair.shading.artist import GLINT_SEED, N_COMPONENTS as N_SINGLE, eval_components, glint_shift
+from usdhair.shading.dual_tables import (DualTables, TableCache, TableSettings, build_tables, lerp_rgb, lobe_center,  # noqa: F401
                                          lobe_width, normalized_lobe_at, pole_coordinate, shadow_tables,
                                          theta_coordinate)
 from usdhair.shading.frame import fiber_angles
+from usdhair.shading.interface import PathKernels, ShadingModel
 from usdhair.shading.lobes import PI, inv_cos2_theta_d
 
 COMPONENT_NAMES = ("specular", "transmission", "subspecular", "glints", "volumeDiffuse", "volumeTransmission")
@@ -283,3 +286,67 @@ def shade(wi, wr, tangent, curve, single, ms_single, ms, curve_set, tables, log_
         raise IndexError("curve_set refers to a table set that does not exist")
     return shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, *kernel_tables(tables),
                         log_tf, sigma2_f, direct_fraction, np.int64(seed))
+
+
+# --- the model (usdhair.shading.interface): artist with multiple scattering on -----------------
+class DualData(NamedTuple):
+    single: np.ndarray      # (n, SINGLE_SIZE) float32 per curve: the lobes at the shading point
+    ms_single: np.ndarray   # (n, SINGLE_SIZE) per curve (its set's row is what scatters)
+    ms: np.ndarray          # (n, MS_SIZE) per curve
+    curve_set: np.ndarray   # (n,) int32 table set per curve, −1: not this model's curve
+    tables: DualTables
+    set_rows: np.ndarray    # (m, SINGLE_SIZE) float64: the sets' rows (the path tracer's f′s_norm)
+    rho: np.ndarray         # (m, n_theta) float64: their max_rgb ρ(θ)
+
+
+def _claims(params):
+    return (params.model == L.MODEL_ARTIST) & (params.ms[:, L.MS_ENABLE] > 0.5)
+
+
+def _prepare(params, curves, context):
+    ms = params.ms.copy()
+    ms[~curves, L.MS_ENABLE] = 0.0  # other models carry no multiple scattering
+    set_rows, set_db, curve_set = assign_sets(params.ms_single, ms)
+    settings = getattr(context.options, "dual_tables", None)
+    if settings is None:
+        cache = context.cache.setdefault("dual", TableCache())
+        tables = build_tables(set_rows, set_db, cache=cache)
+    else:  # measurement settings: built apart from the cache of default tables
+        tables = build_tables(set_rows, set_db, n_theta=settings.n_theta, quadrature=settings.quadrature,
+                              lobe_norm_grid=settings.lobe_norm_grid)
+    return DualData(np.ascontiguousarray(params.single, np.float32), params.ms_single, params.ms,
+                    np.ascontiguousarray(curve_set, np.int32), tables,
+                    np.ascontiguousarray(tables.rows, np.float64),
+                    np.ascontiguousarray(tables.rho_max, np.float64))
+
+
+def _shade(data, points):
+    return shade(points.wi, points.wr, points.tangent, points.curve, data.single, data.ms_single, data.ms,
+                 data.curve_set, data.tables, points.log_tf, points.sigma2, points.direct_fraction, GLINT_SEED)
+
+
+def _crossings(data):
+    af, beta2 = shadow_tables(data.tables)
+    return af, beta2, data.curve_set
+
+
+def _scatter(data, curve, wi, wr, tangent, h):
+    return artist.norm_eval_kernel(data.set_rows, data.rho, data.curve_set, curve, wi, wr, tangent,
+                                   np.int64(GLINT_SEED))
+
+
+def _sample(data, curve, wr, tangent, h, u):
+    return artist.norm_sample_kernel(data.set_rows, data.rho, data.curve_set, curve, wr, tangent, u,
+                                     np.int64(GLINT_SEED))
+
+
+def _pdf(data, curve, wi, wr, tangent, h):
+    return artist.norm_pdf_kernel(data.set_rows, data.rho, data.curve_set, curve, wi, wr, tangent,
+                                  np.int64(GLINT_SEED))
+
+
+# The path tracer continues these paths with the normalized set f′s_norm, the function dual
+# scattering approximates; at the camera's vertex it uses the artist lobes as dual does.
+MODEL = ShadingModel(name="dual", claims=_claims, prepare=_prepare, components=COMPONENT_NAMES,
+                     shade=_shade, reads_shadow_terms=True, crossings=_crossings,
+                     path=PathKernels(artist.COMPONENT_NAMES, artist.path_lobes, _scatter, _sample, _pdf))

@@ -574,19 +574,32 @@ class TableCache:
         self._entries.clear()
 
 
-def build_tables(ms_single_rows, backward_density, cache=None, n_theta=N_THETA):
+class TableSettings(NamedTuple):
+    """How finely tables are built: the session's default is None (these defaults, cached);
+    other settings measure convergence (``RenderOptions.dual_tables``, bench/)."""
+
+    n_theta: int = N_THETA
+    quadrature: dict | None = None      # overrides of build_one_set's quadrature orders
+    lobe_norm_grid: tuple | None = None  # (n_theta, n_t, n_sigma) of lobe_norm_table
+
+
+def build_tables(ms_single_rows, backward_density, cache=None, n_theta=N_THETA, quadrature=None,
+                 lobe_norm_grid=None):
     """DualTables for m sets: rows (m, SINGLE_SIZE), backward densities (m,).
 
-    ``cache``: a TableCache to reuse sets already built (None: build all)."""
+    ``cache``: a TableCache to reuse sets already built (None: build all; it holds
+    default-quadrature sets only). ``quadrature``, ``lobe_norm_grid``: see TableSettings."""
     rows = np.ascontiguousarray(ms_single_rows, np.float64)
     if rows.ndim != 2 or rows.shape[1] != L.SINGLE_SIZE:
         raise ValueError(f"ms_single_rows must have shape (m, {L.SINGLE_SIZE})")
     db = np.ascontiguousarray(backward_density, np.float64).reshape(-1)
     if db.shape != (rows.shape[0],):
         raise ValueError("backward_density must have one value per set")
+    if cache is not None and quadrature:
+        raise ValueError("the table cache holds default-quadrature sets only")
     m = rows.shape[0]
-    per_set = [cache.get(rows[s], db[s], n_theta) if cache is not None else build_one_set(rows[s], db[s], n_theta)
-               for s in range(m)]
+    per_set = [cache.get(rows[s], db[s], n_theta) if cache is not None
+               else build_one_set(rows[s], db[s], n_theta, quadrature=quadrature) for s in range(m)]
     fields = {}
     for name in _PER_THETA_FIELDS + ("lobe_alpha", "lobe_beta"):
         tail = (4,) if name in ("lobe_alpha", "lobe_beta") else (n_theta,) + _PER_THETA_SHAPES.get(name, (3,))
@@ -594,7 +607,8 @@ def build_tables(ms_single_rows, backward_density, cache=None, n_theta=N_THETA):
         for s in range(m):
             stack[s] = per_set[s][name]
         fields[name] = stack
-    return DualTables(theta=theta_grid(n_theta), rows=rows.copy(), db=db.copy(), lobe_norm=lobe_norm_table(),
+    lobe_norm = lobe_norm_table(*lobe_norm_grid) if lobe_norm_grid else lobe_norm_table()
+    return DualTables(theta=theta_grid(n_theta), rows=rows.copy(), db=db.copy(), lobe_norm=lobe_norm,
                       **fields)
 
 

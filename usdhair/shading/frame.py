@@ -74,3 +74,12 @@ def fiber_angles(wi, wr, u):
     cos_phi = (ix * rx + iy * ry + iz * rz) - si * sr
     phi = wrap_angle(math.atan2(sin_phi, cos_phi))
     return theta_i, theta_r, phi
+
+
+@njit(cache=True, fastmath=False)
+def longitudinal_cos(w, t):
+    """cos θ = |ω × u| in float64, for unit ω and u (√(1 − (ω·u)²) loses grazing light)."""
+    wx, wy, wz = np.float64(w[0]), np.float64(w[1]), np.float64(w[2])
+    tx, ty, tz = np.float64(t[0]), np.float64(t[1]), np.float64(t[2])
+    cx, cy, cz = wy * tz - wz * ty, wz * tx - wx * tz, wx * ty - wy * tx
+    return min(math.sqrt(cx * cx + cy * cy + cz * cz), 1.0)

@@ -32,12 +32,14 @@ in general (the diffuse term is, the shifted specular is only for α = 0).
 """
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles
+from usdhair.shading.interface import PathKernels, ShadingModel
 from usdhair.shading.lobes import floored_width
 
 COMPONENT_NAMES = ("diffuse", "specular")
@@ -108,3 +110,38 @@ def shade(wi, wr, tangent, curve, kajiya, seed):
     if k_count and (curve.min() < 0 or curve.max() >= kajiya.shape[0]):
         raise IndexError("curve index out of range of the Kajiya-Kay array")
     return shade_kernel(wi, wr, tangent, curve, kajiya, np.int64(seed))
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def path_lobes_kernel(kajiya, curve, wi, wr, tangent):
+    """Float64 terms (K, 2, 3) for the path tracer's camera vertex."""
+    out = np.empty((wi.shape[0], N_COMPONENTS, 3))
+    for k in prange(wi.shape[0]):
+        theta_i, theta_r, _phi = fiber_angles(wi[k], wr[k], tangent[k])
+        eval_components(theta_i, theta_r, kajiya[curve[k]], out[k])
+    return out
+
+
+# --- the model (usdhair.shading.interface): paths end at a Kajiya–Kay hair ---------------------
+class KajiyaData(NamedTuple):
+    kajiya: np.ndarray   # (n, KK_SIZE) float32 per curve
+
+
+def _claims(params):
+    return params.model == L.MODEL_KAJIYA_KAY
+
+
+def _prepare(params, curves, context):
+    return KajiyaData(np.ascontiguousarray(params.kajiya, np.float32))
+
+
+def _shade(data, points):
+    return shade(points.wi, points.wr, points.tangent, points.curve, data.kajiya, 0)
+
+
+def _path_lobes(data, curve, wi, wr, tangent, h):
+    return path_lobes_kernel(data.kajiya, curve, wi, wr, tangent)
+
+
+MODEL = ShadingModel(name="kajiya", claims=_claims, prepare=_prepare, components=COMPONENT_NAMES,
+                     shade=_shade, path=PathKernels(COMPONENT_NAMES, _path_lobes))

@@ -64,11 +64,14 @@ and keep half of the first asymptotic term: up to ~0.6% low; docs/physical.md).
 """
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
 from usdhair.shading import layout as L
+from usdhair.shading.frame import fiber_angles, longitudinal_cos
+from usdhair.shading.interface import PathKernels, ShadingModel
 
 COMPONENT_NAMES = ("specular", "transmission", "subspecular", "residual")
 N_COMPONENTS = 4
@@ -76,6 +79,7 @@ P_MAX = 3  # terms p < P_MAX are explicit, p >= P_MAX are the residual
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
+HALF_PI = 0.5 * math.pi
 INV_TWO_PI = 1.0 / TWO_PI
 
 # f = S / max(cos θi, COS_THETA_FLOOR): keeps f finite at θi = ±90° (S is finite there).
@@ -677,3 +681,91 @@ def pdf_batch(wi, wo, tangent, h, curve, derived):
     k_count = np.shape(wi)[0]
     v, curve, derived = _checked(k_count, derived, curve, wi=wi, wo=wo, tangent=tangent, h=h)
     return pdf_kernel(v["wi"], v["wo"], v["tangent"], v["h"], curve, derived)
+
+
+# --- batch kernels of the path tracer (``h``: the trace's, so h_physical = −h) ----------------
+@njit(cache=True, fastmath=False, parallel=True)
+def path_lobes_kernel(derived, curve, wi, wr, tangent, h):
+    out = np.empty((wi.shape[0], N_COMPONENTS, 3))
+    for k in prange(wi.shape[0]):
+        eval_lobes(wi[k], wr[k], tangent[k], -h[k], derived[curve[k]], out[k])
+    return out
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def path_scatter_kernel(derived, curve, wi, wr, tangent, h):
+    out = np.empty((wi.shape[0], 3))
+    for k in prange(wi.shape[0]):
+        lobes = np.empty((N_COMPONENTS, 3))
+        eval_lobes(wi[k], wr[k], tangent[k], -h[k], derived[curve[k]], lobes)
+        for c in range(3):
+            out[k, c] = lobes[0, c] + lobes[1, c] + lobes[2, c] + lobes[3, c]
+    return out
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def path_sample_kernel(derived, curve, wr, tangent, h, u):
+    k_count = wr.shape[0]
+    wi = np.empty((k_count, 3))
+    weight = np.zeros((k_count, 3))
+    density = np.empty(k_count)
+    backward = np.empty(k_count, np.bool_)
+    for k in prange(k_count):
+        f = np.empty(3)
+        d = sample_into(wr[k], tangent[k], -h[k], derived[curve[k]], u[k, 0], u[k, 1], u[k, 2], u[k, 3],
+                        wi[k], f)
+        if d > 0.0:
+            cos = longitudinal_cos(wi[k], tangent[k])
+            for c in range(3):
+                weight[k, c] = f[c] * cos / d
+        _, _, phi = fiber_angles(wi[k], wr[k], tangent[k])
+        backward[k] = abs(phi) < HALF_PI
+        density[k] = d
+    return wi, weight, density, backward
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def path_pdf_kernel(derived, curve, wi, wr, tangent, h):
+    out = np.empty(wi.shape[0])
+    for k in prange(wi.shape[0]):
+        out[k] = pdf(wi[k], wr[k], tangent[k], -h[k], derived[curve[k]])
+    return out
+
+
+# --- the model (usdhair.shading.interface) -----------------------------------------------------
+class PhysicalData(NamedTuple):
+    derived: np.ndarray   # (n, DERIVED_SIZE) float64 per curve (``derive``)
+
+
+def _claims(params):
+    return params.model == L.MODEL_PHYSICAL
+
+
+def _prepare(params, curves, context):
+    return PhysicalData(np.ascontiguousarray(derive(params.physical), np.float64))
+
+
+def _shade(data, points):
+    # trace measures h along D × T, this module along wo⊥ × T with wo = −D: the opposite sign.
+    return shade(points.wi, points.wr, points.tangent, -points.h, points.curve, data.derived)
+
+
+def _path_lobes(data, curve, wi, wr, tangent, h):
+    return path_lobes_kernel(data.derived, curve, wi, wr, tangent, h)
+
+
+def _path_scatter(data, curve, wi, wr, tangent, h):
+    return path_scatter_kernel(data.derived, curve, wi, wr, tangent, h)
+
+
+def _path_sample(data, curve, wr, tangent, h, u):
+    return path_sample_kernel(data.derived, curve, wr, tangent, h, u)
+
+
+def _path_pdf(data, curve, wi, wr, tangent, h):
+    return path_pdf_kernel(data.derived, curve, wi, wr, tangent, h)
+
+
+MODEL = ShadingModel(name="physical", claims=_claims, prepare=_prepare, components=COMPONENT_NAMES,
+                     shade=_shade,
+                     path=PathKernels(COMPONENT_NAMES, _path_lobes, _path_scatter, _path_sample, _path_pdf))
