@@ -156,7 +156,9 @@ def schema_reference() -> str:
         "Applies to `BasisCurves` only. Angles are in degrees. Every attribute can be overridden",
         "per strand by a primvar of the same name (`primvars:` prefix) with `constant` or",
         "`uniform` interpolation. Hard limits are enforced by `usdhair validate`; soft limits",
-        "are the range a slider should offer.",
+        "are the range a slider should offer. Every number has a finite hard range (colors up to",
+        "100, scales up to 1000, ...), so no look validation accepts overflows the float32 shading",
+        "kernels (tests/test_finite_looks.py shades random looks over the whole range).",
         "",
     ]
     groups: dict[str, list] = {}

@@ -158,23 +158,27 @@ STAGE_CASES = [
     # silent
     ("mesh_nan_point", "s.usda", stage_text(mesh=(MESH_POINTS.replace("(2, -2", "(nan, -2"), "[0, 1, 2, 3]")), [], 2,
      ["{stage}:/World/Back.points", "NaN"]),
-    # silent (NaN / negative images)
+    # silent (NaN / negative images); now usdhair:Lights and usdhair:Transforms errors, whose
+    # findings name the attribute (tests/test_untrusted_stages.py)
     ("light_intensity_nan", "s.usda", stage_text().replace("float inputs:intensity = 2", "float inputs:intensity = nan"),
-     [], 2, ["{stage}:/World/Key.inputs:intensity"]),
+     [], 1,
+     ["validation error"]),
     ("light_intensity_inf", "s.usda", stage_text().replace("float inputs:intensity = 2", "float inputs:intensity = inf"),
-     [], 2, ["{stage}:/World/Key.inputs:intensity"]),
+     [], 1,
+     ["validation error"]),
     ("light_intensity_negative", "s.usda", stage_text().replace("float inputs:intensity = 2", "float inputs:intensity = -3"),
-     [], 2, ["{stage}:/World/Key.inputs:intensity", "at least 0"]),
-    ("light_color_nan", "s.usda", stage_text(light="color3f inputs:color = (nan, 1, 1)"), [], 2,
-     ["{stage}:/World/Key.inputs:color"]),
-    ("light_exposure_overflow", "s.usda", stage_text(light="float inputs:exposure = 1000"), [], 2,
-     ["{stage}:/World/Key.inputs:exposure"]),
+     [], 1,
+     ["validation error"]),
+    ("light_color_nan", "s.usda", stage_text(light="color3f inputs:color = (nan, 1, 1)"), [], 1,
+     ["validation error"]),
+    ("light_exposure_overflow", "s.usda", stage_text(light="float inputs:exposure = 1000"), [], 1,
+     ["validation error"]),
     # vague: "could not convert string to float: 'bright'"
     ("light_intensity_string", "s.usda",
      stage_text().replace("float inputs:intensity = 2", 'string inputs:intensity = "bright"'), [], 2,
      ["{stage}:/World/Key.inputs:intensity", "not a number"]),
-    ("light_radius_negative", "s.usda", stage_text(lights='def SphereLight "Bulb"\n{\n float inputs:radius = -1\n}'), [], 2,
-     ["{stage}:/World/Bulb.inputs:radius"]),
+    ("light_radius_negative", "s.usda", stage_text(lights='def SphereLight "Bulb"\n{\n float inputs:radius = -1\n}'), [], 1,
+     ["validation error"]),
     ("dome_texture_missing", "s.usda", stage_text(lights=dome("./missing.exr")), [], 2,
      ["{stage}:/World/Dome.inputs:texture:file", "not found"]),
     # vague: named only the texture
@@ -206,8 +210,8 @@ STAGE_CASES = [
      stage_text().replace("float2 clippingRange = (0.1, 100)", "float2 clippingRange = (100, 0.1)"), [], 2,
      ["{stage}:/World/Camera.clippingRange"]),
     ("camera_transform_nan", "s.usda",
-     stage_text().replace("double3 xformOp:translate = (0, 0, 10)", "double3 xformOp:translate = (nan, 0, 10)"), [], 2,
-     ["{stage}:/World/Camera"]),
+     stage_text().replace("double3 xformOp:translate = (0, 0, 10)", "double3 xformOp:translate = (nan, 0, 10)"), [], 1,
+     ["validation error"]),
     # silent: the content of the layer is simply missing from the image
     ("sublayer_missing", "s.usda", stage_text(layer="subLayers = [@./missing_layer.usda@]"), [], 2,
      ["{stage}", "missing_layer.usda"]),

@@ -407,14 +407,17 @@ def Xform "Cams" {
 
 
 def test_first_camera_attributes_and_transform():
-    camera = extract_scene(stage_from(CAMERAS)).camera
+    scene = extract_scene(stage_from(CAMERAS))
+    camera = scene.camera
     assert camera.prim_path == "/Cams/first" and camera.projection == "orthographic"
     assert (camera.focal_length, camera.horizontal_aperture, camera.vertical_aperture) == (35, 36, 24)
     assert (camera.horizontal_aperture_offset, camera.vertical_aperture_offset) == (1.5, -2)
     np.testing.assert_allclose(camera.clipping_range, (0.1, 500), rtol=1e-6)
     # rotateY(90) then translate: the camera's -Z view axis becomes world -X, origin (0, 1, 10)
     np.testing.assert_allclose(camera.to_world @ [0, 0, -1, 0], [-1, 0, 0, 0], atol=1e-12)
-    np.testing.assert_allclose(camera.to_world @ [0, 0, 0, 1], [0, 1, 10, 1], atol=1e-12)
+    # The scene is camera-relative: the camera sits at 0, its world position is the origin.
+    np.testing.assert_allclose(camera.to_world @ [0, 0, 0, 1], [0, 0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(scene.origin, [0, 1, 10], atol=1e-12)
 
 
 def test_camera_choice_argument_then_settings_then_first():

@@ -745,7 +745,9 @@ def test_light_exactly_along_the_tangent_delivers_nothing(model, rotation):
                                   model=model_name, ms=ms, light=rotation))
     assert_images_sane(images)
     assert images["beauty"][..., 3].max() > 0
-    assert hair_radiance(images) < 1e-12
+    # E·|cos θi| ≤ 2e-9 at that rounding; the camera-relative scene puts the hair 10 units from
+    # the origin, where hit points are rounded 10× coarser than at 0 (measured up to 1.2e-11).
+    assert hair_radiance(images) < 1e-10
 
 
 

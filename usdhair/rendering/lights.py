@@ -66,22 +66,11 @@ def _luminance(rgb):
 
 
 def load_texture(path: str) -> np.ndarray:
-    """Read a lat-long environment through OpenImageIO as (H, W, 3) float32 linear."""
-    import OpenImageIO as oiio
+    """Read a lat-long environment as (H, W, 3) float32 linear, read-only (usdhair.usd.textures:
+    at the resolution a render needs, under the read guards, non-finite texels as 0)."""
+    from usdhair.usd import textures
 
-    from usdhair.errors import SceneError
-
-    buf = oiio.ImageBuf(path)
-    if buf.has_error:
-        raise SceneError(f"cannot read dome texture: {buf.geterror()}", file=path)
-    pixels = buf.get_pixels(oiio.FLOAT)
-    if buf.has_error:  # e.g. a truncated EXR: missing scanlines would read as black rows
-        raise SceneError(f"cannot read dome texture: {buf.geterror()}", file=path)
-    if pixels is None or pixels.ndim != 3:
-        raise SceneError("dome texture is not a 2D image", file=path)
-    if pixels.shape[2] == 1:
-        pixels = np.repeat(pixels, 3, axis=2)
-    return np.ascontiguousarray(pixels[:, :, :3], dtype=np.float32)
+    return textures.read_latlong(path).pixels
 
 
 def build_light_table(lights, textures=None) -> LightTable:

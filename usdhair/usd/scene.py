@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from usdhair.usd import guards
 from usdhair.usd import params as _params
 from usdhair.usd import topology
 from usdhair.errors import SceneError, StageError
@@ -241,6 +242,8 @@ class Scene:
             per global curve index; ``params.prim_index`` is the batch index.
         n_curves, n_triangles: totals over the batches.
         meters_per_unit, up_axis: stage metadata (``'Y'`` or ``'Z'``).
+        origin: (3,) float64 world position of the scene's origin: every position and
+            transform here is camera-relative (world = scene + origin; the camera sits at 0).
         warnings: one-line messages about input that was fixed up or ignored (clamped
             parameters, unsupported light types).
     """
@@ -258,14 +261,20 @@ class Scene:
     meters_per_unit: float
     up_axis: str
     warnings: list = field(default_factory=list)
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 # --------------------------------------------------------------------------------------
 # Opening
 # --------------------------------------------------------------------------------------
-def open_stage(path):
+def open_stage(path, *, limits=None, exit_code=1):
     """Open ``path`` as a ``Usd.Stage``; ``StageError`` (one line) if it is missing, not
-    USD, or fails to open."""
+    USD, fails to open, or needs more memory than the read guard allows.
+
+    ``limits`` (``usdhair.usd.guards.Limits``, default from the environment) bounds the
+    memory and time the opening may take; running out of time ends the process with
+    ``exit_code`` after one line (usdhair.usd.guards).
+    """
     from pxr import Sdf, Tf, Usd
 
     path = os.fspath(path)
@@ -276,10 +285,14 @@ def open_stage(path):
     if Sdf.FileFormat.FindByExtension(os.path.splitext(path)[1].lstrip(".")) is None:
         raise StageError("not a USD file (unknown extension; use .usd, .usda, .usdc or .usdz)", file=path)
     try:
-        with quiet_usd_stderr():
-            stage = Usd.Stage.Open(path)
-    except Tf.ErrorException as error:
-        raise StageError(f"cannot open: {tf_error_reason(error)}", file=path) from None
+        with guards.guarded(path, "opening the stage", limits, exit_code=exit_code):
+            try:
+                with quiet_usd_stderr():
+                    stage = Usd.Stage.Open(path)
+            except Tf.ErrorException as error:
+                raise StageError(f"cannot open: {tf_error_reason(error)}", file=path) from None
+    except guards.GuardTripped as error:
+        raise StageError(error.message, file=path) from None
     if stage is None:
         raise StageError("cannot open as a USD stage", file=path)
     return stage
@@ -337,10 +350,19 @@ def extract_scene(stage, time=None, *, camera_path=None, prims=None, skip=(), wa
     xforms = UsdGeom.XformCache(time)
     file = _stage_file(stage)
 
+    settings = _read_render_settings(stage, time, file)
+    camera_prim = _choose_camera(stage, camera_path, settings, found.cameras, file)
+    camera = _read_camera(camera_prim, time, xforms, file) if camera_prim is not None else None
+    # The camera-relative frame: everything is moved by -origin in float64 before it becomes
+    # float32, so a shot far from the world origin keeps its precision.
+    origin = camera.to_world[:3, 3].copy() if camera is not None else np.zeros(3)
+    if camera is not None:
+        camera.to_world[:3, 3] = 0.0
+
     curves, curve_offset = [], 0
     curve_prims = []
     for prim in found.curves:
-        batch = _read_curves(prim, time, xforms, curve_offset, file)
+        batch = _read_curves(prim, time, xforms, curve_offset, file, origin)
         if batch is None:
             continue
         curves.append(batch)
@@ -349,7 +371,7 @@ def extract_scene(stage, time=None, *, camera_path=None, prims=None, skip=(), wa
 
     meshes, tri_offset = [], 0
     for prim in found.meshes:
-        batch = _read_mesh(prim, time, xforms, tri_offset, file)
+        batch = _read_mesh(prim, time, xforms, tri_offset, file, origin)
         meshes.append(batch)
         tri_offset += batch.indices.shape[0]
 
@@ -357,17 +379,14 @@ def extract_scene(stage, time=None, *, camera_path=None, prims=None, skip=(), wa
     for prim in found.lights:
         light = _read_light(prim, time, xforms, file, collected)
         if light is not None:
+            light.to_world[:3, 3] -= origin
             lights.append(light)
-
-    settings = _read_render_settings(stage, time, file)
-    camera_prim = _choose_camera(stage, camera_path, settings, found.cameras, file)
-    camera = _read_camera(camera_prim, time, xforms, file) if camera_prim is not None else None
 
     params = _params.read_params_bulk(curve_prims, time, warnings=collected)
     return Scene(
         stage_path=file, time=None if time.IsDefault() else float(time.GetValue()),
         curves=curves, meshes=meshes, camera=camera, lights=lights, settings=settings,
-        params=params, n_curves=curve_offset, n_triangles=tri_offset,
+        params=params, n_curves=curve_offset, n_triangles=tri_offset, origin=origin,
         meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
         up_axis=str(UsdGeom.GetStageUpAxis(stage)), warnings=collected)
 
@@ -483,7 +502,7 @@ def _points_array(value, prim, attribute_name, file) -> np.ndarray:
     return points
 
 
-def _number(prim, attribute, time, file, *, minimum=None, positive=False, finite=True) -> float:
+def _number(prim, attribute, time, file, *, minimum=None, maximum=None, positive=False, finite=True) -> float:
     """An authored (or fallback) scalar as a float, checked; ``SceneError`` naming the attribute."""
     value = attribute.Get(time)
     try:
@@ -497,6 +516,8 @@ def _number(prim, attribute, time, file, *, minimum=None, positive=False, finite
         raise SceneError(f"is {number:g}, must be greater than 0", **_where(prim, attribute.GetName(), file))
     if minimum is not None and not number >= minimum:
         raise SceneError(f"is {number:g}, must be at least {minimum:g}", **_where(prim, attribute.GetName(), file))
+    if maximum is not None and not number <= maximum:
+        raise SceneError(f"is {number:g}, must be at most {maximum:g}", **_where(prim, attribute.GetName(), file))
     return number
 
 
@@ -516,12 +537,36 @@ def _vector(prim, attribute, time, file, size, *, minimum=None) -> np.ndarray:
     return vector
 
 
-def _finite_matrix(xforms, prim, file) -> np.ndarray:
+def _finite_matrix(xforms, prim, file, time=None) -> np.ndarray:
+    """The world matrix; ``SceneError`` naming the prim and op that make it non-finite."""
     matrix = _matrix(xforms, prim)
     if not np.isfinite(matrix).all():
+        culprit, attribute = _non_finite_op(prim, time)
         raise SceneError("the world transform is not finite (NaN or infinite xformOp values)",
-                         **_where(prim, "xformOpOrder", file))
+                         **_where(culprit, attribute, file))
     return matrix
+
+
+def _non_finite_op(prim, time):
+    """(prim, op attribute) of the first non-finite xformOp on ``prim`` or an ancestor."""
+    from pxr import Usd, UsdGeom
+
+    time = Usd.TimeCode.Default() if time is None else time
+    node = prim
+    while node and not node.IsPseudoRoot():
+        if node.IsA(UsdGeom.Xformable):
+            for op in UsdGeom.Xformable(node).GetOrderedXformOps():
+                if not np.isfinite(np.array(op.GetOpTransform(time), np.float64)).all():
+                    return node, op.GetAttr().GetName()
+        node = node.GetParent()
+    return prim, "xformOpOrder"
+
+
+def _relative(matrix: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """``matrix`` in the camera-relative frame (float64, before any float32 rounding)."""
+    moved = matrix.copy()
+    moved[:3, 3] -= origin
+    return moved
 
 
 # --------------------------------------------------------------------------------------
@@ -615,7 +660,7 @@ def _varying_to_points(layout: _CurveLayout, basis: str, values: np.ndarray) -> 
     return (1.0 - fraction) * values[base + first] + fraction * values[base + second]
 
 
-def _read_curves(prim, time, xforms, curve_offset, file) -> CurveBatch | None:
+def _read_curves(prim, time, xforms, curve_offset, file, origin) -> CurveBatch | None:
     from pxr import UsdGeom
 
     curves = UsdGeom.BasisCurves(prim)
@@ -657,7 +702,7 @@ def _read_curves(prim, time, xforms, curve_offset, file) -> CurveBatch | None:
         raise SceneError(f"curve {first} has {int(counts[first])} points: {rule} ({bad.size} invalid "
                          "curve(s))", **_where(prim, "curveVertexCounts", file))
 
-    matrix = _matrix(xforms, prim)
+    matrix = _relative(_finite_matrix(xforms, prim, file, time), origin)
     widths = _read_widths(curves, prim, time, layout, basis, file)
     radii = np.maximum(layout.expand(widths) * (0.5 * _length_scale(matrix)), 0.0)
 
@@ -724,7 +769,7 @@ def _read_widths(curves, prim, time, layout: _CurveLayout, basis, file) -> np.nd
 # --------------------------------------------------------------------------------------
 # Meshes
 # --------------------------------------------------------------------------------------
-def _read_mesh(prim, time, xforms, tri_offset, file) -> MeshBatch:
+def _read_mesh(prim, time, xforms, tri_offset, file, origin) -> MeshBatch:
     from pxr import UsdGeom
 
     mesh = UsdGeom.Mesh(prim)
@@ -751,7 +796,7 @@ def _read_mesh(prim, time, xforms, tri_offset, file) -> MeshBatch:
     # Fan (v0, vk, vk+1): corners as face-vertex positions, so faceVarying data can follow.
     corners = np.stack([face_start[face], face_start[face] + k, face_start[face] + k + 1], axis=1)
 
-    matrix = _matrix(xforms, prim)
+    matrix = _relative(_finite_matrix(xforms, prim, file, time), origin)
     left_handed = str(mesh.GetOrientationAttr().Get(time)) == UsdGeom.Tokens.leftHanded
     mirrored = np.linalg.det(matrix[:3, :3]) < 0
     if left_handed != mirrored:
@@ -825,8 +870,13 @@ def _read_camera(prim, time, xforms, file=None) -> Camera:
     if not (math.isfinite(near) and 0 <= near < far) or math.isnan(far):
         raise SceneError(f"({near:g}, {far:g}) is not a clipping range (need 0 <= near < far)",
                          **_where(prim, clipping.GetName(), file))
+    to_world = _finite_matrix(xforms, prim, file, time)
+    singular = np.linalg.svd(to_world[:3, :3], compute_uv=False)
+    if singular[-1] <= 1e-12 * max(singular[0], 1e-300):
+        raise SceneError("the camera's world transform is singular (a scale of 0?): it has no view",
+                         **_where(prim, "xformOpOrder", file))
     return Camera(
-        prim_path=str(prim.GetPath()), to_world=_finite_matrix(xforms, prim, file),
+        prim_path=str(prim.GetPath()), to_world=to_world,
         projection=projection,
         focal_length=_number(prim, camera.GetFocalLengthAttr(), time, file, positive=projection == "perspective"),
         horizontal_aperture=_number(prim, camera.GetHorizontalApertureAttr(), time, file, positive=True),
@@ -868,11 +918,11 @@ def _read_light(prim, time, xforms, file, warnings) -> Light | None:
     if not (np.abs(radiance) <= np.finfo(np.float32).max).all():  # also false for NaN
         raise SceneError(f"intensity {intensity:g} with exposure {exposure:g} overflows (radiance is "
                          "not a finite float)", **_where(prim, api.GetExposureAttr().GetName(), file))
-    record = Light(prim_path=str(prim.GetPath()), kind=kind, to_world=_finite_matrix(xforms, prim, file),
+    record = Light(prim_path=str(prim.GetPath()), kind=kind, to_world=_finite_matrix(xforms, prim, file, time),
                    radiance=radiance.astype(np.float32), intensity=intensity, exposure=exposure,
                    color=color, normalize=bool(api.GetNormalizeAttr().Get(time)))
     if kind == "distant":
-        record.angle = _number(prim, light.GetAngleAttr(), time, file, minimum=0.0)
+        record.angle = _number(prim, light.GetAngleAttr(), time, file, minimum=0.0, maximum=180.0)
     elif kind in ("sphere", "disk"):
         record.radius = _number(prim, light.GetRadiusAttr(), time, file, minimum=0.0)
     elif kind == "rect":

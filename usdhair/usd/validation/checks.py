@@ -13,18 +13,15 @@ from typing import Callable
 
 import numpy as np
 
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdRender, UsdValidation
+from pxr import Tf, Usd, UsdGeom, UsdValidation
 
 from usdhair import SCHEMA_NAME
 from usdhair.usd.hair_schema import hair_params
-from usdhair.usd.scene import quiet_usd_stderr
 from usdhair.usd.topology import valid_vertex_counts
-from usdhair.usd.validation.findings import (Finding, TimeSelection, attr_finding, attr_layer,
-                                             prim_finding, root_layer)
+from usdhair.usd.validation.findings import Finding, TimeSelection, attr_finding, prim_finding
 from usdhair.usd.validation.values import (PARAM_PREFIX, PRIMVARS_PREFIX, authored_type, category,
                                            effective, fmt, hair_attributes, hair_primvars,
-                                           is_curves, numbers, schema_type, shaped_limit,
-                                           traverse)
+                                           is_curves, numbers, schema_type, shaped_limit)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -533,84 +530,3 @@ def _size_findings(check, curves, attr, interpolation, element_size, size, code)
     return [attr_finding(check, attr, "PrimvarSizeMismatch",
                           f"has {count} values but '{interpolation}' interpolation needs {want} "
                           f"on this topology; {fit}", code)]
-
-
-def _stage_finding(check: Check, stage: Usd.Stage, code: str, message: str,
-                   severity: str | None = None) -> Finding:
-    return Finding(severity or check.severity, check.name, root_layer(stage), "/", None,
-                   None, message, code)
-
-
-def _is_camera(prim: Usd.Prim) -> bool:
-    return bool(prim) and prim.IsActive() and prim.IsA(UsdGeom.Camera)
-
-
-def check_camera(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
-    findings = []
-    prims = list(traverse(stage))
-    if not any(prim.IsA(UsdGeom.Camera) for prim in prims):
-        findings.append(_stage_finding(check, stage, "NoCamera",
-                                       "the stage has no Camera: there is nothing to render "
-                                       "from"))
-    for prim in prims:
-        if prim.IsA(UsdRender.Settings) or prim.IsA(UsdRender.Product):
-            rel = UsdRender.SettingsBase(prim).GetCameraRel()
-            for target in rel.GetForwardedTargets():
-                if not _is_camera(stage.GetPrimAtPath(target)):
-                    findings.append(attr_finding(
-                        check, rel, "MissingRenderCamera",
-                        f"points at <{target}>, which is not an active Camera on this stage"))
-    settings_path = stage.GetMetadata("renderSettingsPrimPath")
-    if settings_path:
-        settings = stage.GetPrimAtPath(settings_path)
-        if not (settings and settings.IsA(UsdRender.Settings)):
-            findings.append(_stage_finding(
-                check, stage, "MissingRenderSettings",
-                f"renderSettingsPrimPath is <{settings_path}>, which is not a RenderSettings "
-                "prim on this stage"))
-    return findings
-
-
-def check_lights(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
-    lights = [prim for prim in traverse(stage) if prim.HasAPI(UsdLux.LightAPI)]
-    if not lights:
-        return [_stage_finding(check, stage, "NoLight",
-                               "the stage has no UsdLux light: the hair renders black unless the "
-                               "renderer adds a light of its own")]
-    findings = []
-    for prim in lights:   # an area light of zero area emits nothing (a sphere of radius 0 is a point)
-        sizes = ([UsdLux.RectLight(prim).GetWidthAttr(), UsdLux.RectLight(prim).GetHeightAttr()]
-                 if prim.IsA(UsdLux.RectLight) else
-                 [UsdLux.DiskLight(prim).GetRadiusAttr()] if prim.IsA(UsdLux.DiskLight) else [])
-        for attr in sizes:
-            for code in times.codes(attr):
-                if attr.Get(code) == 0:
-                    findings.append(attr_finding(
-                        check, attr, "ZeroAreaLight",
-                        f"{attr.GetName()} is 0: this {prim.GetTypeName()} has no area and emits "
-                        "nothing", code, severity="warning"))
-    return findings
-
-
-def scene_refusal(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
-    """The first refusal of the renderer's reader (usdhair.usd.scene), as an error finding."""
-    from usdhair.errors import UsdHairError
-    from usdhair.rendering.lights import build_light_table
-    from usdhair.usd.scene import extract_scene
-
-    # No frame: the earliest value of every attribute (its first sample, else its default),
-    # so a points cache animated without a default is read at its first frame.
-    time = Usd.TimeCode.EarliestTime() if times.frame is None else Usd.TimeCode(times.frame)
-    try:
-        with quiet_usd_stderr():
-            scene = extract_scene(stage, time)
-            build_light_table(scene.lights)   # reads the dome textures, as a render does
-    except UsdHairError as error:
-        file = error.file or root_layer(stage)
-        prim = stage.GetPrimAtPath(error.prim) if error.prim and Sdf.Path.IsValidPathString(error.prim) else None
-        attr = prim.GetAttribute(error.attribute) if prim and error.attribute else None
-        if attr and attr.HasAuthoredValue():
-            file = attr_layer(attr, time)   # the layer that authored the refused value
-        return [Finding("error", check.name, file, error.prim or "/", error.attribute, times.frame,
-                        error.message, "Unrenderable")]
-    return []

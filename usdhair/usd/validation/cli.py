@@ -12,6 +12,7 @@ from pxr import Tf
 
 from usdhair.errors import StageError
 from usdhair.usd.scene import open_stage, quiet_usd_stderr, tf_error_reason
+from usdhair.usd.validation.findings import KEYWORD, SEVERITIES
 from usdhair.usd.validation.registry import apply_fixes, check_stage, summarize
 
 
@@ -28,11 +29,14 @@ def _parser() -> argparse.ArgumentParser:
                              "HairShadingAPI from non-curves) and save the root layer")
     parser.add_argument("--frame", type=float, default=None,
                         help="check values at this frame only (default: every time sample)")
+    parser.add_argument("--outside-assets", choices=SEVERITIES, default="warning",
+                        help="severity of sublayers, references and payloads that leave the "
+                             "stage's folder tree (default: warning)")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``usdhair validate stage.usda [--json] [--fix] [--frame F]``.
+    """``usdhair validate stage.usda [--json] [--fix] [--frame F] [--outside-assets LEVEL]``.
 
     Exit status: 0 no errors (warnings allowed), 1 errors, 2 the stage cannot be opened.
     """
@@ -41,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exit_:
         return int(exit_.code or 0)
     try:
-        stage = open_stage(args.stage)
+        stage = open_stage(args.stage, exit_code=2)
     except StageError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -51,7 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with quiet_usd_stderr():
             if args.fix:
                 fixed = apply_fixes(stage, args.frame)
-            findings = check_stage(stage, time=args.frame)
+            findings = check_stage(stage, time=args.frame, asset_severity=args.outside_assets)
     except Tf.ErrorException as exc:  # e.g. the fixed layer could not be saved
         print(f"error: {args.stage}: {tf_error_reason(exc)}", file=sys.stderr)
         return 2
@@ -67,6 +71,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(fix.format())
         for finding in findings:
             print(finding.format())
+        stock_errors = sum(f.severity == "error" and not f.validator.startswith(KEYWORD + ":")
+                           for f in findings)
+        if stock_errors:
+            print(f"note: {stock_errors} error(s) come from USD's own validators, which usdhair "
+                  "render does not run (docs/validation.md, \"What a render checks\")")
         print(f"{args.stage}: {summary['errors']} error(s), {summary['warnings']} "
               f"warning(s), {summary['info']} info" + (f", {len(fixed)} fixed" if args.fix
                                                         else ""))

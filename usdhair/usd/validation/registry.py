@@ -17,12 +17,15 @@ from pxr import Sdf, Usd, UsdValidation
 
 from usdhair import SCHEMA_TYPE_NAME
 from usdhair.usd.validation.checks import (
-    Check, check_api_target, check_black, check_camera, check_dual_fidelity, check_lights,
-    check_limits, check_overrides, check_primvar_sizes, check_tokens, check_topology,
-    check_unlinked, check_without_api, scene_refusal)
-from usdhair.usd.validation.findings import (KEYWORD, TYPE_OF_SEVERITY, Finding, TimeSelection,
-                                             findings_from_errors, root_layer, sort_key)
+    Check, check_api_target, check_black, check_dual_fidelity, check_limits, check_overrides,
+    check_primvar_sizes, check_tokens, check_topology, check_unlinked, check_without_api)
+from usdhair.usd.validation.findings import (KEYWORD, SEVERITIES, TYPE_OF_SEVERITY, Finding,
+                                             TimeSelection, findings_from_errors, root_layer,
+                                             sort_key)
 from usdhair.usd.validation.fixers import clamp_fixer, remove_api_fixer
+from usdhair.usd.validation.stage_checks import (check_asset_paths, check_camera, check_light_textures,
+                                                 check_lights, check_products, check_transforms,
+                                                 scene_refusal)
 from usdhair.usd.validation.values import CURVES_TYPE_NAME, traverse
 
 
@@ -81,8 +84,23 @@ CHECKS: tuple[Check, ...] = (
           "The stage has a camera, and render settings and products point at one.",
           "error", check_camera),
     Check("usdhair:Lights",
-          "The stage has at least one UsdLux light, and no rect or disk light of zero area.",
+          "The stage has at least one UsdLux light; light values are finite and in UsdLux's "
+          "ranges (a distant light's angle in [0, 180] degrees; intensity, color and sizes not "
+          "negative); no rect or disk light has zero area.",
           "warning", check_lights),
+    Check("usdhair:LightTextures",
+          "Dome textures hold no NaN or infinite texel.",
+          "error", check_light_textures),
+    Check("usdhair:Transforms",
+          "The xformOps of rendered prims and their ancestors are finite and not singular.",
+          "error", check_transforms),
+    Check("usdhair:RenderProducts",
+          "Render products are OpenEXR rasters (what usdhair writes); a productName that is "
+          "absolute or leaves the stage's folder tree is reported.",
+          "error", check_products),
+    Check("usdhair:AssetPaths",
+          "Sublayers, references and payloads stay inside the stage's folder tree.",
+          "warning", check_asset_paths),
     Check("usdhair:SceneReadable",
           "The renderer can read the stage: camera, render settings, lights, meshes and "
           "curves hold values it accepts (its first refusal is reported).",
@@ -220,13 +238,14 @@ def _resolve_prims(stage: Usd.Stage, prims) -> tuple[list[Usd.Prim], list[Findin
     return found, missing
 
 
-def _usdhair_findings(stage: Usd.Stage, targets, times: TimeSelection) -> list[Finding]:
+def _usdhair_findings(stage: Usd.Stage, targets, times: TimeSelection,
+                      checks: Sequence[Check] = CHECKS) -> list[Finding]:
     """Every usdhair check but the reader check (_READER_CHECK), on the stage and ``targets``."""
     findings = []
-    for check in CHECKS:
+    for check in checks:
         if check.is_stage_check and check.name != _READER_CHECK:
             findings += _run_check(check, stage, times)
-    prim_checks = [check for check in CHECKS if not check.is_stage_check]
+    prim_checks = [check for check in checks if not check.is_stage_check]
     for prim in targets:
         for check in prim_checks:
             if check.applies_to(prim):
@@ -234,8 +253,20 @@ def _usdhair_findings(stage: Usd.Stage, targets, times: TimeSelection) -> list[F
     return findings
 
 
+ASSET_PATHS_CHECK = "usdhair:AssetPaths"
+
+# What a render leaves out of check_stage, and why (docs/validation.md, "What a render checks").
+RENDER_SKIPS = {
+    "usdhair:SceneReadable": "the render reads the stage itself right after and stops with the "
+                             "same message",
+    "stock USD validators": "stage metadata and conventions (defaultPrim, metersPerUnit, ...) "
+                            "do not change the image",
+}
+
+
 def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
-                stock: bool = True, for_render: bool = False) -> list[Finding]:
+                stock: bool = True, for_render: bool = False,
+                asset_severity: str = "warning") -> list[Finding]:
     """Validate what is about to be rendered; returns findings sorted errors first.
 
     time:  check values as they resolve at this frame only (None: the default value and
@@ -245,13 +276,19 @@ def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
     stock: also run every other validator registered with UsdValidation (UsdGeom,
            UsdShade, core ... as installed), reported with USD's own severity.
     for_render: leave out the checks a render performs itself (reading the scene).
+    asset_severity: the severity of asset paths that leave the stage's folder tree
+           ('info', 'warning' or 'error').
     """
+    if asset_severity not in SEVERITIES:
+        raise ValueError(f"asset_severity must be one of {SEVERITIES}, not {asset_severity!r}")
+    checks = [dataclasses.replace(check, severity=asset_severity)
+              if check.name == ASSET_PATHS_CHECK else check for check in CHECKS]
     times = TimeSelection(frame=None if time is None else float(time))
     if prims is None:
         targets, findings = list(traverse(stage)), []
     else:
         targets, findings = _resolve_prims(stage, prims)
-    findings += _usdhair_findings(stage, targets, times)
+    findings += _usdhair_findings(stage, targets, times, checks)
     # The reader's refusal only when nothing above explains it (it would repeat them).
     if not for_render and not any(f.severity == "error" for f in findings):
         check = _CHECKS_BY_NAME[_READER_CHECK]
@@ -267,10 +304,11 @@ def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
     return sorted(set(findings), key=sort_key)
 
 
-# Errors usdhair.usd.params repairs on its own when told to (--skip-invalid): it replaces
-# non-finite values by the fallback and clamps to the hard limits, and the shading floors
-# tiny widths. Every other usdhair error leaves its prim unrenderable.
-_REPAIRABLE_CODES = frozenset({"OutOfHardLimits", "NonFiniteValue", "ZeroWidth"})
+# Errors the reader repairs on its own when told to (--skip-invalid): usdhair.usd.params
+# replaces non-finite values by the fallback and clamps to the hard limits, the shading floors
+# tiny widths, usdhair.usd.textures reads non-finite texels as 0. Every other usdhair error
+# leaves its prim unrenderable.
+_REPAIRABLE_CODES = frozenset({"OutOfHardLimits", "NonFiniteValue", "ZeroWidth", "NonFiniteTexels"})
 
 
 def prims_to_skip(findings: Iterable[Finding]) -> set[str]:
