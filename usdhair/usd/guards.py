@@ -30,6 +30,13 @@ MEMORY_VARIABLE = "USDHAIR_READ_MEMORY"
 SECONDS_VARIABLE = "USDHAIR_READ_SECONDS"
 _SUFFIXES = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
 
+# The process's stderr as it was at import: readers run with file descriptor 2 silenced
+# (usdhair.usd.scene.quiet_usd_stderr), and the time guard's one line must still be seen.
+try:
+    _TERMINAL_FD = os.dup(2)
+except OSError:  # no stderr at all
+    _TERMINAL_FD = None
+
 
 class GuardTripped(UsdHairError):
     """Reading a file needed more memory than its guard allows."""
@@ -112,10 +119,11 @@ def _memory_limit(budget: int | None):
         resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
-def _timed_out(file: str, what: str, seconds: float, exit_code: int, stderr_fd: int) -> None:
+def _timed_out(file: str, what: str, seconds: float, exit_code: int, stderr_fd: int | None) -> None:
     message = (f"usdhair: {file}: {what} took longer than {seconds:g} s (the {SECONDS_VARIABLE} "
                "guard; 0 turns it off); stopped, nothing was written\n")
-    os.write(stderr_fd, message.encode(errors="replace"))
+    if stderr_fd is not None:
+        os.write(stderr_fd, message.encode(errors="replace"))
     os._exit(exit_code)
 
 
@@ -125,13 +133,11 @@ def guarded(file: str, what: str, limits: Limits | None = None, *, exit_code: in
     (default: from the environment). An allocation failure inside the block is raised as
     ``GuardTripped`` naming the file; running out of time ends the process (module doc)."""
     limits = Limits.from_environment() if limits is None else limits
-    timer = stderr_fd = None
+    timer = None
     if limits.seconds:
-        # The terminal's stderr, kept before the reader silences file descriptor 2.
         sys.stderr.flush()
-        stderr_fd = os.dup(2)
         timer = threading.Timer(limits.seconds, _timed_out,
-                                (file, what, limits.seconds, exit_code, stderr_fd))
+                                (file, what, limits.seconds, exit_code, _TERMINAL_FD))
         timer.daemon = True
         timer.start()
     try:
@@ -146,4 +152,3 @@ def guarded(file: str, what: str, limits: Limits | None = None, *, exit_code: in
         if timer is not None:
             timer.cancel()
             timer.join()
-            os.close(stderr_fd)
