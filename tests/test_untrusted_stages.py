@@ -129,6 +129,9 @@ def test_a_stage_claiming_a_billion_tokens_trips_the_memory_guard(tmp_path):
     out = run_cli("validate", str(bomb))
     assert out.returncode == 2 and out.stdout == ""
     assert out.stderr.count("\n") == 1 and "bomb.usdc" in out.stderr and "memory" in out.stderr
+    out = run_cli("render", str(bomb), "-o", str(tmp_path / "out.exr"))
+    assert out.returncode != 0 and out.stderr.count("\n") == 1 and "bomb.usdc" in out.stderr
+    assert not (tmp_path / "out.exr").exists()
 
 
 def test_a_fan_out_of_references_trips_the_time_guard_with_one_line(tmp_path):

@@ -62,7 +62,7 @@ def read_latlong(path: str, *, width_limit: int | None = None) -> Texture:
     return _read_cached(os.path.abspath(path), stat.st_size, stat.st_mtime_ns, limit)
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=2)  # validation and the render share a read; big maps are ~100 MB
 def _read_cached(path: str, _size: int, _mtime_ns: int, limit: int) -> Texture:
     with guards.guarded(path, "reading the dome texture"):
         try:
