@@ -21,6 +21,10 @@ Steps of ``extract_scene``:
 Matrices here use the column-vector convention, ``world = M @ [x, y, z, 1]`` (USD's
 ``Gf.Matrix4d`` is row-vector; we store its transpose).
 
+Everything is camera-relative: positions and transforms are moved by the render camera's
+world position (``Scene.origin``) in float64 before they become float32, so a shot far from
+the world origin keeps the precision it has near it (float32 has 1/16 unit at 1e6).
+
 BasisCurves are expanded to what a tracer such as Embree takes natively: per curve, the
 control points of a nonperiodic curve of the same basis, so every segment is
 ``points[segment_index[s] : segment_index[s] + order]`` (order 2 linear, 4 cubic). Rules,
