@@ -116,20 +116,26 @@ def _rgb(pixels: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def _box_filtered(image, path, width, height, channels, factor) -> tuple[np.ndarray, int]:
-    """Read ``factor`` scanlines at a time and average ``factor`` × ``factor`` blocks."""
+    """Average ``factor`` × ``factor`` blocks, reading about 64 scanlines at a time (a whole
+    number of blocks; EXR compresses 16 or 32 scanlines together, so each is decoded once)."""
     import OpenImageIO as oiio
 
     columns = np.arange(0, width, factor)
     column_counts = np.diff(np.append(columns, width))
     out = np.zeros((math.ceil(height / factor), columns.size, 3), np.float32)
+    chunk = factor * max(1, 64 // factor)
     bad_total = 0
-    for row, y0 in enumerate(range(0, height, factor)):
-        y1 = min(y0 + factor, height)
+    for y0 in range(0, height, chunk):
+        y1 = min(y0 + chunk, height)
         strip = image.read_scanlines(0, 0, y0, y1, 0, 0, channels, oiio.FLOAT)
         if strip is None or image.has_error:
             raise SceneError(f"cannot read dome texture: {image.geterror()}", file=path)
         strip, bad = _rgb(np.asarray(strip, np.float32).reshape(y1 - y0, width, channels))
         bad_total += bad
-        sums = np.add.reduceat(strip.astype(np.float64).sum(axis=0), columns, axis=0)
-        out[row] = sums / (column_counts[:, None] * (y1 - y0))
+        starts = np.arange(0, y1 - y0, factor)
+        row_counts = np.diff(np.append(starts, y1 - y0))
+        sums = np.add.reduceat(np.add.reduceat(strip, starts, axis=0, dtype=np.float64),
+                               columns, axis=1)
+        first = y0 // factor
+        out[first:first + starts.size] = sums / (row_counts[:, None, None] * column_counts[None, :, None])
     return out, bad_total
