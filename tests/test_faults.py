@@ -98,7 +98,12 @@ def _limit_file_size():
     resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
 
 
-def test_a_file_size_limit_is_an_error_and_keeps_the_previous_pair(shot):
+def test_a_file_size_limit_is_an_error_and_keeps_the_previous_pair(shot, tmp_path_factory, capsys):
+    # The same render once without the limit, so that the limited process only loads
+    # compiled kernels: numba saving one to its cache would hit the limit first.
+    warm = tmp_path_factory.mktemp("warm")
+    assert cli.main(["render", str(STAGE), "-o", str(warm / "w.exr"), "--spp", "1", "--resolution", "64x48",
+                     "-q"]) == 0, capsys.readouterr().err
     proc = subprocess.run([sys.executable, "-m", "usdhair", "render", str(STAGE), "-o", str(shot / "out.exr"),
                            "--spp", "1", "--resolution", "64x48", "-q"],
                           capture_output=True, text=True, preexec_fn=_limit_file_size, timeout=300)
