@@ -125,7 +125,7 @@ class _ProgressBar:
         filled = int(width * done / total)
         elapsed = time.perf_counter() - self.start
         self.stream.write(f"\rrendering [{'#' * filled}{'.' * (width - filled)}] "
-                          f"{done}/{total} samples {elapsed:6.1f}s{_eta(elapsed, done, total)}")
+                          f"{done}/{total} samples {elapsed:6.1f}s{_eta(elapsed, done, total):<18}")
         if done == total:
             self.stream.write("\n")
         self.stream.flush()
