@@ -304,13 +304,14 @@ PUBLISHER = textwrap.dedent("""
     import os, sys, time
     from usdhair.rendering import publish
 
-    folder, tag, pause = sys.argv[1], sys.argv[2], float(sys.argv[3])
+    folder, tag, go = sys.argv[1], sys.argv[2], sys.argv[3]
     real_replace = os.replace
     def replace(src, dst):
         real_replace(src, dst)
-        if dst.endswith(".exr"):
+        if dst.endswith(".exr") and go != "-":
             print("RENAMED", flush=True)
-            time.sleep(pause)          # a slow file system between the two renames
+            while not os.path.exists(go):   # a slow file system between the two renames
+                time.sleep(0.01)
     os.replace = replace
 
     def writer(text):
@@ -321,22 +322,32 @@ PUBLISHER = textwrap.dedent("""
 
     files = [publish.FileWrite(os.path.join(folder, "out." + ext), writer(tag + " " + ext), "." + ext)
              for ext in ("exr", "png")]
+    print("PUBLISHING", flush=True)
     publish.publish_files(files)
 """)
 
 
 def test_two_renders_publishing_the_same_pair_never_mix_it(tmp_path):
-    first = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(tmp_path), "A", "2.0"],
+    """The first publisher stops between its two renames until the second one has started
+    publishing; without the lock the second's EXR would end up beside the first's PNG."""
+    folder, go = tmp_path / "out", tmp_path / "go"
+    folder.mkdir()
+    first = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(folder), "A", str(go)],
                              stdout=subprocess.PIPE, text=True)
+    second = None
     try:
+        assert first.stdout.readline().strip() == "PUBLISHING"
         assert first.stdout.readline().strip() == "RENAMED"
-        # The second publisher starts while the first is between its two renames.
-        second = subprocess.run([sys.executable, "-c", PUBLISHER, str(tmp_path), "B", "0"],
-                                capture_output=True, text=True, timeout=60)
-        assert second.returncode == 0, second.stderr
-        assert first.wait(timeout=60) == 0
+        second = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(folder), "B", "-"],
+                                  stdout=subprocess.PIPE, text=True)
+        assert second.stdout.readline().strip() == "PUBLISHING"
+        time.sleep(1.0)              # the second reaches the lock (or, without one, renames)
+        go.touch()
+        assert first.wait(timeout=60) == 0 and second.wait(timeout=60) == 0
     finally:
-        first.kill()
-    assert (tmp_path / "out.exr").read_text() == "B exr"
-    assert (tmp_path / "out.png").read_text() == "B png"
-    assert sorted(os.listdir(tmp_path)) == ["out.exr", "out.png"]   # the lock file goes too
+        for proc in (first, second):
+            if proc is not None:
+                proc.kill()
+    assert (folder / "out.exr").read_text() == "B exr"
+    assert (folder / "out.png").read_text() == "B png"
+    assert sorted(os.listdir(folder)) == ["out.exr", "out.png"]   # the lock file goes too
