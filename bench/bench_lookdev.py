@@ -44,10 +44,14 @@ def measure(view, apply, *args):
     full = time.perf_counter() - start
     cpu = time.process_time() - cpu
     after = view.session.syncs
-    return {"first": round(first, 3), "full": round(full, 3), "full_cpu": round(cpu, 3),
-            "first_batch_phases": {k: round(v, 3) for k, v in view.first_phases.items()},
-            "geometry_syncs": after["geometry"] - syncs["geometry"],
-            "param_syncs": after["params"] - syncs["params"]}
+    return {
+        "first": round(first, 3),
+        "full": round(full, 3),
+        "full_cpu": round(cpu, 3),
+        "first_batch_phases": {k: round(v, 3) for k, v in view.first_phases.items()},
+        "geometry_syncs": after["geometry"] - syncs["geometry"],
+        "param_syncs": after["params"] - syncs["params"],
+    }
 
 
 def bench_stage(path, width, spp, repeat):
@@ -63,22 +67,34 @@ def bench_stage(path, width, spp, repeat):
             first = time.perf_counter() - start
             first_phases = dict(view.first_phases)
             view.wait_for(timeout=1800)
-            result = {"stage": os.path.relpath(path, ROOT) if path.startswith(ROOT) else os.path.basename(path),
-                      "curves": int(view.session.scene.n_curves), "resolution": list(view.resolution),
-                      "spp": spp, "first_render": {"first": round(first, 3),
-                                                   "full": round(time.perf_counter() - start, 3),
-                                                   "first_batch_phases": first_phases},
-                      "edits": {}}
+            result = {
+                "stage": os.path.relpath(path, ROOT) if path.startswith(ROOT) else os.path.basename(path),
+                "curves": int(view.session.scene.n_curves),
+                "resolution": list(view.resolution),
+                "spp": spp,
+                "first_render": {
+                    "first": round(first, 3),
+                    "full": round(time.perf_counter() - start, 3),
+                    "first_batch_phases": first_phases,
+                },
+                "edits": {},
+            }
             prim = view.prims[0]
             rows = []
             for r in range(repeat):
                 for kind, name, values in EDITS:
                     rows.append((kind, measure(view, view.look.set, prim, name, values[r % 2])))
-                rows.append(("light rig", measure(view, view.staging.set_rig,
-                                                  "lookdev:left" if r % 2 == 0 else "stage")))
+                rows.append(
+                    (
+                        "light rig",
+                        measure(view, view.staging.set_rig, "lookdev:left" if r % 2 == 0 else "stage"),
+                    )
+                )
                 rows.append(("camera orbit", measure(view, view.staging.orbit, 20.0, 0.0)))
-                for kind, row in rows[-4:]:      # progress, for long runs
-                    print(f"# {os.path.basename(path)} {kind}: {json.dumps(row)}", file=sys.stderr, flush=True)
+                for kind, row in rows[-4:]:  # progress, for long runs
+                    print(
+                        f"# {os.path.basename(path)} {kind}: {json.dumps(row)}", file=sys.stderr, flush=True
+                    )
             for kind, row in rows:
                 result["edits"].setdefault(kind, []).append(row)
         finally:
@@ -93,23 +109,40 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--strands", type=int, default=20000)
     parser.add_argument("--skip-groom", action="store_true", help="only the bundled example(s)")
-    parser.add_argument("--stage", action="append",
-                        help="stage to measure (repeatable; default examples/straight.usda)")
+    parser.add_argument(
+        "--stage", action="append", help="stage to measure (repeatable; default examples/straight.usda)"
+    )
     args = parser.parse_args(argv)
     stages = args.stage or [os.path.join(ROOT, "examples", "straight.usda")]
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         if not args.skip_groom:
             groom = os.path.join(tmp, f"wavy_{args.strands}.usda")
-            subprocess.run([sys.executable, "-m", "usdhair", "groom", "--kind", "wavy", "--strands",
-                            str(args.strands), "-o", groom], check=True, stdout=subprocess.DEVNULL)
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "usdhair",
+                    "groom",
+                    "--kind",
+                    "wavy",
+                    "--strands",
+                    str(args.strands),
+                    "-o",
+                    groom,
+                ],
+                check=True,
+                stdout=subprocess.DEVNULL,
+            )
             stages = stages + [groom]
         for path in stages:
             result = bench_stage(path, args.width, args.spp, args.repeat)
             results.append(result)
             print(json.dumps(result), flush=True)
-    print("\nstage                       edit                  first (s)        full (s)         "
-          "full CPU (s)     geometry/param syncs")
+    print(
+        "\nstage                       edit                  first (s)        full (s)         "
+        "full CPU (s)     geometry/param syncs"
+    )
     for result in results:
         name = f"{result['stage']} ({result['curves']} curves)"
         fr = result["first_render"]

@@ -11,13 +11,14 @@ import pytest
 pytest.importorskip("starlette")
 pytest.importorskip("httpx2")  # what starlette.testclient drives
 
-import usdhair  # noqa: E402,F401  (registers the schema)
-from pxr import Usd  # noqa: E402
 from starlette.testclient import TestClient  # noqa: E402
 from starlette.websockets import WebSocketDisconnect  # noqa: E402
 
+import usdhair  # noqa: E402,F401  (registers the schema)
 from usdhair.lookdev import controls  # noqa: E402
 from usdhair.lookdev.commands import frame_path  # noqa: E402
+
+from pxr import Usd  # noqa: E402
 
 ROUGHNESS = "hair:specular:roughness"
 
@@ -69,18 +70,21 @@ def test_model_and_link_decide_what_is_shown():
     assert not table[ROUGHNESS].unlinked_only
 
 
-@pytest.mark.parametrize("name, value, words", [
-    (ROUGHNESS, 400.0, "above the hard maximum 90"),
-    (ROUGHNESS, -1, "below the hard minimum 0"),
-    (ROUGHNESS, "abc", "needs a number"),
-    (ROUGHNESS, True, "needs a number"),
-    (ROUGHNESS, float("nan"), "finite"),
-    ("hair:specular:color", [1, 2], "three numbers"),
-    ("hair:specular:color", [1, -0.5, 0], "below the hard minimum"),
-    ("hair:multipleScattering:linked", 1, "true or false"),
-    ("hair:model", "toon", "not one of artist"),
-    ("hair:nothing", 1.0, "not a HairShadingAPI attribute"),
-])
+@pytest.mark.parametrize(
+    "name, value, words",
+    [
+        (ROUGHNESS, 400.0, "above the hard maximum 90"),
+        (ROUGHNESS, -1, "below the hard minimum 0"),
+        (ROUGHNESS, "abc", "needs a number"),
+        (ROUGHNESS, True, "needs a number"),
+        (ROUGHNESS, float("nan"), "finite"),
+        ("hair:specular:color", [1, 2], "three numbers"),
+        ("hair:specular:color", [1, -0.5, 0], "below the hard minimum"),
+        ("hair:multipleScattering:linked", 1, "true or false"),
+        ("hair:model", "toon", "not one of artist"),
+        ("hair:nothing", 1.0, "not a HairShadingAPI attribute"),
+    ],
+)
 def test_check_edit_refuses(name, value, words):
     with pytest.raises(controls.EditError, match=words):
         controls.check_edit(name, value)
@@ -125,7 +129,9 @@ def test_bad_edit_is_a_message_and_the_session_carries_on(lookdev):
     answer = _post(client, "/api/edit", {"prim": prim, "name": ROUGHNESS, "value": 400})
     assert answer.status_code == 400
     assert "hard maximum 90" in answer.json()["error"]
-    assert _post(client, "/api/edit", {"prim": "/etc/passwd", "name": ROUGHNESS, "value": 1}).status_code == 400
+    assert (
+        _post(client, "/api/edit", {"prim": "/etc/passwd", "name": ROUGHNESS, "value": 1}).status_code == 400
+    )
     assert _post(client, "/api/edit", {"name": ROUGHNESS}).status_code == 400
     assert client.post("/api/edit?token=secret-token", content=b"not json").status_code == 400
     assert view.look.state() == {}
@@ -204,15 +210,31 @@ def test_contact_sheet_is_nine_tiles(lookdev):
     answer = client.get("/contact-sheet.png?token=secret-token")
     assert answer.status_code == 200 and answer.content.startswith(b"\x89PNG")
     width, height = int.from_bytes(answer.content[16:20], "big"), int.from_bytes(answer.content[20:24], "big")
-    assert width == 3 * 192 and height == 3 * 192   # the sheet stage is square
+    assert width == 3 * 192 and height == 3 * 192  # the sheet stage is square
 
 
 def test_turntable_writes_every_frame(sheet_file, tmp_path):
     from usdhair import cli
 
     pattern = str(tmp_path / "turn.####.png")
-    assert cli.main(["turntable", str(sheet_file), "--frames", "3", "--spp", "1", "--width", "24",
-                     "-o", pattern, "-q"]) == 0
+    assert (
+        cli.main(
+            [
+                "turntable",
+                str(sheet_file),
+                "--frames",
+                "3",
+                "--spp",
+                "1",
+                "--width",
+                "24",
+                "-o",
+                pattern,
+                "-q",
+            ]
+        )
+        == 0
+    )
     frames = sorted(p.name for p in tmp_path.glob("turn.*.png"))
     assert frames == ["turn.0001.png", "turn.0002.png", "turn.0003.png"]
     assert (tmp_path / "turn.0001.png").read_bytes() != (tmp_path / "turn.0002.png").read_bytes()
@@ -253,12 +275,16 @@ def test_lookdev_bad_input_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "missing.usda: no such file" in err and "Traceback" not in err
     bad_look = tmp_path / "bad.look.usda"
-    bad_look.write_text("#usda 1.0\nover \"World\" {\n")
+    bad_look.write_text('#usda 1.0\nover "World" {\n')
     from conftest import build_sheet_stage
 
     build_sheet_stage(tmp_path / "s.usda")
-    assert cli.main(["turntable", str(tmp_path / "s.usda"), "--look", str(bad_look),
-                     "-o", str(tmp_path / "t.png")]) == 2
+    assert (
+        cli.main(
+            ["turntable", str(tmp_path / "s.usda"), "--look", str(bad_look), "-o", str(tmp_path / "t.png")]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "bad.look.usda: cannot read the look layer" in err and "Traceback" not in err
 
@@ -273,8 +299,9 @@ def test_frames_are_the_preview_png(tmp_path):
     rgb = (rng.random((20, 30, 3)) * 2.0).astype(np.float32)
     rgb[:8] = 0.0
     rgb[9, 4] = (np.nan, 0.3, np.inf)
-    expected = np.floor(np.clip(output.display_transform(rgb, source_colorspace=_working_space()),
-                                0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    expected = np.floor(
+        np.clip(output.display_transform(rgb, source_colorspace=_working_space()), 0.0, 1.0) * 255.0 + 0.5
+    ).astype(np.uint8)
     display = frames.to_display(rgb)
     np.testing.assert_array_equal(display, expected)
     path = tmp_path / "frame.png"

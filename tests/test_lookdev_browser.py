@@ -20,7 +20,7 @@ def served(sheet_file):
 
     look_path = str(sheet_file.with_suffix(".look.usda"))
     view = LiveView(open_stage(sheet_file), look_path=look_path, spp=2, width=96)
-    view.wait_for(1)    # compiled and rendering before the browser starts its clock
+    view.wait_for(1)  # compiled and rendering before the browser starts its clock
     with BackgroundServer(view, look_path) as server:
         yield server, view, look_path
     view.close()
@@ -39,7 +39,7 @@ def test_page_in_chromium(served):
             page.set_default_timeout(15000)
             errors = []
             page.on("pageerror", lambda error: errors.append(str(error)))
-            assert page.goto(server.base + "/").status == 403          # no token
+            assert page.goto(server.base + "/").status == 403  # no token
             assert page.goto(server.base + "/?token=nope").status == 403
 
             page.goto(server.url)
@@ -59,7 +59,7 @@ def test_page_in_chromium(served):
             page.mouse.up()
             assert not errors
             key = (view.prims[0], "hair:specular:scale")
-            page.wait_for_function("true")   # let the page's queued edits go out
+            page.wait_for_function("true")  # let the page's queued edits go out
             deadline = time.monotonic() + 10
             while view.look.state().get(key, 0.0) < 3.0 and time.monotonic() < deadline:
                 time.sleep(0.05)
@@ -67,15 +67,18 @@ def test_page_in_chromium(served):
             generation = max(generation + 1, view.generation)
             page.wait_for_function(
                 f"Number(document.body.dataset.generation) >= {generation} && "
-                f"Number(document.body.dataset.spp) >= 2")
-            page.wait_for_timeout(200)   # the <img> decodes the last frame
+                f"Number(document.body.dataset.spp) >= 2"
+            )
+            page.wait_for_timeout(200)  # the <img> decodes the last frame
             assert page.locator("#live").screenshot() != before
 
             entry = page.locator(".control[data-name='hair:specular:roughness'] input[type=number]")
             entry.fill("400")
             entry.press("Enter")
             expect(page.locator("#message")).to_contain_text("above the hard maximum 90")
-            expect(page.locator(".control[data-name='hair:specular:roughness']")).to_have_class("control invalid")
+            expect(page.locator(".control[data-name='hair:specular:roughness']")).to_have_class(
+                "control invalid"
+            )
 
             page.locator("#save").click()
             expect(page.locator("#message")).to_contain_text("saved the look to")

@@ -18,9 +18,12 @@ ROOT = os.path.dirname(os.path.dirname(HERE))
 
 
 def post(server, path, body):
-    request = urllib.request.Request(f"{server.base}{path}?token={server.token}",
-                                     data=json.dumps(body).encode(), method="POST",
-                                     headers={"Content-Type": "application/json"})
+    request = urllib.request.Request(
+        f"{server.base}{path}?token={server.token}",
+        data=json.dumps(body).encode(),
+        method="POST",
+        headers={"Content-Type": "application/json"},
+    )
     with urllib.request.urlopen(request) as response:
         return json.load(response)
 
@@ -46,9 +49,11 @@ def main() -> int:
                 prim = view.prims[0]
                 view.wait_for(timeout=1800)
                 post(server, "/api/keep-a", {})
-                for name, value in (("hair:transmission:color", [0.95, 0.8, 0.45]),
-                                    ("hair:subspecular:color", [0.9, 0.7, 0.4]),
-                                    ("hair:transmission:scale", 4.0)):
+                for name, value in (
+                    ("hair:transmission:color", [0.95, 0.8, 0.45]),
+                    ("hair:subspecular:color", [0.9, 0.7, 0.4]),
+                    ("hair:transmission:scale", 4.0),
+                ):
                     post(server, "/api/edit", {"prim": prim, "name": name, "value": value})
                 view.wait_for(generation=view.generation, timeout=1800)
                 with sync_playwright() as p:
@@ -58,7 +63,8 @@ def main() -> int:
                     page.goto(server.url)
                     page.wait_for_selector("body[data-ready='1'][data-spp='16']")
                     page.locator("#image-a").evaluate(
-                        "(img, src) => { img.src = src; }", f"/render/a.png?token={server.token}")
+                        "(img, src) => { img.src = src; }", f"/render/a.png?token={server.token}"
+                    )
                     page.locator("#wipe").fill("50")
                     page.locator("#wipe").dispatch_event("input")
                     page.wait_for_timeout(300)

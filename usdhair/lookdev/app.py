@@ -28,7 +28,7 @@ from usdhair.errors import UsdHairError
 from usdhair.lookdev import controls, frames, staging
 
 STATIC = os.path.join(os.path.dirname(__file__), "static")
-ASSETS = {"app.js": "text/javascript", "app.css": "text/css"}   # the only files served
+ASSETS = {"app.js": "text/javascript", "app.css": "text/css"}  # the only files served
 TOKEN_HEADER = "x-usdhair-token"
 log = logging.getLogger("usdhair.lookdev")
 
@@ -50,13 +50,18 @@ class TokenGate:
         return b""
 
     async def __call__(self, scope, receive, send):
-        if scope["type"] not in ("http", "websocket") or hmac.compare_digest(self._presented(scope), self.token):
+        if scope["type"] not in ("http", "websocket") or hmac.compare_digest(
+            self._presented(scope), self.token
+        ):
             return await self.app(scope, receive, send)
         if scope["type"] == "websocket":
             await send({"type": "websocket.close", "code": 1008})
             return
-        response = Response("forbidden: this look-dev session needs its token (see the URL printed "
-                            "by usdhair lookdev)\n", status_code=403, media_type="text/plain")
+        response = Response(
+            "forbidden: this look-dev session needs its token (see the URL printed by usdhair lookdev)\n",
+            status_code=403,
+            media_type="text/plain",
+        )
         await response(scope, receive, send)
 
 
@@ -68,7 +73,7 @@ class LookdevApp:
         self.look_path = os.path.abspath(look_path)
         self.token = token
         self.prim = view.prims[0] if view.prims else None
-        self.snapshot = None          # (png, look state): the A side of the wipe
+        self.snapshot = None  # (png, look state): the A side of the wipe
 
     # -- helpers ----------------------------------------------------------------------------
     async def _call(self, fn, *args, change=True):
@@ -78,9 +83,11 @@ class LookdevApp:
             result = await run_in_threadpool(run, fn, *args)
         except (controls.EditError, UsdHairError) as error:
             return JSONResponse({"error": str(error)}, status_code=400)
-        except Exception as error:   # never take the session down with one request
+        except Exception as error:  # never take the session down with one request
             log.exception("look-dev request failed")
-            return JSONResponse({"error": f"internal error: {type(error).__name__}: {error}"}, status_code=500)
+            return JSONResponse(
+                {"error": f"internal error: {type(error).__name__}: {error}"}, status_code=500
+            )
         return JSONResponse({"ok": True, "result": result, "state": await self._state()})
 
     async def _body(self, request: Request) -> dict:
@@ -99,12 +106,24 @@ class LookdevApp:
         view = self.view
 
         def read():
-            return {"prim": self.prim, "prims": view.prims, "values": self._values(),
-                    "canUndo": view.look.can_undo, "canRedo": view.look.can_redo,
-                    "modified": view.look.modified, "lookPath": self.look_path,
-                    "aov": view.aov, "rig": view.staging.rig, "hasSnapshot": self.snapshot is not None,
-                    "view": {"yaw": view.staging.yaw, "pitch": view.staging.pitch,
-                             "distance": view.staging.distance}}
+            return {
+                "prim": self.prim,
+                "prims": view.prims,
+                "values": self._values(),
+                "canUndo": view.look.can_undo,
+                "canRedo": view.look.can_redo,
+                "modified": view.look.modified,
+                "lookPath": self.look_path,
+                "aov": view.aov,
+                "rig": view.staging.rig,
+                "hasSnapshot": self.snapshot is not None,
+                "view": {
+                    "yaw": view.staging.yaw,
+                    "pitch": view.staging.pitch,
+                    "distance": view.staging.distance,
+                },
+            }
+
         return await run_in_threadpool(view.read, read)
 
     # -- routes -----------------------------------------------------------------------------
@@ -112,8 +131,10 @@ class LookdevApp:
         with open(os.path.join(STATIC, "index.html"), encoding="utf-8") as stream:
             html = stream.read()
         # no-referrer: the token in the URL must not leak to a link the page opens.
-        return HTMLResponse(html.replace("__TOKEN__", self.token),
-                            headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"})
+        return HTMLResponse(
+            html.replace("__TOKEN__", self.token),
+            headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"},
+        )
 
     async def asset(self, request):
         name = request.path_params["name"]
@@ -125,8 +146,9 @@ class LookdevApp:
     async def schema(self, request):
         from usdhair.rendering.film import BEAUTY, COMPONENTS
 
-        return JSONResponse({**controls.description(), "aovs": [BEAUTY, *COMPONENTS],
-                             "rigs": staging.rig_names()})
+        return JSONResponse(
+            {**controls.description(), "aovs": [BEAUTY, *COMPONENTS], "rigs": staging.rig_names()}
+        )
 
     async def state(self, request):
         return JSONResponse(await self._state())
@@ -136,14 +158,16 @@ class LookdevApp:
         prim = body.get("prim", self.prim)
         if prim not in self.view.prims:
             return JSONResponse({"error": f"{prim!r} is not a curves prim of this stage"}, status_code=400)
-        return await self._call(self.view.look.set, prim, body.get("name"), body.get("value"),
-                                body.get("gesture"))
+        return await self._call(
+            self.view.look.set, prim, body.get("name"), body.get("value"), body.get("gesture")
+        )
 
     async def select(self, request):
         body = await self._body(request)
         if body.get("prim") not in self.view.prims:
-            return JSONResponse({"error": f"{body.get('prim')!r} is not a curves prim of this stage"},
-                                status_code=400)
+            return JSONResponse(
+                {"error": f"{body.get('prim')!r} is not a curves prim of this stage"}, status_code=400
+            )
         self.prim = body["prim"]
         return JSONResponse({"ok": True, "state": await self._state()})
 
@@ -215,8 +239,11 @@ class LookdevApp:
             png = await run_in_threadpool(self.view.change, contact_sheet, self.view)
         except UsdHairError as error:
             return JSONResponse({"error": str(error)}, status_code=400)
-        return Response(png, media_type="image/png",
-                        headers={"Content-Disposition": 'inline; filename="contact_sheet.png"'})
+        return Response(
+            png,
+            media_type="image/png",
+            headers={"Content-Disposition": 'inline; filename="contact_sheet.png"'},
+        )
 
     async def frames_socket(self, websocket: WebSocket):
         await websocket.accept()
@@ -233,17 +260,28 @@ class LookdevApp:
                 frame = self.view.frame
                 if frame is not None and frame.version != sent:
                     sent = frame.version
-                    await websocket.send_text(json.dumps({
-                        "type": "frame", "version": frame.version, "generation": frame.generation,
-                        "spp": frame.spp, "target": frame.target_spp, "seconds": frame.seconds,
-                        "aov": frame.aov, "warnings": frame.warnings[:5], "error": self.view.error}))
+                    await websocket.send_text(
+                        json.dumps(
+                            {
+                                "type": "frame",
+                                "version": frame.version,
+                                "generation": frame.generation,
+                                "spp": frame.spp,
+                                "target": frame.target_spp,
+                                "seconds": frame.seconds,
+                                "aov": frame.aov,
+                                "warnings": frame.warnings[:5],
+                                "error": self.view.error,
+                            }
+                        )
+                    )
                     await websocket.send_bytes(frame.png)
                 elif self.view.error:
                     await websocket.send_text(json.dumps({"type": "error", "error": self.view.error}))
                 event.clear()
                 try:
                     await asyncio.wait_for(event.wait(), timeout=5.0)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     pass
         except (WebSocketDisconnect, RuntimeError):
             pass

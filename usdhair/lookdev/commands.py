@@ -42,13 +42,17 @@ def default_look_path(stage_path: str) -> str:
 def lookdev_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="usdhair lookdev",
-        description="Open a stage in the browser look-dev app (edits go to a separate look layer).")
+        description="Open a stage in the browser look-dev app (edits go to a separate look layer).",
+    )
     parser.add_argument("stage", help="USD stage to look-dev")
     parser.add_argument("--port", type=_port, default=0, help="port to listen on (default: any free port)")
-    parser.add_argument("--host", default=DEFAULT_HOST,
-                        help="address to bind (default 127.0.0.1: only this machine)")
+    parser.add_argument(
+        "--host", default=DEFAULT_HOST, help="address to bind (default 127.0.0.1: only this machine)"
+    )
     parser.add_argument("--look", help="look layer to load and save (default: <stage>.look.usda)")
-    parser.add_argument("--spp", type=_positive_int, default=16, help="samples the view refines to (default 16)")
+    parser.add_argument(
+        "--spp", type=_positive_int, default=16, help="samples the view refines to (default 16)"
+    )
     parser.add_argument("--width", type=_positive_int, default=512, help="view width in pixels (default 512)")
     parser.add_argument("--no-browser", action="store_true", help="print the URL, do not open a browser")
     return parser
@@ -59,8 +63,8 @@ def lookdev_main(argv) -> int:
     import uvicorn
 
     from usdhair.lookdev.app import build_app
-    from usdhair.lookdev.server import listen
     from usdhair.lookdev.live import LiveView
+    from usdhair.lookdev.server import listen
     from usdhair.usd.scene import open_stage
 
     stage = open_stage(args.stage)
@@ -75,8 +79,11 @@ def lookdev_main(argv) -> int:
     shown = f"[{host}]" if ":" in host else host
     url = f"http://{shown}:{port}/?token={token}"
     if args.host != DEFAULT_HOST:
-        print(f"usdhair lookdev: warning: listening on {args.host}, reachable from other machines; "
-              "anyone with the URL can edit this look", file=sys.stderr)
+        print(
+            f"usdhair lookdev: warning: listening on {args.host}, reachable from other machines; "
+            "anyone with the URL can edit this look",
+            file=sys.stderr,
+        )
     print(url, flush=True)
     print(f"look layer: {look_path} (saved from the page); Ctrl-C to stop", file=sys.stderr, flush=True)
     if not args.no_browser:
@@ -95,15 +102,21 @@ def lookdev_main(argv) -> int:
 def turntable_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="usdhair turntable",
-        description="Render the groom turning through 360 degrees (one PNG per frame).")
+        description="Render the groom turning through 360 degrees (one PNG per frame).",
+    )
     parser.add_argument("stage", help="USD stage (or a look layer saved by usdhair lookdev)")
     parser.add_argument("--frames", type=_positive_int, default=36, help="frames in the turn (default 36)")
-    parser.add_argument("-o", "--output", default="turntable.####.png",
-                        help="frame path; a run of # is replaced by the zero-padded frame number "
-                        "(default turntable.####.png)")
+    parser.add_argument(
+        "-o",
+        "--output",
+        default="turntable.####.png",
+        help="frame path; a run of # is replaced by the zero-padded frame number "
+        "(default turntable.####.png)",
+    )
     parser.add_argument("--look", help="look layer to apply on top of the stage")
-    parser.add_argument("--rig", default="stage", help="light rig: stage (default), lookdev:<direction>, "
-                        "three-point or dome")
+    parser.add_argument(
+        "--rig", default="stage", help="light rig: stage (default), lookdev:<direction>, three-point or dome"
+    )
     parser.add_argument("--spp", type=_positive_int, default=16, help="samples per pixel (default 16)")
     parser.add_argument("--width", type=_positive_int, default=512, help="image width (default 512)")
     parser.add_argument("--seed", type=int, default=0)
@@ -122,6 +135,7 @@ def frame_path(pattern: str, index: int) -> str:
 
 def turntable_main(argv) -> int:
     args = turntable_parser().parse_args(argv)
+    from usdhair.cli import _working_space
     from usdhair.lookdev import staging as staging_mod
     from usdhair.lookdev.live import view_resolution
     from usdhair.lookdev.look_layer import LookLayer
@@ -129,10 +143,11 @@ def turntable_main(argv) -> int:
     from usdhair.rendering.options import RenderOptions
     from usdhair.rendering.session import RenderSession
     from usdhair.usd.scene import open_stage
-    from usdhair.cli import _working_space
 
     if args.rig not in staging_mod.rig_names():
-        raise UsdHairError(f"unknown light rig {args.rig!r}; choose from {', '.join(staging_mod.rig_names())}")
+        raise UsdHairError(
+            f"unknown light rig {args.rig!r}; choose from {', '.join(staging_mod.rig_names())}"
+        )
     if not args.output.lower().endswith(".png"):
         raise OutputError("turntable frames are PNG: end the path with .png", file=args.output)
     directory = os.path.dirname(os.path.abspath(args.output))
@@ -145,16 +160,22 @@ def turntable_main(argv) -> int:
         LookLayer(stage, args.look)
     stage_rig = staging_mod.Staging(stage)
     stage_rig.set_rig(args.rig)
-    options = RenderOptions(spp=args.spp, seed=args.seed, resolution=view_resolution(stage, args.width),
-                            camera=staging_mod.CAMERA, skip_invalid=True)
+    options = RenderOptions(
+        spp=args.spp,
+        seed=args.seed,
+        resolution=view_resolution(stage, args.width),
+        camera=staging_mod.CAMERA,
+        skip_invalid=True,
+    )
     yaw0, pitch, distance = stage_rig.home
     with RenderSession(stage, options) as session:
         for index in range(args.frames):
             stage_rig.set_view(yaw0 + 360.0 * index / args.frames, pitch, distance)
             beauty = session.render()["beauty"]
             path = frame_path(args.output, index + 1)
-            output.write_preview(path, beauty[..., :3], alpha=beauty[..., 3],
-                                 source_colorspace=_working_space())
+            output.write_preview(
+                path, beauty[..., :3], alpha=beauty[..., 3], source_colorspace=_working_space()
+            )
             if not args.quiet:
                 print(f"{path} ({index + 1}/{args.frames})", file=sys.stderr, flush=True)
     return 0

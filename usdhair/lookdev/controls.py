@@ -38,23 +38,32 @@ class EditError(ValueError):
 
 @dataclass(frozen=True)
 class Control:
-    name: str               # attribute name, e.g. hair:specular:roughness
-    kind: str               # float | color | bool | token
-    group: str              # displayGroup, "Parent:Child" for a sub-panel
-    label: str              # displayName
+    name: str  # attribute name, e.g. hair:specular:roughness
+    kind: str  # float | color | bool | token
+    group: str  # displayGroup, "Parent:Child" for a sub-panel
+    label: str  # displayName
     doc: str
-    fallback: object        # schema fallback (float, [r, g, b], bool or token)
-    soft: tuple             # (min, max) slider range, None where unbounded
-    hard: tuple             # (min, max) accepted range, None where unbounded
-    tokens: tuple           # allowedTokens (token controls)
-    models: tuple           # hair:model tokens this control applies to
-    unlinked_only: bool     # part of the second (multiple-scattering) set
+    fallback: object  # schema fallback (float, [r, g, b], bool or token)
+    soft: tuple  # (min, max) slider range, None where unbounded
+    hard: tuple  # (min, max) accepted range, None where unbounded
+    tokens: tuple  # allowedTokens (token controls)
+    models: tuple  # hair:model tokens this control applies to
+    unlinked_only: bool  # part of the second (multiple-scattering) set
 
     def as_json(self) -> dict:
-        return {"name": self.name, "kind": self.kind, "group": self.group, "label": self.label,
-                "doc": self.doc, "fallback": self.fallback, "soft": list(self.soft),
-                "hard": list(self.hard), "tokens": list(self.tokens),
-                "models": list(self.models), "unlinkedOnly": self.unlinked_only}
+        return {
+            "name": self.name,
+            "kind": self.kind,
+            "group": self.group,
+            "label": self.label,
+            "doc": self.doc,
+            "fallback": self.fallback,
+            "soft": list(self.soft),
+            "hard": list(self.hard),
+            "tokens": list(self.tokens),
+            "models": list(self.models),
+            "unlinkedOnly": self.unlinked_only,
+        }
 
 
 def _definition():
@@ -62,7 +71,9 @@ def _definition():
 
     definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(usdhair.SCHEMA_NAME)
     if definition is None:
-        raise RuntimeError(f"the {usdhair.SCHEMA_NAME} schema is not registered (usdhair/schema/plugInfo.json)")
+        raise RuntimeError(
+            f"the {usdhair.SCHEMA_NAME} schema is not registered (usdhair/schema/plugInfo.json)"
+        )
     return definition
 
 
@@ -71,7 +82,7 @@ def _limit(limits: dict, which: str, bound: str):
     if value is None:
         return None
     try:
-        return [float(v) for v in value]     # color limits are float3
+        return [float(v) for v in value]  # color limits are float3
     except TypeError:
         return float(value)
 
@@ -90,8 +101,10 @@ def _json_value(kind: str, value):
 def controls() -> dict[str, Control]:
     """Every ``HairShadingAPI`` attribute as a control, keyed by attribute name."""
     definition = _definition()
-    model_tokens = tuple(str(t) for t in (
-        definition.GetAttributeDefinition(MODEL_ATTRIBUTE).GetMetadata("allowedTokens") or ()))
+    model_tokens = tuple(
+        str(t)
+        for t in (definition.GetAttributeDefinition(MODEL_ATTRIBUTE).GetMetadata("allowedTokens") or ())
+    )
     names = [str(n) for n in definition.GetPropertyNames()]
     namespaced = {t for t in model_tokens if any(n.startswith(f"hair:{t}:") for n in names)}
     plain_models = tuple(t for t in model_tokens if t not in namespaced)
@@ -107,7 +120,8 @@ def controls() -> dict[str, Control]:
         owner = next((t for t in namespaced if name.startswith(f"hair:{t}:")), None)
         models = model_tokens if name == MODEL_ATTRIBUTE else ((owner,) if owner else plain_models)
         result[name] = Control(
-            name=name, kind=kind,
+            name=name,
+            kind=kind,
             group=str(attr.GetMetadata("displayGroup") or "Other"),
             label=str(attr.GetMetadata("displayName") or name.rsplit(":", 1)[-1]),
             doc=str(attr.GetDocumentation() or ""),
@@ -116,7 +130,8 @@ def controls() -> dict[str, Control]:
             hard=(_limit(limits, "hard", "minimum"), _limit(limits, "hard", "maximum")),
             tokens=tuple(str(t) for t in (attr.GetMetadata("allowedTokens") or ())),
             models=models,
-            unlinked_only=name.startswith(UNLINKED_NAMESPACE))
+            unlinked_only=name.startswith(UNLINKED_NAMESPACE),
+        )
     return result
 
 
@@ -133,8 +148,12 @@ def panels() -> list[dict]:
 
 def description() -> dict:
     """What the page needs to build its controls (JSON-serialisable)."""
-    return {"controls": {n: c.as_json() for n, c in controls().items()}, "panels": panels(),
-            "modelAttribute": MODEL_ATTRIBUTE, "linkAttribute": LINK_ATTRIBUTE}
+    return {
+        "controls": {n: c.as_json() for n, c in controls().items()},
+        "panels": panels(),
+        "modelAttribute": MODEL_ATTRIBUTE,
+        "linkAttribute": LINK_ATTRIBUTE,
+    }
 
 
 def _fmt(value) -> str:
@@ -159,11 +178,15 @@ def _check_range(control: Control, values: list[float]) -> None:
         lo = low[i] if isinstance(low, list) else low
         hi = high[i] if isinstance(high, list) else high
         if lo is not None and v < lo:
-            raise EditError(f"{control.label} ({control.name}): {_fmt(values if len(values) > 1 else v)} "
-                            f"is below the hard minimum {_fmt(low)}")
+            raise EditError(
+                f"{control.label} ({control.name}): {_fmt(values if len(values) > 1 else v)} "
+                f"is below the hard minimum {_fmt(low)}"
+            )
         if hi is not None and v > hi:
-            raise EditError(f"{control.label} ({control.name}): {_fmt(values if len(values) > 1 else v)} "
-                            f"is above the hard maximum {_fmt(high)}")
+            raise EditError(
+                f"{control.label} ({control.name}): {_fmt(values if len(values) > 1 else v)} "
+                f"is above the hard maximum {_fmt(high)}"
+            )
 
 
 def check_edit(name, value):
@@ -186,8 +209,9 @@ def check_edit(name, value):
             raise EditError(f"{control.label} ({control.name}) needs true or false, got {value!r}")
         return value
     if not isinstance(value, str) or value not in control.tokens:
-        raise EditError(f"{control.label} ({control.name}): {value!r} is not one of "
-                        f"{', '.join(control.tokens)}")
+        raise EditError(
+            f"{control.label} ({control.name}): {value!r} is not one of {', '.join(control.tokens)}"
+        )
     return value
 
 

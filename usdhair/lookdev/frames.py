@@ -27,8 +27,9 @@ def _processor():
 
     config = output.load_ocio_config()
     display = config.getDefaultDisplay()
-    transform = ocio.DisplayViewTransform(src=_working_space() or ocio.ROLE_SCENE_LINEAR,
-                                          display=display, view=config.getDefaultView(display))
+    transform = ocio.DisplayViewTransform(
+        src=_working_space() or ocio.ROLE_SCENE_LINEAR, display=display, view=config.getDefaultView(display)
+    )
     return config.getProcessor(transform).getDefaultCPUProcessor()
 
 
@@ -36,7 +37,7 @@ def to_display(rgb_linear: np.ndarray) -> np.ndarray:
     """(H, W, 3) scene-linear -> (H, W, 3) uint8 through the preview's OCIO view
     (``output.display_transform`` with the CLI's working space, then 8-bit rounding)."""
     values = np.array(rgb_linear[..., :3], dtype=np.float32, copy=True)
-    values[~np.isfinite(values)] = 0.0       # as the preview does
+    values[~np.isfinite(values)] = 0.0  # as the preview does
     flat = values.reshape(-1, 3)
     # The view costs microseconds a pixel; the black background is transformed once.
     lit = np.any(flat != 0.0, axis=1)
@@ -50,8 +51,9 @@ def to_display(rgb_linear: np.ndarray) -> np.ndarray:
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
-    return (struct.pack(">I", len(data)) + kind + data
-            + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+    return (
+        struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+    )
 
 
 def encode_png(rgb8: np.ndarray, level: int = 1) -> bytes:
@@ -62,8 +64,12 @@ def encode_png(rgb8: np.ndarray, level: int = 1) -> bytes:
         raise ValueError(f"encode_png needs (H, W, 3), got {rgb8.shape}")
     rows = np.concatenate([np.zeros((height, 1), np.uint8), rgb8.reshape(height, width * 3)], axis=1)
     header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header)
-            + _chunk(b"IDAT", zlib.compress(rows.tobytes(), level)) + _chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + _chunk(b"IHDR", header)
+        + _chunk(b"IDAT", zlib.compress(rows.tobytes(), level))
+        + _chunk(b"IEND", b"")
+    )
 
 
 def tile(images: list[np.ndarray], columns: int) -> np.ndarray:
@@ -73,5 +79,5 @@ def tile(images: list[np.ndarray], columns: int) -> np.ndarray:
     sheet = np.zeros((rows * height, columns * width, channels), images[0].dtype)
     for index, image in enumerate(images):
         r, c = divmod(index, columns)
-        sheet[r * height:(r + 1) * height, c * width:(c + 1) * width] = image
+        sheet[r * height : (r + 1) * height, c * width : (c + 1) * width] = image
     return sheet

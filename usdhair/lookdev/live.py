@@ -26,19 +26,19 @@ from usdhair.lookdev import frames
 from usdhair.lookdev.look_layer import LookLayer
 from usdhair.lookdev.staging import CAMERA, Staging
 
-BATCHES = (1, 1, 2, 4)          # the last size repeats
-_SEED_STRIDE = 1_000_003       # batch k renders with seed + k * stride: distinct samples
+BATCHES = (1, 1, 2, 4)  # the last size repeats
+_SEED_STRIDE = 1_000_003  # batch k renders with seed + k * stride: distinct samples
 log = logging.getLogger("usdhair.lookdev")
 
 
 @dataclass
 class Frame:
-    version: int                # bumps on every published image
-    generation: int             # bumps on every change (a new accumulation)
+    version: int  # bumps on every published image
+    generation: int  # bumps on every change (a new accumulation)
     png: bytes
     spp: int
     target_spp: int
-    seconds: float              # since the change that started this generation
+    seconds: float  # since the change that started this generation
     aov: str
     warnings: list = field(default_factory=list)
 
@@ -50,8 +50,16 @@ def curve_prims(stage) -> list[str]:
 
 
 class LiveView:
-    def __init__(self, stage, *, look_path: str | None = None, spp: int = 16, width: int = 512,
-                 seed: int = 0, shadows: str = "ribbons"):
+    def __init__(
+        self,
+        stage,
+        *,
+        look_path: str | None = None,
+        spp: int = 16,
+        width: int = 512,
+        seed: int = 0,
+        shadows: str = "ribbons",
+    ):
         from usdhair.rendering.options import RenderOptions
         from usdhair.rendering.session import RenderSession
 
@@ -63,18 +71,19 @@ class LiveView:
         self.seed = int(seed)
         self.aov = "beauty"
         self.resolution = view_resolution(stage, width)
-        self.options = RenderOptions(spp=1, seed=seed, resolution=self.resolution, camera=CAMERA,
-                                     skip_invalid=True, shadows=shadows)
+        self.options = RenderOptions(
+            spp=1, seed=seed, resolution=self.resolution, camera=CAMERA, skip_invalid=True, shadows=shadows
+        )
         self.session = RenderSession(stage, self.options)
         self._cond = threading.Condition(threading.RLock())
         self._count_lock = threading.Lock()
-        self._waiting = 0                # changes queued behind the batch in flight
+        self._waiting = 0  # changes queued behind the batch in flight
         self._stopped = False
         self._listeners = []
         self._generation = 0
         self._restart()
         self.frame: Frame | None = None
-        self.first_phases: dict = {}     # session phases of the first batch after the last change
+        self.first_phases: dict = {}  # session phases of the first batch after the last change
         self.error: str | None = None
         self._version = 0
         self._thread = threading.Thread(target=self._run, name="usdhair-lookdev", daemon=True)
@@ -120,7 +129,7 @@ class LiveView:
             raise UsdHairError(f"unknown AOV {aov!r}; choose from beauty, {', '.join(COMPONENTS)}")
         with self._cond:
             self.aov = aov
-            if self._sum is not None:     # same samples, another layer: no re-render
+            if self._sum is not None:  # same samples, another layer: no re-render
                 self._publish()
 
     def subscribe(self, callback) -> None:
@@ -142,28 +151,32 @@ class LiveView:
                 try:
                     self._render_batch()
                     self.error = None
-                except Exception as error:    # shown in the page; the next change retries
+                except Exception as error:  # shown in the page; the next change retries
                     if not isinstance(error, UsdHairError):
                         log.exception("look-dev render failed")
-                    self.error = str(error) if isinstance(error, UsdHairError) else (
-                        f"internal error: {type(error).__name__}: {error}")
+                    self.error = (
+                        str(error)
+                        if isinstance(error, UsdHairError)
+                        else (f"internal error: {type(error).__name__}: {error}")
+                    )
                     self._spp_done = self.target_spp
                     self._notify()
-            time.sleep(0)   # let a waiting change take the lock
+            time.sleep(0)  # let a waiting change take the lock
 
     def _render_batch(self):
         batch = min(BATCHES[min(self._batch, len(BATCHES) - 1)], self.target_spp - self._spp_done)
         self.options.spp = batch
         self.options.seed = self.seed + self._batch * _SEED_STRIDE
         images = self.session.render()
-        weighted = {name: image.astype(np.float64) * batch for name, image in images.items()
-                    if name != "depth"}
+        weighted = {
+            name: image.astype(np.float64) * batch for name, image in images.items() if name != "depth"
+        }
         if self._sum is None:
             self._sum = weighted
         else:
             for name, image in weighted.items():
                 self._sum[name] += image
-        if self._batch == 0:   # what the session did for the change (sync, bvh, tables, render)
+        if self._batch == 0:  # what the session did for the change (sync, bvh, tables, render)
             self.first_phases = dict(images.stats.get("phases", {}))
         self._spp_done += batch
         self._batch += 1
@@ -177,17 +190,25 @@ class LiveView:
     def _publish(self):
         rgb = self.image()[..., :3]
         self._version += 1
-        self.frame = Frame(version=self._version, generation=self._generation,
-                           png=frames.encode_png(frames.to_display(rgb)), spp=self._spp_done,
-                           target_spp=self.target_spp, seconds=time.perf_counter() - self._started,
-                           aov=self.aov, warnings=getattr(self, "_warnings", []))
+        self.frame = Frame(
+            version=self._version,
+            generation=self._generation,
+            png=frames.encode_png(frames.to_display(rgb)),
+            spp=self._spp_done,
+            target_spp=self.target_spp,
+            seconds=time.perf_counter() - self._started,
+            aov=self.aov,
+            warnings=getattr(self, "_warnings", []),
+        )
         self._notify()
 
     def _notify(self):
         for callback in list(self._listeners):
             callback()
 
-    def wait_for(self, spp: int | None = None, generation: int | None = None, timeout: float = 120.0) -> Frame:
+    def wait_for(
+        self, spp: int | None = None, generation: int | None = None, timeout: float = 120.0
+    ) -> Frame:
         """Block until the current generation (or ``generation``) has ``spp`` samples
         (default: the target); for tests, benchmarks and the turntable."""
         deadline = time.monotonic() + timeout
@@ -217,6 +238,7 @@ class LiveView:
 def view_resolution(stage, width: int) -> tuple[int, int]:
     """``width`` pixels across at the render settings' aspect (640×480 without)."""
     from usdhair.usd.scene import DEFAULT_RESOLUTION
+
     from pxr import UsdRender
 
     w, h = DEFAULT_RESOLUTION

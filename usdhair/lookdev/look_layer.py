@@ -20,12 +20,20 @@ import usdhair
 from usdhair.errors import OutputError, SceneError
 from usdhair.lookdev import controls
 
-_NONE = object()   # "the look layer had no opinion"
+_NONE = object()  # "the look layer had no opinion"
 
 # Root layer metadata a saved look carries over, so tools that check stage hygiene
 # (usdhair validate) see the same stage the source describes.
-_STAGE_METADATA = ("defaultPrim", "upAxis", "metersPerUnit", "startTimeCode", "endTimeCode",
-                   "timeCodesPerSecond", "framesPerSecond", "renderSettingsPrimPath")
+_STAGE_METADATA = (
+    "defaultPrim",
+    "upAxis",
+    "metersPerUnit",
+    "startTimeCode",
+    "endTimeCode",
+    "timeCodesPerSecond",
+    "framesPerSecond",
+    "renderSettingsPrimPath",
+)
 
 
 @dataclass
@@ -122,7 +130,12 @@ class LookLayer:
         top = self._undo[-1] if self._undo else None
         before = self._spec_value(prim_path, name)
         self._author(prim_path, name, value)
-        if gesture is not None and top and top.gesture == gesture and (top.prim, top.name) == (prim_path, name):
+        if (
+            gesture is not None
+            and top
+            and top.gesture == gesture
+            and (top.prim, top.name) == (prim_path, name)
+        ):
             top.after = value
         else:
             self._undo.append(_Edit(prim_path, name, before, value, gesture))
@@ -174,18 +187,19 @@ class LookLayer:
         source = self.stage.GetRootLayer()
         out = Sdf.Layer.CreateAnonymous("usdhair-look-export.usda")
         out.TransferContent(self.layer)
-        out.RemoveInertSceneDescription()     # the empty overs of prims never edited
+        out.RemoveInertSceneDescription()  # the empty overs of prims never edited
         source_path = source.realPath or source.identifier
         try:
             reference = os.path.relpath(source_path, os.path.dirname(os.path.abspath(path)))
-        except ValueError:   # another drive (Windows)
+        except ValueError:  # another drive (Windows)
             reference = source_path
         out.subLayerPaths = [reference]
         for key in _STAGE_METADATA:
             if source.pseudoRoot.HasInfo(key):
                 out.pseudoRoot.SetInfo(key, source.pseudoRoot.GetInfo(key))
-        out.documentation = (f"usdhair look layer over {os.path.basename(source_path)} "
-                             "(written by usdhair lookdev)")
+        out.documentation = (
+            f"usdhair look layer over {os.path.basename(source_path)} (written by usdhair lookdev)"
+        )
         return out.ExportToString()
 
     def save(self, path: str) -> str:
@@ -195,8 +209,7 @@ class LookLayer:
         text = self.export_text(path)
         directory = os.path.dirname(path)
         try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp",
-                                       dir=directory)
+            fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp", dir=directory)
         except OSError as error:
             raise OutputError(f"cannot save the look: {error.strerror}", file=path) from None
         try:

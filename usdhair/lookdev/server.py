@@ -41,8 +41,12 @@ class BackgroundServer:
         self.base = f"http://127.0.0.1:{port}"
         self.url = f"{self.base}/?token={self.token}"
         self.server = uvicorn.Server(uvicorn.Config(app, log_level="warning", ws="websockets-sansio"))
-        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]},
-                                       name="usdhair-lookdev-server", daemon=True)
+        self.thread = threading.Thread(
+            target=self.server.run,
+            kwargs={"sockets": [self.sock]},
+            name="usdhair-lookdev-server",
+            daemon=True,
+        )
 
     def __enter__(self):
         self.thread.start()

@@ -19,15 +19,17 @@ ROOT = "/UsdhairLookdev"
 CAMERA = f"{ROOT}/Camera"
 RIG = f"{ROOT}/Rig"
 STAGE_RIG = "stage"
-DOME_COLOR = (0.03, 0.03, 0.035)        # the dim dome of the bundled look-dev stage
-KEY_INTENSITY = 3.0                     # its key light
+DOME_COLOR = (0.03, 0.03, 0.035)  # the dim dome of the bundled look-dev stage
+KEY_INTENSITY = 3.0  # its key light
 
 
 def _lookdev_rigs():
     from usdhair.groom import LOOKDEV_LIGHTS
 
-    return {f"lookdev:{name}": [("distant", direction, KEY_INTENSITY), ("dome", None, DOME_COLOR)]
-            for name, direction in LOOKDEV_LIGHTS.items()}
+    return {
+        f"lookdev:{name}": [("distant", direction, KEY_INTENSITY), ("dome", None, DOME_COLOR)]
+        for name, direction in LOOKDEV_LIGHTS.items()
+    }
 
 
 def rig_names() -> list[str]:
@@ -38,8 +40,12 @@ def rig_names() -> list[str]:
 
 def _rig(name: str):
     rigs = _lookdev_rigs()
-    rigs["three-point"] = [("distant", (0.6, 0.7, 0.8), 3.0), ("distant", (-0.8, 0.2, 0.5), 0.8),
-                           ("distant", (0.3, 0.6, -0.9), 2.5), ("dome", None, DOME_COLOR)]
+    rigs["three-point"] = [
+        ("distant", (0.6, 0.7, 0.8), 3.0),
+        ("distant", (-0.8, 0.2, 0.5), 0.8),
+        ("distant", (0.3, 0.6, -0.9), 2.5),
+        ("dome", None, DOME_COLOR),
+    ]
     rigs["dome"] = [("dome", None, (0.6, 0.6, 0.6))]
     if name not in rigs:
         raise SceneError(f"unknown light rig {name!r}; choose from {', '.join(rig_names())}")
@@ -86,10 +92,18 @@ class Staging:
             camera = UsdGeom.Camera.Define(stage, CAMERA)
             if source is not None:
                 src = UsdGeom.Camera(source)
-                for getter in ("Projection", "FocalLength", "HorizontalAperture", "VerticalAperture",
-                               "HorizontalApertureOffset", "VerticalApertureOffset"):
+                for getter in (
+                    "Projection",
+                    "FocalLength",
+                    "HorizontalAperture",
+                    "VerticalAperture",
+                    "HorizontalApertureOffset",
+                    "VerticalApertureOffset",
+                ):
                     getattr(camera, f"Create{getter}Attr")(getattr(src, f"Get{getter}Attr")().Get())
-                matrix = np.array(UsdGeom.Xformable(source).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+                matrix = np.array(
+                    UsdGeom.Xformable(source).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
+                )
             else:
                 camera.CreateFocalLengthAttr(50.0)
                 camera.CreateHorizontalApertureAttr(24.0)
@@ -141,8 +155,9 @@ class Staging:
         self.pitch = max(-85.0, min(85.0, float(pitch)))
         self.distance = max(self.radius * 0.2, float(distance))
         y, p = math.radians(self.yaw), math.radians(self.pitch)
-        eye = self.target + self.distance * np.array([math.sin(y) * math.cos(p), math.sin(p),
-                                                      math.cos(y) * math.cos(p)])
+        eye = self.target + self.distance * np.array(
+            [math.sin(y) * math.cos(p), math.sin(p), math.cos(y) * math.cos(p)]
+        )
         with Usd.EditContext(self.stage, self.layer):
             camera = UsdGeom.Camera(self.stage.GetPrimAtPath(CAMERA))
             camera.ClearXformOpOrder()
@@ -179,12 +194,11 @@ class Staging:
                     dome.CreateIntensityAttr(1.0)
                     dome.CreateColorAttr(Gf.Vec3f(*value))
                     continue
-                world = np.asarray(direction, float) @ self.view_axes   # camera frame -> world
+                world = np.asarray(direction, float) @ self.view_axes  # camera frame -> world
                 light = UsdLux.DistantLight.Define(self.stage, path)
                 light.CreateAngleAttr(1.0)
                 light.CreateIntensityAttr(value)
                 light.CreateNormalizeAttr(True)
                 light.CreateColorAttr(Gf.Vec3f(1.0, 0.97, 0.92))
-                light.AddTransformOp().Set(_frame(world))   # a distant light shines down its -Z
+                light.AddTransformOp().Set(_frame(world))  # a distant light shines down its -Z
         self.rig = name
-
