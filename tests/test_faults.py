@@ -351,3 +351,27 @@ def test_two_renders_publishing_the_same_pair_never_mix_it(tmp_path):
     assert (folder / "out.exr").read_text() == "B exr"
     assert (folder / "out.png").read_text() == "B png"
     assert sorted(os.listdir(folder)) == ["out.exr", "out.png"]   # the lock file goes too
+
+
+def test_a_ctrl_c_that_usd_swallows_still_stops_the_render(shot, capsys, monkeypatch):
+    """USD catches a KeyboardInterrupt raised while it imports a Python module during
+    stage opening (it printed a warning and the render ran on, for hours at high spp)."""
+    from usdhair.usd import scene
+
+    real_open = scene.open_stage
+
+    def open_and_swallow(path):
+        stage = real_open(path)
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass                     # what TfScriptModuleLoader did with it
+        return stage
+
+    monkeypatch.setattr(scene, "open_stage", open_and_swallow)
+    code, err = run(["render", STAGE, "-o", shot / "out.exr", "--spp", "500", "--resolution", "16x12", "-q"],
+                    capsys)
+    assert code == 130 and "interrupted; no image was written" in err, err
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # given back
+    assert_pair_untouched(shot)

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import re
+import signal
 import sys
 import time
 
@@ -185,6 +186,45 @@ def _expand_frame_tokens(name, frame):
         return f"{int(frame):0{pad}d}"
 
     return _FRAME_TOKEN.sub(digits, name)
+
+
+class _CtrlC:
+    """A Ctrl-C that cannot be lost. USD swallows a KeyboardInterrupt raised while its C++
+    imports a Python module (``pxr.UsdShade`` as a stage opens: the render then ran on);
+    the handler remembers it and :meth:`check` raises it again at the next safe point.
+    Disarmed before publishing, whose own guard takes over (rendering/publish.py)."""
+
+    def __init__(self):
+        self.caught = False
+        self.previous = None
+
+    def arm(self):
+        self.caught = False
+        try:
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not ignored
+                self.previous = signal.signal(signal.SIGINT, self._handle)
+        except ValueError:  # not the main thread
+            pass
+
+    def _handle(self, signum, frame):
+        self.caught = True
+        raise KeyboardInterrupt
+
+    def check(self):
+        if self.caught:
+            raise KeyboardInterrupt
+
+    def release(self):
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+            self.previous = None
+
+    def disarm(self):
+        self.release()
+        self.check()
+
+
+_CTRL_C = _CtrlC()
 
 
 def _peak_memory_mb():
@@ -391,9 +431,17 @@ def cmd_render(args) -> int:
     if args.output:
         _check_outputs(args.output, _preview_of(args.output, args), args.checkpoint)
     _check_checkpoint(args)
+    _CTRL_C.arm()
     stage = open_stage(args.stage)
+    _CTRL_C.check()
     _check_composition(stage, args.stage)
-    progress = _progress_for(args)
+    shown = _progress_for(args)
+
+    def progress(done, total):  # after every pass: a safe point for a swallowed Ctrl-C
+        _CTRL_C.check()
+        if shown:
+            shown(done, total)
+
     options = RenderOptions(spp=args.spp, seed=args.seed, resolution=args.resolution,
                             camera=args.camera, aovs=aovs, time=args.frame,
                             curve_shape=args.curve_shape, skip_invalid=args.skip_invalid,
@@ -414,8 +462,7 @@ def cmd_render(args) -> int:
                                                   ("checkpoint", args.checkpoint)])
         if args.verbose >= 2:
             _print_settings(args, session, out_path)
-        if progress:
-            progress(0, args.spp)
+        progress(0, args.spp)
         if args.integrator == "path":
             from usdhair.integrators import path as pathtrace
 
@@ -440,6 +487,7 @@ def cmd_render(args) -> int:
         return 1
     finally:
         session.close()
+    _CTRL_C.disarm()
     for warning in result.stats["warnings"]:
         print(f"usdhair: warning: {warning}", file=sys.stderr)
     stats = result.stats
@@ -571,6 +619,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("usdhair: interrupted; no image was written (existing outputs are untouched)", file=sys.stderr)
         return 130
+    finally:
+        _CTRL_C.release()
 
 
 if __name__ == "__main__":
