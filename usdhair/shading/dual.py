@@ -150,14 +150,15 @@ def assign_sets(ms_single, ms, max_sets=64):
 # --- evaluation -----------------------------------------------------------------------
 
 @njit(cache=True, fastmath=False)
-def shade_point(theta_i, theta_r, phi, p, shift, q, set_index,
-                t_db, t_a_b, t_delta_b, t_sigma_b, t_fs_energy, t_lobe_alpha, t_lobe_beta, lobe_norm,
-                log_tf, sigma2_f, direct_fraction, scratch, out):
+def shade_point(theta_i, theta_r, phi, p, shift, q, set_index, tables, log_tf, sigma2_f, direct_fraction,
+                scratch, out):
     """The six components of one shading point (``out`` (6, 3), overwritten).
 
     p: the curve's ``single`` row; shift: its glint shift; q: its ``ms`` row; set_index:
-    its table set (−1: no multiple scattering); log_tf, sigma2_f: (3,) from the shadow
-    path; scratch: (4, 3) float64 work space (no allocation per point)."""
+    its table set (−1: no multiple scattering); tables: ``KernelTables``; log_tf,
+    sigma2_f: (3,) from the shadow path; scratch: (4, 3) float64 work space (no
+    allocation per point)."""
+    t_db, t_a_b, t_delta_b, t_sigma_b, t_fs_energy, t_lobe_alpha, t_lobe_beta, lobe_norm = tables
     eval_components(theta_i, theta_r, phi, p, shift, scratch)
     for x in range(N_SINGLE):
         for c in range(3):
@@ -220,9 +221,7 @@ def shade_point(theta_i, theta_r, phi, p, shift, q, set_index,
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def shade_kernel(wi, wr, tangent, curve, single, ms, curve_set,
-                 t_db, t_a_b, t_delta_b, t_sigma_b, t_fs_energy, t_lobe_alpha, t_lobe_beta, lobe_norm,
-                 log_tf, sigma2_f, direct_fraction, seed):
+def shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, tables, log_tf, sigma2_f, direct_fraction, seed):
     """Unchecked batch kernel behind ``shade`` (callable from other numba code)."""
     k_count = wi.shape[0]
     out = np.empty((k_count, N_COMPONENTS, 3), dtype=np.float32)
@@ -233,8 +232,7 @@ def shade_kernel(wi, wr, tangent, curve, single, ms, curve_set,
         p = single[row]
         theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
         shift = glint_shift(row, seed, p[L.G_VARIATION])
-        shade_point(theta_i, theta_r, phi, p, shift, ms[row], curve_set[row],
-                    t_db, t_a_b, t_delta_b, t_sigma_b, t_fs_energy, t_lobe_alpha, t_lobe_beta, lobe_norm,
+        shade_point(theta_i, theta_r, phi, p, shift, ms[row], curve_set[row], tables,
                     log_tf[k], sigma2_f[k], float(direct_fraction[k]), scratch, point)
         for x in range(N_COMPONENTS):
             for c in range(3):
@@ -242,10 +240,22 @@ def shade_kernel(wi, wr, tangent, curve, single, ms, curve_set,
     return out
 
 
-def kernel_tables(tables):
-    """The DualTables arrays ``shade_kernel`` reads, in its argument order."""
-    return (tables.db, tables.A_b, tables.delta_b, tables.sigma_b, tables.fs_energy, tables.lobe_alpha,
-            tables.lobe_beta, tables.lobe_norm)
+class KernelTables(NamedTuple):
+    """The DualTables arrays the shading kernels read."""
+
+    db: np.ndarray          # (m,)
+    a_b: np.ndarray         # (m, n_theta, 3)
+    delta_b: np.ndarray     # (m, n_theta, 3)
+    sigma_b: np.ndarray     # (m, n_theta, 3)
+    fs_energy: np.ndarray   # (m, n_theta, 4, 3)
+    lobe_alpha: np.ndarray  # (m, 4)
+    lobe_beta: np.ndarray   # (m, 4)
+    lobe_norm: np.ndarray   # (NORM_N_THETA, NORM_N_T, NORM_N_SIGMA)
+
+
+def kernel_tables(tables) -> KernelTables:
+    return KernelTables(tables.db, tables.A_b, tables.delta_b, tables.sigma_b, tables.fs_energy,
+                        tables.lobe_alpha, tables.lobe_beta, tables.lobe_norm)
 
 
 def shade(wi, wr, tangent, curve, single, ms_single, ms, curve_set, tables, log_tf, sigma2_f, direct_fraction, seed):
@@ -284,7 +294,7 @@ def shade(wi, wr, tangent, curve, single, ms_single, ms, curve_set, tables, log_
     m = tables.A_b.shape[0]
     if n and (curve_set.min() < -1 or curve_set.max() >= m):
         raise IndexError("curve_set refers to a table set that does not exist")
-    return shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, *kernel_tables(tables),
+    return shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, kernel_tables(tables),
                         log_tf, sigma2_f, direct_fraction, np.int64(seed))
 
 
