@@ -184,11 +184,11 @@ def sample_light(table, index, points, key, pixels, first_dim):
 
 
 # --- per-vertex kernels: what every model shares; the models' own are in usdhair.shading --------
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False)  # cheap per vertex: a parallel launch costs more
 def _add_lobes(acc, rows, component, lobes, wi, tangent, throughput, li_weight):
     """The camera's vertices ``rows``: ``throughput · f · cos θi · Li/pdf`` of one light per
     lobe j into film component ``component[j]`` (``lobes`` (len(rows), n, 3))."""
-    for j in prange(rows.shape[0]):
+    for j in range(rows.shape[0]):
         k = rows[j]
         cos = longitudinal_cos(wi[k], tangent[k])
         for x in range(lobes.shape[1]):
@@ -196,12 +196,12 @@ def _add_lobes(acc, rows, component, lobes, wi, tangent, throughput, li_weight):
                 acc[k, component[x], c] += throughput[k, c] * lobes[j, x, c] * cos * li_weight[k, c]
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False)  # cheap per vertex: a parallel launch costs more
 def _add_scattered(acc, rows, f, wi, wr, tangent, throughput, li_weight, first_mesh, backward):
     """Later hair vertices ``rows``: ``throughput · f cos θi · Li/pdf`` into the path's
     component (diffuse after a mesh at the camera, else volumeDiffuse when an event after
     the first, this one included, scattered backward, else volumeTransmission)."""
-    for j in prange(rows.shape[0]):
+    for j in range(rows.shape[0]):
         k = rows[j]
         cos = longitudinal_cos(wi[k], tangent[k])
         _, _, phi = fiber_angles(wi[k], wr[k], tangent[k])
@@ -215,11 +215,11 @@ def _add_scattered(acc, rows, f, wi, wr, tangent, throughput, li_weight, first_m
             acc[k, component, c] += throughput[k, c] * (f[j, c] * cos) * li_weight[k, c]
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False)  # cheap per vertex: a parallel launch costs more
 def _add_mesh(acc, rows, wi, normal, item, tri_color, throughput, li_weight, first, first_mesh):
     """Mesh vertices ``rows``: Lambert with the triangle's color. A mesh reflection turns
     the light back: volumeDiffuse, unless the camera saw a mesh (diffuse)."""
-    for j in prange(rows.shape[0]):
+    for j in range(rows.shape[0]):
         k = rows[j]
         cos = max(wi[k, 0] * normal[k, 0] + wi[k, 1] * normal[k, 1] + wi[k, 2] * normal[k, 2], 0.0)
         color = tri_color[item[k]]
@@ -228,10 +228,10 @@ def _add_mesh(acc, rows, wi, normal, item, tri_color, throughput, li_weight, fir
             acc[k, component, c] += throughput[k, c] * (color[c] / PI * cos) * li_weight[k, c]
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False)  # cheap per vertex: a parallel launch costs more
 def _mesh_sample(rows, normal, item, tri_color, u, wi_out, weight_out, pdf_out, backward_out):
     """Cosine-sampled continuation of mesh vertices ``rows``."""
-    for j in prange(rows.shape[0]):
+    for j in range(rows.shape[0]):
         k = rows[j]
         cosine_hemisphere(normal[k], u[k, 0], u[k, 1], wi_out[k])
         color = tri_color[item[k]]
@@ -242,17 +242,17 @@ def _mesh_sample(rows, normal, item, tri_color, u, wi_out, weight_out, pdf_out, 
                          + wi_out[k, 2] * normal[k, 2], 0.0) / PI
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False)  # cheap per vertex: a parallel launch costs more
 def _mesh_pdf(rows, normal, wi, out):
-    for j in prange(rows.shape[0]):
+    for j in range(rows.shape[0]):
         k = rows[j]
         out[k] = max(wi[k, 0] * normal[k, 0] + wi[k, 1] * normal[k, 1] + wi[k, 2] * normal[k, 2], 0.0) / PI
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False)  # cheap per vertex: a parallel launch costs more
 def _checked_samples(weight, pdf):
     """Samples with a weight that is not finite and ≥ 0, or a pdf not in (0, ∞), are no sample."""
-    for k in prange(weight.shape[0]):
+    for k in range(weight.shape[0]):
         for c in range(3):
             if not (weight[k, c] >= 0.0 and weight[k, c] < math.inf):
                 for cc in range(3):
@@ -278,11 +278,11 @@ def _light_pdf_kernel(position, wi, weight, light):
     return out
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False)  # cheap per vertex: a parallel launch costs more
 def _mis_scale(weight, p_light, p_bsdf):
     """Scale each light sample's weight by its power-heuristic MIS weight
     p_light² / (p_light² + p_bsdf²) (Veach & Guibas 1995, β = 2), in place."""
-    for k in prange(weight.shape[0]):
+    for k in range(weight.shape[0]):
         if not p_light[k] > 0.0:
             continue  # direction the BSDF strategy never counts for this light
         pb = p_bsdf[k]
@@ -377,8 +377,8 @@ class _Shading:
         """Each vertex's continuation: (wi, weight f cos θi / pdf, backward event, the
         Russian-roulette number, the solid-angle pdf; 0: no sample)."""
         n = len(vertex_model)
-        u = uniforms(key, v.pixel, DIM_BOUNCE, 4)
-        u_rr = uniforms(key, v.pixel, DIM_RR, 1)[:, 0]
+        u = uniforms(key, v.pixel, DIM_BOUNCE, DIM_RR - DIM_BOUNCE + 1)  # continuation, then roulette
+        u_rr = u[:, DIM_RR - DIM_BOUNCE]
         wi = -v.wr
         weight = np.zeros((n, 3))
         pdf = np.zeros(n)
