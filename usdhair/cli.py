@@ -373,7 +373,7 @@ def cmd_render(args) -> int:
     options = RenderOptions(spp=args.spp, seed=args.seed, resolution=args.resolution,
                             camera=args.camera, aovs=aovs, time=args.frame,
                             curve_shape=args.curve_shape, skip_invalid=args.skip_invalid,
-                            shadows=args.shadows,
+                            shadows=args.shadows, ms=args.ms,
                             progress=progress)
     session = RenderSession(stage, options)
     early = None
@@ -424,6 +424,7 @@ def cmd_render(args) -> int:
         "usdhair:frame": "default" if args.frame is None else float(args.frame),
         "usdhair:curveShape": args.curve_shape,
         "usdhair:shadows": args.shadows,
+        "usdhair:ms": args.ms,
         "usdhair:integrator": args.integrator,
         **({"usdhair:mis": "off" if args.no_mis else "on",
             "usdhair:maxBounces": args.max_bounces} if args.integrator == "path" else {}),
@@ -468,6 +469,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="trace hair as round tubes or flat ray-facing ribbons")
     r.add_argument("--shadows", choices=("ribbons", "exact", "vertex", "voxel"), default="ribbons",
                    help="how shadow paths through hair are computed (docs/shadows.md; default ribbons)")
+    r.add_argument("--ms", choices=("dual", "transport"), default="dual",
+                   help="artist multiple scattering under the default integrator: dual scattering "
+                   "(default) or tabulated transport (docs/multiple_scattering.md)")
     r.add_argument("--integrator", choices=("dual", "path"), default="dual",
                    help="dual: dual scattering (default); path: the path-traced reference")
     r.add_argument("--max-bounces", type=_positive_int, default=16,

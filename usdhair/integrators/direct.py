@@ -100,12 +100,16 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
             blocked, log_tf, sigma2, direct = (shadow.blocked, shadow.log_tf, shadow.sigma2,
                                                shadow.direct)
         stats.shadow_rays += int(live.sum())
+        lines = None
+        if prepared.ms_lines is not None and n_hair:
+            with Timer(stats, "ms_lines"):   # --ms transport: expected crossings both ways
+                lines = prepared.ms_lines.crossings(li, origin[:n_hair], wi[:n_hair], tfar[:n_hair])
         visible = (~blocked) & live
         weight = weight * visible[:, None]
         with Timer(stats, "shade"):
             _shade_hair(prepared, film, hits, hair_px, wi[:n_hair], wr[:n_hair],
                         weight[:n_hair], log_tf[:n_hair], sigma2[:n_hair], direct[:n_hair],
-                        options)
+                        options, lines)
             if len(mesh_px):
                 _shade_mesh(prepared, film, hits, mesh_px, wi[n_hair:], normal[n_hair:],
                             weight[n_hair:], log_tf[n_hair:])
@@ -119,7 +123,7 @@ def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):
 
 
 def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, direct_fraction,
-                options):
+                options, lines=None):
     if len(pixels) == 0:
         return
     curve = hits.item[pixels]
@@ -136,9 +140,16 @@ def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, di
         from usdhair.shading import dual
 
         direct = direct_fraction[sel]
-        comps = dual.shade(wi[sel], wr[sel], tangent[sel], curve[sel], params.single,
-                           params.ms_single, params.ms, prepared.curve_dual_set,
-                           prepared.dual_tables, log_tf[sel], sigma2[sel], direct, GLINT_SEED)
+        if lines is not None:
+            from usdhair.shading import ms_transport
+
+            comps = ms_transport.shade(wi[sel], wr[sel], tangent[sel], curve[sel], params.single,
+                                       params.ms, prepared.curve_dual_set, prepared.ms_tables,
+                                       lines[0][sel], lines[1][sel], direct, GLINT_SEED)
+        else:
+            comps = dual.shade(wi[sel], wr[sel], tangent[sel], curve[sel], params.single,
+                               params.ms_single, params.ms, prepared.curve_dual_set,
+                               prepared.dual_tables, log_tf[sel], sigma2[sel], direct, GLINT_SEED)
         groups.append((sel, comps, dual.COMPONENT_NAMES, None))
     sel = np.nonzero((model == L.MODEL_ARTIST) & ~ms_on)[0]
     if len(sel):

@@ -7,6 +7,12 @@ import time
 from dataclasses import dataclass, field
 
 
+# Multiple-scattering estimators of the artist model under the default integrator:
+# 'dual' Zinke's dual scattering (usdhair.shading.dual), 'transport' tabulated transport
+# per parameter set (usdhair.shading.ms_tables, ms_transport).
+MS_METHODS = ("dual", "transport")
+
+
 @dataclass
 class RenderOptions:
     spp: int = 4
@@ -20,6 +26,7 @@ class RenderOptions:
     validate: bool = True
     progress: object = None             # callable(done, total) or None
     shadows: str = "ribbons"            # shadow method (usdhair.embree.shadows.METHODS, docs/shadows.md)
+    ms: str = "dual"                    # artist multiple-scattering estimator (MS_METHODS, docs/multiple_scattering.md)
 
     def __post_init__(self):
         if self.spp < 1:
@@ -30,6 +37,8 @@ class RenderOptions:
 
         if self.shadows not in METHODS:
             raise ValueError(f"shadows must be one of {', '.join(METHODS)}")
+        if self.ms not in MS_METHODS:
+            raise ValueError(f"ms must be one of {', '.join(MS_METHODS)}")
 
 
 class RenderResult(dict):

@@ -45,6 +45,8 @@ class Prepared:
     beta2_table: np.ndarray
     physical_derived: object
     shadows: object = None          # shadow method (usdhair.embree.shadows), made by _prepare
+    ms_tables: object = None        # ms_tables.TransportTables of the dual sets (options.ms == 'transport')
+    ms_lines: object = None         # integrators.ms_lines.LightLines (options.ms == 'transport')
 
 
 def _is_shading_property(path) -> bool:
@@ -161,6 +163,7 @@ class RenderSession:
         n = scene.n_curves
         curve_dual_set = np.full(n, -1, np.int32)
         dual_tables = None
+        transport = None
         af_rows = []
         beta_rows = []
         artist_ms = (params.model == L.MODEL_ARTIST) & (params.ms[:, L.MS_ENABLE] > 0.5) if n else np.zeros(0, bool)
@@ -174,6 +177,10 @@ class RenderSession:
                 self._dual_cache = dual.TableCache()
             dual_tables = dual.build_tables(set_rows, set_db, cache=self._dual_cache)
             af, beta2 = dual.shadow_tables(dual_tables)
+            if self.options.ms == "transport":
+                from usdhair.shading import ms_tables as ms_tables_mod
+
+                transport = ms_tables_mod.build_tables(dual_tables, cache=ms_tables_mod.SHARED_CACHE)
             af_rows.append(af.astype(np.float32))
             beta_rows.append(beta2.astype(np.float32))
         n_theta = af_rows[0].shape[1] if af_rows else 2
@@ -197,13 +204,19 @@ class RenderSession:
         shadows = shadows_mod.make_shadows(
             method, self._delegate.embree, scene, light_table,
             shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table))
+        ms_lines = None
+        if transport is not None:
+            from usdhair.integrators.ms_lines import LightLines
+
+            ms_lines = LightLines(self._delegate.embree, scene, light_table,
+                                  shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table))
         return Prepared(
             scene=scene, embree=self._delegate.embree,
             lights=light_table,
             params=params, triangle_color=self._delegate.triangle_color,
             curve_dual_set=curve_dual_set, dual_tables=dual_tables,
             curve_shadow_set=curve_shadow_set, af_table=af_table, beta2_table=beta2_table,
-            physical_derived=physical_derived, shadows=shadows,
+            physical_derived=physical_derived, shadows=shadows, ms_tables=transport, ms_lines=ms_lines,
         )
 
     # -- execute -----------------------------------------------------------------------
