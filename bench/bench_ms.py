@@ -3,6 +3,7 @@
 Usage (from the repository root):
 
     .venv/bin/python bench/bench_ms.py --section slab      # slab Monte Carlo, 4 looks x 5 depths
+    .venv/bin/python bench/bench_ms.py --section slab --azimuth 90   # lit as the canonical slabs are
     .venv/bin/python bench/bench_ms.py --section build     # one-time cost of the transport tables
     .venv/bin/python bench/bench_ms.py --section grooms    # groom x light x look vs the path reference
 
@@ -35,6 +36,7 @@ sys.path.insert(0, os.path.join(ROOT, "bench"))
 from usdhair.shading import layout as L  # noqa: E402
 from usdhair.shading import ms_tables, ms_transport  # noqa: E402
 import test_dual as td  # noqa: E402  (parameter sets, slab Monte Carlo, dual-scattering slab model)
+from test_ms import TransportScene, transport_slab_energy  # noqa: E402  (the transport side of the slab)
 
 D = math.radians
 # Transmission scale of td.forward_row() -> af(0) of its brightest channel (bench_dual --section fidelity)
@@ -49,64 +51,11 @@ def look_row(tt_scale):
     return row
 
 
-class TransportScene:
-    """A td.Scene with the transport tables of its set."""
-
-    def __init__(self, scene, photons=ms_tables.DEFAULT_PHOTONS, seed=0):
-        self.base = scene
-        self.tables = scene.tables
-        t0 = time.perf_counter()
-        self.transport = ms_tables.build_tables(scene.tables, n_photons=photons, seed=seed)
-        self.build_seconds = time.perf_counter() - t0
-
-    def shade(self, wi, wr, n_front, n_behind, dfr, curve):
-        b = self.base
-        return ms_transport.shade(wi, wr, np.broadcast_to(td.X_AXIS, wi.shape), curve, b.single, b.ms, b.curve_set,
-                                  self.transport, n_front, n_behind, dfr, 3)
-
-
-def transport_slab_energy(ts, wi, depth, n_theta=32, n_az=48, n_depth=16):
-    """Energy leaving the slab according to the transport tables, as a renderer would see it
-    (td.dual_scattering_energy's construction): for each view direction the first hair a
-    camera ray hits at depth z; its light line's expected crossings toward the light,
-    z_light cos θi / wi_z, and away from it, (depth − z_light) cos θi / wi_z (what a density
-    field gives); directFraction = exp(−crossings toward the light), the mean of the exact
-    walk's 0/1. out[side, (direct/max ρ, multiple), rgb]."""
-    theta_i = math.asin(wi[0])
-    xt, wt = np.polynomial.legendre.leggauss(n_theta)
-    theta_r, w_theta = 0.5 * math.pi * xt, 0.5 * math.pi * wt
-    az = (np.arange(n_az) + 0.5) * 2 * math.pi / n_az
-    tr, a = np.meshgrid(theta_r, az, indexing="ij")
-    wr = np.stack([np.sin(tr), np.cos(tr) * np.cos(a), np.cos(tr) * np.sin(a)], axis=-1).reshape(-1, 3)
-    solid = (np.cos(tr) * w_theta[:, None] * (2 * math.pi / n_az)).reshape(-1)
-    mu_r = np.abs(wr[:, 2])
-    k = np.cos(np.arcsin(wr[:, 0])) / mu_r
-    xd, wd = np.polynomial.legendre.leggauss(n_depth)
-    y_max = -np.expm1(-k * depth)
-    y = 0.5 * y_max[:, None] * (xd + 1)              # y = 1 − exp(−k z): hit depths by inverse CDF
-    w_y = 0.5 * y_max[:, None] * wd
-    z_hit = -np.log1p(-y) / k[:, None]
-    z_light = np.where(wr[:, 2:3] > 0, z_hit, depth - z_hit)
-    lam_f = (z_light * math.cos(theta_i) / wi[2]).reshape(-1)
-    lam_b = ((depth - z_light) * math.cos(theta_i) / wi[2]).reshape(-1)
-    dirs = np.repeat(np.arange(len(wr)), n_depth)
-    curve = (np.arange(len(dirs)) % td.SLAB_STRANDS).astype(np.int32)
-    out = ts.shade(np.tile(wi, (len(dirs), 1)), wr[dirs], lam_f, lam_b, np.exp(-lam_f), curve).astype(np.float64)
-    radiance = math.cos(theta_i) * np.einsum("dq,dqxc->dxc", w_y, out.reshape(len(wr), n_depth, 6, 3))
-    rho_i = np.interp(theta_i, ts.tables.theta, ts.tables.rho_max[0])
-    result = np.zeros((2, 2, 3))
-    for side, mask in ((0, wr[:, 2] > 0), (1, wr[:, 2] < 0)):
-        flux = np.einsum("d,dxc->xc", (solid * mu_r)[mask], radiance[mask]) / wi[2]
-        result[side, 0] = flux[:4].sum(axis=0) / rho_i
-        result[side, 1] = flux[4:].sum(axis=0)
-    return result
-
-
-def section_slab(photons, table_photons):
+def section_slab(photons, table_photons, azimuth=SLAB_LIGHT[1]):
     print(f"== slab: estimator / Monte Carlo of the multiple scattering ({photons} MC photons per case, "
-          f"transport tables {table_photons} photons per light inclination); light {SLAB_LIGHT[0]:+d} deg / "
-          f"az {SLAB_LIGHT[1]} deg; top / bottom, R G B")
-    wi = td.direction(D(SLAB_LIGHT[0]), D(SLAB_LIGHT[1]))
+          f"transport tables {table_photons} photons per light inclination and slab); light {SLAB_LIGHT[0]:+d} deg / "
+          f"az {azimuth} deg; top / bottom, R G B")
+    wi = td.direction(D(SLAB_LIGHT[0]), D(azimuth))
     summary = {"dual": [], "transport": []}
     for name, tt in LOOKS.items():
         scene = td.slab_scene(look_row(tt))
@@ -222,6 +171,7 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir):
                       f"{tr['secs']:.3f} | {tr['tables']:.1f} |", flush=True)
                 rows.append((groom, light, look, af0, res, path_pass))
                 setup.close()
+                setup.stage.GetRootLayer().Reload()   # the layer is shared by the next Stage.Open
     for ms in ("dual", "transport"):
         e_ms = np.array([r[4][ms]["ms"] for r in rows])
         e_b = np.array([r[4][ms]["beauty"] for r in rows])
@@ -239,6 +189,8 @@ def main():
     parser.add_argument("--section", default="slab")
     parser.add_argument("--photons", type=int, default=200_000, help="slab Monte Carlo photons per case")
     parser.add_argument("--table-photons", type=int, default=ms_tables.DEFAULT_PHOTONS)
+    parser.add_argument("--azimuth", type=float, default=SLAB_LIGHT[1],
+                        help="slab: light azimuth from the slab plane, degrees (90: the canonical slabs' own)")
     parser.add_argument("--resolution", type=int, default=64)
     parser.add_argument("--ref-spp", type=int, default=256, help="path reference passes (two seeds, half each)")
     parser.add_argument("--spp", type=int, default=16, help="dual / transport passes per seed (two seeds)")
@@ -251,7 +203,7 @@ def main():
     args = parser.parse_args()
     for name in args.section.split(","):
         if name == "slab":
-            section_slab(args.photons, args.table_photons)
+            section_slab(args.photons, args.table_photons, args.azimuth)
         elif name == "build":
             section_build()
         elif name == "grooms":

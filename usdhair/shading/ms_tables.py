@@ -49,7 +49,7 @@ N_PHI = 19            # |φ| between light and view azimuth, 10° over [0, 180°
 # Histogram of the arriving direction (bins).
 N_BIN_THETA = 18      # 10°
 N_BIN_PHI = 36        # 10° over [−180°, 180°], azimuth relative to the light's
-SUBSAMPLES = 5        # per bin and axis when the fiber function is averaged over a bin
+SUBSAMPLES = 24       # per cell and axis when the fiber function is averaged over a cell (0.4°)
 N_GLINT_SHIFTS = 8    # strands whose glint shift the table averages over
 THETA_I_LIMIT = math.radians(87.0)  # light along the fibers never enters: the last node is simulated here
 DEFAULT_PHOTONS = 1500              # per light inclination and slab
@@ -172,36 +172,47 @@ def photon_histogram(p, rho_table, theta_i, thickness, n_photons, seed):
 
 @njit(cache=True, fastmath=False)
 def _lobe_factors(p, rho_table, shifts, theta_r, phi_r, m_out, n_out):
-    """Bin-averaged separable parts of f′s_norm: m_out[X, θ bin, θr node] =
-    ⟨M′X(θh)/cos²θd/ρ(θin)⟩ over θin in the bin, n_out[X, φ bin, |φ| node] = ⟨N′X(φr − φin)⟩
-    over φin in the bin and the glint shifts."""
+    """Cell-averaged separable parts of f′s_norm, so that a lobe narrower than the grid keeps
+    its energy instead of aliasing: m_out[X, θ bin, θr node] = ⟨M′X(θh)/cos²θd/ρ(θin)⟩ over
+    θin in the bin and θr within half a node spacing of the node; n_out[X, φ bin, |φ| node]
+    = ⟨N′X(φr − φin)⟩ over φin in the bin, φr within half a spacing and the glint shifts."""
     h_t = PI / N_BIN_THETA
     h_p = 2.0 * PI / N_BIN_PHI
+    h_r = theta_r[1] - theta_r[0]
+    h_k = phi_r[1] - phi_r[0]
     for x in range(N_LOBES):
         for b in range(N_BIN_THETA):
             for r in range(theta_r.shape[0]):
                 acc = 0.0
+                count = 0
                 for s in range(SUBSAMPLES):
                     t_in = -HALF_PI + (b + (s + 0.5) / SUBSAMPLES) * h_t
                     rho = rho_at(rho_table, 0, t_in)
-                    if rho > 1e-250:
-                        th = 0.5 * (t_in + theta_r[r])
-                        acc += m_prime(p, x, th) * inv_cos2_theta_d(0.5 * (theta_r[r] - t_in)) / rho
-                m_out[x, b, r] = acc / SUBSAMPLES
+                    for e in range(SUBSAMPLES):
+                        t_out = theta_r[r] + ((e + 0.5) / SUBSAMPLES - 0.5) * h_r
+                        if abs(t_out) > HALF_PI:
+                            continue
+                        count += 1
+                        if rho > 1e-250:
+                            th = 0.5 * (t_in + t_out)
+                            acc += m_prime(p, x, th) * inv_cos2_theta_d(0.5 * (t_out - t_in)) / rho
+                m_out[x, b, r] = acc / max(count, 1)
         for b in range(N_BIN_PHI):
             for k in range(phi_r.shape[0]):
                 acc = 0.0
                 for s in range(SUBSAMPLES):
                     f_in = -PI + (b + (s + 0.5) / SUBSAMPLES) * h_p
-                    for g in range(shifts.shape[0]):
-                        acc += n_prime(p, x, phi_r[k] - f_in, shifts[g])
-                n_out[x, b, k] = acc / (SUBSAMPLES * shifts.shape[0])
+                    for e in range(SUBSAMPLES):
+                        f_out = phi_r[k] + ((e + 0.5) / SUBSAMPLES - 0.5) * h_k
+                        for g in range(shifts.shape[0]):
+                            acc += n_prime(p, x, f_out - f_in, shifts[g])
+                n_out[x, b, k] = acc / (SUBSAMPLES * SUBSAMPLES * shifts.shape[0])
 
 
 class TransportTables(NamedTuple):
     """Tabulated multiple scattering of m sets (leading axis)."""
     radiance: np.ndarray    # (m, 2, N_THETA_I, N_THICKNESS, N_DEPTH, N_THETA_R, N_PHI, 3) float32; class 0 vD, 1 vT
-    center: np.ndarray      # (m, N_THETA_I, N_THICKNESS, N_DEPTH, 3) float32: θr centroid of the vD radiance
+    center: np.ndarray      # (m, N_THETA_I, N_THICKNESS, N_DEPTH, 3) float32: θr centroid of the vD flux
     photons: int            # per light inclination and slab
 
 
@@ -221,13 +232,24 @@ def build_one_set(row, rho_max, n_photons=DEFAULT_PHOTONS, seed=0):
     n_f = np.empty((N_LOBES, N_BIN_PHI, N_PHI))
     _lobe_factors(p, rho_table, shifts, theta_r_nodes(), phi_nodes(), m_f, n_f)
     w = np.array([[lobe_weight(p, x, c) for c in range(3)] for x in range(N_LOBES)])
+    # The tabulated normalized function must not scatter more than it receives: per arriving
+    # θ bin, max_rgb ∫ f cos θr dωr ≤ 1 on the grid (trapezoid in θr and |φ|, both halves
+    # of the circle). Only rows that a grid-scale lobe at a pole pushes over 1 change.
+    t_r = theta_r_nodes()
+    w_r = np.full(N_THETA_R, t_r[1] - t_r[0]) * np.cos(t_r) ** 2
+    w_r[[0, -1]] *= 0.5
+    w_k = np.full(N_PHI, 2.0 * (PI / (N_PHI - 1)))
+    w_k[[0, -1]] *= 0.5
+    energy = np.einsum("xc,xbr,r,xk->bc", w, m_f, w_r, n_f.mean(axis=1) * w_k[None, :])
+    over = np.maximum(energy.max(axis=1), 1.0)
+    m_f /= over[None, :, None]
     # M[cls, i, j, s, r, k, c] = Σ_X w[X, c] Σ_t m_f[X, t, r] Σ_q hist[cls, i, j, s, t, q, c] n_f[X, q, k]
     radiance = np.einsum("xc,xtr,zijstqc,xqk->zijsrkc", w, m_f, hist, n_f, optimize=True)
     radiance = np.maximum(radiance, 0.0)
-    cos_r = np.cos(theta_r_nodes())
+    cos2_r = np.cos(theta_r_nodes()) ** 2                # the hair measure: flux = radiance · cos²θr dθr dφ
     vd = radiance[VOLUME_DIFFUSE].sum(axis=4)            # (i, j, s, r, c) summed over φ
-    mass = np.einsum("ijsrc,r->ijsc", vd, cos_r)
-    moment = np.einsum("ijsrc,r->ijsc", vd, cos_r * theta_r_nodes())
+    mass = np.einsum("ijsrc,r->ijsc", vd, cos2_r)
+    moment = np.einsum("ijsrc,r->ijsc", vd, cos2_r * theta_r_nodes())
     center = np.where(mass > 0, moment / np.where(mass > 0, mass, 1.0), 0.0)
     return radiance.astype(np.float32), center.astype(np.float32)
 

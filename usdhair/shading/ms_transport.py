@@ -10,10 +10,11 @@ The six components per shading point and light, in dual scattering's order
   light (n_front) and away from it (n_behind), the view inclination θr and |φ|, times the
   artist's color and scale of each.
 
-Hair Volume Diffuse angular offset sB and roughness wB act on the volumeDiffuse radiance
-in θr about its tabulated centroid c: the table is read at c + (θr − c − 2sB)/wB and
-divided by wB, so the offset moves the peak (θh by sB, as the dual-scattering lobe's
-centre) and the roughness widens it, at (nearly) the same energy. Zinke's density factors
+Hair Volume Diffuse angular offset sB and roughness wB act on the volumeDiffuse flux
+profile (radiance · cos²θr, the hair measure) in θr about its tabulated centroid c: it is
+read at θb = c + (θr − c − 2sB)/wB and divided by wB, so the offset moves it by sB in θh
+(as the dual-scattering lobe's centre) and the roughness widens it, at the same energy up
+to what is pushed past a pole. Zinke's density factors
 have no role: the canonical medium's geometry replaces them.
 """
 
@@ -33,6 +34,8 @@ from usdhair.shading.ms_tables import (N_DEPTH, N_PHI, N_THETA_I, N_THETA_R, N_T
 
 HALF_PI = 0.5 * math.pi
 PI = math.pi
+# cos²θr floor when the volumeDiffuse flux profile is moved (as the lobes' cos²θd floor)
+COS2_FLOOR = 1e-2
 
 
 @njit(cache=True, fastmath=False)
@@ -117,8 +120,12 @@ def shade_point(theta_i, theta_r, phi, p, shift, q, set_index, radiance, center,
                                 * center[set_index, ti + e1, ta + e2, tb + e3, c])
             theta_b = cen + (theta_r - cen - 2.0 * back_offset) / back_width
             if abs(theta_b) <= HALF_PI:
-                out[VOLUME_DIFFUSE, c] = back_color * lookup(radiance, set_index, 0, ti, fi, ta, fa, tb, fb,
-                                                             theta_b, phi_abs, c) / back_width
+                # the flux profile (radiance · cos²θr) is what moves and widens
+                flux_ratio = 1.0
+                if back_offset != 0.0 or back_width != 1.0:
+                    flux_ratio = math.cos(theta_b) ** 2 / max(math.cos(theta_r) ** 2, COS2_FLOOR)
+                out[VOLUME_DIFFUSE, c] = back_color * flux_ratio * lookup(
+                    radiance, set_index, 0, ti, fi, ta, fa, tb, fb, theta_b, phi_abs, c) / back_width
         if forward_color > 0.0:
             out[VOLUME_TRANSMISSION, c] = forward_color * lookup(radiance, set_index, 1, ti, fi, ta, fa, tb, fb,
                                                                  theta_r, phi_abs, c)
