@@ -34,7 +34,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 
 from usdhair.shading import layout as L  # noqa: E402
-from usdhair.shading import ms_tables, ms_transport  # noqa: E402
+from usdhair.shading import ms_tables  # noqa: E402
 import test_dual as td  # noqa: E402  (parameter sets, slab Monte Carlo, dual-scattering slab model)
 from test_ms import TransportScene, transport_slab_energy  # noqa: E402  (the transport side of the slab)
 

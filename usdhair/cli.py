@@ -453,6 +453,8 @@ def cmd_render(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from usdhair.rendering.options import MS_METHODS
+
     parser = argparse.ArgumentParser(prog="usdhair", description="USD-native art-directable hair rendering")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -469,7 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="trace hair as round tubes or flat ray-facing ribbons")
     r.add_argument("--shadows", choices=("ribbons", "exact", "vertex", "voxel"), default="ribbons",
                    help="how shadow paths through hair are computed (docs/shadows.md; default ribbons)")
-    r.add_argument("--ms", choices=("dual", "transport"), default="dual",
+    r.add_argument("--ms", choices=MS_METHODS, default="dual",
                    help="artist multiple scattering under the default integrator: dual scattering "
                    "(default) or tabulated transport (docs/multiple_scattering.md)")
     r.add_argument("--integrator", choices=("dual", "path"), default="dual",
