@@ -1,20 +1,19 @@
 """The ``usdhair`` command: argument parsing only; the work is in the modules it calls.
 
 Exit codes: 0 success; 1 the stage has validation errors (nothing written) or a render
-failed; 2 bad input (a file that will not open, a bad option). Errors are one line on
-stderr, never a traceback.
+failed (its files could not be written: a full disk, a size limit); 2 bad input (a file
+that will not open, a bad option, an output that cannot be written); 128 + N a signal N
+(130: Ctrl-C). Errors are one line on stderr, never a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
-import signal
+import re
 import sys
-import tempfile
 import time
 
 
@@ -22,15 +21,49 @@ class UsageError(Exception):
     """A bad combination of options (exit code 2)."""
 
 
+_MAX_PIXELS = 64_000_000
+
+
 def _resolution(text):
     try:
         w, h = text.lower().split("x")
         w, h = int(w), int(h)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}")
-    if w < 1 or h < 1 or w * h > 64_000_000:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    if w < 1 or h < 1 or w * h > _MAX_PIXELS:
         raise argparse.ArgumentTypeError(f"resolution out of range: {text!r}")
     return w, h
+
+
+def _res_pair(values):
+    """``--res W H`` (husk's spelling) as a (W, H) pair, with --resolution's limits."""
+    try:
+        w, h = int(values[0]), int(values[1])
+    except ValueError:
+        raise UsageError(f"--res: expected two whole numbers, got {' '.join(values)!r}") from None
+    if w < 1 or h < 1 or w * h > _MAX_PIXELS:
+        raise UsageError(f"--res: resolution out of range: {w} {h}")
+    return w, h
+
+
+def _threads(text):
+    import numba
+
+    value = _positive_int(text)
+    if value > numba.config.NUMBA_NUM_THREADS:
+        raise argparse.ArgumentTypeError(
+            f"at most {numba.config.NUMBA_NUM_THREADS} on this machine (numba's thread pool), got {value}")
+    return value
+
+
+_VERBOSITY = range(0, 3)
+
+
+def _verbosity(text):
+    value = int(text)
+    if value not in _VERBOSITY:
+        raise argparse.ArgumentTypeError(f"must be 0, 1 or 2, got {value}")
+    return value
 
 
 def _positive_int(text):
@@ -79,21 +112,79 @@ def _aov_list(values):
 
 
 class _ProgressBar:
-    """A one-line progress bar on a terminal; silent otherwise."""
+    """A one-line progress bar, redrawn after every pass (for a terminal)."""
 
     def __init__(self, stream):
         self.stream = stream
         self.start = time.perf_counter()
 
     def __call__(self, done, total):
+        if done == 0:  # the first pass starts: time (and the ETA) from here
+            self.start = time.perf_counter()
         width = 30
         filled = int(width * done / total)
         elapsed = time.perf_counter() - self.start
         self.stream.write(f"\rrendering [{'#' * filled}{'.' * (width - filled)}] "
-                          f"{done}/{total} samples {elapsed:6.1f}s")
+                          f"{done}/{total} samples {elapsed:6.1f}s{_eta(elapsed, done, total):<18}")
         if done == total:
             self.stream.write("\n")
         self.stream.flush()
+
+
+class _ProgressLines:
+    """Plain progress lines for a log file or a farm's capture (no terminal): one before
+    the first pass, then one every ``period`` seconds at most."""
+
+    def __init__(self, stream, period=10.0):
+        self.stream = stream
+        self.period = period
+        self.start = time.perf_counter()
+        self.last = None
+
+    def __call__(self, done, total):
+        now = time.perf_counter()
+        if done == 0:  # the first pass starts: time (and the ETA) from here
+            self.start = now
+        if self.last is not None and now - self.last < self.period and done != 0:
+            return
+        self.last = now
+        elapsed = now - self.start
+        state = "starting" if done == 0 else f"{elapsed:.1f} s elapsed{_eta(elapsed, done, total)}"
+        self.stream.write(f"usdhair: {done}/{total} samples, {state}\n")
+        self.stream.flush()
+
+
+def _eta(elapsed, done, total):
+    if done == 0 or done == total:
+        return ""
+    return f", ETA {elapsed / done * (total - done):.1f} s"
+
+
+def _progress_for(args):
+    """A bar on a terminal, plain periodic lines otherwise; none for -v 0 or --json."""
+    if args.json or args.verbose == 0:
+        return None
+    return _ProgressBar(sys.stderr) if sys.stderr.isatty() else _ProgressLines(sys.stderr)
+
+
+_FRAME_TOKEN = re.compile(r"\$F([1-9]?)|#+")
+
+
+def _expand_frame_tokens(name, frame):
+    """husk's ``$F``, ``$F2``...``$F9`` and usdrecord's ``####`` in an output name: the
+    frame number, zero-padded to the digit or the number of #."""
+    if not _FRAME_TOKEN.search(name):
+        return name
+    if frame is None:
+        raise UsageError(f"{name}: the name has a frame token ($F, $F4, ####); give --frame")
+    if frame != int(frame):
+        raise UsageError(f"{name}: a frame token needs a whole frame number, got --frame {frame:g}")
+
+    def digits(match):
+        pad = len(match.group(0)) if match.group(0).startswith("#") else int(match.group(1) or 1)
+        return f"{int(frame):0{pad}d}"
+
+    return _FRAME_TOKEN.sub(digits, name)
 
 
 def _peak_memory_mb():
@@ -136,34 +227,6 @@ def _check_aovs(aovs):
                          "beauty and depth are always written)")
 
 
-def _check_output_path(path, what="output"):
-    """Fail before rendering when ``path`` cannot be written: not .exr, a directory, or a
-    directory that cannot be created or written to."""
-    from usdhair.errors import OutputError
-
-    if what == "output" and os.path.splitext(path)[1].lower() != ".exr":
-        raise OutputError("the output must be an .exr file (the PNG preview is written beside it)", file=path)
-    if os.path.isdir(path):
-        raise OutputError("is a directory", file=path)
-    parent = os.path.dirname(os.path.abspath(path))
-    while not os.path.exists(parent):  # the nearest ancestor that exists must take new files
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise OutputError(f"cannot create its directory: {parent!r} is a file", file=path)
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputError(f"directory {parent!r} is not writable", file=path)
-
-
-def _make_directory_for(path):
-    from usdhair.errors import OutputError
-
-    directory = os.path.dirname(os.path.abspath(path))
-    try:
-        os.makedirs(directory, exist_ok=True)
-    except OSError as error:
-        raise OutputError(f"cannot create directory {directory!r}: {error.strerror}", file=path) from None
-
-
 def _check_checkpoint(args):
     """Checkpoint options: the path integrator only; a file that can be written; on
     --resume an existing file that loads as a checkpoint (else one line, before rendering)."""
@@ -178,19 +241,21 @@ def _check_checkpoint(args):
         raise UsageError("--checkpoint-every needs --checkpoint PATH")
     if not args.checkpoint:
         return
-    _check_output_path(args.checkpoint, "checkpoint")
+    from usdhair.rendering import publish
+
+    publish.check_target(args.checkpoint)
     if args.resume and not os.path.exists(args.checkpoint):
         print(f"usdhair: warning: {args.checkpoint}: no checkpoint yet; --resume starts from 0 samples",
               file=sys.stderr)
     elif args.resume:
-        from usdhair.integrators import path as pathtrace
         from usdhair.errors import StageError
+        from usdhair.integrators import checkpoint
 
         try:
-            pathtrace.load_checkpoint(args.checkpoint)
-        except pathtrace.CheckpointError as error:  # say so before rendering, keep the file
+            checkpoint.load_checkpoint(args.checkpoint)
+        except checkpoint.CheckpointError as error:  # say so before rendering, keep the file
             raise StageError(f"{error.reason}; cannot resume from it", file=args.checkpoint) from None
-    _make_directory_for(args.checkpoint)
+    publish.make_directory_for(args.checkpoint)
 
 
 def _under_inactive_prim(stage, error) -> bool:
@@ -234,114 +299,42 @@ def _with_light_context(error, session):
     return error
 
 
-@contextlib.contextmanager
-def _sigint_deferred():
-    """Hold Ctrl-C for the block (the renames that publish the outputs); ``caught`` is
-    true afterwards if one arrived."""
-    caught = []
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # nohup, `&`: stays ignored
-        yield caught
-        return
-    try:
-        previous = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
-    except ValueError:  # not the main thread: nothing to defer
-        yield caught
-        return
-    try:
-        yield caught
-    finally:
-        signal.signal(signal.SIGINT, previous)
+def _check_outputs(out_path, preview, checkpoint):
+    """Before rendering: the EXR, its preview and the checkpoint can be published, and
+    the checkpoint is none of the images (it would replace one of them)."""
+    from usdhair.rendering import publish
+
+    publish.check_target(out_path, suffixes=(".exr",))
+    if preview and os.path.isdir(preview):
+        raise publish.OutputError(preview, "it is a directory")
+    if checkpoint:
+        publish.refuse_inputs(checkpoint, [out_path, preview], "checkpoint")
 
 
-def _temporary_beside(path, suffix):
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=f".part{suffix}",
-                               dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    return tmp
+def _check_inputs_kept(stage, scene, targets):
+    """No output of this render may be one of its inputs: the stage's layers (root,
+    sublayers, references) and the textures its lights read."""
+    from usdhair.rendering import publish
+
+    inputs = [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath]
+    inputs += [light.texture_file for light in scene.lights if light.texture_file]
+    for what, path in targets:
+        if path:
+            publish.refuse_inputs(path, inputs, what)
 
 
-def _publish(pairs):
-    """Rename each temporary over its target, all or none: the old targets are hard-linked
-    aside first, and if a later rename fails the earlier ones are rolled back (an EXR
-    never stays published beside the old PNG)."""
-    from usdhair.errors import OutputError
+def _publish_outputs(out_path, preview, images, metadata):
+    """The EXR and its PNG preview, published together (rendering/publish.py): a failure or
+    a signal leaves the old pair as it was. Returns publish.Published."""
+    from usdhair.rendering import output, publish
 
-    saved = []   # per target: (existed, hard-linked copy of the old file or None)
-    try:
-        for _tmp, target in pairs:
-            backup = None
-            existed = os.path.exists(target)
-            if existed:
-                backup = _temporary_beside(target, ".bak")
-                os.remove(backup)
-                try:
-                    os.link(target, backup)
-                except OSError:
-                    backup = None   # no hard links here: this one cannot be rolled back
-            saved.append((existed, backup))
-        for k, (tmp, target) in enumerate(pairs):
-            try:
-                os.replace(tmp, target)
-            except OSError as error:
-                kept = True
-                for (_, earlier), (existed, backup) in zip(pairs[:k], saved[:k]):
-                    try:
-                        if backup:
-                            os.replace(backup, earlier)
-                        elif not existed:
-                            os.remove(earlier)
-                        else:
-                            kept = False
-                    except OSError:
-                        kept = False
-                state = "nothing was published" if kept else "some files were already replaced"
-                raise OutputError(f"cannot replace: {error.strerror} ({state})", file=target) from None
-    finally:
-        for _existed, backup in saved:
-            if backup and os.path.exists(backup):
-                os.remove(backup)
-
-
-def _write_outputs(out_path, preview_path, images, metadata):
-    """Write the EXR (and PNG preview) to temporaries, then rename them over the targets
-    together with Ctrl-C held: a failure or an interrupt leaves the old files as they were.
-    Returns True if a Ctrl-C arrived while the files were being published."""
-    from usdhair.rendering import output
-    from usdhair.errors import OutputError
-
-    _make_directory_for(out_path)
-    temporaries = []
-    try:
-        try:
-            tmp_exr = _temporary_beside(out_path, ".exr")
-            temporaries.append(tmp_exr)
-            if preview_path:
-                tmp_png = _temporary_beside(preview_path, ".png")
-                temporaries.append(tmp_png)
-        except OSError as error:
-            raise OutputError(f"cannot create a file beside it: {error.strerror}", file=out_path) from None
-        try:
-            output.write_exr(tmp_exr, images, metadata)
-        except output.OutputError as error:  # name the target, not the temporary
-            raise OutputError(f"cannot write: {error.reason}", file=out_path) from None
-        if preview_path:
-            beauty = images["beauty"]
-            try:
-                output.write_preview(tmp_png, beauty[..., :3], alpha=beauty[..., 3],
-                                     source_colorspace=_working_space())
-            except output.OutputError as error:
-                raise OutputError(f"cannot write: {error.reason}", file=preview_path) from None
-        pairs = [(tmp_exr, out_path)] + ([(tmp_png, preview_path)] if preview_path else [])
-        for _tmp, target in pairs:
-            if os.path.isdir(target):
-                raise OutputError("is a directory", file=target)
-        with _sigint_deferred() as caught:
-            _publish(pairs)
-        return bool(caught)
-    finally:
-        for tmp in temporaries:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
+    publish.make_directory_for(out_path)
+    files = [output.exr_file(out_path, images, metadata)]
+    if preview:
+        beauty = images["beauty"]
+        files.append(output.preview_file(preview, beauty[..., :3], alpha=beauty[..., 3],
+                                         source_colorspace=_working_space()))
+    return publish.publish_files(files)
 
 
 def _default_output(stage_path, scene_settings):
@@ -353,47 +346,83 @@ def _default_output(stage_path, scene_settings):
     return base + ".exr"
 
 
+def _preview_of(out_path, args):
+    return None if args.no_preview else os.path.splitext(out_path)[0] + ".png"
+
+
+def _settle_options(args):
+    """Options that depend on each other: -q / -v, --res / --resolution, --threads,
+    frame tokens in -o. Bad combinations are a UsageError before anything is read."""
+    if args.quiet and args.verbose not in (None, 0):
+        raise UsageError("-q and -v/--verbose disagree; give one of them")
+    args.verbose = 0 if args.quiet else (1 if args.verbose is None else args.verbose)
+    if args.res is not None:
+        if args.resolution is not None:
+            raise UsageError("give --resolution WxH or --res W H, not both")
+        args.resolution = _res_pair(args.res)
+    if args.output:
+        args.output = _expand_frame_tokens(args.output, args.frame)
+    if args.threads:
+        import numba
+
+        numba.set_num_threads(args.threads)
+
+
+def _print_settings(args, session, out_path):
+    scene = session.scene
+    width, height = args.resolution or scene.settings.resolution
+    print(f"usdhair: rendering {args.stage} to {out_path}: {width}x{height}, {args.spp} spp, "
+          f"integrator {args.integrator}, shadows {args.shadows}, seed {args.seed}, "
+          f"{args.threads or 'all'} threads", file=sys.stderr)
+
+
 def cmd_render(args) -> int:
     from usdhair.errors import SceneError, ValidationFailed
-    from usdhair.rendering.options import RenderOptions
-    from usdhair.usd.scene import open_stage
+    from usdhair.rendering.options import RenderOptions, Stats
     from usdhair.rendering.session import RenderSession
+    from usdhair.usd.scene import open_stage
 
     t0 = time.perf_counter()
     # Everything that can be checked before rendering is: a bad option or output path
     # must not cost a render (and must never touch an existing output).
+    _settle_options(args)
     aovs = _aov_list(args.aov)
     _check_aovs(aovs)
     if args.output:
-        _check_output_path(args.output)
+        _check_outputs(args.output, _preview_of(args.output, args), args.checkpoint)
     _check_checkpoint(args)
     stage = open_stage(args.stage)
     _check_composition(stage, args.stage)
-    progress = _ProgressBar(sys.stderr) if (sys.stderr.isatty() and not args.json and not args.quiet) else None
+    progress = _progress_for(args)
     options = RenderOptions(spp=args.spp, seed=args.seed, resolution=args.resolution,
                             camera=args.camera, aovs=aovs, time=args.frame,
                             curve_shape=args.curve_shape, skip_invalid=args.skip_invalid,
                             shadows=args.shadows, ms=args.ms,
                             progress=progress)
     session = RenderSession(stage, options)
-    early = None
     try:
+        # Read the scene first: the output may come from the stage's RenderProduct, and
+        # no output may replace one of the render's inputs. Checked before rendering.
+        early = Stats()
+        session.sync(early)
+        out_path = args.output or _expand_frame_tokens(_default_output(args.stage, session.scene.settings),
+                                                       args.frame)
+        preview = _preview_of(out_path, args)
         if not args.output:
-            # The output comes from the stage's RenderProduct: read it and check the path
-            # before spending the render on it.
-            from usdhair.rendering.options import Stats
-
-            early = Stats()
-            session.sync(early)
-            _check_output_path(_default_output(args.stage, session.scene.settings))
+            _check_outputs(out_path, preview, args.checkpoint)
+        _check_inputs_kept(stage, session.scene, [("output", out_path), ("preview", preview),
+                                                  ("checkpoint", args.checkpoint)])
+        if args.verbose >= 2:
+            _print_settings(args, session, out_path)
+        if progress:
+            progress(0, args.spp)
         if args.integrator == "path":
             from usdhair.integrators import path as pathtrace
 
-            result = pathtrace.render(
-                session, spp=args.spp,
-                path_options=pathtrace.PathOptions(max_bounces=args.max_bounces, rr_start=args.rr_start,
-                                                   mis=not args.no_mis),
-                checkpoint=args.checkpoint, resume=args.resume,
+            result = session.render(
+                pathtrace.PathIntegrator(pathtrace.PathOptions(max_bounces=args.max_bounces,
+                                                               rr_start=args.rr_start, mis=not args.no_mis)),
+                spp=args.spp, checkpoint=args.checkpoint, resume=args.resume,
                 checkpoint_every=args.checkpoint_every)
         else:
             result = session.render()
@@ -412,11 +441,12 @@ def cmd_render(args) -> int:
         session.close()
     for warning in result.stats["warnings"]:
         print(f"usdhair: warning: {warning}", file=sys.stderr)
-    out_path = args.output or _default_output(args.stage, session.scene.settings if session.scene else None)
     stats = result.stats
-    if early is not None:  # the sync (extraction, BVH, tables) ran before the render's clock
-        for phase, seconds in early.phases.items():
-            stats["phases"][phase] = stats["phases"].get(phase, 0.0) + seconds
+    # The sync (extraction, BVH, tables) ran before the render's clock: its phases first.
+    phases = dict(early.phases)
+    for phase, seconds in stats["phases"].items():
+        phases[phase] = phases.get(phase, 0.0) + seconds
+    stats["phases"] = phases
     metadata = {
         "usdhair:stage": os.path.abspath(args.stage),
         "usdhair:spp": args.spp,
@@ -434,19 +464,20 @@ def cmd_render(args) -> int:
     for phase, seconds in stats["phases"].items():
         metadata[f"usdhair:time:{phase}"] = round(float(seconds), 4)
     t_out = time.perf_counter()
-    preview = None if args.no_preview else os.path.splitext(out_path)[0] + ".png"
-    interrupted = _write_outputs(out_path, preview, dict(result), metadata)
-    outputs = [os.path.abspath(p) for p in (out_path, preview) if p]
-    if interrupted:
+    published = _publish_outputs(out_path, preview, dict(result), metadata)
+    outputs = [os.path.abspath(p) for p in published.targets]
+    if published.leftovers:
+        print(f"usdhair: warning: could not remove {', '.join(published.leftovers)}", file=sys.stderr)
+    if published.signum:
         print(f"usdhair: interrupted; the render had finished and {', '.join(outputs)} were written",
               file=sys.stderr)
-        return 130
+        return 128 + published.signum
     stats["phases"]["output"] = time.perf_counter() - t_out
     stats["phases"]["total"] = time.perf_counter() - t0
     summary = {"outputs": outputs, "peak_memory_mb": round(_peak_memory_mb(), 1), **stats}
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
-    elif not args.quiet:
+    elif args.verbose >= 1:
         phases = ", ".join(f"{k} {v:.2f}s" for k, v in stats["phases"].items())
         print(f"usdhair: wrote {', '.join(outputs)} ({phases})")
     return 0
@@ -456,13 +487,16 @@ def build_parser() -> argparse.ArgumentParser:
     from usdhair.rendering.options import MS_METHODS
 
     parser = argparse.ArgumentParser(prog="usdhair", description="USD-native art-directable hair rendering")
+    parser.add_argument("--version", action="version", version=f"usdhair {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("render", help="render a stage to EXR (+ PNG preview)")
     r.add_argument("stage", help="a USD stage (.usda/.usdc/.usdz)")
-    r.add_argument("-o", "--output", help="EXR path (default: the render product name, else <stage>.exr)")
+    r.add_argument("-o", "--output", help="EXR path (default: the render product name, else <stage>.exr); "
+                   "$F, $F2...$F9 and #### become the --frame number, zero-padded")
     r.add_argument("--camera", help="camera prim path (default: the render settings camera)")
     r.add_argument("--resolution", type=_resolution, help="WIDTHxHEIGHT (default: render settings)")
+    r.add_argument("--res", nargs=2, metavar=("W", "H"), help="the resolution as two numbers (husk's form)")
     r.add_argument("--spp", type=_positive_int, default=4, help="pixel samples (default 4)")
     r.add_argument("--seed", type=_seed, default=0, help="random seed; same seed, same image")
     r.add_argument("--frame", type=_finite_float, help="time code to render (default: the default time)")
@@ -492,17 +526,31 @@ def build_parser() -> argparse.ArgumentParser:
                    help="render a stage with validation errors: skip invalid prims, clamp values")
     r.add_argument("--no-preview", action="store_true", help="do not write the PNG preview")
     r.add_argument("--json", action="store_true", help="print a machine-readable summary")
-    r.add_argument("-q", "--quiet", action="store_true")
+    r.add_argument("-j", "--threads", type=_threads,
+                   help="threads for the numba kernels (default: every core numba sees)")
+    r.add_argument("-v", "--verbose", type=_verbosity, metavar="LEVEL",
+                   help="0: errors and warnings only; 1: also progress (a bar on a terminal, a line "
+                   "every 10 s otherwise) and the summary line (default); 2: also the settings first")
+    r.add_argument("-q", "--quiet", action="store_true", help="the same as -v 0")
     r.set_defaults(func=cmd_render)
 
     # Listed for --help; main() hands their arguments to the modules themselves.
     sub.add_parser("validate", help="run the pipeline checks (usdhair validate --help)")
     sub.add_parser("groom", help="write a procedural groom stage (usdhair groom --help)")
+    sub.add_parser("lookdev", help="look-dev a stage in the browser (usdhair lookdev --help)")
+    sub.add_parser("turntable", help="render a 360-degree turntable (usdhair turntable --help)")
     return parser
+
+
+def _version():
+    from usdhair import __version__
+
+    return __version__
 
 
 def main(argv=None) -> int:
     from usdhair.errors import UsdHairError
+    from usdhair.rendering.publish import Interrupted, WriteFailed
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -516,11 +564,22 @@ def main(argv=None) -> int:
             from usdhair import groom
 
             return int(groom.main(argv[1:]) or 0)
+        if argv and argv[0] in ("lookdev", "turntable"):
+            from usdhair.lookdev import commands
+
+            run = commands.lookdev_main if argv[0] == "lookdev" else commands.turntable_main
+            return int(run(argv[1:]) or 0)
         args = parser.parse_args(argv)
         return int(args.func(args) or 0)
+    except WriteFailed as error:  # the render finished; writing it failed (full disk...)
+        print(f"usdhair: error: {error}", file=sys.stderr)
+        return 1
     except (UsdHairError, UsageError) as error:
         print(f"usdhair: error: {error}", file=sys.stderr)
         return 2
+    except Interrupted as interrupted:  # a signal while a file was being written
+        print(f"usdhair: interrupted; no image was written; {interrupted.state}", file=sys.stderr)
+        return interrupted.exit_code
     except KeyboardInterrupt:
         print("usdhair: interrupted; no image was written (existing outputs are untouched)", file=sys.stderr)
         return 130

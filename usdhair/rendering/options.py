@@ -26,6 +26,7 @@ class RenderOptions:
     validate: bool = True
     progress: object = None             # callable(done, total) or None
     shadows: str = "ribbons"            # shadow method (usdhair.embree.shadows.METHODS, docs/shadows.md)
+    dual_tables: object = None          # shading.dual.TableSettings to measure table convergence; None: defaults
     ms: str = "dual"                    # artist multiple-scattering estimator (MS_METHODS, docs/multiple_scattering.md)
 
     def __post_init__(self):
@@ -54,6 +55,8 @@ class Stats:
     phases: dict = field(default_factory=dict)
     camera_rays: int = 0
     shadow_rays: int = 0
+    bounce_rays: int = 0          # path tracer: continuation rays traced
+    max_throughput: float = 0.0   # path tracer: largest path throughput after Russian roulette
 
     def add(self, phase, seconds):
         self.phases[phase] = self.phases.get(phase, 0.0) + seconds

@@ -3,10 +3,11 @@
 - **sync** reads the stage: geometry, camera, lights and settings when geometry changed;
   only the shading parameters when only ``hair:`` attributes (or their ``primvars:hair:``
   overrides) changed. A ``Usd.Notice.ObjectsChanged`` listener tells the two apart.
-- **commit** rebuilds the Embree scene (only after a geometry change) and the shading
-  arrays: dual-scattering tables per distinct parameter set (cached, so an edit rebuilds
-  only the sets it changed), physical-model constants.
-- **execute** (``render``) runs the sample passes into a fresh film.
+- **commit** rebuilds the Embree scene (only after a geometry change) and each shading
+  model's data (``usdhair.shading.models``): dual-scattering tables per distinct parameter
+  set (cached, so an edit rebuilds only the sets it changed), physical-model constants.
+- **execute** (``render``) runs an integrator's sample passes (``usdhair.integrators``:
+  the default ``DirectIntegrator`` or ``PathIntegrator``) into a fresh film.
 
     session = RenderSession(stage, RenderOptions(spp=4))
     images = session.render()
@@ -16,6 +17,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -25,8 +27,9 @@ from usdhair.rendering import film as film_mod
 from usdhair.rendering import lights as lights_mod
 from usdhair.errors import SceneError, ValidationFailed
 from usdhair.rendering.options import RenderOptions, RenderResult, Stats
-from usdhair.integrators.direct import DEFAULT_CROSSING_TRANSMITTANCE, render_pass
-from usdhair.shading import layout as L
+from usdhair.integrators import checkpoint as checkpoint_mod
+from usdhair.integrators.direct import DirectIntegrator
+from usdhair.shading import models
 
 
 @dataclass
@@ -38,12 +41,10 @@ class Prepared:
     lights: lights_mod.LightTable
     params: object
     triangle_color: np.ndarray
-    curve_dual_set: np.ndarray      # (n,) int32 dual table set per curve, -1: no multiple scattering
-    dual_tables: object
+    shading: models.ShadingTable    # per curve its shading model, per model its prepared data
     curve_shadow_set: np.ndarray    # (n,) int32 row of af/beta2 tables a crossing of this curve reads
     af_table: np.ndarray            # (m + 1, n_theta, 3) float32
     beta2_table: np.ndarray
-    physical_derived: object
     shadows: object = None          # shadow method (usdhair.embree.shadows), made by _prepare
     ms_tables: object = None        # ms_tables.TransportTables of the dual sets (options.ms == 'transport')
     ms_lines: object = None         # integrators.ms_lines.LightLines (options.ms == 'transport')
@@ -67,7 +68,7 @@ class RenderSession:
         self.warnings = []
         self._delegate = None
         self._prepared = None
-        self._dual_cache = None   # dual.TableCache, created when a scene needs tables
+        self._model_cache = {}    # shading models' caches across commits (dual: its TableCache)
         self._geometry_dirty = True
         self._params_dirty = True
         self._listener = Tf.Notice.Register(Usd.Notice.ObjectsChanged, self._on_objects_changed, stage)
@@ -100,7 +101,7 @@ class RenderSession:
         errors (no defaultPrim, no metersPerUnit) do not stop a render."""
         if not self.options.validate:
             return set()
-        from usdhair.usd import validate
+        from usdhair.usd import validation as validate
 
         findings = validate.check_stage(self.stage, time=self.options.time, stock=False,
                                         for_render=True)
@@ -160,64 +161,44 @@ class RenderSession:
     def _prepare(self) -> Prepared:
         scene = self.scene
         params = scene.params
-        n = scene.n_curves
-        curve_dual_set = np.full(n, -1, np.int32)
-        dual_tables = None
-        transport = None
-        af_rows = []
-        beta_rows = []
-        artist_ms = (params.model == L.MODEL_ARTIST) & (params.ms[:, L.MS_ENABLE] > 0.5) if n else np.zeros(0, bool)
-        if np.any(artist_ms):
-            from usdhair.shading import dual
-
-            ms = params.ms.copy()
-            ms[~artist_ms, L.MS_ENABLE] = 0.0  # other models carry no multiple scattering
-            set_rows, set_db, curve_dual_set = dual.assign_sets(params.ms_single, ms)
-            if self._dual_cache is None:
-                self._dual_cache = dual.TableCache()
-            dual_tables = dual.build_tables(set_rows, set_db, cache=self._dual_cache)
-            af, beta2 = dual.shadow_tables(dual_tables)
-            if self.options.ms == "transport":
-                from usdhair.shading import ms_tables as ms_tables_mod
-
-                transport = ms_tables_mod.build_tables(dual_tables, cache=ms_tables_mod.SHARED_CACHE)
-            af_rows.append(af.astype(np.float32))
-            beta_rows.append(beta2.astype(np.float32))
-        n_theta = af_rows[0].shape[1] if af_rows else 2
-        default_row = len(af_rows[0]) if af_rows else 0
-        af_rows.append(np.full((1, n_theta, 3), DEFAULT_CROSSING_TRANSMITTANCE, np.float32))
-        beta_rows.append(np.zeros((1, n_theta, 3), np.float32))
-        af_table = np.ascontiguousarray(np.concatenate(af_rows), np.float32)
-        beta2_table = np.ascontiguousarray(np.concatenate(beta_rows), np.float32)
-        curve_shadow_set = np.where(curve_dual_set >= 0, curve_dual_set, default_row).astype(np.int32)
-        physical_derived = None
-        if n and np.any(params.model == L.MODEL_PHYSICAL):
-            from usdhair.shading import physical
-
-            physical_derived = physical.derive(params.physical)
-        from usdhair.embree import shadows as shadows_mod
-
+        shading = models.prepare(params, self.options, self._model_cache)
+        curve_shadow_set, af_table, beta2_table = shading.crossing_tables()
         light_table = lights_mod.build_light_table(scene.lights)
-        method = self.options.shadows
-        if shadows_mod.uses_ribbons(method) and self.options.curve_shape == "round":
-            self._delegate.ensure_shadow_ribbons()   # flat curves are ribbons already
-        shadows = shadows_mod.make_shadows(
-            method, self._delegate.embree, scene, light_table,
-            shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table))
-        ms_lines = None
-        if transport is not None:
-            from usdhair.integrators.ms_lines import LightLines
-
-            ms_lines = LightLines(self._delegate.embree, scene, light_table,
-                                  shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table))
-        return Prepared(
+        prepared = Prepared(
             scene=scene, embree=self._delegate.embree,
             lights=light_table,
-            params=params, triangle_color=self._delegate.triangle_color,
-            curve_dual_set=curve_dual_set, dual_tables=dual_tables,
+            params=params, triangle_color=self._delegate.triangle_color, shading=shading,
             curve_shadow_set=curve_shadow_set, af_table=af_table, beta2_table=beta2_table,
-            physical_derived=physical_derived, shadows=shadows, ms_tables=transport, ms_lines=ms_lines,
         )
+        prepared.shadows = self._make_shadows(prepared, self.options.shadows)
+        dual_data = shading.get("dual")
+        if self.options.ms == "transport" and dual_data is not None:
+            from usdhair.embree import shadows as shadows_mod
+            from usdhair.integrators.ms_lines import LightLines
+            from usdhair.shading import ms_tables
+
+            prepared.ms_tables = ms_tables.build_tables(dual_data.tables, cache=ms_tables.SHARED_CACHE)
+            prepared.ms_lines = LightLines(self._delegate.embree, scene, light_table,
+                                           shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table))
+        return prepared
+
+    def _make_shadows(self, prepared, method, **method_options):
+        from usdhair.embree import shadows as shadows_mod
+
+        if shadows_mod.uses_ribbons(method) and self.options.curve_shape == "round":
+            self._delegate.ensure_shadow_ribbons()   # flat curves are ribbons already
+        return shadows_mod.make_shadows(
+            method, prepared.embree, prepared.scene, prepared.lights,
+            shadows_mod.ShadowTables(prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table),
+            **method_options)
+
+    def set_shadow_method(self, method: str, **method_options):
+        """Trace the prepared frame's shadows with ``method`` and its options (e.g.
+        ``log_tf_cutoff``), to compare methods on one commit; the next prepare goes back
+        to ``options.shadows``. Returns the shadow method (its ``build_seconds``...)."""
+        self.sync()
+        self._prepared.shadows = self._make_shadows(self._prepared, method, **method_options)
+        return self._prepared.shadows
 
     # -- execute -----------------------------------------------------------------------
     @property
@@ -261,19 +242,48 @@ class RenderSession:
         }
         return RenderResult(film.images(aovs), {**stats_summary, **summary})
 
-    def render(self) -> RenderResult:
-        """Render the frame with the dual-scattering integrator."""
+    def render(self, integrator=None, *, spp=None, checkpoint=None, resume=False,
+               checkpoint_every=0) -> RenderResult:
+        """Render the frame with ``integrator`` (``usdhair.integrators.base.Integrator``;
+        default: the dual-scattering ``DirectIntegrator``).
+
+        ``spp``: passes wanted (default ``options.spp``). ``checkpoint``: .npz path the film
+        is written to every ``checkpoint_every`` passes (0: only at the end); with
+        ``resume`` and an existing checkpoint its film is continued (its seed, resolution
+        and integrator settings must match, else ValueError). Checkpoints need an
+        integrator whose passes do not depend on the total (``resumable``)."""
+        integrator = integrator if integrator is not None else DirectIntegrator()
+        if checkpoint is not None and not integrator.resumable:
+            raise ValueError(f"the {integrator.name} integrator cannot continue a checkpointed film")
+        spp = int(self.options.spp if spp is None else spp)
         stats = Stats()
         camera_model = self.begin_frame(stats)
-        film = film_mod.Film(camera_model.width, camera_model.height)
+        width, height = camera_model.width, camera_model.height
+        film = None
+        if checkpoint is not None:
+            options = self.options
+            expected = {"integrator": integrator.name, "seed": int(options.seed),
+                        "resolution": [int(width), int(height)], "curve_shape": options.curve_shape,
+                        **integrator.settings()}
+            meta = {**expected, "camera": options.camera, "time": options.time}
+            if resume and os.path.exists(checkpoint):
+                film, saved = checkpoint_mod.load_checkpoint(checkpoint)
+                checkpoint_mod.check_compatible(checkpoint, saved, expected,
+                                                integrator.checkpoint_defaults())
+        if film is None:
+            film = film_mod.Film(width, height)
         t0 = time.perf_counter()
-        for s in range(self.options.spp):
-            render_pass(self._prepared, camera_model, film, s, self.options, stats)
+        for s in range(film.samples, spp):
+            integrator.render_pass(self._prepared, camera_model, film, s, self.options, stats)
             film.end_pass()
+            if checkpoint is not None and checkpoint_every and film.samples % checkpoint_every == 0:
+                checkpoint_mod.save_checkpoint_or_warn(self.warnings, checkpoint, film, meta)
             if self.options.progress:
-                self.options.progress(s + 1, self.options.spp)
+                self.options.progress(s + 1, spp)
         stats.add("render", time.perf_counter() - t0)
-        return self.finish_frame(film, stats)
+        if checkpoint is not None:
+            checkpoint_mod.save_checkpoint_or_warn(self.warnings, checkpoint, film, meta)
+        return self.finish_frame(film, stats, **integrator.summary(stats))
 
     def close(self) -> None:
         if self._listener is not None:

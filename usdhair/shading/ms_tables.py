@@ -30,9 +30,8 @@ import numpy as np
 from numba import njit, prange
 
 from usdhair.hashing import GOLDEN_GAMMA, mix64, unit_float
-from usdhair.integrators.path import artist_sample, rho_at
 from usdhair.shading import layout as L
-from usdhair.shading.artist import N_COMPONENTS as N_LOBES, lobe_weight, m_prime, n_prime
+from usdhair.shading.artist import N_COMPONENTS as N_LOBES, artist_sample, lobe_weight, m_prime, n_prime, rho_at
 from usdhair.shading.lobes import PI, inv_cos2_theta_d
 
 HALF_PI = 0.5 * math.pi
