@@ -32,6 +32,7 @@ import numpy as np
 
 from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.options import Timer
+from usdhair.shading.artist import GLINT_SEED
 from usdhair.shading.interface import ShadingPoints
 from usdhair.shading.models import MODELS
 
@@ -115,11 +116,15 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
             blocked, log_tf, sigma2, direct = (shadow.blocked, shadow.log_tf, shadow.sigma2,
                                                shadow.direct)
         stats.shadow_rays += int(live.sum())
+        lines = None
+        if prepared.ms_lines is not None and n_hair:
+            with Timer(stats, "ms_lines"):   # --ms transport: expected crossings both ways
+                lines = prepared.ms_lines.crossings(li, origin[:n_hair], wi[:n_hair], tfar[:n_hair])
         visible = (~blocked) & live
         weight = weight * visible[:, None]
         with Timer(stats, "shade"):
             _shade_hair(prepared, film, hits, hair_px, wi[:n_hair], wr[:n_hair],
-                        weight[:n_hair], log_tf[:n_hair], sigma2[:n_hair], direct[:n_hair])
+                        weight[:n_hair], log_tf[:n_hair], sigma2[:n_hair], direct[:n_hair], lines)
             if len(mesh_px):
                 _shade_mesh(prepared, film, hits, mesh_px, wi[n_hair:], normal[n_hair:],
                             weight[n_hair:], log_tf[n_hair:])
@@ -132,8 +137,10 @@ def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):
     film.add_unique("diffuse", pixels, color * (1.0 / math.pi) * weight * cos * tf)
 
 
-def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, direct_fraction):
-    """Each hair point shaded by its curve's model (``usdhair.shading.models``)."""
+def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, direct_fraction, lines=None):
+    """Each hair point shaded by its curve's model (``usdhair.shading.models``); with
+    ``--ms transport`` the dual model's curves take their multiple scattering from the
+    transport tables (``lines``: the expected crossings of each point's light line)."""
     if len(pixels) == 0:
         return
     curve = hits.item[pixels]
@@ -150,7 +157,15 @@ def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, di
             continue
         points = ShadingPoints(wi[sel], wr[sel], tangent[sel], h[sel], curve[sel], log_tf[sel], sigma2[sel],
                                direct_fraction[sel])
-        comps = model.shade(shading.data[index], points)
+        if lines is not None and model.name == "dual":
+            from usdhair.shading import ms_transport
+
+            data = shading.data[index]
+            comps = ms_transport.shade(points.wi, points.wr, points.tangent, points.curve, data.single, data.ms,
+                                       data.curve_set, prepared.ms_tables, lines[0][sel], lines[1][sel],
+                                       points.direct_fraction, GLINT_SEED)
+        else:
+            comps = model.shade(shading.data[index], points)
         w = scaled[sel]
         if not model.reads_shadow_terms:
             w = w * tf[sel]

@@ -46,6 +46,8 @@ class Prepared:
     af_table: np.ndarray            # (m + 1, n_theta, 3) float32
     beta2_table: np.ndarray
     shadows: object = None          # shadow method (usdhair.embree.shadows), made by _prepare
+    ms_tables: object = None        # ms_tables.TransportTables of the dual sets (options.ms == 'transport')
+    ms_lines: object = None         # integrators.ms_lines.LightLines (options.ms == 'transport')
 
 
 def _is_shading_property(path) -> bool:
@@ -169,6 +171,15 @@ class RenderSession:
             curve_shadow_set=curve_shadow_set, af_table=af_table, beta2_table=beta2_table,
         )
         prepared.shadows = self._make_shadows(prepared, self.options.shadows)
+        dual_data = shading.get("dual")
+        if self.options.ms == "transport" and dual_data is not None:
+            from usdhair.embree import shadows as shadows_mod
+            from usdhair.integrators.ms_lines import LightLines
+            from usdhair.shading import ms_tables
+
+            prepared.ms_tables = ms_tables.build_tables(dual_data.tables, cache=ms_tables.SHARED_CACHE)
+            prepared.ms_lines = LightLines(self._delegate.embree, scene, light_table,
+                                           shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table))
         return prepared
 
     def _make_shadows(self, prepared, method, **method_options):
