@@ -291,7 +291,7 @@ def test_lookdev_bad_input_is_one_line(tmp_path, capsys):
 
 def test_frames_are_the_preview_png(tmp_path):
     """The page's frames: the preview's display transform, PNG-encoded losslessly."""
-    from usdhair.cli import _working_space
+    from usdhair.rendering.output import working_space
     from usdhair.lookdev import frames
     from usdhair.rendering import output
 
@@ -300,7 +300,7 @@ def test_frames_are_the_preview_png(tmp_path):
     rgb[:8] = 0.0
     rgb[9, 4] = (np.nan, 0.3, np.inf)
     expected = np.floor(
-        np.clip(output.display_transform(rgb, source_colorspace=_working_space()), 0.0, 1.0) * 255.0 + 0.5
+        np.clip(output.display_transform(rgb, source_colorspace=working_space()), 0.0, 1.0) * 255.0 + 0.5
     ).astype(np.uint8)
     display = frames.to_display(rgb)
     np.testing.assert_array_equal(display, expected)

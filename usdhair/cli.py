@@ -233,22 +233,6 @@ def _peak_memory_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
-# The renderer's working space: USD colors are linear Rec.709 by convention. Names in
-# OCIO's built-in configs first; a user $OCIO config without any falls back to its
-# scene_linear role.
-_WORKING_SPACES = ("Linear Rec.709 (sRGB)", "lin_rec709_scene", "lin_rec709", "Utility - Linear - sRGB")
-
-
-def _working_space():
-    from usdhair.rendering import output
-
-    config = output.load_ocio_config()
-    for name in _WORKING_SPACES:
-        if config.getColorSpace(name) is not None:
-            return name
-    return None
-
-
 def _known_aovs():
     from usdhair.rendering import film
 
@@ -373,7 +357,7 @@ def _publish_outputs(out_path, preview, images, metadata):
     if preview:
         beauty = images["beauty"]
         files.append(output.preview_file(preview, beauty[..., :3], alpha=beauty[..., 3],
-                                         source_colorspace=_working_space()))
+                                         source_colorspace=output.working_space()))
     return publish.publish_files(files)
 
 

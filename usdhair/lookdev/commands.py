@@ -135,7 +135,7 @@ def frame_path(pattern: str, index: int) -> str:
 
 def turntable_main(argv) -> int:
     args = turntable_parser().parse_args(argv)
-    from usdhair.cli import _working_space
+    from usdhair.rendering.output import working_space
     from usdhair.lookdev import staging as staging_mod
     from usdhair.lookdev.live import view_resolution
     from usdhair.lookdev.look_layer import LookLayer
@@ -174,7 +174,7 @@ def turntable_main(argv) -> int:
             beauty = session.render()["beauty"]
             path = frame_path(args.output, index + 1)
             output.write_preview(
-                path, beauty[..., :3], alpha=beauty[..., 3], source_colorspace=_working_space()
+                path, beauty[..., :3], alpha=beauty[..., 3], source_colorspace=working_space()
             )
             if not args.quiet:
                 print(f"{path} ({index + 1}/{args.frames})", file=sys.stderr, flush=True)

@@ -22,13 +22,13 @@ def _processor():
     tables) costs far more than applying it to a 512×512 frame."""
     import PyOpenColorIO as ocio
 
-    from usdhair.cli import _working_space
+    from usdhair.rendering.output import working_space
     from usdhair.rendering import output
 
     config = output.load_ocio_config()
     display = config.getDefaultDisplay()
     transform = ocio.DisplayViewTransform(
-        src=_working_space() or ocio.ROLE_SCENE_LINEAR, display=display, view=config.getDefaultView(display)
+        src=working_space() or ocio.ROLE_SCENE_LINEAR, display=display, view=config.getDefaultView(display)
     )
     return config.getProcessor(transform).getDefaultCPUProcessor()
 

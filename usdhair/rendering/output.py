@@ -198,6 +198,21 @@ def load_ocio_config(config: ocio.Config | str | os.PathLike | None = None) -> o
     return ocio.Config.CreateFromFile(_DEFAULT_CONFIG_URI)
 
 
+# The renderer's working space: USD colors are linear Rec.709 by convention. Names in
+# OCIO's built-in configs first; a user $OCIO config without any falls back to its
+# scene_linear role (None here).
+WORKING_SPACES = ("Linear Rec.709 (sRGB)", "lin_rec709_scene", "lin_rec709", "Utility - Linear - sRGB")
+
+
+def working_space(config=None) -> str | None:
+    """The OCIO color space the renderer's linear values are in, or None for scene_linear."""
+    config = load_ocio_config(config)
+    for name in WORKING_SPACES:
+        if config.getColorSpace(name) is not None:
+            return name
+    return None
+
+
 def display_transform(rgb_linear: np.ndarray, config=None, display: str | None = None,
                       view: str | None = None, source_colorspace: str | None = None
                       ) -> np.ndarray:
