@@ -16,7 +16,7 @@ Sections:
 - norm:       error of the interpolated lobe normalization Z vs direct integration;
 - merge:      what merging per-strand primvar variation into at most max_sets costs;
 - slab:       dual scattering vs Monte Carlo on slabs of parallel hair (energy out);
-- variants:   the same slab comparison for the formula variants MODEL.md left open
+- variants:   the same slab comparison for the formula variants the specification left open
               (fs_scatter broadening, the π on fback_scatter) — evidence for dual.py's choices;
 - backscatter: the slab with other local backscatter models (complete layer series, the
               stack of hair actually behind the point) in place of Zinke's A_b;
@@ -289,8 +289,8 @@ def variant_energy(scene, wi, depth, area, back_pi, n_theta=32, n_az=48, n_depth
     tables (an experiment, not the product: the product is dual.shade).
 
     area: fs_scatter lobes keep their energy as (β/β′)·g′(β′) (what dual.shade's normalized
-    lobes reduce to away from the poles) or use MODEL.md's literal g′(β′);
-    back_pi: the factor on db·fback_scatter (π as in MODEL.md / Zinke, or 1)."""
+    lobes reduce to away from the poles) or use The literal g′(β′);
+    back_pi: the factor on db·fback_scatter (π as in Zinke and docs/model.md, or 1)."""
     t = scene.tables
     theta_i = math.asin(wi[0])
     at = lambda table: np.array([np.interp(theta_i, t.theta, table[0, :, c]) for c in range(3)])

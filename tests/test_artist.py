@@ -1,6 +1,6 @@
 """Artist single scattering f′s (usdhair.shading.artist) and the fiber frame (frame.py).
 
-Expectations come from MODEL.md's formulas, re-derived here in plain numpy with an
+Expectations come from docs/model.md's formulas, re-derived here in plain numpy with an
 explicit orthonormal fiber basis, not from the code under test.
 """
 
@@ -23,7 +23,7 @@ def default_row():
 
 
 def reference_components(theta_i, theta_r, phi, p, shift):
-    """MODEL.md's f′X, vectorized: returns (N, 4, 3)."""
+    """docs/model.md's f′X, vectorized: returns (N, 4, 3)."""
     p = p.astype(np.float64)
     g = lambda beta, x: np.exp(-x * x / (2.0 * max(beta, FLOOR) ** 2))
     th = 0.5 * (theta_i + theta_r)

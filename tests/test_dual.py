@@ -1,7 +1,7 @@
 """Dual scattering on the normalized artist function (usdhair.shading.dual, dual_tables).
 
 Independent expectations: a dense uniform-midpoint integration of artist.eval_components
-(no separability assumed) for the tables, MODEL.md's formulas re-typed in numpy for the
+(no separability assumed) for the tables, docs/model.md's formulas re-typed in numpy for the
 backscatter terms and for the beauty, and a Monte Carlo random walk through a slab of
 parallel fibers with the same normalized fiber function for the whole chain.
 """
@@ -127,7 +127,7 @@ def brute_lobe_energies(p, theta_i, n_r, n_phi, n_shift):
 
 
 def zinke_backscatter(af, ab, alpha_f, alpha_b, beta2_f, beta2_b, db):
-    """MODEL.md's A_b, Δb, σ̄b, re-typed (af clamped to 0.99)."""
+    """docs/model.md's A_b, Δb, σ̄b, re-typed (af clamped to 0.99)."""
     af = min(af, 0.99)
     one = 1 - af ** 2
     a_b = ab * af ** 2 / one + ab ** 3 * af ** 2 / one ** 3
@@ -424,7 +424,7 @@ def test_volume_diffuse_offset_moves_the_backscatter_peak_only():
 
 
 def reference_beauty(scene, wi, wr, log_tf, sigma2, dfr, seed):
-    """MODEL.md's Fdirect + Fscatter for one point (with fs_scatter's lobes kept at their
+    """docs/model.md's Fdirect + Fscatter for one point (with fs_scatter's lobes kept at their
     energy, see dual.py), from the tables by np.interp and an independent normalization of
     the Gaussian lobes (midpoint in θr)."""
     t = scene.tables
@@ -693,7 +693,7 @@ def test_slab_dual_scattering_against_monte_carlo():
     # 0.81-1.14 over channels and sides (docs/dual_scattering.md), tested with a margin
     ratio = ds[:, 1] / mc[:, 1]
     assert np.all(ratio > 0.72) and np.all(ratio < 1.25), ratio
-    # the mean over channels and sides is 0.95; MODEL.md's literal unit-height broadening
+    # the mean over channels and sides is 0.95; the literal unit-height broadening
     # gives 1.24 and dropping the π on fback_scatter 0.78 (bench_dual.py --section variants)
     assert 0.85 < ratio.mean() < 1.08, ratio
 

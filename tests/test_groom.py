@@ -197,7 +197,7 @@ def test_hair_shading_api_and_look_attributes(kind_stage):
             assert spec, f"{name} is not in the HairShadingAPI schema"
             assert attr.GetTypeName() == spec.GetTypeName(), name
         assert prim.GetAttribute("hair:model").Get() == "artist"
-        # MODEL.md's typical relations between the lobes' shifts and widths.
+        # docs/model.md's typical relations between the lobes' shifts and widths.
         a_r = prim.GetAttribute("hair:specular:angularOffset").Get()
         b_r = prim.GetAttribute("hair:specular:roughness").Get()
         assert -7 <= a_r <= -3 and 5 <= b_r <= 10

@@ -23,7 +23,7 @@ TANGENT = np.array([0.0, 1.0, 0.0])
 
 
 def artist_row(variation=0.0):
-    """A brown artist set with the literature's lobe relations (MODEL.md), radians."""
+    """A brown artist set with the literature's lobe relations (docs/model.md), radians."""
     r = np.zeros(L.SINGLE_SIZE)
     r[L.R_COLOR:L.R_COLOR + 3] = 1.0
     r[L.R_SCALE], r[L.R_ROUGHNESS], r[L.R_OFFSET] = 1.0, 7 * DEG, -5 * DEG
@@ -56,7 +56,7 @@ def sample(row, rho, wr, n, seed, shift=0.0):
 
 
 def sphere_quadrature(wr, n_theta=700, n_phi=1400):
-    """Midpoint grid in (θi, φ) of MODEL.md's angles about TANGENT, with dω = cos θ dθ dφ."""
+    """Midpoint grid in (θi, φ) of docs/model.md's angles about TANGENT, with dω = cos θ dθ dφ."""
     th = ((np.arange(n_theta) + 0.5) / n_theta - 0.5) * math.pi
     ph = ((np.arange(n_phi) + 0.5) / n_phi - 0.5) * 2 * math.pi
     tt, pp = np.meshgrid(th, ph, indexing="ij")

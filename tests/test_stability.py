@@ -2,9 +2,9 @@
 
 What every case must give: no NaN, no inf, no negative radiance, and the energy bound the
 model promises. The bounds are derived here from the models' own documentation
-(MODEL.md and the module docstrings), never read back from the code under test:
+(docs/model.md and the module docstrings), never read back from the code under test:
 
-- artist single scattering (MODEL.md, artist.py): every M′X and N′X is a unit-height
+- artist single scattering (docs/model.md, artist.py): every M′X and N′X is a unit-height
   Gaussian or cos(φ/2), both ≤ 1, so f′X ≤ CX·IX / max(cos²θd, 1e-4) ≤ 1e4·CX·IX
   (negative colors/scales act as 0, so a zero or negative weight gives exactly 0);
 - Kajiya-Kay (kajiya.py): diffuse = CD·ID, specular = CS·IS·cos^p(ψ) ∈ [0, CS·IS];
@@ -12,7 +12,7 @@ model promises. The bounds are derived here from the models' own documentation
   term reflects exactly π²·Kd, the whole model at most π²·(Kd + Ks);
 - physical (Chiang 2016, physical.py): ∫ f cos θi dωi = Σp Ap, and with σa ≥ 0 the
   attenuations sum to F + (1−F)²T/(1−TF) ≤ 1 (= 1 for σa = 0, the white furnace);
-- dual scattering (MODEL.md, dual.py): all of multiple scattering comes from the
+- dual scattering (docs/model.md, dual.py): all of multiple scattering comes from the
   *normalized* set, so af + ab ≤ 1 per channel whatever the artist's colors and scales.
   Then Ab = ab·af²/(1−af²) + ab³·af²/(1−af²)³ ≤ af²/(1+af) + af²/(1+af)³ ≤ 1/2 + 1/8
   (ab ≤ 1 − af), and fs_scatter carries the energy 2π·NG_X·(lobe share) = 2·(front share)
@@ -300,7 +300,7 @@ def test_fiber_angles_of_float32_inputs_have_float64_accuracy():
 
 def test_artist_shade_at_grazing_pairs_matches_float64_angles():
     """What the float32 frame costs in radiance: f′R of ``artist.shade`` for light and viewer
-    1e-3 and 1e-4 from the tangent against MODEL.md's formula on float64 angles of the same
+    1e-3 and 1e-4 from the tangent against docs/model.md's formula on float64 angles of the same
     inputs (at 1e-3 the specular is 4 % off, at 1e-4 97 %)."""
     p = np.zeros(L.SINGLE_SIZE)
     p[L.R_COLOR:L.R_COLOR + 3] = 1.0
@@ -310,7 +310,7 @@ def test_artist_shade_at_grazing_pairs_matches_float64_angles():
         wi, wr, u = grazing_pair(eps)
         got = artist.shade(wi[None], wr[None], u[None], np.zeros(1, np.int32), p[None], 0)[0]
         theta_i, theta_r, phi = fiber_angles(*(x.astype(np.float64) for x in (wi, wr, u)))
-        # MODEL.md: f′R = CR·IR·g′(βR, θh − αR)·cos(φ/2)/cos²θd
+        # docs/model.md: f′R = CR·IR·g′(βR, θh − αR)·cos(φ/2)/cos²θd
         x = 0.5 * (theta_i + theta_r) - p[L.R_OFFSET]
         expected = (math.exp(-0.5 * (x / p[L.R_ROUGHNESS]) ** 2) * math.cos(0.5 * phi)
                     / math.cos(0.5 * (theta_r - theta_i)) ** 2)
@@ -586,7 +586,7 @@ def test_multiple_scattering_energy_is_bounded_by_the_normalized_function(case, 
 @sweep(15)
 @given(dual_cases(n_rows=1), shading_points(1), st.data(), st.sampled_from([1e4, 1e-4]))
 def test_multiple_scattering_ignores_the_overall_scale_of_its_set(case, points, data, k):
-    """MODEL.md: multiplying every scale of the multiple-scattering set by any k > 0 leaves the
+    """docs/model.md: multiplying every scale of the multiple-scattering set by any k > 0 leaves the
     multiple scattering unchanged (here k = 1e4 and 1e-4), and the direct part bit for bit."""
     single, ms_single, ms = case
     ms_single = ms_single.copy()

@@ -61,7 +61,7 @@ def _look(tt_color, trt_color, *, specular_offset=-5.0, specular_roughness=7.0,
           volume_diffuse=(1.0, 1.0, 1.0)) -> dict[str, tuple[str, object]]:
     """A HairShadingAPI look: attribute name -> (Sdf value type name, value).
 
-    Shifts and widths follow MODEL.md's "Typical defaults" (Sadeghi et al. 2010, after
+    Shifts and widths follow docs/model.md's "Literature defaults" (Sadeghi et al. 2010, after
     Marschner et al. 2003): alpha_TT = -alpha_R / 2, alpha_TRT = -3 alpha_R / 2,
     beta_TT = beta_R / 2, beta_TRT = 2 beta_R; gamma_TT 10..30 deg, G_angle 30..40 deg,
     glint variation 45 deg as in the paper. Hair color lives in transmission and

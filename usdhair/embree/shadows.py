@@ -1,6 +1,6 @@
 """Shadow paths for dual scattering: the exact walk and cheaper estimates of Tf and σ̄f².
 
-Dual scattering needs, per shading point and light (MODEL.md, "Per shading point and
+Dual scattering needs, per shading point and light (docs/model.md, "Per shading point and
 light"), ``log Tf = Σk log āf(θk)``, ``σ̄f² = Σk β̄f²(θk)`` over the hair crossings k between
 the point and the light, the directFraction (1 when no hair is crossed), and whether an
 opaque mesh blocks the light. A *shadow method* computes those for a batch of points;

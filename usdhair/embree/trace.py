@@ -4,7 +4,7 @@ Every per-ray loop runs in nopython code (``prange`` over chunks of rays), calli
 ``rtcIntersect1`` / ``rtcOccluded1`` through their addresses (``usdhair.embree.binding``); no Python
 runs per ray. Embree structs live in a small 16-byte aligned scratch block per chunk.
 
-Conventions of the returned hits (the fiber frame itself is MODEL.md's):
+Conventions of the returned hits (the fiber frame itself is docs/model.md's):
 
 - ``t`` is in units of the ray direction's length; ``position = origin + t * direction``
   (the point on the hair surface / ribbon, not on the curve's axis).
@@ -482,7 +482,7 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
     rec_t[slot] = t
     ctx[C_COUNT] = count + 1
     ctx[C_N_CROSS] += 1
-    # theta_k = asin(D . T); tables on [-pi/2, pi/2] (MODEL.md, dual scattering).
+    # theta_k = asin(D . T); tables on [-pi/2, pi/2] (docs/model.md, dual scattering).
     theta = math.asin(sine_along)
     s = 0
     if 0 <= item < ctx[C_N_ITEMS]:

@@ -1,4 +1,4 @@
-"""Artist single-scattering pseudo function f′s (Sadeghi et al. 2010; MODEL.md).
+"""Artist single-scattering pseudo function f′s (Sadeghi et al. 2010; docs/model.md).
 
 Four components X, in this order (``COMPONENT_NAMES``):
 

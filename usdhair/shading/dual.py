@@ -1,4 +1,4 @@
-"""Multiple scattering by dual scattering on the normalized artist function (MODEL.md).
+"""Multiple scattering by dual scattering on the normalized artist function (docs/model.md).
 
 Zinke et al. 2008 as adapted by Sadeghi et al. 2010, sec. 5. The tables (per parameter
 set) live in ``dual_tables``; this module decides which sets a scene needs
@@ -15,15 +15,15 @@ set) live in ``dual_tables``; this module decides which sets a scene needs
 Their sum is the hair's beauty. Nothing here multiplies by the light or by cos θi: the
 integrator does (``L · cos θi``), as for every model.
 
-Choices beyond MODEL.md's text (measured in docs/dual_scattering.md):
+Choices beyond the literal formulas (measured in docs/dual_scattering.md):
 
 - fback is normalized numerically (``dual_tables.normalized_lobe``): ∫ fback cos θr dωr
   = Ab exactly, for the actual width and centre, instead of Zinke's printed 2/(π cos²θd).
 - fs_scatter broadens each lobe by σ̄f² *keeping its energy*: lobe X becomes a Gaussian
   of width √(βX² + σ̄f²) normalized (the same ``normalized_lobe``) to the energy the
-  unbroadened lobe has in MODEL.md's fs_scatter, 2π·wX·NG_X·∫M′X cos θr/cos²θd dθr / max ρ.
+  unbroadened lobe has in fs_scatter, 2π·wX·NG_X·∫M′X cos θr/cos²θd dθr / max ρ.
   Away from the poles that is ``(βX/β′) g′(β′, θh − αX)``, β′ = √(βX² + σ̄f²): Zinke's
-  unit-area convolution written with the artist's unit-height lobes. MODEL.md's literal
+  unit-area convolution written with the artist's unit-height lobes. The literal
   g′(β′) gains energy as β′/βX with every hair crossed (+60 % transmitted energy against
   the slab Monte Carlo, unbounded as σ̄f grows), and for a lobe pushed off the sphere
   (offsets near ±90°, floor width) the literal form overflows to inf.

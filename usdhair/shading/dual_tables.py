@@ -1,4 +1,4 @@
-"""Dual-scattering tables on the energy-normalized artist function (MODEL.md).
+"""Dual-scattering tables on the energy-normalized artist function (docs/model.md).
 
 Zinke, Yuksel, Weber & Keyser, "Dual Scattering Approximation for Fast Multiple
 Scattering in Hair", SIGGRAPH 2008, sec. 4-5, computed as in Sadeghi et al. 2010, sec. 5,
@@ -14,7 +14,7 @@ What is tabulated, per parameter set and per θ on ``n_theta`` uniform samples o
 - ``alpha_f``, ``beta2_f``, ``alpha_b``, ``beta2_b``: lobe shifts and variances
   (in θh) averaged with weights equal to each lobe's share of af (resp. ab).
 - ``A_b``, ``delta_b``, ``sigma_b``: Zinke's backscatter energy, shift and width,
-  exactly MODEL.md's formulas (``delta_b`` clamped to [−π/2, π/2]).
+  exactly docs/model.md's formulas (``delta_b`` clamped to [−π/2, π/2]).
 - ``ng``: NG_X(θ) = (2/π)∫_{π/2}^{π} N′X(φ) dφ per lobe X (R, TT, TRT, G).
 - ``fs_energy``: 2π · wX,c · NG_X · ∫M′X cos θr/cos²θd dθr / max_rgb ρ(θ): the energy
   ∫ fs_X cos θr dωr that lobe X carries in fs_scatter (NG_X is constant in φ).
@@ -54,7 +54,7 @@ HALF_PI = 0.5 * math.pi
 
 # Table resolution, chosen by measuring interpolation error (docs/dual_scattering.md).
 N_THETA = 181
-# Zinke 2008 eq. 6 and MODEL.md: keep af below 1 so 1/(1 − af²) stays finite.
+# Zinke 2008 eq. 6 and docs/model.md: keep af below 1 so 1/(1 − af²) stays finite.
 AF_MAX = 0.99
 # max_rgb ρ at or below this counts as "scatters nothing" (guards 0/0).
 RHO_TINY = 1e-250
@@ -205,9 +205,9 @@ def _weighted_mean(weights, values):
 
 @njit(cache=True, fastmath=False)
 def backscatter_terms(af, ab, alpha_f, alpha_b, beta2_f, beta2_b, db):
-    """(A_b, Δb, σ̄b) from Zinke 2008 eqs. 6, 8 (as written in MODEL.md); af ≤ AF_MAX.
+    """(A_b, Δb, σ̄b) from Zinke 2008 eqs. 6, 8 (as written in docs/model.md); af ≤ AF_MAX.
 
-    MODEL.md follows Zinke as printed: the cube in A_b's second denominator, the 3 under
+    docs/model.md follows Zinke as printed: the cube in A_b's second denominator, the 3 under
     σ̄b's second root, and σ̄b's denominator ab + ab³(2β̄f + 3β̄b)."""
     af = min(max(af, 0.0), AF_MAX)
     ab = max(ab, 0.0)
@@ -449,7 +449,7 @@ def normalized_lobe(table, energy, sigma, center, theta_i, theta_h, inv_c2):
     """``energy · g(σ, θh − c) / (cos²θd · Z)``, constant in φ, so that its
     ∫ … cos θr dωr over the sphere is ``energy`` exactly (up to the table's interpolation).
 
-    The backscatter lobe uses it in place of Zinke's printed 2/(π cos²θd) (MODEL.md: not to
+    The backscatter lobe uses it in place of Zinke's printed 2/(π cos²θd) (docs/model.md: not to
     be trusted in our measure), fs_scatter for its broadened lobes. The centre is clamped to
     the θh this θi can reach, so a lobe pushed off the sphere (offsets near ±90°) piles up
     at the pole instead of being normalized from a vanishing tail."""

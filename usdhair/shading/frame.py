@@ -1,4 +1,4 @@
-"""The fiber frame, written once (MODEL.md, "Geometry and angles").
+"""The fiber frame, written once (docs/model.md, "Geometry and angles").
 
 Conventions:
 

@@ -26,7 +26,7 @@ Artist controls (``layout.KK_*``):
   large offset never wraps round to a second highlight.
 
 No energy normalization: Kd and Ks are used as given. With the fiber measure of
-MODEL.md (``ρ = ∫ f cos θr dωr``, ``dω = cos θ dθ dφ``) the diffuse term alone
+docs/model.md (``ρ = ∫ f cos θr dωr``, ``dω = cos θ dθ dφ``) the diffuse term alone
 reflects ρ = π²·Kd, so Kd = 1/π² ≈ 0.10 is the energy-conserving white. Not reciprocal
 in general (the diffuse term is, the shifted specular is only for α = 0).
 """

@@ -1,4 +1,4 @@
-"""Scalar building blocks shared by every lobe (MODEL.md, "Single scattering").
+"""Scalar building blocks shared by every lobe (docs/model.md, "Single scattering").
 
 - ``g_unit_height(beta, x)``: ``g'(β, x) = exp(−x²/(2β²))``, peak 1 for any width, so
   a roughness change never changes brightness (Sadeghi et al. 2010, sec. 4).
@@ -7,7 +7,7 @@
 - ``wrap_angle(x)``: any angle to (−π, π].
 - ``inv_cos2_theta_d(theta_d)``: ``1 / max(cos²θd, COS2_THETA_D_FLOOR)``.
 
-Numerical rules (MODEL.md): every width below ``ROUGHNESS_FLOOR`` (0.5°, also NaN or
+Numerical rules (docs/model.md): every width below ``ROUGHNESS_FLOOR`` (0.5°, also NaN or
 negative) acts as the floor, so no lobe becomes a delta or a NaN; ``cos²θd`` is clamped
 from below before dividing.
 """
@@ -24,7 +24,7 @@ PI = math.pi
 TWO_PI = 2.0 * math.pi
 SQRT_TWO_PI = math.sqrt(2.0 * math.pi)
 
-# MODEL.md: clamp cos²θd from below before dividing (θd → ±90° only at grazing pairs).
+# docs/model.md: clamp cos²θd from below before dividing (θd → ±90° only at grazing pairs).
 COS2_THETA_D_FLOOR = 1e-4
 
 

@@ -29,15 +29,15 @@ absorbing interior; each term p counts the internal segments of a path:
 
 Conventions (world-space vectors; none needs to be unit length)
 ----------------------------------------------------------------
-- ``wo`` toward the viewer, ``wi`` toward the light (pbrt's names; MODEL.md's ωr, ωi).
+- ``wo`` toward the viewer, ``wi`` toward the light (pbrt's names; docs/model.md's ωr, ωi).
 - Fiber frame: ``x`` = tangent, ``z`` = ``wo`` projected perpendicular to the tangent
   (the ray-facing ribbon normal), ``y = z × x``. So ``wo = (sin θo, 0, cos θo)`` and
   ``φo = π/2`` with azimuths measured from y toward z about x (pbrt's
-  ``atan2(w.z, w.y)``); ``Δφ = φi − φo``. (This is not MODEL.md's φ = φr − φi.)
+  ``atan2(w.z, w.y)``); ``Δφ = φi − φo``. (This is not docs/model.md's φ = φr − φi.)
 - ``h`` ∈ [−1, 1]: offset across the fiber as seen from ``wo``, γo = asin h. The ray hits
   the unit-radius cylinder at ``h·y + √(1−h²)·z`` (that is the surface normal there), so
   h > 0 is the +y side. The integrator computes it as ``(hit − axis)·y / radius``.
-- Cosine convention of MODEL.md: ``L_o = ∫ f L_i cos θi dωi`` with θi the
+- Cosine convention of docs/model.md: ``L_o = ∫ f L_i cos θi dωi`` with θi the
   *longitudinal* angle of ωi. The physical kernel is ``S = Σ_p S_p`` per unit solid
   angle (``L_o = ∫ S L_i dωi``; this is what Mitsuba's ``eval`` returns and what
   pbrt's ``f · |cos|`` gives: pbrt divides S by |cos| of wi against its shading normal
@@ -58,7 +58,7 @@ rows (``DERIVED_*``) that every kernel reads; nothing is converted in the hot lo
 
 Numerical floors: β_m and β_n are floored so that the narrowest lobe (TT longitudinally,
 the logistic azimuthally) is never narrower than ``layout.ROUGHNESS_FLOOR`` (0.5°, as
-MODEL.md asks of every width); η below 1 acts as 1; σa below 0 acts as 0.
+docs/model.md asks of every width); η below 1 acts as 1; σa below 0 acts as 0.
 I0 and log I0 are evaluated to ~1e-15 relative (pbrt-v3/Mitsuba truncate the series
 and keep half of the first asymptotic term: up to ~0.6% low; docs/physical.md).
 """
@@ -477,7 +477,7 @@ def eval_lobes_pdf(wi, wo, tangent, h, d, out):
     """Writes out[p, c] = f_p (``out`` (4, 3)) and returns the pdf of ``wi`` (solid angle).
 
     ``wi``, ``wo``, ``tangent``: world 3-vectors; ``h`` ∈ [−1, 1]; ``d``: one derived row.
-    f follows MODEL.md (L_o = ∫ f L_i cos θi dωi), i.e. f_p = S_p / cos θi."""
+    f follows docs/model.md (L_o = ∫ f L_i cos θi dωi), i.e. f_p = S_p / cos θi."""
     ok, x0, x1, x2, y0, y1, y2, z0, z1, z2 = fiber_frame(wo, tangent)
     if not ok:
         for p in range(N_COMPONENTS):
@@ -660,7 +660,7 @@ def shade(wi, wo, tangent, h, curve, derived, seed=0):
 
     ``wi``, ``wo``, ``tangent`` (K, 3) world vectors (``wo`` toward the viewer), ``h`` (K,),
     ``curve`` (K,) rows of ``derived`` (n, DERIVED_SIZE) from ``derive``. The integrator
-    multiplies by ``L · cos θi`` (MODEL.md). ``seed`` is accepted for the signature shared
+    multiplies by ``L · cos θi`` (docs/model.md). ``seed`` is accepted for the signature shared
     with the other models and ignored (nothing is random)."""
     k_count = np.shape(wi)[0]
     v, curve, derived = _checked(k_count, derived, curve, wi=wi, wo=wo, tangent=tangent, h=h)
