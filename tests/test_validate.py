@@ -556,6 +556,14 @@ def test_backward_dominated_multiple_scattering_set_warns():
     assert 0.2 < af < validate.FORWARD_FRACTION_WARN
 
 
+def test_dual_fidelity_describes_dual_scattering_only():
+    # The warning is dual scattering's measured error; another estimator's render skips it.
+    stage = make_stage()
+    _backward_dominated(hair(stage))
+    assert len(by(check_stage(stage, ms_estimator="dual"), "usdhair:DualScatteringFidelity")) == 1
+    assert by(check_stage(stage, ms_estimator="transport"), "usdhair:DualScatteringFidelity") == []
+
+
 def test_dual_fidelity_reads_the_multiple_scattering_set_only():
     stage = make_stage()
     prim = hair(stage)

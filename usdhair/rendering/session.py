@@ -104,7 +104,7 @@ class RenderSession:
         from usdhair.usd import validation as validate
 
         findings = validate.check_stage(self.stage, time=self.options.time, stock=False,
-                                        for_render=True)
+                                        for_render=True, ms_estimator=self.options.ms)
         self.findings = findings
         errors = [f for f in findings if f.severity == "error"]
         if errors and not self.options.skip_invalid:

@@ -254,6 +254,7 @@ def _usdhair_findings(stage: Usd.Stage, targets, times: TimeSelection,
 
 
 ASSET_PATHS_CHECK = "usdhair:AssetPaths"
+DUAL_FIDELITY_CHECK = "usdhair:DualScatteringFidelity"
 
 # What a render leaves out of check_stage, and why (docs/validation.md, "What a render checks").
 RENDER_SKIPS = {
@@ -266,7 +267,7 @@ RENDER_SKIPS = {
 
 def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
                 stock: bool = True, for_render: bool = False,
-                asset_severity: str = "warning") -> list[Finding]:
+                asset_severity: str = "warning", ms_estimator: str = "dual") -> list[Finding]:
     """Validate what is about to be rendered; returns findings sorted errors first.
 
     time:  check values as they resolve at this frame only (None: the default value and
@@ -278,11 +279,15 @@ def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
     for_render: leave out the checks a render performs itself (reading the scene).
     asset_severity: the severity of asset paths that leave the stage's folder tree
            ('info', 'warning' or 'error').
+    ms_estimator: the multiple-scattering estimator the render uses (RenderOptions.ms);
+           the forward-fraction warning describes dual scattering's measured error only,
+           so it is left out for the others (docs/multiple_scattering.md).
     """
     if asset_severity not in SEVERITIES:
         raise ValueError(f"asset_severity must be one of {SEVERITIES}, not {asset_severity!r}")
     checks = [dataclasses.replace(check, severity=asset_severity)
-              if check.name == ASSET_PATHS_CHECK else check for check in CHECKS]
+              if check.name == ASSET_PATHS_CHECK else check for check in CHECKS
+              if ms_estimator == "dual" or check.name != DUAL_FIDELITY_CHECK]
     times = TimeSelection(frame=None if time is None else float(time))
     if prims is None:
         targets, findings = list(traverse(stage)), []
