@@ -325,7 +325,7 @@ def test_small_groom_multiple_scattering_against_path_tracer(tt_factor, lo, hi):
                                             ms="transport")) as session:
         for seed in (0, 1):
             session.options.seed = seed
-            images = pathtrace.render(session, spp=48, path_options=pathtrace.PathOptions(max_bounces=64))
+            images = session.render(pathtrace.PathIntegrator(pathtrace.PathOptions(max_bounces=64)), spp=48)
             energy.setdefault("path", []).append(sum(images[n][..., :3].astype(np.float64).sum()
                                                      for n in ("volumeDiffuse", "volumeTransmission")))
         images = session.render()
