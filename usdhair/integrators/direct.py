@@ -84,9 +84,14 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
     segment[:n_hair] = hits.segment[hair_px]
     along = np.zeros(len(pixels), np.float32)
     along[:n_hair] = hits.u[hair_px]
-    rng = np.random.default_rng([options.seed, 0x11647, sample_index])
+    # Light samples are keyed by the pixel's index in the full image, so a tile of the
+    # image (usdhair.pipeline.tiles) draws exactly the numbers the whole image does.
+    from usdhair.integrators.path import pass_key, uniforms
+
+    key = pass_key(options.seed, sample_index, 0)
+    image_pixels = rays.pixels[pixels] if rays.pixels is not None else pixels.astype(np.int64)
     for li in range(len(prepared.lights)):
-        u = rng.random((len(pixels), 2))
+        u = uniforms(key, image_pixels, 2 * li, 2)
         with Timer(stats, "lights"):
             wi, dist, weight = lights_mod.sample_light(prepared.lights, li, pos, u)
         origin = pos.copy()

@@ -32,6 +32,7 @@ class RayBatch:
     tnear: np.ndarray        # (P,) float32, clipping range along the ray
     tfar: np.ndarray         # (P,) float32
     depth_scale: np.ndarray  # (P,) float32: camera-space depth = t * depth_scale
+    pixels: np.ndarray = None  # (P,) int64 row-major index of each ray's pixel in the full image
 
 
 @dataclass
@@ -48,6 +49,9 @@ class CameraModel:
     far: float
     width: int
     height: int
+    # (x0, y0, x1, y1): rays for this tile of the image only; None: every pixel. A pixel's
+    # samples are the same whatever the window (usdhair.pipeline.tiles relies on it).
+    window: tuple | None = None
 
     @classmethod
     def from_scene_camera(cls, camera, width: int, height: int, pixel_aspect: float = 1.0):
@@ -82,8 +86,21 @@ class CameraModel:
     def position(self) -> np.ndarray:
         return self.to_world[:3, 3].copy()
 
+    def pixel_ids(self) -> np.ndarray:
+        """Row-major full-image indices of the pixels ``generate`` returns, in its order."""
+        if self.window is None:
+            return np.arange(self.width * self.height, dtype=np.int64)
+        x0, y0, x1, y1 = self.window
+        return (np.arange(y0, y1, dtype=np.int64)[:, None] * self.width
+                + np.arange(x0, x1, dtype=np.int64)[None, :]).ravel()
+
     def pixel_offsets(self, sample_index: int, spp: int, seed: int) -> np.ndarray:
-        """(H*W, 2) sub-pixel positions in [0, 1)² for one sample pass, stratified."""
+        """(P, 2) sub-pixel positions in [0, 1)² for one sample pass, stratified (drawn for
+        the whole image, then the window's pixels taken: a tile sees the same samples)."""
+        full = self._full_offsets(sample_index, spp, seed)
+        return full if self.window is None else full[self.pixel_ids()]
+
+    def _full_offsets(self, sample_index, spp, seed):
         n_pixels = self.width * self.height
         rng = np.random.default_rng([seed, 0x5EED, sample_index])
         n = int(round(math.sqrt(spp)))
@@ -99,8 +116,9 @@ class CameraModel:
         """Rays through every pixel (row-major, row 0 at the top) for one sample pass."""
         w, h = self.width, self.height
         offsets = self.pixel_offsets(sample_index, spp, seed)
-        cols = np.tile(np.arange(w, dtype=np.float64), h)
-        rows = np.repeat(np.arange(h, dtype=np.float64), w)
+        ids = self.pixel_ids()
+        cols = (ids % w).astype(np.float64)
+        rows = (ids // w).astype(np.float64)
         ndc_x = 2.0 * (cols + offsets[:, 0]) / w - 1.0
         ndc_y = 1.0 - 2.0 * (rows + offsets[:, 1]) / h
         film_x = ndc_x * self.half_width + self.offset_x
@@ -134,4 +152,5 @@ class CameraModel:
             tnear=np.ascontiguousarray(tnear, dtype=np.float32),
             tfar=np.ascontiguousarray(tfar, dtype=np.float32),
             depth_scale=np.ascontiguousarray(depth_scale, dtype=np.float32),
+            pixels=ids,
         )

@@ -68,6 +68,7 @@ class RenderSession:
         self._dual_cache = None   # dual.TableCache, created when a scene needs tables
         self._geometry_dirty = True
         self._params_dirty = True
+        self._synced_time = None     # options.time of the last geometry sync
         self._listener = Tf.Notice.Register(Usd.Notice.ObjectsChanged, self._on_objects_changed, stage)
         self.syncs = {"geometry": 0, "params": 0}
 
@@ -123,7 +124,10 @@ class RenderSession:
         stats = stats if stats is not None else Stats()
 
         t0 = time.perf_counter()
+        if self.options.time != self._synced_time:
+            self._geometry_dirty = True   # another frame: anything may be animated
         if self._geometry_dirty:
+            self._synced_time = self.options.time
             self.warnings = []
             skipped = self._validate()
             self.scene = scene_mod.extract_scene(self.stage, self._time(),
