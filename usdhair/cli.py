@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import math
 import os
 import signal
@@ -344,111 +343,30 @@ def _write_outputs(out_path, preview_path, images, metadata):
                 os.unlink(tmp)
 
 
-def _default_output(stage_path, scene_settings):
-    products = scene_settings.products if scene_settings is not None else []
-    for _path, name, _vars in products:
-        if name and str(name).lower().endswith(".exr"):
-            return str(name)
-    base = os.path.splitext(os.path.basename(stage_path))[0]
-    return base + ".exr"
-
-
+# -- pipeline (issue 11): frames, products, wedges and farms live in usdhair/pipeline --------
 def cmd_render(args) -> int:
-    from usdhair.errors import SceneError, ValidationFailed
-    from usdhair.rendering.options import RenderOptions
-    from usdhair.usd.scene import open_stage
-    from usdhair.rendering.session import RenderSession
+    from usdhair.pipeline import command
 
-    t0 = time.perf_counter()
-    # Everything that can be checked before rendering is: a bad option or output path
-    # must not cost a render (and must never touch an existing output).
-    aovs = _aov_list(args.aov)
-    _check_aovs(aovs)
-    if args.output:
-        _check_output_path(args.output)
-    _check_checkpoint(args)
-    stage = open_stage(args.stage)
-    _check_composition(stage, args.stage)
-    progress = _ProgressBar(sys.stderr) if (sys.stderr.isatty() and not args.json and not args.quiet) else None
-    options = RenderOptions(spp=args.spp, seed=args.seed, resolution=args.resolution,
-                            camera=args.camera, aovs=aovs, time=args.frame,
-                            curve_shape=args.curve_shape, skip_invalid=args.skip_invalid,
-                            shadows=args.shadows,
-                            progress=progress)
-    session = RenderSession(stage, options)
-    early = None
-    try:
-        if not args.output:
-            # The output comes from the stage's RenderProduct: read it and check the path
-            # before spending the render on it.
-            from usdhair.rendering.options import Stats
+    return command.run(args)
 
-            early = Stats()
-            session.sync(early)
-            _check_output_path(_default_output(args.stage, session.scene.settings))
-        if args.integrator == "path":
-            from usdhair.integrators import path as pathtrace
 
-            result = pathtrace.render(
-                session, spp=args.spp,
-                path_options=pathtrace.PathOptions(max_bounces=args.max_bounces, rr_start=args.rr_start,
-                                                   mis=not args.no_mis),
-                checkpoint=args.checkpoint, resume=args.resume,
-                checkpoint_every=args.checkpoint_every)
-        else:
-            result = session.render()
-    except ValueError as error:  # e.g. a checkpoint made with other options
-        raise UsageError(str(error)) from error
-    except SceneError as error:
-        raise _with_light_context(error, session) from None
-    except MemoryError:
-        raise UsageError("out of memory (lower --resolution, or render fewer AOVs)") from None
-    except ValidationFailed as failure:
-        for finding in failure.findings:
-            print(finding.format(), file=sys.stderr)
-        print(f"usdhair: {failure}", file=sys.stderr)
-        return 1
-    finally:
-        session.close()
-    for warning in result.stats["warnings"]:
-        print(f"usdhair: warning: {warning}", file=sys.stderr)
-    out_path = args.output or _default_output(args.stage, session.scene.settings if session.scene else None)
-    stats = result.stats
-    if early is not None:  # the sync (extraction, BVH, tables) ran before the render's clock
-        for phase, seconds in early.phases.items():
-            stats["phases"][phase] = stats["phases"].get(phase, 0.0) + seconds
-    metadata = {
-        "usdhair:stage": os.path.abspath(args.stage),
-        "usdhair:spp": args.spp,
-        "usdhair:seed": _header_int(args.seed),
-        "usdhair:frame": "default" if args.frame is None else float(args.frame),
-        "usdhair:curveShape": args.curve_shape,
-        "usdhair:shadows": args.shadows,
-        "usdhair:integrator": args.integrator,
-        **({"usdhair:mis": "off" if args.no_mis else "on",
-            "usdhair:maxBounces": args.max_bounces} if args.integrator == "path" else {}),
-        "usdhair:cameraRays": _header_int(stats["camera_rays"]),
-        "usdhair:shadowRays": _header_int(stats["shadow_rays"]),
-    }
-    for phase, seconds in stats["phases"].items():
-        metadata[f"usdhair:time:{phase}"] = round(float(seconds), 4)
-    t_out = time.perf_counter()
-    preview = None if args.no_preview else os.path.splitext(out_path)[0] + ".png"
-    interrupted = _write_outputs(out_path, preview, dict(result), metadata)
-    outputs = [os.path.abspath(p) for p in (out_path, preview) if p]
-    if interrupted:
-        print(f"usdhair: interrupted; the render had finished and {', '.join(outputs)} were written",
-              file=sys.stderr)
-        return 130
-    stats["phases"]["output"] = time.perf_counter() - t_out
-    stats["phases"]["total"] = time.perf_counter() - t0
-    summary = {"outputs": outputs, "peak_memory_mb": round(_peak_memory_mb(), 1), **stats}
-    if args.json:
-        print(json.dumps(summary, indent=2, default=float))
-    elif not args.quiet:
-        phases = ", ".join(f"{k} {v:.2f}s" for k, v in stats["phases"].items())
-        print(f"usdhair: wrote {', '.join(outputs)} ({phases})")
-    return 0
+def _add_pipeline_arguments(r):
+    r.add_argument("-n", "--count", type=_positive_int,
+                   help="husk form: render COUNT frames from -f START")
+    r.add_argument("-i", "--increment", type=_finite_float, help="husk form: frame step (default 1)")
+    r.add_argument("--skip-existing", action="store_true",
+                   help="skip frames whose outputs exist and are complete EXRs")
+    r.add_argument("-s", "--settings", metavar="PRIM", help="the RenderSettings prim to render")
+    r.add_argument("--list-cameras", action="store_true", help="print the stage's cameras and exit")
+    r.add_argument("--variant", action="append", metavar="SET=NAME",
+                   help="select a variant on every prim with that variant set (repeatable)")
+    r.add_argument("--workers", type=_positive_int,
+                   help="render on a local Dask cluster of N worker processes (docs/farm.md)")
+    r.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="render on the Dask cluster of this scheduler (docs/farm.md)")
+    r.add_argument("--tiles", type=_positive_int, default=1,
+                   help="split each frame into about N tiles, one farm task each (default 1)")
+# -- end pipeline ------------------------------------------------------------------------------
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -462,7 +380,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resolution", type=_resolution, help="WIDTHxHEIGHT (default: render settings)")
     r.add_argument("--spp", type=_positive_int, default=4, help="pixel samples (default 4)")
     r.add_argument("--seed", type=_seed, default=0, help="random seed; same seed, same image")
-    r.add_argument("--frame", type=_finite_float, help="time code to render (default: the default time)")
+    r.add_argument("-f", "--frame", metavar="FRAMES",
+                   help="frames to render: 12, 1-24, 1:24x2, 1,5,10 (default: the stage's "
+                   "startTimeCode, else the default time); -o/productName then need $F4 or ####")
     r.add_argument("--aov", action="append", help="component layers to write (repeat or comma-separate)")
     r.add_argument("--curve-shape", choices=("round", "flat"), default="round",
                    help="trace hair as round tubes or flat ray-facing ribbons")
@@ -487,11 +407,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-preview", action="store_true", help="do not write the PNG preview")
     r.add_argument("--json", action="store_true", help="print a machine-readable summary")
     r.add_argument("-q", "--quiet", action="store_true")
+    _add_pipeline_arguments(r)
     r.set_defaults(func=cmd_render)
 
     # Listed for --help; main() hands their arguments to the modules themselves.
     sub.add_parser("validate", help="run the pipeline checks (usdhair validate --help)")
     sub.add_parser("groom", help="write a procedural groom stage (usdhair groom --help)")
+    sub.add_parser("wedge", help="render attribute/variant wedges and a contact sheet (usdhair wedge --help)")
     return parser
 
 
@@ -510,6 +432,10 @@ def main(argv=None) -> int:
             from usdhair import groom
 
             return int(groom.main(argv[1:]) or 0)
+        if argv and argv[0] == "wedge":
+            from usdhair.pipeline import command
+
+            return int(command.wedge_main(argv[1:]) or 0)
         args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except (UsdHairError, UsageError) as error:

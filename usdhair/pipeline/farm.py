@@ -1,0 +1,232 @@
+"""Frames × image tiles as ``dask.distributed`` tasks, merged and published by the client.
+
+Each task renders one tile of one frame from the stage file (so a worker needs the
+stage's path, on a shared filesystem, and usdhair installed); a worker keeps one open
+``RenderSession`` per job, so its next tile or frame reuses the stage and the tables. The
+client merges a frame's tiles when all have arrived and publishes the frame's files
+atomically (``usdhair.cli``'s transaction): a file is never half-written, and a job
+killed midway leaves only complete frames, which ``--skip-existing`` then skips.
+
+Tasks are deterministic (``pipeline/tiles.py``): the merged image equals the
+single-process render bit for bit. The scheduler re-runs the task of a worker that died
+(up to ``RETRIES`` more times per task).
+
+Running on a real cluster: docs/farm.md.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+RETRIES = 3
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """What a worker needs to open and render the stage as the command asked (picklable)."""
+
+    stage: str                       # absolute path
+    options: dict                    # RenderOptions fields, less time and progress
+    settings: str | None = None      # --settings PRIM
+    variants: tuple = ()             # ((SET, NAME), ...)
+    integrator: str = "dual"
+    path_options: dict = field(default_factory=dict)
+
+    def key(self) -> str:
+        text = json.dumps(asdict(self), sort_keys=True, default=str)
+        return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+
+def check_args(args) -> None:
+    """Farm options that cannot work, as a UsageError before anything starts."""
+    from usdhair.cli import UsageError
+
+    if args.workers and args.scheduler:
+        raise UsageError("--workers starts a local cluster, --scheduler uses an existing one: pass one")
+    if args.scheduler and not (args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ucx://"))
+                               and ":" in args.scheduler.split("://", 1)[1]):
+        raise UsageError(f"--scheduler: expected tcp://HOST:PORT, got {args.scheduler!r}")
+    if args.tiles > 1 and args.integrator == "path":
+        raise UsageError("--tiles: the path integrator renders whole frames only (pass --tiles 1)")
+    if args.checkpoint:
+        raise UsageError("--checkpoint is for one-process renders, not --workers/--scheduler/--tiles")
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise UsageError("--workers/--scheduler need dask.distributed: pip install 'usdhair[farm]'") from None
+
+
+# -- worker side ---------------------------------------------------------------------------
+_SESSIONS = {}   # JobSpec.key() -> RenderSession, one per job on each worker process
+
+
+def _session(spec: JobSpec):
+    from usdhair.pipeline import products, wedge
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.session import RenderSession
+    from usdhair.usd.scene import open_stage
+
+    key = spec.key()
+    if key not in _SESSIONS:
+        for old in _SESSIONS.values():   # a worker serves one job at a time
+            old.close()
+        _SESSIONS.clear()
+        stage = open_stage(spec.stage)
+        for variant in spec.variants:
+            wedge.apply_variant(stage, variant)
+        if spec.settings:
+            products.choose_settings(stage, spec.settings)
+        _SESSIONS[key] = RenderSession(stage, RenderOptions(**spec.options))
+    return _SESSIONS[key]
+
+
+def render_task(spec: JobSpec, frame, window):
+    """One tile (``window``; None: the whole frame) of ``frame``: (images, stats)."""
+    from usdhair.pipeline import tiles
+
+    session = _session(spec)
+    session.options.time = frame
+    if window is None:
+        if spec.integrator == "path":
+            from usdhair.integrators import path as pathtrace
+
+            result = pathtrace.render(session, path_options=pathtrace.PathOptions(**spec.path_options))
+        else:
+            result = session.render()
+    else:
+        result = tiles.render_tile(session, window)
+    return dict(result), result.stats
+
+
+# -- client side ---------------------------------------------------------------------------
+def connect(workers=None, scheduler=None):
+    """A ``distributed.Client``: to ``scheduler``, or to a new LocalCluster of ``workers``
+    single-threaded worker processes (numba runs its own threads inside a task)."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler, timeout="20s")
+    cluster = LocalCluster(n_workers=int(workers or 1), threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return Client(cluster)
+
+
+def image_size(stage, resolution):
+    """(width, height) rendered: --resolution, else the RenderSettings', else the default."""
+    from usdhair.pipeline import products
+    from usdhair.usd.scene import DEFAULT_RESOLUTION
+
+    if resolution:
+        return tuple(resolution)
+    settings = products.settings_prim(stage)
+    value = settings.GetResolutionAttr().Get() if settings else None
+    return (int(value[0]), int(value[1])) if value is not None else tuple(DEFAULT_RESOLUTION)
+
+
+def render_jobs(client, spec, frames, size, n_tiles, on_frame, on_tile=None):
+    """Submit every (frame, tile), and call ``on_frame(frame, images, stats)`` with a frame's
+    merged images as soon as all its tiles are in (frames in completion order).
+    ``on_tile(frame, k)`` is told of each tile that arrives (progress, tests)."""
+    from distributed import as_completed
+
+    from usdhair.pipeline import tiles
+
+    width, height = size
+    windows = tiles.split(width, height, n_tiles) if n_tiles > 1 else [None]
+    job = spec.key()
+    futures = {}
+    for frame in frames:
+        for k, window in enumerate(windows):
+            future = client.submit(render_task, spec, frame, window, retries=RETRIES, pure=False,
+                                   key=f"usdhair-{job}-{frame!r}-{k}")
+            futures[future] = (frame, k)
+    arrived = {frame: {} for frame in frames}
+    for future in as_completed(list(futures)):
+        frame, k = futures[future]
+        arrived[frame][k] = future.result()   # a task's error is raised here, in the client
+        future.release()
+        if on_tile is not None:
+            on_tile(frame, k)
+        if len(arrived[frame]) == len(windows):
+            pieces = arrived.pop(frame)
+            if windows == [None]:
+                images, stats = pieces[0]
+            else:
+                images = tiles.merge(width, height,
+                                     [(windows[i], pieces[i][0]) for i in range(len(windows))])
+                stats = _merged_stats([pieces[i][1] for i in range(len(windows))], size)
+            on_frame(frame, images, stats)
+
+
+def _merged_stats(parts, size):
+    stats = dict(parts[0])
+    stats["phases"] = {}
+    for part in parts:
+        for phase, seconds in part["phases"].items():
+            stats["phases"][phase] = stats["phases"].get(phase, 0.0) + seconds
+    stats["camera_rays"] = sum(p["camera_rays"] for p in parts)
+    stats["shadow_rays"] = sum(p["shadow_rays"] for p in parts)
+    stats["resolution"] = list(size)
+    stats["warnings"] = list(dict.fromkeys(w for p in parts for w in p["warnings"]))
+    stats["tiles"] = len(parts)
+    return stats
+
+
+def spec_from_args(args, aovs) -> JobSpec:
+    from usdhair.pipeline import wedge
+
+    options = {"spp": args.spp, "seed": args.seed,
+               "resolution": tuple(args.resolution) if args.resolution else None,
+               "camera": args.camera, "aovs": aovs, "curve_shape": args.curve_shape,
+               "skip_invalid": args.skip_invalid, "shadows": args.shadows}
+    path_options = ({"max_bounces": args.max_bounces, "rr_start": args.rr_start, "mis": not args.no_mis}
+                    if args.integrator == "path" else {})
+    return JobSpec(os.path.abspath(args.stage), options, args.settings,
+                   tuple(wedge.parse_variant(v) for v in args.variant or ()), args.integrator, path_options)
+
+
+def run_command(args, aovs, jobs, done, t0) -> int:
+    """``usdhair render`` with --workers/--scheduler/--tiles: the plan's jobs on Dask."""
+    from usdhair import cli
+    from usdhair.errors import UsdHairError
+    from usdhair.pipeline import command
+    from usdhair.rendering.options import RenderResult
+    from usdhair.usd.scene import open_stage
+
+    if not jobs:
+        command.report(args, [], [], done, t0)
+        return 0
+    spec = spec_from_args(args, aovs)
+    size = image_size(open_stage(args.stage), args.resolution)
+    by_frame = {job.frame: job for job in jobs}
+    summaries, outputs = [], []
+
+    def publish(frame, images, stats):
+        interrupted, written = command.publish(args, by_frame[frame], RenderResult(images, stats))
+        outputs.extend(written)
+        summaries.append({"frame": frame, "outputs": written, **stats})
+        command._log(args, f"frame {frame if frame is None else f'{frame:g}'}: wrote {', '.join(written)}")
+        if interrupted:
+            raise KeyboardInterrupt
+
+    client = None
+    try:
+        client = connect(args.workers if not args.scheduler else None, args.scheduler)
+        render_jobs(client, spec, list(by_frame), size, args.tiles, publish)
+    except UsdHairError:
+        raise
+    except OSError as error:   # no scheduler at that address
+        raise cli.UsageError(f"--scheduler {args.scheduler}: cannot connect ({error})") from None
+    finally:
+        if client is not None:
+            cluster = client.cluster if not args.scheduler else None
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    command.report(args, summaries, outputs, done, t0)
+    return 0
