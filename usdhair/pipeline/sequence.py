@@ -75,10 +75,16 @@ def is_complete_exr(path: str) -> bool:
         return False
     import OpenImageIO as oiio
 
-    buf = oiio.ImageBuf(path)
-    ok = not buf.has_error and buf.spec().width > 0 and buf.read(force=True) and not buf.has_error
-    buf.geterror()   # a truncated file's message is our answer, not a warning at exit
-    return bool(ok)
+    # ImageInput, not ImageBuf: the image cache would answer for a file since replaced.
+    image = oiio.ImageInput.open(os.fspath(path))
+    if image is None:
+        oiio.geterror()   # a truncated file's message is our answer, not a warning at exit
+        return False
+    try:
+        return image.spec().width > 0 and image.read_image(oiio.FLOAT) is not None
+    finally:
+        image.geterror()
+        image.close()
 
 
 def pending(jobs) -> tuple[list, list]:
