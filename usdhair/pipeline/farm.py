@@ -112,7 +112,7 @@ def connect(workers=None, scheduler=None):
     if scheduler:
         return Client(scheduler, timeout="20s")
     cluster = LocalCluster(n_workers=int(workers or 1), threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+                           dashboard_address=":0")
     return Client(cluster)
 
 

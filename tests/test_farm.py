@@ -1,0 +1,124 @@
+"""Tiles and Dask farms (issue 11): a tiled render equals the untiled one bit for bit, on a
+LocalCluster of worker processes too, with a worker killed mid-job, and a resubmitted
+job renders only what is missing. Tiny images and few curves: the file runs in well
+under a minute."""
+
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from conftest import build_sheet_stage
+from test_pipeline import animated_points_stage, run
+from usdhair.pipeline import farm, tiles
+from usdhair.rendering import output
+from usdhair.rendering.options import RenderOptions
+from usdhair.rendering.session import RenderSession
+
+distributed = pytest.importorskip("distributed")
+
+SIZE = (24, 20)
+FRAMES = [1.0, 2.0, 3.0]
+OPTIONS = {"spp": 2, "seed": 7, "resolution": SIZE, "camera": None, "aovs": None,
+           "curve_shape": "round", "skip_invalid": False, "shadows": "ribbons"}
+
+
+def same_images(a, b):
+    return list(a) == list(b) and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("shadows", ["ribbons", "exact", "vertex", "voxel"])
+def test_a_tiled_render_equals_the_untiled_one_bit_for_bit(shadows):
+    stage = build_sheet_stage(resolution=(23, 17), head=True, bend=0.6)
+    with RenderSession(stage, RenderOptions(spp=3, seed=11, shadows=shadows)) as session:
+        whole = session.render()
+        windows = tiles.split(23, 17, 5)
+        merged = tiles.merge(23, 17, [(w, tiles.render_tile(session, w)) for w in windows])
+    assert len(windows) > 1
+    assert same_images(whole, merged)
+
+
+def test_tiles_cover_the_image_once():
+    for width, height, count in ((7, 5, 4), (1, 9, 3), (64, 64, 16), (3, 3, 50)):
+        windows = tiles.split(width, height, count)
+        cover = np.zeros((height, width), int)
+        for x0, y0, x1, y1 in windows:
+            cover[y0:y1, x0:x1] += 1
+        assert np.all(cover == 1)
+    with pytest.raises(ValueError):
+        tiles.merge(4, 4, [((0, 0, 2, 4), {"beauty": np.zeros((4, 2, 4), np.float32)})])
+
+
+@pytest.fixture(scope="module")
+def stage_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("farm") / "pts.usda"
+    animated_points_stage(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(stage_file):
+    """Each frame rendered whole in this process."""
+    from usdhair.usd.scene import open_stage
+
+    out = {}
+    with RenderSession(open_stage(stage_file), RenderOptions(**OPTIONS)) as session:
+        for frame in FRAMES:
+            session.options.time = frame
+            out[frame] = dict(session.render())
+    return out
+
+
+@pytest.fixture(scope="module")
+def client():
+    c = farm.connect(workers=2)
+    yield c
+    cluster = c.cluster
+    c.close()
+    cluster.close()
+
+
+def test_two_workers_three_frames_four_tiles_equal_the_single_process_render(stage_file, reference, client):
+    spec = farm.JobSpec(str(stage_file), OPTIONS)
+    got = {}
+    farm.render_jobs(client, spec, FRAMES, SIZE, 4, lambda frame, images, stats: got.update({frame: images}))
+    assert sorted(got) == FRAMES
+    for frame in FRAMES:
+        assert same_images(got[frame], reference[frame]), frame
+
+
+def test_a_worker_killed_mid_job_still_gives_identical_frames(stage_file, reference, client):
+    spec = farm.JobSpec(str(stage_file), {**OPTIONS, "seed": 7})
+    pids = client.run(os.getpid)
+    killed = []
+
+    def kill_one(frame, k):
+        if not killed:   # after the first tile, with the others in flight on both workers
+            victim = next(iter(pids.values()))
+            os.kill(victim, signal.SIGKILL)
+            killed.append(victim)
+
+    got = {}
+    farm.render_jobs(client, spec, FRAMES, SIZE, 4, lambda frame, images, stats: got.update({frame: images}),
+                     on_tile=kill_one)
+    assert killed and killed[0] not in client.run(os.getpid).values()
+    for frame in FRAMES:
+        assert same_images(got[frame], reference[frame]), frame
+
+
+def test_a_resubmitted_job_renders_only_the_missing_frames(stage_file, reference, tmp_path, capsys):
+    argv = ["render", stage_file, "-o", tmp_path / "f.$F4.exr", "-f", "1-3", "--spp", 2, "--seed", 7,
+            "--resolution", "24x20", "--no-preview", "-q", "--workers", 2, "--tiles", 2]
+    code, _, err = run(argv, capsys)
+    assert code == 0, err
+    kept = {f: (tmp_path / f"f.{f:04d}.exr").stat().st_mtime_ns for f in (1, 3)}
+    (tmp_path / "f.0002.exr").unlink()   # as if the job had been stopped before frame 2 published
+    code, out, err = run([*argv, "--skip-existing", "--json"], capsys)
+    assert code == 0, err
+    assert '"skipped": [\n    1.0,\n    3.0\n  ]' in out
+    assert {f: (tmp_path / f"f.{f:04d}.exr").stat().st_mtime_ns for f in (1, 3)} == kept
+    for frame in FRAMES:
+        images = output.read_exr(tmp_path / f"f.{int(frame):04d}.exr")
+        assert np.array_equal(images["beauty"], reference[frame]["beauty"]), frame
+    assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]   # no temporaries left
