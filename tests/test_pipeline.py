@@ -370,3 +370,16 @@ def test_bad_wedge_flag(tmp_path, capsys, name, extra, expected):
     assert len(error_lines(err)) == 1, err
     assert expected in err, err
     assert not (tmp_path / "w").exists() or os.listdir(tmp_path / "w") == []
+
+
+def test_time_sampled_only_attributes_are_found_when_the_stage_has_no_time_range(tmp_path):
+    from usdhair.pipeline.animation import time_sampled_only
+
+    stage = animated_camera_stage(tmp_path / "cam.usda")
+    assert time_sampled_only(stage) == []           # a time range: the first frame is rendered
+    stage.GetRootLayer().ClearStartTimeCode()
+    stage.GetRootLayer().ClearEndTimeCode()
+    found = time_sampled_only(stage)
+    assert [(f.prim, f.attribute) for f in found] == [("/World/Camera", "xformOp:translate")]
+    assert "no default value" in found[0].message()
+    assert time_sampled_only(build_sheet_stage()) == []
