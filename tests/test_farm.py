@@ -107,9 +107,19 @@ def test_a_worker_killed_mid_job_still_gives_identical_frames(stage_file, refere
         assert same_images(got[frame], reference[frame]), frame
 
 
-def test_a_resubmitted_job_renders_only_the_missing_frames(stage_file, reference, tmp_path, capsys):
+def test_the_command_line_on_a_local_cluster(stage_file, reference, tmp_path, capsys):
+    argv = ["render", stage_file, "-o", tmp_path / "f.$F4.exr", "-f", "2", "--spp", 2, "--seed", 7,
+            "--resolution", "24x20", "--no-preview", "-q", "--workers", 1, "--tiles", 2]
+    code, _, err = run(argv, capsys)
+    assert code == 0, err
+    assert np.array_equal(output.read_exr(tmp_path / "f.0002.exr")["beauty"], reference[2.0]["beauty"])
+
+
+def test_a_resubmitted_job_renders_only_the_missing_frames(stage_file, reference, tmp_path, capsys, client):
+    # --scheduler: the command joins the running cluster (and leaves it running).
     argv = ["render", stage_file, "-o", tmp_path / "f.$F4.exr", "-f", "1-3", "--spp", 2, "--seed", 7,
-            "--resolution", "24x20", "--no-preview", "-q", "--workers", 2, "--tiles", 2]
+            "--resolution", "24x20", "--no-preview", "-q", "--scheduler", client.scheduler.address,
+            "--tiles", 2]
     code, _, err = run(argv, capsys)
     assert code == 0, err
     kept = {f: (tmp_path / f"f.{f:04d}.exr").stat().st_mtime_ns for f in (1, 3)}
@@ -122,3 +132,18 @@ def test_a_resubmitted_job_renders_only_the_missing_frames(stage_file, reference
         images = output.read_exr(tmp_path / f"f.{int(frame):04d}.exr")
         assert np.array_equal(images["beauty"], reference[frame]["beauty"]), frame
     assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]   # no temporaries left
+
+
+def test_wedges_on_a_cluster_equal_the_wedges_rendered_here(tmp_path, capsys, client):
+    build_sheet_stage(tmp_path / "s.usda", resolution=(20, 16))
+    common = ["--set", "hair:specular:roughness=3,20", "--spp", 1, "-q"]
+    code, _, err = run(["wedge", tmp_path / "s.usda", "-o", tmp_path / "here", *common], capsys)
+    assert code == 0, err
+    code, _, err = run(["wedge", tmp_path / "s.usda", "-o", tmp_path / "farm", *common, "--scheduler",
+                        client.scheduler.address, "--tiles", 3], capsys)
+    assert code == 0, err
+    for k in range(2):
+        here = output.read_exr(tmp_path / "here" / f"wedge_{k:03d}.exr")
+        there = output.read_exr(tmp_path / "farm" / f"wedge_{k:03d}.exr")
+        assert same_images(here, there), k
+    assert (tmp_path / "farm" / "contact.png").read_bytes() == (tmp_path / "here" / "contact.png").read_bytes()

@@ -254,6 +254,7 @@ def wedge_parser():
     p.add_argument("--prim", help="the prim ATTR names belong to (default: every prim that has it)")
     p.add_argument("--zip", action="store_true", help="pair the k-th values instead of all combinations")
     p.add_argument("--variant", action="append", metavar="SET=NAME", help="select a variant first")
+    p.add_argument("-s", "--settings", metavar="PRIM", help="the RenderSettings prim to render")
     p.add_argument("-o", "--output-dir", help="directory of the wedge EXRs and contact.png "
                    "(default: <stage>_wedge)")
     p.add_argument("--camera")
@@ -264,38 +265,75 @@ def wedge_parser():
     p.add_argument("--shadows", choices=("ribbons", "exact", "vertex", "voxel"), default="ribbons")
     p.add_argument("--curve-shape", choices=("round", "flat"), default="round")
     p.add_argument("--skip-invalid", action="store_true")
+    p.add_argument("--workers", type=cli._positive_int, help="render on a local Dask cluster (docs/farm.md)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="render on this Dask cluster (docs/farm.md)")
+    p.add_argument("--tiles", type=cli._positive_int, default=1, help="split each wedge into about N tiles")
     p.add_argument("-q", "--quiet", action="store_true")
     return p
 
 
 def wedge_main(argv) -> int:
     from usdhair import cli
-    from usdhair.errors import SceneError, ValidationFailed
     from usdhair.pipeline import wedge
     from usdhair.rendering import output
-    from usdhair.rendering.options import RenderOptions
-    from usdhair.rendering.session import RenderSession
 
     args = wedge_parser().parse_args(argv)
-    args.json = False
+    args.json, args.integrator, args.checkpoint, args.aov = False, "dual", None, None
+    farm = bool(args.workers or args.scheduler)
+    if farm or args.tiles > 1:
+        from usdhair.pipeline import farm as farm_mod
+
+        farm_mod.check_args(args)
     out_dir = args.output_dir or os.path.splitext(args.stage)[0] + "_wedge"
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise cli.UsageError(f"{out_dir}: -o must be a directory, this is a file")
     cli._check_output_path(os.path.join(out_dir, "wedge.exr"))
-    try:
-        settings = [wedge.parse_set(text, args.prim) for text in args.set]
-        stage = open_for_render(args)
-        wedges = wedge.plan(stage, settings, args.zip)
-    except wedge.WedgeError as error:
-        raise cli.UsageError(str(error)) from None
+    settings = [wedge.parse_set(text, args.prim) for text in args.set]
+    stage = open_for_render(args)
+    wedges = wedge.plan(stage, settings, args.zip)
     frame = args.frame
     if frame is None:
         frame, reason = frames_mod.default_time(stage)
         _log(args, reason)
+    tiles, labels, written = [None] * len(wedges), [wedge.label(w) for w in wedges], []
+
+    def publish(k, images, stats):
+        for warning in stats["warnings"]:
+            print(f"usdhair: warning: {warning}", file=sys.stderr)
+        path = os.path.join(out_dir, f"wedge_{k:03d}.exr")
+        metadata = {"usdhair:stage": os.path.abspath(args.stage), "usdhair:wedge": labels[k],
+                    "usdhair:spp": args.spp, "usdhair:seed": cli._header_int(args.seed),
+                    "usdhair:frame": "default" if frame is None else float(frame)}
+        cli._write_outputs(path, None, dict(images), metadata)
+        written.append(os.path.abspath(path))
+        tiles[k] = output.display_transform(images["beauty"][..., :3], source_colorspace=cli._working_space())
+        _log(args, f"wedge {k}: {labels[k]} -> {path}")
+
+    if farm or args.tiles > 1:
+        code = _wedges_on_farm(args, stage, wedges, frame, publish)
+    else:
+        code = _wedges_here(args, stage, wedges, frame, publish)
+    if code:
+        return code
+    sheet = os.path.join(out_dir, "contact.png")
+    warning = wedge.contact_sheet(sheet, tiles, labels)
+    if warning:
+        print(f"usdhair: warning: {warning}", file=sys.stderr)
+    if not args.quiet:
+        print(f"usdhair: wrote {len(written)} wedge(s) and {os.path.abspath(sheet)}")
+    return 0
+
+
+def _wedges_here(args, stage, wedges, frame, publish) -> int:
+    from usdhair import cli
+    from usdhair.errors import SceneError, ValidationFailed
+    from usdhair.pipeline import wedge
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.session import RenderSession
+
     options = RenderOptions(spp=args.spp, seed=args.seed, resolution=args.resolution,
                             camera=args.camera, time=frame, curve_shape=args.curve_shape,
                             skip_invalid=args.skip_invalid, shadows=args.shadows)
-    tiles, labels, written = [], [], []
     with RenderSession(stage, options) as session:
         for k, edits in enumerate(wedges):
             wedge.apply(stage, edits)
@@ -308,20 +346,22 @@ def wedge_main(argv) -> int:
                     print(finding.format(), file=sys.stderr)
                 print(f"usdhair: wedge {wedge.label(edits)}: {failure}", file=sys.stderr)
                 return 1
-            path = os.path.join(out_dir, f"wedge_{k:03d}.exr")
-            metadata = {"usdhair:stage": os.path.abspath(args.stage), "usdhair:wedge": wedge.label(edits),
-                        "usdhair:spp": args.spp, "usdhair:seed": cli._header_int(args.seed),
-                        "usdhair:frame": "default" if frame is None else float(frame)}
-            cli._write_outputs(path, None, dict(result), metadata)
-            written.append(os.path.abspath(path))
-            beauty = result["beauty"]
-            tiles.append(output.display_transform(beauty[..., :3], source_colorspace=cli._working_space()))
-            labels.append(wedge.label(edits))
-            _log(args, f"wedge {k}: {labels[-1]} -> {path}")
-    sheet = os.path.join(out_dir, "contact.png")
-    warning = wedge.contact_sheet(sheet, tiles, labels)
-    if warning:
-        print(f"usdhair: warning: {warning}", file=sys.stderr)
-    if not args.quiet:
-        print(f"usdhair: wrote {len(written)} wedge(s) and {os.path.abspath(sheet)}")
+            publish(k, dict(result), result.stats)
+    return 0
+
+
+def _wedges_on_farm(args, stage, wedges, frame, publish) -> int:
+    from usdhair.pipeline import farm
+
+    edits = [tuple((str(attr.GetPrim().GetPath()), attr.GetName(), value) for attr, value, _ in w)
+             for w in wedges]
+    args.aov = None
+    spec = farm.spec_from_args(args, None)
+    items = [(k, frame, e) for k, e in enumerate(edits)]
+    size = farm.image_size(stage, args.resolution)
+    client = farm.connect(args.workers if not args.scheduler else None, args.scheduler)
+    try:
+        farm.render_items(client, spec, items, size, args.tiles, publish)
+    finally:
+        farm.close(client, args.scheduler)
     return 0

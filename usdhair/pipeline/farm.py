@@ -1,6 +1,7 @@
-"""Frames × image tiles as ``dask.distributed`` tasks, merged and published by the client.
+"""Frames × wedges × image tiles as ``dask.distributed`` tasks, merged and published by the
+client.
 
-Each task renders one tile of one frame from the stage file (so a worker needs the
+Each task renders one tile of one frame of one wedge from the stage file (so a worker needs the
 stage's path, on a shared filesystem, and usdhair installed); a worker keeps one open
 ``RenderSession`` per job, so its next tile or frame reuses the stage and the tables. The
 client merges a frame's tiles when all have arrived and publishes the frame's files
@@ -19,8 +20,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import sys
-import time
 from dataclasses import asdict, dataclass, field
 
 RETRIES = 3
@@ -63,6 +62,7 @@ def check_args(args) -> None:
 
 # -- worker side ---------------------------------------------------------------------------
 _SESSIONS = {}   # JobSpec.key() -> RenderSession, one per job on each worker process
+_EDITS = {}      # JobSpec.key() -> the wedge edits authored in that session's session layer
 
 
 def _session(spec: JobSpec):
@@ -76,6 +76,7 @@ def _session(spec: JobSpec):
         for old in _SESSIONS.values():   # a worker serves one job at a time
             old.close()
         _SESSIONS.clear()
+        _EDITS.clear()
         stage = open_stage(spec.stage)
         for variant in spec.variants:
             wedge.apply_variant(stage, variant)
@@ -85,11 +86,32 @@ def _session(spec: JobSpec):
     return _SESSIONS[key]
 
 
-def render_task(spec: JobSpec, frame, window):
-    """One tile (``window``; None: the whole frame) of ``frame``: (images, stats)."""
+def _apply_edits(spec, session, edits):
+    """Author a wedge's ``(prim, attribute, value)`` edits in the session layer, clearing
+    the previous wedge's opinions on attributes this one does not set."""
+    from pxr import Usd
+
+    stage = session.stage
+    previous = _EDITS.get(spec.key(), ())
+    if previous == edits:
+        return
+    with Usd.EditContext(stage, stage.GetSessionLayer()):
+        wanted = {(prim, name) for prim, name, _ in edits}
+        for prim, name, _ in previous:
+            if (prim, name) not in wanted:
+                stage.GetPrimAtPath(prim).GetAttribute(name).Clear()
+        for prim, name, value in edits:
+            stage.GetPrimAtPath(prim).GetAttribute(name).Set(value)
+    _EDITS[spec.key()] = edits
+
+
+def render_task(spec: JobSpec, frame, window, edits=()):
+    """One tile (``window``; None: the whole frame) of ``frame`` with a wedge's ``edits``
+    (``((prim, attribute, value), ...)``): (images, stats)."""
     from usdhair.pipeline import tiles
 
     session = _session(spec)
+    _apply_edits(spec, session, tuple(edits))
     session.options.time = frame
     if window is None:
         if spec.integrator == "path":
@@ -116,6 +138,14 @@ def connect(workers=None, scheduler=None):
     return Client(cluster)
 
 
+def close(client, scheduler=None):
+    """Close the client, and the LocalCluster it started (not a scheduler it joined)."""
+    cluster = None if scheduler else client.cluster
+    client.close()
+    if cluster is not None:
+        cluster.close()
+
+
 def image_size(stage, resolution):
     """(width, height) rendered: --resolution, else the RenderSettings', else the default."""
     from usdhair.pipeline import products
@@ -132,6 +162,13 @@ def render_jobs(client, spec, frames, size, n_tiles, on_frame, on_tile=None):
     """Submit every (frame, tile), and call ``on_frame(frame, images, stats)`` with a frame's
     merged images as soon as all its tiles are in (frames in completion order).
     ``on_tile(frame, k)`` is told of each tile that arrives (progress, tests)."""
+    items = [(frame, frame, ()) for frame in frames]
+    render_items(client, spec, items, size, n_tiles, on_frame, on_tile)
+
+
+def render_items(client, spec, items, size, n_tiles, on_done, on_tile=None):
+    """``render_jobs`` over ``items``, ``(name, frame, edits)`` each (a wedge's frame):
+    ``on_done(name, images, stats)`` when all the tiles of an item are in."""
     from distributed import as_completed
 
     from usdhair.pipeline import tiles
@@ -140,27 +177,27 @@ def render_jobs(client, spec, frames, size, n_tiles, on_frame, on_tile=None):
     windows = tiles.split(width, height, n_tiles) if n_tiles > 1 else [None]
     job = spec.key()
     futures = {}
-    for frame in frames:
+    for index, (name, frame, edits) in enumerate(items):
         for k, window in enumerate(windows):
-            future = client.submit(render_task, spec, frame, window, retries=RETRIES, pure=False,
-                                   key=f"usdhair-{job}-{frame!r}-{k}")
-            futures[future] = (frame, k)
-    arrived = {frame: {} for frame in frames}
+            future = client.submit(render_task, spec, frame, window, tuple(edits), retries=RETRIES,
+                                   pure=False, key=f"usdhair-{job}-{index}-{frame!r}-{k}")
+            futures[future] = (index, k)
+    arrived = {index: {} for index in range(len(items))}
     for future in as_completed(list(futures)):
-        frame, k = futures[future]
-        arrived[frame][k] = future.result()   # a task's error is raised here, in the client
+        index, k = futures[future]
+        arrived[index][k] = future.result()   # a task's error is raised here, in the client
         future.release()
         if on_tile is not None:
-            on_tile(frame, k)
-        if len(arrived[frame]) == len(windows):
-            pieces = arrived.pop(frame)
+            on_tile(items[index][0], k)
+        if len(arrived[index]) == len(windows):
+            pieces = arrived.pop(index)
             if windows == [None]:
                 images, stats = pieces[0]
             else:
                 images = tiles.merge(width, height,
                                      [(windows[i], pieces[i][0]) for i in range(len(windows))])
                 stats = _merged_stats([pieces[i][1] for i in range(len(windows))], size)
-            on_frame(frame, images, stats)
+            on_done(items[index][0], images, stats)
 
 
 def _merged_stats(parts, size):
@@ -224,9 +261,6 @@ def run_command(args, aovs, jobs, done, t0) -> int:
         raise cli.UsageError(f"--scheduler {args.scheduler}: cannot connect ({error})") from None
     finally:
         if client is not None:
-            cluster = client.cluster if not args.scheduler else None
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            close(client, args.scheduler)
     command.report(args, summaries, outputs, done, t0)
     return 0
