@@ -179,12 +179,15 @@ def render_items(client, spec, items, size, n_tiles, on_done, on_tile=None):
     futures = {}
     for index, (name, frame, edits) in enumerate(items):
         for k, window in enumerate(windows):
+            # The key names the work (a scheduler hands back a result it still holds for a
+            # key), so it covers everything the task depends on.
+            what = hashlib.sha1(repr((job, index, frame, window, tuple(edits))).encode()).hexdigest()[:16]
             future = client.submit(render_task, spec, frame, window, tuple(edits), retries=RETRIES,
-                                   pure=False, key=f"usdhair-{job}-{index}-{frame!r}-{k}")
+                                   pure=False, key=f"usdhair-{what}")
             futures[future] = (index, k)
     arrived = {index: {} for index in range(len(items))}
     for future in as_completed(list(futures)):
-        index, k = futures[future]
+        index, k = futures.pop(future)
         arrived[index][k] = future.result()   # a task's error is raised here, in the client
         future.release()
         if on_tile is not None:
