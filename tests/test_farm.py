@@ -147,3 +147,12 @@ def test_wedges_on_a_cluster_equal_the_wedges_rendered_here(tmp_path, capsys, cl
         there = output.read_exr(tmp_path / "farm" / f"wedge_{k:03d}.exr")
         assert same_images(here, there), k
     assert (tmp_path / "farm" / "contact.png").read_bytes() == (tmp_path / "here" / "contact.png").read_bytes()
+
+
+def test_the_direct_integrators_light_numbers_are_the_path_tracers_hash():
+    from usdhair.hashing import pixel_uniforms
+    from usdhair.integrators.path import pass_key, uniforms
+
+    key = pass_key(3, 5, 0)
+    pixels = np.array([0, 1, 7, 123456, 2**40], np.int64)
+    assert np.array_equal(pixel_uniforms(key, pixels, 4, 3), uniforms(key, pixels, 4, 3))

@@ -36,3 +36,20 @@ def mix64_py(z: int) -> int:
 def unit_float(h):
     """Top 53 bits of a uint64 hash as a float in [0, 1)."""
     return float(h >> np.uint64(11)) * INV_2_53
+
+
+def _mix64_array(z):
+    """``mix64`` on a uint64 array (wrapping arithmetic, as in nopython code)."""
+    z = (z ^ (z >> np.uint64(30))) * MIX1
+    z = (z ^ (z >> np.uint64(27))) * MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+def pixel_uniforms(key, pixels, first_dim, n_dims):
+    """(K, n_dims) numbers in [0, 1): dimension ``first_dim + j`` of each pixel under
+    ``key``, the numbers ``integrators.path.uniform`` gives, in numpy: no kernel launch,
+    which costs more than the hashing for the few thousand pixels of a tile."""
+    base = _mix64_array(np.uint64(key) + np.asarray(pixels).astype(np.uint64) * GOLDEN_GAMMA)
+    dims = (np.arange(first_dim, first_dim + n_dims, dtype=np.uint64) + np.uint64(1)) * GOLDEN_GAMMA
+    h = _mix64_array(base[:, None] + dims[None, :])
+    return (h >> np.uint64(11)).astype(np.float64) * INV_2_53

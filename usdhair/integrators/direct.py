@@ -86,12 +86,13 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
     along[:n_hair] = hits.u[hair_px]
     # Light samples are keyed by the pixel's index in the full image, so a tile of the
     # image (usdhair.pipeline.tiles) draws exactly the numbers the whole image does.
-    from usdhair.integrators.path import pass_key, uniforms
+    from usdhair.hashing import pixel_uniforms
+    from usdhair.integrators.path import pass_key
 
     key = pass_key(options.seed, sample_index, 0)
     image_pixels = rays.pixels[pixels] if rays.pixels is not None else pixels.astype(np.int64)
     for li in range(len(prepared.lights)):
-        u = uniforms(key, image_pixels, 2 * li, 2)
+        u = pixel_uniforms(key, image_pixels, 2 * li, 2)
         with Timer(stats, "lights"):
             wi, dist, weight = lights_mod.sample_light(prepared.lights, li, pos, u)
         origin = pos.copy()

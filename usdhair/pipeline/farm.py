@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 from dataclasses import asdict, dataclass, field
 
 RETRIES = 3
@@ -254,12 +255,18 @@ def run_command(args, aovs, jobs, done, t0) -> int:
         if interrupted:
             raise KeyboardInterrupt
 
+    from distributed import KilledWorker
+
     client = None
     try:
         client = connect(args.workers if not args.scheduler else None, args.scheduler)
         render_jobs(client, spec, list(by_frame), size, args.tiles, publish)
     except UsdHairError:
         raise
+    except KilledWorker as error:   # the task killed every worker it was given
+        print(f"usdhair: error: task {error.args[0] if error.args else '?'} took down every worker "
+              f"it ran on (out of memory?); {len(summaries)} frame(s) were written", file=sys.stderr)
+        return 1
     except OSError as error:   # no scheduler at that address
         raise cli.UsageError(f"--scheduler {args.scheduler}: cannot connect ({error})") from None
     finally:

@@ -101,10 +101,11 @@ def check_names(stage, products) -> None:
 
     for product in products:
         if not product.name:
-            raise SceneError("no productName (the file to write)", file=_file(stage),
+            raise SceneError("no productName (the file to write; or pass -o)", file=_file(stage),
                              prim=product.path, attribute="productName")
         if not product.name.lower().endswith(".exr"):
-            raise SceneError(f"productName {product.name!r} is not an .exr file (usdhair writes EXR)",
+            raise SceneError(f"productName {product.name!r} is not an .exr file (usdhair writes EXR; "
+                             "-o names another file)",
                              file=_file(stage), prim=product.path, attribute="productName")
 
 
