@@ -156,3 +156,16 @@ def test_the_direct_integrators_light_numbers_are_the_path_tracers_hash():
     key = pass_key(3, 5, 0)
     pixels = np.array([0, 1, 7, 123456, 2**40], np.int64)
     assert np.array_equal(pixel_uniforms(key, pixels, 4, 3), uniforms(key, pixels, 4, 3))
+
+
+def test_validation_errors_on_a_worker_are_reported_as_in_one_process(tmp_path, capsys, client):
+    stage = build_sheet_stage(tmp_path / "bad.usda", resolution=(20, 16))
+    stage.GetPrimAtPath("/World/Hair").GetAttribute("hair:specular:scale").Set(-1.0)
+    stage.Save()
+    argv = ["render", tmp_path / "bad.usda", "-o", tmp_path / "bad.exr", "--spp", 1, "-q"]
+    code_here, _, err_here = run(argv, capsys)
+    code_farm, _, err_farm = run([*argv, "--scheduler", client.scheduler.address, "--tiles", 2], capsys)
+    assert code_here == code_farm == 1
+    assert "/World/Hair.hair:specular:scale" in err_farm
+    assert err_farm == err_here
+    assert not (tmp_path / "bad.exr").exists()

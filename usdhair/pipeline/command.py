@@ -362,6 +362,8 @@ def _wedges_on_farm(args, stage, wedges, frame, publish) -> int:
     client = farm.connect(args.workers if not args.scheduler else None, args.scheduler)
     try:
         farm.render_items(client, spec, items, size, args.tiles, publish)
+    except farm.StageInvalid as error:
+        return farm.report_invalid(error)
     finally:
         farm.close(client, args.scheduler)
     return 0

@@ -108,12 +108,29 @@ def _apply_edits(spec, session, edits):
 
 def render_task(spec: JobSpec, frame, window, edits=()):
     """One tile (``window``; None: the whole frame) of ``frame`` with a wedge's ``edits``
-    (``((prim, attribute, value), ...)``): (images, stats)."""
-    from usdhair.pipeline import tiles
+    (``((prim, attribute, value), ...)``): (images, stats), or ``Invalid``."""
+    from usdhair.errors import ValidationFailed
 
     session = _session(spec)
     _apply_edits(spec, session, tuple(edits))
     session.options.time = frame
+    try:
+        return _render(spec, session, window)
+    except ValidationFailed as failure:   # the findings, which the exception would not carry back
+        return Invalid(str(failure), [finding.format() for finding in failure.findings])
+
+
+@dataclass
+class Invalid:
+    """A task's answer when the stage failed validation at its frame (exit code 1)."""
+
+    message: str
+    findings: list
+
+
+def _render(spec, session, window):
+    from usdhair.pipeline import tiles
+
     if window is None:
         if spec.integrator == "path":
             from usdhair.integrators import path as pathtrace
@@ -127,6 +144,22 @@ def render_task(spec: JobSpec, frame, window, edits=()):
 
 
 # -- client side ---------------------------------------------------------------------------
+class StageInvalid(Exception):
+    """Raised in the client when a task found validation errors (``invalid``: its Invalid)."""
+
+    def __init__(self, invalid):
+        self.invalid = invalid
+        super().__init__(invalid.message)
+
+
+def report_invalid(error) -> int:
+    """Print a StageInvalid's findings and message as a one-process render does; exit code 1."""
+    for line in error.invalid.findings:
+        print(line, file=sys.stderr)
+    print(f"usdhair: {error.invalid.message}", file=sys.stderr)
+    return 1
+
+
 def connect(workers=None, scheduler=None):
     """A ``distributed.Client``: to ``scheduler``, or to a new LocalCluster of ``workers``
     single-threaded worker processes (numba runs its own threads inside a task)."""
@@ -189,8 +222,13 @@ def render_items(client, spec, items, size, n_tiles, on_done, on_tile=None):
     arrived = {index: {} for index in range(len(items))}
     for future in as_completed(list(futures)):
         index, k = futures.pop(future)
-        arrived[index][k] = future.result()   # a task's error is raised here, in the client
+        answer = future.result()   # a task's error is raised here, in the client
         future.release()
+        if isinstance(answer, Invalid):
+            for other in futures:
+                other.cancel()
+            raise StageInvalid(answer)
+        arrived[index][k] = answer
         if on_tile is not None:
             on_tile(items[index][0], k)
         if len(arrived[index]) == len(windows):
@@ -263,6 +301,12 @@ def run_command(args, aovs, jobs, done, t0) -> int:
         render_jobs(client, spec, list(by_frame), size, args.tiles, publish)
     except UsdHairError:
         raise
+    except StageInvalid as error:
+        return report_invalid(error)
+    except KeyboardInterrupt:
+        print(f"usdhair: interrupted; {len(summaries)} complete frame(s) were written, no other "
+              "output was touched", file=sys.stderr)
+        return 130
     except KilledWorker as error:   # the task killed every worker it was given
         print(f"usdhair: error: task {error.args[0] if error.args else '?'} took down every worker "
               f"it ran on (out of memory?); {len(summaries)} frame(s) were written", file=sys.stderr)
