@@ -9,4 +9,6 @@
 - ``tiles``: image tiles rendered separately and merged (bit for bit the untiled image).
 - ``wedge``: attribute/variant wedges through a session layer, and the contact sheet.
 - ``farm``: the same jobs as ``dask.distributed`` tasks.
+- ``command``: ``usdhair render`` and ``usdhair wedge`` on top of these.
+- ``animation``: attributes only time samples give a value (for ``usdhair validate``).
 """
