@@ -13,6 +13,7 @@ import sys
 import pytest
 
 from usdhair import __version__, cli
+from usdhair.pipeline import progress as progress_mod
 from usdhair.rendering import output
 
 STAGE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "straight.usda"
@@ -52,9 +53,8 @@ def test_version():
     (["--res", "16", "x"], "--res: expected two whole numbers"),
     (["--res", "16", "12", "--resolution", "8x8"], "not both"),
     (["-o", "{tmp}/shot.$F4.exr"], "give --frame"),
-    (["-o", "{tmp}/shot.####.exr", "--frame", "1.5"], "whole frame number"),
 ], ids=["threads_0", "threads_too_many", "threads_text", "verbose_3", "quiet_and_verbose", "res_0",
-        "res_text", "res_and_resolution", "token_without_frame", "token_fractional_frame"])
+        "res_text", "res_and_resolution", "token_without_frame"])
 def test_bad_values_are_one_line_and_nothing_is_written(tmp_path, capsys, argv, expected):
     argv = [a.format(tmp=tmp_path) for a in argv]
     if "-o" not in argv:
@@ -67,6 +67,7 @@ def test_bad_values_are_one_line_and_nothing_is_written(tmp_path, capsys, argv, 
     ("shot.$F.exr", "12", "shot.12.exr"),
     ("shot.####.exr", "7", "shot.0007.exr"),
     ("shot_$F2_#.exr", "-3", "shot_-3_-3.exr"),
+    ("shot.####.exr", "1.5", "shot.0001.5.exr"),   # a fraction is kept: no two frames share a name
 ])
 def test_frame_tokens_in_the_output_name(tmp_path, capsys, name, frame, expected):
     code, _, err = run(["render", STAGE, "-o", tmp_path / name, "--frame", frame, *FAST, "-q"], capsys)
@@ -100,7 +101,7 @@ def test_without_a_terminal_progress_is_plain_lines_and_verbose_2_shows_the_sett
 
 def test_progress_lines_are_periodic_with_an_eta():
     stream = io.StringIO()
-    progress = cli._ProgressLines(stream, period=0.0)
+    progress = progress_mod.ProgressLines(stream, period=0.0)
     for done in range(5):
         progress(done, 4)
     lines = stream.getvalue().splitlines()
@@ -108,7 +109,7 @@ def test_progress_lines_are_periodic_with_an_eta():
     assert lines[0].startswith("usdhair: 0/4 samples") and "ETA" not in lines[0]
     assert "ETA" in lines[2] and "ETA" not in lines[4]
     quiet = io.StringIO()
-    slow = cli._ProgressLines(quiet, period=3600.0)
+    slow = progress_mod.ProgressLines(quiet, period=3600.0)
     for done in range(5):
         slow(done, 4)
     assert len(quiet.getvalue().splitlines()) == 1   # only the first, within the period

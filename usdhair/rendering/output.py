@@ -256,12 +256,19 @@ def preview_file(path: str | os.PathLike, rgb_linear: np.ndarray,
     except (ocio.Exception, ValueError) as error:
         raise OutputError(path, f"color management failed: {error}") from error
     channels = [encoded] if alpha is None else [encoded, alpha[..., None]]
-    pixels = _quantize_8bit(np.concatenate(channels, axis=2))
+    return display_file(path, np.concatenate(channels, axis=2), has_alpha=alpha is not None)
 
+
+def display_file(path: str | os.PathLike, values: np.ndarray, *,
+                 has_alpha: bool = False) -> publish.FileWrite:
+    """An 8-bit PNG of display values (H, W, C) in [0, 1] (a preview, a contact sheet), as
+    a file to publish; ``has_alpha``: the last channel is alpha."""
+    path = os.fspath(path)
+    pixels = _quantize_8bit(values)
     height, width, nchannels = pixels.shape
     spec = oiio.ImageSpec(width, height, nchannels, oiio.UINT8)
-    if alpha is not None:
-        spec.alpha_channel = 3
+    if has_alpha:
+        spec.alpha_channel = nchannels - 1
     return publish.FileWrite(path, lambda tmp: _oiio_write(tmp, spec, pixels), ".png",
                              lambda tmp: _oiio_verify(tmp, spec))
 
