@@ -99,6 +99,18 @@ def test_without_a_terminal_progress_is_plain_lines_and_verbose_2_shows_the_sett
     assert "\r" not in err and "usdhair: wrote" in out
 
 
+def test_a_range_shows_the_settings_once_and_progress_for_every_frame(tmp_path, capsys):
+    code, _, err = run(["render", STAGE, "-o", tmp_path / "r.$F4.exr", "-f", "1-2", "--spp", "1",
+                        "--res", "16", "12", "--no-preview", "-v", "2"], capsys)
+    assert code == 0, err
+    assert err.count("usdhair: rendering ") == 1 and "and 1 more frame(s): 16x12" in err, err
+    assert err.count("usdhair: 0/1 samples") == 2, err
+    assert sorted(os.listdir(tmp_path)) == ["r.0001.exr", "r.0002.exr"]
+    code, out, err = run(["render", STAGE, "-o", tmp_path / "r.$F4.exr", "-f", "1-2", "--spp", "1",
+                          "--res", "16", "12", "--no-preview", "-q"], capsys)
+    assert code == 0 and err == "" and out == "", (out, err)
+
+
 def test_progress_lines_are_periodic_with_an_eta():
     stream = io.StringIO()
     progress = progress_mod.ProgressLines(stream, period=0.0)

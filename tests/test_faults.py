@@ -167,6 +167,20 @@ def test_an_output_over_an_input_texture_is_refused(tmp_path, capsys):
     assert texture.read_bytes() == before
 
 
+def test_a_later_frame_over_an_input_texture_is_refused_before_the_first_renders(tmp_path, capsys):
+    # A range's outputs are all checked before rendering: frame 2's name is the texture.
+    stage, _ = _dome_stage(tmp_path)
+    texture = tmp_path / "env.0002.exr"
+    os.replace(tmp_path / "env.exr", texture)
+    stage.write_text(stage.read_text().replace("env.exr", "env.0002.exr"))
+    before = texture.read_bytes()
+    code, err = run(["render", stage, "-o", tmp_path / "env.$F4.exr", "-f", "1-3", *FAST], capsys)
+    line = one_error_line(err)
+    assert code == 2 and f"{texture}: cannot write: the output would overwrite" in line, line
+    assert texture.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["dome.usda", "env.0002.exr"]   # frame 1 not rendered
+
+
 # --------------------------------------------------------------------------- a folder that keeps files
 
 def test_a_folder_that_does_not_let_files_be_removed_is_refused_before_rendering(shot, capsys, monkeypatch):
