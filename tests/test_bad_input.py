@@ -433,7 +433,7 @@ def test_a_failed_png_publish_rolls_the_exr_back(tmp_path, monkeypatch, capsys):
             raise PermissionError(13, "Permission denied")
         return real_replace(src, dst)
 
-    monkeypatch.setattr(cli.os, "replace", replace)
+    monkeypatch.setattr(os, "replace", replace)   # the module publish.py renames with
     code = cli.main(["render", str(stage), "-o", str(out), "--spp", "1", "-q"])
     err = capsys.readouterr().err
     assert code == 2 and "nothing was published" in err, err

@@ -45,3 +45,8 @@ class ValidationFailed(UsdHairError):
 
 class OutputError(UsdHairError):
     """An output file could not be written (nothing was replaced)."""
+
+
+class UsageError(Exception):
+    """A bad combination of options (exit code 2); raised by the command line and by the
+    render pipeline, which checks its options before rendering."""

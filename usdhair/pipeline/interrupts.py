@@ -1,0 +1,46 @@
+"""A Ctrl-C that cannot be lost while a render runs.
+
+USD swallows a KeyboardInterrupt raised while its C++ imports a Python module (``pxr.UsdShade``
+as a stage opens), and the render then ran on for as long as its samples took. ``CTRL_C``
+remembers the signal and :meth:`CtrlC.check` raises it again at the next safe point (after the
+stage opens, after the sync, after every pass). It is disarmed before publishing, whose own
+guard takes over (rendering/publish.py).
+"""
+
+from __future__ import annotations
+
+import signal
+
+
+class CtrlC:
+    def __init__(self):
+        self.caught = False
+        self.previous = None
+
+    def arm(self):
+        self.caught = False
+        try:
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not ignored
+                self.previous = signal.signal(signal.SIGINT, self._handle)
+        except ValueError:  # not the main thread
+            pass
+
+    def _handle(self, signum, frame):
+        self.caught = True
+        raise KeyboardInterrupt
+
+    def check(self):
+        if self.caught:
+            raise KeyboardInterrupt
+
+    def release(self):
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+            self.previous = None
+
+    def disarm(self):
+        self.release()
+        self.check()
+
+
+CTRL_C = CtrlC()
