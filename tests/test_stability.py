@@ -38,7 +38,7 @@ from hypothesis import strategies as st
 from conftest import build_sheet_stage
 from pxr import Gf, UsdGeom, UsdLux, Vt
 from usdhair.usd import params as params_mod
-from usdhair.usd import validate
+from usdhair.usd import validation as validate
 from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import RenderOptions
 from usdhair.rendering.session import RenderSession

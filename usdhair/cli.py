@@ -212,6 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("validate", help="run the pipeline checks (usdhair validate --help)")
     sub.add_parser("groom", help="write a procedural groom stage (usdhair groom --help)")
     sub.add_parser("wedge", help="render attribute/variant wedges and a contact sheet (usdhair wedge --help)")
+    sub.add_parser("lookdev", help="look-dev a stage in the browser (usdhair lookdev --help)")
+    sub.add_parser("turntable", help="render a 360-degree turntable (usdhair turntable --help)")
     return parser
 
 
@@ -228,11 +230,11 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     try:
-        # validate and groom own their argument parsing (and --help).
+        # validate, groom, wedge, lookdev and turntable own their argument parsing (and --help).
         if argv and argv[0] == "validate":
-            from usdhair.usd import validate
+            from usdhair.usd import validation
 
-            return int(validate.main(argv[1:]) or 0)
+            return int(validation.main(argv[1:]) or 0)
         if argv and argv[0] == "groom":
             from usdhair import groom
 
@@ -241,6 +243,11 @@ def main(argv=None) -> int:
             from usdhair.pipeline import command
 
             return int(command.wedge_main(wedge_parser().parse_args(argv[1:])) or 0)
+        if argv and argv[0] in ("lookdev", "turntable"):
+            from usdhair.lookdev import commands
+
+            run = commands.lookdev_main if argv[0] == "lookdev" else commands.turntable_main
+            return int(run(argv[1:]) or 0)
         args = parser.parse_args(argv)
         return int(args.func(args) or 0)
     except WriteFailed as error:  # the render finished; writing it failed (full disk...)
