@@ -373,7 +373,7 @@ def test_bad_wedge_flag(tmp_path, capsys, name, extra, expected):
 
 
 def test_time_sampled_only_attributes_are_found_when_the_stage_has_no_time_range(tmp_path):
-    from usdhair.pipeline.animation import time_sampled_only
+    from usdhair.usd.animation import time_sampled_only
 
     stage = animated_camera_stage(tmp_path / "cam.usda")
     assert time_sampled_only(stage) == []           # a time range: the first frame is rendered
@@ -383,3 +383,15 @@ def test_time_sampled_only_attributes_are_found_when_the_stage_has_no_time_range
     assert [(f.prim, f.attribute) for f in found] == [("/World/Camera", "xformOp:translate")]
     assert "no default value" in found[0].message()
     assert time_sampled_only(build_sheet_stage()) == []
+
+
+def test_validate_warns_about_a_camera_only_time_samples_place(tmp_path):
+    from usdhair.usd import validation
+
+    stage = animated_camera_stage(tmp_path / "cam.usda")
+    assert not [f for f in validation.check_stage(stage, stock=False) if f.code == "TimeSampledOnly"]
+    stage.GetRootLayer().ClearStartTimeCode()
+    stage.GetRootLayer().ClearEndTimeCode()
+    found = [f for f in validation.check_stage(stage, stock=False) if f.code == "TimeSampledOnly"]
+    assert [(f.severity, f.validator, f.prim_path, f.attribute) for f in found] == [
+        ("warning", "usdhair:TimeSampledOnly", "/World/Camera", "xformOp:translate")]

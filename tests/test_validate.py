@@ -690,6 +690,8 @@ def test_points_animated_without_a_default_are_checked_at_their_samples_only():
     points.Clear()                     # a points cache: time samples, no default
     points.Set(good, 1)
     points.Set(good, 2)
+    stage.SetStartTimeCode(1)          # with a time range a render reads frame 1, not the default
+    stage.SetEndTimeCode(3)
     assert check_stage(stage) == []
     points.Set(good[:-1], 3)
     found = by(check_stage(stage), "usdhair:CurveTopology")

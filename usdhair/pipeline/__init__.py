@@ -10,5 +10,4 @@
 - ``wedge``: attribute/variant wedges through a session layer, and the contact sheet.
 - ``farm``: the same jobs as ``dask.distributed`` tasks.
 - ``command``: ``usdhair render`` and ``usdhair wedge`` on top of these.
-- ``animation``: attributes only time samples give a value (for ``usdhair validate``).
 """

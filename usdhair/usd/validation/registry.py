@@ -24,7 +24,8 @@ from usdhair.usd.validation.findings import (KEYWORD, SEVERITIES, TYPE_OF_SEVERI
                                              sort_key)
 from usdhair.usd.validation.fixers import clamp_fixer, remove_api_fixer
 from usdhair.usd.validation.stage_checks import (check_asset_paths, check_camera, check_light_textures,
-                                                 check_lights, check_products, check_transforms,
+                                                 check_lights, check_products, check_time_sampled_only,
+                                                 check_transforms,
                                                  scene_refusal)
 from usdhair.usd.validation.values import CURVES_TYPE_NAME, traverse
 
@@ -91,6 +92,10 @@ CHECKS: tuple[Check, ...] = (
     Check("usdhair:LightTextures",
           "Dome textures hold no NaN or infinite texel.",
           "error", check_light_textures),
+    Check("usdhair:TimeSampledOnly",
+          "On a stage with no authored time range, no camera, curves, mesh or light (or an "
+          "ancestor's transform) has time samples but no default value.",
+          "warning", check_time_sampled_only),
     Check("usdhair:Transforms",
           "The xformOps of rendered prims and their ancestors are finite and not singular.",
           "error", check_transforms),

@@ -328,3 +328,12 @@ def check_asset_paths(check: Check, stage: Usd.Stage, times: TimeSelection) -> l
                                         f"{where} asset path '{asset}' leaves the stage's folder "
                                         f"{folder} (resolves to {resolved})", "AssetOutsideStageFolder"))
     return findings
+
+
+def check_time_sampled_only(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
+    """Cameras, points and lights that only time samples move, on a stage with no time
+    range: a render without --frame uses the default time, where they have no value."""
+    from usdhair.usd.animation import time_sampled_only
+
+    return [Finding(check.severity, check.name, root_layer(stage), item.owner, item.attribute, None,
+                    item.message(), "TimeSampledOnly") for item in time_sampled_only(stage)]
