@@ -39,9 +39,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
+import test_dual as td  # noqa: E402  (parameter sets, brute force, slab Monte Carlo)
+
 from usdhair.shading import dual, dual_tables  # noqa: E402
 from usdhair.shading import layout as L  # noqa: E402
-import test_dual as td  # noqa: E402  (parameter sets, brute force, slab Monte Carlo)
 
 D = math.radians
 
@@ -90,8 +91,14 @@ def section_cold():
     with tempfile.TemporaryDirectory() as cache:
         env["NUMBA_CACHE_DIR"] = cache
         for label in ("empty numba cache (compile)", "on-disk numba cache (load)"):
-            out = subprocess.run([sys.executable, "-c", _COLD_SNIPPET.format(tests=os.path.join(ROOT, "tests"))],
-                                 env=env, cwd=ROOT, capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [sys.executable, "-c", _COLD_SNIPPET.format(tests=os.path.join(ROOT, "tests"))],
+                env=env,
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             print(f"  {label:30s} {out.stdout.strip()}")
 
 
@@ -100,13 +107,15 @@ def section_build():
     dual.build_tables(td.artist_row()[None], [0.7])  # compile / load
     rng = np.random.default_rng(0)
     rows = np.tile(td.artist_row(), (32, 1))
-    rows[:, L.TT_COLOR:L.TT_COLOR + 3] *= rng.uniform(0.5, 1.5, (32, 3))
+    rows[:, L.TT_COLOR : L.TT_COLOR + 3] *= rng.uniform(0.5, 1.5, (32, 3))
     rows[:, L.R_ROUGHNESS] = rng.uniform(D(2), D(15), 32)
     t = time.perf_counter()
     dual.build_tables(rows, np.full(32, 0.7))
     per_set = (time.perf_counter() - t) / 32
-    print(f"  {dual_tables.N_THETA} theta samples, {numba_threads()} threads: {per_set * 1e3:.1f} ms per set "
-          f"(32 distinct sets)")
+    print(
+        f"  {dual_tables.N_THETA} theta samples, {numba_threads()} threads: {per_set * 1e3:.1f} ms per set "
+        f"(32 distinct sets)"
+    )
     for name, row in bench_sets():
         t = time.perf_counter()
         for _ in range(5):
@@ -115,18 +124,23 @@ def section_build():
     dual_tables._LOBE_NORM.clear()
     t = time.perf_counter()
     dual_tables.lobe_norm_table()
-    print(f"  shared lobe-norm table {dual_tables.NORM_N_THETA}x{dual_tables.NORM_N_T}x{dual_tables.NORM_N_SIGMA}: "
-          f"{time.perf_counter() - t:.2f} s once per process")
+    print(
+        f"  shared lobe-norm table {dual_tables.NORM_N_THETA}x{dual_tables.NORM_N_T}x{dual_tables.NORM_N_SIGMA}: "
+        f"{time.perf_counter() - t:.2f} s once per process"
+    )
 
 
 def numba_threads():
     import numba
+
     return numba.get_num_threads()
 
 
 def section_shade():
     import numba
+
     from usdhair.shading import artist
+
     print("== dual.shade throughput (10^6 points; artist.shade alone for scale)")
     rows = np.stack([td.artist_row(), td.forward_row()])
     ms = np.tile(td.ms_row(), (2, 1))
@@ -139,14 +153,52 @@ def section_shade():
     off = np.full(2, -1, np.int32)
     cases = (
         ("artist.shade, 4 direct lobes", lambda: artist.shade(wi, wr, tangent, curve, rows, 1)),
-        ("dual.shade, multiple scattering off", lambda: dual.shade(wi, wr, tangent, curve, rows, rows, ms, off, tables,
-                                                                   log_tf, sigma2, dfr, 1)),
-        ("dual.shade, all unshadowed", lambda: dual.shade(wi, wr, tangent, curve, rows, rows, ms, curve_set, tables,
-                                                          0 * log_tf, 0 * sigma2, np.ones(k), 1)),
-        ("dual.shade, all behind hair", lambda: dual.shade(wi, wr, tangent, curve, rows, rows, ms, curve_set, tables,
-                                                           log_tf - 0.1, sigma2 + 0.01, np.zeros(k), 1)),
-        ("dual.shade, 1/3 unshadowed", lambda: dual.shade(wi, wr, tangent, curve, rows, rows, ms, curve_set, tables,
-                                                          log_tf, sigma2, dfr, 1)),
+        (
+            "dual.shade, multiple scattering off",
+            lambda: dual.shade(wi, wr, tangent, curve, rows, rows, ms, off, tables, log_tf, sigma2, dfr, 1),
+        ),
+        (
+            "dual.shade, all unshadowed",
+            lambda: dual.shade(
+                wi,
+                wr,
+                tangent,
+                curve,
+                rows,
+                rows,
+                ms,
+                curve_set,
+                tables,
+                0 * log_tf,
+                0 * sigma2,
+                np.ones(k),
+                1,
+            ),
+        ),
+        (
+            "dual.shade, all behind hair",
+            lambda: dual.shade(
+                wi,
+                wr,
+                tangent,
+                curve,
+                rows,
+                rows,
+                ms,
+                curve_set,
+                tables,
+                log_tf - 0.1,
+                sigma2 + 0.01,
+                np.zeros(k),
+                1,
+            ),
+        ),
+        (
+            "dual.shade, 1/3 unshadowed",
+            lambda: dual.shade(
+                wi, wr, tangent, curve, rows, rows, ms, curve_set, tables, log_tf, sigma2, dfr, 1
+            ),
+        ),
     )
     for threads in sorted({numba.config.NUMBA_NUM_THREADS, 1}, reverse=True):
         numba.set_num_threads(threads)
@@ -162,10 +214,24 @@ def section_shade():
 
 # --- accuracy -------------------------------------------------------------------------
 
+
 def shade_with(tables, row, wi, wr, log_tf, sigma2, dfr):
     ms = td.ms_row()[None]
-    return dual.shade(wi, wr, np.tile(td.X_AXIS, (len(wi), 1)), np.zeros(len(wi), np.int32), row[None], row[None],
-                      ms, np.zeros(1, np.int32), tables, log_tf, sigma2, dfr, 1).astype(np.float64)
+    return dual.shade(
+        wi,
+        wr,
+        np.tile(td.X_AXIS, (len(wi), 1)),
+        np.zeros(len(wi), np.int32),
+        row[None],
+        row[None],
+        ms,
+        np.zeros(1, np.int32),
+        tables,
+        log_tf,
+        sigma2,
+        dfr,
+        1,
+    ).astype(np.float64)
 
 
 def section_resolution():
@@ -183,9 +249,11 @@ def section_resolution():
             rel = np.abs(out - ref)[mask] / ref[mask]
             af = np.stack([np.interp(fine, tables.theta, tables.af[0, :, c]) for c in range(3)], axis=1)
             d_af = np.abs(af - ref_tables.af[0])
-            print(f"    n_theta={n:4d} ({180 / (n - 1):5.2f} deg): shaded rel. error median {np.median(rel):.1e} "
-                  f"p99 {np.percentile(rel, 99):.1e} max {rel.max():.1e}; |d af| median {np.median(d_af):.1e} "
-                  f"max {d_af.max():.1e}")
+            print(
+                f"    n_theta={n:4d} ({180 / (n - 1):5.2f} deg): shaded rel. error median {np.median(rel):.1e} "
+                f"p99 {np.percentile(rel, 99):.1e} max {rel.max():.1e}; |d af| median {np.median(d_af):.1e} "
+                f"max {d_af.max():.1e}"
+            )
 
 
 def section_quadrature():
@@ -194,19 +262,27 @@ def section_quadrature():
     for name, row in bench_sets():
         shipped = dual_tables.build_one_set(row, 0.7)
         ref = dual_tables.build_one_set(row, 0.7, quadrature=fine)
-        e_self = max(np.abs(shipped["lobe_af"] - ref["lobe_af"]).max(),
-                     np.abs(shipped["lobe_ab"] - ref["lobe_ab"]).max())
+        e_self = max(
+            np.abs(shipped["lobe_af"] - ref["lobe_af"]).max(),
+            np.abs(shipped["lobe_ab"] - ref["lobe_ab"]).max(),
+        )
         r_self = np.abs(shipped["rho_max"] / ref["rho_max"] - 1).max()
         worst_rho, worst_frac = 0.0, 0.0
         for j in (0, 30, 45, 63, 90):
-            front, back = td.brute_lobe_energies(row, dual_tables.theta_grid()[j], 1200, 1200,
-                                                 64 if row[L.G_VARIATION] else 1)
+            front, back = td.brute_lobe_energies(
+                row, dual_tables.theta_grid()[j], 1200, 1200, 64 if row[L.G_VARIATION] else 1
+            )
             rho = (front + back).sum(axis=0).max()
             worst_rho = max(worst_rho, abs(shipped["rho_max"][j] / rho - 1))
-            worst_frac = max(worst_frac, np.abs(shipped["lobe_af"][j] - front / rho).max(),
-                             np.abs(shipped["lobe_ab"][j] - back / rho).max())
-        print(f"  {name:38s} vs 4x finer quadrature: rho {r_self:.1e} rel, fractions {e_self:.1e} abs; "
-              f"vs brute force: rho {worst_rho:.1e} rel, fractions {worst_frac:.1e} abs")
+            worst_frac = max(
+                worst_frac,
+                np.abs(shipped["lobe_af"][j] - front / rho).max(),
+                np.abs(shipped["lobe_ab"][j] - back / rho).max(),
+            )
+        print(
+            f"  {name:38s} vs 4x finer quadrature: rho {r_self:.1e} rel, fractions {e_self:.1e} abs; "
+            f"vs brute force: rho {worst_rho:.1e} rel, fractions {worst_frac:.1e} abs"
+        )
 
 
 def section_norm():
@@ -225,8 +301,10 @@ def section_norm():
             z = dual_tables.lobe_integral(theta_i, 0.5 * (t + theta_i), sigma, gl_x, gl_w)
             errs.append(abs(math.exp(dual_tables.lobe_log_norm(table, theta_i, t, sigma)) / z - 1))
         errs = np.array(errs)
-        print(f"  {label:30s} rel. error median {np.median(errs):.1e} p99 {np.percentile(errs, 99):.1e} "
-              f"max {errs.max():.1e}")
+        print(
+            f"  {label:30s} rel. error median {np.median(errs):.1e} p99 {np.percentile(errs, 99):.1e} "
+            f"max {errs.max():.1e}"
+        )
 
 
 def section_merge():
@@ -234,8 +312,8 @@ def section_merge():
     rng = np.random.default_rng(4)
     n = 5000
     rows = np.tile(td.artist_row(), (n, 1))
-    rows[:, L.TT_COLOR:L.TT_COLOR + 3] *= rng.uniform(0.6, 1.4, (n, 1)) * rng.uniform(0.9, 1.1, (n, 3))
-    rows[:, L.TRT_COLOR:L.TRT_COLOR + 3] = rows[:, L.TT_COLOR:L.TT_COLOR + 3] * 0.75
+    rows[:, L.TT_COLOR : L.TT_COLOR + 3] *= rng.uniform(0.6, 1.4, (n, 1)) * rng.uniform(0.9, 1.1, (n, 3))
+    rows[:, L.TRT_COLOR : L.TRT_COLOR + 3] = rows[:, L.TT_COLOR : L.TT_COLOR + 3] * 0.75
     rows[:, L.R_ROUGHNESS] = rng.uniform(D(4), D(10), n)
     rows[:, L.TT_SPREAD] = rng.uniform(D(12), D(30), n)
     ms = np.tile(td.ms_row(), (n, 1))
@@ -257,9 +335,11 @@ def section_merge():
         scale = ref.sum(axis=1).max(axis=1, keepdims=True)
         mask = scale[:, 0] > 1e-3 * scale.max()
         rel = (np.abs(out - ref).sum(axis=1) / scale)[mask]
-        print(f"  max_sets={max_sets:4d}: {len(set_rows):3d} sets, assign {t_assign * 1e3:5.0f} ms; multiple "
-              f"scattering error rel. to each point's brightest channel: median {np.median(rel):.1e} "
-              f"p95 {np.percentile(rel, 95):.1e} max {rel.max():.1e}")
+        print(
+            f"  max_sets={max_sets:4d}: {len(set_rows):3d} sets, assign {t_assign * 1e3:5.0f} ms; multiple "
+            f"scattering error rel. to each point's brightest channel: median {np.median(rel):.1e} "
+            f"p95 {np.percentile(rel, 95):.1e} max {rel.max():.1e}"
+        )
 
 
 SLAB_CONFIGS = ((1.0, 20, 60), (2.0, -40, 80), (2.0, 10, 70), (4.0, 20, 60))
@@ -267,21 +347,28 @@ SLAB_CONFIGS = ((1.0, 20, 60), (2.0, -40, 80), (2.0, 10, 70), (4.0, 20, 60))
 
 def section_slab(photons):
     print(f"== slab of parallel hair: dual scattering vs Monte Carlo ({photons} photons), energy out")
-    for name, row in (("forward-dominated", td.forward_row()), ("backward-dominated artist row", td.artist_row())):
+    for name, row in (
+        ("forward-dominated", td.forward_row()),
+        ("backward-dominated artist row", td.artist_row()),
+    ):
         scene = td.slab_scene(row)
         t = scene.tables
-        print(f"  {name}: af(0) = {np.round(t.af[0, t.af.shape[1] // 2], 3)}, "
-              f"Ab(0) = {np.round(t.A_b[0, t.af.shape[1] // 2], 3)}")
+        print(
+            f"  {name}: af(0) = {np.round(t.af[0, t.af.shape[1] // 2], 3)}, "
+            f"Ab(0) = {np.round(t.A_b[0, t.af.shape[1] // 2], 3)}"
+        )
         for depth, theta, azimuth in SLAB_CONFIGS:
             wi = td.direction(D(theta), D(azimuth))
             mc = td.monte_carlo_energy(scene, wi, depth, photons, seed=2)
             ds = td.dual_scattering_energy(scene, wi, depth, n_theta=48, n_az=72, n_depth=24)
             single = ds[:, 0] / mc[:, 0]
             multi = ds[:, 1] / mc[:, 1]
-            print(f"    depth {depth:.0f}, light at {theta:+d} deg / az {azimuth} deg: "
-                  f"MC multiple top {np.round(mc[0, 1], 4)} bottom {np.round(mc[1, 1], 4)}; DS/MC multiple "
-                  f"top {np.round(multi[0], 2)} bottom {np.round(multi[1], 2)} (single {np.round(single.min(), 3)}"
-                  f"-{np.round(single.max(), 3)})")
+            print(
+                f"    depth {depth:.0f}, light at {theta:+d} deg / az {azimuth} deg: "
+                f"MC multiple top {np.round(mc[0, 1], 4)} bottom {np.round(mc[1, 1], 4)}; DS/MC multiple "
+                f"top {np.round(multi[0], 2)} bottom {np.round(multi[1], 2)} (single {np.round(single.min(), 3)}"
+                f"-{np.round(single.max(), 3)})"
+            )
 
 
 def variant_energy(scene, wi, depth, area, back_pi, n_theta=32, n_az=48, n_depth=16):
@@ -302,7 +389,7 @@ def variant_energy(scene, wi, depth, area, back_pi, n_theta=32, n_az=48, n_depth
     az = (np.arange(n_az) + 0.5) * 2 * math.pi / n_az
     tr, a = np.meshgrid(theta_r, az, indexing="ij")
     tr, a = tr.reshape(-1), a.reshape(-1)
-    solid = (np.cos(tr) * np.repeat(0.5 * math.pi * wt, n_az) * (2 * math.pi / n_az))
+    solid = np.cos(tr) * np.repeat(0.5 * math.pi * wt, n_az) * (2 * math.pi / n_az)
     mu_r = np.abs(np.cos(tr) * np.sin(a))
     k = np.cos(tr) / mu_r
     theta_h = 0.5 * (theta_i + tr)
@@ -323,22 +410,30 @@ def variant_energy(scene, wi, depth, area, back_pi, n_theta=32, n_az=48, n_depth
             value = np.zeros((len(tr), 3))
             for c in range(3):
                 if n == 0:
-                    fb = [dual_tables.normalized_lobe(lobe_norm, a_b[c], sigma_b[c], delta[c], theta_i, h, i2)
-                          for h, i2 in zip(theta_h, inv_c2)]
+                    fb = [
+                        dual_tables.normalized_lobe(lobe_norm, a_b[c], sigma_b[c], delta[c], theta_i, h, i2)
+                        for h, i2 in zip(theta_h, inv_c2)
+                    ]
                     value[:, c] = scene.tables.db[0] * np.array(fb)
                     continue
                 tf = af[c] ** n
                 fs = np.zeros(len(tr))
                 for x in range(4):
                     alpha, beta = t.lobe_alpha[0, x], t.lobe_beta[0, x]
-                    width = math.sqrt(beta ** 2 + s2[c])
+                    width = math.sqrt(beta**2 + s2[c])
                     shape = np.exp(-0.5 * ((theta_h - alpha) / width) ** 2) * inv_c2
                     fs += weights[x, c] * t.ng[0, 0, x] / rho * shape * (beta / width if area else 1.0)
                 width = math.sqrt(max(sigma_b[c], L.ROUGHNESS_FLOOR) ** 2 + s2[c])
-                fb = np.array([dual_tables.normalized_lobe(lobe_norm, a_b[c], width, delta[c], theta_i, h, i2)
-                               for h, i2 in zip(theta_h, inv_c2)])
+                fb = np.array(
+                    [
+                        dual_tables.normalized_lobe(lobe_norm, a_b[c], width, delta[c], theta_i, h, i2)
+                        for h, i2 in zip(theta_h, inv_c2)
+                    ]
+                )
                 value[:, c] = tf * (fs + back_pi * scene.tables.db[0] * fb)
-            contrib = math.cos(theta_i) * w_y[:, None] * prob[:, None] * value * (solid * mu_r)[:, None] / wi[2]
+            contrib = (
+                math.cos(theta_i) * w_y[:, None] * prob[:, None] * value * (solid * mu_r)[:, None] / wi[2]
+            )
             out[0] += contrib[np.sin(a) > 0].sum(axis=0)
             out[1] += contrib[np.sin(a) < 0].sum(axis=0)
     return out
@@ -346,26 +441,32 @@ def variant_energy(scene, wi, depth, area, back_pi, n_theta=32, n_az=48, n_depth
 
 def artist_weight(p, x, c):
     from usdhair.shading import artist
+
     return artist.lobe_weight(p, x, c)
 
 
 def section_variants(photons):
-    print(f"== formula variants on the slab (forward-dominated fibers, {photons} photons); DS/MC multiple, "
-          "rows: top, bottom")
+    print(
+        f"== formula variants on the slab (forward-dominated fibers, {photons} photons); DS/MC multiple, "
+        "rows: top, bottom"
+    )
     scene = td.slab_scene(td.forward_row())
     for depth, theta, azimuth in SLAB_CONFIGS:
         wi = td.direction(D(theta), D(azimuth))
         mc = td.monte_carlo_energy(scene, wi, depth, photons, seed=2)[:, 1]
         line = []
-        for label, area, back_pi in (("energy-kept (beta/beta') g', pi", True, math.pi),
-                                     ("MODEL literal g'(beta')", False, math.pi),
-                                     ("energy-kept, 1 for pi", True, 1.0)):
+        for label, area, back_pi in (
+            ("energy-kept (beta/beta') g', pi", True, math.pi),
+            ("MODEL literal g'(beta')", False, math.pi),
+            ("energy-kept, 1 for pi", True, 1.0),
+        ):
             ratio = variant_energy(scene, wi, depth, area, back_pi) / mc
             line.append(f"{label}: {np.round(ratio[0], 2)} / {np.round(ratio[1], 2)}")
         print(f"  depth {depth:.0f}, light {theta:+d}/{azimuth}: " + "; ".join(line))
 
 
 # --- backscatter models: what the local term A_b could be (the product uses Zinke's) -------
+
 
 def layer_reflectance(af, ab, n_behind, r_end=0.0):
     """1D layer model (Zinke 2008, sec. 4: every crossing sends af forward and ab back):
@@ -385,7 +486,9 @@ def complete_series(af, ab):
     R∞ − ab, R∞ the fixed point of the adding step, in closed form
     [(1 + ab² − af²) − √((1 + ab² − af²)² − 4ab²)] / (2ab) (= 1 when af + ab = 1)."""
     s = 1.0 + ab * ab - af * af
-    r_inf = np.where(ab > 1e-12, (s - np.sqrt(np.maximum(s * s - 4 * ab * ab, 0.0))) / (2 * np.maximum(ab, 1e-300)), 0.0)
+    r_inf = np.where(
+        ab > 1e-12, (s - np.sqrt(np.maximum(s * s - 4 * ab * ab, 0.0))) / (2 * np.maximum(ab, 1e-300)), 0.0
+    )
     return np.maximum(r_inf - ab, 0.0)
 
 
@@ -399,22 +502,31 @@ def stack_behind_backscatter(af, ab, a_b_table, lam_behind):
     with mean lam_behind along the light direction) instead of a half-space:
     A_b(n) = R_{n+1} − ab = af² R_n / (1 − ab R_n), averaged over n."""
     n_max = int(lam_behind.max() + 12 * math.sqrt(lam_behind.max()) + 12)
-    r = layer_reflectance(af, ab, n_max)[:n_max]                      # (n, 3)
+    r = layer_reflectance(af, ab, n_max)[:n_max]  # (n, 3)
     a_b_n = af * af * r / np.maximum(1.0 - ab * r, 1e-12)
     n = np.arange(n_max)
-    log_p = (-lam_behind[..., None] + n * np.log(np.maximum(lam_behind[..., None], 1e-300))
-             - np.cumsum(np.log(np.maximum(n, 1))))
+    log_p = (
+        -lam_behind[..., None]
+        + n * np.log(np.maximum(lam_behind[..., None], 1e-300))
+        - np.cumsum(np.log(np.maximum(n, 1)))
+    )
     return np.einsum("dqn,nc->dqc", np.exp(log_p), a_b_n)
 
 
-BACKSCATTER_MODELS = {"Zinke (product)": None, "complete series": complete_series_backscatter,
-                      "stack behind": stack_behind_backscatter}
+BACKSCATTER_MODELS = {
+    "Zinke (product)": None,
+    "complete series": complete_series_backscatter,
+    "stack behind": stack_behind_backscatter,
+}
 BACKSCATTER_CONFIGS = SLAB_CONFIGS + ((0.5, 20, 60), (12.0, 20, 60), (4.0, 60, 40))
 
 
 def section_backscatter(photons):
     print(f"== local backscatter models on the slab ({photons} photons): DS/MC multiple, top / bottom")
-    for name, row in (("forward-dominated", td.forward_row()), ("backward-dominated artist row", td.artist_row())):
+    for name, row in (
+        ("forward-dominated", td.forward_row()),
+        ("backward-dominated artist row", td.artist_row()),
+    ):
         scene = td.slab_scene(row)
         print(f"  {name}")
         for depth, theta, azimuth in BACKSCATTER_CONFIGS:
@@ -448,8 +560,10 @@ def section_fidelity(photons):
             mc = td.monte_carlo_energy(scene, wi, depth, photons, seed=2)[:, 1]
             ratio = td.dual_scattering_energy(scene, wi, depth)[:, 1] / mc
             line.append(f"depth {depth:.0f}: {np.round(ratio[0], 2)} / {np.round(ratio[1], 2)}")
-        print(f"  Transmission scale {tt:4.2f}: af(0) = {t.af[0, mid, brightest]:.2f}; " + "; ".join(line),
-              flush=True)
+        print(
+            f"  Transmission scale {tt:4.2f}: af(0) = {t.af[0, mid, brightest]:.2f}; " + "; ".join(line),
+            flush=True,
+        )
 
 
 def section_grooms(path_spp, resolution=64, dual_spp=64):
@@ -457,11 +571,14 @@ def section_grooms(path_spp, resolution=64, dual_spp=64):
     (exact shadows) against a path-traced reference of the same look (bench_error's
     setups and cached references), beauty energy over hair pixels, per channel."""
     import types
+
     import bench_error as B
-    import error_lib as E
+
     args = types.SimpleNamespace(ref_spp=path_spp, cache=B.parse_args([]).cache)
-    print(f"== backscatter models on the bundled grooms, {resolution}^2: dual {dual_spp} spp / path "
-          f"{path_spp} spp (2 seeds), beauty energy over hair pixels (R G B)")
+    print(
+        f"== backscatter models on the bundled grooms, {resolution}^2: dual {dual_spp} spp / path "
+        f"{path_spp} spp (2 seeds), beauty energy over hair pixels (R G B)"
+    )
     logs = {label: [] for label in ("Zinke (product)", "complete series")}
     for groom in ("straight", "curly", "furball"):
         for light in ("front", "side", "back"):
@@ -485,15 +602,23 @@ def section_grooms(path_spp, resolution=64, dual_spp=64):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--section", default="all")
     parser.add_argument("--photons", type=int, default=1_000_000)
     parser.add_argument("--path-spp", type=int, default=256, help="grooms: path reference spp")
     args = parser.parse_args()
     sections = {
-        "cold": section_cold, "build": section_build, "shade": section_shade, "resolution": section_resolution,
-        "quadrature": section_quadrature, "norm": section_norm, "merge": section_merge,
-        "slab": lambda: section_slab(args.photons), "variants": lambda: section_variants(args.photons // 4),
+        "cold": section_cold,
+        "build": section_build,
+        "shade": section_shade,
+        "resolution": section_resolution,
+        "quadrature": section_quadrature,
+        "norm": section_norm,
+        "merge": section_merge,
+        "slab": lambda: section_slab(args.photons),
+        "variants": lambda: section_variants(args.photons // 4),
         "backscatter": lambda: section_backscatter(args.photons // 5),
         "grooms": lambda: section_grooms(args.path_spp),
         "fidelity": lambda: section_fidelity(args.photons // 10),

@@ -62,10 +62,10 @@ sys.path.insert(0, str(HERE))
 
 import error_lib as E  # noqa: E402
 
-from usdhair.integrators import path as pathtrace  # noqa: E402
 from usdhair.embree import shadows as shadows_mod
-from usdhair.rendering.options import RenderOptions# noqa: E402
+from usdhair.integrators import path as pathtrace  # noqa: E402
 from usdhair.integrators.path import PathOptions  # noqa: E402
+from usdhair.rendering.options import RenderOptions  # noqa: E402
 from usdhair.rendering.session import RenderSession  # noqa: E402
 from usdhair.shading import dual_tables  # noqa: E402
 
@@ -73,19 +73,18 @@ from usdhair.shading import dual_tables  # noqa: E402
 # truncation()), so the reference is not truncated; 16 is the CLI default.
 PATH_OPTIONS = PathOptions(max_bounces=64, rr_start=3)
 TRUNCATION_BOUNCES = (16, 64, 256)
-BLOCK = 8                      # pixels per side of the blocks the bias floor is measured on
-LADDER_SEED = 2                # every ladder render: independent of both references
+BLOCK = 8  # pixels per side of the blocks the bias floor is measured on
+LADDER_SEED = 2  # every ladder render: independent of both references
 PATH_REF_SEEDS = (0, 1)
 DUAL_REF_SEEDS = (3, 4)
-NO_CUTOFF = -1e9               # log Tf cutoff that never triggers: every crossing walked
+NO_CUTOFF = -1e9  # log Tf cutoff that never triggers: every crossing walked
 
 # Table choices: (label, n_theta, quadrature overrides, lobe-norm grid (θi, t, σ)).
-FINE_QUADRATURE = dict(GL_ORDER_THETA=24, N_PANELS_PHI=256, GL_ORDER_PHI=4, N_PANELS_SHIFT=192,
-                       GL_ORDER_SHIFT=2)
-HALF_QUADRATURE = dict(GL_ORDER_THETA=6, N_PANELS_PHI=32, GL_ORDER_PHI=4, N_PANELS_SHIFT=24,
-                       GL_ORDER_SHIFT=2)
-COARSE_QUADRATURE = dict(GL_ORDER_THETA=4, N_PANELS_PHI=8, GL_ORDER_PHI=2, N_PANELS_SHIFT=6,
-                         GL_ORDER_SHIFT=1)
+FINE_QUADRATURE = dict(
+    GL_ORDER_THETA=24, N_PANELS_PHI=256, GL_ORDER_PHI=4, N_PANELS_SHIFT=192, GL_ORDER_SHIFT=2
+)
+HALF_QUADRATURE = dict(GL_ORDER_THETA=6, N_PANELS_PHI=32, GL_ORDER_PHI=4, N_PANELS_SHIFT=24, GL_ORDER_SHIFT=2)
+COARSE_QUADRATURE = dict(GL_ORDER_THETA=4, N_PANELS_PHI=8, GL_ORDER_PHI=2, N_PANELS_SHIFT=6, GL_ORDER_SHIFT=1)
 DEFAULT_NORM = (dual_tables.NORM_N_THETA, dual_tables.NORM_N_T, dual_tables.NORM_N_SIGMA)
 HALF_NORM = tuple((n + 1) // 2 for n in DEFAULT_NORM)
 FINE_NORM = tuple(2 * n - 1 for n in DEFAULT_NORM)
@@ -115,8 +114,13 @@ SHADOW_CHOICES = [
 ]
 QUICK_SHADOW_CHOICES = [SHADOW_CHOICES[i] for i in (0, 1, 2, 4, 6, 8)]
 
-MODEL_CHOICES = [("artist", "dual"), ("physical", "default"), ("kajiyaKay", "default"),
-                 ("artist", "path"), ("physical", "path")]
+MODEL_CHOICES = [
+    ("artist", "dual"),
+    ("physical", "default"),
+    ("kajiyaKay", "default"),
+    ("artist", "path"),
+    ("physical", "path"),
+]
 
 
 # --- small utilities -------------------------------------------------------------------------
@@ -126,10 +130,18 @@ def load() -> float:
 
 def git_state() -> str:
     try:
-        head = subprocess.run(["git", "-C", str(HERE.parent), "rev-parse", "--short", "HEAD"],
-                              capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(HERE.parent), "status", "--porcelain", "usdhair"],
-                               capture_output=True, text=True, check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "-C", str(HERE.parent), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(HERE.parent), "status", "--porcelain", "usdhair"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + (" + uncommitted changes in usdhair/" if dirty else "")
@@ -149,11 +161,14 @@ class Setup:
         self.stage = E.open_groom(groom, strands)
         E.light_rig(self.stage, light)
         if not keep_glint_variation:
-            E.freeze_glints(self.stage)     # seed-independent looks (error_lib.freeze_glints)
-        self.session = RenderSession(self.stage, RenderOptions(
-            spp=1, seed=LADDER_SEED, resolution=(resolution, resolution), validate=False,
-            shadows="exact"))
-        self.session.render()                      # sync, BVH, tables outside every timing
+            E.freeze_glints(self.stage)  # seed-independent looks (error_lib.freeze_glints)
+        self.session = RenderSession(
+            self.stage,
+            RenderOptions(
+                spp=1, seed=LADDER_SEED, resolution=(resolution, resolution), validate=False, shadows="exact"
+            ),
+        )
+        self.session.render()  # sync, BVH, tables outside every timing
         self.mask = E.hair_mask(self.session, resolution, resolution)
         self.pixels = E.Pixels(self.mask.reshape(resolution, resolution))
         self.blocks = E.Pixels(self.mask.reshape(resolution, resolution), block=BLOCK)
@@ -172,8 +187,12 @@ class Setup:
 
     def path(self, spp, seed, path_options=PATH_OPTIONS, checkpoint=None):
         self.session.options.seed = seed
-        return self.session.render(pathtrace.PathIntegrator(path_options), spp=spp,
-                                   checkpoint=checkpoint, resume=checkpoint is not None)
+        return self.session.render(
+            pathtrace.PathIntegrator(path_options),
+            spp=spp,
+            checkpoint=checkpoint,
+            resume=checkpoint is not None,
+        )
 
     def close(self):
         self.session.close()
@@ -199,19 +218,31 @@ class Reference:
             self.block_variance[aov] = E.pair_variance(ba, bb) / 2.0
 
     def errors(self, images, pixels, extra_variance=0.0):
-        return {aov: E.compare(pixels.values(images, aov), self.values[aov],
-                               self.variance[aov] + extra_variance) for aov in E.REPORT_AOVS}
+        return {
+            aov: E.compare(pixels.values(images, aov), self.values[aov], self.variance[aov] + extra_variance)
+            for aov in E.REPORT_AOVS
+        }
 
 
 def row(section, setup, config, spp, seconds, reference, errors, **extra):
-    return {"section": section, "setup": setup.name, "config": config, "spp": spp,
-            "seconds": seconds, "reference": reference, "errors": errors, **extra}
+    return {
+        "section": section,
+        "setup": setup.name,
+        "config": config,
+        "spp": spp,
+        "seconds": seconds,
+        "reference": reference,
+        "errors": errors,
+        **extra,
+    }
 
 
 # --- section 1: dual vs path -----------------------------------------------------------------
 def path_reference(setup, args):
-    key = E.source_hash(f"{setup.groom}|{setup.light}|{setup.resolution}|{PATH_OPTIONS}|"
-                        f"{setup.strands}|{setup.keep_glint_variation}")
+    key = E.source_hash(
+        f"{setup.groom}|{setup.light}|{setup.resolution}|{PATH_OPTIONS}|"
+        f"{setup.strands}|{setup.keep_glint_variation}"
+    )
     half = max(args.ref_spp // 2, 1)
     images, seconds = [], 0.0
     for seed in PATH_REF_SEEDS:
@@ -220,8 +251,15 @@ def path_reference(setup, args):
         images.append(result)
         seconds += render_seconds(result)
     spp_each = min(r.stats["spp"] for r in images)
-    return Reference(images[0], images[1], setup.pixels, setup.blocks,
-                     f"path {2 * spp_each} spp (2 seeds)", spp_each, seconds)
+    return Reference(
+        images[0],
+        images[1],
+        setup.pixels,
+        setup.blocks,
+        f"path {2 * spp_each} spp (2 seeds)",
+        spp_each,
+        seconds,
+    )
 
 
 def dual_reference(setup, args, label, **options):
@@ -230,15 +268,23 @@ def dual_reference(setup, args, label, **options):
         result = setup.dual(args.dual_ref_spp, seed, **options)
         images.append(result)
         seconds += render_seconds(result)
-    return Reference(images[0], images[1], setup.pixels, setup.blocks,
-                     f"{label} {2 * args.dual_ref_spp} spp (2 seeds)", args.dual_ref_spp, seconds)
+    return Reference(
+        images[0],
+        images[1],
+        setup.pixels,
+        setup.blocks,
+        f"{label} {2 * args.dual_ref_spp} spp (2 seeds)",
+        args.dual_ref_spp,
+        seconds,
+    )
 
 
 def per_spp_cost(ladder_rows) -> float:
     """Seconds per sample pass: the median over the ladder renders of ≥ 4 spp (their fixed
     per-render overhead is negligible; the median ignores a render slowed by other jobs)."""
-    costs = [r["seconds"] / r["spp"] for r in ladder_rows if r["spp"] >= 4] or \
-        [r["seconds"] / r["spp"] for r in ladder_rows]
+    costs = [r["seconds"] / r["spp"] for r in ladder_rows if r["spp"] >= 4] or [
+        r["seconds"] / r["spp"] for r in ladder_rows
+    ]
     return float(np.median(costs))
 
 
@@ -248,15 +294,23 @@ def bias_floor(setup, dual_ref, path_ref):
     for aov in E.REPORT_AOVS:
         d, p = dual_ref.values[aov], path_ref.values[aov]
         pixel = E.compare(d, p, dual_ref.variance[aov] + path_ref.variance[aov])
-        block = E.compare(dual_ref.block_values[aov], path_ref.block_values[aov],
-                          dual_ref.block_variance[aov] + path_ref.block_variance[aov])
+        block = E.compare(
+            dual_ref.block_values[aov],
+            path_ref.block_values[aov],
+            dual_ref.block_variance[aov] + path_ref.block_variance[aov],
+        )
         total_p = max(float(p.sum()), 1e-30)
         ratio = float(d.sum()) / total_p
         # Standard error of Σd/Σp from both sums' noise (first order).
-        se = math.sqrt(dual_ref.sum_variance[aov] + ratio ** 2 * path_ref.sum_variance[aov]) / total_p
-        out[aov] = {"bias": ratio - 1.0, "bias_se": se, "pixel_rrmse_c": pixel["rrmse_c"],
-                    "block_rrmse_c": block["rrmse_c"], "mean_dual": float(d.mean()),
-                    "mean_path": float(p.mean())}
+        se = math.sqrt(dual_ref.sum_variance[aov] + ratio**2 * path_ref.sum_variance[aov]) / total_p
+        out[aov] = {
+            "bias": ratio - 1.0,
+            "bias_se": se,
+            "pixel_rrmse_c": pixel["rrmse_c"],
+            "block_rrmse_c": block["rrmse_c"],
+            "mean_dual": float(d.mean()),
+            "mean_path": float(p.mean()),
+        }
     return out
 
 
@@ -264,14 +318,18 @@ def truncation(setup, args):
     """What longer paths add, on the same samples (a pass's random numbers do not depend on
     max_bounces, so a longer render only adds, pixel for pixel): per AOV the energy of
     bounces 17..64 relative to 16, and of 65..256 relative to 64."""
-    renders = {b: setup.path(args.truncation_spp, 7, PathOptions(b, PATH_OPTIONS.rr_start))
-               for b in TRUNCATION_BOUNCES}
+    renders = {
+        b: setup.path(args.truncation_spp, 7, PathOptions(b, PATH_OPTIONS.rr_start))
+        for b in TRUNCATION_BOUNCES
+    }
     out = {}
     for short, long in zip(TRUNCATION_BOUNCES, TRUNCATION_BOUNCES[1:]):
         out[f"{short}->{long}"] = {
             aov: float(setup.pixels.values(renders[long], aov).sum())
-            / max(float(setup.pixels.values(renders[short], aov).sum()), 1e-30) - 1.0
-            for aov in E.REPORT_AOVS}
+            / max(float(setup.pixels.values(renders[short], aov).sum()), 1e-30)
+            - 1.0
+            for aov in E.REPORT_AOVS
+        }
     return out
 
 
@@ -284,9 +342,13 @@ def head_bounce(setup, args):
     grey = setup.path(spp, 8)
     with E.black_meshes(setup.stage):
         black = setup.path(spp, 8)
-    setup.session.sync()                        # the restored colors: a geometry sync
-    return {aov: 1.0 - float(setup.pixels.values(black, aov).sum())
-            / max(float(setup.pixels.values(grey, aov).sum()), 1e-30) for aov in E.REPORT_AOVS}
+    setup.session.sync()  # the restored colors: a geometry sync
+    return {
+        aov: 1.0
+        - float(setup.pixels.values(black, aov).sum())
+        / max(float(setup.pixels.values(grey, aov).sum()), 1e-30)
+        for aov in E.REPORT_AOVS
+    }
 
 
 def section_dual_vs_path(setup, args, rows, summary):
@@ -299,14 +361,31 @@ def section_dual_vs_path(setup, args, rows, summary):
         if spp in args.path_spp:
             result = setup.path(spp, LADDER_SEED)
             seconds = render_seconds(result)
-            ladder["path"].append(row("dual_vs_path", setup, "path", spp, seconds, path_ref.label,
-                                      path_ref.errors(result, setup.pixels)))
+            ladder["path"].append(
+                row(
+                    "dual_vs_path",
+                    setup,
+                    "path",
+                    spp,
+                    seconds,
+                    path_ref.label,
+                    path_ref.errors(result, setup.pixels),
+                )
+            )
         if spp in args.dual_spp:
             result = setup.dual(spp, LADDER_SEED, shadows="exact")
             seconds = render_seconds(result)
-            r = row("dual_vs_path", setup, "dual (exact shadows)", spp, seconds, path_ref.label,
-                    path_ref.errors(result, setup.pixels),
-                    own=dual_ref.errors(result, setup.pixels), own_reference=dual_ref.label)
+            r = row(
+                "dual_vs_path",
+                setup,
+                "dual (exact shadows)",
+                spp,
+                seconds,
+                path_ref.label,
+                path_ref.errors(result, setup.pixels),
+                own=dual_ref.errors(result, setup.pixels),
+                own_reference=dual_ref.label,
+            )
             ladder["dual"].append(r)
             dual_rows[spp] = r
     rows.extend(ladder["path"] + ladder["dual"])
@@ -323,20 +402,30 @@ def section_dual_vs_path(setup, args, rows, summary):
             noise = r["own"][aov]["rrmse_c"]
             if noise > 0:
                 path_spp = E.spp_for_error(path_ref.sigma2_rel[aov], noise)
-                equal[spp][aov] = {"dual_noise": noise, "path_spp": path_spp,
-                                   "speedup": path_spp * path_per_spp / (spp * dual_per_spp)}
+                equal[spp][aov] = {
+                    "dual_noise": noise,
+                    "path_spp": path_spp,
+                    "speedup": path_spp * path_per_spp / (spp * dual_per_spp),
+                }
     summary.setdefault("dual_vs_path", {})[setup.name] = {
-        "path_reference": path_ref.label, "path_reference_seconds": path_ref.seconds,
-        "dual_reference": dual_ref.label, "path_s_per_spp": path_per_spp,
-        "dual_s_per_spp": dual_per_spp, "path_sigma2_rel": path_ref.sigma2_rel,
-        "dual_sigma2_rel": dual_ref.sigma2_rel, "bias_floor": floor, "truncation": trunc,
+        "path_reference": path_ref.label,
+        "path_reference_seconds": path_ref.seconds,
+        "dual_reference": dual_ref.label,
+        "path_s_per_spp": path_per_spp,
+        "dual_s_per_spp": dual_per_spp,
+        "path_sigma2_rel": path_ref.sigma2_rel,
+        "dual_sigma2_rel": dual_ref.sigma2_rel,
+        "bias_floor": floor,
+        "truncation": trunc,
         "head_share": head,
-        "equal_noise": {str(k): v for k, v in equal.items()}, "hair_pixels": int(setup.mask.sum()),
-        "load": [start_load, load()]}
+        "equal_noise": {str(k): v for k, v in equal.items()},
+        "hair_pixels": int(setup.mask.sum()),
+        "load": [start_load, load()],
+    }
 
 
 # --- section 2: tables -----------------------------------------------------------------------
-LOBE_NORM_SECONDS = {}   # grid -> seconds of its first (only) build in this process
+LOBE_NORM_SECONDS = {}  # grid -> seconds of its first (only) build in this process
 
 
 def build_seconds(setup, n_theta, quadrature, lobe_norm):
@@ -348,8 +437,13 @@ def build_seconds(setup, n_theta, quadrature, lobe_norm):
     settings = E.table_settings(n_theta, quadrature, lobe_norm)
     dual_tables.lobe_norm_table(*(settings.lobe_norm_grid or ()))  # built (and timed) by render_with_tables
     start = time.perf_counter()
-    dual.build_tables(tables.rows, tables.db, n_theta=settings.n_theta, quadrature=settings.quadrature,
-                      lobe_norm_grid=settings.lobe_norm_grid)
+    dual.build_tables(
+        tables.rows,
+        tables.db,
+        n_theta=settings.n_theta,
+        quadrature=settings.quadrature,
+        lobe_norm_grid=settings.lobe_norm_grid,
+    )
     return time.perf_counter() - start, len(tables.rows)
 
 
@@ -358,9 +452,10 @@ def render_with_tables(setup, spp, n_theta, quadrature, lobe_norm):
     start = time.perf_counter()
     dual_tables.lobe_norm_table(*grid)
     LOBE_NORM_SECONDS.setdefault(grid, time.perf_counter() - start)
-    result = setup.dual(spp, LADDER_SEED, shadows="exact",
-                        dual_tables=E.table_settings(n_theta, quadrature, lobe_norm))
-    setup.session.options.dual_tables = None           # back to the default (cached) tables
+    result = setup.dual(
+        spp, LADDER_SEED, shadows="exact", dual_tables=E.table_settings(n_theta, quadrature, lobe_norm)
+    )
+    setup.session.options.dual_tables = None  # back to the default (cached) tables
     setup.session.invalidate(geometry=False)
     setup.session.sync()
     return result
@@ -374,11 +469,21 @@ def section_tables(setup, args, rows, summary):
     for label, n_theta, quad, norm in args.table_choices:
         result = render_with_tables(setup, args.compare_spp, n_theta, quad, norm)
         build, n_sets = build_seconds(setup, n_theta, quad, norm)
-        errors = {aov: E.compare(setup.pixels.values(result, aov), ref_values[aov])
-                  for aov in E.REPORT_AOVS}
-        rows.append(row("tables", setup, label, args.compare_spp,
-                        build + render_seconds(result), ref_label, errors, build_seconds=build,
-                        n_sets=n_sets, build_ms_per_set=1e3 * build / max(n_sets, 1)))
+        errors = {aov: E.compare(setup.pixels.values(result, aov), ref_values[aov]) for aov in E.REPORT_AOVS}
+        rows.append(
+            row(
+                "tables",
+                setup,
+                label,
+                args.compare_spp,
+                build + render_seconds(result),
+                ref_label,
+                errors,
+                build_seconds=build,
+                n_sets=n_sets,
+                build_ms_per_set=1e3 * build / max(n_sets, 1),
+            )
+        )
 
 
 # --- section 3: shadows ----------------------------------------------------------------------
@@ -393,13 +498,22 @@ def section_shadows(setup, args, rows, summary):
         if reference is None:
             reference = {aov: setup.pixels.values(result, aov) for aov in E.REPORT_AOVS}
             ref_label = f"dual, {label} ({args.compare_spp} spp, same samples)"
-        errors = {aov: E.compare(setup.pixels.values(result, aov), reference[aov])
-                  for aov in E.REPORT_AOVS}
+        errors = {aov: E.compare(setup.pixels.values(result, aov), reference[aov]) for aov in E.REPORT_AOVS}
         build = float(sum(getattr(shadows, "build_seconds", {}).values()))
-        rows.append(row("shadows", setup, label, args.compare_spp, render_seconds(result),
-                        ref_label, errors, shadow_seconds=float(result.stats["phases"].get("shadow", 0.0)),
-                        build_seconds=build))
-    setup.session.invalidate(geometry=False)           # drop the replaced shadow method
+        rows.append(
+            row(
+                "shadows",
+                setup,
+                label,
+                args.compare_spp,
+                render_seconds(result),
+                ref_label,
+                errors,
+                shadow_seconds=float(result.stats["phases"].get("shadow", 0.0)),
+                build_seconds=build,
+            )
+        )
+    setup.session.invalidate(geometry=False)  # drop the replaced shadow method
     setup.session.sync()
 
 
@@ -409,9 +523,17 @@ def section_spp(setup, args, rows, summary):
     reference = dual_reference(setup, args, "default renderer", shadows=defaults.shadows)
     for spp in args.dual_spp:
         result = setup.dual(spp, LADDER_SEED, shadows=defaults.shadows)
-        rows.append(row("spp", setup, f"default renderer ({defaults.shadows} shadows)", spp,
-                        render_seconds(result), reference.label,
-                        reference.errors(result, setup.pixels)))
+        rows.append(
+            row(
+                "spp",
+                setup,
+                f"default renderer ({defaults.shadows} shadows)",
+                spp,
+                render_seconds(result),
+                reference.label,
+                reference.errors(result, setup.pixels),
+            )
+        )
     summary.setdefault("spp", {})[setup.name] = {"sigma2_rel": reference.sigma2_rel}
     setup.dual(1, LADDER_SEED, shadows="exact")
 
@@ -429,8 +551,9 @@ def section_models(setup, args, rows, summary):
         for spp in ladder:
             pair = []
             for seed in DUAL_REF_SEEDS:
-                result = setup.path(spp, seed) if integrator == "path" else \
-                    setup.dual(spp, seed, shadows="exact")
+                result = (
+                    setup.path(spp, seed) if integrator == "path" else setup.dual(spp, seed, shadows="exact")
+                )
                 pair.append(setup.pixels.values(result, "beauty"))
                 seconds, n_spp = seconds + render_seconds(result), n_spp + spp
             mean = max(float(np.mean(pair)), 1e-30)
@@ -439,22 +562,44 @@ def section_models(setup, args, rows, summary):
         target_spp = E.spp_at_error(points, args.target)
         label = f"{model} / {integrator}"
         energy[label] = (float(sum(v.sum() for v in pair)) / 2.0, E.sum_variance(*pair) / 4.0)
-        out[label] = {"s_per_spp": per_spp, "noise": points, "spp_at_target": target_spp,
-                      "seconds_at_target": target_spp * per_spp, "mean_beauty": mean}
-        rows.append(row("models", setup, label, target_spp, target_spp * per_spp,
-                        "own converged image (noise from two seeds)", {}, s_per_spp=per_spp,
-                        noise=points))
+        out[label] = {
+            "s_per_spp": per_spp,
+            "noise": points,
+            "spp_at_target": target_spp,
+            "seconds_at_target": target_spp * per_spp,
+            "mean_beauty": mean,
+        }
+        rows.append(
+            row(
+                "models",
+                setup,
+                label,
+                target_spp,
+                target_spp * per_spp,
+                "own converged image (noise from two seeds)",
+                {},
+                s_per_spp=per_spp,
+                noise=points,
+            )
+        )
     E.set_model(setup.stage, "artist")
     (dp, vp), (pp, vpp) = energy["physical / default"], energy["physical / path"]
     ratio = dp / max(pp, 1e-30)
     out["physical default vs path energy"] = {
-        "bias": ratio - 1.0, "bias_se": math.sqrt(vp + ratio ** 2 * vpp) / max(pp, 1e-30)}
+        "bias": ratio - 1.0,
+        "bias_se": math.sqrt(vp + ratio**2 * vpp) / max(pp, 1e-30),
+    }
     summary.setdefault("models", {})[setup.name] = out
     setup.dual(1, LADDER_SEED, shadows="exact")
 
 
-SECTIONS = {"dual_vs_path": section_dual_vs_path, "tables": section_tables,
-            "shadows": section_shadows, "spp": section_spp, "models": section_models}
+SECTIONS = {
+    "dual_vs_path": section_dual_vs_path,
+    "tables": section_tables,
+    "shadows": section_shadows,
+    "spp": section_spp,
+    "models": section_models,
+}
 
 
 # --- warm-up ---------------------------------------------------------------------------------
@@ -462,8 +607,9 @@ def warm_up():
     """Compile every kernel once on a tiny scene so no timing includes numba's compile."""
     stage = E.open_groom("straight", strands=40)
     E.light_rig(stage, "front")
-    with RenderSession(stage, RenderOptions(spp=1, resolution=(16, 16), validate=False,
-                                            shadows="exact")) as session:
+    with RenderSession(
+        stage, RenderOptions(spp=1, resolution=(16, 16), validate=False, shadows="exact")
+    ) as session:
         for method in shadows_mod.METHODS:
             session.options.shadows = method
             session.invalidate(geometry=False)
@@ -496,149 +642,225 @@ def pct(x, se=None):
 
 
 def report(rows, summary, meta):
-    lines = [f"<!-- {meta['command']} -->",
-             f"Run: {meta['date']}, usdhair {meta['git']}, {meta['resolution']}² px, "
-             f"{meta['cores']} cores, load average {meta['load_start']:.1f} at start, "
-             f"{meta['load_end']:.1f} at end, {meta['minutes']:.1f} min in all. Looks: the bundled "
-             f"ones, {meta['glints']}.", ""]
+    lines = [
+        f"<!-- {meta['command']} -->",
+        f"Run: {meta['date']}, usdhair {meta['git']}, {meta['resolution']}² px, "
+        f"{meta['cores']} cores, load average {meta['load_start']:.1f} at start, "
+        f"{meta['load_end']:.1f} at end, {meta['minutes']:.1f} min in all. Looks: the bundled "
+        f"ones, {meta['glints']}.",
+        "",
+    ]
     dvp = summary.get("dual_vs_path", {})
     if dvp:
-        lines += ["### Bias floor: converged dual scattering against the path reference", "",
-                  "Energy difference Σdual/Σpath − 1 over hair pixels (± 2 standard errors of "
-                  "both renders' noise); block: relative RMSE of 8×8-pixel block means, noise "
-                  "removed. 'single' (the four direct lobes) uses the same estimator in both "
-                  "integrators: it checks the comparison itself.", "",
-                  "| setup | hair px | path reference | vD / vT share of path beauty | beauty "
-                  "| volumeDiffuse | volumeTransmission | single | block rRMSE beauty / vD / vT "
-                  "| vD: bounces 17–64 add / 65–256 add | head-bounce share of path vD "
-                  "| vD without head bounce |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "### Bias floor: converged dual scattering against the path reference",
+            "",
+            "Energy difference Σdual/Σpath − 1 over hair pixels (± 2 standard errors of "
+            "both renders' noise); block: relative RMSE of 8×8-pixel block means, noise "
+            "removed. 'single' (the four direct lobes) uses the same estimator in both "
+            "integrators: it checks the comparison itself.",
+            "",
+            "| setup | hair px | path reference | vD / vT share of path beauty | beauty "
+            "| volumeDiffuse | volumeTransmission | single | block rRMSE beauty / vD / vT "
+            "| vD: bounces 17–64 add / 65–256 add | head-bounce share of path vD "
+            "| vD without head bounce |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for name, s in dvp.items():
             f = s["bias_floor"]
             t = s["truncation"]
-            share = " / ".join(f"{100 * f[a]['mean_path'] / max(f['beauty']['mean_path'], 1e-30):.0f} %"
-                               for a in ("volumeDiffuse", "volumeTransmission"))
+            share = " / ".join(
+                f"{100 * f[a]['mean_path'] / max(f['beauty']['mean_path'], 1e-30):.0f} %"
+                for a in ("volumeDiffuse", "volumeTransmission")
+            )
             lines.append(
                 f"| {name} | {s['hair_pixels']} | {s['path_reference']} | {share} | "
                 + " | ".join(pct(f[a]["bias"], f[a]["bias_se"]) for a in E.REPORT_AOVS)
                 + f" | {fmt(f['beauty']['block_rrmse_c'], 2)} / {fmt(f['volumeDiffuse']['block_rrmse_c'], 2)}"
-                  f" / {fmt(f['volumeTransmission']['block_rrmse_c'], 2)} | "
-                + (" / ".join(pct(v["volumeDiffuse"]) for v in t.values()) if t else "–") + " | "
-                + (f"{100 * s['head_share']['volumeDiffuse']:.1f} % | "
-                   f"{pct((1 + f['volumeDiffuse']['bias']) / max(1 - s['head_share']['volumeDiffuse'], 1e-9) - 1)}"
-                   if s.get("head_share") else "– | –") + " |")
-        lines += ["", "### Equal noise: dual scattering against path tracing", "",
-                  "σ²/spp: variance of one sample pass relative to the mean², per pixel (beauty). "
-                  "Speed-up at equal noise: time the path tracer needs to reach the noise dual "
-                  "has at N spp (its own σ²/spp), over dual's time at N spp.", "",
-                  "| setup | path s/spp | dual s/spp | path σ²/spp | dual σ²/spp | dual 1 spp noise "
-                  "| path spp for it | speed-up 1 spp | speed-up 4 spp (beauty / vD / vT) |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                f" / {fmt(f['volumeTransmission']['block_rrmse_c'], 2)} | "
+                + (" / ".join(pct(v["volumeDiffuse"]) for v in t.values()) if t else "–")
+                + " | "
+                + (
+                    f"{100 * s['head_share']['volumeDiffuse']:.1f} % | "
+                    f"{pct((1 + f['volumeDiffuse']['bias']) / max(1 - s['head_share']['volumeDiffuse'], 1e-9) - 1)}"
+                    if s.get("head_share")
+                    else "– | –"
+                )
+                + " |"
+            )
+        lines += [
+            "",
+            "### Equal noise: dual scattering against path tracing",
+            "",
+            "σ²/spp: variance of one sample pass relative to the mean², per pixel (beauty). "
+            "Speed-up at equal noise: time the path tracer needs to reach the noise dual "
+            "has at N spp (its own σ²/spp), over dual's time at N spp.",
+            "",
+            "| setup | path s/spp | dual s/spp | path σ²/spp | dual σ²/spp | dual 1 spp noise "
+            "| path spp for it | speed-up 1 spp | speed-up 4 spp (beauty / vD / vT) |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for name, s in dvp.items():
             e1 = s["equal_noise"].get("1", {})
             e4 = s["equal_noise"].get("4", {})
-            sp4 = " / ".join(fmt(e4.get(a, {}).get("speedup"), 3) for a in
-                             ("beauty", "volumeDiffuse", "volumeTransmission"))
+            sp4 = " / ".join(
+                fmt(e4.get(a, {}).get("speedup"), 3)
+                for a in ("beauty", "volumeDiffuse", "volumeTransmission")
+            )
             lines.append(
                 f"| {name} | {fmt(s['path_s_per_spp'])} | {fmt(s['dual_s_per_spp'])} | "
                 f"{fmt(s['path_sigma2_rel']['beauty'])} | {fmt(s['dual_sigma2_rel']['beauty'])} | "
                 f"{fmt(e1.get('beauty', {}).get('dual_noise'))} | "
                 f"{fmt(e1.get('beauty', {}).get('path_spp'))} | "
-                f"{fmt(e1.get('beauty', {}).get('speedup'))} | {sp4} |")
-        lines += ["", "### Error against time, per setup (dual vs path)", "",
-                  "rRMSE: per-pixel RMSE / mean of the reference, the reference's own noise "
-                  "removed. 'vs path ref' is bias + noise, 'vs dual ref' noise alone.", "",
-                  "| setup | config | spp | seconds | beauty rRMSE vs path ref | vD | vT "
-                  "| beauty MRE | beauty rRMSE vs dual ref | vD | vT |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                f"{fmt(e1.get('beauty', {}).get('speedup'))} | {sp4} |"
+            )
+        lines += [
+            "",
+            "### Error against time, per setup (dual vs path)",
+            "",
+            "rRMSE: per-pixel RMSE / mean of the reference, the reference's own noise "
+            "removed. 'vs path ref' is bias + noise, 'vs dual ref' noise alone.",
+            "",
+            "| setup | config | spp | seconds | beauty rRMSE vs path ref | vD | vT "
+            "| beauty MRE | beauty rRMSE vs dual ref | vD | vT |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for r in rows:
             if r["section"] != "dual_vs_path":
                 continue
             e, o = r["errors"], r.get("own")
-            own = (" | ".join(fmt(o[a]["rrmse_c"]) for a in ("beauty", "volumeDiffuse",
-                                                             "volumeTransmission"))
-                   if o else "– | – | –")
-            lines.append(f"| {r['setup']} | {r['config']} | {r['spp']} | {fmt(r['seconds'])} | "
-                         f"{fmt(e['beauty']['rrmse_c'])} | {fmt(e['volumeDiffuse']['rrmse_c'])} | "
-                         f"{fmt(e['volumeTransmission']['rrmse_c'])} | {fmt(e['beauty']['mre'])} | {own} |")
+            own = (
+                " | ".join(fmt(o[a]["rrmse_c"]) for a in ("beauty", "volumeDiffuse", "volumeTransmission"))
+                if o
+                else "– | – | –"
+            )
+            lines.append(
+                f"| {r['setup']} | {r['config']} | {r['spp']} | {fmt(r['seconds'])} | "
+                f"{fmt(e['beauty']['rrmse_c'])} | {fmt(e['volumeDiffuse']['rrmse_c'])} | "
+                f"{fmt(e['volumeTransmission']['rrmse_c'])} | {fmt(e['beauty']['mre'])} | {own} |"
+            )
     for section, title, extra_cols in (
-            ("tables", "Dual-scattering tables (same samples; reference: n_theta 1441, fine quadrature and lobe-norm grid)",
-             ("build ms per set (mean)", "build_ms_per_set", None)),
-            ("shadows", "Shadow paths (same samples; reference: exact, every crossing)",
-             ("shadow phase s (sum)", "shadow_seconds", 1.0))):
+        (
+            "tables",
+            "Dual-scattering tables (same samples; reference: n_theta 1441, fine quadrature and lobe-norm grid)",
+            ("build ms per set (mean)", "build_ms_per_set", None),
+        ),
+        (
+            "shadows",
+            "Shadow paths (same samples; reference: exact, every crossing)",
+            ("shadow phase s (sum)", "shadow_seconds", 1.0),
+        ),
+    ):
         picked = [r for r in rows if r["section"] == section]
         if not picked:
             continue
         configs = list(dict.fromkeys(r["config"] for r in picked))
-        lines += ["", f"### {title}", "",
-                  "Over all setups: time summed, errors the largest over the setups: MRE "
-                  "Σ|a − b|/Σb, rRMSE, |energy difference|.", "",
-                  f"| config | {extra_cols[0]} | render s (sum) | beauty MRE / rRMSE / \\|bias\\| "
-                  "| vD MRE / rRMSE / \\|bias\\| | vT MRE / rRMSE / \\|bias\\| |",
-                  "|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"### {title}",
+            "",
+            "Over all setups: time summed, errors the largest over the setups: MRE "
+            "Σ|a − b|/Σb, rRMSE, |energy difference|.",
+            "",
+            f"| config | {extra_cols[0]} | render s (sum) | beauty MRE / rRMSE / \\|bias\\| "
+            "| vD MRE / rRMSE / \\|bias\\| | vT MRE / rRMSE / \\|bias\\| |",
+            "|---|---|---|---|---|---|",
+        ]
         for c in configs:
             rs = [r for r in picked if r["config"] == c]
-            worst = lambda a, k: max(abs(r["errors"][a][k]) for r in rs)
+            worst = lambda a, k, rs=rs: max(abs(r["errors"][a][k]) for r in rs)
             column = [r[extra_cols[1]] for r in rs]
             first = (sum(column) / len(column)) if extra_cols[2] is None else sum(column) * extra_cols[2]
             lines.append(
                 f"| {c} | {fmt(first)} | "
                 f"{fmt(sum(r['seconds'] for r in rs))} | "
-                + " | ".join(f"{fmt(worst(a, 'mre'), 2)} / {fmt(worst(a, 'rrmse'), 2)} / "
-                             f"{fmt(worst(a, 'bias'), 2)}"
-                             for a in ("beauty", "volumeDiffuse", "volumeTransmission")) + " |")
+                + " | ".join(
+                    f"{fmt(worst(a, 'mre'), 2)} / {fmt(worst(a, 'rrmse'), 2)} / {fmt(worst(a, 'bias'), 2)}"
+                    for a in ("beauty", "volumeDiffuse", "volumeTransmission")
+                )
+                + " |"
+            )
         if section == "tables":
-            lines += ["", "Lobe-normalization grid, built once per process: " + ", ".join(
-                f"{k} {fmt(v, 2)} s" for k, v in meta.get("lobe_norm_seconds", {}).items()) + "."]
+            lines += [
+                "",
+                "Lobe-normalization grid, built once per process: "
+                + ", ".join(f"{k} {fmt(v, 2)} s" for k, v in meta.get("lobe_norm_seconds", {}).items())
+                + ".",
+            ]
         if section == "shadows":
-            lines += ["", "Per light (shadow seconds summed over grooms; vT MRE, largest over grooms):", "",
-                      "| config | " + " | ".join(meta["lights"]) + " |",
-                      "|---|" + "---|" * len(meta["lights"])]
+            lines += [
+                "",
+                "Per light (shadow seconds summed over grooms; vT MRE, largest over grooms):",
+                "",
+                "| config | " + " | ".join(meta["lights"]) + " |",
+                "|---|" + "---|" * len(meta["lights"]),
+            ]
             for c in configs:
                 cells = []
                 for light in meta["lights"]:
                     rs = [r for r in picked if r["config"] == c and r["setup"].endswith("/" + light)]
                     if rs:
-                        cells.append(f"{fmt(sum(r['shadow_seconds'] for r in rs), 2)} s, "
-                                     f"{fmt(max(r['errors']['volumeTransmission']['mre'] for r in rs), 2)}")
+                        cells.append(
+                            f"{fmt(sum(r['shadow_seconds'] for r in rs), 2)} s, "
+                            f"{fmt(max(r['errors']['volumeTransmission']['mre'] for r in rs), 2)}"
+                        )
                     else:
                         cells.append("–")
                 lines.append(f"| {c} | " + " | ".join(cells) + " |")
     spp_rows = [r for r in rows if r["section"] == "spp"]
     if spp_rows:
-        lines += ["", "### Pixel samples of the default renderer (reference: itself at high spp)", "",
-                  "| setup | spp | seconds | beauty rRMSE | vD rRMSE | vT rRMSE | beauty MRE |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "### Pixel samples of the default renderer (reference: itself at high spp)",
+            "",
+            "| setup | spp | seconds | beauty rRMSE | vD rRMSE | vT rRMSE | beauty MRE |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for r in spp_rows:
             e = r["errors"]
-            lines.append(f"| {r['setup']} | {r['spp']} | {fmt(r['seconds'])} | {fmt(e['beauty']['rrmse_c'])} | "
-                         f"{fmt(e['volumeDiffuse']['rrmse_c'])} | {fmt(e['volumeTransmission']['rrmse_c'])} | "
-                         f"{fmt(e['beauty']['mre'])} |")
+            lines.append(
+                f"| {r['setup']} | {r['spp']} | {fmt(r['seconds'])} | {fmt(e['beauty']['rrmse_c'])} | "
+                f"{fmt(e['volumeDiffuse']['rrmse_c'])} | {fmt(e['volumeTransmission']['rrmse_c'])} | "
+                f"{fmt(e['beauty']['mre'])} |"
+            )
     models = summary.get("models", {})
     if models:
-        lines += ["", f"### Models at equal error ({100 * meta['target']:.0f} % per-pixel rRMSE of "
-                  "the beauty against each one's own converged image)", "",
-                  "| setup | model / integrator | s/spp | noise at measured spp | spp at target "
-                  "| seconds at target | × artist/dual |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"### Models at equal error ({100 * meta['target']:.0f} % per-pixel rRMSE of "
+            "the beauty against each one's own converged image)",
+            "",
+            "| setup | model / integrator | s/spp | noise at measured spp | spp at target "
+            "| seconds at target | × artist/dual |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for name, m in models.items():
             base = m["artist / dual"]["seconds_at_target"]
             for label, v in m.items():
                 if "s_per_spp" not in v:
                     continue
                 noise = ", ".join(f"{fmt(e, 2)} @ {n}" for n, e in v["noise"])
-                lines.append(f"| {name} | {label} | {fmt(v['s_per_spp'])} | {noise} | "
-                             f"{fmt(v['spp_at_target'])} | {fmt(v['seconds_at_target'])} | "
-                             f"{fmt(v['seconds_at_target'] / max(base, 1e-30))} |")
-        lines += ["", "Physical model, default integrator (single scattering only) against its path "
-                  "trace, beauty energy: " + ", ".join(
-                      f"{name} {pct(m['physical default vs path energy']['bias'], m['physical default vs path energy']['bias_se'])}"
-                      for name, m in models.items())]
+                lines.append(
+                    f"| {name} | {label} | {fmt(v['s_per_spp'])} | {noise} | "
+                    f"{fmt(v['spp_at_target'])} | {fmt(v['seconds_at_target'])} | "
+                    f"{fmt(v['seconds_at_target'] / max(base, 1e-30))} |"
+                )
+        lines += [
+            "",
+            "Physical model, default integrator (single scattering only) against its path "
+            "trace, beauty energy: "
+            + ", ".join(
+                f"{name} {pct(m['physical default vs path energy']['bias'], m['physical default vs path energy']['bias_se'])}"
+                for name, m in models.items()
+            ),
+        ]
     return "\n".join(lines) + "\n"
 
 
 # --- plot ------------------------------------------------------------------------------------
 def plot(rows, summary, meta, path):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import matplotlib.ticker
@@ -656,30 +878,54 @@ def plot(rows, summary, meta, path):
                 continue
             name = f"{groom}/{lights[li]}"
             mine = [r for r in rows if r["section"] == "dual_vs_path" and r["setup"] == name]
-            cost = {"path": summary["dual_vs_path"][name]["path_s_per_spp"],
-                    "dual (exact shadows)": summary["dual_vs_path"][name]["dual_s_per_spp"]}
+            cost = {
+                "path": summary["dual_vs_path"][name]["path_s_per_spp"],
+                "dual (exact shadows)": summary["dual_vs_path"][name]["dual_s_per_spp"],
+            }
             for config, key, aov, style, label in (
-                    ("path", "errors", "beauty", "o-C3", "path vs path ref"),
-                    ("path", "errors", "volumeDiffuse", "o:C3", "path vs path ref, volumeDiffuse"),
-                    ("dual (exact shadows)", "errors", "beauty", "s-C0", "dual vs path ref (bias + noise)"),
-                    ("dual (exact shadows)", "errors", "volumeDiffuse", "s:C0",
-                     "dual vs path ref, volumeDiffuse"),
-                    ("dual (exact shadows)", "own", "beauty", "s--C2", "dual vs dual ref (noise)")):
+                ("path", "errors", "beauty", "o-C3", "path vs path ref"),
+                ("path", "errors", "volumeDiffuse", "o:C3", "path vs path ref, volumeDiffuse"),
+                ("dual (exact shadows)", "errors", "beauty", "s-C0", "dual vs path ref (bias + noise)"),
+                (
+                    "dual (exact shadows)",
+                    "errors",
+                    "volumeDiffuse",
+                    "s:C0",
+                    "dual vs path ref, volumeDiffuse",
+                ),
+                ("dual (exact shadows)", "own", "beauty", "s--C2", "dual vs dual ref (noise)"),
+            ):
                 # x: spp × the setup's median cost per pass, so one render slowed by other
                 # jobs does not bend a curve (the tables keep each render's own seconds).
-                pts = [(r["spp"] * cost[config], r[key][aov]["rrmse_c"]) for r in mine
-                       if r["config"] == config and r[key][aov]["rrmse_c"] > 0]
+                pts = [
+                    (r["spp"] * cost[config], r[key][aov]["rrmse_c"])
+                    for r in mine
+                    if r["config"] == config and r[key][aov]["rrmse_c"] > 0
+                ]
                 if pts:
                     thin = aov != "beauty"
-                    ax.loglog(*zip(*pts), style, ms=3 if thin else 4, alpha=0.55 if thin else 1.0,
-                              label=label)
+                    ax.loglog(
+                        *zip(*pts), style, ms=3 if thin else 4, alpha=0.55 if thin else 1.0, label=label
+                    )
             floor = summary["dual_vs_path"][name]["bias_floor"]["beauty"]
             if floor["pixel_rrmse_c"] > 0:
-                ax.axhline(floor["pixel_rrmse_c"], color="C0", lw=0.8, ls="-.",
-                           label="dual bias floor per pixel (beauty)")
-            ax.text(0.98, 0.97, f"dual energy bias: beauty {100 * floor['bias']:+.0f} %, vD "
-                    f"{100 * summary['dual_vs_path'][name]['bias_floor']['volumeDiffuse']['bias']:+.0f} %",
-                    transform=ax.transAxes, ha="right", va="top", fontsize=7)
+                ax.axhline(
+                    floor["pixel_rrmse_c"],
+                    color="C0",
+                    lw=0.8,
+                    ls="-.",
+                    label="dual bias floor per pixel (beauty)",
+                )
+            ax.text(
+                0.98,
+                0.97,
+                f"dual energy bias: beauty {100 * floor['bias']:+.0f} %, vD "
+                f"{100 * summary['dual_vs_path'][name]['bias_floor']['volumeDiffuse']['bias']:+.0f} %",
+                transform=ax.transAxes,
+                ha="right",
+                va="top",
+                fontsize=7,
+            )
             ax.set_title(name, fontsize=10)
             ax.grid(True, which="both", alpha=0.3)
             if li == 0:
@@ -689,20 +935,29 @@ def plot(rows, summary, meta, path):
             if gi == len(grooms) - 1:
                 ax.set_xlabel("seconds (spp × median s/spp)")
     bottom = axes[-1]
-    for ax, section, key, xlabel in ((bottom[0], "shadows", "shadow_seconds", "shadow phase s"),
-                                     (bottom[1], "tables", "build_seconds", "table build s")):
+    for ax, section, key, xlabel in (
+        (bottom[0], "shadows", "shadow_seconds", "shadow phase s"),
+        (bottom[1], "tables", "build_seconds", "table build s"),
+    ):
         picked = [r for r in rows if r["section"] == section]
         configs = list(dict.fromkeys(r["config"] for r in picked))
-        errors = {c: max(r["errors"]["volumeTransmission"]["mre"] for r in picked
-                         if r["config"] == c) for c in configs}
+        errors = {
+            c: max(r["errors"]["volumeTransmission"]["mre"] for r in picked if r["config"] == c)
+            for c in configs
+        }
         positive = [e for e in errors.values() if e > 0]
         zero_at = min(positive) / 10.0 if positive else 1e-6
         for i, c in enumerate(configs):
             rs = [r for r in picked if r["config"] == c]
             x = max(sum(r[key] for r in rs) / len(rs), 1e-6)
             y = errors[c]
-            ax.loglog([x], [y if y > 0 else zero_at], "o" if y > 0 else "v",
-                      color=f"C{i % 10}", label=c if y > 0 else f"{c} (= reference)")
+            ax.loglog(
+                [x],
+                [y if y > 0 else zero_at],
+                "o" if y > 0 else "v",
+                color=f"C{i % 10}",
+                label=c if y > 0 else f"{c} (= reference)",
+            )
         ax.set_xlabel(f"{xlabel} (mean over setups)")
         ax.set_ylabel("volumeTransmission MRE (max over setups)")
         ax.set_title(f"{section} (same samples)", fontsize=10)
@@ -714,8 +969,15 @@ def plot(rows, summary, meta, path):
         for i, (label, v) in enumerate((k, v) for k, v in m.items() if "s_per_spp" in v):
             spp, noise = zip(*v["noise"])
             x = [n * v["s_per_spp"] for n in spp] + [v["seconds_at_target"]]
-            ax.loglog(x, list(noise) + [meta["target"]], "-", color=f"C{i}", lw=1, alpha=0.7,
-                      label=label if name == next(iter(models)) else None)
+            ax.loglog(
+                x,
+                list(noise) + [meta["target"]],
+                "-",
+                color=f"C{i}",
+                lw=1,
+                alpha=0.7,
+                label=label if name == next(iter(models)) else None,
+            )
             ax.loglog([v["seconds_at_target"]], [meta["target"]], "o", color=f"C{i}", ms=4)
     ax.axhline(meta["target"], color="k", lw=0.6, ls=":")
     ax.set_xlabel("seconds")
@@ -729,9 +991,12 @@ def plot(rows, summary, meta, path):
         for axis, (lo, hi), span in ((ax.xaxis, ax.get_xlim(), 15), (ax.yaxis, ax.get_ylim(), 100)):
             if lo > 0 and hi / lo > span:
                 axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    fig.suptitle(f"usdhair speed vs error ({meta['resolution']}² px, {meta['git']}, load "
-                 f"{meta['load_start']:.1f}–{meta['load_end']:.1f}); time: wall seconds of the "
-                 "sample passes", fontsize=10)
+    fig.suptitle(
+        f"usdhair speed vs error ({meta['resolution']}² px, {meta['git']}, load "
+        f"{meta['load_start']:.1f}–{meta['load_end']:.1f}); time: wall seconds of the "
+        "sample passes",
+        fontsize=10,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
@@ -745,8 +1010,12 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true", help="small smoke run (~2 min)")
     p.add_argument("--grooms", nargs="+", default=None)
     p.add_argument("--lights", nargs="+", default=None, choices=list(E.LIGHT_DIRECTIONS))
-    p.add_argument("--strands", type=int, default=None, help="procedural grooms of N strands "
-                   "instead of the bundled examples")
+    p.add_argument(
+        "--strands",
+        type=int,
+        default=None,
+        help="procedural grooms of N strands instead of the bundled examples",
+    )
     p.add_argument("--resolution", type=int, default=None)
     p.add_argument("--ref-spp", type=int, default=None, help="path reference spp (two seeds)")
     p.add_argument("--dual-ref-spp", type=int, default=None, help="dual reference spp per seed")
@@ -755,13 +1024,16 @@ def parse_args(argv=None):
     p.add_argument("--compare-spp", type=int, default=None, help="spp of the same-samples sections")
     p.add_argument("--truncation-spp", type=int, default=None, help="0: skip the bounce check")
     p.add_argument("--head-spp", type=int, default=None, help="0: skip the head-bounce check")
-    p.add_argument("--model-spp", type=int, nargs="+", default=None,
-                   help="noise ladder of the default-integrator models")
+    p.add_argument(
+        "--model-spp", type=int, nargs="+", default=None, help="noise ladder of the default-integrator models"
+    )
     p.add_argument("--model-path-spp", type=int, nargs="+", default=None)
     p.add_argument("--model-setups", type=int, default=None, help="first N setups get the models section")
-    p.add_argument("--keep-glint-variation", action="store_true",
-                   help="render the bundled glint variation (its pattern follows the seed: "
-                   "see error_lib.freeze_glints)")
+    p.add_argument(
+        "--keep-glint-variation",
+        action="store_true",
+        help="render the bundled glint variation (its pattern follows the seed: see error_lib.freeze_glints)",
+    )
     p.add_argument("--label", default=None, help="what was measured (default: git state)")
     p.add_argument("--target", type=float, default=0.05, help="equal-error point (beauty rRMSE)")
     p.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=list(SECTIONS))
@@ -771,17 +1043,21 @@ def parse_args(argv=None):
     p.add_argument("--plot", type=pathlib.Path, default=None)
     args = p.parse_args(argv)
     quick = args.quick
-    defaults = dict(grooms=["straight", "curly"] if quick else ["straight", "curly", "furball"],
-                    lights=["front", "back"] if quick else ["front", "side", "back"],
-                    resolution=64 if quick else 128, ref_spp=32 if quick else 512,
-                    dual_ref_spp=32 if quick else 256,
-                    path_spp=[1, 2, 4, 8] if quick else [1, 2, 4, 8, 16, 32, 64],
-                    dual_spp=[1, 2, 4, 8] if quick else [1, 2, 4, 8, 16, 32, 64],
-                    compare_spp=2 if quick else 4, truncation_spp=1 if quick else 2,
-                    head_spp=2 if quick else 16,
-                    model_spp=[2, 8] if quick else [4, 16, 64],
-                    model_path_spp=[2] if quick else [4, 16],
-                    model_setups=1 if quick else 3)
+    defaults = dict(
+        grooms=["straight", "curly"] if quick else ["straight", "curly", "furball"],
+        lights=["front", "back"] if quick else ["front", "side", "back"],
+        resolution=64 if quick else 128,
+        ref_spp=32 if quick else 512,
+        dual_ref_spp=32 if quick else 256,
+        path_spp=[1, 2, 4, 8] if quick else [1, 2, 4, 8, 16, 32, 64],
+        dual_spp=[1, 2, 4, 8] if quick else [1, 2, 4, 8, 16, 32, 64],
+        compare_spp=2 if quick else 4,
+        truncation_spp=1 if quick else 2,
+        head_spp=2 if quick else 16,
+        model_spp=[2, 8] if quick else [4, 16, 64],
+        model_path_spp=[2] if quick else [4, 16],
+        model_setups=1 if quick else 3,
+    )
     for k, v in defaults.items():
         if getattr(args, k) is None:
             setattr(args, k, v)
@@ -796,15 +1072,23 @@ def parse_args(argv=None):
 def main(argv=None):
     args = parse_args(argv)
     t0 = time.perf_counter()
-    meta = {"command": "bench/bench_error.py " + " ".join(sys.argv[1:] if argv is None else argv),
-            "date": time.strftime("%Y-%m-%d %H:%M"), "git": args.label or git_state(),
-            "resolution": args.resolution, "cores": os.cpu_count(), "load_start": load(),
-            "lights": args.lights, "target": args.target, "python": platform.python_version(),
-            "glints": "bundled glint variation" if args.keep_glint_variation
-            else "glint variation 0 (error_lib.freeze_glints)"}
+    meta = {
+        "command": "bench/bench_error.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+        "git": args.label or git_state(),
+        "resolution": args.resolution,
+        "cores": os.cpu_count(),
+        "load_start": load(),
+        "lights": args.lights,
+        "target": args.target,
+        "python": platform.python_version(),
+        "glints": "bundled glint variation"
+        if args.keep_glint_variation
+        else "glint variation 0 (error_lib.freeze_glints)",
+    }
     print(f"# {meta['command']}: usdhair {meta['git']}, load {meta['load_start']:.2f}", flush=True)
     start = time.perf_counter()
-    dual_tables.lobe_norm_table()          # the first call in the process: its build time
+    dual_tables.lobe_norm_table()  # the first call in the process: its build time
     LOBE_NORM_SECONDS[DEFAULT_NORM] = time.perf_counter() - start
     warm_up()
     print(f"# warm-up {time.perf_counter() - t0:.0f} s", flush=True)

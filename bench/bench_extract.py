@@ -20,10 +20,10 @@ import time
 import numpy as np
 
 import usdhair  # noqa: F401  (registers the schema first)
-from pxr import Sdf, Usd, UsdGeom, Vt
-
 from usdhair.usd import params as P
 from usdhair.usd import scene as S
+
+from pxr import Sdf, Usd, UsdGeom, Vt
 
 
 def write_groom(path: pathlib.Path, n_curves: int, n_prims: int, seed: int = 1) -> int:
@@ -53,14 +53,17 @@ def write_groom(path: pathlib.Path, n_curves: int, n_prims: int, seed: int = 1) 
         prim.ApplyAPI("HairShadingAPI")
         prim.CreateAttribute("hair:specular:roughness", Sdf.ValueTypeNames.Float).Set(6.0)
         primvars = UsdGeom.PrimvarsAPI(prim)
-        color = primvars.CreatePrimvar("hair:subspecular:color", Sdf.ValueTypeNames.Color3fArray,
-                                       UsdGeom.Tokens.uniform)
+        color = primvars.CreatePrimvar(
+            "hair:subspecular:color", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.uniform
+        )
         color.Set(Vt.Vec3fArray.FromNumpy(rng.uniform(0.2, 0.8, size=(n, 3)).astype(np.float32)))
-        variation = primvars.CreatePrimvar("hair:glints:angle", Sdf.ValueTypeNames.FloatArray,
-                                           UsdGeom.Tokens.uniform)
+        variation = primvars.CreatePrimvar(
+            "hair:glints:angle", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform
+        )
         variation.Set(Vt.FloatArray.FromNumpy(rng.uniform(25, 45, size=n).astype(np.float32)))
-        primvars.CreatePrimvar("hair:specular:scale", Sdf.ValueTypeNames.Float,
-                               UsdGeom.Tokens.constant).Set(0.7)
+        primvars.CreatePrimvar("hair:specular:scale", Sdf.ValueTypeNames.Float, UsdGeom.Tokens.constant).Set(
+            0.7
+        )
         total_points += n_points
     stage.GetRootLayer().Save()
     return total_points
@@ -73,7 +76,9 @@ def timed(function, *args, **kwargs):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--curves", type=int, default=200_000)
     parser.add_argument("--prims", type=int, default=100)
     parser.add_argument("--format", choices=["usdc", "usda"], default="usdc")
@@ -83,8 +88,10 @@ def main():
     with tempfile.TemporaryDirectory() as directory:
         path = pathlib.Path(directory) / f"groom.{args.format}"
         n_points, seconds = timed(write_groom, path, args.curves, args.prims)
-        print(f"wrote {args.curves:,} curves, {n_points:,} control points, {args.prims} prims "
-              f"({path.stat().st_size / 1e6:.1f} MB {args.format}) in {seconds:.2f} s")
+        print(
+            f"wrote {args.curves:,} curves, {n_points:,} control points, {args.prims} prims "
+            f"({path.stat().st_size / 1e6:.1f} MB {args.format}) in {seconds:.2f} s"
+        )
 
         stage, t_open = timed(S.open_stage, path)
         best = {}

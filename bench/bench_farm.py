@@ -38,9 +38,9 @@ import usdhair  # noqa: F401  (schema registration)
 
 
 def build_animated(path, strands, frames):
-    from pxr import Usd, UsdGeom
-
     from usdhair import groom
+
+    from pxr import Usd, UsdGeom
 
     groom.main(["--kind", "straight", "--strands", str(strands), "-o", str(path)])
     stage = Usd.Stage.Open(str(path))
@@ -79,10 +79,26 @@ def loop(stage_path, frames, options):
 def per_process(stage_path, frames, args, out_dir):
     t0 = time.perf_counter()
     for f in frames:
-        subprocess.run([sys.executable, "-m", "usdhair", "render", str(stage_path), "-f", str(f),
-                        "-o", os.path.join(out_dir, f"p.{f:04d}.exr"), "--spp", str(args.spp),
-                        "--resolution", f"{args.res[0]}x{args.res[1]}", "-q", "--no-preview"],
-                       check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "usdhair",
+                "render",
+                str(stage_path),
+                "-f",
+                str(f),
+                "-o",
+                os.path.join(out_dir, f"p.{f:04d}.exr"),
+                "--spp",
+                str(args.spp),
+                "--resolution",
+                f"{args.res[0]}x{args.res[1]}",
+                "-q",
+                "--no-preview",
+            ],
+            check=True,
+        )
     return time.perf_counter() - t0
 
 
@@ -92,8 +108,14 @@ def dask_run(client, stage_path, frames, options, size, tiles):
     spec = farm.JobSpec(str(stage_path), options)
     got = {}
     t0 = time.perf_counter()
-    farm.render_jobs(client, spec, [float(f) for f in frames], size, tiles,
-                     lambda frame, images, stats: got.update({frame: images}))
+    farm.render_jobs(
+        client,
+        spec,
+        [float(f) for f in frames],
+        size,
+        tiles,
+        lambda frame, images, stats: got.update({frame: images}),
+    )
     return time.perf_counter() - t0, got
 
 
@@ -141,38 +163,50 @@ def main(argv=None):
     parser.add_argument("--per-process", type=int, default=4, help="frames run as separate processes")
     args = parser.parse_args(argv)
 
-    from usdhair.pipeline import farm, tiles as tiles_mod
+    from usdhair.pipeline import farm
+    from usdhair.pipeline import tiles as tiles_mod
 
     tmp = tempfile.mkdtemp(prefix="bench_farm.")
     stage_path = os.path.join(tmp, "anim.usdc")
     build_animated(stage_path, args.strands, args.frames)
     frames = list(range(1, args.frames + 1))
-    options = {"spp": args.spp, "seed": 0, "resolution": tuple(args.res), "curve_shape": "round",
-               "shadows": "ribbons"}
+    options = {
+        "spp": args.spp,
+        "seed": 0,
+        "resolution": tuple(args.res),
+        "curve_shape": "round",
+        "shadows": "ribbons",
+    }
     size = tuple(args.res)
-    print(f"# {args.frames} frames, {args.strands} strands, {size[0]}x{size[1]}, {args.spp} spp, "
-          f"{os.cpu_count()} cores\n")
+    print(
+        f"# {args.frames} frames, {args.strands} strands, {size[0]}x{size[1]}, {args.spp} spp, "
+        f"{os.cpu_count()} cores\n"
+    )
 
-    loop(stage_path, frames[:1], options)   # warm: numba cache, tables
+    loop(stage_path, frames[:1], options)  # warm: numba cache, tables
     t_loop, phases = loop(stage_path, frames, options)
     t_loop2, _ = loop(stage_path, frames, options)
     n = len(frames)
     print("| run | seconds | frames/min | vs loop |\n|---|---|---|---|")
     print(f"| loop (one session) | {t_loop:.2f} | {60 * n / t_loop:.1f} | 1.00 |")
     print(f"| loop again (noise) | {t_loop2:.2f} | {60 * n / t_loop2:.1f} | {t_loop2 / t_loop:.2f} |")
-    sub = frames[:args.per_process]
+    sub = frames[: args.per_process]
     t_proc = per_process(stage_path, sub, args, tmp) * n / len(sub)
-    print(f"| process per frame (x{n}/{len(sub)}) | {t_proc:.2f} | {60 * n / t_proc:.1f} | {t_proc / t_loop:.2f} |")
+    print(
+        f"| process per frame (x{n}/{len(sub)}) | {t_proc:.2f} | {60 * n / t_proc:.1f} | {t_proc / t_loop:.2f} |"
+    )
     results = {}
     for workers in (1, 2):
         t = time.perf_counter()
         client = farm.connect(workers=workers)
         t_start = time.perf_counter() - t
-        dask_run(client, stage_path, frames[:workers], options, size, 1)   # warm every worker
+        dask_run(client, stage_path, frames[:workers], options, size, 1)  # warm every worker
         t_dask, got = dask_run(client, stage_path, frames, options, size, 1)
         results[workers] = (t_dask, t_start)
-        print(f"| Dask {workers} worker(s) (start {t_start:.1f}s apart) | {t_dask:.2f} | "
-              f"{60 * n / t_dask:.1f} | {t_dask / t_loop:.2f} |")
+        print(
+            f"| Dask {workers} worker(s) (start {t_start:.1f}s apart) | {t_dask:.2f} | "
+            f"{60 * n / t_dask:.1f} | {t_dask / t_loop:.2f} |"
+        )
         if workers == 1:
             rows = []
             for count in (1, 4, 16, 64):
@@ -180,27 +214,35 @@ def main(argv=None):
                 rows.append((count, len(tiles_mod.split(*size, count)), t_tiles / 2))
         farm.close(client)
     overhead = (results[1][0] - t_loop) / n
-    print(f"\nDask overhead per task (1 worker vs loop): {overhead * 1000:.0f} ms "
-          f"({overhead / (t_loop / n):.2f} of a frame's {t_loop / n:.2f} s)")
-    print("\nphases of the loop (s, summed over frames): "
-          + ", ".join(f"{k} {v:.2f}" for k, v in phases.items()))
+    print(
+        f"\nDask overhead per task (1 worker vs loop): {overhead * 1000:.0f} ms "
+        f"({overhead / (t_loop / n):.2f} of a frame's {t_loop / n:.2f} s)"
+    )
+    print(
+        "\nphases of the loop (s, summed over frames): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in phases.items())
+    )
 
     print("\n| tiles asked | tiles | s per frame (1 worker) | vs 1 tile |\n|---|---|---|---|")
     for count, real, t in rows:
         print(f"| {count} | {real} | {t:.2f} | {t / rows[0][2]:.2f} |")
     windows = tiles_mod.split(*size, 64)
     layer = {"beauty": np.zeros((1, 1, 4), np.float32)}
-    pieces = [(w, {name: np.zeros((w[3] - w[1], w[2] - w[0], a.shape[2]), np.float32)
-                   for name, a in layer.items()}) for w in windows]
+    pieces = [
+        (w, {name: np.zeros((w[3] - w[1], w[2] - w[0], a.shape[2]), np.float32) for name, a in layer.items()})
+        for w in windows
+    ]
     t = time.perf_counter()
     for _ in range(20):
         tiles_mod.merge(*size, pieces)
     print(f"\nmerge of {len(windows)} tiles (beauty only): {(time.perf_counter() - t) / 20 * 1000:.2f} ms")
 
     extract, rebuild, refit, same = refit_vs_rebuild(stage_path, frames[:6], options)
-    print(f"\nBVH per frame: rebuild {rebuild * 1000:.1f} ms, refit {refit * 1000:.1f} ms "
-          f"(refit/rebuild {refit / rebuild:.2f}); extract {extract * 1000:.1f} ms; "
-          f"refit hits == rebuild hits: {same}")
+    print(
+        f"\nBVH per frame: rebuild {rebuild * 1000:.1f} ms, refit {refit * 1000:.1f} ms "
+        f"(refit/rebuild {refit / rebuild:.2f}); extract {extract * 1000:.1f} ms; "
+        f"refit hits == rebuild hits: {same}"
+    )
 
 
 if __name__ == "__main__":

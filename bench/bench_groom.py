@@ -27,8 +27,11 @@ def build_seconds(kind: str, strands: int, seed: int = 0) -> float:
     started = time.perf_counter()
     stage = groom.build_groom_stage(kind, strands=strands, seed=seed)
     seconds = time.perf_counter() - started
-    built = sum(len(UsdGeom.BasisCurves(prim).GetCurveVertexCountsAttr().Get() or [])
-                for prim in stage.Traverse() if prim.IsA(UsdGeom.BasisCurves))
+    built = sum(
+        len(UsdGeom.BasisCurves(prim).GetCurveVertexCountsAttr().Get() or [])
+        for prim in stage.Traverse()
+        if prim.IsA(UsdGeom.BasisCurves)
+    )
     if built != strands:
         raise SystemExit(f"{kind}: asked for {strands} strands, the stage has {built}")
     return seconds
@@ -36,9 +39,16 @@ def build_seconds(kind: str, strands: int, seed: int = 0) -> float:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--kinds", default="straight,curly", help=f"comma-separated, of {', '.join(groom.KINDS)}")
-    parser.add_argument("--strands", type=int, nargs="+", default=None,
-                        help="strand counts (default: 20000 for straight, 50000 for the others)")
+    parser.add_argument(
+        "--kinds", default="straight,curly", help=f"comma-separated, of {', '.join(groom.KINDS)}"
+    )
+    parser.add_argument(
+        "--strands",
+        type=int,
+        nargs="+",
+        default=None,
+        help="strand counts (default: 20000 for straight, 50000 for the others)",
+    )
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args(argv)
     print("| Kind | Strands | Median (s) | Fastest (s) | Slowest (s) | Strands per second |")
@@ -47,8 +57,11 @@ def main(argv=None) -> int:
         for strands in args.strands or [20000 if kind == "straight" else 50000]:
             times = [build_seconds(kind, strands, seed) for seed in range(args.repeat)]
             median = statistics.median(times)
-            print(f"| {kind} | {strands} | {median:.2f} | {min(times):.2f} | {max(times):.2f} | "
-                  f"{strands / median:,.0f} |", flush=True)
+            print(
+                f"| {kind} | {strands} | {median:.2f} | {min(times):.2f} | {max(times):.2f} | "
+                f"{strands / median:,.0f} |",
+                flush=True,
+            )
     return 0
 
 

@@ -26,6 +26,7 @@ reference show that they converge to the same image.
 from __future__ import annotations
 
 import argparse
+
 import numpy as np
 
 import usdhair  # noqa: F401
@@ -40,7 +41,9 @@ def open_stage(config, variant):
     from pxr import Gf, Usd, UsdLux
 
     stage = Usd.Stage.Open(EXAMPLE)
-    stage.GetPrimAtPath("/World/Lights").GetVariantSets().GetVariantSet("lighting").SetVariantSelection(variant)
+    stage.GetPrimAtPath("/World/Lights").GetVariantSets().GetVariantSet("lighting").SetVariantSelection(
+        variant
+    )
     if config in ("dome", "sphere"):
         stage.SetEditTarget(stage.GetSessionLayer())
         stage.GetPrimAtPath("/World/Lights/Key").SetActive(False)
@@ -86,19 +89,23 @@ def main():
         ref_var = float(((ref_a[..., :3] - ref_b[..., :3]) ** 2)[covered].mean() / 4.0)
         mean_ref = float(ref[..., :3][covered].mean())
 
-        def rel_rmse(image):
+        def rel_rmse(image, ref=ref, covered=covered, ref_var=ref_var, mean_ref=mean_ref):
             mse = float(((image[..., :3] - ref[..., :3]) ** 2)[covered].mean())
             return np.sqrt(max(mse - ref_var, 0.0)) / mean_ref
 
-        def rel_mean(image):
+        def rel_mean(image, covered=covered, mean_ref=mean_ref):
             return float(image[..., :3][covered].mean()) / mean_ref - 1.0
 
-        print(f"\n## {EXAMPLE} lighting={args.variant}, config {config}: {args.res}×{args.res}, "
-              f"reference MIS {2 * half} spp ({t_ref * 2:.0f} s), reference rel. noise "
-              f"{np.sqrt(ref_var) / mean_ref:.4f}")
-        print("| spp | NEE s/pass | MIS s/pass | NEE rel. RMSE | MIS rel. RMSE | RMSE ratio | "
-              "variance ratio | NEE at equal time (spp) | its rel. RMSE | equal-time variance ratio | "
-              "NEE mean − ref | MIS mean − ref |")
+        print(
+            f"\n## {EXAMPLE} lighting={args.variant}, config {config}: {args.res}×{args.res}, "
+            f"reference MIS {2 * half} spp ({t_ref * 2:.0f} s), reference rel. noise "
+            f"{np.sqrt(ref_var) / mean_ref:.4f}"
+        )
+        print(
+            "| spp | NEE s/pass | MIS s/pass | NEE rel. RMSE | MIS rel. RMSE | RMSE ratio | "
+            "variance ratio | NEE at equal time (spp) | its rel. RMSE | equal-time variance ratio | "
+            "NEE mean − ref | MIS mean − ref |"
+        )
         print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for spp in args.spp:
             nee, t_nee = render(stage, args.res, spp, 1, False, args.repeat)
@@ -107,9 +114,11 @@ def main():
             eq_spp = max(int(round(spp * t_mis / t_nee)), 1)
             nee_eq, _ = render(stage, args.res, eq_spp, 1, False)
             e_eq = rel_rmse(nee_eq)
-            print(f"| {spp} | {t_nee / spp:.4f} | {t_mis / spp:.4f} | {e_nee:.4f} | {e_mis:.4f} | "
-                  f"{e_nee / e_mis:.2f} | {(e_nee / e_mis) ** 2:.2f} | {eq_spp} | {e_eq:.4f} | "
-                  f"{(e_eq / e_mis) ** 2:.2f} | {rel_mean(nee):+.4f} | {rel_mean(mis):+.4f} |")
+            print(
+                f"| {spp} | {t_nee / spp:.4f} | {t_mis / spp:.4f} | {e_nee:.4f} | {e_mis:.4f} | "
+                f"{e_nee / e_mis:.2f} | {(e_nee / e_mis) ** 2:.2f} | {eq_spp} | {e_eq:.4f} | "
+                f"{(e_eq / e_mis) ** 2:.2f} | {rel_mean(nee):+.4f} | {rel_mean(mis):+.4f} |"
+            )
 
 
 if __name__ == "__main__":

@@ -33,16 +33,17 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 
-from usdhair.shading import layout as L  # noqa: E402
-from usdhair.shading import ms_tables  # noqa: E402
 import test_dual as td  # noqa: E402  (parameter sets, slab Monte Carlo, dual-scattering slab model)
 from test_ms import TransportScene, transport_slab_energy  # noqa: E402  (the transport side of the slab)
+
+from usdhair.shading import layout as L  # noqa: E402
+from usdhair.shading import ms_tables  # noqa: E402
 
 D = math.radians
 # Transmission scale of td.forward_row() -> af(0) of its brightest channel (bench_dual --section fidelity)
 LOOKS = {"af0.30": 0.25, "af0.49": 1.0, "af0.74": 4.0, "af0.84": 8.0}
 SLAB_DEPTHS = (0.5, 1.0, 2.0, 4.0, 12.0)
-SLAB_LIGHT = (20, 60)       # inclination, azimuth (degrees) of the light, as bench_dual
+SLAB_LIGHT = (20, 60)  # inclination, azimuth (degrees) of the light, as bench_dual
 
 
 def look_row(tt_scale):
@@ -52,17 +53,22 @@ def look_row(tt_scale):
 
 
 def section_slab(photons, table_photons, azimuth=SLAB_LIGHT[1]):
-    print(f"== slab: estimator / Monte Carlo of the multiple scattering ({photons} MC photons per case, "
-          f"transport tables {table_photons} photons per light inclination and slab); light {SLAB_LIGHT[0]:+d} deg / "
-          f"az {azimuth} deg; top / bottom, R G B")
+    print(
+        f"== slab: estimator / Monte Carlo of the multiple scattering ({photons} MC photons per case, "
+        f"transport tables {table_photons} photons per light inclination and slab); light {SLAB_LIGHT[0]:+d} deg / "
+        f"az {azimuth} deg; top / bottom, R G B"
+    )
     wi = td.direction(D(SLAB_LIGHT[0]), D(azimuth))
     summary = {"dual": [], "transport": []}
     for name, tt in LOOKS.items():
         scene = td.slab_scene(look_row(tt))
         trans = TransportScene(scene, photons=table_photons)
         mid = scene.tables.af.shape[1] // 2
-        print(f"  look {name}: af(0) = {np.round(scene.tables.af[0, mid], 3)}; tables built in "
-              f"{trans.build_seconds:.1f} s", flush=True)
+        print(
+            f"  look {name}: af(0) = {np.round(scene.tables.af[0, mid], 3)}; tables built in "
+            f"{trans.build_seconds:.1f} s",
+            flush=True,
+        )
         for depth in SLAB_DEPTHS:
             mc = td.monte_carlo_energy(scene, wi, depth, photons, seed=2)
             ds = td.dual_scattering_energy(scene, wi, depth, n_theta=48, n_az=72, n_depth=24)
@@ -72,15 +78,20 @@ def section_slab(photons, table_photons, azimuth=SLAB_LIGHT[1]):
             single = tr[:, 0] / mc[:, 0]
             summary["dual"].append(r_ds)
             summary["transport"].append(r_tr)
-            print(f"    depth {depth:4.1f}: MC {np.round(mc[0, 1], 4)} / {np.round(mc[1, 1], 4)}; "
-                  f"dual {np.round(r_ds[0], 2)} / {np.round(r_ds[1], 2)}; "
-                  f"transport {np.round(r_tr[0], 2)} / {np.round(r_tr[1], 2)} (single {single.min():.3f}-"
-                  f"{single.max():.3f})", flush=True)
+            print(
+                f"    depth {depth:4.1f}: MC {np.round(mc[0, 1], 4)} / {np.round(mc[1, 1], 4)}; "
+                f"dual {np.round(r_ds[0], 2)} / {np.round(r_ds[1], 2)}; "
+                f"transport {np.round(r_tr[0], 2)} / {np.round(r_tr[1], 2)} (single {single.min():.3f}-"
+                f"{single.max():.3f})",
+                flush=True,
+            )
     for label, ratios in summary.items():
         r = np.array(ratios)
         r = r[np.isfinite(r) & (r > 0)]
-        print(f"  {label}: |log ratio| median {np.median(np.abs(np.log(r))):.3f}, max {np.max(np.abs(np.log(r))):.3f}; "
-              f"within 5 %: {np.mean(np.abs(r - 1) < 0.05):.0%}")
+        print(
+            f"  {label}: |log ratio| median {np.median(np.abs(np.log(r))):.3f}, max {np.max(np.abs(np.log(r))):.3f}; "
+            f"within 5 %: {np.mean(np.abs(r - 1) < 0.05):.0%}"
+        )
 
 
 def section_build(photon_counts=(1000, 3000, 6000)):
@@ -97,8 +108,10 @@ def section_build(photon_counts=(1000, 3000, 6000)):
             # relative noise of one table, over the entries that carry the energy (top half by value)
             keep = (x + y) > np.quantile(x + y, 0.5)
             rel = math.sqrt(np.mean((x - y)[keep] ** 2) / 2.0) / np.mean(0.5 * (x + y)[keep])
-            print(f"  {n:6d} photons per inclination: {dt:6.1f} s per set; {label} per-entry noise {rel:.3f}",
-                  flush=True)
+            print(
+                f"  {n:6d} photons per inclination: {dt:6.1f} s per set; {label} per-entry noise {rel:.3f}",
+                flush=True,
+            )
 
 
 # Groom looks: the bundled grooms' Transmission scale multiplied (their own looks have af(0) ≈ 0.7).
@@ -109,6 +122,7 @@ LIGHTS = ("front", "side", "back")
 
 def scale_transmission(stage, factor):
     from pxr import UsdGeom
+
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.BasisCurves):
             attr = prim.GetAttribute("hair:transmission:scale")
@@ -118,25 +132,32 @@ def scale_transmission(stage, factor):
 def path_reference_cached(setup, look, spp_total, cache_dir):
     """Two path renders (seeds 0, 1) of spp_total/2 passes, checkpointed under cache_dir."""
     import bench_error as BE
+
     images, seconds = [], 0.0
     for seed in BE.PATH_REF_SEEDS:
         ck = cache_dir / f"{setup.groom}-{setup.light}-{look}-{setup.resolution}px-seed{seed}.npz"
         result = setup.path(spp_total // 2, seed, checkpoint=ck)
         images.append(result)
         seconds += BE.render_seconds(result)
-    return BE.Reference(images[0], images[1], setup.pixels, setup.blocks, f"path {spp_total} spp", spp_total // 2,
-                        seconds), images
+    return BE.Reference(
+        images[0], images[1], setup.pixels, setup.blocks, f"path {spp_total} spp", spp_total // 2, seconds
+    ), images
 
 
 def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir):
     import bench_error as BE
     import error_lib as E
+
     cache_dir.mkdir(parents=True, exist_ok=True)
-    print(f"== grooms x lights x looks, {resolution}^2, against the path tracer ({ref_spp} spp, 2 seeds, 64 bounces); "
-          f"dual and transport at {spp} spp x 2 seeds, exact shadows; energies over hair pixels (sum of RGB), "
-          f"block rRMSE of 8x8 means of the beauty (both noises removed); time = seconds per pass")
-    print("| setup | look af(0) | vD+vT dual | vD+vT transport | beauty dual | beauty transport | block rRMSE dual |"
-          " block rRMSE transport | s/pass path / dual / transport | tables s |")
+    print(
+        f"== grooms x lights x looks, {resolution}^2, against the path tracer ({ref_spp} spp, 2 seeds, 64 bounces); "
+        f"dual and transport at {spp} spp x 2 seeds, exact shadows; energies over hair pixels (sum of RGB), "
+        f"block rRMSE of 8x8 means of the beauty (both noises removed); time = seconds per pass"
+    )
+    print(
+        "| setup | look af(0) | vD+vT dual | vD+vT transport | beauty dual | beauty transport | block rRMSE dual |"
+        " block rRMSE transport | s/pass path / dual / transport | tables s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     for groom in grooms:
@@ -153,53 +174,78 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir):
                 res = {}
                 for ms in ("dual", "transport"):
                     t0 = time.perf_counter()
-                    setup.dual(1, 9, ms=ms)         # prepare (tables) outside the pass timing
+                    setup.dual(1, 9, ms=ms)  # prepare (tables) outside the pass timing
                     tables_s = time.perf_counter() - t0
                     a = setup.dual(spp, 3, ms=ms)
                     b = setup.dual(spp, 4, ms=ms)
                     secs = (BE.render_seconds(a) + BE.render_seconds(b)) / (2 * spp)
                     mine = BE.Reference(a, b, setup.pixels, setup.blocks, ms, spp, 0.0)
-                    ms_e = (mine.values["volumeDiffuse"].sum() + mine.values["volumeTransmission"].sum()) / max(
-                        ref.values["volumeDiffuse"].sum() + ref.values["volumeTransmission"].sum(), 1e-30) - 1
+                    ms_e = (
+                        mine.values["volumeDiffuse"].sum() + mine.values["volumeTransmission"].sum()
+                    ) / max(
+                        ref.values["volumeDiffuse"].sum() + ref.values["volumeTransmission"].sum(), 1e-30
+                    ) - 1
                     beauty_e = mine.values["beauty"].sum() / max(ref.values["beauty"].sum(), 1e-30) - 1
-                    block = E.compare(mine.block_values["beauty"], ref.block_values["beauty"],
-                                      mine.block_variance["beauty"] + ref.block_variance["beauty"])["rrmse_c"]
+                    block = E.compare(
+                        mine.block_values["beauty"],
+                        ref.block_values["beauty"],
+                        mine.block_variance["beauty"] + ref.block_variance["beauty"],
+                    )["rrmse_c"]
                     res[ms] = dict(ms=ms_e, beauty=beauty_e, block=block, secs=secs, tables=tables_s)
                 d, tr = res["dual"], res["transport"]
-                print(f"| {groom}/{light} | {look} {af0:.2f} | {d['ms']:+.1%} | {tr['ms']:+.1%} | {d['beauty']:+.1%} | "
-                      f"{tr['beauty']:+.1%} | {d['block']:.3f} | {tr['block']:.3f} | {path_pass:.3f} / {d['secs']:.3f} / "
-                      f"{tr['secs']:.3f} | {tr['tables']:.1f} |", flush=True)
+                print(
+                    f"| {groom}/{light} | {look} {af0:.2f} | {d['ms']:+.1%} | {tr['ms']:+.1%} | {d['beauty']:+.1%} | "
+                    f"{tr['beauty']:+.1%} | {d['block']:.3f} | {tr['block']:.3f} | {path_pass:.3f} / {d['secs']:.3f} / "
+                    f"{tr['secs']:.3f} | {tr['tables']:.1f} |",
+                    flush=True,
+                )
                 rows.append((groom, light, look, af0, res, path_pass))
                 setup.close()
-                setup.stage.GetRootLayer().Reload()   # the layer is shared by the next Stage.Open
+                setup.stage.GetRootLayer().Reload()  # the layer is shared by the next Stage.Open
     for ms in ("dual", "transport"):
         e_ms = np.array([r[4][ms]["ms"] for r in rows])
         e_b = np.array([r[4][ms]["beauty"] for r in rows])
         blk = np.array([r[4][ms]["block"] for r in rows])
-        print(f"  {ms}: vD+vT energy {e_ms.min():+.1%} … {e_ms.max():+.1%} (within ±10 %: {np.mean(np.abs(e_ms) <= 0.1):.0%}); "
-              f"beauty {e_b.min():+.1%} … {e_b.max():+.1%} (within ±5 %: {np.mean(np.abs(e_b) <= 0.05):.0%}); "
-              f"block rRMSE median {np.median(blk):.3f}")
+        print(
+            f"  {ms}: vD+vT energy {e_ms.min():+.1%} … {e_ms.max():+.1%} (within ±10 %: {np.mean(np.abs(e_ms) <= 0.1):.0%}); "
+            f"beauty {e_b.min():+.1%} … {e_b.max():+.1%} (within ±5 %: {np.mean(np.abs(e_b) <= 0.05):.0%}); "
+            f"block rRMSE median {np.median(blk):.3f}"
+        )
     ratio = np.array([r[4]["transport"]["block"] / max(r[4]["dual"]["block"], 1e-9) for r in rows])
-    print(f"  block rRMSE transport/dual: median {np.median(ratio):.2f}, max {ratio.max():.2f}; "
-          f"at most half of dual's in {np.mean(ratio <= 0.5):.0%} of setups")
+    print(
+        f"  block rRMSE transport/dual: median {np.median(ratio):.2f}, max {ratio.max():.2f}; "
+        f"at most half of dual's in {np.mean(ratio <= 0.5):.0%} of setups"
+    )
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--section", default="slab")
     parser.add_argument("--photons", type=int, default=200_000, help="slab Monte Carlo photons per case")
     parser.add_argument("--table-photons", type=int, default=ms_tables.DEFAULT_PHOTONS)
-    parser.add_argument("--azimuth", type=float, default=SLAB_LIGHT[1],
-                        help="slab: light azimuth from the slab plane, degrees (90: the canonical slabs' own)")
+    parser.add_argument(
+        "--azimuth",
+        type=float,
+        default=SLAB_LIGHT[1],
+        help="slab: light azimuth from the slab plane, degrees (90: the canonical slabs' own)",
+    )
     parser.add_argument("--resolution", type=int, default=64)
-    parser.add_argument("--ref-spp", type=int, default=256, help="path reference passes (two seeds, half each)")
+    parser.add_argument(
+        "--ref-spp", type=int, default=256, help="path reference passes (two seeds, half each)"
+    )
     parser.add_argument("--spp", type=int, default=16, help="dual / transport passes per seed (two seeds)")
     parser.add_argument("--grooms", default=",".join(GROOMS))
     parser.add_argument("--lights", default=",".join(LIGHTS))
     parser.add_argument("--looks", default=",".join(GROOM_LOOKS))
-    parser.add_argument("--cache", type=pathlib.Path,
-                        default=pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache"))
-                        / "usdhair" / "bench_ms")
+    parser.add_argument(
+        "--cache",
+        type=pathlib.Path,
+        default=pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache"))
+        / "usdhair"
+        / "bench_ms",
+    )
     args = parser.parse_args()
     for name in args.section.split(","):
         if name == "slab":
@@ -207,8 +253,15 @@ def main():
         elif name == "build":
             section_build()
         elif name == "grooms":
-            section_grooms(args.resolution, args.ref_spp, args.spp, args.grooms.split(","), args.lights.split(","),
-                           args.looks.split(","), args.cache)
+            section_grooms(
+                args.resolution,
+                args.ref_spp,
+                args.spp,
+                args.grooms.split(","),
+                args.lights.split(","),
+                args.looks.split(","),
+                args.cache,
+            )
         else:
             raise SystemExit(f"unknown section {name!r}")
 

@@ -25,8 +25,6 @@ import argparse
 import resource
 import time
 
-import numpy as np
-
 import usdhair  # noqa: F401
 from usdhair import groom
 from usdhair.embree import trace
@@ -69,12 +67,19 @@ def bench(kind, strands, res, spp, curve_shape):
     phases = edit.stats["phases"]
     samples = res * res * spp
     return {
-        "kind": kind, "strands": strands, "res": res, "spp": spp,
+        "kind": kind,
+        "strands": strands,
+        "res": res,
+        "spp": spp,
         "segments": int(sum(len(b.segment_index) for b in session.scene.curves)),
-        "first_s": t_first, "edit_s": t_edit, "ms_off_s": t_ms_off,
+        "first_s": t_first,
+        "edit_s": t_edit,
+        "ms_off_s": t_ms_off,
         "trace_mrays": trace_rate / 1e6,
         "e2e_msamples": samples / phases["render"] / 1e6,
-        "phases": {k: phases.get(k, 0.0) for k in ("sync", "bvh", "tables", "trace", "shadow", "shade", "render")},
+        "phases": {
+            k: phases.get(k, 0.0) for k in ("sync", "bvh", "tables", "trace", "shadow", "shade", "render")
+        },
         "first_phases": first.stats["phases"],
         "peak_mb": peak_mb(),
         "alpha": float(edit["beauty"][..., 3].mean()),
@@ -98,6 +103,7 @@ def best_render(session, repeat):
 
 def bench_example(path, res, spp, repeat):
     from usdhair.usd.scene import open_stage
+
     stage = open_stage(str(path))
     opts = RenderOptions(validate=False)
     if res:
@@ -105,33 +111,48 @@ def bench_example(path, res, spp, repeat):
     if spp:
         opts.spp = spp
     with RenderSession(stage, opts) as session:
-        session.render()                                    # extraction, BVH, tables, compile
+        session.render()  # extraction, BVH, tables, compile
         t_on, on = best_render(session, repeat)
         set_multiple_scattering(stage, False)
         t_off, off = best_render(session, repeat)
         phases_on = on.stats["phases"]
         beauty = float(on["beauty"][..., :3].sum())
         volume = float(on["volumeDiffuse"][..., :3].sum() + on["volumeTransmission"][..., :3].sum())
-        return {"example": path.stem, "res": f"{on['beauty'].shape[1]}x{on['beauty'].shape[0]}",
-                "spp": on.stats["spp"], "on_s": t_on, "off_s": t_off,
-                "shadow_on": phases_on.get("shadow", 0.0), "shade_on": phases_on.get("shade", 0.0),
-                "shadow_off": off.stats["phases"].get("shadow", 0.0),
-                "ms_share": volume / max(beauty, 1e-30)}
+        return {
+            "example": path.stem,
+            "res": f"{on['beauty'].shape[1]}x{on['beauty'].shape[0]}",
+            "spp": on.stats["spp"],
+            "on_s": t_on,
+            "off_s": t_off,
+            "shadow_on": phases_on.get("shadow", 0.0),
+            "shade_on": phases_on.get("shade", 0.0),
+            "shadow_off": off.stats["phases"].get("shadow", 0.0),
+            "ms_share": volume / max(beauty, 1e-30),
+        }
 
 
 def main_examples(args):
     import pathlib
+
     root = pathlib.Path(__file__).resolve().parent.parent / "examples"
-    rows = [bench_example(p, args.res[0] if args.res else None, args.spp_examples, args.repeat)
-            for p in sorted(root.glob("*.usda"))]
-    print("\nbundled examples, multiple scattering on vs off (same session, best of "
-          f"{args.repeat}); times in seconds\n")
-    print("| example | res | spp | MS on | MS off | on/off | shadow on | shadow off | shade on | MS share of beauty |")
+    rows = [
+        bench_example(p, args.res[0] if args.res else None, args.spp_examples, args.repeat)
+        for p in sorted(root.glob("*.usda"))
+    ]
+    print(
+        "\nbundled examples, multiple scattering on vs off (same session, best of "
+        f"{args.repeat}); times in seconds\n"
+    )
+    print(
+        "| example | res | spp | MS on | MS off | on/off | shadow on | shadow off | shade on | MS share of beauty |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['example']} | {r['res']} | {r['spp']} | {r['on_s']:.2f} | {r['off_s']:.2f} | "
-              f"{r['on_s'] / r['off_s']:.2f} | {r['shadow_on']:.2f} | {r['shadow_off']:.2f} | "
-              f"{r['shade_on']:.2f} | {100 * r['ms_share']:.0f} % |")
+        print(
+            f"| {r['example']} | {r['res']} | {r['spp']} | {r['on_s']:.2f} | {r['off_s']:.2f} | "
+            f"{r['on_s'] / r['off_s']:.2f} | {r['shadow_on']:.2f} | {r['shadow_off']:.2f} | "
+            f"{r['shade_on']:.2f} | {100 * r['ms_share']:.0f} % |"
+        )
 
 
 def main():
@@ -141,29 +162,44 @@ def main():
     ap.add_argument("--spp-examples", type=int, default=None, help="--examples: override the example spp")
     ap.add_argument("--kind", default="straight")
     ap.add_argument("--strands", type=int, nargs="+", default=[2000, 8000, 32000])
-    ap.add_argument("--res", type=int, nargs="+", default=None, help="default 160 320 (--examples: "
-                    "the example's own resolution)")
+    ap.add_argument(
+        "--res",
+        type=int,
+        nargs="+",
+        default=None,
+        help="default 160 320 (--examples: the example's own resolution)",
+    )
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--curve-shape", default="round")
     args = ap.parse_args()
     if args.examples:
         main_examples(args)
         return
-    rows = [bench(args.kind, n, r, args.spp, args.curve_shape) for n in args.strands for r in (args.res or [160, 320])]
+    rows = [
+        bench(args.kind, n, r, args.spp, args.curve_shape)
+        for n in args.strands
+        for r in (args.res or [160, 320])
+    ]
     print(f"\n{args.kind}, {args.curve_shape} curves, spp {args.spp}; times in seconds\n")
-    print("| strands | segments | res | first render | edit re-render | MS off re-render | trace-only Mrays/s | "
-          "end-to-end Msamples/s | sync | bvh | tables | trace | shadow | shade | peak MB |")
+    print(
+        "| strands | segments | res | first render | edit re-render | MS off re-render | trace-only Mrays/s | "
+        "end-to-end Msamples/s | sync | bvh | tables | trace | shadow | shade | peak MB |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         p, fp = r["phases"], r["first_phases"]
-        print(f"| {r['strands']} | {r['segments']} | {r['res']} | {r['first_s']:.2f} | {r['edit_s']:.2f} | "
-              f"{r['ms_off_s']:.2f} | "
-              f"{r['trace_mrays']:.2f} | {r['e2e_msamples']:.3f} | {fp.get('sync', 0):.2f} | "
-              f"{fp.get('bvh', 0):.2f} | {p['tables']:.2f} | {p['trace']:.2f} | {p['shadow']:.2f} | "
-              f"{p['shade']:.2f} | {r['peak_mb']:.0f} |")
-    print("\nfirst render includes extraction, BVH build, tables (and numba compilation in the"
-          " first row of a cold cache); sync/bvh columns are from the first render, the others"
-          " from the edit re-render.")
+        print(
+            f"| {r['strands']} | {r['segments']} | {r['res']} | {r['first_s']:.2f} | {r['edit_s']:.2f} | "
+            f"{r['ms_off_s']:.2f} | "
+            f"{r['trace_mrays']:.2f} | {r['e2e_msamples']:.3f} | {fp.get('sync', 0):.2f} | "
+            f"{fp.get('bvh', 0):.2f} | {p['tables']:.2f} | {p['trace']:.2f} | {p['shadow']:.2f} | "
+            f"{p['shade']:.2f} | {r['peak_mb']:.0f} |"
+        )
+    print(
+        "\nfirst render includes extraction, BVH build, tables (and numba compilation in the"
+        " first row of a cold cache); sync/bvh columns are from the first render, the others"
+        " from the edit re-render."
+    )
 
 
 if __name__ == "__main__":

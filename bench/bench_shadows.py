@@ -47,23 +47,31 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pxr import Gf, Usd, UsdGeom, UsdLux  # noqa: E402
-
 from usdhair import groom  # noqa: E402
-from usdhair.embree import shadows
-from usdhair.embree import trace
+from usdhair.embree import shadows, trace
 from usdhair.rendering.camera import CameraModel  # noqa: E402
-from usdhair.rendering.options import RenderOptions# noqa: E402
+from usdhair.rendering.options import RenderOptions  # noqa: E402
 from usdhair.rendering.session import RenderSession  # noqa: E402
 
-LIGHTS = {"front": (0.0, 0.25, 1.0), "side": (1.0, 0.25, 0.0), "back": (0.0, 0.25, -1.0),
-          "soft": (-0.7, 0.35, 0.7)}
+from pxr import Gf, Usd, UsdGeom, UsdLux  # noqa: E402
+
+LIGHTS = {
+    "front": (0.0, 0.25, 1.0),
+    "side": (1.0, 0.25, 0.0),
+    "back": (0.0, 0.25, -1.0),
+    "soft": (-0.7, 0.35, 0.7),
+}
 SOFT_HALF_ANGLE = math.radians(15.0)
 SOFT_DISTANCE = 200.0
-DEFAULT_SCENES = ["straight.usda", "curly.usda", "furball.usda", "straight:2000",
-                  "straight:10000", "straight:50000"]
-DEFAULT_METHODS = ["exact", "exact:cutoff=-10", "ribbons:cutoff=-20", "ribbons", "vertex",
-                   "voxel"]
+DEFAULT_SCENES = [
+    "straight.usda",
+    "curly.usda",
+    "furball.usda",
+    "straight:2000",
+    "straight:10000",
+    "straight:50000",
+]
+DEFAULT_METHODS = ["exact", "exact:cutoff=-10", "ribbons:cutoff=-20", "ribbons", "vertex", "voxel"]
 
 
 def open_scene(spec: str) -> Usd.Stage:
@@ -76,8 +84,11 @@ def open_scene(spec: str) -> Usd.Stage:
 def add_bench_lights(stage: Usd.Stage) -> dict:
     """Deactivate the stage's lights; add one prim per bench light (all inactive)."""
     for prim in stage.Traverse():
-        if prim.HasAPI(UsdLux.LightAPI) or prim.IsA(UsdLux.BoundableLightBase) \
-                or prim.IsA(UsdLux.NonboundableLightBase):
+        if (
+            prim.HasAPI(UsdLux.LightAPI)
+            or prim.IsA(UsdLux.BoundableLightBase)
+            or prim.IsA(UsdLux.NonboundableLightBase)
+        ):
             prim.SetActive(False)
     UsdGeom.Xform.Define(stage, "/BenchLights")
     prims = {}
@@ -88,7 +99,7 @@ def add_bench_lights(stage: Usd.Stage) -> dict:
             light.CreateRadiusAttr(SOFT_DISTANCE * math.sin(SOFT_HALF_ANGLE))
             light.CreateNormalizeAttr(True)
             # Irradiance ~ intensity / 4 d^2 at the groom: about the distant lights' 3.
-            light.CreateIntensityAttr(12.0 * SOFT_DISTANCE ** 2)
+            light.CreateIntensityAttr(12.0 * SOFT_DISTANCE**2)
             xf = light.AddTranslateOp()
             xf.Set(Gf.Vec3d(*(toward * SOFT_DISTANCE)))
         else:
@@ -100,8 +111,7 @@ def add_bench_lights(stage: Usd.Stage) -> dict:
             x = Gf.Vec3d(0, 1, 0) ^ z if abs(toward[1]) < 0.99 else Gf.Vec3d(1, 0, 0)
             x = x.GetNormalized()
             y = z ^ x
-            m = Gf.Matrix4d(x[0], x[1], x[2], 0, y[0], y[1], y[2], 0, z[0], z[1], z[2], 0,
-                            0, 0, 0, 1)
+            m = Gf.Matrix4d(x[0], x[1], x[2], 0, y[0], y[1], y[2], 0, z[0], z[1], z[2], 0, 0, 0, 0, 1)
             light.AddTransformOp().Set(m)
         light.GetPrim().SetActive(False)
         prims[name] = light.GetPrim()
@@ -137,43 +147,60 @@ class _Recorder:
         mine = self.method.trace(light_index, query)
         ref = self.exact.trace(light_index, query)
         keep = (query.segment >= 0) & (query.tfar > 0) & ~ref.blocked
-        self.rows.append((np.exp(mine.log_tf[keep]), np.exp(ref.log_tf[keep]),
-                          mine.sigma2[keep], ref.sigma2[keep], mine.direct[keep],
-                          ref.direct[keep]))
+        self.rows.append(
+            (
+                np.exp(mine.log_tf[keep]),
+                np.exp(ref.log_tf[keep]),
+                mine.sigma2[keep],
+                ref.sigma2[keep],
+                mine.direct[keep],
+                ref.direct[keep],
+            )
+        )
         return mine
 
     def errors(self):
         cols = [np.concatenate(c) for c in zip(*self.rows)]
         tf, tf_ref, s2, s2_ref, d, d_ref = cols
         rmse = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2))) if a.size else 0.0
-        return {"tf": rmse(tf, tf_ref), "sigma2": rmse(s2, s2_ref) / max(float(s2_ref.mean()),
-                                                                            1e-30),
-                "direct": rmse(d, d_ref), "samples": int(len(tf))}
+        return {
+            "tf": rmse(tf, tf_ref),
+            "sigma2": rmse(s2, s2_ref) / max(float(s2_ref.mean()), 1e-30),
+            "direct": rmse(d, d_ref),
+            "samples": int(len(tf)),
+        }
 
 
 def hair_mask(session, width, height):
     prepared = session.prepared
-    camera = CameraModel.from_scene_camera(session.scene.camera, width, height,
-                                           session.scene.settings.pixel_aspect_ratio)
+    camera = CameraModel.from_scene_camera(
+        session.scene.camera, width, height, session.scene.settings.pixel_aspect_ratio
+    )
     rays = camera.generate(0, 1, 0)
-    hits = trace.trace_primary(prepared.embree, rays.origins, rays.directions, rays.tnear,
-                               rays.tfar)
+    hits = trace.trace_primary(prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
     return (hits.kind == trace.KIND_HAIR).reshape(height, width)
 
 
 def aov_errors(image, reference, mask):
     a, b = image[mask], reference[mask]
     mean = max(float(np.abs(b).mean()), 1e-30)
-    return (float(np.sqrt(np.mean((a - b) ** 2))) / mean,
-            float(np.abs(a - b).sum()) / max(float(np.abs(b).sum()), 1e-30))
+    return (
+        float(np.sqrt(np.mean((a - b) ** 2))) / mean,
+        float(np.abs(a - b).sum()) / max(float(np.abs(b).sum()), 1e-30),
+    )
 
 
 def bench_scene(spec, light_names, method_specs, resolution, spp, seed, repeat=1):
     stage = open_scene(spec)
     bench_lights = add_bench_lights(stage)
-    options = RenderOptions(spp=spp, seed=seed, resolution=tuple(resolution), validate=False,
-                            shadows="exact", aovs=["beauty", "volumeTransmission",
-                                                   "volumeDiffuse"])
+    options = RenderOptions(
+        spp=spp,
+        seed=seed,
+        resolution=tuple(resolution),
+        validate=False,
+        shadows="exact",
+        aovs=["beauty", "volumeTransmission", "volumeDiffuse"],
+    )
     rows = []
     with RenderSession(stage, options) as session:
         for light_name in light_names:
@@ -181,14 +208,13 @@ def bench_scene(spec, light_names, method_specs, resolution, spp, seed, repeat=1
                 prim.SetActive(name == light_name)
             session.sync()
             prepared = session.prepared
-            tables = shadows.ShadowTables(prepared.curve_shadow_set, prepared.af_table,
-                                          prepared.beta2_table)
+            tables = shadows.ShadowTables(prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table)
             mask = hair_mask(session, *resolution)
             reference = None
             for spec_m in method_specs:
                 name, method_options = parse_method(spec_m)
 
-                def make():
+                def make(name=name, method_options=method_options):
                     return session.set_shadow_method(name, **method_options)
 
                 # First render: caches built on the way (numba compiled by warm_up()).
@@ -197,24 +223,33 @@ def bench_scene(spec, light_names, method_specs, resolution, spp, seed, repeat=1
                 cold = images.stats["phases"].get("shadow", 0.0)
                 build = sum(prepared.shadows.build_seconds.values())
                 # Then with the caches kept: the cost per pass once they exist.
-                warm = min(session.render().stats["phases"].get("shadow", 0.0)
-                           for _ in range(repeat))
+                warm = min(session.render().stats["phases"].get("shadow", 0.0) for _ in range(repeat))
                 if reference is None:
                     if spec_m != "exact":
                         raise SystemExit("the first method must be 'exact' (the reference)")
                     reference = images
                 # Per-sample errors: one pass that runs both on the same queries.
-                recorder = _Recorder(make(), shadows.make_shadows(
-                    "exact", prepared.embree, prepared.scene, prepared.lights, tables))
+                recorder = _Recorder(
+                    make(),
+                    shadows.make_shadows("exact", prepared.embree, prepared.scene, prepared.lights, tables),
+                )
                 prepared.shadows = recorder
                 session.options.spp = 1
                 session.render()
                 session.options.spp = spp
                 errors = recorder.errors()
-                row = {"scene": spec, "light": light_name, "method": spec_m,
-                       "curves": session.scene.n_curves, "spp": spp,
-                       "ms": 1e3 * cold, "pass_ms": 1e3 * warm / spp, "build": build, **errors,
-                       "shadow_rays": images.stats["shadow_rays"]}
+                row = {
+                    "scene": spec,
+                    "light": light_name,
+                    "method": spec_m,
+                    "curves": session.scene.n_curves,
+                    "spp": spp,
+                    "ms": 1e3 * cold,
+                    "pass_ms": 1e3 * warm / spp,
+                    "build": build,
+                    **errors,
+                    "shadow_rays": images.stats["shadow_rays"],
+                }
                 for aov in ("volumeTransmission", "volumeDiffuse", "beauty"):
                     row[aov] = aov_errors(images[aov], reference[aov], mask)
                 rows.append(row)
@@ -222,19 +257,23 @@ def bench_scene(spec, light_names, method_specs, resolution, spp, seed, repeat=1
     return rows
 
 
-HEADER = ("| scene | curves | light | method | render ms | build s | ms/pass | Tf RMSE "
-          "| σ² rel RMSE | direct RMSE | vT rRMSE / rMAE | vD rRMSE / rMAE "
-          "| beauty rRMSE / rMAE |\n"
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+HEADER = (
+    "| scene | curves | light | method | render ms | build s | ms/pass | Tf RMSE "
+    "| σ² rel RMSE | direct RMSE | vT rRMSE / rMAE | vD rRMSE / rMAE "
+    "| beauty rRMSE / rMAE |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+)
 
 
 def format_row(row):
     pair = lambda v: f"{v[0]:.3f} / {v[1]:.3f}"
-    return (f"| {row['scene']} | {row['curves']} | {row['light']} | {row['method']} | "
-            f"{row['ms']:.0f} | {row['build']:.2f} | {row['pass_ms']:.1f} | {row['tf']:.4f} | "
-            f"{row['sigma2']:.3f} | "
-            f"{row['direct']:.3f} | {pair(row['volumeTransmission'])} | "
-            f"{pair(row['volumeDiffuse'])} | {pair(row['beauty'])} |")
+    return (
+        f"| {row['scene']} | {row['curves']} | {row['light']} | {row['method']} | "
+        f"{row['ms']:.0f} | {row['build']:.2f} | {row['pass_ms']:.1f} | {row['tf']:.4f} | "
+        f"{row['sigma2']:.3f} | "
+        f"{row['direct']:.3f} | {pair(row['volumeTransmission'])} | "
+        f"{pair(row['volumeDiffuse'])} | {pair(row['beauty'])} |"
+    )
 
 
 def warm_up():
@@ -242,8 +281,9 @@ def warm_up():
     stage = groom.build_groom_stage("straight", 50)
     add_bench_lights(stage)["soft"].SetActive(True)
     for method in shadows.METHODS:
-        with RenderSession(stage, RenderOptions(spp=1, resolution=(16, 12), validate=False,
-                                                shadows=method)) as session:
+        with RenderSession(
+            stage, RenderOptions(spp=1, resolution=(16, 12), validate=False, shadows=method)
+        ) as session:
             session.render()
 
 
@@ -261,14 +301,18 @@ def main():
     if args.methods[0] != "exact":
         args.methods = ["exact"] + [m for m in args.methods if m != "exact"]
     warm_up()
-    print(f"# {args.resolution[0]}x{args.resolution[1]}, {args.spp} spp, seed {args.seed}, "
-          f"load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores", flush=True)
+    print(
+        f"# {args.resolution[0]}x{args.resolution[1]}, {args.spp} spp, seed {args.seed}, "
+        f"load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores",
+        flush=True,
+    )
     print(HEADER, flush=True)
     lines = [HEADER]
     for spec in args.scenes:
         start = time.perf_counter()
-        for row in bench_scene(spec, args.lights, args.methods, args.resolution, args.spp,
-                               args.seed, args.repeat):
+        for row in bench_scene(
+            spec, args.lights, args.methods, args.resolution, args.spp, args.seed, args.repeat
+        ):
             lines.append(format_row(row))
         print(f"<!-- {spec}: {time.perf_counter() - start:.0f} s -->", flush=True)
     if args.output:

@@ -69,8 +69,9 @@ def camera_rays(n_rays: int):
 
 def shadow_rays(n_rays: int, seed: int = 3):
     rng = np.random.default_rng(seed)
-    origins = np.column_stack([rng.uniform(-0.45, 0.45, (n_rays, 2)),
-                               rng.uniform(0.3, 0.95, n_rays)]).astype(np.float32)
+    origins = np.column_stack([rng.uniform(-0.45, 0.45, (n_rays, 2)), rng.uniform(0.3, 0.95, n_rays)]).astype(
+        np.float32
+    )
     light = np.array([0.6, 0.2, 1.0])
     light /= np.linalg.norm(light)
     directions = np.tile(light, (n_rays, 1)).astype(np.float32)
@@ -87,7 +88,8 @@ class EmbreeMemory:
         self._lock = threading.Lock()
         self._callback = self._TYPE(self._on_change)  # kept alive: Embree holds the pointer
         embree.library().rtcSetDeviceMemoryMonitorFunction(
-            embree.device(), ctypes.cast(self._callback, ctypes.c_void_p), None)
+            embree.device(), ctypes.cast(self._callback, ctypes.c_void_p), None
+        )
 
     def _on_change(self, user_ptr, delta, post):
         with self._lock:
@@ -109,8 +111,7 @@ def timed(function, *args, repeat=1):
     return best, result
 
 
-def bench(n_curves: int, n_rays: int, n_shadow: int, threads: list[int], repeat: int,
-          memory: EmbreeMemory):
+def bench(n_curves: int, n_rays: int, n_shadow: int, threads: list[int], repeat: int, memory: EmbreeMemory):
     points, radii, first, items = groom(n_curves)
     origins, directions = camera_rays(n_rays)
     s_origins, s_directions = shadow_rays(n_shadow)
@@ -132,20 +133,40 @@ def bench(n_curves: int, n_rays: int, n_shadow: int, threads: list[int], repeat:
         # compile / warm up
         trace.trace_primary(scene, origins[:1000], directions[:1000])
         trace.trace_throughput(scene, origins[:1000], directions[:1000])
-        trace.shadow_paths(scene, s_origins[:100], s_directions[:100], np.inf, exclude[:100],
-                           item_set, af, beta2)
+        trace.shadow_paths(
+            scene, s_origins[:100], s_directions[:100], np.inf, exclude[:100], item_set, af, beta2
+        )
         for n_threads in threads:
             numba.set_num_threads(n_threads)
-            seconds, hits = timed(trace.trace_primary, scene, origins, directions,
-                                  repeat=repeat)
-            trace_only = min(trace.trace_throughput(scene, origins, directions)[1]
-                             for _ in range(repeat))
-            shadow_seconds, paths = timed(trace.shadow_paths, scene, s_origins, s_directions,
-                                          np.inf, exclude, item_set, af, beta2, repeat=repeat)
-            rows.append((n_curves, label, n_threads, build, megabytes, n_rays / seconds / 1e6,
-                         n_rays / trace_only / 1e6, float(np.mean(hits.kind != 0)),
-                         n_shadow / shadow_seconds / 1e3, float(paths.n_cross.mean()),
-                         float(np.mean(paths.log_tf[:, 0] < -20.0))))
+            seconds, hits = timed(trace.trace_primary, scene, origins, directions, repeat=repeat)
+            trace_only = min(trace.trace_throughput(scene, origins, directions)[1] for _ in range(repeat))
+            shadow_seconds, paths = timed(
+                trace.shadow_paths,
+                scene,
+                s_origins,
+                s_directions,
+                np.inf,
+                exclude,
+                item_set,
+                af,
+                beta2,
+                repeat=repeat,
+            )
+            rows.append(
+                (
+                    n_curves,
+                    label,
+                    n_threads,
+                    build,
+                    megabytes,
+                    n_rays / seconds / 1e6,
+                    n_rays / trace_only / 1e6,
+                    float(np.mean(hits.kind != 0)),
+                    n_shadow / shadow_seconds / 1e3,
+                    float(paths.n_cross.mean()),
+                    float(np.mean(paths.log_tf[:, 0] < -20.0)),
+                )
+            )
         scene.close()
     return rows
 
@@ -160,21 +181,27 @@ def main():
     args = parser.parse_args()
     threads = [t for t in args.threads if t <= numba.config.NUMBA_NUM_THREADS]
     memory = EmbreeMemory()
-    print(f"Embree {embree.version()}, numba {numba.__version__} "
-          f"({numba.config.NUMBA_NUM_THREADS} threads available), "
-          f"{SEGMENTS} B-spline segments per curve, load average before: "
-          f"{os.getloadavg()[0]:.2f}\n")
-    print("| curves | shape | threads | BVH build s | BVH MB | primary Mrays/s | "
-          "trace-only Mrays/s | hit fraction | shadow krays/s | mean crossings | "
-          "cut off |")
+    print(
+        f"Embree {embree.version()}, numba {numba.__version__} "
+        f"({numba.config.NUMBA_NUM_THREADS} threads available), "
+        f"{SEGMENTS} B-spline segments per curve, load average before: "
+        f"{os.getloadavg()[0]:.2f}\n"
+    )
+    print(
+        "| curves | shape | threads | BVH build s | BVH MB | primary Mrays/s | "
+        "trace-only Mrays/s | hit fraction | shadow krays/s | mean crossings | "
+        "cut off |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n_curves in args.curves:
         for row in bench(n_curves, args.rays, args.shadow_rays, threads, args.repeat, memory):
-            (curves, shape, n_threads, build, megabytes, primary, only, hit, shadow, crossings,
-             cut) = row
-            print(f"| {curves} | {shape} | {n_threads} | {build:.2f} | {megabytes:.0f} | "
-                  f"{primary:.2f} | {only:.2f} | {hit:.2f} | {shadow:.1f} | {crossings:.1f} | "
-                  f"{cut:.2f} |", flush=True)
+            (curves, shape, n_threads, build, megabytes, primary, only, hit, shadow, crossings, cut) = row
+            print(
+                f"| {curves} | {shape} | {n_threads} | {build:.2f} | {megabytes:.0f} | "
+                f"{primary:.2f} | {only:.2f} | {hit:.2f} | {shadow:.1f} | {crossings:.1f} | "
+                f"{cut:.2f} |",
+                flush=True,
+            )
     print(f"\nload average after: {os.getloadavg()[0]:.2f}")
 
 

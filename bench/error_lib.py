@@ -61,15 +61,16 @@ def open_groom(name: str, strands: int | None = None):
 
 def light_rig(stage, light: str) -> None:
     """Deactivate the stage's own lights and add one distant key light from ``light``."""
-    from pxr import UsdLux
-
     from usdhair import groom
+
+    from pxr import UsdLux
 
     for prim in list(stage.Traverse()):
         if prim.HasAPI(UsdLux.LightAPI) and str(prim.GetPath()) != BENCH_LIGHT_PATH:
             prim.SetActive(False)
-    groom.define_distant_light(stage, BENCH_LIGHT_PATH, LIGHT_DIRECTIONS[light],
-                               LIGHT_INTENSITY, angle=LIGHT_ANGLE)
+    groom.define_distant_light(
+        stage, BENCH_LIGHT_PATH, LIGHT_DIRECTIONS[light], LIGHT_INTENSITY, angle=LIGHT_ANGLE
+    )
 
 
 def set_model(stage, model: str) -> None:
@@ -124,14 +125,16 @@ def hair_mask(session, width: int, height: int, passes: int = 16) -> np.ndarray:
     from usdhair.embree import trace
     from usdhair.rendering.camera import CameraModel
 
-    camera = CameraModel.from_scene_camera(session.scene.camera, width, height,
-                                           session.scene.settings.pixel_aspect_ratio)
+    camera = CameraModel.from_scene_camera(
+        session.scene.camera, width, height, session.scene.settings.pixel_aspect_ratio
+    )
     hair = np.zeros(width * height)
     mesh = np.zeros(width * height)
     for s in range(passes):
         rays = camera.generate(s, passes, 12345)
-        hits = trace.trace_primary(session.prepared.embree, rays.origins, rays.directions,
-                                   rays.tnear, rays.tfar)
+        hits = trace.trace_primary(
+            session.prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar
+        )
         hair += hits.kind == trace.KIND_HAIR
         mesh += hits.kind == trace.KIND_MESH
     return (hair >= 0.5 * passes) & (mesh == 0)
@@ -155,7 +158,7 @@ class Pixels:
         h, w = self.mask.shape
         if self.block > 1:
             hb, wb = h // self.block, w // self.block
-            tiles = self.mask[:hb * self.block, :wb * self.block].reshape(hb, self.block, wb, self.block)
+            tiles = self.mask[: hb * self.block, : wb * self.block].reshape(hb, self.block, wb, self.block)
             self.counts = tiles.sum(axis=(1, 3))
             self.keep = self.counts >= 0.5 * self.block * self.block
 
@@ -166,7 +169,7 @@ class Pixels:
             return rgb[self.mask]
         b = self.block
         hb, wb = self.counts.shape
-        masked = (rgb * self.mask[..., None])[:hb * b, :wb * b].reshape(hb, b, wb, b, 3)
+        masked = (rgb * self.mask[..., None])[: hb * b, : wb * b].reshape(hb, b, wb, b, 3)
         sums = masked.sum(axis=(1, 3))
         return sums[self.keep] / self.counts[self.keep][:, None]
 
@@ -188,10 +191,12 @@ def compare(a: np.ndarray, b: np.ndarray, ref_variance: float = 0.0) -> dict:
     mean = max(float(b.mean()), 1e-30)
     mse = float(np.mean((a - b) ** 2))
     total = max(float(np.abs(b).sum()), 1e-30)
-    return {"rrmse": math.sqrt(mse) / mean,
-            "rrmse_c": math.sqrt(max(mse - ref_variance, 0.0)) / mean,
-            "mre": float(np.abs(a - b).sum()) / total,
-            "bias": float(a.sum()) / total - 1.0}
+    return {
+        "rrmse": math.sqrt(mse) / mean,
+        "rrmse_c": math.sqrt(max(mse - ref_variance, 0.0)) / mean,
+        "mre": float(np.abs(a - b).sum()) / total,
+        "bias": float(a.sum()) / total - 1.0,
+    }
 
 
 def variance_per_spp(spp, variance) -> float:
@@ -230,13 +235,17 @@ def source_hash(extra: str = "") -> str:
     return digest.hexdigest()[:12]
 
 
-def table_settings(n_theta: int | None = None, quadrature: dict | None = None,
-                   lobe_norm: tuple | None = None):
+def table_settings(
+    n_theta: int | None = None, quadrature: dict | None = None, lobe_norm: tuple | None = None
+):
     """``RenderOptions.dual_tables`` for another θ resolution, quadrature or
     lobe-normalization grid (None: the default of each). Such tables are built apart from
     the session's cache of default ones; call ``session.invalidate(geometry=False)`` after
     setting them."""
     from usdhair.shading import dual, dual_tables
 
-    return dual.TableSettings(n_theta=n_theta or dual_tables.N_THETA, quadrature=quadrature or None,
-                              lobe_norm_grid=tuple(lobe_norm) if lobe_norm else None)
+    return dual.TableSettings(
+        n_theta=n_theta or dual_tables.N_THETA,
+        quadrature=quadrature or None,
+        lobe_norm_grid=tuple(lobe_norm) if lobe_norm else None,
+    )

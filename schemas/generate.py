@@ -68,8 +68,9 @@ def _copy_full_docs(source: pathlib.Path, generated: pathlib.Path) -> None:
                 attr_spec.documentation = src_attr.documentation
                 attr_spec.customData = {**attr_spec.customData, "userDocBrief": src_attr.documentation}
             if src_attr is not None and "usdhair" in src_attr.customData:
-                attr_spec.SetInfo("customData", {**attr_spec.customData,
-                                                 "usdhair": src_attr.customData["usdhair"]})
+                attr_spec.SetInfo(
+                    "customData", {**attr_spec.customData, "usdhair": src_attr.customData["usdhair"]}
+                )
     gen.Save()
 
 
@@ -113,10 +114,14 @@ def generate(out_dir: pathlib.Path) -> None:
     # usdGenSchema keeps other entries of an existing file but forces them to "resource";
     # put the committed ones back as they were. Same layout as usdGenSchema's own dump.
     header, info = _split_plug_info(text)
-    info["Plugins"] = [plugin for plugin in info.get("Plugins", [])
-                       if plugin.get("Name") == _library_name()] + extras
-    plug.write_text(header + json.dumps(info, indent=4, sort_keys=True, separators=(", ", ": "))
-                    + text[len(text.rstrip()):])
+    info["Plugins"] = [
+        plugin for plugin in info.get("Plugins", []) if plugin.get("Name") == _library_name()
+    ] + extras
+    plug.write_text(
+        header
+        + json.dumps(info, indent=4, sort_keys=True, separators=(", ", ": "))
+        + text[len(text.rstrip()) :]
+    )
     _copy_full_docs(SOURCE, out_dir / "generatedSchema.usda")
 
 
@@ -165,9 +170,12 @@ def schema_reference() -> str:
     for attr in prim.properties:
         groups.setdefault(attr.GetInfo("displayGroup") or "General", []).append(attr)
     for group, attrs in groups.items():
-        lines += [f"## {group.replace(':', ' › ')}", "",
-                  "| Attribute | Display name | Type | Fallback | Hard range | Soft range | Description |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [
+            f"## {group.replace(':', ' › ')}",
+            "",
+            "| Attribute | Display name | Type | Fallback | Hard range | Soft range | Description |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for attr in attrs:
             limits = attr.GetInfo("limits") if attr.HasInfo("limits") else {}
             tokens = list(attr.GetInfo("allowedTokens")) if attr.HasInfo("allowedTokens") else []
@@ -177,7 +185,8 @@ def schema_reference() -> str:
             lines.append(
                 f"| `{attr.name}` | {attr.GetInfo('displayName')} | {attr.typeName} | "
                 f"{_format_value(attr.default)} | {_format_range(limits.get('hard', {}))} | "
-                f"{_format_range(limits.get('soft', {}))} | {doc} |")
+                f"{_format_range(limits.get('soft', {}))} | {doc} |"
+            )
         lines.append("")
     lines += _packing_reference(layer)
     return "\n".join(lines)
@@ -187,21 +196,25 @@ def _packing_reference(layer) -> list[str]:
     """The "Packing" section: each attribute's usdhair customData, as the renderer uses it."""
     params = _reader().params_from_layer(layer)
     lines = [
-        "## Packing", "",
+        "## Packing",
+        "",
         "Each attribute's `customData` dictionary `usdhair` says how the renderer uses it; the",
         "packed column constants (`usdhair/shading/layout.py`) and the reader's table are",
         "generated from it, and the reader and the validators read it through",
-        "`usdhair/usd/hair_schema.py`:", "",
+        "`usdhair/usd/hair_schema.py`:",
+        "",
         "- `role`: `color` (three columns), `width` (a lobe width: 0 would be a delta lobe, which",
         "  `usdhair validate` refuses), `angle`, `amount`, `switch` (bool) or `choice` (token);",
         "- `unit`: `degrees` (packed in radians); absent for unitless values;",
         "- `array`, `column`, `index`: the packed array, the column constant and its first column;",
         "- `input`: instead of a column, the resolution step the value feeds (the link, the model,",
-        "  the physical absorption).", "",
-        "| Attribute | Role | Unit | Packed as |", "|---|---|---|---|"]
+        "  the physical absorption).",
+        "",
+        "| Attribute | Role | Unit | Packed as |",
+        "|---|---|---|---|",
+    ]
     for param in params.values():
-        packed = (f"`{param.array}[{param.column}]`" if param.array is not None
-                  else f"input `{param.input}`")
+        packed = f"`{param.array}[{param.column}]`" if param.array is not None else f"input `{param.input}`"
         lines.append(f"| `{param.name}` | {param.role} | {param.unit or '—'} | {packed} |")
     lines.append("")
     return lines
@@ -277,7 +290,7 @@ def layout_source() -> str:
     for array, spec in arrays.items():
         size = arrays[layout_of(array)].get("prefix", "").upper()
         lines.append(f"- ``{array}`` (n, {size}_SIZE): {spec['doc']}")
-    lines[-1] += "\n\"\"\"\n"
+    lines[-1] += '\n"""\n'
     model = params["hair:model"]
     lines += [f"MODEL_{_upper_snake(token)} = {i}" for i, token in enumerate(model.tokens)]
     lines.append(f"MODEL_NAMES = {tuple(model.tokens)!r}")
@@ -295,20 +308,31 @@ def layout_source() -> str:
             at += width
         sizes[array] = f"{prefix}_SIZE"
         lines.append(f"{prefix}_SIZE = {at}")
-    lines += ["", "# Where the reader packs each attribute: (attribute, array, first column, width).",
-              "PACKING = ("]
+    lines += [
+        "",
+        "# Where the reader packs each attribute: (attribute, array, first column, width).",
+        "PACKING = (",
+    ]
     for param in params.values():
         if param.array is not None:
             lines.append(f"    ({param.name!r}, {param.array!r}, {param.column}, {param.width}),")
-    lines += [")", "", "# Attributes that feed a resolution step instead of a column: attribute -> input.",
-              "RESOLUTION_INPUTS = {"]
+    lines += [
+        ")",
+        "",
+        "# Attributes that feed a resolution step instead of a column: attribute -> input.",
+        "RESOLUTION_INPUTS = {",
+    ]
     lines += [f"    {p.name!r}: {p.input!r}," for p in params.values() if p.input is not None]
     lines += ["}", "", "ARRAY_SIZES = {"]
     lines += [f"    {array!r}: {sizes[layout_of(array)]}," for array in arrays]
-    lines += ["}", "",
-              "# docs/model.md: widths below 0.5 degrees act as 0.5 degrees (the soft minimum of the",
-              "# roughness attributes).",
-              "ROUGHNESS_FLOOR = 0.5 * 3.141592653589793 / 180.0", ""]
+    lines += [
+        "}",
+        "",
+        "# docs/model.md: widths below 0.5 degrees act as 0.5 degrees (the soft minimum of the",
+        "# roughness attributes).",
+        "ROUGHNESS_FLOOR = 0.5 * 3.141592653589793 / 180.0",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -317,8 +341,9 @@ def drift() -> list[str]:
     with tempfile.TemporaryDirectory() as tmp:
         tmp_dir = pathlib.Path(tmp)
         generate(tmp_dir)
-        stale = [name for name in GENERATED
-                 if (tmp_dir / name).read_text() != (OUTPUT_DIR / name).read_text()]
+        stale = [
+            name for name in GENERATED if (tmp_dir / name).read_text() != (OUTPUT_DIR / name).read_text()
+        ]
     if not DOCS_PAGE.exists() or DOCS_PAGE.read_text() != schema_reference():
         stale.append(str(DOCS_PAGE.relative_to(REPO_ROOT)))
     if not LAYOUT.exists() or LAYOUT.read_text() != layout_source():
@@ -333,8 +358,11 @@ def main(argv=None) -> int:
     if args.check:
         stale = drift()
         if stale:
-            print(f"usdhair: generated schema files are stale: {', '.join(stale)}; "
-                  f"run python schemas/generate.py", file=sys.stderr)
+            print(
+                f"usdhair: generated schema files are stale: {', '.join(stale)}; "
+                f"run python schemas/generate.py",
+                file=sys.stderr,
+            )
             return 1
         print("usdhair: generated schema files match schemas/usdHair/schema.usda")
         return 0

@@ -6,12 +6,26 @@ import numpy as np
 import pytest
 
 import usdhair  # noqa: F401  (registers the schema first)
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender
+
+from pxr import Gf, Usd, UsdGeom, UsdLux, UsdRender
 
 
-def build_sheet_stage(path=None, *, n_curves=24, length=2.0, spacing=0.08, width=0.03,
-                      light_dir=(0.3, 0.4, 1.0), ms=True, look=None, resolution=(48, 48),
-                      basis="bspline", head=False, bend=0.0, n_pts=6):
+def build_sheet_stage(
+    path=None,
+    *,
+    n_curves=24,
+    length=2.0,
+    spacing=0.08,
+    width=0.03,
+    light_dir=(0.3, 0.4, 1.0),
+    ms=True,
+    look=None,
+    resolution=(48, 48),
+    basis="bspline",
+    head=False,
+    bend=0.0,
+    n_pts=6,
+):
     """A sheet of parallel vertical hairs facing an orthographic camera on +Z, lit by a
     distant light. ``bend`` (radians) curves each hair in the y-z plane so its tangent
     sweeps ±bend toward the camera (every longitudinal angle in range appears in the
@@ -92,12 +106,12 @@ def typical_artist_row(dtype=np.float64):
 
     d = math.radians
     p = np.zeros(L.SINGLE_SIZE, dtype)
-    p[L.R_COLOR:L.R_COLOR + 3] = (1.0, 1.0, 1.0)
+    p[L.R_COLOR : L.R_COLOR + 3] = (1.0, 1.0, 1.0)
     p[L.R_SCALE], p[L.R_ROUGHNESS], p[L.R_OFFSET] = 0.5, d(7), d(-5)
-    p[L.TT_COLOR:L.TT_COLOR + 3] = (0.85, 0.55, 0.32)
+    p[L.TT_COLOR : L.TT_COLOR + 3] = (0.85, 0.55, 0.32)
     p[L.TT_SCALE], p[L.TT_ROUGHNESS], p[L.TT_OFFSET], p[L.TT_SPREAD] = 1.0, d(3.5), d(2.5), d(20)
-    p[L.TRT_COLOR:L.TRT_COLOR + 3] = (0.62, 0.38, 0.2)
+    p[L.TRT_COLOR : L.TRT_COLOR + 3] = (0.62, 0.38, 0.2)
     p[L.TRT_SCALE], p[L.TRT_ROUGHNESS], p[L.TRT_OFFSET] = 0.6, d(14), d(7.5)
-    p[L.G_COLOR:L.G_COLOR + 3] = (0.62, 0.38, 0.2)
+    p[L.G_COLOR : L.G_COLOR + 3] = (0.62, 0.38, 0.2)
     p[L.G_SCALE], p[L.G_SPREAD], p[L.G_ANGLE], p[L.G_VARIATION] = 1.5, d(6), d(35), d(45)
     return p

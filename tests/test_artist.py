@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
+from conftest import typical_artist_row
 
 from usdhair.shading import artist
-from conftest import typical_artist_row
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles
 
@@ -36,8 +36,12 @@ def reference_components(theta_i, theta_r, phi, p, shift):
     n_tt = g(p[L.TT_SPREAD], math.pi - a)
     n_g = g(p[L.G_SPREAD], p[L.G_ANGLE] + shift - a)
     shapes = [m_r * n_r, m_tt * n_tt, m_trt * n_r, m_trt * n_g]
-    colors = [p[L.R_COLOR:L.R_COLOR + 3] * p[L.R_SCALE], p[L.TT_COLOR:L.TT_COLOR + 3] * p[L.TT_SCALE],
-              p[L.TRT_COLOR:L.TRT_COLOR + 3] * p[L.TRT_SCALE], p[L.G_COLOR:L.G_COLOR + 3] * p[L.G_SCALE]]
+    colors = [
+        p[L.R_COLOR : L.R_COLOR + 3] * p[L.R_SCALE],
+        p[L.TT_COLOR : L.TT_COLOR + 3] * p[L.TT_SCALE],
+        p[L.TRT_COLOR : L.TRT_COLOR + 3] * p[L.TRT_SCALE],
+        p[L.G_COLOR : L.G_COLOR + 3] * p[L.G_SCALE],
+    ]
     return np.stack([s[:, None] * c[None, :] for s, c in zip(shapes, colors)], axis=1) * inv_c2[:, None, None]
 
 
@@ -48,11 +52,13 @@ def reference_angles(wi, wr, u):
     v = np.cross(u, helper)
     v /= np.linalg.norm(v, axis=1, keepdims=True)
     w = np.cross(u, v)
+
     def angles(o):
         o = o / np.linalg.norm(o, axis=1, keepdims=True)
         theta = np.arcsin(np.clip(np.sum(o * u, axis=1), -1, 1))
         azimuth = np.arctan2(np.sum(o * w, axis=1), np.sum(o * v, axis=1))
         return theta, azimuth
+
     ti, ai = angles(wi)
     tr, ar = angles(wr)
     return ti, tr, np.angle(np.exp(1j * (ar - ai)))
@@ -73,13 +79,14 @@ def grid(p, shift=0.0):
 
 # --- fiber frame ------------------------------------------------------------------------
 
+
 def test_frame_known_configurations():
     z = np.array([0.0, 0.0, 1.0])
     x = np.array([1.0, 0.0, 0.0])
     y = np.array([0.0, 1.0, 0.0])
     assert fiber_angles(x, y, z) == pytest.approx((0.0, 0.0, math.pi / 2), abs=1e-15)  # CCW about u
     assert fiber_angles(y, x, z) == pytest.approx((0.0, 0.0, -math.pi / 2), abs=1e-15)
-    assert fiber_angles(x, x, z) == pytest.approx((0.0, 0.0, 0.0), abs=1e-15)   # back toward the light
+    assert fiber_angles(x, x, z) == pytest.approx((0.0, 0.0, 0.0), abs=1e-15)  # back toward the light
     assert fiber_angles(x, -x, z) == pytest.approx((0.0, 0.0, math.pi), abs=1e-15)  # straight through
     ti, tr, phi = fiber_angles(np.array([1.0, 0.0, 1.0]), np.array([0.0, -2.0, -2.0 * math.sqrt(3)]), 3 * z)
     assert (ti, tr, phi) == pytest.approx((math.pi / 4, -math.pi / 3, -math.pi / 2), abs=1e-14)
@@ -102,11 +109,13 @@ def test_frame_degenerate_cases_are_finite():
     side = np.array([0.8, 0.6, 0.0], np.float32)
     # ω along ±u (also after float32 rounding): θ = ±90°, φ = 0.
     side_theta = math.asin(float(np.dot(side, u_unit)))
-    for wi, wr, expected in ((u_unit, side, (math.pi / 2, side_theta)),
-                             (side, -u_unit, (side_theta, -math.pi / 2)),
-                             (u, u, (math.pi / 2, math.pi / 2)),
-                             (-2 * u, u, (-math.pi / 2, math.pi / 2)),
-                             (u_unit, -u_unit, (math.pi / 2, -math.pi / 2))):
+    for wi, wr, expected in (
+        (u_unit, side, (math.pi / 2, side_theta)),
+        (side, -u_unit, (side_theta, -math.pi / 2)),
+        (u, u, (math.pi / 2, math.pi / 2)),
+        (-2 * u, u, (-math.pi / 2, math.pi / 2)),
+        (u_unit, -u_unit, (math.pi / 2, -math.pi / 2)),
+    ):
         ti, tr, phi = fiber_angles(wi, wr, u)
         assert phi == 0.0
         assert (ti, tr) == pytest.approx(expected, abs=1e-6)
@@ -118,6 +127,7 @@ def test_frame_degenerate_cases_are_finite():
 
 
 # --- the formulas ------------------------------------------------------------------------
+
 
 def test_eval_components_matches_model_formulas():
     rng = np.random.default_rng(3)
@@ -138,8 +148,10 @@ def test_component_names():
     assert [artist.R, artist.TT, artist.TRT, artist.G] == [0, 1, 2, 3]
 
 
-@pytest.mark.parametrize("lobe,offset", [(artist.R, L.R_OFFSET), (artist.TT, L.TT_OFFSET),
-                                         (artist.TRT, L.TRT_OFFSET), (artist.G, L.TRT_OFFSET)])
+@pytest.mark.parametrize(
+    "lobe,offset",
+    [(artist.R, L.R_OFFSET), (artist.TT, L.TT_OFFSET), (artist.TRT, L.TRT_OFFSET), (artist.G, L.TRT_OFFSET)],
+)
 def test_longitudinal_peak_sits_at_the_offset(lobe, offset):
     p = default_row()
     th = np.linspace(-0.5, 0.5, 20001)  # step 5e-5 rad
@@ -182,6 +194,7 @@ def test_specular_and_subspecular_azimuth_is_cos_half_phi():
 
 # --- robustness --------------------------------------------------------------------------
 
+
 def edge_rows():
     """Rows with every width at 0, at NaN, and with huge scales/colors."""
     rows = []
@@ -196,7 +209,7 @@ def edge_rows():
     huge = default_row()
     for col in (L.R_SCALE, L.TT_SCALE, L.TRT_SCALE, L.G_SCALE):
         huge[col] = 1e6
-    huge[L.R_COLOR:L.G_COLOR + 3] = 50.0
+    huge[L.R_COLOR : L.G_COLOR + 3] = 50.0
     rows.append(huge)
     return rows
 
@@ -220,9 +233,15 @@ def test_negative_colors_or_scales_act_as_zero():
     assert np.all(f[artist.R] == 0.0) and f[artist.TT, 0] == 0.0 and f[artist.TT, 1] > 0.0
 
 
-@pytest.mark.parametrize("column,zeroed", [(L.R_SCALE, {artist.R}), (L.TT_SCALE, {artist.TT}),
-                                           (L.TRT_SCALE, {artist.TRT}),  # glint scale is independent
-                                           (L.G_SCALE, {artist.G})])
+@pytest.mark.parametrize(
+    "column,zeroed",
+    [
+        (L.R_SCALE, {artist.R}),
+        (L.TT_SCALE, {artist.TT}),
+        (L.TRT_SCALE, {artist.TRT}),  # glint scale is independent
+        (L.G_SCALE, {artist.G}),
+    ],
+)
 def test_scale_zero_removes_exactly_that_component(column, zeroed):
     base = default_row()
     off = base.copy()
@@ -238,7 +257,7 @@ def test_scale_zero_removes_exactly_that_component(column, zeroed):
 def test_subspecular_color_does_not_tint_the_glints():
     base = default_row()
     off = base.copy()
-    off[L.TRT_COLOR:L.TRT_COLOR + 3] = 0.0
+    off[L.TRT_COLOR : L.TRT_COLOR + 3] = 0.0
     f_base, f_off = grid(base), grid(off)
     assert np.all(f_off[:, artist.TRT] == 0.0)
     assert np.array_equal(f_off[:, artist.G], f_base[:, artist.G])
@@ -263,7 +282,9 @@ def test_roughness_changes_width_not_brightness(column, lobe, offset, peak_phi, 
     wide[column] = new_width
     alpha = float(base[offset])
     phi = float(base[L.G_ANGLE]) if peak_phi is None else peak_phi
-    np.testing.assert_array_equal(scalar(alpha, alpha, phi, wide)[lobe], scalar(alpha, alpha, phi, base)[lobe])
+    np.testing.assert_array_equal(
+        scalar(alpha, alpha, phi, wide)[lobe], scalar(alpha, alpha, phi, base)[lobe]
+    )
     # The peak is exactly C·I; away from it the width does matter.
     weight = np.array([artist.lobe_weight(base, lobe, c) for c in range(3)])
     peak_scale = 1.0
@@ -276,10 +297,13 @@ def test_roughness_changes_width_not_brightness(column, lobe, offset, peak_phi, 
 
 # --- glint shift -------------------------------------------------------------------------
 
+
 def test_glint_shift_deterministic_in_range_and_uniform():
     v = D(45)
     shifts = np.array([artist.glint_shift(c, 2024, v) for c in range(20000)])
-    again = np.array([artist.glint_shift(np.int32(c), np.int64(2024), np.float32(v)) for c in range(0, 20000, 97)])
+    again = np.array(
+        [artist.glint_shift(np.int32(c), np.int64(2024), np.float32(v)) for c in range(0, 20000, 97)]
+    )
     np.testing.assert_allclose(again, shifts[::97], rtol=1e-6)  # v rounded to float32 only
     assert np.all(shifts >= -v) and np.all(shifts <= v)
     # Uniform: chi-square over 20 bins (df 19; 99.99% quantile ≈ 50.8).
@@ -297,13 +321,15 @@ def test_glint_shift_deterministic_in_range_and_uniform():
 
 # --- batch kernel ------------------------------------------------------------------------
 
+
 def random_batch(k, rng):
     def unit(n):
         a = rng.normal(size=(n, 3))
         return (a / np.linalg.norm(a, axis=1, keepdims=True)).astype(np.float32)
+
     wi, wr, tangent = unit(k), unit(k), unit(k)
-    tangent[:5] = 0.0          # degenerate tangents
-    wi[5:10] = tangent[5:10]   # light along the fiber
+    tangent[:5] = 0.0  # degenerate tangents
+    wi[5:10] = tangent[5:10]  # light along the fiber
     wr[10:15] = -tangent[10:15]
     return wi, wr, tangent
 
@@ -315,7 +341,7 @@ def test_shade_equals_scalar_and_model():
     single = np.stack([default_row() for _ in range(3)])
     single[1, L.R_ROUGHNESS] = 0.0
     single[1, L.G_VARIATION] = D(10)
-    single[2, L.TT_COLOR:L.TT_COLOR + 3] = (2.0, 0.0, 0.5)
+    single[2, L.TT_COLOR : L.TT_COLOR + 3] = (2.0, 0.0, 0.5)
     curve = rng.integers(0, 3, k).astype(np.int32)
     seed = 99
     out = artist.shade(wi, wr, tangent, curve, single, seed)
@@ -331,13 +357,21 @@ def test_shade_equals_scalar_and_model():
     np.testing.assert_allclose(out[:5], expected[:5], rtol=1e-6)
     for i in range(5):
         np.testing.assert_allclose(
-            out[i], scalar(0.0, 0.0, 0.0, single[curve[i]],
-                           artist.glint_shift(int(curve[i]), seed, float(single[curve[i], L.G_VARIATION]))),
-            rtol=1e-6)
+            out[i],
+            scalar(
+                0.0,
+                0.0,
+                0.0,
+                single[curve[i]],
+                artist.glint_shift(int(curve[i]), seed, float(single[curve[i], L.G_VARIATION])),
+            ),
+            rtol=1e-6,
+        )
     # Against the numpy model on the regular rows.
     regular = slice(15, k)
-    ti, tr, phi = reference_angles(wi[regular].astype(np.float64), wr[regular].astype(np.float64),
-                                   tangent[regular].astype(np.float64))
+    ti, tr, phi = reference_angles(
+        wi[regular].astype(np.float64), wr[regular].astype(np.float64), tangent[regular].astype(np.float64)
+    )
     for c in range(3):
         rows = np.nonzero(curve[regular] == c)[0]
         shifts = np.array([artist.glint_shift(c, seed, float(single[c, L.G_VARIATION]))])

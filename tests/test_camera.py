@@ -9,10 +9,16 @@ from usdhair.rendering.camera import CameraModel
 
 
 def camera(projection="perspective", to_world=None, **kw):
-    fields = dict(to_world=np.eye(4) if to_world is None else to_world, projection=projection,
-                  focal_length=50.0, horizontal_aperture=36.0, vertical_aperture=24.0,
-                  horizontal_aperture_offset=0.0, vertical_aperture_offset=0.0,
-                  clipping_range=(0.1, 1000.0))
+    fields = dict(
+        to_world=np.eye(4) if to_world is None else to_world,
+        projection=projection,
+        focal_length=50.0,
+        horizontal_aperture=36.0,
+        vertical_aperture=24.0,
+        horizontal_aperture_offset=0.0,
+        vertical_aperture_offset=0.0,
+        clipping_range=(0.1, 1000.0),
+    )
     fields.update(kw)
     return SimpleNamespace(**fields)
 

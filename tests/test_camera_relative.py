@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import usdhair
-from pxr import Gf, Usd, UsdGeom, UsdLux
-
 from usdhair.usd.scene import extract_scene
+
+from pxr import Gf, Usd, UsdGeom, UsdLux
 
 
 def shot(offset: float) -> Usd.Stage:

@@ -31,8 +31,11 @@ def run(argv, capsys):
 
 def refused(argv, capsys, tmp_path, expected):
     code, _, err = run(argv, capsys)
-    lines = [line for line in err.splitlines() if line.strip() and not line.startswith("usage")
-             and not line.startswith(" ")]
+    lines = [
+        line
+        for line in err.splitlines()
+        if line.strip() and not line.startswith("usage") and not line.startswith(" ")
+    ]
     assert code == 2 and "Traceback" not in err, err
     assert len(lines) == 1 and expected in lines[0], err
     assert not [p for p in os.listdir(tmp_path) if p.endswith((".exr", ".png"))]
@@ -43,18 +46,31 @@ def test_version():
     assert proc.returncode == 0 and proc.stdout.strip() == f"usdhair {__version__}", proc
 
 
-@pytest.mark.parametrize("argv, expected", [
-    (["--threads", "0"], "--threads"),
-    (["--threads", "100000"], "at most"),
-    (["-j", "two"], "-j/--threads"),
-    (["-v", "3"], "must be 0, 1 or 2"),
-    (["-q", "-v", "2"], "disagree"),
-    (["--res", "16", "0"], "--res: resolution out of range"),
-    (["--res", "16", "x"], "--res: expected two whole numbers"),
-    (["--res", "16", "12", "--resolution", "8x8"], "not both"),
-    (["-o", "{tmp}/shot.$F4.exr"], "give --frame"),
-], ids=["threads_0", "threads_too_many", "threads_text", "verbose_3", "quiet_and_verbose", "res_0",
-        "res_text", "res_and_resolution", "token_without_frame"])
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["--threads", "0"], "--threads"),
+        (["--threads", "100000"], "at most"),
+        (["-j", "two"], "-j/--threads"),
+        (["-v", "3"], "must be 0, 1 or 2"),
+        (["-q", "-v", "2"], "disagree"),
+        (["--res", "16", "0"], "--res: resolution out of range"),
+        (["--res", "16", "x"], "--res: expected two whole numbers"),
+        (["--res", "16", "12", "--resolution", "8x8"], "not both"),
+        (["-o", "{tmp}/shot.$F4.exr"], "give --frame"),
+    ],
+    ids=[
+        "threads_0",
+        "threads_too_many",
+        "threads_text",
+        "verbose_3",
+        "quiet_and_verbose",
+        "res_0",
+        "res_text",
+        "res_and_resolution",
+        "token_without_frame",
+    ],
+)
 def test_bad_values_are_one_line_and_nothing_is_written(tmp_path, capsys, argv, expected):
     argv = [a.format(tmp=tmp_path) for a in argv]
     if "-o" not in argv:
@@ -62,13 +78,16 @@ def test_bad_values_are_one_line_and_nothing_is_written(tmp_path, capsys, argv, 
     refused(["render", STAGE, "--spp", "1", *argv], capsys, tmp_path, expected)
 
 
-@pytest.mark.parametrize("name, frame, expected", [
-    ("shot.$F4.exr", "12", "shot.0012.exr"),
-    ("shot.$F.exr", "12", "shot.12.exr"),
-    ("shot.####.exr", "7", "shot.0007.exr"),
-    ("shot_$F2_#.exr", "-3", "shot_-3_-3.exr"),
-    ("shot.####.exr", "1.5", "shot.0001.5.exr"),   # a fraction is kept: no two frames share a name
-])
+@pytest.mark.parametrize(
+    "name, frame, expected",
+    [
+        ("shot.$F4.exr", "12", "shot.0012.exr"),
+        ("shot.$F.exr", "12", "shot.12.exr"),
+        ("shot.####.exr", "7", "shot.0007.exr"),
+        ("shot_$F2_#.exr", "-3", "shot_-3_-3.exr"),
+        ("shot.####.exr", "1.5", "shot.0001.5.exr"),  # a fraction is kept: no two frames share a name
+    ],
+)
 def test_frame_tokens_in_the_output_name(tmp_path, capsys, name, frame, expected):
     code, _, err = run(["render", STAGE, "-o", tmp_path / name, "--frame", frame, *FAST, "-q"], capsys)
     assert code == 0, err
@@ -80,8 +99,24 @@ def test_res_and_threads_render(tmp_path, capsys):
 
     before = numba.get_num_threads()
     try:
-        code, _, err = run(["render", STAGE, "-o", tmp_path / "x.exr", "--spp", "1", "--res", "20", "10",
-                            "-j", "1", "-q", "--no-preview"], capsys)
+        code, _, err = run(
+            [
+                "render",
+                STAGE,
+                "-o",
+                tmp_path / "x.exr",
+                "--spp",
+                "1",
+                "--res",
+                "20",
+                "10",
+                "-j",
+                "1",
+                "-q",
+                "--no-preview",
+            ],
+            capsys,
+        )
         assert code == 0, err
         assert numba.get_num_threads() == 1
     finally:
@@ -90,24 +125,71 @@ def test_res_and_threads_render(tmp_path, capsys):
 
 
 def test_without_a_terminal_progress_is_plain_lines_and_verbose_2_shows_the_settings(tmp_path, capsys):
-    code, out, err = run(["render", STAGE, "-o", tmp_path / "x.exr", "--spp", "2", "--resolution", "16x12",
-                          "--no-preview", "-v", "2"], capsys)
+    code, out, err = run(
+        [
+            "render",
+            STAGE,
+            "-o",
+            tmp_path / "x.exr",
+            "--spp",
+            "2",
+            "--resolution",
+            "16x12",
+            "--no-preview",
+            "-v",
+            "2",
+        ],
+        capsys,
+    )
     assert code == 0, err
     lines = err.splitlines()
     assert lines[0].startswith(f"usdhair: rendering {STAGE} to {tmp_path / 'x.exr'}: 16x12, 2 spp"), err
-    assert lines[1].startswith("usdhair: 0/2 samples, "), err      # before the first pass
+    assert lines[1].startswith("usdhair: 0/2 samples, "), err  # before the first pass
     assert "\r" not in err and "usdhair: wrote" in out
 
 
 def test_a_range_shows_the_settings_once_and_progress_for_every_frame(tmp_path, capsys):
-    code, _, err = run(["render", STAGE, "-o", tmp_path / "r.$F4.exr", "-f", "1-2", "--spp", "1",
-                        "--res", "16", "12", "--no-preview", "-v", "2"], capsys)
+    code, _, err = run(
+        [
+            "render",
+            STAGE,
+            "-o",
+            tmp_path / "r.$F4.exr",
+            "-f",
+            "1-2",
+            "--spp",
+            "1",
+            "--res",
+            "16",
+            "12",
+            "--no-preview",
+            "-v",
+            "2",
+        ],
+        capsys,
+    )
     assert code == 0, err
     assert err.count("usdhair: rendering ") == 1 and "and 1 more frame(s): 16x12" in err, err
     assert err.count("usdhair: 0/1 samples") == 2, err
     assert sorted(os.listdir(tmp_path)) == ["r.0001.exr", "r.0002.exr"]
-    code, out, err = run(["render", STAGE, "-o", tmp_path / "r.$F4.exr", "-f", "1-2", "--spp", "1",
-                          "--res", "16", "12", "--no-preview", "-q"], capsys)
+    code, out, err = run(
+        [
+            "render",
+            STAGE,
+            "-o",
+            tmp_path / "r.$F4.exr",
+            "-f",
+            "1-2",
+            "--spp",
+            "1",
+            "--res",
+            "16",
+            "12",
+            "--no-preview",
+            "-q",
+        ],
+        capsys,
+    )
     assert code == 0 and err == "" and out == "", (out, err)
 
 
@@ -124,4 +206,4 @@ def test_progress_lines_are_periodic_with_an_eta():
     slow = progress_mod.ProgressLines(quiet, period=3600.0)
     for done in range(5):
         slow(done, 4)
-    assert len(quiet.getvalue().splitlines()) == 1   # only the first, within the period
+    assert len(quiet.getvalue().splitlines()) == 1  # only the first, within the period

@@ -10,10 +10,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import typical_artist_row
 from numba import njit, prange
 
 from usdhair.shading import artist, dual, dual_tables
-from conftest import typical_artist_row
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles
 
@@ -22,6 +22,7 @@ X_AXIS = np.array([1.0, 0.0, 0.0])
 
 
 # --- parameter sets -------------------------------------------------------------------
+
 
 def artist_row():
     return typical_artist_row()
@@ -38,9 +39,9 @@ def forward_row():
 def ms_row(df=0.7, db=0.7):
     q = np.zeros(L.MS_SIZE)
     q[L.MS_ENABLE], q[L.MS_FORWARD_DENSITY], q[L.MS_BACKWARD_DENSITY] = 1.0, df, db
-    q[L.VD_COLOR:L.VD_COLOR + 3] = 1.0
+    q[L.VD_COLOR : L.VD_COLOR + 3] = 1.0
     q[L.VD_SCALE], q[L.VD_OFFSET], q[L.VD_ROUGHNESS] = 1.0, 0.0, 1.0
-    q[L.VT_COLOR:L.VT_COLOR + 3] = 1.0
+    q[L.VT_COLOR : L.VT_COLOR + 3] = 1.0
     q[L.VT_SCALE] = 1.0
     return q
 
@@ -65,7 +66,9 @@ def scale_all_lobes(p, k):
 
 def direction(theta, azimuth):
     """Unit vector at inclination θ to the +x fiber axis, azimuth measured from +y toward +z."""
-    return np.array([math.sin(theta), math.cos(theta) * math.cos(azimuth), math.cos(theta) * math.sin(azimuth)])
+    return np.array(
+        [math.sin(theta), math.cos(theta) * math.cos(azimuth), math.cos(theta) * math.sin(azimuth)]
+    )
 
 
 class Scene:
@@ -84,9 +87,21 @@ class Scene:
         k = wi.shape[0]
         wr = np.broadcast_to(wr, (k, 3))
         curve = np.zeros(k, np.int32) if curve is None else np.broadcast_to(curve, (k,))
-        return dual.shade(wi, wr, np.broadcast_to(tangent, (k, 3)), curve, self.single, self.ms_single,
-                          self.ms, self.curve_set, self.tables, np.broadcast_to(log_tf, (k, 3)),
-                          np.broadcast_to(sigma2, (k, 3)), np.broadcast_to(dfr, (k,)), seed)
+        return dual.shade(
+            wi,
+            wr,
+            np.broadcast_to(tangent, (k, 3)),
+            curve,
+            self.single,
+            self.ms_single,
+            self.ms,
+            self.curve_set,
+            self.tables,
+            np.broadcast_to(log_tf, (k, 3)),
+            np.broadcast_to(sigma2, (k, 3)),
+            np.broadcast_to(dfr, (k,)),
+            seed,
+        )
 
 
 def random_points(k, seed=0):
@@ -101,6 +116,7 @@ def random_points(k, seed=0):
 
 
 # --- brute force ----------------------------------------------------------------------
+
 
 @njit(cache=True, fastmath=False, parallel=True)
 def brute_lobe_energies(p, theta_i, n_r, n_phi, n_shift):
@@ -129,12 +145,15 @@ def brute_lobe_energies(p, theta_i, n_r, n_phi, n_shift):
 def zinke_backscatter(af, ab, alpha_f, alpha_b, beta2_f, beta2_b, db):
     """docs/model.md's A_b, Δb, σ̄b, re-typed (af clamped to 0.99)."""
     af = min(af, 0.99)
-    one = 1 - af ** 2
-    a_b = ab * af ** 2 / one + ab ** 3 * af ** 2 / one ** 3
-    delta = alpha_b * (1 - 2 * ab ** 2 / one ** 2) + alpha_f * (2 * one ** 2 + 4 * af ** 2 * ab ** 2) / one ** 3
+    one = 1 - af**2
+    a_b = ab * af**2 / one + ab**3 * af**2 / one**3
+    delta = alpha_b * (1 - 2 * ab**2 / one**2) + alpha_f * (2 * one**2 + 4 * af**2 * ab**2) / one**3
     bf, bb = math.sqrt(beta2_f), math.sqrt(beta2_b)
-    sigma = ((1 + db * af ** 2) * (ab * math.sqrt(2 * bf ** 2 + bb ** 2) + ab ** 3 * math.sqrt(2 * bf ** 2 + 3 * bb ** 2))
-             / (ab + ab ** 3 * (2 * bf + 3 * bb)))
+    sigma = (
+        (1 + db * af**2)
+        * (ab * math.sqrt(2 * bf**2 + bb**2) + ab**3 * math.sqrt(2 * bf**2 + 3 * bb**2))
+        / (ab + ab**3 * (2 * bf + 3 * bb))
+    )
     return a_b, float(np.clip(delta, -math.pi / 2, math.pi / 2)), sigma
 
 
@@ -151,6 +170,7 @@ def integrate_over_view(scene, theta_i, log_tf, sigma2, dfr, n_r=1200, n_phi=48)
 
 
 # --- tables ---------------------------------------------------------------------------
+
 
 def test_artist_lobes_are_separable_as_the_tables_assume():
     """The tables integrate wX · M′X(θh) · N′X(φ) / cos²θd; this must be artist's f′X."""
@@ -214,14 +234,21 @@ def test_back_lobe_carries_exactly_a_b():
     """∫ fback cos θr dωr = A_b for any width and centre (dense midpoint in θr; φ is 2π)."""
     table = dual_tables.lobe_norm_table()
     n = 20000
-    for theta_i, center, sigma in [(0.3, 0.05, D(20)), (-1.2, -0.3, D(3)), (0.9, 0.6, D(0.5)), (-0.2, 0.0, 1.5),
-                                   (1.4, 0.2, D(10))]:
+    for theta_i, center, sigma in [
+        (0.3, 0.05, D(20)),
+        (-1.2, -0.3, D(3)),
+        (0.9, 0.6, D(0.5)),
+        (-0.2, 0.0, 1.5),
+        (1.4, 0.2, D(10)),
+    ]:
         theta_r = -math.pi / 2 + (np.arange(n) + 0.5) * math.pi / n
         total = 0.0
         for tr in theta_r:
             inv_c2 = 1 / max(math.cos(0.5 * (tr - theta_i)) ** 2, 1e-4)
-            total += dual_tables.normalized_lobe(table, 0.37, sigma, center, theta_i, 0.5 * (theta_i + tr), inv_c2) \
+            total += (
+                dual_tables.normalized_lobe(table, 0.37, sigma, center, theta_i, 0.5 * (theta_i + tr), inv_c2)
                 * math.cos(tr) ** 2
+            )
         assert total * (math.pi / n) * 2 * math.pi == pytest.approx(0.37, rel=4e-3)
 
 
@@ -234,19 +261,21 @@ def test_shadow_tables():
     forward, typical = scene.curve_set[1], scene.curve_set[0]
     for theta in (-1.5, -0.33, 0.0, 0.71, 1.57):
         dual_tables.interp_rgb(af, forward, theta, out)
-        np.testing.assert_allclose(out, [np.interp(theta, scene.tables.theta, af[forward, :, c]) for c in range(3)],
-                                   rtol=1e-12)
+        np.testing.assert_allclose(
+            out, [np.interp(theta, scene.tables.theta, af[forward, :, c]) for c in range(3)], rtol=1e-12
+        )
     assert np.all(af[forward, :, 0] > af[typical, :, 0])  # the forward set sends more light on
 
 
 # --- sets and cache -------------------------------------------------------------------
 
+
 def test_assign_sets_one_per_distinct_set():
     a, b = artist_row(), forward_row()
     ms = np.tile(ms_row(), (6, 1))
     ms[3, L.MS_ENABLE] = 0.0
-    ms[4, L.MS_BACKWARD_DENSITY] = 0.5       # same row, other d_b: its own set (σ̄b needs d_b)
-    ms[5, L.VD_SCALE] = 3.0                  # adjustments are per curve, not per set
+    ms[4, L.MS_BACKWARD_DENSITY] = 0.5  # same row, other d_b: its own set (σ̄b needs d_b)
+    ms[5, L.VD_SCALE] = 3.0  # adjustments are per curve, not per set
     rows, db, curve_set = dual.assign_sets(np.stack([a, b, a, b, a, a]), ms)
     assert len(rows) == 3
     assert curve_set[3] == -1
@@ -260,7 +289,7 @@ def test_assign_sets_merges_primvar_variation_to_max_sets():
     rng = np.random.default_rng(2)
     n = 600
     rows = np.tile(artist_row(), (n, 1))
-    rows[:, L.TT_COLOR:L.TT_COLOR + 3] *= rng.uniform(0.6, 1.4, (n, 1))      # per-strand primvar
+    rows[:, L.TT_COLOR : L.TT_COLOR + 3] *= rng.uniform(0.6, 1.4, (n, 1))  # per-strand primvar
     rows[:, L.R_ROUGHNESS] = D(7) + rng.uniform(-D(2), D(2), n)
     ms = np.tile(ms_row(), (n, 1))
     set_rows, set_db, curve_set = dual.assign_sets(rows, ms, max_sets=16)
@@ -279,8 +308,21 @@ def test_assign_sets_nothing_enabled():
     assert rows.shape == (0, L.SINGLE_SIZE) and list(curve_set) == [-1, -1]
     tables = dual.build_tables(rows, db)
     wi, wr, log_tf, sigma2, dfr = random_points(8)
-    out = dual.shade(wi, wr, wr, np.zeros(8, np.int32), np.stack([artist_row()] * 2), np.stack([artist_row()] * 2),
-                     ms, curve_set, tables, log_tf, sigma2, dfr, 1)
+    out = dual.shade(
+        wi,
+        wr,
+        wr,
+        np.zeros(8, np.int32),
+        np.stack([artist_row()] * 2),
+        np.stack([artist_row()] * 2),
+        ms,
+        curve_set,
+        tables,
+        log_tf,
+        sigma2,
+        dfr,
+        1,
+    )
     assert np.all(out[:, 4:] == 0) and np.all(out[:, :4] >= 0)
 
 
@@ -301,6 +343,7 @@ def test_cache_rebuilds_only_changed_sets():
 
 
 # --- shading --------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("k", [4.0, 0.05])
 def test_multiple_scattering_invariant_to_overall_scale(k):
@@ -333,16 +376,16 @@ def supernatural_rows():
     base = artist_row()
     p = base.copy()
     p[[L.R_SCALE, L.TT_SCALE, L.TRT_SCALE]] = 60.0
-    p[L.TT_COLOR:L.TT_COLOR + 3] = (4.0, 2.5, 9.0)
+    p[L.TT_COLOR : L.TT_COLOR + 3] = (4.0, 2.5, 9.0)
     yield "huge scales, colors > 1", p
     p = base.copy()
-    p[L.R_COLOR:L.R_COLOR + 3] = 1e-5
-    p[L.TRT_COLOR:L.TRT_COLOR + 3] = 1e-5
-    p[L.G_COLOR:L.G_COLOR + 3] = 1e-5
+    p[L.R_COLOR : L.R_COLOR + 3] = 1e-5
+    p[L.TRT_COLOR : L.TRT_COLOR + 3] = 1e-5
+    p[L.G_COLOR : L.G_COLOR + 3] = 1e-5
     yield "all but transmission near black", p
     p = base.copy()
     for c in (L.R_COLOR, L.TT_COLOR, L.TRT_COLOR, L.G_COLOR):
-        p[c:c + 3] = (1e-7, 3e-7, 2e-7)
+        p[c : c + 3] = (1e-7, 3e-7, 2e-7)
     yield "everything near black", p
     p = base.copy()
     p[[L.R_ROUGHNESS, L.TT_ROUGHNESS, L.TRT_ROUGHNESS, L.TT_SPREAD, L.G_SPREAD]] = 0.0
@@ -360,8 +403,20 @@ def supernatural_rows():
 def test_supernatural_settings_stay_finite_and_bounded(name, row):
     scene = Scene(artist_row(), row)
     t = scene.tables
-    for field in ("rho_max", "af", "ab", "alpha_f", "beta2_f", "alpha_b", "beta2_b", "A_b", "delta_b",
-                  "sigma_b", "ng", "fs_energy"):
+    for field in (
+        "rho_max",
+        "af",
+        "ab",
+        "alpha_f",
+        "beta2_f",
+        "alpha_b",
+        "beta2_b",
+        "A_b",
+        "delta_b",
+        "sigma_b",
+        "ng",
+        "fs_energy",
+    ):
         assert np.all(np.isfinite(getattr(t, field))), field
     for field in ("af", "ab", "beta2_f", "beta2_b", "A_b", "sigma_b", "fs_energy"):
         assert np.all(getattr(t, field) >= 0), field
@@ -379,7 +434,9 @@ def test_supernatural_settings_stay_finite_and_bounded(name, row):
     # behind hair (Tf = 0.5); lit directly, the backscatter carries exactly db·Ab (which is
     # legitimately ~0 when the normalized fiber sends everything forward)
     for theta_i in (-1.2, 0.0, 0.7):
-        scattered = integrate_over_view(scene, theta_i, np.log([0.5] * 3), [0.02] * 3, 0.0)[4:].sum(axis=0).max()
+        scattered = (
+            integrate_over_view(scene, theta_i, np.log([0.5] * 3), [0.02] * 3, 0.0)[4:].sum(axis=0).max()
+        )
         assert 0.05 < scattered < 5.0, (theta_i, scattered)
         direct = integrate_over_view(scene, theta_i, 0.0, 0.0, 1.0)[4]
         a_b = [np.interp(theta_i, t.theta, t.A_b[0, :, c]) for c in range(3)]
@@ -407,12 +464,14 @@ def test_volume_diffuse_offset_moves_the_backscatter_peak_only():
     for offset in (0.0, shift):
         ms[L.VD_OFFSET] = offset
         scene = Scene(artist_row(), ms=ms)
-        results.append((scene.shade(wi, wr, 0.0, 0.0, 1.0), scene.shade(wi, wr, np.log([0.3] * 3), [0.05] * 3, 0.0)))
+        results.append(
+            (scene.shade(wi, wr, 0.0, 0.0, 1.0), scene.shade(wi, wr, np.log([0.3] * 3), [0.05] * 3, 0.0))
+        )
     theta_h = 0.5 * (theta_i + theta_r)
-    for (before, after) in zip(results[0], results[1]):
+    for before, after in zip(results[0], results[1]):
         np.testing.assert_array_equal(np.delete(after, 4, axis=1), np.delete(before, 4, axis=1))
         for c in range(3):
-            peak_before = theta_h[np.argmax(before[:, 4, c] * cos2_d)]   # undo 1/cos²θd: a Gaussian in θh
+            peak_before = theta_h[np.argmax(before[:, 4, c] * cos2_d)]  # undo 1/cos²θd: a Gaussian in θh
             peak_after = theta_h[np.argmax(after[:, 4, c] * cos2_d)]
             assert peak_after - peak_before == pytest.approx(shift, abs=D(0.1))
     # and its energy is unchanged (the lobe is renormalized wherever it points)
@@ -431,7 +490,7 @@ def reference_beauty(scene, wi, wr, log_tf, sigma2, dfr, seed):
     p, q = scene.single[0], scene.ms[0]
     s = scene.curve_set[0]
     ti, tr, phi = fiber_angles(wi, wr, X_AXIS)
-    th, inv_c2 = 0.5 * (ti + tr), 1 / max(math.cos(0.5 * (tr - ti)) ** 2, 1e-4)
+    th = 0.5 * (ti + tr)
     f = np.empty(3)
     artist.eval_total(ti, tr, phi, p, artist.glint_shift(0, seed, p[L.G_VARIATION]), f)
     at = lambda table, c: np.interp(ti, t.theta, table[s, :, c])
@@ -460,14 +519,14 @@ def reference_beauty(scene, wi, wr, log_tf, sigma2, dfr, seed):
         width = max(at(t.sigma_b, c) * q[L.VD_ROUGHNESS], L.ROUGHNESS_FLOOR)
         back = q[L.VD_COLOR + c] * q[L.VD_SCALE]
         f_direct = f[c] + db * back * fback(a_b, width, center)
-        f_scatter = fs + math.pi * db * back * fback(a_b, math.sqrt(width ** 2 + sigma2[c]), center)
+        f_scatter = fs + math.pi * db * back * fback(a_b, math.sqrt(width**2 + sigma2[c]), center)
         beauty[c] = dfr * f_direct + max(tf - dfr, 0) * df * f_scatter
     return beauty
 
 
 def test_components_sum_to_beauty():
     ms = ms_row()
-    ms[L.VD_COLOR:L.VD_COLOR + 3] = (0.9, 1.2, 0.5)
+    ms[L.VD_COLOR : L.VD_COLOR + 3] = (0.9, 1.2, 0.5)
     ms[L.VD_OFFSET], ms[L.VD_ROUGHNESS], ms[L.VT_SCALE] = D(4), 1.6, 0.8
     scene = Scene(artist_row(), forward_row(), ms)
     wi, wr, log_tf, sigma2, dfr = random_points(60, seed=8)
@@ -479,7 +538,9 @@ def test_components_sum_to_beauty():
     f = np.empty(3)
     for k in range(len(wi)):
         ti, tr, phi = fiber_angles(wi[k], wr[k], X_AXIS)
-        artist.eval_total(ti, tr, phi, scene.single[0], artist.glint_shift(0, 11, scene.single[0, L.G_VARIATION]), f)
+        artist.eval_total(
+            ti, tr, phi, scene.single[0], artist.glint_shift(0, 11, scene.single[0, L.G_VARIATION]), f
+        )
         np.testing.assert_allclose(out[k, :4].sum(axis=0), dfr[k] * f, rtol=2e-6, atol=1e-30)
 
 
@@ -495,6 +556,7 @@ def test_disabled_curves_get_only_direct_components():
 
 
 # --- slab of parallel hair: dual scattering against Monte Carlo ----------------------
+
 
 @njit(cache=True, fastmath=False)
 def _lerp_uniform(values, x):
@@ -563,14 +625,18 @@ def slab_monte_carlo(p, rho_max, n_photons, depth, wi, lobe_prob, phi_pdf, phi_c
             b = min(int(abs_phi / math.pi * n_bins), n_bins - 1)
             for x in range(4):
                 t = (0.5 * (theta_in + theta_out) - alphas[x]) / betas[x]
-                theta_pdf = 0.5 * math.exp(-0.5 * t * t) / (betas[x] * math.sqrt(2.0 * math.pi))  # dθr = 2 dθh
+                theta_pdf = (
+                    0.5 * math.exp(-0.5 * t * t) / (betas[x] * math.sqrt(2.0 * math.pi))
+                )  # dθr = 2 dθh
                 pdf += lobe_prob[x] * theta_pdf * phi_pdf[x, b]
             artist.eval_total(theta_in, theta_out, phi, p, v * (2.0 * np.random.random() - 1.0), f)
             co = math.cos(theta_out)
             norm = 1.0 / _lerp_uniform(rho_max, theta_in)
             for c in range(3):
                 weight[c] *= f[c] * co * co / pdf * norm
-            azimuth = math.atan2(-d[2], -d[1]) + phi   # about +x, from +y toward +z, of the direction to the source
+            azimuth = (
+                math.atan2(-d[2], -d[1]) + phi
+            )  # about +x, from +y toward +z, of the direction to the source
             d[0], d[1], d[2] = math.sin(theta_out), co * math.cos(azimuth), co * math.sin(azimuth)
             w_max = max(weight[0], max(weight[1], weight[2]))
             if w_max < 0.05:  # Russian roulette
@@ -588,8 +654,12 @@ def phi_proposal(p, n_bins=512, n_shift=24):
     shifts = -v + (np.arange(n_shift) + 0.5) * 2 * v / n_shift
     pdf, cdf = np.zeros((4, n_bins)), np.zeros((4, n_bins + 1))
     for x in range(4):
-        vals = np.array([np.mean([artist.n_prime(p, x, c, s) for s in (shifts if x == artist.G else [0.0])])
-                         for c in centers])
+        vals = np.array(
+            [
+                np.mean([artist.n_prime(p, x, c, s) for s in (shifts if x == artist.G else [0.0])])
+                for c in centers
+            ]
+        )
         vals += 0.01 * vals.max()
         pdf[x] = vals / (2 * vals.sum() * math.pi / n_bins)
         cdf[x, 1:] = np.cumsum(vals) / vals.sum()
@@ -633,7 +703,7 @@ def dual_scattering_energy(scene, wi, depth, n_theta=32, n_az=48, n_depth=16, ba
     k = np.cos(np.arcsin(wr[:, 0])) / mu_r
     xd, wd = np.polynomial.legendre.leggauss(n_depth)
     y_max = -np.expm1(-k * depth)
-    y = 0.5 * y_max[:, None] * (xd + 1)              # y = 1 − exp(−k z): hit depths by inverse CDF
+    y = 0.5 * y_max[:, None] * (xd + 1)  # y = 1 − exp(−k z): hit depths by inverse CDF
     w_y = 0.5 * y_max[:, None] * wd
     z_hit = -np.log1p(-y) / k[:, None]
     z_light = np.where(wr[:, 2:3] > 0, z_hit, depth - z_hit)
@@ -648,15 +718,22 @@ def dual_scattering_energy(scene, wi, depth, n_theta=32, n_az=48, n_depth=16, ba
         wanted = backscatter(af_i, ab_i, a_b_i, lam_behind)
         ab_scale = np.where(a_b_i > 0, wanted / np.where(a_b_i > 0, a_b_i, 1.0), 0.0)  # (dirs, depth, 3)
     n = np.arange(n_max)
-    log_p = -lam[..., None] + n * np.log(np.maximum(lam[..., None], 1e-300)) - np.cumsum(np.log(np.maximum(n, 1)))
-    prob = np.exp(log_p)                                 # (dirs, depth, n)
+    log_p = (
+        -lam[..., None] + n * np.log(np.maximum(lam[..., None], 1e-300)) - np.cumsum(np.log(np.maximum(n, 1)))
+    )
+    prob = np.exp(log_p)  # (dirs, depth, n)
     radiance = np.zeros((len(wr), 6, 3))
     shadow = np.tile(n, len(wr))
     for q in range(n_depth):  # one batch per depth node keeps memory small
         strand = (np.arange(len(shadow)) + q) % SLAB_STRANDS
-        out = scene.shade(np.tile(wi, (len(shadow), 1)), np.repeat(wr, n_max, axis=0),
-                          shadow[:, None] * np.log(af_i), shadow[:, None] * beta2_i,
-                          (shadow == 0).astype(np.float64), curve=strand).astype(np.float64)
+        out = scene.shade(
+            np.tile(wi, (len(shadow), 1)),
+            np.repeat(wr, n_max, axis=0),
+            shadow[:, None] * np.log(af_i),
+            shadow[:, None] * beta2_i,
+            (shadow == 0).astype(np.float64),
+            curve=strand,
+        ).astype(np.float64)
         out = out.reshape(len(wr), n_max, 6, 3)
         if ab_scale is not None:
             out[:, :, 4, :] *= ab_scale[:, q][:, None, :]
@@ -699,8 +776,9 @@ def test_slab_dual_scattering_against_monte_carlo():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("depth, theta_deg, azimuth_deg", [(1.0, 20, 60), (2.0, -40, 80), (2.0, 10, 70),
-                                                          (4.0, 20, 60)])
+@pytest.mark.parametrize(
+    "depth, theta_deg, azimuth_deg", [(1.0, 20, 60), (2.0, -40, 80), (2.0, 10, 70), (4.0, 20, 60)]
+)
 def test_slab_dual_scattering_against_monte_carlo_converged(depth, theta_deg, azimuth_deg):
     scene = slab_scene(forward_row())
     wi = direction(D(theta_deg), D(azimuth_deg))

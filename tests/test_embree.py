@@ -10,8 +10,11 @@ from usdhair.embree import binding as E
 
 def _triangle_scene():
     scene = E.EmbreeScene()
-    scene.add_triangles(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32),
-                        np.array([[0, 1, 2]], np.uint32), np.array([7], np.int32))
+    scene.add_triangles(
+        np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32),
+        np.array([[0, 1, 2]], np.uint32),
+        np.array([7], np.int32),
+    )
     scene.commit()
     return scene
 
@@ -21,9 +24,9 @@ def _rayhit_block(origin, direction):
     words = block.view(np.uint32)
     floats = block.view(np.float32)
     words[:] = 0xABCDABCD  # sentinel: which words does Embree write?
-    floats[E.W_ORG:E.W_ORG + 3] = origin
+    floats[E.W_ORG : E.W_ORG + 3] = origin
     floats[E.W_TNEAR] = 0.0
-    floats[E.W_DIR:E.W_DIR + 3] = direction
+    floats[E.W_DIR : E.W_DIR + 3] = direction
     floats[E.W_TIME] = 0.0
     floats[E.W_TFAR] = np.inf
     words[E.W_MASK] = 0xFFFFFFFF
@@ -48,14 +51,21 @@ def test_struct_sizes_match_embree_4_headers():
 def test_word_offsets_agree_with_the_ctypes_structs():
     hit = E.RTCRayHit.hit.offset
     assert hit == 48
-    pairs = [(E.W_ORG, E.RTCRay.org_x.offset), (E.W_TNEAR, E.RTCRay.tnear.offset),
-             (E.W_DIR, E.RTCRay.dir_x.offset), (E.W_TFAR, E.RTCRay.tfar.offset),
-             (E.W_MASK, E.RTCRay.mask.offset), (E.W_FLAGS, E.RTCRay.flags.offset),
-             (E.W_NG, hit + E.RTCHit.Ng_x.offset), (E.W_U, hit + E.RTCHit.u.offset),
-             (E.W_V, hit + E.RTCHit.v.offset), (E.W_PRIM_ID, hit + E.RTCHit.primID.offset),
-             (E.W_GEOM_ID, hit + E.RTCHit.geomID.offset),
-             (E.W_INST_ID, hit + E.RTCHit.instID.offset),
-             (E.W_INST_PRIM_ID, hit + E.RTCHit.instPrimID.offset)]
+    pairs = [
+        (E.W_ORG, E.RTCRay.org_x.offset),
+        (E.W_TNEAR, E.RTCRay.tnear.offset),
+        (E.W_DIR, E.RTCRay.dir_x.offset),
+        (E.W_TFAR, E.RTCRay.tfar.offset),
+        (E.W_MASK, E.RTCRay.mask.offset),
+        (E.W_FLAGS, E.RTCRay.flags.offset),
+        (E.W_NG, hit + E.RTCHit.Ng_x.offset),
+        (E.W_U, hit + E.RTCHit.u.offset),
+        (E.W_V, hit + E.RTCHit.v.offset),
+        (E.W_PRIM_ID, hit + E.RTCHit.primID.offset),
+        (E.W_GEOM_ID, hit + E.RTCHit.geomID.offset),
+        (E.W_INST_ID, hit + E.RTCHit.instID.offset),
+        (E.W_INST_PRIM_ID, hit + E.RTCHit.instPrimID.offset),
+    ]
     for word, offset in pairs:
         assert 4 * word == offset
 
@@ -67,7 +77,7 @@ def test_embree_writes_the_hit_fields_where_the_layout_says():
     assert floats[E.W_TFAR] == pytest.approx(5.0)
     assert words[E.W_GEOM_ID] == 0 and words[E.W_PRIM_ID] == 0
     assert floats[E.W_U] == pytest.approx(0.25) and floats[E.W_V] == pytest.approx(0.5)
-    ng = floats[E.W_NG:E.W_NG + 3]
+    ng = floats[E.W_NG : E.W_NG + 3]
     assert abs(ng[2]) > 0 and ng[0] == 0 and ng[1] == 0
     # instID[0] and instPrimID[0] are written (invalid: no instance), the 12 bytes of
     # alignment padding after them are not.
@@ -83,13 +93,15 @@ def test_one_instance_level_with_instance_primitive_ids():
     lib = E.library()
     inner = _triangle_scene()
     outer = E.EmbreeScene()
-    outer.add_triangles(np.array([[10, 10, 0], [11, 10, 0], [10, 11, 0]], np.float32),
-                        np.array([[0, 1, 2]], np.uint32), np.array([0], np.int32))
+    outer.add_triangles(
+        np.array([[10, 10, 0], [11, 10, 0], [10, 11, 0]], np.float32),
+        np.array([[0, 1, 2]], np.uint32),
+        np.array([0], np.int32),
+    )
     instance = lib.rtcNewGeometry(E.device(), E.RTC_GEOMETRY_TYPE_INSTANCE)
     lib.rtcSetGeometryInstancedScene(instance, inner.handle)
     identity = np.array([1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0], np.float32)
-    lib.rtcSetGeometryTransform(instance, 0, E.RTC_FORMAT_FLOAT3X4_COLUMN_MAJOR,
-                                identity.ctypes.data)
+    lib.rtcSetGeometryTransform(instance, 0, E.RTC_FORMAT_FLOAT3X4_COLUMN_MAJOR, identity.ctypes.data)
     lib.rtcCommitGeometry(instance)
     instance_id = lib.rtcAttachGeometry(outer.handle, instance)
     outer.commit()
@@ -137,17 +149,21 @@ def test_input_validation():
     scene = E.EmbreeScene()
     points = np.zeros((4, 3), np.float32)
     with pytest.raises(ValueError, match="control point"):
-        scene.add_curves(points, np.ones(4), np.array([1], np.uint32), "bspline", "round",
-                         np.array([0], np.int32))
+        scene.add_curves(
+            points, np.ones(4), np.array([1], np.uint32), "bspline", "round", np.array([0], np.int32)
+        )
     with pytest.raises(ValueError, match="basis"):
-        scene.add_curves(points, np.ones(4), np.array([0], np.uint32), "hermite", "round",
-                         np.array([0], np.int32))
+        scene.add_curves(
+            points, np.ones(4), np.array([0], np.uint32), "hermite", "round", np.array([0], np.int32)
+        )
     with pytest.raises(ValueError, match="shape"):
-        scene.add_curves(points, np.ones(4), np.array([0], np.uint32), "linear", "tube",
-                         np.array([0], np.int32))
+        scene.add_curves(
+            points, np.ones(4), np.array([0], np.uint32), "linear", "tube", np.array([0], np.int32)
+        )
     with pytest.raises(ValueError, match="radii"):
-        scene.add_curves(points, np.ones(3), np.array([0], np.uint32), "linear", "round",
-                         np.array([0], np.int32))
+        scene.add_curves(
+            points, np.ones(3), np.array([0], np.uint32), "linear", "round", np.array([0], np.int32)
+        )
     mesh = scene.add_triangles(points[:3], np.array([[0, 1, 2]], np.uint32), np.array([0]))
     with pytest.raises(ValueError, match="not a curve geometry"):
         scene.update_curves(mesh, points, np.ones(4))
@@ -159,10 +175,17 @@ def test_input_validation():
 def test_geometry_table_and_lifetime():
     scene = E.EmbreeScene()
     points = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], np.float32)
-    curves = scene.add_curves(points, np.full(4, 0.1), np.array([0, 1, 2], np.uint32),
-                              "linear", "flat", np.array([5, 5, 5], np.int32))
-    mesh = scene.add_triangles(points[:3] + [0, 1, 0], np.array([[0, 1, 2]], np.uint32),
-                               np.array([3], np.int32))
+    curves = scene.add_curves(
+        points,
+        np.full(4, 0.1),
+        np.array([0, 1, 2], np.uint32),
+        "linear",
+        "flat",
+        np.array([5, 5, 5], np.int32),
+    )
+    mesh = scene.add_triangles(
+        points[:3] + [0, 1, 0], np.array([[0, 1, 2]], np.uint32), np.array([3], np.int32)
+    )
     table = scene.geometry_table
     assert (curves, mesh) == (0, 1) and table.shape == (2, E.GT_COLUMNS)
     assert table[curves, E.GT_KIND] == E.GEOM_KIND_CURVES
@@ -173,8 +196,7 @@ def test_geometry_table_and_lifetime():
     assert scene.max_radius(curves) == pytest.approx(0.1)
     assert scene.shadow_geometry_table is table  # no ribbon BVH asked for
     # The kernels read the control points through this address: (x, y, z, r) floats.
-    buffer = np.ctypeslib.as_array((ctypes.c_float * 16).from_address(
-        int(table[curves, E.GT_VERTEX_PTR])))
+    buffer = np.ctypeslib.as_array((ctypes.c_float * 16).from_address(int(table[curves, E.GT_VERTEX_PTR])))
     assert np.array_equal(buffer.reshape(4, 4)[:, :3], points)
     assert np.allclose(buffer.reshape(4, 4)[:, 3], 0.1)
     assert not scene.committed
@@ -187,14 +209,15 @@ def test_geometry_table_and_lifetime():
         pass
     scene.close()  # idempotent
     with pytest.raises(E.EmbreeError, match="closed"):
-        scene.handle
+        _ = scene.handle
 
 
 def test_shadow_ribbons_share_the_control_points():
     scene = E.EmbreeScene(shadow_ribbons=True)
     points = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], np.float32)
-    curves = scene.add_curves(points, np.full(4, 0.1), np.array([0], np.uint32), "bezier",
-                              "round", np.array([5], np.int32))
+    curves = scene.add_curves(
+        points, np.full(4, 0.1), np.array([0], np.uint32), "bezier", "round", np.array([5], np.int32)
+    )
     mesh = scene.add_triangles(points[:3], np.array([[0, 1, 2]], np.uint32), np.array([1]))
     main, ribbons = scene.geometry_table, scene.shadow_geometry_table
     assert scene.shadow_handle != scene.handle
@@ -208,7 +231,8 @@ def test_shadow_ribbons_share_the_control_points():
 
 
 def test_linear_neighbour_flags():
-    flags = E._linear_neighbor_flags(np.array([0, 1, 2, 4, 5], np.uint32),
-                                     np.array([0, 0, 0, 1, 1], np.int32))
+    flags = E._linear_neighbor_flags(
+        np.array([0, 1, 2, 4, 5], np.uint32), np.array([0, 0, 0, 1, 1], np.int32)
+    )
     left, right = E.RTC_CURVE_FLAG_NEIGHBOR_LEFT, E.RTC_CURVE_FLAG_NEIGHBOR_RIGHT
     assert list(flags) == [right, left | right, left, right, left]

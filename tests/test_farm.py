@@ -8,9 +8,9 @@ import signal
 
 import numpy as np
 import pytest
-
 from conftest import build_sheet_stage
 from test_pipeline import animated_points_stage, run
+
 from usdhair.pipeline import farm, tiles
 from usdhair.rendering import output
 from usdhair.rendering.options import RenderOptions
@@ -20,8 +20,16 @@ distributed = pytest.importorskip("distributed")
 
 SIZE = (24, 20)
 FRAMES = [1.0, 2.0, 3.0]
-OPTIONS = {"spp": 2, "seed": 7, "resolution": SIZE, "camera": None, "aovs": None,
-           "curve_shape": "round", "skip_invalid": False, "shadows": "ribbons"}
+OPTIONS = {
+    "spp": 2,
+    "seed": 7,
+    "resolution": SIZE,
+    "camera": None,
+    "aovs": None,
+    "curve_shape": "round",
+    "skip_invalid": False,
+    "shadows": "ribbons",
+}
 
 
 def same_images(a, b):
@@ -94,22 +102,47 @@ def test_a_worker_killed_mid_job_still_gives_identical_frames(stage_file, refere
     killed = []
 
     def kill_one(frame, k):
-        if not killed:   # after the first tile, with the others in flight on both workers
+        if not killed:  # after the first tile, with the others in flight on both workers
             victim = next(iter(pids.values()))
             os.kill(victim, signal.SIGKILL)
             killed.append(victim)
 
     got = {}
-    farm.render_jobs(client, spec, FRAMES, SIZE, 4, lambda frame, images, stats: got.update({frame: images}),
-                     on_tile=kill_one)
+    farm.render_jobs(
+        client,
+        spec,
+        FRAMES,
+        SIZE,
+        4,
+        lambda frame, images, stats: got.update({frame: images}),
+        on_tile=kill_one,
+    )
     assert killed and killed[0] not in client.run(os.getpid).values()
     for frame in FRAMES:
         assert same_images(got[frame], reference[frame]), frame
 
 
 def test_the_command_line_on_a_local_cluster(stage_file, reference, tmp_path, capsys):
-    argv = ["render", stage_file, "-o", tmp_path / "f.$F4.exr", "-f", "2", "--spp", 2, "--seed", 7,
-            "--resolution", "24x20", "--no-preview", "-q", "--workers", 1, "--tiles", 2]
+    argv = [
+        "render",
+        stage_file,
+        "-o",
+        tmp_path / "f.$F4.exr",
+        "-f",
+        "2",
+        "--spp",
+        2,
+        "--seed",
+        7,
+        "--resolution",
+        "24x20",
+        "--no-preview",
+        "-q",
+        "--workers",
+        1,
+        "--tiles",
+        2,
+    ]
     code, _, err = run(argv, capsys)
     assert code == 0, err
     assert np.array_equal(output.read_exr(tmp_path / "f.0002.exr")["beauty"], reference[2.0]["beauty"])
@@ -117,13 +150,30 @@ def test_the_command_line_on_a_local_cluster(stage_file, reference, tmp_path, ca
 
 def test_a_resubmitted_job_renders_only_the_missing_frames(stage_file, reference, tmp_path, capsys, client):
     # --scheduler: the command joins the running cluster (and leaves it running).
-    argv = ["render", stage_file, "-o", tmp_path / "f.$F4.exr", "-f", "1-3", "--spp", 2, "--seed", 7,
-            "--resolution", "24x20", "--no-preview", "-q", "--scheduler", client.scheduler.address,
-            "--tiles", 2]
+    argv = [
+        "render",
+        stage_file,
+        "-o",
+        tmp_path / "f.$F4.exr",
+        "-f",
+        "1-3",
+        "--spp",
+        2,
+        "--seed",
+        7,
+        "--resolution",
+        "24x20",
+        "--no-preview",
+        "-q",
+        "--scheduler",
+        client.scheduler.address,
+        "--tiles",
+        2,
+    ]
     code, _, err = run(argv, capsys)
     assert code == 0, err
     kept = {f: (tmp_path / f"f.{f:04d}.exr").stat().st_mtime_ns for f in (1, 3)}
-    (tmp_path / "f.0002.exr").unlink()   # as if the job had been stopped before frame 2 published
+    (tmp_path / "f.0002.exr").unlink()  # as if the job had been stopped before frame 2 published
     code, out, err = run([*argv, "--skip-existing", "--json"], capsys)
     assert code == 0, err
     assert '"skipped": [\n    1.0,\n    3.0\n  ]' in out
@@ -131,7 +181,7 @@ def test_a_resubmitted_job_renders_only_the_missing_frames(stage_file, reference
     for frame in FRAMES:
         images = output.read_exr(tmp_path / f"f.{int(frame):04d}.exr")
         assert np.array_equal(images["beauty"], reference[frame]["beauty"]), frame
-    assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]   # no temporaries left
+    assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]  # no temporaries left
 
 
 def test_wedges_on_a_cluster_equal_the_wedges_rendered_here(tmp_path, capsys, client):
@@ -139,14 +189,28 @@ def test_wedges_on_a_cluster_equal_the_wedges_rendered_here(tmp_path, capsys, cl
     common = ["--set", "hair:specular:roughness=3,20", "--spp", 1, "-q"]
     code, _, err = run(["wedge", tmp_path / "s.usda", "-o", tmp_path / "here", *common], capsys)
     assert code == 0, err
-    code, _, err = run(["wedge", tmp_path / "s.usda", "-o", tmp_path / "farm", *common, "--scheduler",
-                        client.scheduler.address, "--tiles", 3], capsys)
+    code, _, err = run(
+        [
+            "wedge",
+            tmp_path / "s.usda",
+            "-o",
+            tmp_path / "farm",
+            *common,
+            "--scheduler",
+            client.scheduler.address,
+            "--tiles",
+            3,
+        ],
+        capsys,
+    )
     assert code == 0, err
     for k in range(2):
         here = output.read_exr(tmp_path / "here" / f"wedge_{k:03d}.exr")
         there = output.read_exr(tmp_path / "farm" / f"wedge_{k:03d}.exr")
         assert same_images(here, there), k
-    assert (tmp_path / "farm" / "contact.png").read_bytes() == (tmp_path / "here" / "contact.png").read_bytes()
+    assert (tmp_path / "farm" / "contact.png").read_bytes() == (
+        tmp_path / "here" / "contact.png"
+    ).read_bytes()
 
 
 def test_the_direct_integrators_light_numbers_are_the_path_tracers_hash():

@@ -63,6 +63,7 @@ def one_error_line(err):
 
 # --------------------------------------------------------------------------- full disk, size limit
 
+
 def test_a_full_disk_is_an_error_and_keeps_the_previous_pair(shot, capsys, monkeypatch):
     real_fsync = os.fsync
 
@@ -102,11 +103,32 @@ def test_a_file_size_limit_is_an_error_and_keeps_the_previous_pair(shot, tmp_pat
     # The same render once without the limit, so that the limited process only loads
     # compiled kernels: numba saving one to its cache would hit the limit first.
     warm = tmp_path_factory.mktemp("warm")
-    assert cli.main(["render", str(STAGE), "-o", str(warm / "w.exr"), "--spp", "1", "--resolution", "64x48",
-                     "-q"]) == 0, capsys.readouterr().err
-    proc = subprocess.run([sys.executable, "-m", "usdhair", "render", str(STAGE), "-o", str(shot / "out.exr"),
-                           "--spp", "1", "--resolution", "64x48", "-q"],
-                          capture_output=True, text=True, preexec_fn=_limit_file_size, timeout=300)
+    assert (
+        cli.main(
+            ["render", str(STAGE), "-o", str(warm / "w.exr"), "--spp", "1", "--resolution", "64x48", "-q"]
+        )
+        == 0
+    ), capsys.readouterr().err
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "usdhair",
+            "render",
+            str(STAGE),
+            "-o",
+            str(shot / "out.exr"),
+            "--spp",
+            "1",
+            "--resolution",
+            "64x48",
+            "-q",
+        ],
+        capture_output=True,
+        text=True,
+        preexec_fn=_limit_file_size,
+        timeout=300,
+    )
     line = one_error_line(proc.stderr)
     assert proc.returncode == 1, proc.stderr
     assert f"{shot / 'out.exr'}: cannot write" in line, line
@@ -119,8 +141,22 @@ def test_a_full_disk_loses_the_checkpoint_not_the_render(tmp_path, capsys, monke
 
     monkeypatch.setattr(np, "savez", full)
     checkpoint = tmp_path / "ck.npz"
-    code, err = run(["render", STAGE, "-o", tmp_path / "out.exr", *FAST, "--integrator", "path",
-                     "--checkpoint", checkpoint, "--checkpoint-every", "1"], capsys)
+    code, err = run(
+        [
+            "render",
+            STAGE,
+            "-o",
+            tmp_path / "out.exr",
+            *FAST,
+            "--integrator",
+            "path",
+            "--checkpoint",
+            checkpoint,
+            "--checkpoint-every",
+            "1",
+        ],
+        capsys,
+    )
     assert code == 0, err
     assert "Traceback" not in err
     warnings = [line for line in err.splitlines() if "ck.npz" in line]
@@ -131,23 +167,27 @@ def test_a_full_disk_loses_the_checkpoint_not_the_render(tmp_path, capsys, monke
 
 # --------------------------------------------------------------------------- a checkpoint over an input
 
+
 def _dome_stage(tmp_path):
     texture = tmp_path / "env.exr"
     output.write_exr(texture, {"beauty": np.full((4, 8, 4), 0.5, np.float32)})
-    text = STAGE.read_text().replace('def Xform "World"', f'''def DomeLight "Dome"
+    text = STAGE.read_text().replace(
+        'def Xform "World"',
+        f'''def DomeLight "Dome"
 {{
     asset inputs:texture:file = @{texture}@
 }}
 
-def Xform "World"''', 1)
+def Xform "World"''',
+        1,
+    )
     stage = tmp_path / "dome.usda"
     stage.write_text(text)
     return stage, texture
 
 
 @pytest.mark.parametrize("target", ["stage", "texture", "output", "preview"])
-def test_a_checkpoint_over_one_of_the_renders_own_files_is_refused_before_rendering(
-        tmp_path, capsys, target):
+def test_a_checkpoint_over_one_of_the_renders_own_files_is_refused_before_rendering(tmp_path, capsys, target):
     stage, texture = _dome_stage(tmp_path)
     out = tmp_path / "out.exr"
     out.write_bytes(GOOD_EXR)
@@ -155,8 +195,22 @@ def test_a_checkpoint_over_one_of_the_renders_own_files_is_refused_before_render
     checkpoint = {"stage": stage, "texture": texture, "output": out, "preview": tmp_path / "out.png"}[target]
     before = {name: (tmp_path / name).read_bytes() for name in os.listdir(tmp_path)}
     start = time.perf_counter()
-    code, err = run(["render", stage, "-o", out, "--spp", "100000", "-q", "--integrator", "path",
-                     "--checkpoint", checkpoint], capsys)   # the render would take hours
+    code, err = run(
+        [
+            "render",
+            stage,
+            "-o",
+            out,
+            "--spp",
+            "100000",
+            "-q",
+            "--integrator",
+            "path",
+            "--checkpoint",
+            checkpoint,
+        ],
+        capsys,
+    )  # the render would take hours
     line = one_error_line(err)
     assert code == 2 and f"{checkpoint}: cannot write: the checkpoint would overwrite" in line, line
     assert time.perf_counter() - start < 60
@@ -183,10 +237,11 @@ def test_a_later_frame_over_an_input_texture_is_refused_before_the_first_renders
     line = one_error_line(err)
     assert code == 2 and f"{texture}: cannot write: the output would overwrite" in line, line
     assert texture.read_bytes() == before
-    assert sorted(os.listdir(tmp_path)) == ["dome.usda", "env.0002.exr"]   # frame 1 not rendered
+    assert sorted(os.listdir(tmp_path)) == ["dome.usda", "env.0002.exr"]  # frame 1 not rendered
 
 
 # --------------------------------------------------------------------------- a folder that keeps files
+
 
 def test_a_folder_that_does_not_let_files_be_removed_is_refused_before_rendering(shot, capsys, monkeypatch):
     real_unlink = os.unlink
@@ -202,7 +257,7 @@ def test_a_folder_that_does_not_let_files_be_removed_is_refused_before_rendering
     line = one_error_line(err)
     assert code == 2 and "does not let them be removed" in line, line
     probes = [name for name in os.listdir(shot) if name.startswith(".usdhair-probe-")]
-    assert len(probes) == 1 and probes[0] in line, line   # the only file left, and it is named
+    assert len(probes) == 1 and probes[0] in line, line  # the only file left, and it is named
     assert (shot / probes[0]).stat().st_size == 0
     monkeypatch.undo()
     (shot / probes[0]).unlink()
@@ -269,8 +324,12 @@ DRIVER = textwrap.dedent("""
 
 
 def _interrupt_at(moment, signum, argv):
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER, moment, *map(str, argv)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", DRIVER, moment, *map(str, argv)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert proc.stdout.readline().strip() == "NOW", proc.communicate()
         proc.send_signal(signum)
@@ -302,9 +361,21 @@ def test_a_signal_while_renaming_finishes_the_pair_and_says_so(shot):
 def test_a_signal_during_a_checkpoint_save_leaves_the_old_checkpoint_and_no_temporary(tmp_path):
     checkpoint = tmp_path / "ck.npz"
     checkpoint.write_bytes(b"an older checkpoint")
-    code, err = _interrupt_at("checkpoint", signal.SIGTERM,
-                              ["render", STAGE, "-o", tmp_path / "out.exr", *FAST, "--integrator", "path",
-                               "--checkpoint", checkpoint])
+    code, err = _interrupt_at(
+        "checkpoint",
+        signal.SIGTERM,
+        [
+            "render",
+            STAGE,
+            "-o",
+            tmp_path / "out.exr",
+            *FAST,
+            "--integrator",
+            "path",
+            "--checkpoint",
+            checkpoint,
+        ],
+    )
     line = one_error_line(err)
     assert code == 128 + signal.SIGTERM, err
     assert f"no image was written; {checkpoint} is as it was" in line, line
@@ -346,16 +417,18 @@ def test_two_renders_publishing_the_same_pair_never_mix_it(tmp_path):
     publishing; without the lock the second's EXR would end up beside the first's PNG."""
     folder, go = tmp_path / "out", tmp_path / "go"
     folder.mkdir()
-    first = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(folder), "A", str(go)],
-                             stdout=subprocess.PIPE, text=True)
+    first = subprocess.Popen(
+        [sys.executable, "-c", PUBLISHER, str(folder), "A", str(go)], stdout=subprocess.PIPE, text=True
+    )
     second = None
     try:
         assert first.stdout.readline().strip() == "PUBLISHING"
         assert first.stdout.readline().strip() == "RENAMED"
-        second = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(folder), "B", "-"],
-                                  stdout=subprocess.PIPE, text=True)
+        second = subprocess.Popen(
+            [sys.executable, "-c", PUBLISHER, str(folder), "B", "-"], stdout=subprocess.PIPE, text=True
+        )
         assert second.stdout.readline().strip() == "PUBLISHING"
-        time.sleep(1.0)              # the second reaches the lock (or, without one, renames)
+        time.sleep(1.0)  # the second reaches the lock (or, without one, renames)
         go.touch()
         assert first.wait(timeout=60) == 0 and second.wait(timeout=60) == 0
     finally:
@@ -364,7 +437,7 @@ def test_two_renders_publishing_the_same_pair_never_mix_it(tmp_path):
                 proc.kill()
     assert (folder / "out.exr").read_text() == "B exr"
     assert (folder / "out.png").read_text() == "B png"
-    assert sorted(os.listdir(folder)) == ["out.exr", "out.png"]   # the lock file goes too
+    assert sorted(os.listdir(folder)) == ["out.exr", "out.png"]  # the lock file goes too
 
 
 def test_a_ctrl_c_that_usd_swallows_still_stops_the_render(shot, capsys, monkeypatch):
@@ -380,12 +453,13 @@ def test_a_ctrl_c_that_usd_swallows_still_stops_the_render(shot, capsys, monkeyp
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(1.0)
         except KeyboardInterrupt:
-            pass                     # what TfScriptModuleLoader did with it
+            pass  # what TfScriptModuleLoader did with it
         return stage
 
     monkeypatch.setattr(scene, "open_stage", open_and_swallow)
-    code, err = run(["render", STAGE, "-o", shot / "out.exr", "--spp", "500", "--resolution", "16x12", "-q"],
-                    capsys)
+    code, err = run(
+        ["render", STAGE, "-o", shot / "out.exr", "--spp", "500", "--resolution", "16x12", "-q"], capsys
+    )
     assert code == 130 and "interrupted; no image was written" in err, err
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # given back
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
     assert_pair_untouched(shot)

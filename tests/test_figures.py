@@ -104,15 +104,20 @@ def gallery():
 
 def test_gallery_page_quotes_the_scripts_times(gallery):
     page = (DOCS / "gallery.md").read_text()
-    rows = [f"| {r['name']} | {r['resolution'][0]}x{r['resolution'][1]} | {r['curves']} | {r['spp']} | "
-            f"{r['seconds']:.2f} | {r['sample_passes']:.2f} |" for r in gallery["renders"]]
+    rows = [
+        f"| {r['name']} | {r['resolution'][0]}x{r['resolution'][1]} | {r['curves']} | {r['spp']} | "
+        f"{r['seconds']:.2f} | {r['sample_passes']:.2f} |"
+        for r in gallery["renders"]
+    ]
     assert len(rows) == 13
     for row in rows:
         assert row in page, f"docs/gallery.md should have the row: {row}"
     start, end = gallery["load_average"]
-    for phrase in (f"Whole script: {gallery['total_seconds']:.1f} s wall time ({gallery['cpu_seconds']} s of "
-                   f"CPU), including a {gallery['warm_up_seconds']:.1f} s warm-up",
-                   f"load average {start:.1f} at the start, {end:.1f} at the end"):
+    for phrase in (
+        f"Whole script: {gallery['total_seconds']:.1f} s wall time ({gallery['cpu_seconds']} s of "
+        f"CPU), including a {gallery['warm_up_seconds']:.1f} s warm-up",
+        f"load average {start:.1f} at the start, {end:.1f} at the end",
+    ):
         assert _flat(phrase) in _flat(page), f"docs/gallery.md should say: {phrase}"
 
 
@@ -128,9 +133,10 @@ def test_the_recorded_numbers_are_what_the_code_renders_now(components):
     scale = next(row for row in specular.rows if row.control == "Scale")
     cell = next(c for c in scale.cells if c[0] == "1x")
     one = dataclasses.replace(specular, rows=[dataclasses.replace(scale, cells=[cell])])
-    (_, _, measured), = sheets.render_sheet(one)[0]
+    ((_, _, measured),) = sheets.render_sheet(one)[0]
     recorded = components["specular"]["rows"]["Scale"]["1x"]
     for name in ("mean", "peak", "centre", "width"):
         assert measured[name] == pytest.approx(recorded[name], rel=1e-5), (
             f"components.json {name} is {recorded[name]}, the code renders {measured[name]}: "
-            "run docs/figures/make_all.py")
+            "run docs/figures/make_all.py"
+        )

@@ -15,11 +15,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import usdhair
-from pxr import Gf, Usd, UsdGeom
-
 from usdhair.shading import artist, dual, kajiya, physical
 from usdhair.usd import hair_schema, params
 from usdhair.usd.validation import CHECKS, TimeSelection
+
+from pxr import Gf, Usd, UsdGeom
 
 N_CURVES = 2
 LIMIT_CHECK = next(check for check in CHECKS if check.name == "usdhair:ParameterLimits")
@@ -36,8 +36,13 @@ def values(draw, param):
     """One value inside the hard limits, often exactly at one; widths stay above 0."""
     out = []
     for low, high in zip(param.hard_min, param.hard_max):
-        inside = st.floats(float(low), float(high), exclude_min=bool(param.is_width and low == 0.0),
-                           allow_nan=False, width=32)
+        inside = st.floats(
+            float(low),
+            float(high),
+            exclude_min=bool(param.is_width and low == 0.0),
+            allow_nan=False,
+            width=32,
+        )
         edges = [float(high)] if param.is_width and low == 0.0 else [float(low), float(high)]
         out.append(draw(st.one_of(st.sampled_from(edges), inside)))
     return Gf.Vec3f(*out) if param.kind == "color" else float(out[0])
@@ -53,12 +58,14 @@ def looks(draw):
             look[name] = draw(st.booleans())
     look["hair:model"] = draw(st.sampled_from(hair_schema.hair_params()["hair:model"].tokens))
     look["hair:physical:colorMode"] = draw(
-        st.sampled_from(hair_schema.hair_params()["hair:physical:colorMode"].tokens))
+        st.sampled_from(hair_schema.hair_params()["hair:physical:colorMode"].tokens)
+    )
     return look
 
 
 unit = st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 3).filter(
-    lambda v: 1e-3 < math.sqrt(sum(c * c for c in v)))
+    lambda v: 1e-3 < math.sqrt(sum(c * c for c in v))
+)
 
 
 def curves_with(look):
@@ -80,8 +87,13 @@ def finite_non_negative(a, what):
     assert (a >= 0).all(), f"{what}: negative values (min {a.min()})"
 
 
-@settings(max_examples=25, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(looks(), st.lists(st.tuples(unit, unit, unit), min_size=4, max_size=4), st.integers(0, 2**31))
 def test_looks_validation_accepts_shade_finite_and_non_negative(look, directions, seed):
     stage, prim = curves_with(look)
@@ -91,8 +103,9 @@ def test_looks_validation_accepts_shade_finite_and_non_negative(look, directions
 
     wi, wr, tangent = (np.array([d[k] for d in directions], np.float32) for k in range(3))
     row = (np.arange(len(directions)) % N_CURVES).astype(np.int32)
-    finite_non_negative(artist.shade(wi, wr, tangent, row, p.single.astype(np.float64), seed),
-                        "artist single scattering")
+    finite_non_negative(
+        artist.shade(wi, wr, tangent, row, p.single.astype(np.float64), seed), "artist single scattering"
+    )
     finite_non_negative(kajiya.shade(wi, wr, tangent, row, p.kajiya.astype(np.float64), 0), "Kajiya-Kay")
     derived = physical.derive(p.physical.astype(np.float64))
     h = np.linspace(-0.9, 0.9, len(directions))
@@ -103,6 +116,19 @@ def test_looks_validation_accepts_shade_finite_and_non_negative(look, directions
     tables = dual.build_tables(sets, db, n_theta=9)  # coarse: finiteness, not accuracy, is tested
     k = len(directions)
     for log_tf, sigma2, direct in ((0.0, 0.0, 1.0), (-5.0, 0.3, 0.0), (-50.0, 5.0, 0.5)):
-        f = dual.shade(wi, wr, tangent, row, single, ms_single, ms, curve_set, tables,
-                       np.full((k, 3), log_tf), np.full((k, 3), sigma2), np.full(k, direct), seed)
+        f = dual.shade(
+            wi,
+            wr,
+            tangent,
+            row,
+            single,
+            ms_single,
+            ms,
+            curve_set,
+            tables,
+            np.full((k, 3), log_tf),
+            np.full((k, 3), sigma2),
+            np.full(k, direct),
+            seed,
+        )
         finite_non_negative(f, "dual scattering")

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import usdhair  # noqa: F401  (registers the schema before pxr is used)
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender
-
 from usdhair import groom
+
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender
 
 EXAMPLES_DIR = pathlib.Path(__file__).resolve().parents[1] / "examples"
 EXAMPLE_FILES = sorted(groom.EXAMPLES) + [groom.LOOKDEV_FILE]
@@ -20,10 +20,12 @@ SMALL = 150  # strands for the quick structural tests
 def eval_bspline(points, samples_per_segment=4):
     """(N, V, 3) control points -> (N, M, 3) points on the curves."""
     t = np.linspace(0.0, 1.0, samples_per_segment, endpoint=False)
-    basis = np.stack([(1 - t) ** 3, 3 * t ** 3 - 6 * t ** 2 + 4,
-                      -3 * t ** 3 + 3 * t ** 2 + 3 * t + 1, t ** 3], axis=1) / 6.0
+    basis = (
+        np.stack([(1 - t) ** 3, 3 * t**3 - 6 * t**2 + 4, -3 * t**3 + 3 * t**2 + 3 * t + 1, t**3], axis=1)
+        / 6.0
+    )
     v = points.shape[1]
-    windows = np.stack([points[:, i:i + 4] for i in range(v - 3)], axis=1)  # N, S, 4, 3
+    windows = np.stack([points[:, i : i + 4] for i in range(v - 3)], axis=1)  # N, S, 4, 3
     return np.einsum("tk,nskc->nstc", basis, windows).reshape(len(points), -1, 3)
 
 
@@ -44,6 +46,7 @@ def kind_stage(request):
 
 
 # --------------------------------------------------------------------------- strands
+
 
 @pytest.mark.parametrize("kind", groom.KINDS)
 def test_same_seed_reproduces_and_other_seed_differs(kind):
@@ -80,8 +83,8 @@ def test_scalp_roots_follow_the_hairline_and_fur_covers_the_ball():
     wig = groom.generate_strands("straight", 2000, seed=1)
     roots = curve_ends(wig.points.astype(float))[0] / groom.PRESETS["straight"].radius
     front = roots[:, 2] > 0.8
-    assert front.any() and roots[front, 1].min() > 0.3      # high forehead hairline
-    assert roots[:, 1].min() < -0.2                         # low at the nape
+    assert front.any() and roots[front, 1].min() > 0.3  # high forehead hairline
+    assert roots[:, 1].min() < -0.2  # low at the nape
     fur = groom.generate_strands("furball", 2000, seed=1)
     fur_roots = curve_ends(fur.points.astype(float))[0] / groom.PRESETS["furball"].radius
     # Uniform over the sphere: each hemisphere about half, mean direction near zero.
@@ -98,12 +101,14 @@ def test_long_hair_falls_under_gravity():
 
 def test_curly_strands_wind_around_their_centre_line():
     """A helix turns its tangent all the way round; a straight drape does not."""
+
     def turning(kind):
         pts = eval_bspline(groom.generate_strands(kind, 100, seed=4).points.astype(float), 8)
         tangent = np.diff(pts, axis=1)
         tangent /= np.linalg.norm(tangent, axis=-1, keepdims=True)
         cos = np.clip(np.sum(tangent[:, 1:] * tangent[:, :-1], axis=-1), -1, 1)
         return np.median(np.arccos(cos).sum(axis=1))
+
     assert turning("curly") > 4 * turning("straight")
     assert turning("curly") > 6 * 2 * np.pi * 0.5  # several turns along the strand
 
@@ -134,6 +139,7 @@ def test_sphere_mesh_is_closed_and_faces_outward():
 
 
 # --------------------------------------------------------------------------- USD
+
 
 def test_stage_metadata(kind_stage):
     _, stage = kind_stage
@@ -227,10 +233,19 @@ def test_render_settings_camera_and_lights(kind_stage):
     assert camera_prim.IsA(UsdGeom.Camera)
     (product_path,) = settings.GetProductsRel().GetForwardedTargets()
     product = UsdRender.Product(stage.GetPrimAtPath(product_path))
-    sources = [UsdRender.Var(stage.GetPrimAtPath(p)).GetSourceNameAttr().Get()
-               for p in product.GetOrderedVarsRel().GetForwardedTargets()]
-    assert sources == ["color", "specular", "transmission", "subspecular", "glints",
-                       "volumeDiffuse", "volumeTransmission"]
+    sources = [
+        UsdRender.Var(stage.GetPrimAtPath(p)).GetSourceNameAttr().Get()
+        for p in product.GetOrderedVarsRel().GetForwardedTargets()
+    ]
+    assert sources == [
+        "color",
+        "specular",
+        "transmission",
+        "subspecular",
+        "glints",
+        "volumeDiffuse",
+        "volumeTransmission",
+    ]
 
     # The camera frames the whole groom, tightly, within its clipping range.
     points = groom._world_points(stage.GetPrimAtPath("/World/Subject"))
@@ -255,6 +270,7 @@ def test_render_settings_camera_and_lights(kind_stage):
 
 # --------------------------------------------------------------------------- look-dev
 
+
 def key_direction(stage):
     """World direction the key light shines from (its local +Z, UsdLux emits along -Z)."""
     prim = stage.GetPrimAtPath("/World/Lights/Key")
@@ -268,11 +284,15 @@ def test_lookdev_variant_set_has_nine_distinct_lights():
     lights = stage.GetPrimAtPath("/World/Lights")
     vset = lights.GetVariantSets().GetVariantSet("lighting")
     names = vset.GetVariantNames()
-    assert sorted(names) == sorted(["front", "back", "left", "right", "top", "bottom",
-                                    "frontLeft", "frontRight", "rim"])
+    assert sorted(names) == sorted(
+        ["front", "back", "left", "right", "top", "bottom", "frontLeft", "frontRight", "rim"]
+    )
     assert vset.GetVariantSelection() == "front"
-    camera = np.asarray(UsdGeom.Xformable(stage.GetPrimAtPath("/World/Camera"))
-                        .ComputeLocalToWorldTransform(TIME).ExtractTranslation())
+    camera = np.asarray(
+        UsdGeom.Xformable(stage.GetPrimAtPath("/World/Camera"))
+        .ComputeLocalToWorldTransform(TIME)
+        .ExtractTranslation()
+    )
     to_camera = camera / np.linalg.norm(camera)
     assert key_direction(stage) @ to_camera > 0.9  # "front" lights from the camera side
 
@@ -294,6 +314,7 @@ def test_lookdev_variant_set_has_nine_distinct_lights():
 
 
 # --------------------------------------------------------------------------- examples
+
 
 @pytest.mark.parametrize("filename", EXAMPLE_FILES)
 def test_bundled_examples_are_small_valid_and_up_to_date(filename, tmp_path):
@@ -320,8 +341,10 @@ def test_bundled_examples_are_small_valid_and_up_to_date(filename, tmp_path):
 
 def test_cli_writes_binary_and_text(tmp_path):
     out = tmp_path / "fur.usdc"
-    assert groom.main(["--kind", "furball", "--strands", "64", "--seed", "2",
-                       "--segments", "4", "-o", str(out)]) == 0
+    assert (
+        groom.main(["--kind", "furball", "--strands", "64", "--seed", "2", "--segments", "4", "-o", str(out)])
+        == 0
+    )
     assert out.read_bytes()[:8] == b"PXR-USDC"
     stage = Usd.Stage.Open(str(out))
     curves = UsdGeom.BasisCurves(curves_prims(stage)[0])

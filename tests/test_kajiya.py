@@ -15,9 +15,9 @@ D = math.radians
 def default_row():
     """The schema's fallback Kajiya–Kay set (radians)."""
     p = np.zeros(L.KK_SIZE, np.float32)
-    p[L.KK_DIFFUSE_COLOR:L.KK_DIFFUSE_COLOR + 3] = (0.3, 0.18, 0.1)
+    p[L.KK_DIFFUSE_COLOR : L.KK_DIFFUSE_COLOR + 3] = (0.3, 0.18, 0.1)
     p[L.KK_DIFFUSE_SCALE] = 1.0
-    p[L.KK_SPECULAR_COLOR:L.KK_SPECULAR_COLOR + 3] = (1.0, 1.0, 1.0)
+    p[L.KK_SPECULAR_COLOR : L.KK_SPECULAR_COLOR + 3] = (1.0, 1.0, 1.0)
     p[L.KK_SPECULAR_SCALE] = 0.5
     p[L.KK_SPECULAR_ROUGHNESS] = D(10)
     p[L.KK_SPECULAR_OFFSET] = D(-5)
@@ -49,8 +49,10 @@ def test_rendered_diffuse_is_proportional_to_sin_tangent_light():
     out = kajiya.shade(wi, wr, tangent, np.zeros(k, np.int32), p[None], 0)
     cos_theta_i = np.array([math.cos(fiber_angles(a, b, c)[0]) for a, b, c in zip(wi, wr, tangent)])
     sin_tl = np.linalg.norm(np.cross(wi.astype(np.float64), tangent.astype(np.float64)), axis=1)
-    kd = p[L.KK_DIFFUSE_COLOR:L.KK_DIFFUSE_COLOR + 3] * p[L.KK_DIFFUSE_SCALE]
-    np.testing.assert_allclose(out[:, 0] * cos_theta_i[:, None], sin_tl[:, None] * kd[None, :], rtol=1e-5, atol=1e-7)
+    kd = p[L.KK_DIFFUSE_COLOR : L.KK_DIFFUSE_COLOR + 3] * p[L.KK_DIFFUSE_SCALE]
+    np.testing.assert_allclose(
+        out[:, 0] * cos_theta_i[:, None], sin_tl[:, None] * kd[None, :], rtol=1e-5, atol=1e-7
+    )
 
 
 def test_exponent_mapping():
@@ -104,7 +106,7 @@ def test_finite_and_non_negative_at_grazing_and_degenerate():
     p_rows = [default_row() for _ in range(3)]
     p_rows[1][L.KK_SPECULAR_ROUGHNESS] = 0.0
     p_rows[2][L.KK_SPECULAR_SCALE] = 1e6
-    p_rows[2][L.KK_DIFFUSE_COLOR:L.KK_DIFFUSE_COLOR + 3] = 40.0
+    p_rows[2][L.KK_DIFFUSE_COLOR : L.KK_DIFFUSE_COLOR + 3] = 40.0
     kk = np.stack(p_rows)
     u = np.array([0.0, 0.0, 1.0], np.float32)
     dirs = np.array([[0, 0, 1], [0, 0, -1], [1, 0, 0], [0.6, 0, 0.8], [0, 1, 0], [0, 0, 0]], np.float32)
@@ -134,7 +136,9 @@ def test_shade_equals_scalar():
     curve = rng.integers(0, 2, k).astype(np.int32)
     out = kajiya.shade(wi, wr, tangent, curve, kk, 123)
     assert out.shape == (k, 2, 3) and out.dtype == np.float32
-    expected = np.array([scalar(*fiber_angles(a, b, c)[:2], kk[i]) for a, b, c, i in zip(wi, wr, tangent, curve)])
+    expected = np.array(
+        [scalar(*fiber_angles(a, b, c)[:2], kk[i]) for a, b, c, i in zip(wi, wr, tangent, curve)]
+    )
     np.testing.assert_allclose(out, expected, rtol=1e-6, atol=1e-30)
     with pytest.raises(IndexError):
         kajiya.shade(wi, wr, tangent, curve + 5, kk, 0)

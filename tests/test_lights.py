@@ -10,9 +10,18 @@ from usdhair.rendering import lights as L
 
 
 def light(kind, to_world=None, radiance=(1.0, 1.0, 1.0), **kw):
-    fields = dict(kind=kind, to_world=np.eye(4) if to_world is None else to_world,
-                  radiance=radiance, angle=0.0, normalize=False, radius=0.0, width=0.0,
-                  height=0.0, texture_file=None, prim_path=f"/{kind}")
+    fields = dict(
+        kind=kind,
+        to_world=np.eye(4) if to_world is None else to_world,
+        radiance=radiance,
+        angle=0.0,
+        normalize=False,
+        radius=0.0,
+        width=0.0,
+        height=0.0,
+        texture_file=None,
+        prim_path=f"/{kind}",
+    )
     fields.update(kw)
     return SimpleNamespace(**fields)
 
@@ -35,13 +44,15 @@ def irradiance(table, index, n=400_000, seed=3, normal=(0.0, 0.0, 1.0)):
 def test_distant_light_units():
     half = math.radians(0.53) / 2
     solid = 2 * math.pi * (1 - math.cos(half))
-    table = L.build_light_table([
-        light("distant", radiance=(50000.0,) * 3, angle=0.53),
-        light("distant", radiance=(2.0,) * 3, angle=0.53, normalize=True),
-        light("distant", radiance=(3.0,) * 3, angle=0.0),
-    ])
+    table = L.build_light_table(
+        [
+            light("distant", radiance=(50000.0,) * 3, angle=0.53),
+            light("distant", radiance=(2.0,) * 3, angle=0.53, normalize=True),
+            light("distant", radiance=(3.0,) * 3, angle=0.0),
+        ]
+    )
     e, wi, dist = irradiance(table, 0, n=20000)
-    assert e == pytest.approx(50000 * solid, rel=1e-3)   # ~3.36: the fallback sun
+    assert e == pytest.approx(50000 * solid, rel=1e-3)  # ~3.36: the fallback sun
     assert np.all(wi @ np.array([0, 0, 1.0]) >= math.cos(half) - 1e-6)  # inside the cone
     assert np.all(dist > 1e29)
     assert irradiance(table, 1, n=20000)[0] == pytest.approx(2.0, rel=1e-3)
@@ -52,8 +63,9 @@ def test_distant_light_units():
 
 def test_sphere_light_irradiance_closed_form():
     r, d = 0.5, 2.0
-    table = L.build_light_table([light("sphere", translate(d), radius=r),
-                                 light("sphere", translate(d), radius=r, normalize=True)])
+    table = L.build_light_table(
+        [light("sphere", translate(d), radius=r), light("sphere", translate(d), radius=r, normalize=True)]
+    )
     expected = math.pi * (r / d) ** 2  # E of a uniform sphere of radiance 1, facing it
     e, wi, dist = irradiance(table, 0)
     assert e == pytest.approx(expected, rel=5e-3)
@@ -121,15 +133,18 @@ def sphere_grid(n_theta, n_phi):
     z = 1.0 - 2.0 * (np.arange(n_theta) + 0.5) / n_theta
     phi = 2 * math.pi * (np.arange(n_phi) + 0.5) / n_phi
     zz, pp = np.meshgrid(z, phi, indexing="ij")
-    r = np.sqrt(1 - zz ** 2)
+    r = np.sqrt(1 - zz**2)
     dirs = np.stack([r * np.cos(pp), r * np.sin(pp), zz], axis=-1).reshape(-1, 3)
     return dirs, 4 * math.pi / (n_theta * n_phi)
 
 
 def cell_of(dirs, n_theta, n_phi):
     i = np.clip(((1.0 - dirs[:, 2]) / 2.0 * n_theta).astype(int), 0, n_theta - 1)
-    j = np.clip((np.mod(np.arctan2(dirs[:, 1], dirs[:, 0]), 2 * math.pi) / (2 * math.pi) * n_phi).astype(int),
-                0, n_phi - 1)
+    j = np.clip(
+        (np.mod(np.arctan2(dirs[:, 1], dirs[:, 0]), 2 * math.pi) / (2 * math.pi) * n_phi).astype(int),
+        0,
+        n_phi - 1,
+    )
     return i * n_phi + j
 
 
@@ -147,8 +162,9 @@ def mis_tables():
         "disk": L.build_light_table([light("disk", scaled, radius=0.5)]),
         "distant": L.build_light_table([light("distant", rotate_x(0.3), angle=25.0)]),
         "dome": L.build_light_table([light("dome")]),
-        "dome_texture": L.build_light_table([light("dome", rotate_x(0.7), texture_file="t.exr")],
-                                            textures={"t.exr": tex}),
+        "dome_texture": L.build_light_table(
+            [light("dome", rotate_x(0.7), texture_file="t.exr")], textures={"t.exr": tex}
+        ),
     }
 
 
@@ -164,13 +180,15 @@ def test_light_pdf_integrates_to_one_and_matches_the_samplers_histogram(name):
     nt, nphi = 24, 48
     expected = np.bincount(cell_of(dirs, nt, nphi), weights=pdf * d_omega, minlength=nt * nphi)
     n = 200_000
-    wi, _, weight = L.sample_light(table, 0, np.repeat(origin, n, axis=0).astype(np.float32),
-                                   np.random.default_rng(1).random((n, 2)))
+    wi, _, weight = L.sample_light(
+        table, 0, np.repeat(origin, n, axis=0).astype(np.float32), np.random.default_rng(1).random((n, 2))
+    )
     ok = np.any(weight > 0, axis=1)
     observed = np.bincount(cell_of(wi[ok].astype(np.float64), nt, nphi), minlength=nt * nphi) / n
     sigma = np.sqrt(expected * (1 - expected) / n)
-    assert np.all(np.abs(observed - expected) < 5 * sigma + 2e-3 * expected + 2e-5), \
-        np.max(np.abs(observed - expected) - 5 * sigma)
+    assert np.all(np.abs(observed - expected) < 5 * sigma + 2e-3 * expected + 2e-5), np.max(
+        np.abs(observed - expected) - 5 * sigma
+    )
 
 
 @pytest.mark.parametrize("name", ["sphere", "rect", "disk", "distant", "dome", "dome_texture"])
@@ -178,7 +196,9 @@ def test_a_ray_toward_a_light_sample_sees_its_radiance_at_its_distance(name):
     table = mis_tables()[name]
     n = 5000
     points = np.repeat([[0.05, -0.1, 0.0]], n, axis=0)
-    wi, dist, weight = L.sample_light(table, 0, points.astype(np.float32), np.random.default_rng(2).random((n, 2)))
+    wi, dist, weight = L.sample_light(
+        table, 0, points.astype(np.float32), np.random.default_rng(2).random((n, 2))
+    )
     ok = np.any(weight > 0, axis=1)
     le, hit_dist, pdf = L.intersect_light(table, 0, points[ok], wi[ok].astype(np.float64))
     assert np.all(pdf > 0)
@@ -188,9 +208,13 @@ def test_a_ray_toward_a_light_sample_sees_its_radiance_at_its_distance(name):
 
 
 def test_light_pdf_is_zero_off_the_light_behind_it_and_for_delta_lights():
-    lights = [light("rect", translate(2.0), width=1.0, height=1.0), light("distant", angle=0.0),
-              light("sphere", translate(2.0), radius=0.5), light("distant", angle=1.0),
-              light("distant", angle=5.0)]
+    lights = [
+        light("rect", translate(2.0), width=1.0, height=1.0),
+        light("distant", angle=0.0),
+        light("sphere", translate(2.0), radius=0.5),
+        light("distant", angle=1.0),
+        light("distant", angle=5.0),
+    ]
     table = L.build_light_table(lights)
     up, side = np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]])
     here = np.zeros((1, 3))

@@ -57,9 +57,23 @@ def test_gaussians_vanish_not_nan_far_away():
 
 def test_wrap_angle_range_and_congruence():
     rng = np.random.default_rng(1)
-    xs = np.concatenate([rng.uniform(-60.0, 60.0, 2000), [0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi,
-                                                          2 * math.pi, -2 * math.pi, math.pi + 1e-15,
-                                                          -math.pi + 1e-300, 1e-300 - math.pi]])
+    xs = np.concatenate(
+        [
+            rng.uniform(-60.0, 60.0, 2000),
+            [
+                0.0,
+                math.pi,
+                -math.pi,
+                3 * math.pi,
+                -3 * math.pi,
+                2 * math.pi,
+                -2 * math.pi,
+                math.pi + 1e-15,
+                -math.pi + 1e-300,
+                1e-300 - math.pi,
+            ],
+        ]
+    )
     for x in xs:
         w = wrap_angle(x)
         assert -math.pi < w <= math.pi

@@ -291,9 +291,9 @@ def test_lookdev_bad_input_is_one_line(tmp_path, capsys):
 
 def test_frames_are_the_preview_png(tmp_path):
     """The page's frames: the preview's display transform, PNG-encoded losslessly."""
-    from usdhair.rendering.output import working_space
     from usdhair.lookdev import frames
     from usdhair.rendering import output
+    from usdhair.rendering.output import working_space
 
     rng = np.random.default_rng(1)
     rgb = (rng.random((20, 30, 3)) * 2.0).astype(np.float32)

@@ -10,14 +10,14 @@ import time
 
 import numpy as np
 import pytest
-
+import test_dual as td
 from conftest import build_sheet_stage
+
 from usdhair.shading import layout as L
 from usdhair.shading import ms_tables, ms_transport
-import test_dual as td
 
 D = math.radians
-FEW_PHOTONS = 150      # structural tests: the adjustments act on whatever the table holds
+FEW_PHOTONS = 150  # structural tests: the adjustments act on whatever the table holds
 
 
 class Transport:
@@ -31,10 +31,20 @@ class Transport:
         wi = np.atleast_2d(wi)
         k = len(wi)
         s = self.scene
-        return ms_transport.shade(wi, np.broadcast_to(wr, (k, 3)), np.broadcast_to(td.X_AXIS, (k, 3)),
-                                  np.zeros(k, np.int32), s.single if single is None else single, s.ms,
-                                  s.curve_set, self.tables, np.broadcast_to(n_front, (k,)),
-                                  np.broadcast_to(n_behind, (k,)), np.broadcast_to(dfr, (k,)), 3)
+        return ms_transport.shade(
+            wi,
+            np.broadcast_to(wr, (k, 3)),
+            np.broadcast_to(td.X_AXIS, (k, 3)),
+            np.zeros(k, np.int32),
+            s.single if single is None else single,
+            s.ms,
+            s.curve_set,
+            self.tables,
+            np.broadcast_to(n_front, (k,)),
+            np.broadcast_to(n_behind, (k,)),
+            np.broadcast_to(dfr, (k,)),
+            3,
+        )
 
 
 class TransportScene:
@@ -49,8 +59,20 @@ class TransportScene:
 
     def shade(self, wi, wr, n_front, n_behind, dfr, curve):
         b = self.base
-        return ms_transport.shade(wi, wr, np.broadcast_to(td.X_AXIS, wi.shape), curve, b.single, b.ms, b.curve_set,
-                                  self.transport, n_front, n_behind, dfr, 3)
+        return ms_transport.shade(
+            wi,
+            wr,
+            np.broadcast_to(td.X_AXIS, wi.shape),
+            curve,
+            b.single,
+            b.ms,
+            b.curve_set,
+            self.transport,
+            n_front,
+            n_behind,
+            dfr,
+            3,
+        )
 
 
 def transport_slab_energy(ts, wi, depth, n_theta=32, n_az=48, n_depth=16):
@@ -71,7 +93,7 @@ def transport_slab_energy(ts, wi, depth, n_theta=32, n_az=48, n_depth=16):
     k = np.cos(np.arcsin(wr[:, 0])) / mu_r
     xd, wd = np.polynomial.legendre.leggauss(n_depth)
     y_max = -np.expm1(-k * depth)
-    y = 0.5 * y_max[:, None] * (xd + 1)              # y = 1 − exp(−k z): hit depths by inverse CDF
+    y = 0.5 * y_max[:, None] * (xd + 1)  # y = 1 − exp(−k z): hit depths by inverse CDF
     w_y = 0.5 * y_max[:, None] * wd
     z_hit = -np.log1p(-y) / k[:, None]
     z_light = np.where(wr[:, 2:3] > 0, z_hit, depth - z_hit)
@@ -79,7 +101,9 @@ def transport_slab_energy(ts, wi, depth, n_theta=32, n_az=48, n_depth=16):
     lam_b = ((depth - z_light) * math.cos(theta_i) / wi[2]).reshape(-1)
     dirs = np.repeat(np.arange(len(wr)), n_depth)
     curve = (np.arange(len(dirs)) % td.SLAB_STRANDS).astype(np.int32)
-    out = ts.shade(np.tile(wi, (len(dirs), 1)), wr[dirs], lam_f, lam_b, np.exp(-lam_f), curve).astype(np.float64)
+    out = ts.shade(np.tile(wi, (len(dirs), 1)), wr[dirs], lam_f, lam_b, np.exp(-lam_f), curve).astype(
+        np.float64
+    )
     radiance = math.cos(theta_i) * np.einsum("dq,dqxc->dxc", w_y, out.reshape(len(wr), n_depth, 6, 3))
     rho_i = np.interp(theta_i, ts.tables.theta, ts.tables.rho_max[0])
     result = np.zeros((2, 2, 3))
@@ -105,6 +129,7 @@ def backward():
 
 # --- the slab: against the independent Monte Carlo ------------------------------------
 
+
 # Measured (bench_ms.py --section slab: 2e5 MC photons, tables at the default 1500 photons
 # per inclination and slab, deterministic): depth 2, light +20°/60°, transport/MC of the
 # multiple scattering (R G B, top and bottom) 1.04-1.29 for af(0) = 0.30 and 1.01-1.11 for
@@ -120,7 +145,7 @@ def test_slab_transport_against_monte_carlo(tt_scale, lo, hi):
     wi = td.direction(D(20), D(60))
     mc = td.monte_carlo_energy(scene, wi, 2.0, 100_000, seed=1)
     tr = transport_slab_energy(ts, wi, 2.0)
-    np.testing.assert_allclose(tr[:, 0], mc[:, 0], rtol=0.04)   # direct: the same physics, MC noise
+    np.testing.assert_allclose(tr[:, 0], mc[:, 0], rtol=0.04)  # direct: the same physics, MC noise
     ratio = tr[:, 1] / mc[:, 1]
     assert np.all(ratio > lo) and np.all(ratio < hi), ratio
     # dual scattering on the same slab, for the record of what the transport fixes
@@ -129,6 +154,7 @@ def test_slab_transport_against_monte_carlo(tt_scale, lo, hi):
 
 
 # --- the existing guarantees --------------------------------------------------------
+
 
 @pytest.mark.parametrize("k", [4.0, 0.05])
 def test_multiple_scattering_invariant_to_overall_scale(k, backward):
@@ -202,8 +228,8 @@ def test_colors_and_scales_act_on_their_component_only():
     wi, wr, nf, nb, dfr = random_states(2000, seed=8)
     ms = td.ms_row()
     ref = Transport(td.artist_row(), ms=ms).shade(wi, wr, nf, nb, dfr).astype(np.float64)
-    ms[L.VD_COLOR:L.VD_COLOR + 3] = (0.5, 1.0, 2.0)
-    ms[L.VT_COLOR:L.VT_COLOR + 3] = (2.0, 0.25, 1.0)
+    ms[L.VD_COLOR : L.VD_COLOR + 3] = (0.5, 1.0, 2.0)
+    ms[L.VT_COLOR : L.VT_COLOR + 3] = (2.0, 0.25, 1.0)
     ms[L.VT_SCALE] = 3.0
     out = Transport(td.artist_row(), ms=ms).shade(wi, wr, nf, nb, dfr).astype(np.float64)
     np.testing.assert_allclose(out[:, 4], ref[:, 4] * (0.5, 1.0, 2.0), rtol=1e-6, atol=1e-12)
@@ -220,7 +246,9 @@ def _theta_r_profile(t, theta_i, n_front, n_behind):
 
 # mean_tol: widening pushes flux past the poles unevenly, which moves the mean a little
 # (measured −2.0° at ×1.6).
-@pytest.mark.parametrize("offset, width, mean_tol", [(D(8), 1.0, D(1.5)), (0.0, 1.6, D(3)), (D(-6), 0.7, D(1.5))])
+@pytest.mark.parametrize(
+    "offset, width, mean_tol", [(D(8), 1.0, D(1.5)), (0.0, 1.6, D(3)), (D(-6), 0.7, D(1.5))]
+)
 def test_volume_diffuse_offset_and_roughness_move_and_widen_only_it(offset, width, mean_tol):
     ms = td.ms_row()
     theta_i = D(15)
@@ -230,7 +258,7 @@ def test_volume_diffuse_offset_and_roughness_move_and_widen_only_it(offset, widt
     theta_r, before = _theta_r_profile(before_t, theta_i, 3.0, 6.0)
     _, after = _theta_r_profile(after_t, theta_i, 3.0, 6.0)
     np.testing.assert_array_equal(np.delete(after, 4, axis=1), np.delete(before, 4, axis=1))
-    cos2 = np.cos(theta_r) ** 2      # flux = radiance · cos²θr dθr dφ (the hair measure)
+    cos2 = np.cos(theta_r) ** 2  # flux = radiance · cos²θr dθr dφ (the hair measure)
     for c in range(3):
         b, a = before[:, 4, c] * cos2, after[:, 4, c] * cos2
         mean_b = np.sum(theta_r * b) / b.sum()
@@ -258,25 +286,48 @@ def test_disabled_curves_get_only_direct_components(backward):
     k = len(wi)
     s = backward.scene
     off = np.full(1, -1, np.int32)
-    out = ms_transport.shade(wi, wr, np.broadcast_to(td.X_AXIS, (k, 3)), np.zeros(k, np.int32), s.single, s.ms,
-                             off, backward.tables, nf, nb, dfr, 3)
+    out = ms_transport.shade(
+        wi,
+        wr,
+        np.broadcast_to(td.X_AXIS, (k, 3)),
+        np.zeros(k, np.int32),
+        s.single,
+        s.ms,
+        off,
+        backward.tables,
+        nf,
+        nb,
+        dfr,
+        3,
+    )
     assert np.all(out[:, 4:] == 0) and out[:, :4].max() > 0
 
 
 # --- the renderer ---------------------------------------------------------------------
 
+
 def _render(stage, ms, spp=4, **kw):
-    from usdhair.rendering.session import RenderSession
     from usdhair.rendering.options import RenderOptions
-    with RenderSession(stage, RenderOptions(spp=spp, resolution=(32, 32), validate=False, ms=ms,
-                                            shadows="exact", **kw)) as session:
+    from usdhair.rendering.session import RenderSession
+
+    with RenderSession(
+        stage, RenderOptions(spp=spp, resolution=(32, 32), validate=False, ms=ms, shadows="exact", **kw)
+    ) as session:
         return session.render(), session.prepared
 
 
 def test_render_with_transport_sums_to_beauty_and_dual_builds_no_transport():
     stage = build_sheet_stage(n_curves=12, resolution=(32, 32), bend=0.6)
     images, prepared = _render(stage, "transport")
-    names = ("specular", "transmission", "subspecular", "glints", "volumeDiffuse", "volumeTransmission", "diffuse")
+    names = (
+        "specular",
+        "transmission",
+        "subspecular",
+        "glints",
+        "volumeDiffuse",
+        "volumeTransmission",
+        "diffuse",
+    )
     total = sum(images[n][..., :3].astype(np.float64) for n in names if n in images)
     np.testing.assert_allclose(images["beauty"][..., :3], total, rtol=1e-5, atol=1e-6)
     assert prepared.ms_tables is not None and images["volumeDiffuse"][..., :3].sum() > 0
@@ -286,13 +337,16 @@ def test_render_with_transport_sums_to_beauty_and_dual_builds_no_transport():
 
 def test_bad_ms_option_is_refused():
     from usdhair.rendering.options import RenderOptions
+
     with pytest.raises(ValueError, match="ms must be one of"):
         RenderOptions(ms="zinke")
 
 
 def _small_groom(tt_factor):
-    from pxr import Gf, UsdGeom, UsdLux, Vt
     from usdhair import groom
+
+    from pxr import Gf, UsdGeom, UsdLux, Vt
+
     stage = groom.build_groom_stage("straight", 300, seed=0)
     for prim in list(stage.Traverse()):
         if prim.HasAPI(UsdLux.LightAPI):
@@ -301,7 +355,7 @@ def _small_groom(tt_factor):
             scale = prim.GetAttribute("hair:transmission:scale")
             scale.Set(float(scale.Get()) * tt_factor)
             prim.CreateAttribute("hair:glints:variation", scale.GetTypeName()).Set(0.0)
-        elif prim.IsA(UsdGeom.Mesh):   # a black head: neither estimator has mesh bounce light
+        elif prim.IsA(UsdGeom.Mesh):  # a black head: neither estimator has mesh bounce light
             UsdGeom.Mesh(prim).GetDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0)]))
     groom.define_distant_light(stage, "/TestKey", (0.0, 0.25, 1.0), 3.0, angle=1.0)
     return stage
@@ -319,22 +373,31 @@ def test_small_groom_multiple_scattering_against_path_tracer(tt_factor, lo, hi):
     from usdhair.integrators import path as pathtrace
     from usdhair.rendering.options import RenderOptions
     from usdhair.rendering.session import RenderSession
+
     stage = _small_groom(tt_factor)
     energy = {}
-    with RenderSession(stage, RenderOptions(spp=8, resolution=(24, 24), validate=False, shadows="exact",
-                                            ms="transport")) as session:
+    with RenderSession(
+        stage, RenderOptions(spp=8, resolution=(24, 24), validate=False, shadows="exact", ms="transport")
+    ) as session:
         for seed in (0, 1):
             session.options.seed = seed
             images = session.render(pathtrace.PathIntegrator(pathtrace.PathOptions(max_bounces=64)), spp=48)
-            energy.setdefault("path", []).append(sum(images[n][..., :3].astype(np.float64).sum()
-                                                     for n in ("volumeDiffuse", "volumeTransmission")))
+            energy.setdefault("path", []).append(
+                sum(
+                    images[n][..., :3].astype(np.float64).sum()
+                    for n in ("volumeDiffuse", "volumeTransmission")
+                )
+            )
         images = session.render()
-        energy["transport"] = sum(images[n][..., :3].astype(np.float64).sum()
-                                  for n in ("volumeDiffuse", "volumeTransmission"))
+        energy["transport"] = sum(
+            images[n][..., :3].astype(np.float64).sum() for n in ("volumeDiffuse", "volumeTransmission")
+        )
         session.options.ms = "dual"
         session.invalidate(geometry=False)
         images = session.render()
-        energy["dual"] = sum(images[n][..., :3].astype(np.float64).sum() for n in ("volumeDiffuse", "volumeTransmission"))
+        energy["dual"] = sum(
+            images[n][..., :3].astype(np.float64).sum() for n in ("volumeDiffuse", "volumeTransmission")
+        )
     path = np.mean(energy["path"])
     noise = abs(energy["path"][0] - energy["path"][1]) / (2 * path)
     ratio, dual_ratio = energy["transport"] / path, energy["dual"] / path

@@ -95,7 +95,7 @@ def test_only_stale_directories_the_package_created_are_removed(tmp_path):
     _make_old(ours, stamped=True)
     created = _import_with_cache_base(tmp_path)
     assert created == tmp_path / numba_cache.sources_key()
-    assert (created / numba_cache.STAMP).is_file()          # the new one is marked as ours
+    assert (created / numba_cache.STAMP).is_file()  # the new one is marked as ours
     assert (users / "data.txt").read_text() == "keep me"
     assert not ours.exists()
 

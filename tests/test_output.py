@@ -41,8 +41,7 @@ def file_spec(path):
 def test_exr_round_trip_layers_and_metadata(tmp_path):
     path = tmp_path / "frame.exr"
     aovs = make_aovs()
-    metadata = {"usdhair:spp": 64, "usdhair:renderSeconds": 12.5,
-                "usdhair:camera": "/World/Camera"}
+    metadata = {"usdhair:spp": 64, "usdhair:renderSeconds": 12.5, "usdhair:camera": "/World/Camera"}
     write_exr(path, aovs, metadata)
 
     back = read_exr(path)
@@ -68,9 +67,15 @@ def test_exr_channel_names_and_layout(tmp_path):
     assert names[:5] == ["R", "G", "B", "A", "Z"]
     # OpenEXR stores the remaining channels sorted by name, so layers come out sorted.
     assert names[5:] == [
-        "glints.R", "glints.G", "glints.B",
-        "specular.R", "specular.G", "specular.B",
-        "volumeDiffuse.R", "volumeDiffuse.G", "volumeDiffuse.B",
+        "glints.R",
+        "glints.G",
+        "glints.B",
+        "specular.R",
+        "specular.G",
+        "specular.B",
+        "volumeDiffuse.R",
+        "volumeDiffuse.G",
+        "volumeDiffuse.B",
     ]
     assert output.exr_channel_names(make_aovs())[:5] == names[:5]
     assert spec.channelnames[spec.alpha_channel] == "A"
@@ -87,7 +92,7 @@ def test_exr_half_precision(tmp_path):
     back = read_exr(path)
     for name, data in aovs.items():
         # half has an 11-bit significand: relative error below 2^-11.
-        np.testing.assert_allclose(back[name], data, rtol=2.0 ** -11, atol=1e-7)
+        np.testing.assert_allclose(back[name], data, rtol=2.0**-11, atol=1e-7)
 
 
 def only_file_left(directory, name):
@@ -116,13 +121,16 @@ def test_failing_write_keeps_existing_file_and_leaves_no_temporary(tmp_path, mon
     np.testing.assert_array_equal(read_exr(path)["beauty"], good["beauty"])
 
 
-@pytest.mark.parametrize("bad", [
-    {"beauty": np.zeros((H, W, 3), np.float32)},                     # beauty needs RGBA
-    {"beauty": np.zeros((H, W, 4), np.float32), "depth": np.zeros((H, W, 3))},
-    {"beauty": np.zeros((H, W, 4), np.float32), "specular": np.zeros((H + 1, W, 3))},
-    {"specular": np.zeros((H, W), np.float32)},
-    {},
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"beauty": np.zeros((H, W, 3), np.float32)},  # beauty needs RGBA
+        {"beauty": np.zeros((H, W, 4), np.float32), "depth": np.zeros((H, W, 3))},
+        {"beauty": np.zeros((H, W, 4), np.float32), "specular": np.zeros((H + 1, W, 3))},
+        {"specular": np.zeros((H, W), np.float32)},
+        {},
+    ],
+)
 def test_bad_layers_raise_and_keep_existing_file(tmp_path, bad):
     path = tmp_path / "frame.exr"
     write_exr(path, make_aovs(), {})
@@ -147,8 +155,7 @@ def test_missing_directory_raises_clear_error(tmp_path):
         write_preview(tmp_path / "no" / "p.png", np.zeros((2, 2, 3), np.float32))
 
 
-@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0,
-                    reason="root ignores directory permissions")
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root ignores directory permissions")
 def test_unwritable_directory_raises(tmp_path):
     locked = tmp_path / "locked"
     locked.mkdir()

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import usdhair  # noqa: F401  (registers the schema before pxr is used)
-from pxr import Sdf, Usd, UsdGeom
-
-from usdhair.usd import params as P
 from usdhair.errors import SceneError
 from usdhair.shading import layout as L
+from usdhair.usd import params as P
+
+from pxr import Sdf, Usd, UsdGeom
 
 rad = math.radians
 
@@ -31,8 +31,8 @@ def curves(name="c", *, api=True, body="", counts=(2, 2)):
 def BasisCurves "{name}" {meta}
 {{
     uniform token type = "linear"
-    int[] curveVertexCounts = [{', '.join(str(c) for c in counts)}]
-    point3f[] points = [{', '.join(f'({i}, 0, 0)' for i in range(n))}]
+    int[] curveVertexCounts = [{", ".join(str(c) for c in counts)}]
+    point3f[] points = [{", ".join(f"({i}, 0, 0)" for i in range(n))}]
 {body}
 }}
 """
@@ -45,26 +45,26 @@ def read(text, name="c", n=2, time=None, warnings=None):
 
 # Hand-copied schema fallbacks, packed units (radians).
 FALLBACK_SINGLE = np.zeros(L.SINGLE_SIZE)
-FALLBACK_SINGLE[L.R_COLOR:L.R_COLOR + 3] = 1, 1, 1
+FALLBACK_SINGLE[L.R_COLOR : L.R_COLOR + 3] = 1, 1, 1
 FALLBACK_SINGLE[[L.R_SCALE, L.R_ROUGHNESS, L.R_OFFSET]] = 0.05, rad(7), rad(-5)
-FALLBACK_SINGLE[L.TT_COLOR:L.TT_COLOR + 3] = 0.85, 0.55, 0.32
+FALLBACK_SINGLE[L.TT_COLOR : L.TT_COLOR + 3] = 0.85, 0.55, 0.32
 FALLBACK_SINGLE[[L.TT_SCALE, L.TT_ROUGHNESS, L.TT_OFFSET, L.TT_SPREAD]] = 2, rad(3.5), rad(2.5), rad(20)
-FALLBACK_SINGLE[L.TRT_COLOR:L.TRT_COLOR + 3] = 0.62, 0.38, 0.2
+FALLBACK_SINGLE[L.TRT_COLOR : L.TRT_COLOR + 3] = 0.62, 0.38, 0.2
 FALLBACK_SINGLE[[L.TRT_SCALE, L.TRT_ROUGHNESS, L.TRT_OFFSET]] = 0.05, rad(14), rad(7.5)
-FALLBACK_SINGLE[L.G_COLOR:L.G_COLOR + 3] = 0.62, 0.38, 0.2
+FALLBACK_SINGLE[L.G_COLOR : L.G_COLOR + 3] = 0.62, 0.38, 0.2
 FALLBACK_SINGLE[[L.G_SCALE, L.G_SPREAD, L.G_ANGLE, L.G_VARIATION]] = 0.2, rad(6), rad(35), rad(45)
 
 FALLBACK_MS = np.zeros(L.MS_SIZE)
 FALLBACK_MS[[L.MS_ENABLE, L.MS_FORWARD_DENSITY, L.MS_BACKWARD_DENSITY]] = 1, 0.7, 0.7
-FALLBACK_MS[L.VD_COLOR:L.VD_COLOR + 3] = 1
+FALLBACK_MS[L.VD_COLOR : L.VD_COLOR + 3] = 1
 FALLBACK_MS[[L.VD_SCALE, L.VD_OFFSET, L.VD_ROUGHNESS]] = 1, 0, 1
-FALLBACK_MS[L.VT_COLOR:L.VT_COLOR + 3] = 1
+FALLBACK_MS[L.VT_COLOR : L.VT_COLOR + 3] = 1
 FALLBACK_MS[L.VT_SCALE] = 1
 
 FALLBACK_KK = np.zeros(L.KK_SIZE)
-FALLBACK_KK[L.KK_DIFFUSE_COLOR:L.KK_DIFFUSE_COLOR + 3] = 0.3, 0.18, 0.1
+FALLBACK_KK[L.KK_DIFFUSE_COLOR : L.KK_DIFFUSE_COLOR + 3] = 0.3, 0.18, 0.1
 FALLBACK_KK[L.KK_DIFFUSE_SCALE] = 1
-FALLBACK_KK[L.KK_SPECULAR_COLOR:L.KK_SPECULAR_COLOR + 3] = 1
+FALLBACK_KK[L.KK_SPECULAR_COLOR : L.KK_SPECULAR_COLOR + 3] = 1
 FALLBACK_KK[[L.KK_SPECULAR_SCALE, L.KK_SPECULAR_ROUGHNESS, L.KK_SPECULAR_OFFSET]] = 0.5, rad(10), rad(-5)
 
 
@@ -90,10 +90,14 @@ def test_registry_table_matches_usd_hard_limits_and_covers_every_attribute():
     for name, spec in specs.items():
         limits = prim.GetAttribute(name).GetHardLimits()
         lo, hi = limits.GetMinimum(), limits.GetMaximum()  # None where the schema has none
-        np.testing.assert_array_equal(spec.hard_min, np.full(spec.width, -np.inf) if lo is None
-                                      else np.array(lo, float).reshape(spec.width))
-        np.testing.assert_array_equal(spec.hard_max, np.full(spec.width, np.inf) if hi is None
-                                      else np.array(hi, float).reshape(spec.width))
+        np.testing.assert_array_equal(
+            spec.hard_min,
+            np.full(spec.width, -np.inf) if lo is None else np.array(lo, float).reshape(spec.width),
+        )
+        np.testing.assert_array_equal(
+            spec.hard_max,
+            np.full(spec.width, np.inf) if hi is None else np.array(hi, float).reshape(spec.width),
+        )
     placed = {name for name, *_ in P.DESTINATIONS} | set(P.RESOLUTION_INPUTS)
     assert placed == set(specs)
     assert len(specs) == 62
@@ -102,13 +106,21 @@ def test_registry_table_matches_usd_hard_limits_and_covers_every_attribute():
 def test_angles_are_exactly_the_documented_degree_attributes():
     degrees = {name for name, spec in P.schema_specs().items() if spec.degrees}
     lobes = ["specular", "transmission", "subspecular"]
-    expected = ({f"hair:{lobe}:{a}" for lobe in lobes for a in ("roughness", "angularOffset")}
-                | {"hair:transmission:spread", "hair:glints:spread", "hair:glints:angle",
-                   "hair:glints:variation", "hair:volumeDiffuse:angularOffset",
-                   "hair:physical:angularOffset", "hair:kajiyaKay:specular:roughness",
-                   "hair:kajiyaKay:specular:angularOffset"})
-    expected |= {name.replace("hair:", "hair:ms:", 1) for name in expected
-                 if name.split(":")[1] in ("specular", "transmission", "subspecular", "glints")}
+    expected = {f"hair:{lobe}:{a}" for lobe in lobes for a in ("roughness", "angularOffset")} | {
+        "hair:transmission:spread",
+        "hair:glints:spread",
+        "hair:glints:angle",
+        "hair:glints:variation",
+        "hair:volumeDiffuse:angularOffset",
+        "hair:physical:angularOffset",
+        "hair:kajiyaKay:specular:roughness",
+        "hair:kajiyaKay:specular:angularOffset",
+    }
+    expected |= {
+        name.replace("hair:", "hair:ms:", 1)
+        for name in expected
+        if name.split(":")[1] in ("specular", "transmission", "subspecular", "glints")
+    }
     assert degrees == expected
     assert "hair:volumeDiffuse:roughness" not in degrees
 
@@ -156,7 +168,7 @@ def test_primvar_overrides_constant_and_uniform_win_over_attributes():
     bool[] primvars:hair:multipleScattering:enable = [true, false] (interpolation = "uniform")
 """
     p = read(curves(body=body))
-    np.testing.assert_allclose(p.single[:, L.R_COLOR:L.R_COLOR + 3], [[1, 0, 0], [0, 0.5, 0]])
+    np.testing.assert_allclose(p.single[:, L.R_COLOR : L.R_COLOR + 3], [[1, 0, 0], [0, 0.5, 0]])
     np.testing.assert_allclose(p.single[:, L.R_SCALE], [2, 2])
     np.testing.assert_allclose(p.single[:, L.TT_SPREAD], [rad(10), rad(40)], rtol=1e-6)
     np.testing.assert_allclose(p.single[:, L.G_SCALE], [3, 3])
@@ -165,8 +177,11 @@ def test_primvar_overrides_constant_and_uniform_win_over_attributes():
 
 
 def test_constant_primvar_is_inherited_from_an_ancestor():
-    text = ('def Xform "G" {\n    float primvars:hair:specular:scale = 3 (interpolation = "constant")\n'
-            + curves(body="    float hair:specular:scale = 0.25\n") + "}")
+    text = (
+        'def Xform "G" {\n    float primvars:hair:specular:scale = 3 (interpolation = "constant")\n'
+        + curves(body="    float hair:specular:scale = 0.25\n")
+        + "}"
+    )
     stage = stage_from(text)
     p = P.read_curve_params(stage.GetPrimAtPath("/G/c"), None, 2)
     np.testing.assert_allclose(p.single[:, L.R_SCALE], 3)
@@ -208,7 +223,7 @@ def test_clamping_to_hard_limits_is_reported():
     p = read(curves(body=body), warnings=warnings)
     np.testing.assert_allclose(p.single[:, L.R_ROUGHNESS], rad(90), rtol=1e-6)
     np.testing.assert_array_equal(p.single[:, L.TRT_SCALE], 0.0)
-    np.testing.assert_allclose(p.single[:, L.TT_COLOR:L.TT_COLOR + 3], [[0, 0.5, 2]] * 2)  # no max
+    np.testing.assert_allclose(p.single[:, L.TT_COLOR : L.TT_COLOR + 3], [[0, 0.5, 2]] * 2)  # no max
     np.testing.assert_allclose(p.ms[:, L.MS_FORWARD_DENSITY], 1.0)
     assert len(warnings) == 5
     assert any("/c.hair:specular:roughness" in w and "clamped" in w for w in warnings)
@@ -230,13 +245,16 @@ def test_time_sampled_parameter():
     np.testing.assert_allclose(read(text, time=Usd.TimeCode(2)).single[:, L.R_SCALE], 0.9, rtol=1e-6)
 
 
-@pytest.mark.parametrize("body, needle", [
-    ('    float[] primvars:hair:specular:scale = [1, 2, 3] (interpolation = "uniform")\n', "needs 2"),
-    ('    float[] primvars:hair:specular:scale = [1, 2] (interpolation = "constant")\n', "needs 1"),
-    ('    float[] primvars:hair:specular:scale = [1, 2, 3, 4] (interpolation = "vertex")\n', "'vertex'"),
-    ('    float[] primvars:hair:specular:color = [1, 2] (interpolation = "uniform")\n', "shape"),
-    ('    token hair:model = "pbr"\n', "unknown token"),
-])
+@pytest.mark.parametrize(
+    "body, needle",
+    [
+        ('    float[] primvars:hair:specular:scale = [1, 2, 3] (interpolation = "uniform")\n', "needs 2"),
+        ('    float[] primvars:hair:specular:scale = [1, 2] (interpolation = "constant")\n', "needs 1"),
+        ('    float[] primvars:hair:specular:scale = [1, 2, 3, 4] (interpolation = "vertex")\n', "'vertex'"),
+        ('    float[] primvars:hair:specular:color = [1, 2] (interpolation = "uniform")\n', "shape"),
+        ('    token hair:model = "pbr"\n', "unknown token"),
+    ],
+)
 def test_bad_input_names_prim_and_attribute(body, needle):
     with pytest.raises(SceneError) as error:
         read(curves(body=body))
@@ -247,8 +265,10 @@ def test_bad_input_names_prim_and_attribute(body, needle):
 
 
 def test_bulk_rows_and_prim_index():
-    stage = stage_from(curves("a", body="    float hair:specular:scale = 1\n", counts=(2,))
-                       + curves("b", body="    float hair:specular:scale = 2\n", counts=(2, 2, 2)))
+    stage = stage_from(
+        curves("a", body="    float hair:specular:scale = 1\n", counts=(2,))
+        + curves("b", body="    float hair:specular:scale = 2\n", counts=(2, 2, 2))
+    )
     p = P.read_params_bulk([(stage.GetPrimAtPath("/a"), 1), (stage.GetPrimAtPath("/b"), 3)], None)
     np.testing.assert_array_equal(p.prim_index, [0, 1, 1, 1])
     np.testing.assert_allclose(p.single[:, L.R_SCALE], [1, 2, 2, 2])
@@ -265,7 +285,7 @@ def test_physical_absorption_modes():
     float hair:physical:spread = 0.5
 """
     p = read(curves(body=body, counts=(2, 2, 2, 2)), n=4)
-    sigma = p.physical[:, L.PHYS_SIGMA_A:L.PHYS_SIGMA_A + 3].astype(np.float64)
+    sigma = p.physical[:, L.PHYS_SIGMA_A : L.PHYS_SIGMA_A + 3].astype(np.float64)
     # d'Eon et al. 2011 / pbrt-v3 SigmaAFromConcentration coefficients
     melanin = 2 * np.array([0.419, 0.697, 1.37]) + 0.5 * np.array([0.187, 0.4, 1.05])
     np.testing.assert_allclose(sigma[0], melanin, rtol=1e-5)

@@ -5,15 +5,15 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import build_sheet_stage
+
 from usdhair.integrators import checkpoint as C
 from usdhair.integrators import path as P
 from usdhair.integrators import sampling as S
-from usdhair.shading import artist as A
 from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import RenderOptions
 from usdhair.rendering.session import RenderSession
+from usdhair.shading import artist as A
 from usdhair.shading import dual_tables as DT
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles
@@ -25,13 +25,13 @@ TANGENT = np.array([0.0, 1.0, 0.0])
 def artist_row(variation=0.0):
     """A brown artist set with the literature's lobe relations (docs/model.md), radians."""
     r = np.zeros(L.SINGLE_SIZE)
-    r[L.R_COLOR:L.R_COLOR + 3] = 1.0
+    r[L.R_COLOR : L.R_COLOR + 3] = 1.0
     r[L.R_SCALE], r[L.R_ROUGHNESS], r[L.R_OFFSET] = 1.0, 7 * DEG, -5 * DEG
-    r[L.TT_COLOR:L.TT_COLOR + 3] = (0.9, 0.6, 0.3)
+    r[L.TT_COLOR : L.TT_COLOR + 3] = (0.9, 0.6, 0.3)
     r[L.TT_SCALE], r[L.TT_ROUGHNESS], r[L.TT_OFFSET], r[L.TT_SPREAD] = 1.0, 3.5 * DEG, 2.5 * DEG, 20 * DEG
-    r[L.TRT_COLOR:L.TRT_COLOR + 3] = (0.8, 0.5, 0.2)
+    r[L.TRT_COLOR : L.TRT_COLOR + 3] = (0.8, 0.5, 0.2)
     r[L.TRT_SCALE], r[L.TRT_ROUGHNESS], r[L.TRT_OFFSET] = 1.0, 14 * DEG, 7.5 * DEG
-    r[L.G_COLOR:L.G_COLOR + 3] = (1.0, 0.8, 0.5)
+    r[L.G_COLOR : L.G_COLOR + 3] = (1.0, 0.8, 0.5)
     r[L.G_SCALE], r[L.G_SPREAD], r[L.G_ANGLE], r[L.G_VARIATION] = 0.6, 6 * DEG, 35 * DEG, variation
     return r
 
@@ -51,8 +51,9 @@ def direction(theta, phi=0.3):
 def sample(row, rho, wr, n, seed, shift=0.0):
     u = np.random.default_rng(seed).random((n, 4))
     rep = lambda a: np.ascontiguousarray(np.broadcast_to(a, (n,) + np.shape(a)), np.float64)
-    return A.artist_sample_kernel(rep(wr), rep(TANGENT), rep(row), np.full(n, shift), rho,
-                                  np.zeros(n, np.int32), u)
+    return A.artist_sample_kernel(
+        rep(wr), rep(TANGENT), rep(row), np.full(n, shift), rho, np.zeros(n, np.int32), u
+    )
 
 
 def sphere_quadrature(wr, n_theta=700, n_phi=1400):
@@ -64,8 +65,9 @@ def sphere_quadrature(wr, n_theta=700, n_phi=1400):
     a /= np.linalg.norm(a)
     b = np.cross(TANGENT, a)
     # φ = φr − φi: ωi across the fiber is cos φ a − sin φ b (checked against fiber_angles below).
-    dirs = (np.sin(tt)[..., None] * TANGENT
-            + np.cos(tt)[..., None] * (np.cos(pp)[..., None] * a - np.sin(pp)[..., None] * b))
+    dirs = np.sin(tt)[..., None] * TANGENT + np.cos(tt)[..., None] * (
+        np.cos(pp)[..., None] * a - np.sin(pp)[..., None] * b
+    )
     d_omega = (math.pi / n_theta) * (2 * math.pi / n_phi) * np.cos(tt)
     return dirs.reshape(-1, 3), d_omega.reshape(-1), np.cos(tt).reshape(-1)
 
@@ -73,8 +75,15 @@ def sphere_quadrature(wr, n_theta=700, n_phi=1400):
 def eval_pdf(row, rho, wi, wr, shift=0.0):
     n = len(wi)
     rep = lambda a: np.ascontiguousarray(np.broadcast_to(a, (n,) + np.shape(a)), np.float64)
-    return A.artist_eval_pdf_kernel(np.ascontiguousarray(wi, np.float64), rep(wr), rep(TANGENT), rep(row),
-                                    np.full(n, shift), rho, np.zeros(n, np.int32))
+    return A.artist_eval_pdf_kernel(
+        np.ascontiguousarray(wi, np.float64),
+        rep(wr),
+        rep(TANGENT),
+        rep(row),
+        np.full(n, shift),
+        rho,
+        np.zeros(n, np.int32),
+    )
 
 
 # --- building blocks ---------------------------------------------------------------------------
@@ -86,8 +95,10 @@ def test_normal_quantile_inverts_the_cdf_into_the_far_tails():
         assert S.normal_cdf(-S.normal_quantile(1 - q)) == pytest.approx(q, rel=1e-6, abs=1e-15)
 
 
-@pytest.mark.parametrize("mean,sigma,lo,hi", [(0.0, 1.0, -1.0, 2.0), (95 * DEG, 2 * DEG, -90 * DEG, 90 * DEG),
-                                              (-2.0, 0.1, 0.0, 1.0)])
+@pytest.mark.parametrize(
+    "mean,sigma,lo,hi",
+    [(0.0, 1.0, -1.0, 2.0), (95 * DEG, 2 * DEG, -90 * DEG, 90 * DEG), (-2.0, 0.1, 0.0, 1.0)],
+)
 def test_truncated_normal_samples_follow_its_cdf(mean, sigma, lo, hi):
     # Including intervals 2.5 and 20 standard deviations into one tail.
     u = (np.arange(4000) + 0.5) / 4000
@@ -160,8 +171,9 @@ def test_normalized_set_conserves_energy_in_its_brightest_channel(variation):
         shifts = np.random.default_rng(j).uniform(-variation, variation, n)
         u = np.random.default_rng(j + 1).random((n, 4))
         rep = lambda a: np.ascontiguousarray(np.broadcast_to(a, (n,) + np.shape(a)), np.float64)
-        _, _, weight, _ = A.artist_sample_kernel(rep(direction(theta)), rep(TANGENT), rep(row), shifts,
-                                                 ones, np.zeros(n, np.int32), u)
+        _, _, weight, _ = A.artist_sample_kernel(
+            rep(direction(theta)), rep(TANGENT), rep(row), shifts, ones, np.zeros(n, np.int32), u
+        )
         albedo = weight.mean(axis=0) / tables.rho_max[0, j]
         err = weight.std(axis=0).max() / math.sqrt(n) / tables.rho_max[0, j]
         assert albedo.max() == pytest.approx(1.0, abs=4 * err + 3e-3), (j, albedo)
@@ -175,9 +187,12 @@ def test_scaling_every_scale_leaves_the_normalized_function_unchanged():
         bright[col] *= 3.0
     wr = direction(20 * DEG)
     dirs, _, _ = sphere_quadrature(wr, n_theta=40, n_phi=40)
-    f1, p1 = eval_pdf(row, np.ascontiguousarray(DT.build_tables(row[None], np.array([0.7])).rho_max), dirs, wr)
-    f3, p3 = eval_pdf(bright, np.ascontiguousarray(DT.build_tables(bright[None], np.array([0.7])).rho_max),
-                      dirs, wr)
+    f1, p1 = eval_pdf(
+        row, np.ascontiguousarray(DT.build_tables(row[None], np.array([0.7])).rho_max), dirs, wr
+    )
+    f3, p3 = eval_pdf(
+        bright, np.ascontiguousarray(DT.build_tables(bright[None], np.array([0.7])).rho_max), dirs, wr
+    )
     np.testing.assert_allclose(f3, f1, rtol=1e-9)
     np.testing.assert_allclose(p3, p1, rtol=1e-9)
     assert f1.max() > 0
@@ -196,8 +211,9 @@ def test_black_set_scatters_nothing():
 def render(stage, spp=2, seed=0, max_bounces=4, checkpoint=None, resume=False, **kw):
     options = RenderOptions(spp=spp, seed=seed, validate=False, **kw)
     with RenderSession(stage, options) as session:
-        return session.render(P.PathIntegrator(P.PathOptions(max_bounces=max_bounces)),
-                              checkpoint=checkpoint, resume=resume)
+        return session.render(
+            P.PathIntegrator(P.PathOptions(max_bounces=max_bounces)), checkpoint=checkpoint, resume=resume
+        )
 
 
 def dual(stage, spp=2, **kw):
@@ -207,8 +223,17 @@ def dual(stage, spp=2, **kw):
 
 def block_stage(layers=4, per_layer=8, look=None, ms=True, head=False, light_dir=(0.3, 0.4, 1.0)):
     """Vertical fibers on a staggered grid, ``layers`` deep toward the camera (+Z)."""
-    stage = build_sheet_stage(n_curves=layers * per_layer, spacing=0.045, width=0.03, ms=ms, look=look,
-                              head=head, light_dir=light_dir, resolution=(32, 32), n_pts=4)
+    stage = build_sheet_stage(
+        n_curves=layers * per_layer,
+        spacing=0.045,
+        width=0.03,
+        ms=ms,
+        look=look,
+        head=head,
+        light_dir=light_dir,
+        resolution=(32, 32),
+        n_pts=4,
+    )
     prim = stage.GetPrimAtPath("/World/Hair")
     pts = np.array(prim.GetAttribute("points").Get()).reshape(layers * per_layer, -1, 3)
     for c in range(layers * per_layer):
@@ -222,8 +247,11 @@ def block_stage(layers=4, per_layer=8, look=None, ms=True, head=False, light_dir
     return stage
 
 
-WHITE_PHYSICAL = {"hair:model": "physical", "hair:physical:colorMode": "absorption",
-                  "hair:physical:absorption": (0.0, 0.0, 0.0)}
+WHITE_PHYSICAL = {
+    "hair:model": "physical",
+    "hair:physical:colorMode": "absorption",
+    "hair:physical:absorption": (0.0, 0.0, 0.0),
+}
 
 
 def dome(stage, radiance=1.0):
@@ -269,8 +297,9 @@ def test_single_physical_fiber_direct_light_matches_the_default_integrator(light
     # integrator's physical single scattering (same camera rays: both use the R2 pattern at
     # spp=2); more events may add nothing (the fiber's own tube is skipped, not re-hit).
     look = {"hair:model": "physical", "hair:physical:roughness": 0.3, "hair:physical:melanin": 0.8}
-    stage = build_sheet_stage(n_curves=1, width=1.0, light_dir=(0.5, 0.3, 1.0), ms=False, look=look,
-                              resolution=(32, 32))
+    stage = build_sheet_stage(
+        n_curves=1, width=1.0, light_dir=(0.5, 0.3, 1.0), ms=False, look=look, resolution=(32, 32)
+    )
     spp = 2
     if light == "sphere":
         from pxr import Gf, UsdLux
@@ -376,7 +405,7 @@ def test_failed_checkpoint_save_leaves_no_temporary_file(tmp_path, monkeypatch):
     from usdhair.rendering import film as film_mod
 
     def broken(file, *args, **kwargs):
-        with open(file, "wb") as handle:   # half a file, then the disk fills up
+        with open(file, "wb") as handle:  # half a file, then the disk fills up
             handle.write(b"PK partial")
         raise OSError("disk full")
 

@@ -3,8 +3,8 @@ image, MIS with less noise under large lights; small distant lights stay NEE-onl
 
 import numpy as np
 import pytest
-
 from test_pathtrace import block_stage
+
 from usdhair.integrators import checkpoint as C
 from usdhair.integrators import path as P
 from usdhair.rendering.film import COMPONENTS
@@ -14,8 +14,11 @@ from usdhair.rendering.session import RenderSession
 
 def render(stage, spp, seed, mis, max_bounces=3, checkpoint=None, resume=False):
     with RenderSession(stage, RenderOptions(spp=spp, seed=seed, validate=False)) as session:
-        return session.render(P.PathIntegrator(P.PathOptions(max_bounces=max_bounces, mis=mis)),
-                              checkpoint=checkpoint, resume=resume)
+        return session.render(
+            P.PathIntegrator(P.PathOptions(max_bounces=max_bounces, mis=mis)),
+            checkpoint=checkpoint,
+            resume=resume,
+        )
 
 
 def write_sky(path):

@@ -92,11 +92,14 @@ def test_derived_constants_follow_pbrt():
     row = derived(1.55, 0.3, 0.5, D(3.0))[0]
     b = float(np.float32(0.3))  # the physical rows are float32
     v0 = (0.726 * b + 0.812 * b**2 + 3.7 * b**20) ** 2
-    assert row[P.DERIVED_V:P.DERIVED_V + 4] == pytest.approx([v0, v0 / 4, 4 * v0, 4 * v0], rel=1e-12)
-    assert row[P.DERIVED_S] == pytest.approx(math.sqrt(math.pi / 8) * (0.265 * 0.5 + 1.194 * 0.25 + 5.372 * 0.5**22),
-                                             rel=1e-12)
+    assert row[P.DERIVED_V : P.DERIVED_V + 4] == pytest.approx([v0, v0 / 4, 4 * v0, 4 * v0], rel=1e-12)
+    assert row[P.DERIVED_S] == pytest.approx(
+        math.sqrt(math.pi / 8) * (0.265 * 0.5 + 1.194 * 0.25 + 5.372 * 0.5**22), rel=1e-12
+    )
     a = float(np.float32(D(3.0)))
-    assert row[P.DERIVED_SIN_TILT:P.DERIVED_SIN_TILT + 3] == pytest.approx(np.sin([-2 * a, a, 4 * a]), rel=1e-12)
+    assert row[P.DERIVED_SIN_TILT : P.DERIVED_SIN_TILT + 3] == pytest.approx(
+        np.sin([-2 * a, a, 4 * a]), rel=1e-12
+    )
 
 
 def test_roughness_floors_keep_every_lobe_half_a_degree_wide():
@@ -120,7 +123,8 @@ def test_melanin_darkens_and_pheomelanin_reddens():
     assert sa[0] == pytest.approx([0, 0, 0])
     assert np.all(np.diff(sa, axis=0) > 0)  # more eumelanin absorbs more in every channel
     assert P.sigma_a_from_melanin(1.3, 0.2) == pytest.approx(
-        [1.3 * 0.419 + 0.2 * 0.187, 1.3 * 0.697 + 0.2 * 0.4, 1.3 * 1.37 + 0.2 * 1.05])
+        [1.3 * 0.419 + 0.2 * 0.187, 1.3 * 0.697 + 0.2 * 0.4, 1.3 * 1.37 + 0.2 * 1.05]
+    )
     # Fiber albedo (uniform h, all directions) falls with eumelanin; pheomelanin is redder.
     albedo = [fiber_albedo(derived(sigma_a=s)) for s in sa]
     assert np.all(np.diff(np.array(albedo), axis=0) < 0)
@@ -134,7 +138,9 @@ def fiber_albedo(d, n=20000, seed=7):
     rng = np.random.default_rng(seed)
     wo = unit(rng.normal(size=(n, 3)))
     tan = np.broadcast_to(X_AXIS, (n, 3))
-    wi, density, f = P.sample_batch(wo, tan, rng.uniform(-1, 1, n), np.zeros(n, np.int32), d, rng.random((n, 4)))
+    wi, density, f = P.sample_batch(
+        wo, tan, rng.uniform(-1, 1, n), np.zeros(n, np.int32), d, rng.random((n, 4))
+    )
     cos_i = np.sqrt(1 - wi[:, 0] ** 2)
     return (f * (cos_i / density)[:, None]).mean(axis=0)
 
@@ -143,7 +149,14 @@ def test_color_inversion_is_the_algebraic_inverse_of_chiang_fit():
     c = np.array([0.7, 0.45, 0.2])
     for beta_n in (0.0, 0.3, 1.0):
         sa = P.sigma_a_from_color(c, beta_n)
-        denom = 5.969 - 0.215 * beta_n + 2.532 * beta_n**2 - 10.73 * beta_n**3 + 5.574 * beta_n**4 + 0.245 * beta_n**5
+        denom = (
+            5.969
+            - 0.215 * beta_n
+            + 2.532 * beta_n**2
+            - 10.73 * beta_n**3
+            + 5.574 * beta_n**4
+            + 0.245 * beta_n**5
+        )
         assert np.exp(-np.sqrt(sa) * denom) == pytest.approx(c, rel=1e-12)
     assert P.sigma_a_from_color([1.0, 1.0, 1.0], 0.3) == pytest.approx([0, 0, 0])
     assert np.all(np.isfinite(P.sigma_a_from_color([0.0, -1.0, 2.0], 0.3)))
@@ -186,8 +199,18 @@ def _hair_volume_albedo(d, n_paths, seed):
                 if np.random.random() < math.sqrt(max(0.0, 1 - c * c)):
                     break
             wo[0], wo[1], wo[2] = -dx, -dy, -dz
-            density = P.sample_into(wo, t, 2 * np.random.random() - 1, d, np.random.random(), np.random.random(),
-                                    np.random.random(), np.random.random(), wi, f)
+            density = P.sample_into(
+                wo,
+                t,
+                2 * np.random.random() - 1,
+                d,
+                np.random.random(),
+                np.random.random(),
+                np.random.random(),
+                np.random.random(),
+                wi,
+                f,
+            )
             if not density > 0.0:
                 break
             cos_i = math.sqrt(max(0.0, 1 - (wi[0] * t[0] + wi[1] * t[1] + wi[2] * t[2]) ** 2))
@@ -203,8 +226,9 @@ def _hair_volume_albedo(d, n_paths, seed):
     return total / n_paths
 
 
-@pytest.mark.parametrize("target, beta_n", [((0.7, 0.45, 0.2), 0.3), ((0.7, 0.45, 0.2), 0.8),
-                                            ((0.3, 0.2, 0.1), 0.5)])
+@pytest.mark.parametrize(
+    "target, beta_n", [((0.7, 0.45, 0.2), 0.3), ((0.7, 0.45, 0.2), 0.8), ((0.3, 0.2, 0.1), 0.5)]
+)
 def test_color_inversion_round_trip_through_a_hair_volume(target, beta_n):
     # Chiang et al. fit σa(c, β_n) so that a dense volume of hair looks like c. Measured
     # here with this BSDF (±0.01 noise); the fit is reported to be approximate, so "roughly".
@@ -237,8 +261,9 @@ def test_white_furnace_importance_sampled(beta_m):
             assert np.all((albedo >= 0.99) & (albedo <= 1.01)), (beta_m, beta_n, theta_o, albedo)
 
 
-@pytest.mark.parametrize("beta_m, beta_n, theta_o, h", [(0.3, 0.3, D(20), 0.3), (0.5, 0.5, D(-50), -0.8),
-                                                        (0.8, 0.4, D(75), 0.95)])
+@pytest.mark.parametrize(
+    "beta_m, beta_n, theta_o, h", [(0.3, 0.3, D(20), 0.3), (0.5, 0.5, D(-50), -0.8), (0.8, 0.4, D(75), 0.95)]
+)
 def test_white_furnace_uniform_sampling(beta_m, beta_n, theta_o, h):
     # Stratified uniform directions on the sphere (jittered cells in (cos-latitude, φ)).
     rng = np.random.default_rng(3)
@@ -250,8 +275,14 @@ def test_white_furnace_uniform_sampling(beta_m, beta_n, theta_o, h):
     wi = np.stack([z, r * np.cos(phi), r * np.sin(phi)], axis=1)  # z is the component along the tangent
     n = wi.shape[0]
     d = derived(beta_m=beta_m, beta_n=beta_n, alpha=D(3.0))
-    f = P.shade(wi, np.broadcast_to(wo_at(theta_o), (n, 3)), np.broadcast_to(X_AXIS, (n, 3)), np.full(n, h),
-                np.zeros(n, np.int32), d).sum(axis=1)
+    f = P.shade(
+        wi,
+        np.broadcast_to(wo_at(theta_o), (n, 3)),
+        np.broadcast_to(X_AXIS, (n, 3)),
+        np.full(n, h),
+        np.zeros(n, np.int32),
+        d,
+    ).sum(axis=1)
     albedo = (f * r[:, None]).mean(axis=0) * 4 * math.pi  # cos θi = r
     assert np.all((albedo >= 0.99) & (albedo <= 1.01)), albedo
 
@@ -292,11 +323,15 @@ def random_configurations(n, rng):
     tan = unit(rng.normal(size=(n, 3)))
     wo = unit(rng.normal(size=(n, 3)))
     h = rng.uniform(-1, 1, n)
-    sets = P.derive(np.concatenate([
-        P.physical_rows(1.55, 0.3, 0.3, D(2), P.sigma_a_from_melanin(1.3, 0.2)),
-        P.physical_rows(1.33, 0.1, 0.8, D(-5), (0.0, 0.0, 0.0)),
-        P.physical_rows(1.7, 0.9, 0.15, D(8), (3.0, 1.0, 0.2)),
-    ]))
+    sets = P.derive(
+        np.concatenate(
+            [
+                P.physical_rows(1.55, 0.3, 0.3, D(2), P.sigma_a_from_melanin(1.3, 0.2)),
+                P.physical_rows(1.33, 0.1, 0.8, D(-5), (0.0, 0.0, 0.0)),
+                P.physical_rows(1.7, 0.9, 0.15, D(8), (3.0, 1.0, 0.2)),
+            ]
+        )
+    )
     return wo, tan, h, rng.integers(0, 3, n).astype(np.int32), sets
 
 
@@ -316,7 +351,9 @@ def test_sample_is_consistent_with_eval_and_pdf():
         P.eval_lobes(wi_k, wo[k], tan[k], h[k], sets[cur[k]], out)
         assert out.sum(axis=0) == pytest.approx(f_k, rel=1e-12)
         assert P.pdf(wi_k, wo[k], tan[k], h[k], sets[cur[k]]) == pytest.approx(pdf_k, rel=1e-12)
-        assert P.eval_lobes_pdf(wi_k, wo[k], tan[k], h[k], sets[cur[k]], out) == pytest.approx(pdf_k, rel=1e-12)
+        assert P.eval_lobes_pdf(wi_k, wo[k], tan[k], h[k], sets[cur[k]], out) == pytest.approx(
+            pdf_k, rel=1e-12
+        )
 
 
 def test_lossless_sample_weight_is_one():
@@ -353,8 +390,14 @@ def test_samples_follow_the_pdf_chi_square(beta_m, beta_n, theta_o, h):
     zz, pp = np.meshgrid(zc, pc, indexing="ij")
     grid = local_dir(np.arcsin(zz.ravel()), pp.ravel())
     k = grid.shape[0]
-    density = P.pdf_batch(grid, np.broadcast_to(wo_at(theta_o), (k, 3)), np.broadcast_to(X_AXIS, (k, 3)),
-                          np.full(k, h), np.zeros(k, np.int32), d)
+    density = P.pdf_batch(
+        grid,
+        np.broadcast_to(wo_at(theta_o), (k, 3)),
+        np.broadcast_to(X_AXIS, (k, 3)),
+        np.full(k, h),
+        np.zeros(k, np.int32),
+        d,
+    )
     cell = (2 / (nz * sub)) * (2 * math.pi / (nphi * sub))  # dω = d(sin θ) dφ
     expected = (density * cell).reshape(nz, sub, nphi, sub).sum(axis=(1, 3)) * n
     assert expected.sum() == pytest.approx(n, rel=2e-3)
@@ -395,8 +438,14 @@ def test_specular_peak_is_the_mirror_direction_about_the_documented_normal(h):
     dphi = np.linspace(-math.pi, math.pi, 20001)
     wi = local_dir(0.0, dphi)
     k = wi.shape[0]
-    f = P.shade(wi, np.broadcast_to(wo, (k, 3)), np.broadcast_to(X_AXIS, (k, 3)), np.full(k, h),
-                np.zeros(k, np.int32), d)
+    f = P.shade(
+        wi,
+        np.broadcast_to(wo, (k, 3)),
+        np.broadcast_to(X_AXIS, (k, 3)),
+        np.full(k, h),
+        np.zeros(k, np.int32),
+        d,
+    )
     peak = wi[np.argmax(f[:, 0, 0])]
     assert np.dot(peak, mirror) > math.cos(D(0.1))
     assert np.dot(mirror, y) * h >= 0  # h > 0 is the +y side
@@ -411,8 +460,14 @@ def test_longitudinal_peaks_follow_the_cuticle_tilt():
     for lobe, dphi, expected in ((0, 0.0, -theta_o + 2 * alpha), (1, math.pi, -theta_o - alpha)):
         wi = local_dir(theta, dphi)
         k = wi.shape[0]
-        f = P.shade(wi, np.broadcast_to(wo_at(theta_o), (k, 3)), np.broadcast_to(X_AXIS, (k, 3)),
-                    np.zeros(k), np.zeros(k, np.int32), d)
+        f = P.shade(
+            wi,
+            np.broadcast_to(wo_at(theta_o), (k, 3)),
+            np.broadcast_to(X_AXIS, (k, 3)),
+            np.zeros(k),
+            np.zeros(k, np.int32),
+            d,
+        )
         s = f[:, lobe, 1] * np.cos(theta)  # S_p, the per-solid-angle lobe
         assert theta[np.argmax(s)] == pytest.approx(expected, abs=D(0.3))
 
@@ -440,12 +495,18 @@ def test_finite_and_non_negative_at_the_edges():
     thetas = [-math.pi / 2, -near, -D(45), 0.0, D(60), near, math.pi / 2]
     dphis = [-math.pi, -2.0, 0.0, 1.0, math.pi]
     hs = [-1.0, -0.999999, 0.0, 0.5, 1.0, 1.5]
-    rows = P.derive(np.concatenate([
-        P.physical_rows(1.55, 0.0, 0.0, D(2), (0.0, 0.0, 0.0)),       # both roughness floors
-        P.physical_rows(1.0, 1.0, 1.0, D(-10), (5.0, 0.0, 0.2)),      # no refraction at all
-        P.physical_rows(2.0, 0.0, 1.0, D(30), (100.0, 100.0, 100.0)),  # opaque core, big tilt
-    ]))
-    cases = [(to, ti, dp, h, r) for to in thetas for ti in thetas for dp in dphis for h in hs for r in range(3)]
+    rows = P.derive(
+        np.concatenate(
+            [
+                P.physical_rows(1.55, 0.0, 0.0, D(2), (0.0, 0.0, 0.0)),  # both roughness floors
+                P.physical_rows(1.0, 1.0, 1.0, D(-10), (5.0, 0.0, 0.2)),  # no refraction at all
+                P.physical_rows(2.0, 0.0, 1.0, D(30), (100.0, 100.0, 100.0)),  # opaque core, big tilt
+            ]
+        )
+    )
+    cases = [
+        (to, ti, dp, h, r) for to in thetas for ti in thetas for dp in dphis for h in hs for r in range(3)
+    ]
     wo = np.array([wo_at(c[0]) for c in cases])
     wi = np.array([local_dir(c[1], c[2]) for c in cases])
     h = np.array([c[3] for c in cases])
@@ -458,7 +519,11 @@ def test_finite_and_non_negative_at_the_edges():
     # The 1/cos θi of the convention stays finite at the pole (S itself is finite there).
     assert f.max() < 1e12
     rng = np.random.default_rng(12)
-    for u in (np.zeros((len(cases), 4)), np.full((len(cases), 4), np.nextafter(1.0, 0.0)), rng.random((len(cases), 4))):
+    for u in (
+        np.zeros((len(cases), 4)),
+        np.full((len(cases), 4), np.nextafter(1.0, 0.0)),
+        rng.random((len(cases), 4)),
+    ):
         s_wi, s_pdf, s_f = P.sample_batch(wo, tan, h, cur, rows, u)
         assert np.all(np.isfinite(s_wi)) and np.allclose(np.linalg.norm(s_wi, axis=1), 1.0)
         assert np.all(np.isfinite(s_pdf)) and np.all(s_pdf >= 0)

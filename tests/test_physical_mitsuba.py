@@ -50,8 +50,14 @@ def unit(a):
 
 def make(name):
     ior, beta_m, beta_n, alpha_deg, sigma_a, melanin = PARAMETER_SETS[name]
-    spec = {"type": "hair", "int_ior": ior, "ext_ior": 1.0, "longitudinal_roughness": beta_m,
-            "azimuthal_roughness": beta_n, "scale_tilt": alpha_deg}
+    spec = {
+        "type": "hair",
+        "int_ior": ior,
+        "ext_ior": 1.0,
+        "longitudinal_roughness": beta_m,
+        "azimuthal_roughness": beta_n,
+        "scale_tilt": alpha_deg,
+    }
     if melanin is not None:
         spec.update(melanin)
         sigma_a = P.sigma_a_from_melanin(melanin["eumelanin"], melanin["pheomelanin"])
@@ -119,10 +125,19 @@ def mitsuba_m_ratio(d, wi, wo, tangent):
         cos_i = math.sqrt(max(0.0, 1 - sin_i[k] ** 2))
         for p in range(4):
             so, co = P.tilted(sin_o[k], cos_o, p, d[0])
-            ours = P.longitudinal_m(sin_i[k], cos_i, so, co, d[0, P.DERIVED_INV_V + p],
-                                    d[0, P.DERIVED_MP_LOG_NORM + p])
-            theirs = 2 * math.pi * mi.warp.square_to_rough_fiber_pdf(
-                mi.Vector3f(co, so, 0.0), mi.Vector3f(cos_i, sin_i[k], 0.0), up, 1.0 / d[0, P.DERIVED_V + p])
+            ours = P.longitudinal_m(
+                sin_i[k], cos_i, so, co, d[0, P.DERIVED_INV_V + p], d[0, P.DERIVED_MP_LOG_NORM + p]
+            )
+            theirs = (
+                2
+                * math.pi
+                * mi.warp.square_to_rough_fiber_pdf(
+                    mi.Vector3f(co, so, 0.0),
+                    mi.Vector3f(cos_i, sin_i[k], 0.0),
+                    up,
+                    1.0 / d[0, P.DERIVED_V + p],
+                )
+            )
             if ours > 1e-30:
                 ratio[k, p] = theirs / ours
     return ratio

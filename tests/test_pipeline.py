@@ -5,14 +5,15 @@ import os
 
 import numpy as np
 import pytest
-
 from conftest import build_sheet_stage
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdRender
+
 from usdhair.cli import main
 from usdhair.pipeline import frames, sequence, tokens
 from usdhair.rendering import output
 from usdhair.rendering.options import RenderOptions
 from usdhair.rendering.session import RenderSession
+
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdRender
 
 FAST = ["--spp", "1", "--resolution", "20x20", "-q", "--no-preview"]
 
@@ -20,7 +21,7 @@ FAST = ["--spp", "1", "--resolution", "20x20", "-q", "--no-preview"]
 def run(argv, capsys):
     try:
         code = main([str(a) for a in argv])
-    except SystemExit as exit_:   # argparse errors
+    except SystemExit as exit_:  # argparse errors
         code = exit_.code
     out, err = capsys.readouterr()
     return code, out, err
@@ -29,7 +30,7 @@ def run(argv, capsys):
 def error_lines(err):
     """The error lines of a failure (argparse prints its usage before its one line)."""
     if err.startswith("usage:"):
-        err = err[err.index("\nusdhair") + 1:]
+        err = err[err.index("\nusdhair") + 1 :]
     return [line for line in err.splitlines() if line.strip()]
 
 
@@ -66,12 +67,21 @@ def animated_points_stage(path, start=1, end=3):
 
 
 # -- frame specs and tokens ----------------------------------------------------------------
-@pytest.mark.parametrize("spec, expected", [
-    ("12", [12.0]), ("1-4", [1.0, 2.0, 3.0, 4.0]), ("1:4", [1.0, 2.0, 3.0, 4.0]),
-    ("1:9x4", [1.0, 5.0, 9.0]), ("1-10x3", [1.0, 4.0, 7.0, 10.0]), ("1,5,10", [1.0, 5.0, 10.0]),
-    ("1,3-4,3", [1.0, 3.0, 4.0]), ("-2--1", [-2.0, -1.0]), ("1.5", [1.5]),
-    ("0:1x0.25", [0.0, 0.25, 0.5, 0.75, 1.0]),
-])
+@pytest.mark.parametrize(
+    "spec, expected",
+    [
+        ("12", [12.0]),
+        ("1-4", [1.0, 2.0, 3.0, 4.0]),
+        ("1:4", [1.0, 2.0, 3.0, 4.0]),
+        ("1:9x4", [1.0, 5.0, 9.0]),
+        ("1-10x3", [1.0, 4.0, 7.0, 10.0]),
+        ("1,5,10", [1.0, 5.0, 10.0]),
+        ("1,3-4,3", [1.0, 3.0, 4.0]),
+        ("-2--1", [-2.0, -1.0]),
+        ("1.5", [1.5]),
+        ("0:1x0.25", [0.0, 0.25, 0.5, 0.75, 1.0]),
+    ],
+)
 def test_frame_specs(spec, expected):
     assert frames.parse_frames(spec) == expected
 
@@ -90,11 +100,20 @@ def test_husk_frames():
         frames.husk_frames(1, 3, 0)
 
 
-@pytest.mark.parametrize("name, frame, expected", [
-    ("a.$F4.exr", 7, "a.0007.exr"), ("a.$F.exr", 7, "a.7.exr"), ("a.####.exr", 7, "a.0007.exr"),
-    ("a.#.exr", 12, "a.12.exr"), ("$F3/$F2.exr", 5, "005/05.exr"), ("a.$F4.exr", 12.5, "a.0012.5.exr"),
-    ("a.$F4.exr", -3, "a.-003.exr"), ("a.exr", 3, "a.exr"), ("a.$F4.exr", None, "a.$F4.exr"),
-])
+@pytest.mark.parametrize(
+    "name, frame, expected",
+    [
+        ("a.$F4.exr", 7, "a.0007.exr"),
+        ("a.$F.exr", 7, "a.7.exr"),
+        ("a.####.exr", 7, "a.0007.exr"),
+        ("a.#.exr", 12, "a.12.exr"),
+        ("$F3/$F2.exr", 5, "005/05.exr"),
+        ("a.$F4.exr", 12.5, "a.0012.5.exr"),
+        ("a.$F4.exr", -3, "a.-003.exr"),
+        ("a.exr", 3, "a.exr"),
+        ("a.$F4.exr", None, "a.$F4.exr"),
+    ],
+)
 def test_token_expansion(name, frame, expected):
     assert tokens.expand(name, frame) == expected
 
@@ -123,7 +142,7 @@ def test_time_sampled_camera_renders_its_first_frame_without_frame(tmp_path, cap
     code, _, err = run(["render", tmp_path / "cam.usda", "-o", out, "--spp", 1, "--no-preview"], capsys)
     assert code == 0, err
     assert "startTimeCode 1" in err
-    assert output.read_exr(out)["beauty"][..., 3].max() > 0.5   # the sheet is in view
+    assert output.read_exr(out)["beauty"][..., 3].max() > 0.5  # the sheet is in view
     assert output.read_exr_metadata(out)["usdhair:frame"] == 1.0
 
 
@@ -145,15 +164,19 @@ def test_a_stage_without_a_time_range_renders_the_default_time(tmp_path, capsys)
 
 
 # -- frame ranges --------------------------------------------------------------------------------
-@pytest.mark.parametrize("name, frame_args, files", [
-    ("anim.$F4.exr", ["-f", "1-3"], ["anim.0001.exr", "anim.0002.exr", "anim.0003.exr"]),
-    ("anim.##.exr", ["-f", "1:3x2"], ["anim.01.exr", "anim.03.exr"]),
-    ("anim.$F.exr", ["-f", "2", "-n", "2"], ["anim.2.exr", "anim.3.exr"]),
-])
+@pytest.mark.parametrize(
+    "name, frame_args, files",
+    [
+        ("anim.$F4.exr", ["-f", "1-3"], ["anim.0001.exr", "anim.0002.exr", "anim.0003.exr"]),
+        ("anim.##.exr", ["-f", "1:3x2"], ["anim.01.exr", "anim.03.exr"]),
+        ("anim.$F.exr", ["-f", "2", "-n", "2"], ["anim.2.exr", "anim.3.exr"]),
+    ],
+)
 def test_a_range_writes_one_file_per_frame(tmp_path, capsys, name, frame_args, files):
     animated_camera_stage(tmp_path / "cam.usda")
-    code, _, err = run(["render", tmp_path / "cam.usda", "-o", tmp_path / "out" / name, *frame_args, *FAST],
-                       capsys)
+    code, _, err = run(
+        ["render", tmp_path / "cam.usda", "-o", tmp_path / "out" / name, *frame_args, *FAST], capsys
+    )
     assert code == 0, err
     assert sorted(os.listdir(tmp_path / "out")) == files
     for file in files:
@@ -163,11 +186,13 @@ def test_a_range_writes_one_file_per_frame(tmp_path, capsys, name, frame_args, f
 
 def test_each_frame_of_a_range_equals_a_render_of_that_frame_alone(tmp_path, capsys):
     animated_points_stage(tmp_path / "pts.usda")
-    code, _, err = run(["render", tmp_path / "pts.usda", "-o", tmp_path / "r.$F4.exr", "-f", "1-3", *FAST],
-                       capsys)
+    code, _, err = run(
+        ["render", tmp_path / "pts.usda", "-o", tmp_path / "r.$F4.exr", "-f", "1-3", *FAST], capsys
+    )
     assert code == 0, err
-    code, _, err = run(["render", tmp_path / "pts.usda", "-o", tmp_path / "single.exr", "-f", "3", *FAST],
-                       capsys)
+    code, _, err = run(
+        ["render", tmp_path / "pts.usda", "-o", tmp_path / "single.exr", "-f", "3", *FAST], capsys
+    )
     assert code == 0, err
     ranged = output.read_exr(tmp_path / "r.0003.exr")
     alone = output.read_exr(tmp_path / "single.exr")
@@ -182,12 +207,14 @@ def test_skip_existing_renders_only_missing_or_incomplete_frames(tmp_path, capsy
     done = tmp_path / "a.0001.exr"
     before = done.stat().st_mtime_ns
     (tmp_path / "a.0002.exr").unlink()
-    (tmp_path / "a.0003.exr").write_bytes((tmp_path / "a.0001.exr").read_bytes()[:200])   # truncated
+    (tmp_path / "a.0003.exr").write_bytes((tmp_path / "a.0001.exr").read_bytes()[:200])  # truncated
     assert not sequence.is_complete_exr(tmp_path / "a.0003.exr")
     code, out, err = run([*argv[:-1], "--json", "--skip-existing"], capsys)
     assert code == 0, err
     assert done.stat().st_mtime_ns == before
-    assert sequence.is_complete_exr(tmp_path / "a.0002.exr") and sequence.is_complete_exr(tmp_path / "a.0003.exr")
+    assert sequence.is_complete_exr(tmp_path / "a.0002.exr") and sequence.is_complete_exr(
+        tmp_path / "a.0003.exr"
+    )
     assert '"skipped": [\n    1.0\n  ]' in out
 
 
@@ -196,7 +223,10 @@ def two_product_stage(path, second_source="diffuse"):
     stage = build_sheet_stage(path, resolution=(20, 20), head=True)
     settings = UsdRender.Settings(stage.GetPrimAtPath("/Render/Settings"))
     targets = []
-    for name, sources in (("hair", ["color", "specular", "transmission"]), ("head", ["color", second_source])):
+    for name, sources in (
+        ("hair", ["color", "specular", "transmission"]),
+        ("head", ["color", second_source]),
+    ):
         product = UsdRender.Product.Define(stage, f"/Render/{name}")
         product.CreateProductNameAttr(str(Sdf.AssetPath(f"{path.parent}/{name}.$F4.exr").path))
         var_paths = []
@@ -240,8 +270,9 @@ def test_settings_chooses_the_render_settings_prim(tmp_path, capsys):
     stage.Save()
     before = (tmp_path / "s.usda").read_bytes()
     out = tmp_path / "small.exr"
-    code, _, err = run(["render", tmp_path / "s.usda", "-o", out, "-s", "/Render/Small", "--spp", 1, "-q"],
-                       capsys)
+    code, _, err = run(
+        ["render", tmp_path / "s.usda", "-o", out, "-s", "/Render/Small", "--spp", 1, "-q"], capsys
+    )
     assert code == 0, err
     assert output.read_exr(out)["beauty"].shape == (6, 8, 4)
     assert (tmp_path / "s.usda").read_bytes() == before
@@ -277,7 +308,9 @@ def test_variant_selects_without_editing_the_file(tmp_path, capsys):
     images = {}
     for name in ("sleek", "frizzy"):
         out = tmp_path / f"{name}.exr"
-        code, _, err = run(["render", tmp_path / "v.usda", "-o", out, "--variant", f"look={name}", *FAST], capsys)
+        code, _, err = run(
+            ["render", tmp_path / "v.usda", "-o", out, "--variant", f"look={name}", *FAST], capsys
+        )
         assert code == 0, err
         images[name] = output.read_exr(out)["specular"]
     assert not np.array_equal(images["sleek"], images["frizzy"])
@@ -288,8 +321,22 @@ def test_variant_selects_without_editing_the_file(tmp_path, capsys):
 def test_wedge_writes_one_exr_per_combination_and_a_contact_sheet(tmp_path, capsys):
     build_sheet_stage(tmp_path / "s.usda", resolution=(20, 20))
     before = (tmp_path / "s.usda").read_bytes()
-    code, out, err = run(["wedge", tmp_path / "s.usda", "--set", "hair:specular:roughness=3,20",
-                          "--set", "hair:specular:scale=0.5,1", "-o", tmp_path / "w", "--spp", 1, "-q"], capsys)
+    code, out, err = run(
+        [
+            "wedge",
+            tmp_path / "s.usda",
+            "--set",
+            "hair:specular:roughness=3,20",
+            "--set",
+            "hair:specular:scale=0.5,1",
+            "-o",
+            tmp_path / "w",
+            "--spp",
+            1,
+            "-q",
+        ],
+        capsys,
+    )
     assert code == 0, err
     names = sorted(os.listdir(tmp_path / "w"))
     assert names == ["contact.png", "wedge_000.exr", "wedge_001.exr", "wedge_002.exr", "wedge_003.exr"]
@@ -304,14 +351,28 @@ def test_wedge_writes_one_exr_per_combination_and_a_contact_sheet(tmp_path, caps
     sheet = oiio.ImageBuf(str(tmp_path / "w" / "contact.png"))
     assert (sheet.spec().width, sheet.spec().height) == (40, 2 * (20 + 18))
     label_band = sheet.get_pixels(oiio.FLOAT)[20:38, :20]
-    assert label_band.max() > 0.5   # the label is drawn under the first tile
+    assert label_band.max() > 0.5  # the label is drawn under the first tile
 
 
 def test_wedge_zip_pairs_values(tmp_path, capsys):
     build_sheet_stage(tmp_path / "s.usda", resolution=(20, 20))
-    code, _, err = run(["wedge", tmp_path / "s.usda", "--set", "/World/Hair.hair:specular:roughness=3,20",
-                        "--set", "hair:specular:scale=0.5,1", "--zip", "-o", tmp_path / "w", "--spp", 1, "-q"],
-                       capsys)
+    code, _, err = run(
+        [
+            "wedge",
+            tmp_path / "s.usda",
+            "--set",
+            "/World/Hair.hair:specular:roughness=3,20",
+            "--set",
+            "hair:specular:scale=0.5,1",
+            "--zip",
+            "-o",
+            tmp_path / "w",
+            "--spp",
+            1,
+            "-q",
+        ],
+        capsys,
+    )
     assert code == 0, err
     assert len([n for n in os.listdir(tmp_path / "w") if n.endswith(".exr")]) == 2
 
@@ -342,8 +403,9 @@ BAD = [
 def test_bad_pipeline_flag(tmp_path, capsys, name, extra, expected):
     build_sheet_stage(tmp_path / "s.usda", resolution=(20, 20))
     (tmp_path / "out").mkdir()
-    code, _, err = run(["render", tmp_path / "s.usda", "-o", tmp_path / "out" / "x.exr", "--spp", 1, "-q",
-                        *extra], capsys)
+    code, _, err = run(
+        ["render", tmp_path / "s.usda", "-o", tmp_path / "out" / "x.exr", "--spp", 1, "-q", *extra], capsys
+    )
     assert code == 2, err
     assert len(error_lines(err)) == 1, err
     assert expected in err, err
@@ -357,8 +419,11 @@ WEDGE_BAD = [
     ("unknown attribute", ["--set", "hair:nope=1,2"], "no prim has attribute 'hair:nope'"),
     ("not a number", ["--set", "hair:specular:roughness=1,abc"], "cannot take 'abc'"),
     ("missing prim", ["--set", "/World/Nope.hair:specular:roughness=1"], "no such prim"),
-    ("zip lengths", ["--set", "hair:specular:roughness=1,2", "--set", "hair:specular:scale=1", "--zip"],
-     "same number of values"),
+    (
+        "zip lengths",
+        ["--set", "hair:specular:roughness=1,2", "--set", "hair:specular:scale=1", "--zip"],
+        "same number of values",
+    ),
 ]
 
 
@@ -376,7 +441,7 @@ def test_time_sampled_only_attributes_are_found_when_the_stage_has_no_time_range
     from usdhair.usd.animation import time_sampled_only
 
     stage = animated_camera_stage(tmp_path / "cam.usda")
-    assert time_sampled_only(stage) == []           # a time range: the first frame is rendered
+    assert time_sampled_only(stage) == []  # a time range: the first frame is rendered
     stage.GetRootLayer().ClearStartTimeCode()
     stage.GetRootLayer().ClearEndTimeCode()
     found = time_sampled_only(stage)
@@ -394,4 +459,5 @@ def test_validate_warns_about_a_camera_only_time_samples_place(tmp_path):
     stage.GetRootLayer().ClearEndTimeCode()
     found = [f for f in validation.check_stage(stage, stock=False) if f.code == "TimeSampledOnly"]
     assert [(f.severity, f.validator, f.prim_path, f.attribute) for f in found] == [
-        ("warning", "usdhair:TimeSampledOnly", "/World/Camera", "xformOp:translate")]
+        ("warning", "usdhair:TimeSampledOnly", "/World/Camera", "xformOp:translate")
+    ]

@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import build_sheet_stage
+
 from usdhair.rendering import output
 from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import RenderOptions
@@ -53,20 +53,26 @@ def peak(images, aov):
     return float(images[aov][covered].max())
 
 
-@pytest.mark.parametrize("column,other", [
-    ("hair:specular:roughness", 20.0),
-    ("hair:subspecular:roughness", 28.0),
-    ("hair:transmission:roughness", 12.0),
-])
+@pytest.mark.parametrize(
+    "column,other",
+    [
+        ("hair:specular:roughness", 20.0),
+        ("hair:subspecular:roughness", 28.0),
+        ("hair:transmission:roughness", 12.0),
+    ],
+)
 def test_roughness_moves_width_not_peak_and_leaves_other_aovs_identical(column, other):
     base = render(bent_sheet(ms=False))
     wide = render(bent_sheet(ms=False, look={column: other}))
-    aov = {"hair:specular:roughness": "specular", "hair:subspecular:roughness": "subspecular",
-           "hair:transmission:roughness": "transmission"}[column]
+    aov = {
+        "hair:specular:roughness": "specular",
+        "hair:subspecular:roughness": "subspecular",
+        "hair:transmission:roughness": "transmission",
+    }[column]
     peak_base, peak_wide = peak(base, aov), peak(wide, aov)
     assert peak_base > 0
     assert peak_wide == pytest.approx(peak_base, rel=0.05)  # same peak brightness
-    assert wide[aov].sum() > base[aov].sum() * 1.2           # but a wider lobe
+    assert wide[aov].sum() > base[aov].sum() * 1.2  # but a wider lobe
     untouched = set(SINGLE) - {aov} - ({"glints"} if aov == "subspecular" else set())
     for name in untouched:
         np.testing.assert_array_equal(wide[name], base[name])
@@ -103,14 +109,19 @@ def test_session_rerenders_a_parameter_edit_without_rebuilding_geometry():
         assert first["specular"].max() > 0 and second["specular"].max() == 0
         np.testing.assert_array_equal(first["transmission"], second["transmission"])
         stage.GetPrimAtPath("/World/Hair").GetAttribute("points").Set(
-            [(p[0], p[1], p[2] + 0.5) for p in stage.GetPrimAtPath("/World/Hair").GetAttribute("points").Get()])
+            [
+                (p[0], p[1], p[2] + 0.5)
+                for p in stage.GetPrimAtPath("/World/Hair").GetAttribute("points").Get()
+            ]
+        )
         session.render()
         assert session.syncs["geometry"] == 2
 
 
 def run_cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "usdhair", *map(str, args)],
-                          capture_output=True, text=True, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "usdhair", *map(str, args)], capture_output=True, text=True, **kw
+    )
 
 
 def test_cli_renders_exr_with_layers_preview_and_json(tmp_path, sheet_file):
@@ -174,11 +185,19 @@ def test_physical_highlight_sits_on_the_side_of_the_fiber_facing_the_light(side)
     # One thick vertical fiber seen from +Z, light from +Z rotated toward ±X: the mirror
     # reflection (Chiang's R lobe) is where the surface normal bisects view and light, on
     # the half of the fiber facing the light. A wrong sign of h puts it on the other half.
-    stage = build_sheet_stage(n_curves=1, width=1.0, light_dir=(side, 0.0, 1.0), ms=False,
-                              resolution=(64, 64), look={"hair:model": "physical",
-                                                         "hair:physical:roughness": 0.15,
-                                                         "hair:physical:spread": 0.15,
-                                                         "hair:physical:angularOffset": 0.0})
+    stage = build_sheet_stage(
+        n_curves=1,
+        width=1.0,
+        light_dir=(side, 0.0, 1.0),
+        ms=False,
+        resolution=(64, 64),
+        look={
+            "hair:model": "physical",
+            "hair:physical:roughness": 0.15,
+            "hair:physical:spread": 0.15,
+            "hair:physical:angularOffset": 0.0,
+        },
+    )
     spec = render(stage, spp=4)["specular"][..., 0]
     right, left = spec[:, 32:].sum(), spec[:, :32].sum()
     bright, dim = (right, left) if side > 0 else (left, right)
@@ -187,21 +206,79 @@ def test_physical_highlight_sits_on_the_side_of_the_fiber_facing_the_light(side)
 
 def test_cli_path_integrator_checkpoints_and_resumes(tmp_path, sheet_file):
     out, ckpt = tmp_path / "ref.exr", tmp_path / "ref.npz"
-    first = run_cli("render", sheet_file, "-o", out, "--integrator", "path", "--spp", 1,
-                    "--max-bounces", 3, "--checkpoint", ckpt, "--no-preview", "--json")
+    first = run_cli(
+        "render",
+        sheet_file,
+        "-o",
+        out,
+        "--integrator",
+        "path",
+        "--spp",
+        1,
+        "--max-bounces",
+        3,
+        "--checkpoint",
+        ckpt,
+        "--no-preview",
+        "--json",
+    )
     assert first.returncode == 0, first.stderr
     assert ckpt.exists() and json.loads(first.stdout)["camera_rays"] == 48 * 48
-    more = run_cli("render", sheet_file, "-o", out, "--integrator", "path", "--spp", 3,
-                   "--max-bounces", 3, "--checkpoint", ckpt, "--resume", "--no-preview", "--json")
+    more = run_cli(
+        "render",
+        sheet_file,
+        "-o",
+        out,
+        "--integrator",
+        "path",
+        "--spp",
+        3,
+        "--max-bounces",
+        3,
+        "--checkpoint",
+        ckpt,
+        "--resume",
+        "--no-preview",
+        "--json",
+    )
     assert more.returncode == 0, more.stderr
     assert json.loads(more.stdout)["camera_rays"] == 2 * 48 * 48  # only the missing passes
     assert output.read_exr_metadata(out)["usdhair:integrator"] == "path"
-    clash = run_cli("render", sheet_file, "-o", out, "--integrator", "path", "--spp", 4,
-                    "--max-bounces", 5, "--checkpoint", ckpt, "--resume", "--no-preview")
+    clash = run_cli(
+        "render",
+        sheet_file,
+        "-o",
+        out,
+        "--integrator",
+        "path",
+        "--spp",
+        4,
+        "--max-bounces",
+        5,
+        "--checkpoint",
+        ckpt,
+        "--resume",
+        "--no-preview",
+    )
     assert clash.returncode == 2 and "max_bounces" in clash.stderr and "Traceback" not in clash.stderr
     assert output.read_exr_metadata(out)["usdhair:mis"] == "on"
-    no_mis = run_cli("render", sheet_file, "-o", out, "--integrator", "path", "--spp", 4,
-                     "--max-bounces", 3, "--checkpoint", ckpt, "--resume", "--no-mis", "--no-preview")
+    no_mis = run_cli(
+        "render",
+        sheet_file,
+        "-o",
+        out,
+        "--integrator",
+        "path",
+        "--spp",
+        4,
+        "--max-bounces",
+        3,
+        "--checkpoint",
+        ckpt,
+        "--resume",
+        "--no-mis",
+        "--no-preview",
+    )
     assert no_mis.returncode == 2 and "mis" in no_mis.stderr  # a checkpoint keeps its mode
     dual = run_cli("render", sheet_file, "-o", out, "--no-mis", "--no-preview")
     assert dual.returncode == 2 and "--integrator path" in dual.stderr
@@ -255,8 +332,7 @@ def test_glint_pattern_is_part_of_the_look_not_of_the_seed():
     # Per-strand glint shifts hash the curve with a fixed look seed: another --seed moves
     # the pixel samples, not the glints, so per-strand glint energy stays put.
     look = {"hair:glints:variation": 60.0, "hair:glints:scale": 2.0, "hair:glints:spread": 4.0}
-    stage = bent_sheet(ms=False, n_curves=16, spacing=0.12, width=0.1, look=look,
-                       light_dir=(0.6, 0.15, 1.0))
+    stage = bent_sheet(ms=False, n_curves=16, spacing=0.12, width=0.1, look=look, light_dir=(0.6, 0.15, 1.0))
     per_strand = []
     for seed in (1, 2):
         glints = render(stage, seed=seed, spp=16)["glints"][..., 0]
@@ -285,9 +361,10 @@ def test_ctrl_c_while_the_command_starts_exits_quietly(tmp_path):
     exe = pathlib.Path(sys.executable).with_name("usdhair")
     example = pathlib.Path(__file__).resolve().parents[1] / "examples" / "straight.usda"
     out = tmp_path / "never.exr"
-    proc = subprocess.Popen([str(exe), "render", str(example), "-o", str(out)],
-                            stderr=subprocess.PIPE, text=True)
-    time.sleep(0.2)                      # inside `import usdhair` (pxr, numpy, validators)
+    proc = subprocess.Popen(
+        [str(exe), "render", str(example), "-o", str(out)], stderr=subprocess.PIPE, text=True
+    )
+    time.sleep(0.2)  # inside `import usdhair` (pxr, numpy, validators)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "Traceback" not in err, err
@@ -306,7 +383,7 @@ def test_every_curve_is_shaded_by_exactly_one_registered_model():
     ms[0, L.MS_ENABLE] = 1.0
     params = SimpleNamespace(model=model, ms=ms)
     claims = np.array([m.claims(params) for m in models.MODELS])
-    assert claims.sum(axis=0).tolist() == [1, 1, 1, 1, 0]   # an unknown model id: unshaded
+    assert claims.sum(axis=0).tolist() == [1, 1, 1, 1, 0]  # an unknown model id: unshaded
     names = [models.MODELS[i].name for i in claims[:, :4].argmax(axis=0)]
     assert names == ["dual", "artist", "physical", "kajiya"]
     for m in models.MODELS:

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import usdhair  # noqa: F401  (registers the schema before pxr is used)
-from pxr import Sdf, Usd, UsdGeom, UsdLux
-
 from usdhair.errors import SceneError, StageError
 from usdhair.usd.scene import extract_params, extract_scene, open_stage
+
+from pxr import Sdf, Usd, UsdGeom, UsdLux
 
 
 def stage_from(text: str):
@@ -34,7 +34,7 @@ def BasisCurves "{name}" {{
     uniform token type = "{curve_type}"
     {basis_line}
     uniform token wrap = "{wrap}"
-    int[] curveVertexCounts = [{', '.join(str(c) for c in counts)}]
+    int[] curveVertexCounts = [{", ".join(str(c) for c in counts)}]
     point3f[] points = [{points}]
     {width_line}
     {extra}
@@ -54,14 +54,23 @@ TOPOLOGY = {
     ("bezier", "periodic"): ([3, 6], [[0, 1, 2, 0], [3, 4, 5, 6, 7, 8, 3]], [1, 2], [0, 4, 7]),
     ("bezier", "pinned"): ([4, 7], [[0, 1, 2, 3], [4, 5, 6, 7, 8, 9, 10]], [1, 2], [0, 4, 7]),
     ("bspline", "nonperiodic"): ([4, 5], [[0, 1, 2, 3], [4, 5, 6, 7, 8]], [1, 2], [0, 4, 5]),
-    ("bspline", "periodic"): ([3, 4], [[0, 1, 2, 0, 1, 2], [3, 4, 5, 6, 3, 4, 5]], [3, 4],
-                              [0, 1, 2, 6, 7, 8, 9]),
+    ("bspline", "periodic"): (
+        [3, 4],
+        [[0, 1, 2, 0, 1, 2], [3, 4, 5, 6, 3, 4, 5]],
+        [3, 4],
+        [0, 1, 2, 6, 7, 8, 9],
+    ),
     ("bspline", "pinned"): ([2, 3], [[-1, 0, 1, 2], [1, 2, 3, 4, 5]], [1, 2], [0, 4, 5]),
     ("catmullRom", "nonperiodic"): ([4, 5], [[0, 1, 2, 3], [4, 5, 6, 7, 8]], [1, 2], [0, 4, 5]),
-    ("catmullRom", "periodic"): ([3, 4], [[0, 1, 2, 0, 1, 2], [3, 4, 5, 6, 3, 4, 5]], [3, 4],
-                                 [0, 1, 2, 6, 7, 8, 9]),
+    ("catmullRom", "periodic"): (
+        [3, 4],
+        [[0, 1, 2, 0, 1, 2], [3, 4, 5, 6, 3, 4, 5]],
+        [3, 4],
+        [0, 1, 2, 6, 7, 8, 9],
+    ),
     ("catmullRom", "pinned"): ([2, 3], [[-1, 0, 1, 2], [1, 2, 3, 4, 5]], [1, 2], [0, 4, 5]),
 }
+
 
 @pytest.mark.parametrize("basis", ["linear", "bezier", "bspline", "catmullRom"])
 @pytest.mark.parametrize("wrap", ["nonperiodic", "periodic", "pinned"])
@@ -120,8 +129,9 @@ def expected_widths(basis, wrap, interpolation):
 def test_curve_topology_and_widths(basis, wrap, interpolation):
     counts, xs, segments, segment_index = TOPOLOGY[(basis, wrap)]
     authored, per_point = expected_widths(basis, wrap, interpolation)
-    stage = stage_from(curves_usda("c", basis=basis, wrap=wrap, counts=counts, widths=authored,
-                                   interpolation=interpolation))
+    stage = stage_from(
+        curves_usda("c", basis=basis, wrap=wrap, counts=counts, widths=authored, interpolation=interpolation)
+    )
     scene = extract_scene(stage)
     (batch,) = scene.curves
     assert batch.basis == basis
@@ -143,13 +153,21 @@ def test_curve_topology_and_widths(basis, wrap, interpolation):
 
 
 def _bspline(p, t):
-    return ((1 - t) ** 3 * p[0] + (3 * t**3 - 6 * t**2 + 4) * p[1]
-            + (-3 * t**3 + 3 * t**2 + 3 * t + 1) * p[2] + t**3 * p[3]) / 6.0
+    return (
+        (1 - t) ** 3 * p[0]
+        + (3 * t**3 - 6 * t**2 + 4) * p[1]
+        + (-3 * t**3 + 3 * t**2 + 3 * t + 1) * p[2]
+        + t**3 * p[3]
+    ) / 6.0
 
 
 def _catmull_rom(p, t):
-    return 0.5 * ((2 * p[1]) + (-p[0] + p[2]) * t + (2 * p[0] - 5 * p[1] + 4 * p[2] - p[3]) * t**2
-                  + (-p[0] + 3 * p[1] - 3 * p[2] + p[3]) * t**3)
+    return 0.5 * (
+        (2 * p[1])
+        + (-p[0] + p[2]) * t
+        + (2 * p[0] - 5 * p[1] + 4 * p[2] - p[3]) * t**2
+        + (-p[0] + 3 * p[1] - 3 * p[2] + p[3]) * t**3
+    )
 
 
 @pytest.mark.parametrize("basis, evaluate", [("bspline", _bspline), ("catmullRom", _catmull_rom)])
@@ -174,19 +192,21 @@ def BasisCurves "periodic" {{
 }}"""
     pinned, periodic = extract_scene(stage_from(text)).curves
     authored = np.array([[0, 0, 0], [1, 2, 0], [3, 1, 1], [4, 4, 2]], np.float64)
-    first = pinned.points[pinned.segment_index[0]:pinned.segment_index[0] + 4].astype(np.float64)
-    last = pinned.points[pinned.segment_index[-1]:pinned.segment_index[-1] + 4].astype(np.float64)
+    first = pinned.points[pinned.segment_index[0] : pinned.segment_index[0] + 4].astype(np.float64)
+    last = pinned.points[pinned.segment_index[-1] : pinned.segment_index[-1] + 4].astype(np.float64)
     np.testing.assert_allclose(evaluate(first, 0.0), authored[0], atol=1e-6)
     np.testing.assert_allclose(evaluate(last, 1.0), authored[-1], atol=1e-6)
     assert len(pinned.segment_index) == 3
-    seg = [periodic.points[i:i + 4].astype(np.float64) for i in periodic.segment_index]
+    seg = [periodic.points[i : i + 4].astype(np.float64) for i in periodic.segment_index]
     assert len(seg) == 4
     np.testing.assert_allclose(evaluate(seg[-1], 1.0), evaluate(seg[0], 0.0), atol=1e-6)
 
 
 def test_unauthored_widths_fall_back_and_unannotated_single_width_is_constant():
-    stage = stage_from(curves_usda("a", basis="linear", wrap="nonperiodic", counts=[2])
-                       + curves_usda("b", basis="linear", wrap="nonperiodic", counts=[3], widths=[0.3]))
+    stage = stage_from(
+        curves_usda("a", basis="linear", wrap="nonperiodic", counts=[2])
+        + curves_usda("b", basis="linear", wrap="nonperiodic", counts=[3], widths=[0.3])
+    )
     a, b = extract_scene(stage).curves
     np.testing.assert_allclose(a.radii, [0.005, 0.005])
     np.testing.assert_allclose(b.radii, [0.15, 0.15, 0.15], rtol=1e-6)
@@ -194,15 +214,26 @@ def test_unauthored_widths_fall_back_and_unannotated_single_width_is_constant():
 
 
 def test_primvars_widths_win_over_widths():
-    stage = stage_from(curves_usda("c", basis="linear", wrap="nonperiodic", counts=[2], widths=[1.0],
-                                   interpolation="constant",
-                                   extra='float[] primvars:widths = [0.2, 0.4] (interpolation = "vertex")'))
+    stage = stage_from(
+        curves_usda(
+            "c",
+            basis="linear",
+            wrap="nonperiodic",
+            counts=[2],
+            widths=[1.0],
+            interpolation="constant",
+            extra='float[] primvars:widths = [0.2, 0.4] (interpolation = "vertex")',
+        )
+    )
     np.testing.assert_allclose(extract_scene(stage).curves[0].radii, [0.1, 0.2], rtol=1e-6)
 
 
 def test_widths_of_a_wrong_size_name_prim_and_attribute():
-    stage = stage_from(curves_usda("c", basis="linear", wrap="nonperiodic", counts=[2, 3],
-                                   widths=[1, 2, 3], interpolation="vertex"))
+    stage = stage_from(
+        curves_usda(
+            "c", basis="linear", wrap="nonperiodic", counts=[2, 3], widths=[1, 2, 3], interpolation="vertex"
+        )
+    )
     with pytest.raises(SceneError) as error:
         extract_scene(stage)
     assert "/c" in str(error.value) and error.value.attribute == "widths" and error.value.prim == "/c"
@@ -216,13 +247,18 @@ def test_invalid_vertex_count_names_curve_vertex_counts():
 
 
 def test_world_transform_moves_points_and_scales_radii():
-    stage = stage_from("""
+    stage = stage_from(
+        """
 def Xform "World" {
     double3 xformOp:translate = (1, 2, 3)
     float3 xformOp:scale = (2, 2, 2)
     uniform token[] xformOpOrder = ["xformOp:translate", "xformOp:scale"]
-""" + curves_usda("c", basis="linear", wrap="nonperiodic", counts=[2], widths=[0.1, 0.3],
-                  interpolation="vertex") + "}")
+"""
+        + curves_usda(
+            "c", basis="linear", wrap="nonperiodic", counts=[2], widths=[0.1, 0.3], interpolation="vertex"
+        )
+        + "}"
+    )
     (batch,) = extract_scene(stage).curves
     # world = translate + 2 * local; radius = 2 * width / 2
     np.testing.assert_allclose(batch.points, [[1, 2, 3], [3, 2, 3]], rtol=1e-6)
@@ -241,7 +277,7 @@ def Xform "World" {{
     {c("guide", 'uniform token purpose = "guide"')}
     {c("proxy", 'uniform token purpose = "proxy"')}
     {c("render", 'uniform token purpose = "render"')}
-    {c("inactive", '')}
+    {c("inactive", "")}
     def Xform "HiddenGroup" {{
         token visibility = "invisible"
         {c("child")}
@@ -270,8 +306,10 @@ def test_invisible_guide_proxy_inactive_and_abstract_prims_are_skipped():
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.BasisCurves) and str(prim.GetPath()) not in paths:
             imageable = UsdGeom.Imageable(prim)
-            assert (imageable.ComputeVisibility(1) == "invisible"
-                    or imageable.ComputePurpose() in ("guide", "proxy"))
+            assert imageable.ComputeVisibility(1) == "invisible" or imageable.ComputePurpose() in (
+                "guide",
+                "proxy",
+            )
 
 
 def test_prims_and_skip_restrict_the_geometry():
@@ -284,12 +322,15 @@ def test_prims_and_skip_restrict_the_geometry():
 
 
 def test_instanced_curves_are_read_through_instance_proxies():
-    text = ('class Xform "Proto" {\n'
-            + curves_usda("c", basis="linear", wrap="nonperiodic", counts=[2]) + "}\n"
-            + 'def Xform "A" (instanceable = true\n references = </Proto>) {\n'
-            '    double3 xformOp:translate = (0, 5, 0)\n'
-            '    uniform token[] xformOpOrder = ["xformOp:translate"]\n}\n'
-            + 'def Xform "B" (instanceable = true\n references = </Proto>) {\n}\n')
+    text = (
+        'class Xform "Proto" {\n'
+        + curves_usda("c", basis="linear", wrap="nonperiodic", counts=[2])
+        + "}\n"
+        + 'def Xform "A" (instanceable = true\n references = </Proto>) {\n'
+        "    double3 xformOp:translate = (0, 5, 0)\n"
+        '    uniform token[] xformOpOrder = ["xformOp:translate"]\n}\n'
+        + 'def Xform "B" (instanceable = true\n references = </Proto>) {\n}\n'
+    )
     stage = stage_from(text)
     scene = extract_scene(stage)
     assert [b.prim_path for b in scene.curves] == ["/A/c", "/B/c"]  # not the abstract /Proto/c
@@ -346,23 +387,38 @@ def test_mesh_left_handed_flips_and_holes_are_dropped():
 
 
 def test_mesh_mirroring_transform_flips_winding():
-    text = 'def Xform "X" {\n float3 xformOp:scale = (-1, 1, 1)\n uniform token[] xformOpOrder = ["xformOp:scale"]\n' \
-        + MESH.format(extra="") + "}"
+    text = (
+        'def Xform "X" {\n float3 xformOp:scale = (-1, 1, 1)\n uniform token[] xformOpOrder = ["xformOp:scale"]\n'
+        + MESH.format(extra="")
+        + "}"
+    )
     (mesh,) = extract_scene(stage_from(text)).meshes
     np.testing.assert_array_equal(mesh.indices, [[a, c, b] for a, b, c in FANS])
 
 
-@pytest.mark.parametrize("interpolation, values, expected", [
-    ("constant", [(0.5, 0.25, 1.0)], [[0.5, 0.25, 1.0]] * 6),
-    ("uniform", [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)],
-     [[1, 0, 0], [0, 1, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1], [0, 0, 1]]),
-    # vertex: point k has red = k; a triangle gets the mean of its corners
-    ("vertex", [(k, 0, 0) for k in range(9)],
-     [[1, 0, 0], [5 / 3, 0, 0], [7 / 3, 0, 0], [5, 0, 0], [17 / 3, 0, 0], [19 / 3, 0, 0]]),
-    # faceVarying: face-vertex k has green = k
-    ("faceVarying", [(0, k, 0) for k in range(14)],
-     [[0, 1, 0], [0, 4, 0], [0, 14 / 3, 0], [0, 8, 0], [0, 26 / 3, 0], [0, 28 / 3, 0]]),
-])
+@pytest.mark.parametrize(
+    "interpolation, values, expected",
+    [
+        ("constant", [(0.5, 0.25, 1.0)], [[0.5, 0.25, 1.0]] * 6),
+        (
+            "uniform",
+            [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1)],
+            [[1, 0, 0], [0, 1, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1], [0, 0, 1]],
+        ),
+        # vertex: point k has red = k; a triangle gets the mean of its corners
+        (
+            "vertex",
+            [(k, 0, 0) for k in range(9)],
+            [[1, 0, 0], [5 / 3, 0, 0], [7 / 3, 0, 0], [5, 0, 0], [17 / 3, 0, 0], [19 / 3, 0, 0]],
+        ),
+        # faceVarying: face-vertex k has green = k
+        (
+            "faceVarying",
+            [(0, k, 0) for k in range(14)],
+            [[0, 1, 0], [0, 4, 0], [0, 14 / 3, 0], [0, 8, 0], [0, 26 / 3, 0], [0, 28 / 3, 0]],
+        ),
+    ],
+)
 def test_mesh_display_color_per_triangle(interpolation, values, expected):
     array = ", ".join(f"({r}, {g}, {b})" for r, g, b in values)
     extra = f'color3f[] primvars:displayColor = [{array}] (interpolation = "{interpolation}")'
@@ -430,7 +486,7 @@ rel camera = </Cams/second>
     assert extract_scene(stage_from(CAMERAS + settings)).camera.prim_path == "/Cams/second"
     scene = extract_scene(stage_from(CAMERAS + settings), camera_path="/Cams/first")
     assert scene.camera.prim_path == "/Cams/first"
-    assert extract_scene(stage_from("def Xform \"X\" {}")).camera is None
+    assert extract_scene(stage_from('def Xform "X" {}')).camera is None
     with pytest.raises(SceneError):
         extract_scene(stage_from(CAMERAS), camera_path="/Cams/none")
 
@@ -465,7 +521,7 @@ def DiskLight "disk" {{
 float inputs:radius = 0.75
 }}
 def DomeLight "dome" {{
-    asset inputs:texture:file = @{tmp_path / 'sky.exr'}@
+    asset inputs:texture:file = @{tmp_path / "sky.exr"}@
     token inputs:texture:format = "latlong"
 }}
 def SphereLight "off" {{
@@ -512,7 +568,9 @@ def test_missing_dome_texture_is_an_error(tmp_path):
 
 
 def test_render_settings_products_and_vars():
-    text = CAMERAS + """
+    text = (
+        CAMERAS
+        + """
 (
 )
 def Scope "Render" {
@@ -543,6 +601,7 @@ uniform string sourceName = "glints"
     }
 }
 """
+    )
     stage = stage_from(text.replace("(\n)\n", ""))
     stage.SetMetadata("renderSettingsPrimPath", "/Render/final")
     settings = extract_scene(stage).settings
@@ -550,8 +609,10 @@ uniform string sourceName = "glints"
     assert settings.resolution == (320, 200) and settings.pixel_aspect_ratio == 2
     assert settings.camera_path == "/Cams/second"
     assert settings.aovs == ["color", "specular", "glints"]
-    assert settings.products == [("/Render/beauty", "beauty.exr", ["color", "specular"]),
-                                 ("/Render/lobes", "lobes.exr", ["specular", "glints"])]
+    assert settings.products == [
+        ("/Render/beauty", "beauty.exr", ["color", "specular"]),
+        ("/Render/lobes", "lobes.exr", ["specular", "glints"]),
+    ]
 
 
 def test_no_render_settings_gives_defaults():
@@ -570,12 +631,14 @@ def test_stage_metadata():
 # Parameters through the scene
 # --------------------------------------------------------------------------------------
 def test_scene_params_rows_follow_batches_and_reread_alone():
-    extra = ('float[] primvars:hair:specular:scale = [1, 2] (interpolation = "uniform")')
-    text = (curves_usda("a", basis="linear", wrap="nonperiodic", counts=[2])
-            + curves_usda("b", basis="linear", wrap="nonperiodic", counts=[2, 2], extra=extra))
+    extra = 'float[] primvars:hair:specular:scale = [1, 2] (interpolation = "uniform")'
+    text = curves_usda("a", basis="linear", wrap="nonperiodic", counts=[2]) + curves_usda(
+        "b", basis="linear", wrap="nonperiodic", counts=[2, 2], extra=extra
+    )
     stage = stage_from(text)
     scene = extract_scene(stage)
     from usdhair.shading import layout as L
+
     assert scene.params.n == 3
     np.testing.assert_array_equal(scene.params.prim_index, [0, 1, 1])
     np.testing.assert_allclose(scene.params.single[:, L.R_SCALE], [0.05, 1, 2])

@@ -7,6 +7,7 @@ import sys
 import pytest
 
 import usdhair  # registers the schema before pxr touches the registry
+
 from pxr import Sdf, Usd, UsdGeom
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
@@ -17,8 +18,18 @@ LOBE_ATTRS = {
     "transmission": ("color", "scale", "roughness", "angularOffset", "spread"),
     "glints": ("color", "scale", "spread", "angle", "variation"),
 }
-ARTIST_WORDS = {"Specular", "Subspecular", "Transmission", "Glints", "Hair Volume Diffuse",
-                "Hair Volume Transmission", "Multiple Scattering", "Model", "Physical", "Kajiya-Kay"}
+ARTIST_WORDS = {
+    "Specular",
+    "Subspecular",
+    "Transmission",
+    "Glints",
+    "Hair Volume Diffuse",
+    "Hair Volume Transmission",
+    "Multiple Scattering",
+    "Model",
+    "Physical",
+    "Kajiya-Kay",
+}
 
 
 def expected_names():
@@ -26,7 +37,9 @@ def expected_names():
     for prefix in ("hair:", "hair:ms:"):
         for lobe, attrs in LOBE_ATTRS.items():
             names += [f"{prefix}{lobe}:{a}" for a in attrs]
-    names += [f"hair:multipleScattering:{a}" for a in ("enable", "linked", "forwardDensity", "backwardDensity")]
+    names += [
+        f"hair:multipleScattering:{a}" for a in ("enable", "linked", "forwardDensity", "backwardDensity")
+    ]
     names += [f"hair:volumeDiffuse:{a}" for a in ("color", "scale", "angularOffset", "roughness")]
     names += ["hair:volumeTransmission:color", "hair:volumeTransmission:scale", "hair:model"]
     return names
@@ -37,16 +50,17 @@ def definition():
 
 
 def test_registers_in_a_fresh_process():
-    code = ("import usdhair; from pxr import Usd, UsdGeom; s = Usd.Stage.CreateInMemory(); "
-            "p = UsdGeom.BasisCurves.Define(s, '/c').GetPrim(); p.ApplyAPI('HairShadingAPI'); "
-            "print(p.HasAPI('HairShadingAPI'), p.GetAttribute('hair:specular:roughness').Get())")
+    code = (
+        "import usdhair; from pxr import Usd, UsdGeom; s = Usd.Stage.CreateInMemory(); "
+        "p = UsdGeom.BasisCurves.Define(s, '/c').GetPrim(); p.ApplyAPI('HairShadingAPI'); "
+        "print(p.HasAPI('HairShadingAPI'), p.GetAttribute('hair:specular:roughness').Get())"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["True", "7.0"]
 
 
 def test_late_registration_fails_loudly():
-    code = ("from pxr import Usd; Usd.SchemaRegistry(); "
-            "import usdhair")
+    code = "from pxr import Usd; Usd.SchemaRegistry(); import usdhair"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode != 0
     assert "did not register" in out.stderr
@@ -77,8 +91,11 @@ def test_every_public_attribute_exists_with_doc_limits_and_artist_names():
             assert attr.GetHardLimits().GetMinimum() is not None, name
     assert prim.GetAttribute("hair:multipleScattering:linked").Get() is True
     assert prim.GetAttribute("hair:model").Get() == "artist"
-    assert list(prim.GetAttribute("hair:model").GetMetadata("allowedTokens")) == \
-        ["artist", "physical", "kajiyaKay"]
+    assert list(prim.GetAttribute("hair:model").GetMetadata("allowedTokens")) == [
+        "artist",
+        "physical",
+        "kajiyaKay",
+    ]
 
 
 def test_roughness_spread_and_density_limits_follow_the_issue():
@@ -109,8 +126,9 @@ def test_full_docs_reach_the_registry():
 
 def test_generated_files_and_reference_page_match_the_source():
     pytest.importorskip("jinja2")
-    out = subprocess.run([sys.executable, str(REPO / "schemas" / "generate.py"), "--check"],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, str(REPO / "schemas" / "generate.py"), "--check"], capture_output=True, text=True
+    )
     assert out.returncode == 0, out.stdout + out.stderr
 
 
@@ -142,11 +160,17 @@ def test_layout_columns_are_the_schema_packing():
     assert layout.MODEL_NAMES == params["hair:model"].tokens
 
 
-@pytest.mark.parametrize("old, new, message", [
-    ('string column = "R_SCALE"\n                int index = 3', 'string column = "R_SCALE"\n                int index = 4',
-     "missing or doubled|is not single's"),
-    ('string role = "width"', 'string role = "wide"', "needs a role"),
-])
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        (
+            'string column = "R_SCALE"\n                int index = 3',
+            'string column = "R_SCALE"\n                int index = 4',
+            "missing or doubled|is not single's",
+        ),
+        ('string role = "width"', 'string role = "wide"', "needs a role"),
+    ],
+)
 def test_generator_refuses_an_inconsistent_packing(tmp_path, monkeypatch, old, new, message):
     from usdhair.usd import hair_schema
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from usdhair.embree import binding as E
-from usdhair.rendering import lights as lights_mod
 from usdhair.embree import shadows as S
 from usdhair.embree import trace as T
+from usdhair.rendering import lights as lights_mod
 from usdhair.usd.scene import CurveBatch, Light
 
 RADIUS = 0.02
@@ -31,13 +31,19 @@ def _batch(curves, basis="linear", radius=RADIUS, curve_offset=0):
         du += [1.0 / n_seg] * n_seg
         offsets.append(base + len(curve))
     points = np.concatenate(points)
-    return CurveBatch(prim_path="/Hair", basis=basis, points=points,
-                      radii=np.full(len(points), radius, np.float32),
-                      segment_index=np.array(first, np.uint32),
-                      segment_item=np.array(items, np.int32),
-                      segment_u0=np.array(u0, np.float32), segment_du=np.array(du, np.float32),
-                      curve_offset=curve_offset, curve_count=len(curves),
-                      curve_point_offset=np.array(offsets, np.int64))
+    return CurveBatch(
+        prim_path="/Hair",
+        basis=basis,
+        points=points,
+        radii=np.full(len(points), radius, np.float32),
+        segment_index=np.array(first, np.uint32),
+        segment_item=np.array(items, np.int32),
+        segment_u0=np.array(u0, np.float32),
+        segment_du=np.array(du, np.float32),
+        curve_offset=curve_offset,
+        curve_count=len(curves),
+        curve_point_offset=np.array(offsets, np.int64),
+    )
 
 
 def _embree(batches, triangles=None, ribbons=False, shape="round"):
@@ -45,9 +51,11 @@ def _embree(batches, triangles=None, ribbons=False, shape="round"):
     for b in batches:
         scene.add_curves(b.points, b.radii, b.segment_index, b.basis, shape, b.segment_item)
     if triangles is not None:
-        scene.add_triangles(np.asarray(triangles, np.float32),
-                            np.arange(len(triangles), dtype=np.uint32).reshape(-1, 3),
-                            np.arange(len(triangles) // 3, dtype=np.int32))
+        scene.add_triangles(
+            np.asarray(triangles, np.float32),
+            np.arange(len(triangles), dtype=np.uint32).reshape(-1, 3),
+            np.arange(len(triangles) // 3, dtype=np.int32),
+        )
     scene.commit()
     return scene
 
@@ -59,8 +67,16 @@ def _distant(toward):
     x /= np.linalg.norm(x)
     m = np.eye(4)
     m[:3, 0], m[:3, 1], m[:3, 2] = x, np.cross(z, x), z
-    light = Light(prim_path="/L", kind="distant", to_world=m, radiance=np.ones(3, np.float32),
-                  intensity=1.0, exposure=0.0, color=np.ones(3, np.float32), normalize=False)
+    light = Light(
+        prim_path="/L",
+        kind="distant",
+        to_world=m,
+        radiance=np.ones(3, np.float32),
+        intensity=1.0,
+        exposure=0.0,
+        color=np.ones(3, np.float32),
+        normalize=False,
+    )
     return lights_mod.build_light_table([light])
 
 
@@ -68,12 +84,10 @@ def _tables(n_curves, af=0.6, beta2=0.01, n_theta=9):
     grid = np.linspace(-math.pi / 2, math.pi / 2, n_theta)
     # Varies with theta and channel, so a wrong inclination or set shows up.
     a = np.stack([af + 0.1 * np.sin(grid) * k for k in (1.0, 0.5, -0.5)], axis=1)
-    return S.ShadowTables(np.zeros(n_curves, np.int32), a[None],
-                          np.full((1, n_theta, 3), beta2))
+    return S.ShadowTables(np.zeros(n_curves, np.int32), a[None], np.full((1, n_theta, 3), beta2))
 
 
-def _slab(n_y, n_z, spacing_y, spacing_z, length=4.0, jitter=0.0, seed=1, segments=8,
-          shift_layers=False):
+def _slab(n_y, n_z, spacing_y, spacing_z, length=4.0, jitter=0.0, seed=1, segments=8, shift_layers=False):
     """Straight fibers along x over [-length/2, length/2], a grid in (y, z) below z = 0
     (``shift_layers``: each layer moved by a random fraction of the spacing in y)."""
     rng = np.random.default_rng(seed)
@@ -94,20 +108,31 @@ def _hair_queries(knots, batch, light_dir, rows, u):
     position = np.empty((len(rows), 3), np.float32)
     tangent = np.empty((len(rows), 3), np.float32)
     radius = np.empty(len(rows), np.float32)
-    S._eval_points(S._flat_vertices(batch), seg_first, E.BASIS_CODES[batch.basis],
-                   np.asarray(u, np.float64), position, tangent, radius)
+    S._eval_points(
+        S._flat_vertices(batch),
+        seg_first,
+        E.BASIS_CODES[batch.basis],
+        np.asarray(u, np.float64),
+        position,
+        tangent,
+        radius,
+    )
     d = np.tile(np.asarray(light_dir, np.float32), (len(rows), 1))
     origins = S._light_side(position, tangent, radius, d)
-    return S.ShadowQuery(origins, d, np.full(len(rows), 1e30, np.float32),
-                         batch.segment_item[rows].astype(np.int32), rows.astype(np.int32),
-                         np.asarray(u, np.float32))
+    return S.ShadowQuery(
+        origins,
+        d,
+        np.full(len(rows), 1e30, np.float32),
+        batch.segment_item[rows].astype(np.int32),
+        rows.astype(np.int32),
+        np.asarray(u, np.float32),
+    )
 
 
 # --- camera hits carry the segment ----------------------------------------------------------
 def test_hits_report_the_global_segment_index():
     a = _batch([[(-1, 0, 0), (0, 0, 0), (1, 0, 0)]])
-    b = _batch([[(-1, 0, -1), (0, 0, -1), (1, 0, -1)], [(-1, 3, 0), (0, 3, 0), (1, 3, 0)]],
-               curve_offset=1)
+    b = _batch([[(-1, 0, -1), (0, 0, -1), (1, 0, -1)], [(-1, 3, 0), (0, 3, 0), (1, 3, 0)]], curve_offset=1)
     scene = _embree([a, b])
     assert scene.n_segments == 6
     origins = np.array([[-0.5, 0, 1], [0.5, 0, 1], [0.5, 3, 1], [0.5, 9, 1]], np.float32)
@@ -125,8 +150,9 @@ def test_ribbons_added_later_match_ribbons_built_with_the_scene():
     later.enable_shadow_ribbons()
     tables = _tables(24)
     rng = np.random.default_rng(0)
-    origins = np.column_stack([rng.uniform(-1, 1, 200), rng.uniform(-0.1, 0.1, 200),
-                               np.full(200, -0.5)]).astype(np.float32)
+    origins = np.column_stack(
+        [rng.uniform(-1, 1, 200), rng.uniform(-0.1, 0.1, 200), np.full(200, -0.5)]
+    ).astype(np.float32)
     d = np.tile(np.float32([0.3, 0.1, 1.0]) / np.linalg.norm([0.3, 0.1, 1.0]), (200, 1))
     args = (origins, d, np.inf, -1, tables.item_set, tables.af, tables.beta2)
     one = T.shadow_paths(built, *args, ribbons=True)
@@ -171,17 +197,17 @@ def test_methods_agree_with_exact_on_a_small_slab():
     assert abs(vertex.direct.mean() - exact.direct.mean()) < 0.05
     # Marching from the point itself (no self-shadowing offset, which skips a voxel: here
     # half a layer of fibers): this compares densities.
-    voxel = S.make_shadows("voxel", scene, world, lights, tables, target_voxels=40_000,
-                           transmittance="mean", start_offset=0.0)
+    voxel = S.make_shadows(
+        "voxel", scene, world, lights, tables, target_voxels=40_000, transmittance="mean", start_offset=0.0
+    )
     result = voxel.trace(0, query)
     assert abs(result.crossings.mean() / exact.crossings.mean() - 1) < 0.05
-    np.testing.assert_allclose(np.exp(result.log_tf).mean(0), np.exp(exact.log_tf.mean(0)),
-                               rtol=0.10)
-    poisson = S.make_shadows("voxel", scene, world, lights, tables, target_voxels=40_000,
-                             start_offset=0.0).trace(0, query)
+    np.testing.assert_allclose(np.exp(result.log_tf).mean(0), np.exp(exact.log_tf.mean(0)), rtol=0.10)
+    poisson = S.make_shadows(
+        "voxel", scene, world, lights, tables, target_voxels=40_000, start_offset=0.0
+    ).trace(0, query)
     af = tables.af[0, tables.af.shape[1] // 2]  # theta = 0: the light is across the fibers
-    np.testing.assert_allclose(poisson.log_tf, -poisson.crossings[:, None] * (1 - af),
-                               rtol=1e-4)
+    np.testing.assert_allclose(poisson.log_tf, -poisson.crossings[:, None] * (1 - af), rtol=1e-4)
     assert not (exact.blocked.any() or vertex.blocked.any() or result.blocked.any())
     scene.close()
 
@@ -198,10 +224,9 @@ def test_every_method_reads_the_crossed_fibers_set_and_signed_inclination():
     batch = _batch(curves)
     scene = _embree([batch], ribbons=True)
     light = np.array([0.5, 0.0, 1.0]) / math.sqrt(1.25)
-    theta = math.asin(light[0])                   # +26.6° at a +x fibre, −26.6° at a reversed one
+    theta = math.asin(light[0])  # +26.6° at a +x fibre, −26.6° at a reversed one
     grid = np.linspace(-math.pi / 2, math.pi / 2, 181)
-    af = np.stack([np.stack([0.7 + 0.25 * np.sin(grid)] * 3, 1),
-                   np.stack([0.5 - 0.3 * np.sin(grid)] * 3, 1)])
+    af = np.stack([np.stack([0.7 + 0.25 * np.sin(grid)] * 3, 1), np.stack([0.5 - 0.3 * np.sin(grid)] * 3, 1)])
     af[:, :, 1] *= 0.9
     tables = S.ShadowTables(reverse.astype(np.int32), af, np.full(af.shape, 0.01))
     lights, world = _distant(light), SimpleNamespace(curves=[batch])
@@ -216,12 +241,13 @@ def test_every_method_reads_the_crossed_fibers_set_and_signed_inclination():
 
     # Crossings of each kind, counted with tables that see only that kind.
     one = np.ones_like(af)
-    n_forward = -walk(np.stack([np.full_like(af[0], math.e ** -1), one[1]])).log_tf[:, 0]
-    n_reversed = -walk(np.stack([one[0], np.full_like(af[1], math.e ** -1)])).log_tf[:, 0]
+    n_forward = -walk(np.stack([np.full_like(af[0], math.e**-1), one[1]])).log_tf[:, 0]
+    n_reversed = -walk(np.stack([one[0], np.full_like(af[1], math.e**-1)])).log_tf[:, 0]
     assert n_forward.mean() > 1.0 and n_reversed.mean() > 1.0
     # θ at a +x fibre is +θ, at a reversed fibre −θ: set 0 there gives 0.81, set 1 0.65.
-    expected = (n_forward[:, None] * np.log([np.interp(theta, grid, af[0, :, c]) for c in range(3)])
-                + n_reversed[:, None] * np.log([np.interp(-theta, grid, af[1, :, c]) for c in range(3)]))
+    expected = n_forward[:, None] * np.log(
+        [np.interp(theta, grid, af[0, :, c]) for c in range(3)]
+    ) + n_reversed[:, None] * np.log([np.interp(-theta, grid, af[1, :, c]) for c in range(3)])
     exact = walk(af)
     np.testing.assert_allclose(exact.log_tf, expected, rtol=1e-4, atol=1e-5)
     ribbons = walk(af, "ribbons")
@@ -229,10 +255,12 @@ def test_every_method_reads_the_crossed_fibers_set_and_signed_inclination():
     # The approximate methods (measured 1.10-1.16x for vertex, 1.14-1.23x for the voxel
     # grid's Poisson estimate) are far nearer the right answer than the ones with θ's sign
     # or the sets swapped (both ~3.9x off here).
-    wrong = (n_forward[:, None] * np.log([np.interp(-theta, grid, af[0, :, c]) for c in range(3)])
-             + n_reversed[:, None] * np.log([np.interp(theta, grid, af[1, :, c]) for c in range(3)]))
-    swapped = (n_forward[:, None] * np.log([np.interp(theta, grid, af[1, :, c]) for c in range(3)])
-               + n_reversed[:, None] * np.log([np.interp(-theta, grid, af[0, :, c]) for c in range(3)]))
+    wrong = n_forward[:, None] * np.log(
+        [np.interp(-theta, grid, af[0, :, c]) for c in range(3)]
+    ) + n_reversed[:, None] * np.log([np.interp(theta, grid, af[1, :, c]) for c in range(3)])
+    swapped = n_forward[:, None] * np.log(
+        [np.interp(theta, grid, af[1, :, c]) for c in range(3)]
+    ) + n_reversed[:, None] * np.log([np.interp(-theta, grid, af[0, :, c]) for c in range(3)])
     right = np.exp(exact.log_tf).mean(0)
     for name, options in (("vertex", {}), ("voxel", dict(target_voxels=40_000, start_offset=0.0))):
         got = np.exp(walk(af, name, **options).log_tf).mean(0)
@@ -251,8 +279,9 @@ def test_vertex_cache_is_exact_at_the_vertices():
         y = 0.1 * np.sin(2 * x + k) + rng.uniform(-0.05, 0.05)
         z = 0.2 + 0.05 * k + 0.05 * np.cos(3 * x + k)
         curves.append(np.column_stack([x, y, z]))
-    curves.append(np.column_stack([np.linspace(-1.5, 1.5, 9), 0.05 * np.linspace(-1, 1, 9) ** 2,
-                                   np.zeros(9)]))
+    curves.append(
+        np.column_stack([np.linspace(-1.5, 1.5, 9), 0.05 * np.linspace(-1, 1, 9) ** 2, np.zeros(9)])
+    )
     batch = _batch(curves, basis="bspline")
     scene = _embree([batch])
     tables = _tables(len(curves))
@@ -263,8 +292,16 @@ def test_vertex_cache_is_exact_at_the_vertices():
     for u in (0.0, 1.0):
         query = _hair_queries(cache.knots, batch, direction, rows, np.full(len(rows), u))
         cached = cache.trace(0, query)
-        exact = T.shadow_paths(scene, query.origins, query.directions, query.tfar,
-                               query.exclude, tables.item_set, tables.af, tables.beta2)
+        exact = T.shadow_paths(
+            scene,
+            query.origins,
+            query.directions,
+            query.tfar,
+            query.exclude,
+            tables.item_set,
+            tables.af,
+            tables.beta2,
+        )
         assert exact.n_cross.sum() > 0
         # The same path, only float32 rounding of the knot position between them.
         np.testing.assert_allclose(cached.log_tf, exact.log_tf, rtol=1e-4, atol=1e-5)
@@ -278,11 +315,12 @@ def test_vertex_cache_is_exact_at_the_vertices():
 
 
 def test_knot_interpolation_is_a_mixture_in_log_space():
-    paths = SimpleNamespace(log_tf=np.array([[0.0] * 3, [math.log(0.2)] * 3, [-1e4] * 3,
-                                             [-2e4] * 3], np.float32),
-                            sigma2=np.array([[0.0] * 3, [0.2] * 3, [1.0] * 3, [3.0] * 3]),
-                            direct=np.array([1.0, 0.0, 0.0, 0.0]),
-                            crossings=np.array([0.0, 2.0, 1e4, 2e4]))
+    paths = SimpleNamespace(
+        log_tf=np.array([[0.0] * 3, [math.log(0.2)] * 3, [-1e4] * 3, [-2e4] * 3], np.float32),
+        sigma2=np.array([[0.0] * 3, [0.2] * 3, [1.0] * 3, [3.0] * 3]),
+        direct=np.array([1.0, 0.0, 0.0, 0.0]),
+        crossings=np.array([0.0, 2.0, 1e4, 2e4]),
+    )
     first = np.array([0, 0, 0, 2, 2])
     u = np.array([0.0, 0.5, 1.0, 0.25, 1.0])
     log_tf, sigma2, direct, crossings = S.interpolate_knots(paths, first, u)
@@ -308,27 +346,42 @@ def test_voxel_grid_conserves_optical_depth_on_a_uniform_slab(toward):
     batch = _batch(curves)
     scene = _embree([batch])
     toward = np.asarray(toward) / np.linalg.norm(toward)
-    voxel = S.make_shadows("voxel", scene, SimpleNamespace(curves=[batch]), _distant(toward),
-                           _tables(len(curves)), target_voxels=60_000, start_offset=0.0)
+    voxel = S.make_shadows(
+        "voxel",
+        scene,
+        SimpleNamespace(curves=[batch]),
+        _distant(toward),
+        _tables(len(curves)),
+        target_voxels=60_000,
+        start_offset=0.0,
+    )
     field = voxel.field(0)
     # Conservation of the deposit itself: Σ n h³ = Σ 2 r length sin γ.
     sin_gamma = math.sqrt(1.0 - toward[0] ** 2)
-    deposited = field[..., 0].sum(dtype=np.float64) * voxel.grid.size ** 3
+    deposited = field[..., 0].sum(dtype=np.float64) * voxel.grid.size**3
     assert deposited == pytest.approx(len(curves) * 6.0 * 2 * RADIUS * sin_gamma, rel=1e-4)
     # Rays from below the slab, away from its edges, through all of it.
     rng = np.random.default_rng(2)
     n = 400
-    starts = np.column_stack([rng.uniform(-1.0, 1.0, n), rng.uniform(-0.8, 0.8, n),
-                              np.full(n, -n_z * sz - 0.3)]) - 0.0 * toward
+    starts = (
+        np.column_stack([rng.uniform(-1.0, 1.0, n), rng.uniform(-0.8, 0.8, n), np.full(n, -n_z * sz - 0.3)])
+        - 0.0 * toward
+    )
     directions = np.tile(toward.astype(np.float32), (n, 1))
-    result = voxel.march(0, starts.astype(np.float32), directions,
-                         np.full(n, 1e30, np.float32))
+    result = voxel.march(0, starts.astype(np.float32), directions, np.full(n, 1e30, np.float32))
     expected = 2 * RADIUS / sy * n_z / (1.0 if toward[1] == 0 else toward[2])
     assert result.crossings.mean() == pytest.approx(expected, rel=0.02)
     # The exact walk agrees on average (it counts, the grid expects).
-    exact = T.shadow_paths(scene, starts.astype(np.float32), directions, np.inf, -1,
-                           np.zeros(len(curves), np.int32), np.full((1, 3, 3), 0.5),
-                           np.zeros((1, 3, 3)))
+    exact = T.shadow_paths(
+        scene,
+        starts.astype(np.float32),
+        directions,
+        np.inf,
+        -1,
+        np.zeros(len(curves), np.int32),
+        np.full((1, 3, 3), 0.5),
+        np.zeros((1, 3, 3)),
+    )
     assert exact.n_cross.mean() == pytest.approx(expected, rel=0.1)
     # Poisson: directFraction = exp(-N), Tf = exp(-N (1 - af)) per channel.
     np.testing.assert_allclose(result.direct, np.exp(-result.crossings), rtol=1e-5)
@@ -342,29 +395,51 @@ def test_ten_thousand_crossings_stay_finite_and_monotone():
     curves = [[(-1.0, 0.0, -k * spacing), (1.0, 0.0, -k * spacing)] for k in range(n)]
     batch = _batch(curves)
     scene = _embree([batch], shape="flat")
-    tables = S.ShadowTables(np.zeros(n, np.int32), np.full((1, 3, 3), 0.5),
-                            np.full((1, 3, 3), 1e-2))
+    tables = S.ShadowTables(np.zeros(n, np.int32), np.full((1, 3, 3), 0.5), np.full((1, 3, 3), 1e-2))
     depth = np.array([10, 100, 1000, 5000, n]) * spacing - 0.5 * spacing
     origins = np.tile(np.float32([0.1, 0.0, spacing]), (len(depth), 1))
     down = np.tile(np.float32([0, 0, -1]), (len(depth), 1))
-    paths = T.shadow_paths(scene, origins, down, (depth + spacing).astype(np.float32), -1,
-                           tables.item_set, tables.af, tables.beta2, -np.inf,
-                           max_crossings=2 * n)
+    paths = T.shadow_paths(
+        scene,
+        origins,
+        down,
+        (depth + spacing).astype(np.float32),
+        -1,
+        tables.item_set,
+        tables.af,
+        tables.beta2,
+        -np.inf,
+        max_crossings=2 * n,
+    )
     assert list(paths.n_cross) == [10, 100, 1000, 5000, n]
     assert np.all(np.isfinite(paths.log_tf)) and np.all(np.isfinite(paths.sigma2))
     np.testing.assert_allclose(paths.log_tf[:, 0], paths.n_cross * math.log(0.5), rtol=1e-4)
     tf = np.exp(paths.log_tf[:, 0].astype(np.float64))
     assert np.all(np.diff(paths.log_tf[:, 0]) < 0) and np.all(np.diff(tf) <= 0) and tf[-1] == 0
     # With the default cutoff the walk stops early, below e^-20, never above it.
-    stopped = T.shadow_paths(scene, origins, down, (depth + spacing).astype(np.float32), -1,
-                             tables.item_set, tables.af, tables.beta2)
+    stopped = T.shadow_paths(
+        scene,
+        origins,
+        down,
+        (depth + spacing).astype(np.float32),
+        -1,
+        tables.item_set,
+        tables.af,
+        tables.beta2,
+    )
     assert np.all(stopped.log_tf[2:] < -20) and np.all(stopped.n_cross[2:] < 40)
     # The voxel grid through the same stack: monotone in depth, exp(-N) underflows to 0.
-    voxel = S.make_shadows("voxel", scene, SimpleNamespace(curves=[batch]), _distant([0, 0, 1]),
-                           tables, target_voxels=20_000, log_tf_cutoff=-np.inf)
+    voxel = S.make_shadows(
+        "voxel",
+        scene,
+        SimpleNamespace(curves=[batch]),
+        _distant([0, 0, 1]),
+        tables,
+        target_voxels=20_000,
+        log_tf_cutoff=-np.inf,
+    )
     up = -down
-    starts = np.column_stack([np.full(len(depth), 0.1), np.zeros(len(depth)),
-                              -depth]).astype(np.float32)
+    starts = np.column_stack([np.full(len(depth), 0.1), np.zeros(len(depth)), -depth]).astype(np.float32)
     march = voxel.march(0, starts, up, np.full(len(depth), 1e30, np.float32))
     assert np.all(np.isfinite(march.log_tf)) and np.all(np.isfinite(march.direct))
     assert np.all(np.diff(march.log_tf[:, 0]) < 0) and march.direct[-1] == 0.0
@@ -384,16 +459,17 @@ def test_meshes_block_exactly_for_every_method():
     world = SimpleNamespace(curves=[batch])
     rows = np.arange(len(batch.segment_item))
     u = np.random.default_rng(4).uniform(0, 1, len(rows))
-    query = _hair_queries(None, batch, np.array([0.1, 0, 1]) / np.linalg.norm([0.1, 0, 1]),
-                          rows, u)
+    query = _hair_queries(None, batch, np.array([0.1, 0, 1]) / np.linalg.norm([0.1, 0, 1]), rows, u)
     # Append two mesh-like points (not on hair) on either side, and a ray too short to reach.
     extra = np.float32([[-1.0, 0.0, -0.5], [1.0, 0.0, -0.5], [-1.0, 0.0, 0.0]])
-    query = S.ShadowQuery(np.concatenate([query.origins, extra]),
-                          np.concatenate([query.directions, query.directions[:3]]),
-                          np.concatenate([query.tfar, np.float32([1e30, 1e30, 0.1])]),
-                          np.concatenate([query.exclude, np.int32([-1, -1, -1])]),
-                          np.concatenate([query.segment, np.int32([-1, -1, -1])]),
-                          np.concatenate([query.u, np.float32([0, 0, 0])]))
+    query = S.ShadowQuery(
+        np.concatenate([query.origins, extra]),
+        np.concatenate([query.directions, query.directions[:3]]),
+        np.concatenate([query.tfar, np.float32([1e30, 1e30, 0.1])]),
+        np.concatenate([query.exclude, np.int32([-1, -1, -1])]),
+        np.concatenate([query.segment, np.int32([-1, -1, -1])]),
+        np.concatenate([query.u, np.float32([0, 0, 0])]),
+    )
     exact = S.make_shadows("exact", scene, world, lights, tables).trace(0, query)
     assert 0 < exact.blocked.sum() < len(exact.blocked)
     assert list(exact.blocked[-3:]) == [True, False, False]
@@ -430,8 +506,9 @@ def _walk_crossings(embree, origins, directions, tfar, exclude, item_set, af, be
     for r in range(n):
         tnear, last_item, last_t = 0.0, -1, -np.inf
         for _ in range(10000):
-            hit = T.trace_primary(embree, origins[r:r + 1], directions[r:r + 1], np.float32(tnear),
-                                  np.float32(tfar[r]))
+            hit = T.trace_primary(
+                embree, origins[r : r + 1], directions[r : r + 1], np.float32(tnear), np.float32(tfar[r])
+            )
             if hit.kind[0] == T.KIND_MISS:
                 break
             if hit.kind[0] == T.KIND_MESH:
@@ -440,7 +517,7 @@ def _walk_crossings(embree, origins, directions, tfar, exclude, item_set, af, be
             t, item = float(hit.t[0]), int(hit.item[0])
             tnear = t * (1.0 + 1e-6) + 1e-7
             sine_along = float(np.clip(directions[r] @ hit.tangent[0], -1.0, 1.0))
-            chord = 2.0 * float(hit.radius[0]) / max(math.sqrt(1.0 - sine_along ** 2), 0.1)
+            chord = 2.0 * float(hit.radius[0]) / max(math.sqrt(1.0 - sine_along**2), 0.1)
             if directions[r] @ hit.normal[0] >= 0.0:
                 continue  # leaving a tube
             if item == exclude[r] and t <= chord:
@@ -469,7 +546,7 @@ def test_exact_method_matches_a_brute_force_walk_of_the_groom(small_groom):
         rays = camera.generate(0, 1, 0)
         hits = T.trace_primary(prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
         hair = np.nonzero(hits.kind == T.KIND_HAIR)[0]
-        hair = hair[::max(1, len(hair) // 150)][:150]
+        hair = hair[:: max(1, len(hair) // 150)][:150]
         assert len(hair) > 100
         u = np.random.default_rng(3).random((len(hair), 2))
         wi, dist, _ = lights_mod.sample_light(prepared.lights, 0, hits.position[hair], u)
@@ -478,16 +555,26 @@ def test_exact_method_matches_a_brute_force_walk_of_the_groom(small_groom):
         query = S.ShadowQuery(origins, wi, tfar, hits.item[hair], hits.segment[hair], hits.u[hair])
         tables = S.ShadowTables(prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table)
         exact = S.ExactShadows(prepared.embree, tables, log_tf_cutoff=-1e30).trace(0, query)
-        ref = _walk_crossings(prepared.embree, origins, wi, tfar, hits.item[hair], prepared.curve_shadow_set,
-                              prepared.af_table.astype(np.float64), prepared.beta2_table.astype(np.float64))
+        ref = _walk_crossings(
+            prepared.embree,
+            origins,
+            wi,
+            tfar,
+            hits.item[hair],
+            prepared.curve_shadow_set,
+            prepared.af_table.astype(np.float64),
+            prepared.beta2_table.astype(np.float64),
+        )
     blocked, log_tf, sigma2, n_cross = ref
-    assert n_cross.max() >= 3 and n_cross.min() == 0   # rays through the groom and clear ones
+    assert n_cross.max() >= 3 and n_cross.min() == 0  # rays through the groom and clear ones
     np.testing.assert_array_equal(exact.blocked, blocked)
     # A few rays may differ by a crossing where two fibers touch (the walk's dedupe reads
     # the geometry's largest radius, the reference the hit's).
     same = exact.crossings == n_cross
     assert same.mean() >= 0.97 and np.abs(exact.crossings - n_cross).max() <= 1, (
-        exact.crossings[~same], n_cross[~same])
+        exact.crossings[~same],
+        n_cross[~same],
+    )
     np.testing.assert_allclose(exact.log_tf[same], log_tf[same], rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(exact.sigma2[same], sigma2[same], rtol=1e-5, atol=1e-7)
     np.testing.assert_array_equal(exact.direct[same], (n_cross[same] == 0).astype(np.float32))

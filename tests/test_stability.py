@@ -32,25 +32,32 @@ import math
 
 import numpy as np
 import pytest
+from conftest import build_sheet_stage
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import build_sheet_stage
-from pxr import Gf, UsdGeom, UsdLux, Vt
-from usdhair.usd import params as params_mod
-from usdhair.usd import validation as validate
 from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import RenderOptions
 from usdhair.rendering.session import RenderSession
 from usdhair.shading import artist, dual, kajiya, physical
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles
-from usdhair.shading.lobes import (COS2_THETA_D_FLOOR, floored_width, g_unit_area, g_unit_height,
-                                   inv_cos2_theta_d, wrap_angle)
+from usdhair.shading.lobes import (
+    COS2_THETA_D_FLOOR,
+    floored_width,
+    g_unit_area,
+    g_unit_height,
+    inv_cos2_theta_d,
+    wrap_angle,
+)
+from usdhair.usd import params as params_mod
+from usdhair.usd import validation as validate
+
+from pxr import Gf, UsdGeom, UsdLux, Vt
 
 FLOOR = L.ROUGHNESS_FLOOR
-GRAZING = 1e-4          # "θ within 1e-4 of ±90°"
-HUGE = 1e4              # the issue's large scale; also the cap for limits the schema leaves open
+GRAZING = 1e-4  # "θ within 1e-4 of ±90°"
+HUGE = 1e4  # the issue's large scale; also the cap for limits the schema leaves open
 SCALE_COLUMNS = [L.R_SCALE, L.TT_SCALE, L.TRT_SCALE, L.G_SCALE]
 COLOR_COLUMNS = [L.R_COLOR, L.TT_COLOR, L.TRT_COLOR, L.G_COLOR]
 AB_BOUND = 0.5 + 0.125  # max of Ab when af + ab ≤ 1 (module docstring)
@@ -62,11 +69,17 @@ NORMALIZATION_TOLERANCE = 0.03
 
 def sweep(n):
     """hypothesis settings for a sweep of n examples: deterministic, no deadline, no database."""
-    return settings(max_examples=n, deadline=None, derandomize=True, database=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    return settings(
+        max_examples=n,
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
 
 
 # --- parameter rows from the schema's hard limits -----------------------------------------
+
 
 def column_limits(array):
     """Per packed column of ``array`` ('single', 'ms', 'physical', 'kajiya'): (low, high) in
@@ -82,14 +95,17 @@ def column_limits(array):
         lo, hi = spec.hard_min, spec.hard_max
         if spec.degrees:
             lo, hi = np.radians(lo), np.radians(hi)
-        low[column:column + n] = np.maximum(lo, -HUGE)
-        high[column:column + n] = np.minimum(hi, HUGE)
+        low[column : column + n] = np.maximum(lo, -HUGE)
+        high[column : column + n] = np.minimum(hi, HUGE)
     return low, high
 
 
-WIDTH_COLUMNS = {"single": [L.R_ROUGHNESS, L.TT_ROUGHNESS, L.TRT_ROUGHNESS, L.TT_SPREAD, L.G_SPREAD],
-                 "kajiya": [L.KK_SPECULAR_ROUGHNESS], "ms": [L.VD_ROUGHNESS],
-                 "physical": [L.PHYS_BETA_M, L.PHYS_BETA_N]}
+WIDTH_COLUMNS = {
+    "single": [L.R_ROUGHNESS, L.TT_ROUGHNESS, L.TRT_ROUGHNESS, L.TT_SPREAD, L.G_SPREAD],
+    "kajiya": [L.KK_SPECULAR_ROUGHNESS],
+    "ms": [L.VD_ROUGHNESS],
+    "physical": [L.PHYS_BETA_M, L.PHYS_BETA_N],
+}
 
 
 @st.composite
@@ -213,7 +229,7 @@ def assert_finite_non_negative(a, what=""):
 def weights(single):
     """wX = max(CX, 0)·max(IX, 0) per row, lobe and channel: (n, 4, 3)."""
     single = np.asarray(single, np.float32).astype(np.float64)
-    color = np.stack([single[:, c:c + 3] for c in COLOR_COLUMNS], axis=1)
+    color = np.stack([single[:, c : c + 3] for c in COLOR_COLUMNS], axis=1)
     scale = single[:, SCALE_COLUMNS][:, :, None]
     return np.maximum(color, 0.0) * np.maximum(scale, 0.0)
 
@@ -228,6 +244,7 @@ def assert_artist_bound(f, w, cos2_d, factor=None):
 
 # --- scalar building blocks ---------------------------------------------------------------
 
+
 @sweep(100)
 @given(st.floats(-1e15, 1e15))
 def test_wrap_angle_lands_in_the_half_open_circle(x):
@@ -239,8 +256,10 @@ def test_wrap_angle_lands_in_the_half_open_circle(x):
 
 
 @sweep(100)
-@given(st.one_of(st.floats(allow_nan=True, allow_infinity=False), st.sampled_from([0.0, FLOOR, -FLOOR])),
-       st.floats(-1e6, 1e6))
+@given(
+    st.one_of(st.floats(allow_nan=True, allow_infinity=False), st.sampled_from([0.0, FLOOR, -FLOOR])),
+    st.floats(-1e6, 1e6),
+)
 def test_gaussians_and_floors_stay_bounded(beta, x):
     """Any width (NaN, negative, 0, huge) acts as ≥ the floor: g′ ∈ [0, 1], g ≤ 1/(floor·√2π)."""
     assert floored_width(beta) >= FLOOR
@@ -276,9 +295,6 @@ def grazing_pair(eps, azimuth=2.0):
     return tuple(x.astype(np.float32) for x in (wi, wr, u))
 
 
-
-
-
 def test_fiber_angles_of_float32_inputs_have_float64_accuracy():
     """The frame's accuracy must not depend on the dtype holding the (identical) input values:
     the float32 specialization (the shade kernels') against the float64 one."""
@@ -303,7 +319,7 @@ def test_artist_shade_at_grazing_pairs_matches_float64_angles():
     1e-3 and 1e-4 from the tangent against docs/model.md's formula on float64 angles of the same
     inputs (at 1e-3 the specular is 4 % off, at 1e-4 97 %)."""
     p = np.zeros(L.SINGLE_SIZE)
-    p[L.R_COLOR:L.R_COLOR + 3] = 1.0
+    p[L.R_COLOR : L.R_COLOR + 3] = 1.0
     # only the specular lobe, its peak moved to the pole where both directions are
     p[L.R_SCALE], p[L.R_ROUGHNESS], p[L.R_OFFSET] = 1.0, math.radians(10.0), math.pi / 2
     for eps in (1e-3, 1e-4):
@@ -312,12 +328,16 @@ def test_artist_shade_at_grazing_pairs_matches_float64_angles():
         theta_i, theta_r, phi = fiber_angles(*(x.astype(np.float64) for x in (wi, wr, u)))
         # docs/model.md: f′R = CR·IR·g′(βR, θh − αR)·cos(φ/2)/cos²θd
         x = 0.5 * (theta_i + theta_r) - p[L.R_OFFSET]
-        expected = (math.exp(-0.5 * (x / p[L.R_ROUGHNESS]) ** 2) * math.cos(0.5 * phi)
-                    / math.cos(0.5 * (theta_r - theta_i)) ** 2)
+        expected = (
+            math.exp(-0.5 * (x / p[L.R_ROUGHNESS]) ** 2)
+            * math.cos(0.5 * phi)
+            / math.cos(0.5 * (theta_r - theta_i)) ** 2
+        )
         np.testing.assert_allclose(got[artist.R], expected, rtol=1e-4, err_msg=f"eps={eps}")
 
 
 # --- artist single scattering -------------------------------------------------------------
+
 
 @sweep(80)
 @given(shading_points(3), st.lists(rows("single", nan=True), min_size=3, max_size=3), st.integers(0, 2**31))
@@ -338,8 +358,8 @@ def test_artist_lobes_at_and_below_the_floor_keep_their_unit_peak(width):
     (not a delta, not zero), and one floor width away it has fallen to exp(−1/2). The
     same for glint spread → 0."""
     p = np.zeros((1, L.SINGLE_SIZE))
-    p[0, L.R_COLOR:L.R_COLOR + 3] = 1.0
-    p[0, L.G_COLOR:L.G_COLOR + 3] = 1.0
+    p[0, L.R_COLOR : L.R_COLOR + 3] = 1.0
+    p[0, L.G_COLOR : L.G_COLOR + 3] = 1.0
     p[0, [L.R_SCALE, L.G_SCALE]] = 1.0
     p[0, [L.R_ROUGHNESS, L.TRT_ROUGHNESS, L.G_SPREAD]] = width
     p[0, L.G_ANGLE] = math.radians(30.0)
@@ -347,8 +367,13 @@ def test_artist_lobes_at_and_below_the_floor_keep_their_unit_peak(width):
     tangent = np.tile([1.0, 0.0, 0.0], (3, 1))
     glint = math.radians(30.0)
     wi = np.tile([0.0, 0.0, 1.0], (3, 1))
-    wr = np.array([[0.0, 0.0, 1.0], [0.0, math.sin(glint), math.cos(glint)],
-                   [math.sin(2 * FLOOR), 0.0, math.cos(2 * FLOOR)]])  # θr = 2·floor: θh = floor
+    wr = np.array(
+        [
+            [0.0, 0.0, 1.0],
+            [0.0, math.sin(glint), math.cos(glint)],
+            [math.sin(2 * FLOOR), 0.0, math.cos(2 * FLOOR)],
+        ]
+    )  # θr = 2·floor: θh = floor
     f = artist.shade(wi, wr, tangent, np.zeros(3, np.int32), p, 0).astype(np.float64)
     np.testing.assert_allclose(f[0, artist.R], 1.0, rtol=1e-6)
     np.testing.assert_allclose(f[1, artist.G], 1.0, rtol=1e-5)
@@ -356,6 +381,7 @@ def test_artist_lobes_at_and_below_the_floor_keep_their_unit_peak(width):
 
 
 # --- Kajiya-Kay ---------------------------------------------------------------------------
+
 
 @sweep(60)
 @given(shading_points(2), st.lists(rows("kajiya", nan=True), min_size=2, max_size=2))
@@ -366,17 +392,19 @@ def test_kajiya_kay_is_finite_and_bounded(points, row_list):
     f = kajiya.shade(wi, wr, tangent, row, kk, 0).astype(np.float64)
     assert_finite_non_negative(f, "kajiya")
     k32 = kk.astype(np.float32).astype(np.float64)[row]
-    kd = (np.maximum(k32[:, L.KK_DIFFUSE_COLOR:L.KK_DIFFUSE_COLOR + 3], 0)
-          * np.maximum(k32[:, [L.KK_DIFFUSE_SCALE]], 0))
-    ks = (np.maximum(k32[:, L.KK_SPECULAR_COLOR:L.KK_SPECULAR_COLOR + 3], 0)
-          * np.maximum(k32[:, [L.KK_SPECULAR_SCALE]], 0))
+    kd = np.maximum(k32[:, L.KK_DIFFUSE_COLOR : L.KK_DIFFUSE_COLOR + 3], 0) * np.maximum(
+        k32[:, [L.KK_DIFFUSE_SCALE]], 0
+    )
+    ks = np.maximum(k32[:, L.KK_SPECULAR_COLOR : L.KK_SPECULAR_COLOR + 3], 0) * np.maximum(
+        k32[:, [L.KK_SPECULAR_SCALE]], 0
+    )
     np.testing.assert_allclose(f[:, kajiya.DIFFUSE], kd, rtol=1e-6, atol=1e-37)  # float32 products underflow
     assert np.all(f[:, kajiya.SPECULAR] <= ks * (1 + 1e-6))
 
 
 N_THETA_R = 1500
 THETA_R = -math.pi / 2 + (np.arange(N_THETA_R) + 0.5) * math.pi / N_THETA_R
-VIEW_WEIGHT = np.cos(THETA_R) ** 2 * (math.pi / N_THETA_R)   # ∫ … cos θr · cos θr dθr
+VIEW_WEIGHT = np.cos(THETA_R) ** 2 * (math.pi / N_THETA_R)  # ∫ … cos θr · cos θr dθr
 
 
 def fiber_direction(theta, azimuth):
@@ -393,8 +421,10 @@ def view_sphere(theta_i, n_phi):
     return wi, wr, np.tile(VIEW_WEIGHT, n_phi) * (2 * math.pi / n_phi)
 
 
-incidences = st.one_of(st.sampled_from([-math.pi / 2, -math.pi / 2 + GRAZING, 0.0, math.pi / 2 - GRAZING,
-                                        math.pi / 2]), st.floats(-math.pi / 2, math.pi / 2))
+incidences = st.one_of(
+    st.sampled_from([-math.pi / 2, -math.pi / 2 + GRAZING, 0.0, math.pi / 2 - GRAZING, math.pi / 2]),
+    st.floats(-math.pi / 2, math.pi / 2),
+)
 
 
 @sweep(20)
@@ -408,13 +438,14 @@ def test_kajiya_kay_reflects_at_most_pi_squared_times_its_weights(row, theta_i):
     f = kajiya.shade(wi, wr, tangent, np.zeros(k, np.int32), row[None], 0).astype(np.float64)
     rho = np.einsum("k,kxc->xc", w, f)
     k32 = row.astype(np.float32).astype(np.float64)
-    kd = k32[L.KK_DIFFUSE_COLOR:L.KK_DIFFUSE_COLOR + 3] * k32[L.KK_DIFFUSE_SCALE]
-    ks = k32[L.KK_SPECULAR_COLOR:L.KK_SPECULAR_COLOR + 3] * k32[L.KK_SPECULAR_SCALE]
-    np.testing.assert_allclose(rho[kajiya.DIFFUSE], math.pi ** 2 * kd, rtol=1e-5, atol=1e-300)
-    assert np.all(rho.sum(axis=0) <= math.pi ** 2 * (kd + ks) * (1 + 1e-5) + 1e-300)
+    kd = k32[L.KK_DIFFUSE_COLOR : L.KK_DIFFUSE_COLOR + 3] * k32[L.KK_DIFFUSE_SCALE]
+    ks = k32[L.KK_SPECULAR_COLOR : L.KK_SPECULAR_COLOR + 3] * k32[L.KK_SPECULAR_SCALE]
+    np.testing.assert_allclose(rho[kajiya.DIFFUSE], math.pi**2 * kd, rtol=1e-5, atol=1e-300)
+    assert np.all(rho.sum(axis=0) <= math.pi**2 * (kd + ks) * (1 + 1e-5) + 1e-300)
 
 
 # --- physical (Chiang 2016) ---------------------------------------------------------------
+
 
 @st.composite
 def physical_rows(draw, absorbing=True, beyond=False):
@@ -425,31 +456,36 @@ def physical_rows(draw, absorbing=True, beyond=False):
     if beyond:
         sigma_a = st.one_of(sigma_a, st.floats(-HUGE, 0.0), st.just(math.nan))
     sigma = draw(st.lists(sigma_a, min_size=3, max_size=3)) if absorbing else [0.0, 0.0, 0.0]
-    row[L.PHYS_SIGMA_A:L.PHYS_SIGMA_A + 3] = sigma
+    row[L.PHYS_SIGMA_A : L.PHYS_SIGMA_A + 3] = sigma
     return row
 
 
-offsets = st.one_of(st.sampled_from([-1.0, 1.0, 0.0, 1 - 1e-7]), st.floats(-1, 1))   # h
+offsets = st.one_of(st.sampled_from([-1.0, 1.0, 0.0, 1 - 1e-7]), st.floats(-1, 1))  # h
 
 
 @sweep(60)
-@given(shading_points(2), st.lists(physical_rows(beyond=True), min_size=2, max_size=2),
-       st.lists(offsets, min_size=16, max_size=16))
+@given(
+    shading_points(2),
+    st.lists(physical_rows(beyond=True), min_size=2, max_size=2),
+    st.lists(offsets, min_size=16, max_size=16),
+)
 def test_physical_is_finite_and_non_negative(points, row_list, hs):
     """Any row in or beyond the hard limits (η < 1, β at, below and above their floors, α ±90°
     and beyond, σa from 0 to 1e4, negative or NaN: physical.derive documents each), h = ±1,
     and the degenerate directions: f finite and ≥ 0, pdf finite and ≥ 0."""
     wi, wr, tangent, row = points
     d = physical.derive(np.array(row_list))
-    h = np.array(hs[:len(row)])
+    h = np.array(hs[: len(row)])
     f = physical.shade(wi, wr, tangent, h, row, d)
     assert_finite_non_negative(f, "physical")
     assert_finite_non_negative(physical.pdf_batch(wi, wr, tangent, h, row, d), "physical pdf")
 
 
 N_ALBEDO = 4000
-polar = st.one_of(st.sampled_from([-math.pi / 2, -math.pi / 2 + GRAZING, math.pi / 2 - GRAZING, math.pi / 2]),
-                  st.floats(-math.pi / 2, math.pi / 2))
+polar = st.one_of(
+    st.sampled_from([-math.pi / 2, -math.pi / 2 + GRAZING, math.pi / 2 - GRAZING, math.pi / 2]),
+    st.floats(-math.pi / 2, math.pi / 2),
+)
 
 
 def physical_albedo(row, theta_o, h, seed):
@@ -493,16 +529,31 @@ def test_physical_albedo_is_at_most_one_with_absorption(row, theta_o, h):
 
 # --- dual scattering ----------------------------------------------------------------------
 
+
 def dual_scene(single, ms_single, ms):
     """Per-curve arrays, sets and tables for rows (n, ...)."""
     rows_, db, curve_set = dual.assign_sets(ms_single, ms)
-    return dict(single=single, ms_single=ms_single, ms=ms, curve_set=curve_set,
-                tables=dual.build_tables(rows_, db))
+    return dict(
+        single=single, ms_single=ms_single, ms=ms, curve_set=curve_set, tables=dual.build_tables(rows_, db)
+    )
 
 
 def dual_shade(scene, wi, wr, tangent, curve, log_tf, sigma2, direct, seed=0):
-    return dual.shade(wi, wr, tangent, curve, scene["single"], scene["ms_single"], scene["ms"],
-                      scene["curve_set"], scene["tables"], log_tf, sigma2, direct, seed).astype(np.float64)
+    return dual.shade(
+        wi,
+        wr,
+        tangent,
+        curve,
+        scene["single"],
+        scene["ms_single"],
+        scene["ms"],
+        scene["curve_set"],
+        scene["tables"],
+        log_tf,
+        sigma2,
+        direct,
+        seed,
+    ).astype(np.float64)
 
 
 @st.composite
@@ -543,8 +594,12 @@ def test_dual_scattering_is_finite_non_negative_and_direct_part_bounded(case, po
     log_tf, sigma2, direct = data.draw(shadow_states(len(row)))
     out = dual_shade(dual_scene(single, ms_single, ms), wi, wr, tangent, row, log_tf, sigma2, direct)
     assert_finite_non_negative(out, "dual")
-    assert_artist_bound(out[:, :4], weights(single)[row], reference_cos2_theta_d(wi, wr, tangent),
-                        factor=direct.astype(np.float32).astype(np.float64))
+    assert_artist_bound(
+        out[:, :4],
+        weights(single)[row],
+        reference_cos2_theta_d(wi, wr, tangent),
+        factor=direct.astype(np.float32).astype(np.float64),
+    )
 
 
 def view_energies(scene, theta_i, log_tf, sigma2, direct):
@@ -552,16 +607,35 @@ def view_energies(scene, theta_i, log_tf, sigma2, direct):
     in φ (dual.py), so one azimuth and a dense midpoint rule in θr suffice."""
     wi, wr, w = view_sphere(theta_i, 1)
     k = len(wr)
-    out = dual_shade(scene, wi, wr, np.tile([1.0, 0.0, 0.0], (k, 1)), np.zeros(k, np.int32),
-                     np.tile(log_tf, (k, 1)), np.tile(sigma2, (k, 1)), np.full(k, direct))
+    out = dual_shade(
+        scene,
+        wi,
+        wr,
+        np.tile([1.0, 0.0, 0.0], (k, 1)),
+        np.zeros(k, np.int32),
+        np.tile(log_tf, (k, 1)),
+        np.tile(sigma2, (k, 1)),
+        np.full(k, direct),
+    )
     assert_finite_non_negative(out, "dual over the view sphere")
     return w @ out[:, dual.VOLUME_DIFFUSE], w @ out[:, dual.VOLUME_TRANSMISSION]
 
 
 @sweep(25)
-@given(dual_cases(n_rows=1), incidences, st.sampled_from([1.0, 1e4, 1e-4]),
-       st.sampled_from([(0.0, 0.0, 1.0), (math.log(0.5), 0.02, 0.0), (-1e-6, 0.0, 0.0), (0.0, 3.0, 0.0),
-                        (math.log(0.3), 0.1, 0.25)]))
+@given(
+    dual_cases(n_rows=1),
+    incidences,
+    st.sampled_from([1.0, 1e4, 1e-4]),
+    st.sampled_from(
+        [
+            (0.0, 0.0, 1.0),
+            (math.log(0.5), 0.02, 0.0),
+            (-1e-6, 0.0, 0.0),
+            (0.0, 3.0, 0.0),
+            (math.log(0.3), 0.1, 0.25),
+        ]
+    ),
+)
 def test_multiple_scattering_energy_is_bounded_by_the_normalized_function(case, theta_i, k, shadow):
     """Energies per channel, for any artist set scaled by k ∈ {1, 1e4, 1e-4} (module docstring):
     volumeDiffuse ≤ CB·IB·db·(5/8)·(directFraction + π·df·s) and
@@ -576,8 +650,8 @@ def test_multiple_scattering_energy_is_bounded_by_the_normalized_function(case, 
     q = ms[0].astype(np.float32).astype(np.float64)
     df, db = q[L.MS_FORWARD_DENSITY], scene["tables"].db[0]
     s = max(math.exp(log_tf) - direct, 0.0)
-    cb = np.maximum(q[L.VD_COLOR:L.VD_COLOR + 3], 0) * q[L.VD_SCALE]
-    cf = np.maximum(q[L.VT_COLOR:L.VT_COLOR + 3], 0) * q[L.VT_SCALE]
+    cb = np.maximum(q[L.VD_COLOR : L.VD_COLOR + 3], 0) * q[L.VD_SCALE]
+    cf = np.maximum(q[L.VT_COLOR : L.VT_COLOR + 3], 0) * q[L.VT_SCALE]
     slack = 1 + NORMALIZATION_TOLERANCE
     assert np.all(vd <= cb * db * AB_BOUND * (direct + math.pi * df * s) * slack + 1e-30), vd
     assert np.all(vt <= cf * df * s * FS_SCATTER_ENERGY_BOUND * slack + 1e-30), vt
@@ -611,11 +685,13 @@ def test_merged_extreme_sets_stay_finite():
     n = 80
     pick = rng.random((n, L.SINGLE_SIZE))
     inside = rng.uniform(low, high, (n, L.SINGLE_SIZE))
-    single = np.where(pick < 0.15, low, np.where(pick < 0.3, high, inside)).astype(np.float32).astype(np.float64)
+    single = (
+        np.where(pick < 0.15, low, np.where(pick < 0.3, high, inside)).astype(np.float32).astype(np.float64)
+    )
     q = np.zeros(L.MS_SIZE)
     q[[L.MS_ENABLE, L.VD_SCALE, L.VD_ROUGHNESS, L.VT_SCALE]] = 1.0
     q[[L.MS_FORWARD_DENSITY, L.MS_BACKWARD_DENSITY]] = 0.7
-    q[L.VD_COLOR:L.VD_COLOR + 3] = q[L.VT_COLOR:L.VT_COLOR + 3] = 1.0
+    q[L.VD_COLOR : L.VD_COLOR + 3] = q[L.VT_COLOR : L.VT_COLOR + 3] = 1.0
     ms = np.tile(q, (n, 1))
     set_rows, db, curve_set = dual.assign_sets(single, ms, max_sets=8)
     assert len(set_rows) == 8 and np.all(np.isfinite(set_rows)) and np.all(curve_set >= 0)
@@ -624,16 +700,28 @@ def test_merged_extreme_sets_stay_finite():
         assert_finite_non_negative(getattr(tables, name), name)
     scene = dict(single=single, ms_single=single, ms=ms, curve_set=curve_set, tables=tables)
     wi, wr = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
-    out = dual_shade(scene, wi, wr, np.tile([1.0, 0.0, 0.0], (n, 1)), np.arange(n, dtype=np.int32),
-                     np.full((n, 3), math.log(0.5)), np.full((n, 3), 0.1), np.zeros(n))
+    out = dual_shade(
+        scene,
+        wi,
+        wr,
+        np.tile([1.0, 0.0, 0.0], (n, 1)),
+        np.arange(n, dtype=np.int32),
+        np.full((n, 3), math.log(0.5)),
+        np.full((n, 3), 0.1),
+        np.zeros(n),
+    )
     assert_finite_non_negative(out, "merged sets")
     assert out[:, dual.VOLUME_TRANSMISSION].max() > 0
 
 
 # --- render level -------------------------------------------------------------------------
 
-RENDER_MODELS = {"artist": ("artist", True), "artist-single": ("artist", False),
-                 "physical": ("physical", False), "kajiyaKay": ("kajiyaKay", False)}
+RENDER_MODELS = {
+    "artist": ("artist", True),
+    "artist-single": ("artist", False),
+    "physical": ("physical", False),
+    "kajiyaKay": ("kajiyaKay", False),
+}
 
 
 def straight_hair(x, n_pts=6, z=0.0):
@@ -642,8 +730,19 @@ def straight_hair(x, n_pts=6, z=0.0):
     return p
 
 
-def hard_stage(curves, *, model="artist", ms=True, basis="bspline", wrap="nonperiodic", width=0.05,
-               light=None, aperture=1.0, far=100.0, look=None):
+def hard_stage(
+    curves,
+    *,
+    model="artist",
+    ms=True,
+    basis="bspline",
+    wrap="nonperiodic",
+    width=0.05,
+    light=None,
+    aperture=1.0,
+    far=100.0,
+    look=None,
+):
     """``build_sheet_stage`` (camera on +Z, distant light) with the hair replaced by
     ``curves`` (a list of (n, 3) point arrays). ``light``: a (3, 3) exact rotation for the
     light whose third row is the direction toward the light (no quaternion rounding).
@@ -690,8 +789,8 @@ def hair_radiance(images):
     return float(images["beauty"][..., :3].max())
 
 
-ALONG_Y = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])       # local +Z → world +Y (the tangent)
-AGAINST_Y = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])     # local +Z → world −Y
+ALONG_Y = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # local +Z → world +Y (the tangent)
+AGAINST_Y = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # local +Z → world −Y
 
 
 def near_tangent(angle):
@@ -710,14 +809,18 @@ STAGES = {
     "single pinned bspline segment": (dict(curves=[straight_hair(0.0, 2)], wrap="pinned"), True),
     "periodic bspline of 3 points": (dict(curves=[straight_hair(0.0, 3)], wrap="periodic"), True),
     "coincident control points": (dict(curves=[np.repeat(straight_hair(0.0, 4), 2, axis=0)]), True),
-    "triple control points catmullRom": (dict(curves=[np.repeat(straight_hair(0.0, 3), 3, axis=0)],
-                                              basis="catmullRom"), True),
+    "triple control points catmullRom": (
+        dict(curves=[np.repeat(straight_hair(0.0, 3), 3, axis=0)], basis="catmullRom"),
+        True,
+    ),
     "coincident curves": (dict(curves=[straight_hair(0.0), straight_hair(0.0), straight_hair(0.3)]), True),
     "width 1e-6": (dict(curves=[straight_hair(0.0), straight_hair(3e-6)], width=1e-6, aperture=4e-4), True),
     "width larger than the scene": (dict(curves=[straight_hair(0.0), straight_hair(0.3)], width=5.0), True),
     "camera inside a huge hair": (dict(curves=[straight_hair(0.0)], width=1e3, far=1e4), True),
-    "light within 1e-4 of the tangent": (dict(curves=[straight_hair(0.0), straight_hair(0.3)], light=NEAR_Y),
-                                         True),
+    "light within 1e-4 of the tangent": (
+        dict(curves=[straight_hair(0.0), straight_hair(0.3)], light=NEAR_Y),
+        True,
+    ),
 }
 
 
@@ -741,15 +844,19 @@ def test_light_exactly_along_the_tangent_delivers_nothing(model, rotation):
     """ωi = ±u (up to the rounding of the light's rotation, ~1e-9 rad): cos θi ≈ 0, so every
     hair AOV is zero to within that rounding (and finite) although the hair is seen."""
     model_name, ms = RENDER_MODELS[model]
-    images, _ = render(hard_stage([straight_hair(-0.3), straight_hair(0.0), straight_hair(0.3)],
-                                  model=model_name, ms=ms, light=rotation))
+    images, _ = render(
+        hard_stage(
+            [straight_hair(-0.3), straight_hair(0.0), straight_hair(0.3)],
+            model=model_name,
+            ms=ms,
+            light=rotation,
+        )
+    )
     assert_images_sane(images)
     assert images["beauty"][..., 3].max() > 0
     # E·|cos θi| ≤ 2e-9 at that rounding; the camera-relative scene puts the hair 10 units from
     # the origin, where hit points are rounded 10× coarser than at 0 (measured up to 1.2e-11).
     assert hair_radiance(images) < 1e-10
-
-
 
 
 @pytest.mark.parametrize("angle", [1e-2, 1e-3, GRAZING])
@@ -758,10 +865,14 @@ def test_grazing_light_delivers_kd_e_cos_theta(angle):
     AOV is exactly Kd·E·cos θi with E = 2 (conftest's normalized delta distant light) and
     cos θi = sin(angle) for a light ``angle`` from the tangent: grazing light must fade
     smoothly, not drop to 0."""
-    look = {"hair:kajiyaKay:diffuse:color": Gf.Vec3f(0.5, 0.5, 0.5), "hair:kajiyaKay:diffuse:scale": 1.0,
-            "hair:kajiyaKay:specular:scale": 0.0}
-    stage = hard_stage([straight_hair(0.0)], model="kajiyaKay", ms=False, width=0.2,
-                       light=near_tangent(angle), look=look)
+    look = {
+        "hair:kajiyaKay:diffuse:color": Gf.Vec3f(0.5, 0.5, 0.5),
+        "hair:kajiyaKay:diffuse:scale": 1.0,
+        "hair:kajiyaKay:specular:scale": 0.0,
+    }
+    stage = hard_stage(
+        [straight_hair(0.0)], model="kajiyaKay", ms=False, width=0.2, light=near_tangent(angle), look=look
+    )
     images, _ = render(stage, spp=1)
     full = images["beauty"][..., 3] > 0.999
     assert full.sum() > 10
@@ -774,8 +885,9 @@ def test_zero_length_curve_is_flagged_and_harmless(model, basis, n_pts):
     """All points coincident: validate warns (ZeroLengthCurve) and the render stays finite;
     the neighbouring normal hair still renders."""
     model_name, ms = RENDER_MODELS[model]
-    stage = hard_stage([np.full((n_pts, 3), 0.1), straight_hair(-0.3, n_pts)], model=model_name, ms=ms,
-                       basis=basis)
+    stage = hard_stage(
+        [np.full((n_pts, 3), 0.1), straight_hair(-0.3, n_pts)], model=model_name, ms=ms, basis=basis
+    )
     assert "ZeroLengthCurve" in {f.code for f in validate.check_stage(stage, stock=False)}
     images, findings = render(stage)
     assert "ZeroLengthCurve" in {f.code for f in findings}
@@ -789,8 +901,13 @@ def test_every_shadow_method_survives_degenerate_hair(shadows, shape):
     """Zero-length, coincident and doubled curves side by side, light 1e-2 from the tangent (shadow
     rays run along the fibers), multiple scattering on: the shadow estimates (Tf, σ̄f²,
     directFraction) stay usable."""
-    curves = [np.full((6, 3), 0.2), np.repeat(straight_hair(-0.1, 3), 2, axis=0), straight_hair(0.0),
-              straight_hair(0.0), straight_hair(0.0, z=-0.02)]
+    curves = [
+        np.full((6, 3), 0.2),
+        np.repeat(straight_hair(-0.1, 3), 2, axis=0),
+        straight_hair(0.0),
+        straight_hair(0.0),
+        straight_hair(0.0, z=-0.02),
+    ]
     stage = hard_stage(curves, light=near_tangent(1e-2))
     images, _ = render(stage, spp=1, shadows=shadows, curve_shape=shape)
     assert_images_sane(images)
@@ -818,7 +935,8 @@ def looks(draw):
 @given(looks(), st.sampled_from(list(RENDER_MODELS)))
 def test_random_looks_render_finite_images(look, model):
     model_name, ms = RENDER_MODELS[model]
-    stage = hard_stage([straight_hair(-0.2), straight_hair(0.0), straight_hair(0.2)], model=model_name, ms=ms,
-                       look=look)
+    stage = hard_stage(
+        [straight_hair(-0.2), straight_hair(0.0), straight_hair(0.2)], model=model_name, ms=ms, look=look
+    )
     images, _ = render(stage, spp=1, skip_invalid=True)
     assert_images_sane(images)

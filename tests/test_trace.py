@@ -26,8 +26,14 @@ def _parabola(basis):
 
 def _scene_with_curve(points, basis, shape, radius=RADIUS, item=5):
     scene = E.EmbreeScene()
-    scene.add_curves(points, np.full(len(points), radius, np.float32),
-                     np.array([0], np.uint32), basis, shape, np.array([item], np.int32))
+    scene.add_curves(
+        points,
+        np.full(len(points), radius, np.float32),
+        np.array([0], np.uint32),
+        basis,
+        shape,
+        np.array([item], np.int32),
+    )
     scene.commit()
     return scene
 
@@ -72,15 +78,17 @@ def test_linear_curve_hit_and_tangent_root_to_tip(shape):
     assert np.all(hits.kind == T.KIND_HAIR)
     np.testing.assert_allclose(hits.t, 4.0 - (RADIUS if shape == "round" else 0.0), atol=1e-4)
     np.testing.assert_allclose(hits.u, [0.7, 0.3], atol=1e-3)
-    np.testing.assert_allclose(hits.tangent, [[-1 / math.sqrt(2), -1 / math.sqrt(2), 0]] * 2,
-                               atol=1e-5)
+    np.testing.assert_allclose(hits.tangent, [[-1 / math.sqrt(2), -1 / math.sqrt(2), 0]] * 2, atol=1e-5)
     scene.close()
 
 
 def test_mesh_hit_distance_normal_and_item():
     scene = E.EmbreeScene()
-    scene.add_triangles(np.array([[-5, -5, 0], [5, -5, 0], [0, 5, 0]], np.float32),
-                        np.array([[0, 1, 2]], np.uint32), np.array([42], np.int32))
+    scene.add_triangles(
+        np.array([[-5, -5, 0], [5, -5, 0], [0, 5, 0]], np.float32),
+        np.array([[0, 1, 2]], np.uint32),
+        np.array([42], np.int32),
+    )
     scene.commit()
     origins = np.array([[0, 0, 5], [0.5, 0, -2]], np.float32)
     directions = np.array([[0, 0, -1], [0, 0, 2]], np.float32)  # not unit: t in its units
@@ -95,11 +103,23 @@ def test_mesh_hit_distance_normal_and_item():
 
 def test_misses_and_invalid_rays():
     scene = _scene_with_curve(_parabola("bspline"), "bspline", "round")
-    origins = np.array([[0.5, 0.25, 10], [0.5, 3.0, 10], [0.5, 0.25, 10], [0.5, 0.25, 10],
-                        [np.nan, 0.25, 10], [0.5, 0.25, 10], [0.5, 0.25, 10],
-                        [0.5, 0.25, 10]], np.float32)
-    directions = np.array([[0, 0, -1], [0, 0, -1], [0, 0, 1], [0, 0, 0], [0, 0, -1],
-                           [np.inf, 0, -1], [0, 0, -1], [0, 0, -1]], np.float32)
+    origins = np.array(
+        [
+            [0.5, 0.25, 10],
+            [0.5, 3.0, 10],
+            [0.5, 0.25, 10],
+            [0.5, 0.25, 10],
+            [np.nan, 0.25, 10],
+            [0.5, 0.25, 10],
+            [0.5, 0.25, 10],
+            [0.5, 0.25, 10],
+        ],
+        np.float32,
+    )
+    directions = np.array(
+        [[0, 0, -1], [0, 0, -1], [0, 0, 1], [0, 0, 0], [0, 0, -1], [np.inf, 0, -1], [0, 0, -1], [0, 0, -1]],
+        np.float32,
+    )
     tfar = np.array([np.inf, np.inf, np.inf, np.inf, np.inf, np.inf, 5.0, np.nan], np.float32)
     hits = T.trace_primary(scene, origins, directions, 0.0, tfar)
     assert list(hits.kind) == [T.KIND_HAIR] + [T.KIND_MISS] * 7
@@ -134,8 +154,9 @@ def test_offset_across_the_fiber(basis):
         b /= np.linalg.norm(b)
         start = np.stack([np.full(7, 0.1), np.zeros(7), np.zeros(7)], 1) - 3.0 * oblique
         start = (start + offsets[:, None] * b).astype(np.float32)
-        hits = T.trace_primary(scene, np.concatenate([origins, start]),
-                               np.concatenate([directions, np.tile(oblique, (7, 1))]))
+        hits = T.trace_primary(
+            scene, np.concatenate([origins, start]), np.concatenate([directions, np.tile(oblique, (7, 1))])
+        )
         assert np.all(hits.kind == T.KIND_HAIR)
         expected = np.concatenate([-offsets, offsets]) / RADIUS
         np.testing.assert_allclose(hits.h, expected, atol=0.02)
@@ -153,10 +174,18 @@ def test_offset_across_the_fiber(basis):
 
 def test_tiny_radius_and_nan_curves():
     scene = E.EmbreeScene()
-    points = np.array([[-3, 0, 0], [-1, 0, 0], [1, 0, 0], [3, 0, 0],
-                       [-3, 1, 0], [-1, 1, 0], [np.nan, 1, 0], [3, 1, 0]], np.float32)
-    scene.add_curves(points, np.full(8, 1e-6, np.float32), np.array([0, 4], np.uint32),
-                     "bspline", "round", np.array([0, 1], np.int32))
+    points = np.array(
+        [[-3, 0, 0], [-1, 0, 0], [1, 0, 0], [3, 0, 0], [-3, 1, 0], [-1, 1, 0], [np.nan, 1, 0], [3, 1, 0]],
+        np.float32,
+    )
+    scene.add_curves(
+        points,
+        np.full(8, 1e-6, np.float32),
+        np.array([0, 4], np.uint32),
+        "bspline",
+        "round",
+        np.array([0, 1], np.int32),
+    )
     scene.commit()
     # Off the exact centre line: on AVX2 machines (no AVX-512) Embree misses a ray through the
     # very axis of a curve thinner than ~1e-5 (a measure-zero case for jittered camera rays).
@@ -170,8 +199,9 @@ def test_tiny_radius_and_nan_curves():
 def test_update_curves_moves_the_hit_after_commit(ribbons):
     scene = E.EmbreeScene(shadow_ribbons=ribbons)
     points = np.array([[-3, 0, 0], [-1, 0, 0], [1, 0, 0], [3, 0, 0]], np.float32)
-    scene.add_curves(points, np.full(4, RADIUS), np.array([0], np.uint32), "bspline", "round",
-                     np.array([5], np.int32))
+    scene.add_curves(
+        points, np.full(4, RADIUS), np.array([0], np.uint32), "bspline", "round", np.array([5], np.int32)
+    )
     scene.commit()
     origins, directions = _down([[0.0, 0.0, 2.0], [0.0, 1.0, 2.0]])
     assert list(T.trace_primary(scene, origins, directions).kind) == [T.KIND_HAIR, T.KIND_MISS]
@@ -192,8 +222,7 @@ def test_update_curves_moves_the_hit_after_commit(ribbons):
 R_SHADOW = 0.01
 
 
-def _fiber_stack(n_fibers, spacing, basis, shape, reverse=False, triangle_below=False,
-                 **scene_options):
+def _fiber_stack(n_fibers, spacing, basis, shape, reverse=False, triangle_below=False, **scene_options):
     """n_fibers straight fibers along x (4 segments each, joints at x = -1, 0, 1), stacked
     downward along -z ``spacing`` apart; fiber k is item 100 + k. Shape 'ribbons' is round
     curves in a scene that traces shadow rays against ribbons."""
@@ -209,27 +238,44 @@ def _fiber_stack(n_fibers, spacing, basis, shape, reverse=False, triangle_below=
         items += [100 + k] * (len(xs) - step)
     scene = E.EmbreeScene(shadow_ribbons=shape == "ribbons", **scene_options)
     points = np.array(points, np.float32)
-    scene.add_curves(points, np.full(len(points), R_SHADOW, np.float32),
-                     np.array(first, np.uint32), basis, "round" if shape == "ribbons" else shape,
-                     np.array(items, np.int32))
+    scene.add_curves(
+        points,
+        np.full(len(points), R_SHADOW, np.float32),
+        np.array(first, np.uint32),
+        basis,
+        "round" if shape == "ribbons" else shape,
+        np.array(items, np.int32),
+    )
     if triangle_below:
         z = -n_fibers * spacing - 0.5
-        scene.add_triangles(np.array([[-9, -9, z], [9, -9, z], [0, 9, z]], np.float32),
-                            np.array([[0, 1, 2]], np.uint32), np.array([0], np.int32))
+        scene.add_triangles(
+            np.array([[-9, -9, z], [9, -9, z], [0, 9, z]], np.float32),
+            np.array([[0, 1, 2]], np.uint32),
+            np.array([0], np.int32),
+        )
     scene.commit()
     return scene
 
 
-def _shadow(scene, origins, directions, af, beta2=0.0, item_set=None, exclude=-1,
-            cutoff=-1e30, tfar=np.inf, n_theta=9):
+def _shadow(
+    scene, origins, directions, af, beta2=0.0, item_set=None, exclude=-1, cutoff=-1e30, tfar=np.inf, n_theta=9
+):
     af = np.broadcast_to(np.asarray(af, float), (n_theta, 3)) if np.ndim(af) < 3 else af
     af = af[None] if af.ndim == 2 else af
     beta2 = np.broadcast_to(np.asarray(beta2, float), af.shape)
     item_set = np.zeros(200, np.int32) if item_set is None else item_set
     exclude = np.full(len(origins), exclude)
-    return T.shadow_paths(scene, np.asarray(origins, np.float32),
-                          np.asarray(directions, np.float32), tfar, exclude, item_set, af,
-                          beta2, cutoff)
+    return T.shadow_paths(
+        scene,
+        np.asarray(origins, np.float32),
+        np.asarray(directions, np.float32),
+        tfar,
+        exclude,
+        item_set,
+        af,
+        beta2,
+        cutoff,
+    )
 
 
 def _rays_through_stack(theta_deg):
@@ -262,8 +308,9 @@ def test_every_fiber_crossed_once_even_nearly_touching(basis, shape):
 def test_high_quality_robust_build_counts_the_same():
     # RTC_BUILD_QUALITY_HIGH may report one hit several times (Embree docs).
     n_fibers = 12
-    scene = _fiber_stack(n_fibers, 2 * R_SHADOW * (1 + 1e-3), "catmullRom", "round",
-                         build_quality="high", robust=True)
+    scene = _fiber_stack(
+        n_fibers, 2 * R_SHADOW * (1 + 1e-3), "catmullRom", "round", build_quality="high", robust=True
+    )
     origins, directions = _rays_through_stack(30.0)
     assert list(_shadow(scene, origins, directions, af=0.5).n_cross) == [n_fibers] * 9
     assert np.all(T.trace_primary(scene, origins, directions).item == 100)
@@ -279,7 +326,7 @@ def test_exclude_item_only_at_the_start_and_triangle_blocks(shape):
     origins, directions = _rays_through_stack(0.0)
     # Camera rays still see the round tube (and the triangle below it).
     hits = T.trace_primary(scene, origins, directions)
-    depth = np.sqrt(R_SHADOW ** 2 - origins[:, 1] ** 2)
+    depth = np.sqrt(R_SHADOW**2 - origins[:, 1] ** 2)
     np.testing.assert_allclose(hits.t, 0.5 - depth, atol=1e-5)
     paths = _shadow(scene, origins, directions, af=0.5, exclude=103)
     assert paths.blocked.all()
@@ -303,13 +350,19 @@ def test_a_strand_that_curls_back_shadows_itself(shape):
     # One strand (item 7) as a hairpin: along +x at z = 0, then back along -x at z = -0.3.
     points = np.array([(-1, 0, 0), (1, 0, 0), (1, 0, -0.3), (-1, 0, -0.3)], np.float32)
     scene = E.EmbreeScene(shadow_ribbons=shape == "ribbons")
-    scene.add_curves(points, np.full(4, R_SHADOW, np.float32), np.array([0, 1, 2], np.uint32),
-                     "linear", "round" if shape == "ribbons" else shape, np.full(3, 7, np.int32))
+    scene.add_curves(
+        points,
+        np.full(4, R_SHADOW, np.float32),
+        np.array([0, 1, 2], np.uint32),
+        "linear",
+        "round" if shape == "ribbons" else shape,
+        np.full(3, 7, np.int32),
+    )
     scene.commit()
     start = np.array([[x, 0.0, R_SHADOW + 1e-4] for x in (-0.5, 0.1, 0.6)])
     down = np.tile([0.0, 0.0, -1.0], (3, 1))
     paths = _shadow(scene, start, down, af=0.5, exclude=7, tfar=1.0)
-    assert list(paths.n_cross) == [1, 1, 1]      # its own chord skipped, the far leg counted
+    assert list(paths.n_cross) == [1, 1, 1]  # its own chord skipped, the far leg counted
     paths = _shadow(scene, start, down, af=0.5, exclude=7, tfar=0.2)
     assert list(paths.n_cross) == [0, 0, 0]
     scene.close()
@@ -321,10 +374,18 @@ def test_dedupe_ring_keeps_long_walks_exact():
     scene = _fiber_stack(n_fibers, 2 * R_SHADOW * (1 + 1e-3), "bspline", "round")
     origins, directions = _rays_through_stack(30.0)
     for capacity in (4, 256):
-        paths = T.shadow_paths(scene, origins.astype(np.float32), directions.astype(np.float32),
-                               np.inf, np.full(len(origins), -1), np.zeros(200, np.int32),
-                               np.full((1, 9, 3), 0.99), np.zeros((1, 9, 3)), -1e30,
-                               max_crossings=capacity)
+        paths = T.shadow_paths(
+            scene,
+            origins.astype(np.float32),
+            directions.astype(np.float32),
+            np.inf,
+            np.full(len(origins), -1),
+            np.zeros(200, np.int32),
+            np.full((1, 9, 3), 0.99),
+            np.zeros((1, 9, 3)),
+            -1e30,
+            max_crossings=capacity,
+        )
         assert list(paths.n_cross) == [n_fibers] * len(origins), capacity
     scene.close()
 
@@ -334,8 +395,7 @@ def test_table_lookup_in_theta_and_per_item_sets():
     n_theta = 33
     grid = np.linspace(-math.pi / 2, math.pi / 2, n_theta)
     # Linear in theta, so linear interpolation is exact; a different set for odd fibers.
-    af = np.stack([np.stack([0.6 + 0.2 * grid / (math.pi / 2)] * 3, 1),
-                   np.stack([0.9 - 0.05 * grid] * 3, 1)])
+    af = np.stack([np.stack([0.6 + 0.2 * grid / (math.pi / 2)] * 3, 1), np.stack([0.9 - 0.05 * grid] * 3, 1)])
     af[:, :, 1] *= 0.9
     beta2 = np.stack([np.stack([0.01 + 0.002 * grid] * 3, 1)] * 2)
     item_set = np.zeros(200, np.int32)
@@ -344,8 +404,9 @@ def test_table_lookup_in_theta_and_per_item_sets():
         scene = _fiber_stack(n_fibers, 0.05, "bspline", shape, reverse=reverse)
         origins, directions = _rays_through_stack(40.0)
         theta = math.radians(-40.0 if reverse else 40.0)  # the tangent points root -> tip
-        paths = T.shadow_paths(scene, origins, directions, np.inf, np.full(len(origins), -1),
-                               item_set, af, beta2)
+        paths = T.shadow_paths(
+            scene, origins, directions, np.inf, np.full(len(origins), -1), item_set, af, beta2
+        )
         even = 0.6 + 0.2 * theta / (math.pi / 2)
         odd = 0.9 - 0.05 * theta
         expected = 4 * math.log(even) + 4 * math.log(odd)
@@ -381,6 +442,5 @@ def test_shadow_invalid_and_empty_rays():
     empty = _shadow(scene, np.zeros((0, 3)), np.zeros((0, 3)), af=0.5)
     assert empty.n_cross.shape == (0,) and empty.log_tf.shape == (0, 3)
     with pytest.raises(ValueError, match="af_table"):
-        T.shadow_paths(scene, origins, directions, 9.0, -1, np.zeros(1), np.ones((9, 3)),
-                       np.ones((9, 3)))
+        T.shadow_paths(scene, origins, directions, 9.0, -1, np.zeros(1), np.ones((9, 3)), np.ones((9, 3)))
     scene.close()

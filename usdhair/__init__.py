@@ -68,7 +68,8 @@ def _register_schema() -> None:
         raise SchemaRegistrationError(
             f"usdhair: the {SCHEMA_NAME} schema from {_SCHEMA_DIR} did not register. USD ignores "
             "schema plugins registered after its schema registry was first used: import usdhair "
-            "before opening stages or touching Usd.SchemaRegistry().")
+            "before opening stages or touching Usd.SchemaRegistry()."
+        )
 
 
 _register_schema()

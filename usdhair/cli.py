@@ -45,7 +45,8 @@ def _threads(text):
     value = _positive_int(text)
     if value > numba.config.NUMBA_NUM_THREADS:
         raise argparse.ArgumentTypeError(
-            f"at most {numba.config.NUMBA_NUM_THREADS} on this machine (numba's thread pool), got {value}")
+            f"at most {numba.config.NUMBA_NUM_THREADS} on this machine (numba's thread pool), got {value}"
+        )
     return value
 
 
@@ -111,38 +112,60 @@ def cmd_render(args) -> int:
 
 
 def _add_pipeline_arguments(r):
-    r.add_argument("-n", "--count", type=_positive_int,
-                   help="husk form: render COUNT frames from -f START")
+    r.add_argument("-n", "--count", type=_positive_int, help="husk form: render COUNT frames from -f START")
     r.add_argument("-i", "--increment", type=_finite_float, help="husk form: frame step (default 1)")
-    r.add_argument("--skip-existing", action="store_true",
-                   help="skip frames whose outputs exist and are complete EXRs")
+    r.add_argument(
+        "--skip-existing", action="store_true", help="skip frames whose outputs exist and are complete EXRs"
+    )
     r.add_argument("-s", "--settings", metavar="PRIM", help="the RenderSettings prim to render")
     r.add_argument("--list-cameras", action="store_true", help="print the stage's cameras and exit")
-    r.add_argument("--variant", action="append", metavar="SET=NAME",
-                   help="select a variant on every prim with that variant set (repeatable)")
-    r.add_argument("--workers", type=_positive_int,
-                   help="render on a local Dask cluster of N worker processes (docs/farm.md)")
-    r.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                   help="render on the Dask cluster of this scheduler (docs/farm.md)")
-    r.add_argument("--tiles", type=_positive_int, default=1,
-                   help="split each frame into about N tiles, one farm task each (default 1)")
+    r.add_argument(
+        "--variant",
+        action="append",
+        metavar="SET=NAME",
+        help="select a variant on every prim with that variant set (repeatable)",
+    )
+    r.add_argument(
+        "--workers",
+        type=_positive_int,
+        help="render on a local Dask cluster of N worker processes (docs/farm.md)",
+    )
+    r.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="render on the Dask cluster of this scheduler (docs/farm.md)",
+    )
+    r.add_argument(
+        "--tiles",
+        type=_positive_int,
+        default=1,
+        help="split each frame into about N tiles, one farm task each (default 1)",
+    )
 
 
 def wedge_parser():
     """``usdhair wedge``'s arguments (``pipeline.command.wedge_main`` runs it)."""
-    p = argparse.ArgumentParser(prog="usdhair wedge",
-                                description="render a stage once per combination of attribute "
-                                "values (through a session layer; the files are not edited), "
-                                "one EXR each and a labelled contact sheet")
+    p = argparse.ArgumentParser(
+        prog="usdhair wedge",
+        description="render a stage once per combination of attribute "
+        "values (through a session layer; the files are not edited), "
+        "one EXR each and a labelled contact sheet",
+    )
     p.add_argument("stage", help="a USD stage")
-    p.add_argument("--set", action="append", required=True, metavar="ATTR=v1,v2",
-                   help="attribute values to wedge (repeatable; vectors as 'r g b')")
+    p.add_argument(
+        "--set",
+        action="append",
+        required=True,
+        metavar="ATTR=v1,v2",
+        help="attribute values to wedge (repeatable; vectors as 'r g b')",
+    )
     p.add_argument("--prim", help="the prim ATTR names belong to (default: every prim that has it)")
     p.add_argument("--zip", action="store_true", help="pair the k-th values instead of all combinations")
     p.add_argument("--variant", action="append", metavar="SET=NAME", help="select a variant first")
     p.add_argument("-s", "--settings", metavar="PRIM", help="the RenderSettings prim to render")
-    p.add_argument("-o", "--output-dir", help="directory of the wedge EXRs and contact.png "
-                   "(default: <stage>_wedge)")
+    p.add_argument(
+        "-o", "--output-dir", help="directory of the wedge EXRs and contact.png (default: <stage>_wedge)"
+    )
     p.add_argument("--camera")
     p.add_argument("--resolution", type=_resolution)
     p.add_argument("--spp", type=_positive_int, default=4)
@@ -152,8 +175,9 @@ def wedge_parser():
     p.add_argument("--curve-shape", choices=("round", "flat"), default="round")
     p.add_argument("--skip-invalid", action="store_true")
     p.add_argument("--workers", type=_positive_int, help="render on a local Dask cluster (docs/farm.md)")
-    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                   help="render on this Dask cluster (docs/farm.md)")
+    p.add_argument(
+        "--scheduler", metavar="tcp://HOST:PORT", help="render on this Dask cluster (docs/farm.md)"
+    )
     p.add_argument("--tiles", type=_positive_int, default=1, help="split each wedge into about N tiles")
     p.add_argument("-q", "--quiet", action="store_true")
     return p
@@ -166,44 +190,94 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="render a stage to EXR (+ PNG preview)")
     r.add_argument("stage", help="a USD stage (.usda/.usdc/.usdz)")
-    r.add_argument("-o", "--output", help="EXR path (default: the render product name, else <stage>.exr); "
-                   "$F, $F2...$F9 and #### become the --frame number, zero-padded")
+    r.add_argument(
+        "-o",
+        "--output",
+        help="EXR path (default: the render product name, else <stage>.exr); "
+        "$F, $F2...$F9 and #### become the --frame number, zero-padded",
+    )
     r.add_argument("--camera", help="camera prim path (default: the render settings camera)")
     r.add_argument("--resolution", type=_resolution, help="WIDTHxHEIGHT (default: render settings)")
     r.add_argument("--res", nargs=2, metavar=("W", "H"), help="the resolution as two numbers (husk's form)")
     r.add_argument("--spp", type=_positive_int, default=4, help="pixel samples (default 4)")
     r.add_argument("--seed", type=_seed, default=0, help="random seed; same seed, same image")
-    r.add_argument("-f", "--frame", metavar="FRAMES",
-                   help="frames to render: 12, 1-24, 1:24x2, 1,5,10 (default: the stage's "
-                   "startTimeCode, else the default time); -o/productName then need $F4 or ####")
+    r.add_argument(
+        "-f",
+        "--frame",
+        metavar="FRAMES",
+        help="frames to render: 12, 1-24, 1:24x2, 1,5,10 (default: the stage's "
+        "startTimeCode, else the default time); -o/productName then need $F4 or ####",
+    )
     r.add_argument("--aov", action="append", help="component layers to write (repeat or comma-separate)")
-    r.add_argument("--curve-shape", choices=("round", "flat"), default="round",
-                   help="trace hair as round tubes or flat ray-facing ribbons")
-    r.add_argument("--shadows", choices=("ribbons", "exact", "vertex", "voxel"), default="ribbons",
-                   help="how shadow paths through hair are computed (docs/shadows.md; default ribbons)")
-    r.add_argument("--integrator", choices=("dual", "path"), default="dual",
-                   help="dual: dual scattering (default); path: the path-traced reference")
-    r.add_argument("--max-bounces", type=_positive_int, default=16,
-                   help="path integrator: scattering events per path (default 16)")
-    r.add_argument("--rr-start", type=_positive_int, default=3,
-                   help="path integrator: events before Russian roulette starts (default 3)")
-    r.add_argument("--no-mis", action="store_true",
-                   help="path integrator: light sampling only, no multiple importance sampling "
-                   "with the scattering function (MIS is on by default; docs/rendering.md)")
+    r.add_argument(
+        "--curve-shape",
+        choices=("round", "flat"),
+        default="round",
+        help="trace hair as round tubes or flat ray-facing ribbons",
+    )
+    r.add_argument(
+        "--shadows",
+        choices=("ribbons", "exact", "vertex", "voxel"),
+        default="ribbons",
+        help="how shadow paths through hair are computed (docs/shadows.md; default ribbons)",
+    )
+    r.add_argument(
+        "--integrator",
+        choices=("dual", "path"),
+        default="dual",
+        help="dual: dual scattering (default); path: the path-traced reference",
+    )
+    r.add_argument(
+        "--max-bounces",
+        type=_positive_int,
+        default=16,
+        help="path integrator: scattering events per path (default 16)",
+    )
+    r.add_argument(
+        "--rr-start",
+        type=_positive_int,
+        default=3,
+        help="path integrator: events before Russian roulette starts (default 3)",
+    )
+    r.add_argument(
+        "--no-mis",
+        action="store_true",
+        help="path integrator: light sampling only, no multiple importance sampling "
+        "with the scattering function (MIS is on by default; docs/rendering.md)",
+    )
     r.add_argument("--checkpoint", help="path integrator: .npz film checkpoint to write (and resume from)")
-    r.add_argument("--resume", action="store_true",
-                   help="path integrator: continue from --checkpoint up to --spp samples")
-    r.add_argument("--checkpoint-every", type=_non_negative_int, default=0,
-                   help="path integrator: also write the checkpoint every N samples")
-    r.add_argument("--skip-invalid", action="store_true",
-                   help="render a stage with validation errors: skip invalid prims, clamp values")
+    r.add_argument(
+        "--resume",
+        action="store_true",
+        help="path integrator: continue from --checkpoint up to --spp samples",
+    )
+    r.add_argument(
+        "--checkpoint-every",
+        type=_non_negative_int,
+        default=0,
+        help="path integrator: also write the checkpoint every N samples",
+    )
+    r.add_argument(
+        "--skip-invalid",
+        action="store_true",
+        help="render a stage with validation errors: skip invalid prims, clamp values",
+    )
     r.add_argument("--no-preview", action="store_true", help="do not write the PNG preview")
     r.add_argument("--json", action="store_true", help="print a machine-readable summary")
-    r.add_argument("-j", "--threads", type=_threads,
-                   help="threads for the numba kernels (default: every core numba sees)")
-    r.add_argument("-v", "--verbose", type=_verbosity, metavar="LEVEL",
-                   help="0: errors and warnings only; 1: also progress (a bar on a terminal, a line "
-                   "every 10 s otherwise) and the summary line (default); 2: also the settings first")
+    r.add_argument(
+        "-j",
+        "--threads",
+        type=_threads,
+        help="threads for the numba kernels (default: every core numba sees)",
+    )
+    r.add_argument(
+        "-v",
+        "--verbose",
+        type=_verbosity,
+        metavar="LEVEL",
+        help="0: errors and warnings only; 1: also progress (a bar on a terminal, a line "
+        "every 10 s otherwise) and the summary line (default); 2: also the settings first",
+    )
     r.add_argument("-q", "--quiet", action="store_true", help="the same as -v 0")
     _add_pipeline_arguments(r)
     r.set_defaults(func=cmd_render)
@@ -265,7 +339,7 @@ def main(argv=None) -> int:
     finally:
         from usdhair.pipeline.interrupts import CTRL_C
 
-        CTRL_C.release()   # a library caller gets Python's own SIGINT handler back
+        CTRL_C.release()  # a library caller gets Python's own SIGINT handler back
 
 
 if __name__ == "__main__":

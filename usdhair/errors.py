@@ -11,8 +11,9 @@ from __future__ import annotations
 class UsdHairError(Exception):
     """Base class: bad input or an environment problem, reported as one line."""
 
-    def __init__(self, message: str, *, file: str | None = None, prim: str | None = None,
-                 attribute: str | None = None):
+    def __init__(
+        self, message: str, *, file: str | None = None, prim: str | None = None, attribute: str | None = None
+    ):
         self.message = message
         self.file = file
         self.prim = prim

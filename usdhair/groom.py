@@ -38,13 +38,21 @@ from dataclasses import dataclass
 import numpy as np
 
 import usdhair  # noqa: F401  (registers the HairShadingAPI schema before pxr is used)
+
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, Vt
 
 SCHEMA_API = "HairShadingAPI"
 METERS_PER_UNIT = 0.01  # centimeters
 RESOLUTION = (320, 320)
-AOV_SOURCES = ("color", "specular", "transmission", "subspecular", "glints",
-               "volumeDiffuse", "volumeTransmission")
+AOV_SOURCES = (
+    "color",
+    "specular",
+    "transmission",
+    "subspecular",
+    "glints",
+    "volumeDiffuse",
+    "volumeTransmission",
+)
 DOWN = np.array([0.0, -1.0, 0.0])
 BACK = np.array([0.0, 0.0, -1.0])
 
@@ -56,9 +64,18 @@ WIDTH_DECIMALS = 4
 
 # --------------------------------------------------------------------------- looks
 
-def _look(tt_color, trt_color, *, specular_offset=-5.0, specular_roughness=7.0,
-          specular_scale=0.05, transmission_spread=20.0, glint_scale=0.2,
-          volume_diffuse=(1.0, 1.0, 1.0)) -> dict[str, tuple[str, object]]:
+
+def _look(
+    tt_color,
+    trt_color,
+    *,
+    specular_offset=-5.0,
+    specular_roughness=7.0,
+    specular_scale=0.05,
+    transmission_spread=20.0,
+    glint_scale=0.2,
+    volume_diffuse=(1.0, 1.0, 1.0),
+) -> dict[str, tuple[str, object]]:
     """A HairShadingAPI look: attribute name -> (Sdf value type name, value).
 
     Shifts and widths follow docs/model.md's "Literature defaults" (Sadeghi et al. 2010, after
@@ -90,7 +107,7 @@ def _look(tt_color, trt_color, *, specular_offset=-5.0, specular_roughness=7.0,
         "hair:glints:variation": ("Float", 45.0),
         "hair:multipleScattering:enable": ("Bool", True),
         "hair:multipleScattering:linked": ("Bool", True),
-        "hair:multipleScattering:forwardDensity": ("Float", 0.7),   # Zinke 2008: d_f ~ 0.7
+        "hair:multipleScattering:forwardDensity": ("Float", 0.7),  # Zinke 2008: d_f ~ 0.7
         "hair:multipleScattering:backwardDensity": ("Float", 0.7),  # Zinke 2008: d_b ~ 0.7
         "hair:volumeDiffuse:color": ("Color3f", tuple(volume_diffuse)),
         "hair:volumeDiffuse:scale": ("Float", 1.0),
@@ -103,66 +120,133 @@ def _look(tt_color, trt_color, *, specular_offset=-5.0, specular_roughness=7.0,
 
 LOOKS = {
     "brown": _look(tt_color=(0.55, 0.32, 0.16), trt_color=(0.38, 0.21, 0.10)),
-    "blond": _look(tt_color=(0.95, 0.80, 0.55), trt_color=(0.85, 0.66, 0.40),
-                   specular_offset=-4.0, specular_roughness=6.0, transmission_spread=25.0),
-    "auburn": _look(tt_color=(0.70, 0.26, 0.10), trt_color=(0.45, 0.15, 0.07),
-                    specular_offset=-6.0, specular_roughness=9.0, glint_scale=0.15),
-    "fur": _look(tt_color=(0.80, 0.70, 0.58), trt_color=(0.62, 0.52, 0.42),
-                 specular_offset=-3.0, specular_roughness=10.0, specular_scale=0.04,
-                 transmission_spread=30.0, glint_scale=0.12),
+    "blond": _look(
+        tt_color=(0.95, 0.80, 0.55),
+        trt_color=(0.85, 0.66, 0.40),
+        specular_offset=-4.0,
+        specular_roughness=6.0,
+        transmission_spread=25.0,
+    ),
+    "auburn": _look(
+        tt_color=(0.70, 0.26, 0.10),
+        trt_color=(0.45, 0.15, 0.07),
+        specular_offset=-6.0,
+        specular_roughness=9.0,
+        glint_scale=0.15,
+    ),
+    "fur": _look(
+        tt_color=(0.80, 0.70, 0.58),
+        trt_color=(0.62, 0.52, 0.42),
+        specular_offset=-3.0,
+        specular_roughness=10.0,
+        specular_scale=0.04,
+        transmission_spread=30.0,
+        glint_scale=0.12,
+    ),
 }
 
 
 # --------------------------------------------------------------------------- presets
 
+
 @dataclass(frozen=True)
 class Preset:
     """Everything that distinguishes one groom kind from another."""
-    strands: int                  # default strand count
-    segments: int                 # default B-spline segments per strand
-    radius: float                 # head / ball radius (cm)
-    length: tuple[float, float]   # strand length range (cm)
-    root_width: float             # cm; thicker than real hair so few strands cover
+
+    strands: int  # default strand count
+    segments: int  # default B-spline segments per strand
+    radius: float  # head / ball radius (cm)
+    length: tuple[float, float]  # strand length range (cm)
+    root_width: float  # cm; thicker than real hair so few strands cover
     tip_width: float
     look: str
-    scalp: bool                   # roots on the scalp only (else the whole sphere)
-    gravity: float                # per-cm pull toward -Y of the drape
-    comb: float                   # weight of the surface normal against the comb back-down
-    turn: float                   # degrees about Y, so the camera sees the hair
+    scalp: bool  # roots on the scalp only (else the whole sphere)
+    gravity: float  # per-cm pull toward -Y of the drape
+    comb: float  # weight of the surface normal against the comb back-down
+    turn: float  # degrees about Y, so the camera sees the hair
     wave: tuple[float, float] = (0.0, 1.0)  # amplitude (cm), wavelength (cm)
     curl: tuple[float, float] = (0.0, 1.0)  # radius (cm), pitch (cm)
-    frizz: float = 0.0            # random displacement at the tip (cm)
-    hug: float = 0.0              # length (cm) combed flat onto the head
+    frizz: float = 0.0  # random displacement at the tip (cm)
+    hug: float = 0.0  # length (cm) combed flat onto the head
     mesh_color: tuple[float, float, float] = (0.55, 0.45, 0.40)
 
 
 PRESETS = {
-    "straight": Preset(strands=2000, segments=24, radius=9.0, length=(22.0, 27.0),
-                       root_width=0.06, tip_width=0.025, look="brown", scalp=True,
-                       gravity=0.35, comb=0.35, turn=150.0, frizz=0.08, hug=9.0),
-    "wavy": Preset(strands=2000, segments=32, radius=9.0, length=(22.0, 27.0),
-                   root_width=0.06, tip_width=0.025, look="blond", scalp=True,
-                   gravity=0.35, comb=0.4, turn=200.0, wave=(0.9, 5.0), frizz=0.1,
-                   hug=8.0),
-    "curly": Preset(strands=1200, segments=56, radius=9.0, length=(15.0, 19.0),
-                    root_width=0.07, tip_width=0.03, look="auburn", scalp=True,
-                    gravity=0.3, comb=0.6, turn=160.0, curl=(0.7, 2.4), frizz=0.08,
-                    hug=5.0),
-    "furball": Preset(strands=2000, segments=6, radius=5.0, length=(1.2, 1.8),
-                      root_width=0.1, tip_width=0.015, look="fur", scalp=False,
-                      gravity=0.12, comb=2.5, turn=0.0, frizz=0.05,
-                      mesh_color=(0.35, 0.30, 0.25)),
+    "straight": Preset(
+        strands=2000,
+        segments=24,
+        radius=9.0,
+        length=(22.0, 27.0),
+        root_width=0.06,
+        tip_width=0.025,
+        look="brown",
+        scalp=True,
+        gravity=0.35,
+        comb=0.35,
+        turn=150.0,
+        frizz=0.08,
+        hug=9.0,
+    ),
+    "wavy": Preset(
+        strands=2000,
+        segments=32,
+        radius=9.0,
+        length=(22.0, 27.0),
+        root_width=0.06,
+        tip_width=0.025,
+        look="blond",
+        scalp=True,
+        gravity=0.35,
+        comb=0.4,
+        turn=200.0,
+        wave=(0.9, 5.0),
+        frizz=0.1,
+        hug=8.0,
+    ),
+    "curly": Preset(
+        strands=1200,
+        segments=56,
+        radius=9.0,
+        length=(15.0, 19.0),
+        root_width=0.07,
+        tip_width=0.03,
+        look="auburn",
+        scalp=True,
+        gravity=0.3,
+        comb=0.6,
+        turn=160.0,
+        curl=(0.7, 2.4),
+        frizz=0.08,
+        hug=5.0,
+    ),
+    "furball": Preset(
+        strands=2000,
+        segments=6,
+        radius=5.0,
+        length=(1.2, 1.8),
+        root_width=0.1,
+        tip_width=0.015,
+        look="fur",
+        scalp=False,
+        gravity=0.12,
+        comb=2.5,
+        turn=0.0,
+        frizz=0.05,
+        mesh_color=(0.35, 0.30, 0.25),
+    ),
 }
 KINDS = tuple(PRESETS)
 
 
 # --------------------------------------------------------------------------- strands
 
+
 @dataclass
 class Strands:
     """B-spline control points and widths, one row per strand."""
-    points: np.ndarray   # (N, V, 3) float32
-    widths: np.ndarray   # (N, V) float32
+
+    points: np.ndarray  # (N, V, 3) float32
+    widths: np.ndarray  # (N, V) float32
 
     @property
     def count(self) -> int:
@@ -209,9 +293,15 @@ def _hug(points: np.ndarray, radius: np.ndarray, slack: float) -> np.ndarray:
     return points * (np.minimum(r, radius + slack) / np.maximum(r, 1e-9))
 
 
-def _drape(roots: np.ndarray, start_dirs: np.ndarray, lengths: np.ndarray,
-           segments: int, collide_radius: np.ndarray, gravity: float,
-           hug_length: float = 0.0) -> np.ndarray:
+def _drape(
+    roots: np.ndarray,
+    start_dirs: np.ndarray,
+    lengths: np.ndarray,
+    segments: int,
+    collide_radius: np.ndarray,
+    gravity: float,
+    hug_length: float = 0.0,
+) -> np.ndarray:
     """Follow-the-leader drape: each segment bends toward -Y by ``gravity`` per cm and
     slides along the collision sphere instead of entering it; the first ``hug_length``
     cm stay on the sphere, as combed hair does. Returns (N, S+1, 3)."""
@@ -264,8 +354,9 @@ def _phantom_ends(path: np.ndarray) -> np.ndarray:
     return np.concatenate([first, path, last], axis=1)
 
 
-def generate_strands(kind: str, strands: int | None = None, seed: int = 0,
-                     segments: int | None = None) -> Strands:
+def generate_strands(
+    kind: str, strands: int | None = None, seed: int = 0, segments: int | None = None
+) -> Strands:
     """Control points and widths for ``strands`` strands of ``kind`` (numpy only)."""
     preset = PRESETS[kind]
     count = preset.strands if strands is None else int(strands)
@@ -285,8 +376,7 @@ def generate_strands(kind: str, strands: int | None = None, seed: int = 0,
     comb = BACK + 0.5 * DOWN
     along_surface = comb - np.sum(comb * normals, axis=1, keepdims=True) * normals
     along_surface /= np.maximum(np.linalg.norm(along_surface, axis=1, keepdims=True), 0.3)
-    start = _normalize(preset.comb * normals + along_surface
-                       + 0.15 * rng.standard_normal((count, 3)))
+    start = _normalize(preset.comb * normals + along_surface + 0.15 * rng.standard_normal((count, 3)))
     path = _drape(roots, start, lengths, segments, collide, preset.gravity, preset.hug)
 
     s = _arc_length(path)
@@ -306,8 +396,7 @@ def generate_strands(kind: str, strands: int | None = None, seed: int = 0,
     if curl_radius > 0.0:
         radius = curl_radius * rng.uniform(0.8, 1.2, size=(count, 1)) * _root_ramp(s, 2.5)
         angle = 2.0 * math.pi * s / pitch + phase
-        path = path + (radius * np.cos(angle))[..., None] * b1 \
-                    + (radius * np.sin(angle))[..., None] * b2
+        path = path + (radius * np.cos(angle))[..., None] * b1 + (radius * np.sin(angle))[..., None] * b2
     if preset.frizz > 0.0:
         t = s / np.maximum(s[:, -1:], 1e-9)
         path = path + preset.frizz * t[..., None] ** 2 * rng.standard_normal(path.shape)
@@ -323,14 +412,16 @@ def generate_strands(kind: str, strands: int | None = None, seed: int = 0,
 
 # --------------------------------------------------------------------------- meshes
 
+
 def sphere_mesh(radius: float, rows: int = 24, cols: int = 48):
     """A UV sphere: (points (P, 3), faceVertexCounts, faceVertexIndices), outward
     counter-clockwise winding (USD's default rightHanded orientation)."""
-    theta = np.pi * np.arange(1, rows) / rows          # ring polar angles from +Y
+    theta = np.pi * np.arange(1, rows) / rows  # ring polar angles from +Y
     phi = 2.0 * np.pi * np.arange(cols) / cols
     st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
-    ring = np.stack([st * np.sin(phi), np.broadcast_to(ct, (rows - 1, cols)),
-                     st * np.cos(phi)], axis=-1).reshape(-1, 3)
+    ring = np.stack(
+        [st * np.sin(phi), np.broadcast_to(ct, (rows - 1, cols)), st * np.cos(phi)], axis=-1
+    ).reshape(-1, 3)
     points = np.concatenate([[[0.0, 1.0, 0.0]], ring, [[0.0, -1.0, 0.0]]]) * radius
     top, bottom = 0, len(points) - 1
 
@@ -341,16 +432,19 @@ def sphere_mesh(radius: float, rows: int = 24, cols: int = 48):
     caps_top = np.stack([np.full(cols, top), ring_index(0, j), ring_index(0, j + 1)], axis=1)
     i, jj = np.meshgrid(np.arange(rows - 2), j, indexing="ij")
     i, jj = i.ravel(), jj.ravel()
-    quads = np.stack([ring_index(i, jj), ring_index(i + 1, jj),
-                      ring_index(i + 1, jj + 1), ring_index(i, jj + 1)], axis=1)
-    caps_bottom = np.stack([ring_index(rows - 2, j), np.full(cols, bottom),
-                            ring_index(rows - 2, j + 1)], axis=1)
+    quads = np.stack(
+        [ring_index(i, jj), ring_index(i + 1, jj), ring_index(i + 1, jj + 1), ring_index(i, jj + 1)], axis=1
+    )
+    caps_bottom = np.stack(
+        [ring_index(rows - 2, j), np.full(cols, bottom), ring_index(rows - 2, j + 1)], axis=1
+    )
     counts = np.concatenate([np.full(cols, 3), np.full(len(quads), 4), np.full(cols, 3)])
     indices = np.concatenate([caps_top.ravel(), quads.ravel(), caps_bottom.ravel()])
     return points.astype(np.float32), counts.astype(np.int32), indices.astype(np.int32)
 
 
 # --------------------------------------------------------------------------- USD
+
 
 def _new_stage() -> Usd.Stage:
     stage = Usd.Stage.CreateInMemory()
@@ -384,8 +478,9 @@ def apply_look(prim: Usd.Prim, look: dict[str, tuple[str, object]]) -> None:
         attr.Set(Gf.Vec3f(*value) if type_name == "Color3f" else value)
 
 
-def define_curves(stage: Usd.Stage, path: str, strands: Strands,
-                  look: dict[str, tuple[str, object]]) -> UsdGeom.BasisCurves:
+def define_curves(
+    stage: Usd.Stage, path: str, strands: Strands, look: dict[str, tuple[str, object]]
+) -> UsdGeom.BasisCurves:
     """A cubic B-spline BasisCurves prim holding every strand, authored from bulk arrays."""
     curves = UsdGeom.BasisCurves.Define(stage, path)
     n, v = strands.count, strands.vertices_per_strand
@@ -426,15 +521,19 @@ def _world_points(root: Usd.Prim) -> np.ndarray:
     for prim in Usd.PrimRange(root):
         if prim.IsA(UsdGeom.PointBased):
             local = np.asarray(UsdGeom.PointBased(prim).GetPointsAttr().Get(), dtype=float)
-            m = np.asarray(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(
-                Usd.TimeCode.Default()))
+            m = np.asarray(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
             chunks.append(local @ m[:3, :3] + m[3, :3])  # USD matrices act on row vectors
     return np.concatenate(chunks)
 
 
-def define_camera(stage: Usd.Stage, path: str, subject: Usd.Prim,
-                  focal_length: float = 50.0, aperture: float = 24.0,
-                  margin: float = 1.08) -> UsdGeom.Camera:
+def define_camera(
+    stage: Usd.Stage,
+    path: str,
+    subject: Usd.Prim,
+    focal_length: float = 50.0,
+    aperture: float = 24.0,
+    margin: float = 1.08,
+) -> UsdGeom.Camera:
     """A camera on +Z looking down -Z, as close as it can be while every point of
     ``subject`` stays inside the frame (with ``margin``)."""
     points = _world_points(subject)
@@ -444,8 +543,7 @@ def define_camera(stage: Usd.Stage, path: str, subject: Usd.Prim,
     # at most tan(half fov) times its distance to the camera.
     tan_x = aperture / 2.0 / focal_length / margin
     tan_y = tan_x * RESOLUTION[1] / RESOLUTION[0]
-    offset = np.maximum(np.abs(points[:, 0] - centre[0]) / tan_x,
-                        np.abs(points[:, 1] - centre[1]) / tan_y)
+    offset = np.maximum(np.abs(points[:, 0] - centre[0]) / tan_x, np.abs(points[:, 1] - centre[1]) / tan_y)
     eye_z = float(np.max(points[:, 2] + offset))
     camera = UsdGeom.Camera.Define(stage, path)
     camera.CreateProjectionAttr(UsdGeom.Tokens.perspective)
@@ -460,8 +558,9 @@ def define_camera(stage: Usd.Stage, path: str, subject: Usd.Prim,
     return camera
 
 
-def define_distant_light(stage: Usd.Stage, path: str, toward_light, intensity: float,
-                         angle: float = 1.0) -> UsdLux.DistantLight:
+def define_distant_light(
+    stage: Usd.Stage, path: str, toward_light, intensity: float, angle: float = 1.0
+) -> UsdLux.DistantLight:
     """A distant light shining from ``toward_light`` (a direction from the scene to
     the light); UsdLux lights emit along their local -Z. With ``normalize`` on, the
     intensity is the illuminance it delivers whatever its angle."""
@@ -493,8 +592,9 @@ def define_dome(stage: Usd.Stage, color=(0.05, 0.055, 0.065)) -> UsdLux.DomeLigh
     return dome
 
 
-def define_render_settings(stage: Usd.Stage, camera_path: str, product_name: str,
-                           resolution=RESOLUTION) -> UsdRender.Settings:
+def define_render_settings(
+    stage: Usd.Stage, camera_path: str, product_name: str, resolution=RESOLUTION
+) -> UsdRender.Settings:
     """/Render/Settings (the stage's renderSettingsPrimPath), one product, one var per AOV."""
     settings = UsdRender.Settings.Define(stage, "/Render/Settings")
     settings.CreateResolutionAttr(Gf.Vec2i(*resolution))
@@ -515,8 +615,7 @@ def define_render_settings(stage: Usd.Stage, camera_path: str, product_name: str
     return settings
 
 
-def define_subject(stage: Usd.Stage, kind: str, strands: Strands,
-                   turn: float | None = None) -> Usd.Prim:
+def define_subject(stage: Usd.Stage, kind: str, strands: Strands, turn: float | None = None) -> Usd.Prim:
     """/World/Subject: the head or ball and the groom, turned about Y (degrees; the
     kind's default unless ``turn``) to show the camera its best side."""
     preset = PRESETS[kind]
@@ -528,8 +627,9 @@ def define_subject(stage: Usd.Stage, kind: str, strands: Strands,
     return subject.GetPrim()
 
 
-def build_groom_stage(kind: str, strands: int | None = None, seed: int = 0,
-                      segments: int | None = None, name: str | None = None) -> Usd.Stage:
+def build_groom_stage(
+    kind: str, strands: int | None = None, seed: int = 0, segments: int | None = None, name: str | None = None
+) -> Usd.Stage:
     """A complete renderable in-memory stage for one groom kind; ``name`` (default: the
     kind) names the render product ``<name>.exr``. Save it with :func:`save_stage`."""
     if kind not in PRESETS:
@@ -543,7 +643,8 @@ def build_groom_stage(kind: str, strands: int | None = None, seed: int = 0,
     stage.GetRootLayer().documentation = (
         f"usdhair procedural groom: kind={kind} strands={hair.count} seed={seed} "
         f"segments={hair.vertices_per_strand - 3}. Regenerate: python -m usdhair.groom "
-        f"--kind {kind} --strands {hair.count} --seed {seed}")
+        f"--kind {kind} --strands {hair.count} --seed {seed}"
+    )
     return stage
 
 
@@ -563,8 +664,9 @@ LOOKDEV_LIGHTS = {
 LOOKDEV_DEFAULT = "front"
 
 
-def build_lookdev_stage(strands: int | None = 1500, seed: int = 0,
-                        segments: int | None = None, kind: str = "straight") -> Usd.Stage:
+def build_lookdev_stage(
+    strands: int | None = 1500, seed: int = 0, segments: int | None = None, kind: str = "straight"
+) -> Usd.Stage:
     """One groom under a ``lighting`` variant set on /World/Lights whose nine variants
     place the key DistantLight in nine directions; a dim dome stays in every variant."""
     hair = generate_strands(kind, strands, seed, segments)
@@ -583,7 +685,8 @@ def build_lookdev_stage(strands: int | None = 1500, seed: int = 0,
     define_render_settings(stage, "/World/Camera", "lookdev_9lights.exr")
     stage.GetRootLayer().documentation = (
         f"usdhair look-dev scene: {kind} groom, strands={hair.count} seed={seed}; "
-        f"variant set 'lighting' on /World/Lights: {', '.join(LOOKDEV_LIGHTS)}")
+        f"variant set 'lighting' on /World/Lights: {', '.join(LOOKDEV_LIGHTS)}"
+    )
     return stage
 
 
@@ -614,19 +717,26 @@ def write_examples(directory: str, seed: int = 0) -> list[str]:
 
 # --------------------------------------------------------------------------- CLI
 
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="usdhair groom", description="Write a procedural hair groom as a USD stage.")
-    parser.add_argument("--kind", choices=KINDS + ("lookdev",), default="straight",
-                        help="groom kind; 'lookdev' is the straight groom under nine lights")
-    parser.add_argument("--strands", type=int, default=None,
-                        help="number of strands (default: per kind, 1200-2000)")
+        prog="usdhair groom", description="Write a procedural hair groom as a USD stage."
+    )
+    parser.add_argument(
+        "--kind",
+        choices=KINDS + ("lookdev",),
+        default="straight",
+        help="groom kind; 'lookdev' is the straight groom under nine lights",
+    )
+    parser.add_argument(
+        "--strands", type=int, default=None, help="number of strands (default: per kind, 1200-2000)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--segments", type=int, default=None,
-                        help="B-spline segments per strand (default: per kind)")
+    parser.add_argument(
+        "--segments", type=int, default=None, help="B-spline segments per strand (default: per kind)"
+    )
     parser.add_argument("-o", "--output", help="output stage (.usda text or .usdc binary)")
-    parser.add_argument("--all", metavar="DIR",
-                        help="write every bundled example into DIR instead")
+    parser.add_argument("--all", metavar="DIR", help="write every bundled example into DIR instead")
     return parser
 
 

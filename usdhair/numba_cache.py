@@ -57,8 +57,13 @@ STAMP = ".usdhair-numba-cache"  # written into every cache directory this module
 
 def _ours(directory: pathlib.Path) -> bool:
     stamp = directory / STAMP
-    return (_KEY.fullmatch(directory.name) is not None and not directory.is_symlink()
-            and directory.is_dir() and stamp.is_file() and not stamp.is_symlink())
+    return (
+        _KEY.fullmatch(directory.name) is not None
+        and not directory.is_symlink()
+        and directory.is_dir()
+        and stamp.is_file()
+        and not stamp.is_symlink()
+    )
 
 
 def _remove_stale(directory: pathlib.Path) -> None:
@@ -68,7 +73,11 @@ def _remove_stale(directory: pathlib.Path) -> None:
     now = time.time()
     try:
         for sibling in directory.parent.iterdir():
-            if sibling != directory and _ours(sibling) and now - sibling.stat().st_mtime > STALE_AFTER_SECONDS:
+            if (
+                sibling != directory
+                and _ours(sibling)
+                and now - sibling.stat().st_mtime > STALE_AFTER_SECONDS
+            ):
                 shutil.rmtree(sibling, ignore_errors=True)
     except OSError:
         pass

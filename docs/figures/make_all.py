@@ -26,13 +26,22 @@ SCRIPTS = ("make_component_sheets.py", "make_gallery.py", "make_physical_figures
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--speed-vs-error", action="store_true",
-                        help="also re-measure speed_vs_error.png (bench/bench_error.py, long)")
+    parser.add_argument(
+        "--speed-vs-error",
+        action="store_true",
+        help="also re-measure speed_vs_error.png (bench/bench_error.py, long)",
+    )
     args = parser.parse_args(argv)
     commands = [[sys.executable, str(HERE / script)] for script in SCRIPTS]
     if args.speed_vs_error:
-        commands.append([sys.executable, str(ROOT / "bench" / "bench_error.py"),
-                         "--plot", str(HERE / "speed_vs_error.png")])
+        commands.append(
+            [
+                sys.executable,
+                str(ROOT / "bench" / "bench_error.py"),
+                "--plot",
+                str(HERE / "speed_vs_error.png"),
+            ]
+        )
     for command in commands:
         started = time.perf_counter()
         print(f"== {' '.join(pathlib.Path(c).name for c in command[1:])}", flush=True)

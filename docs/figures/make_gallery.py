@@ -34,15 +34,24 @@ sys.path.insert(0, str(ROOT))
 import usdhair  # noqa: E402  (registers the schema before pxr opens a stage)
 from usdhair.rendering import output  # noqa: E402
 from usdhair.rendering.options import RenderOptions  # noqa: E402
-from usdhair.usd.scene import open_stage  # noqa: E402
 from usdhair.rendering.session import RenderSession  # noqa: E402
+from usdhair.usd.scene import open_stage  # noqa: E402
 
 OUT = pathlib.Path(__file__).resolve().parent
 EXAMPLES = ROOT / "examples"
 LOOKDEV = EXAMPLES / "lookdev_9lights.usda"
 LIGHTS_PRIM = "/World/Lights"
-LIGHTING_VARIANTS = ("front", "frontLeft", "frontRight", "left", "top", "right",
-                     "back", "rim", "bottom")  # read as a 3x3 sheet, row by row
+LIGHTING_VARIANTS = (
+    "front",
+    "frontLeft",
+    "frontRight",
+    "left",
+    "top",
+    "right",
+    "back",
+    "rim",
+    "bottom",
+)  # read as a 3x3 sheet, row by row
 # The renderer's working space (linear Rec.709), as the CLI's preview uses it.
 WORKING_SPACE = "Linear Rec.709 (sRGB)"
 # Dark grey behind the hair, in the linear working space: about 13 % grey on screen
@@ -57,6 +66,7 @@ LABEL_COLOR = (0.92, 0.92, 0.92)
 
 # --------------------------------------------------------------------------- helpers
 
+
 def over_background(beauty: np.ndarray, grey: float = BACKGROUND) -> np.ndarray:
     """Premultiplied RGBA beauty over a constant grey: (H, W, 3) linear."""
     rgb, alpha = beauty[..., :3], beauty[..., 3:4]
@@ -68,13 +78,21 @@ def to_display(rgb_linear: np.ndarray) -> np.ndarray:
     return np.clip(output.display_transform(rgb_linear, source_colorspace=WORKING_SPACE), 0.0, 1.0)
 
 
-def label(display: np.ndarray, text: str, x: int = 4, y: int | None = None,
-          size: int = LABEL_SIZE, color=LABEL_COLOR, align: str = "left") -> np.ndarray:
+def label(
+    display: np.ndarray,
+    text: str,
+    x: int = 4,
+    y: int | None = None,
+    size: int = LABEL_SIZE,
+    color=LABEL_COLOR,
+    align: str = "left",
+) -> np.ndarray:
     """Draw ``text`` onto a display-referred (H, W, 3) image with OIIO's built-in font;
     ``y`` is the text baseline (default: just below the top edge)."""
     buf = oiio.ImageBuf(np.ascontiguousarray(display, dtype=np.float32))
-    oiio.ImageBufAlgo.render_text(buf, int(x), int(size + 2 if y is None else y), text,
-                                  size, "", tuple(color), align)
+    oiio.ImageBufAlgo.render_text(
+        buf, int(x), int(size + 2 if y is None else y), text, size, "", tuple(color), align
+    )
     return np.asarray(buf.get_pixels(oiio.FLOAT)).reshape(display.shape)
 
 
@@ -92,11 +110,10 @@ def grid(tiles: list[np.ndarray], columns: int, gap: int = 2, fill: float = 0.0)
     """Lay equal-sized display tiles out in rows of ``columns``, ``gap`` pixels apart."""
     h, w, c = tiles[0].shape
     rows = -(-len(tiles) // columns)
-    sheet = np.full((rows * h + (rows - 1) * gap, columns * w + (columns - 1) * gap, c),
-                    fill, np.float32)
+    sheet = np.full((rows * h + (rows - 1) * gap, columns * w + (columns - 1) * gap, c), fill, np.float32)
     for i, tile in enumerate(tiles):
         r, k = divmod(i, columns)
-        sheet[r * (h + gap):r * (h + gap) + h, k * (w + gap):k * (w + gap) + w] = tile
+        sheet[r * (h + gap) : r * (h + gap) + h, k * (w + gap) : k * (w + gap) + w] = tile
     return sheet
 
 
@@ -111,6 +128,7 @@ def check_finite(name: str, images) -> list[str]:
 
 
 # --------------------------------------------------------------------------- renders
+
 
 def timed_render(session: RenderSession):
     start = time.perf_counter()
@@ -130,8 +148,12 @@ def render_examples(spp: int) -> list[tuple[str, float, dict]]:
         problems = check_finite(path.name, images)
         rgb = over_background(images["beauty"])
         size = save_png(OUT / f"gallery_{path.stem}.png", to_display(rgb))
-        print(f"{path.name}: {seconds:.2f} s, {images.stats['resolution']}, "
-              f"{images.stats['curves']} curves, {size / 1e3:.0f} KB", *problems, sep="\n  ")
+        print(
+            f"{path.name}: {seconds:.2f} s, {images.stats['resolution']}, "
+            f"{images.stats['curves']} curves, {size / 1e3:.0f} KB",
+            *problems,
+            sep="\n  ",
+        )
         rows.append((path.name, seconds, images.stats))
     return rows
 
@@ -163,12 +185,16 @@ def render_lookdev(spp: int, tile_size: int) -> list[tuple[str, float, dict]]:
 
 
 def markdown_table(rows) -> str:
-    lines = ["| Render | Resolution | Curves | spp | Wall time (s) | Sample passes (s) |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| Render | Resolution | Curves | spp | Wall time (s) | Sample passes (s) |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, seconds, stats in rows:
         w, h = stats["resolution"]
-        lines.append(f"| {name} | {w}x{h} | {stats['curves']} | {stats['spp']} | "
-                     f"{seconds:.2f} | {stats['phases'].get('render', 0.0):.2f} |")
+        lines.append(
+            f"| {name} | {w}x{h} | {stats['curves']} | {stats['spp']} | "
+            f"{seconds:.2f} | {stats['phases'].get('render', 0.0):.2f} |"
+        )
     return "\n".join(lines)
 
 
@@ -195,22 +221,40 @@ def main() -> int:
     rows += render_lookdev(spp=LOOKDEV_SPP, tile_size=LOOKDEV_TILE)
     load_at_end = os.getloadavg()[0]
     print()
-    print(f"Machine: {platform.processor() or platform.machine()}, "
-          f"{len(os.sched_getaffinity(0))} cores, Python {platform.python_version()}, "
-          f"load average {load_at_start:.1f} at start, {load_at_end:.1f} at end "
-          f"(other work on the machine slows every figure down)")
+    print(
+        f"Machine: {platform.processor() or platform.machine()}, "
+        f"{len(os.sched_getaffinity(0))} cores, Python {platform.python_version()}, "
+        f"load average {load_at_start:.1f} at start, {load_at_end:.1f} at end "
+        f"(other work on the machine slows every figure down)"
+    )
     print(markdown_table(rows))
     total, cpu = time.perf_counter() - started, time.process_time() - cpu_started
     print(f"\ntotal {total:.1f} s wall, {cpu:.0f} s CPU (warm-up {warm:.1f} s)")
-    NUMBERS.write_text(json.dumps({
-        "renders": [{"name": name, "resolution": list(stats["resolution"]), "curves": stats["curves"],
-                     "spp": stats["spp"], "seconds": round(seconds, 2),
-                     "sample_passes": round(stats["phases"].get("render", 0.0), 2)}
-                    for name, seconds, stats in rows],
-        "total_seconds": round(total, 1), "cpu_seconds": round(cpu), "warm_up_seconds": round(warm, 1),
-        "load_average": [round(load_at_start, 1), round(load_at_end, 1)],
-        "cores": len(os.sched_getaffinity(0)), "python": platform.python_version(),
-    }, indent=1) + "\n")
+    NUMBERS.write_text(
+        json.dumps(
+            {
+                "renders": [
+                    {
+                        "name": name,
+                        "resolution": list(stats["resolution"]),
+                        "curves": stats["curves"],
+                        "spp": stats["spp"],
+                        "seconds": round(seconds, 2),
+                        "sample_passes": round(stats["phases"].get("render", 0.0), 2),
+                    }
+                    for name, seconds, stats in rows
+                ],
+                "total_seconds": round(total, 1),
+                "cpu_seconds": round(cpu),
+                "warm_up_seconds": round(warm, 1),
+                "load_average": [round(load_at_start, 1), round(load_at_end, 1)],
+                "cores": len(os.sched_getaffinity(0)),
+                "python": platform.python_version(),
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     return 0
 
 

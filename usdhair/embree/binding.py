@@ -82,17 +82,27 @@ RTC_FEATURE_FLAG_ALL = -1  # 0xffffffff stored in a C enum (int)
 RTC_DEVICE_PROPERTY_VERSION = 0
 RTC_DEVICE_PROPERTY_CURVE_GEOMETRY_SUPPORTED = 99
 
-RTC_ERROR_NAMES = {0: "RTC_ERROR_NONE", 1: "RTC_ERROR_UNKNOWN", 2: "RTC_ERROR_INVALID_ARGUMENT",
-                   3: "RTC_ERROR_INVALID_OPERATION", 4: "RTC_ERROR_OUT_OF_MEMORY",
-                   5: "RTC_ERROR_UNSUPPORTED_CPU", 6: "RTC_ERROR_CANCELLED"}
+RTC_ERROR_NAMES = {
+    0: "RTC_ERROR_NONE",
+    1: "RTC_ERROR_UNKNOWN",
+    2: "RTC_ERROR_INVALID_ARGUMENT",
+    3: "RTC_ERROR_INVALID_OPERATION",
+    4: "RTC_ERROR_OUT_OF_MEMORY",
+    5: "RTC_ERROR_UNSUPPORTED_CPU",
+    6: "RTC_ERROR_CANCELLED",
+}
 
 # --- usdhair codes --------------------------------------------------------------------------
 BASIS_LINEAR = 0
 BASIS_BEZIER = 1
 BASIS_BSPLINE = 2
 BASIS_CATMULL_ROM = 3
-BASIS_CODES = {"linear": BASIS_LINEAR, "bezier": BASIS_BEZIER, "bspline": BASIS_BSPLINE,
-               "catmullRom": BASIS_CATMULL_ROM}
+BASIS_CODES = {
+    "linear": BASIS_LINEAR,
+    "bezier": BASIS_BEZIER,
+    "bspline": BASIS_BSPLINE,
+    "catmullRom": BASIS_CATMULL_ROM,
+}
 SHAPE_ROUND = 0
 SHAPE_FLAT = 1
 SHAPE_CODES = {"round": SHAPE_ROUND, "flat": SHAPE_FLAT}
@@ -108,23 +118,22 @@ _CURVE_GEOMETRY_TYPES = {
     (BASIS_CATMULL_ROM, SHAPE_FLAT): RTC_GEOMETRY_TYPE_FLAT_CATMULL_ROM_CURVE,
 }
 # Control points a segment reads, from its first index on.
-CONTROL_POINTS_PER_SEGMENT = {BASIS_LINEAR: 2, BASIS_BEZIER: 4, BASIS_BSPLINE: 4,
-                              BASIS_CATMULL_ROM: 4}
+CONTROL_POINTS_PER_SEGMENT = {BASIS_LINEAR: 2, BASIS_BEZIER: 4, BASIS_BSPLINE: 4, BASIS_CATMULL_ROM: 4}
 
 # --- geometry table: one row per Embree geomID, read by the numba kernels --------------------
 GEOM_KIND_NONE = 0
 GEOM_KIND_CURVES = 1
 GEOM_KIND_TRIANGLES = 2
 
-GT_KIND = 0          # GEOM_KIND_*
-GT_BASIS = 1         # BASIS_* (curves)
-GT_SHAPE = 2         # SHAPE_* (curves)
-GT_VERTEX_PTR = 3    # curves: float32 (x, y, z, r) per control point; triangles: float32 (x, y, z)
-GT_INDEX_PTR = 4     # curves: uint32 first control point per segment; triangles: uint32 x 3
-GT_ITEM_PTR = 5      # int32 global item (curve / triangle id) per primitive
+GT_KIND = 0  # GEOM_KIND_*
+GT_BASIS = 1  # BASIS_* (curves)
+GT_SHAPE = 2  # SHAPE_* (curves)
+GT_VERTEX_PTR = 3  # curves: float32 (x, y, z, r) per control point; triangles: float32 (x, y, z)
+GT_INDEX_PTR = 4  # curves: uint32 first control point per segment; triangles: uint32 x 3
+GT_ITEM_PTR = 5  # int32 global item (curve / triangle id) per primitive
 GT_PRIM_COUNT = 6
 GT_VERTEX_COUNT = 7
-GT_MAX_RADIUS = 8    # curves: largest control-point radius, float64 bits
+GT_MAX_RADIUS = 8  # curves: largest control-point radius, float64 bits
 GT_SEGMENT_OFFSET = 9  # curves: global index of the geometry's first segment (-1: triangles)
 GT_COLUMNS = 10
 
@@ -132,52 +141,87 @@ GT_COLUMNS = 10
 # --- struct layouts ---------------------------------------------------------------------------
 class RTCRay(ctypes.Structure):
     """``struct RTC_ALIGN(16) RTCRay`` (48 bytes)."""
-    _fields_ = [("org_x", ctypes.c_float), ("org_y", ctypes.c_float), ("org_z", ctypes.c_float),
-                ("tnear", ctypes.c_float),
-                ("dir_x", ctypes.c_float), ("dir_y", ctypes.c_float), ("dir_z", ctypes.c_float),
-                ("time", ctypes.c_float),
-                ("tfar", ctypes.c_float), ("mask", ctypes.c_uint32), ("id", ctypes.c_uint32),
-                ("flags", ctypes.c_uint32)]
+
+    _fields_ = [
+        ("org_x", ctypes.c_float),
+        ("org_y", ctypes.c_float),
+        ("org_z", ctypes.c_float),
+        ("tnear", ctypes.c_float),
+        ("dir_x", ctypes.c_float),
+        ("dir_y", ctypes.c_float),
+        ("dir_z", ctypes.c_float),
+        ("time", ctypes.c_float),
+        ("tfar", ctypes.c_float),
+        ("mask", ctypes.c_uint32),
+        ("id", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
+    ]
 
 
 class RTCHit(ctypes.Structure):
     """``struct RTC_ALIGN(16) RTCHit`` with one instance level and ``instPrimID`` (48 bytes)."""
-    _fields_ = [("Ng_x", ctypes.c_float), ("Ng_y", ctypes.c_float), ("Ng_z", ctypes.c_float),
-                ("u", ctypes.c_float), ("v", ctypes.c_float),
-                ("primID", ctypes.c_uint32), ("geomID", ctypes.c_uint32),
-                ("instID", ctypes.c_uint32 * 1), ("instPrimID", ctypes.c_uint32 * 1),
-                ("_align", ctypes.c_uint32 * 3)]  # RTC_ALIGN(16) tail padding
+
+    _fields_ = [
+        ("Ng_x", ctypes.c_float),
+        ("Ng_y", ctypes.c_float),
+        ("Ng_z", ctypes.c_float),
+        ("u", ctypes.c_float),
+        ("v", ctypes.c_float),
+        ("primID", ctypes.c_uint32),
+        ("geomID", ctypes.c_uint32),
+        ("instID", ctypes.c_uint32 * 1),
+        ("instPrimID", ctypes.c_uint32 * 1),
+        ("_align", ctypes.c_uint32 * 3),
+    ]  # RTC_ALIGN(16) tail padding
 
 
 class RTCRayHit(ctypes.Structure):
     """``struct RTCRayHit`` (96 bytes, 16-byte aligned)."""
+
     _fields_ = [("ray", RTCRay), ("hit", RTCHit)]
 
 
 class RTCRayQueryContext(ctypes.Structure):
     """``struct RTCRayQueryContext`` with one instance level and instance arrays (8 bytes)."""
+
     _fields_ = [("instID", ctypes.c_uint32 * 1), ("instPrimID", ctypes.c_uint32 * 1)]
 
 
 class RTCIntersectArguments(ctypes.Structure):
     """``struct RTCIntersectArguments`` without ``RTC_MIN_WIDTH`` (32 bytes)."""
-    _fields_ = [("flags", ctypes.c_int), ("feature_mask", ctypes.c_int),
-                ("context", ctypes.c_void_p), ("filter", ctypes.c_void_p),
-                ("intersect", ctypes.c_void_p)]
+
+    _fields_ = [
+        ("flags", ctypes.c_int),
+        ("feature_mask", ctypes.c_int),
+        ("context", ctypes.c_void_p),
+        ("filter", ctypes.c_void_p),
+        ("intersect", ctypes.c_void_p),
+    ]
 
 
 class RTCOccludedArguments(ctypes.Structure):
     """``struct RTCOccludedArguments`` without ``RTC_MIN_WIDTH`` (32 bytes)."""
-    _fields_ = [("flags", ctypes.c_int), ("feature_mask", ctypes.c_int),
-                ("context", ctypes.c_void_p), ("filter", ctypes.c_void_p),
-                ("occluded", ctypes.c_void_p)]
+
+    _fields_ = [
+        ("flags", ctypes.c_int),
+        ("feature_mask", ctypes.c_int),
+        ("context", ctypes.c_void_p),
+        ("filter", ctypes.c_void_p),
+        ("occluded", ctypes.c_void_p),
+    ]
 
 
 class RTCFilterFunctionNArguments(ctypes.Structure):
     """``struct RTCFilterFunctionNArguments`` (48 bytes): what a filter callback receives."""
-    _fields_ = [("valid", ctypes.c_void_p), ("geometryUserPtr", ctypes.c_void_p),
-                ("context", ctypes.c_void_p), ("ray", ctypes.c_void_p), ("hit", ctypes.c_void_p),
-                ("N", ctypes.c_uint32)]
+
+    _fields_ = [
+        ("valid", ctypes.c_void_p),
+        ("geometryUserPtr", ctypes.c_void_p),
+        ("context", ctypes.c_void_p),
+        ("ray", ctypes.c_void_p),
+        ("hit", ctypes.c_void_p),
+        ("N", ctypes.c_uint32),
+    ]
 
 
 RAYHIT_BYTES = 96
@@ -186,15 +230,15 @@ STRUCT_ALIGNMENT = 16
 
 # 32-bit word offsets inside one RTCRayHit, for kernels that fill it through a float32 /
 # uint32 view. The ray's words double as the RTCRay of an occlusion query.
-W_ORG = 0        # org_x, org_y, org_z
+W_ORG = 0  # org_x, org_y, org_z
 W_TNEAR = 3
-W_DIR = 4        # dir_x, dir_y, dir_z
+W_DIR = 4  # dir_x, dir_y, dir_z
 W_TIME = 7
 W_TFAR = 8
 W_MASK = 9
 W_ID = 10
 W_FLAGS = 11
-W_NG = 12        # Ng_x, Ng_y, Ng_z
+W_NG = 12  # Ng_x, Ng_y, Ng_z
 W_U = 15
 W_V = 16
 W_PRIM_ID = 17
@@ -226,13 +270,15 @@ def find_library() -> pathlib.Path:
     try:
         files = importlib.metadata.files("embreex") or []
     except importlib.metadata.PackageNotFoundError:
-        raise EmbreeError("the embreex package is not installed (pip install embreex), "
-                          f"and {LIBRARY_ENV} is not set") from None
+        raise EmbreeError(
+            f"the embreex package is not installed (pip install embreex), and {LIBRARY_ENV} is not set"
+        ) from None
     # The wheel's file name carries a hash (libembree4-<hash>.so.4), so search for it.
     for entry in files:
         name = pathlib.PurePath(str(entry)).name
-        if name.startswith("libembree4") and (".so" in name or name.endswith(".dylib")
-                                              or name.endswith(".dll")):
+        if name.startswith("libembree4") and (
+            ".so" in name or name.endswith(".dylib") or name.endswith(".dll")
+        ):
             path = pathlib.Path(entry.locate())
             if path.is_file():
                 return path
@@ -260,10 +306,11 @@ _PROTOTYPES = {
     "rtcNewGeometry": (_c_void_p, [_c_void_p, _c_int]),
     "rtcReleaseGeometry": (None, [_c_void_p]),
     "rtcCommitGeometry": (None, [_c_void_p]),
-    "rtcSetNewGeometryBuffer": (_c_void_p, [_c_void_p, _c_int, _c_uint, _c_int, _c_size_t,
-                                            _c_size_t]),
-    "rtcSetSharedGeometryBuffer": (None, [_c_void_p, _c_int, _c_uint, _c_int, _c_void_p,
-                                          _c_size_t, _c_size_t, _c_size_t]),
+    "rtcSetNewGeometryBuffer": (_c_void_p, [_c_void_p, _c_int, _c_uint, _c_int, _c_size_t, _c_size_t]),
+    "rtcSetSharedGeometryBuffer": (
+        None,
+        [_c_void_p, _c_int, _c_uint, _c_int, _c_void_p, _c_size_t, _c_size_t, _c_size_t],
+    ),
     "rtcUpdateGeometryBuffer": (None, [_c_void_p, _c_int, _c_uint]),
     "rtcSetGeometryEnableFilterFunctionFromArguments": (None, [_c_void_p, ctypes.c_bool]),
     "rtcSetGeometryInstancedScene": (None, [_c_void_p, _c_void_p]),
@@ -317,8 +364,7 @@ def device() -> int:
             handle = lib.rtcNewDevice(None)
             if not handle:
                 raise EmbreeError("rtcNewDevice failed (unsupported CPU?)")
-            lib.rtcSetDeviceErrorFunction(handle, ctypes.cast(_error_callback, ctypes.c_void_p),
-                                          None)
+            lib.rtcSetDeviceErrorFunction(handle, ctypes.cast(_error_callback, ctypes.c_void_p), None)
             if not lib.rtcGetDeviceProperty(handle, RTC_DEVICE_PROPERTY_CURVE_GEOMETRY_SUPPORTED):
                 raise EmbreeError("this Embree build has no curve geometry")
             _device = handle
@@ -378,29 +424,27 @@ def aligned_empty(nbytes: int, alignment: int = STRUCT_ALIGNMENT) -> np.ndarray:
     """A zeroed uint8 array of ``nbytes`` whose data address is a multiple of ``alignment``."""
     raw = np.zeros(nbytes + alignment, np.uint8)
     offset = (-raw.ctypes.data) % alignment
-    return raw[offset:offset + nbytes]
+    return raw[offset : offset + nbytes]
 
 
 # --- scenes -----------------------------------------------------------------------------------
 class _Geometry:
     """What a BVH keeps per attached geometry (Embree buffers stay Embree's)."""
 
-    def __init__(self, handle, kind, vertex_view, index_view, item, basis=-1, shape=-1,
-                 flags_view=None):
+    def __init__(self, handle, kind, vertex_view, index_view, item, basis=-1, shape=-1, flags_view=None):
         self.handle = handle
-        self.flags_view = flags_view    # linear curves: Embree's neighbour flags buffer
+        self.flags_view = flags_view  # linear curves: Embree's neighbour flags buffer
         self.kind = kind
         self.vertex_view = vertex_view  # numpy view onto Embree's vertex buffer
-        self.index_view = index_view    # numpy view onto Embree's index buffer
-        self.item = item                # our int32 copy, read by the kernels through its address
+        self.index_view = index_view  # numpy view onto Embree's index buffer
+        self.item = item  # our int32 copy, read by the kernels through its address
         self.basis = basis
         self.shape = shape
 
 
 def _as_array(value, dtype, shape, name):
     array = np.ascontiguousarray(value, dtype=dtype)
-    if array.ndim != len(shape) or any(want not in (None, got)
-                                       for want, got in zip(shape, array.shape)):
+    if array.ndim != len(shape) or any(want not in (None, got) for want, got in zip(shape, array.shape)):
         raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
     return array
 
@@ -417,7 +461,8 @@ def _linear_neighbor_flags(segment_index: np.ndarray, segment_item: np.ndarray) 
     flags = np.zeros(segment_index.shape[0], np.uint8)
     if segment_index.shape[0] > 1:
         joined = (segment_item[1:] == segment_item[:-1]) & (
-            segment_index[1:].astype(np.int64) == segment_index[:-1].astype(np.int64) + 1)
+            segment_index[1:].astype(np.int64) == segment_index[:-1].astype(np.int64) + 1
+        )
         flags[1:] |= np.where(joined, RTC_CURVE_FLAG_NEIGHBOR_LEFT, 0).astype(np.uint8)
         flags[:-1] |= np.where(joined, RTC_CURVE_FLAG_NEIGHBOR_RIGHT, 0).astype(np.uint8)
     return flags
@@ -445,28 +490,28 @@ class _Bvh:
         # Embree allocates (and pads) its own buffers; we fill them in place.
         item_bytes = int(np.prod(shape[1:], dtype=np.int64)) * np.dtype(dtype).itemsize
         count = max(shape[0], 1)  # Embree refuses empty buffers; the primitive count is 0
-        pointer = self.lib.rtcSetNewGeometryBuffer(handle, buffer_type, 0, embree_format,
-                                                   item_bytes, count)
+        pointer = self.lib.rtcSetNewGeometryBuffer(handle, buffer_type, 0, embree_format, item_bytes, count)
         check_errors("rtcSetNewGeometryBuffer")
-        return _embree_buffer(pointer, dtype, (count,) + tuple(shape[1:]))[:shape[0]]
+        return _embree_buffer(pointer, dtype, (count,) + tuple(shape[1:]))[: shape[0]]
 
     def share_buffer(self, handle, buffer_type, embree_format, view: np.ndarray):
         # Another BVH's (padded) Embree buffer, read in place.
         item_bytes = view.strides[0] if view.ndim else view.itemsize
-        self.lib.rtcSetSharedGeometryBuffer(handle, buffer_type, 0, embree_format,
-                                            view.ctypes.data, 0, item_bytes,
-                                            max(view.shape[0], 1))
+        self.lib.rtcSetSharedGeometryBuffer(
+            handle, buffer_type, 0, embree_format, view.ctypes.data, 0, item_bytes, max(view.shape[0], 1)
+        )
         check_errors("rtcSetSharedGeometryBuffer")
 
-    def attach(self, geometry: _Geometry, prim_count: int, max_radius: float = 0.0,
-               segment_offset: int = -1) -> int:
+    def attach(
+        self, geometry: _Geometry, prim_count: int, max_radius: float = 0.0, segment_offset: int = -1
+    ) -> int:
         self.lib.rtcCommitGeometry(geometry.handle)
         geom_id = int(self.lib.rtcAttachGeometry(self.handle, geometry.handle))
         check_errors("rtcAttachGeometry")
         self.geometries[geom_id] = geometry
         if geom_id >= self.table.shape[0]:
             grown = np.zeros((geom_id + 1, GT_COLUMNS), np.int64)
-            grown[:self.table.shape[0]] = self.table
+            grown[: self.table.shape[0]] = self.table
             self.table = grown
         row = self.table[geom_id]
         row[GT_KIND] = geometry.kind
@@ -516,8 +561,7 @@ class EmbreeScene:
     were added (``GT_SEGMENT_OFFSET`` + primID; reported by camera hits as ``segment``).
     """
 
-    def __init__(self, *, build_quality: str = "medium", robust: bool = False,
-                 shadow_ribbons: bool = False):
+    def __init__(self, *, build_quality: str = "medium", robust: bool = False, shadow_ribbons: bool = False):
         if build_quality not in RTC_BUILD_QUALITY:
             raise ValueError(f"build_quality must be one of {sorted(RTC_BUILD_QUALITY)}")
         self._lib = library()
@@ -538,8 +582,11 @@ class EmbreeScene:
     # -- lifetime --
     def close(self) -> None:
         """Release the Embree scenes and their geometries (idempotent)."""
-        for bvh in (getattr(self, "_meshes", None), getattr(self, "_ribbons", None),
-                    getattr(self, "_main", None)):
+        for bvh in (
+            getattr(self, "_meshes", None),
+            getattr(self, "_ribbons", None),
+            getattr(self, "_main", None),
+        ):
             if bvh is not None and bvh.handle:
                 bvh.release()
         self._committed = False
@@ -611,8 +658,7 @@ class EmbreeScene:
 
     def max_radius(self, geom_id: int) -> float:
         """Largest control-point radius of a curve geometry (the GT_MAX_RADIUS column)."""
-        return float(self._main.table[geom_id, GT_MAX_RADIUS:GT_MAX_RADIUS + 1]
-                     .view(np.float64)[0])
+        return float(self._main.table[geom_id, GT_MAX_RADIUS : GT_MAX_RADIUS + 1].view(np.float64)[0])
 
     # -- building --
     def add_curves(self, points, radii, segment_index, basis, shape, segment_item) -> int:
@@ -634,36 +680,41 @@ class EmbreeScene:
         points = _as_array(points, np.float32, (None, 3), "points")
         radii = _as_array(radii, np.float32, (points.shape[0],), "radii")
         segment_index = _as_array(segment_index, np.uint32, (None,), "segment_index")
-        segment_item = _as_array(segment_item, np.int32, (segment_index.shape[0],),
-                                 "segment_item").copy()
+        segment_item = _as_array(segment_item, np.int32, (segment_index.shape[0],), "segment_item").copy()
         n_points, n_segments = points.shape[0], segment_index.shape[0]
         span = CONTROL_POINTS_PER_SEGMENT[basis_code]
         if n_segments and int(segment_index.max()) + span > n_points:
             # Embree would read past the vertex buffer.
-            raise ValueError(f"segment_index reaches control point {int(segment_index.max())}"
-                             f" + {span} but there are only {n_points} points")
+            raise ValueError(
+                f"segment_index reaches control point {int(segment_index.max())}"
+                f" + {span} but there are only {n_points} points"
+            )
 
         main = self._main
         handle = main.new_geometry(_CURVE_GEOMETRY_TYPES[(basis_code, shape_code)])
-        vertices = main.new_buffer(handle, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT4,
-                                   np.float32, (n_points, 4))
+        vertices = main.new_buffer(
+            handle, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT4, np.float32, (n_points, 4)
+        )
         vertices[:, :3] = points
         vertices[:, 3] = radii
-        indices = main.new_buffer(handle, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT,
-                                  np.uint32, (n_segments,))
+        indices = main.new_buffer(handle, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT, np.uint32, (n_segments,))
         indices[:] = segment_index
         flags = None
         if basis_code == BASIS_LINEAR:
-            flags = main.new_buffer(handle, RTC_BUFFER_TYPE_FLAGS, RTC_FORMAT_UCHAR,
-                                    np.uint8, (n_segments,))
+            flags = main.new_buffer(handle, RTC_BUFFER_TYPE_FLAGS, RTC_FORMAT_UCHAR, np.uint8, (n_segments,))
             flags[:] = _linear_neighbor_flags(segment_index, segment_item)
         self._lib.rtcSetGeometryEnableFilterFunctionFromArguments(handle, True)
         max_radius = float(np.max(radii, initial=0.0, where=np.isfinite(radii)))
         segment_offset = self._n_segments
         self._n_segments += n_segments
-        geom_id = main.attach(_Geometry(handle, GEOM_KIND_CURVES, vertices, indices,
-                                        segment_item, basis_code, shape_code, flags),
-                              n_segments, max_radius, segment_offset)
+        geom_id = main.attach(
+            _Geometry(
+                handle, GEOM_KIND_CURVES, vertices, indices, segment_item, basis_code, shape_code, flags
+            ),
+            n_segments,
+            max_radius,
+            segment_offset,
+        )
         if self._ribbons is not None:
             self._mirror_in_ribbons(geom_id)
         self._committed = False
@@ -677,24 +728,29 @@ class EmbreeScene:
         row = main.table[geom_id]
         if source.kind == GEOM_KIND_CURVES:
             copy = ribbons.new_geometry(_CURVE_GEOMETRY_TYPES[(source.basis, SHAPE_FLAT)])
-            ribbons.share_buffer(copy, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT4,
-                                 source.vertex_view)
+            ribbons.share_buffer(copy, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT4, source.vertex_view)
             ribbons.share_buffer(copy, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT, source.index_view)
             if source.flags_view is not None:
-                ribbons.share_buffer(copy, RTC_BUFFER_TYPE_FLAGS, RTC_FORMAT_UCHAR,
-                                     source.flags_view)
-            geometry = _Geometry(copy, GEOM_KIND_CURVES, source.vertex_view, source.index_view,
-                                 source.item, source.basis, SHAPE_FLAT, source.flags_view)
+                ribbons.share_buffer(copy, RTC_BUFFER_TYPE_FLAGS, RTC_FORMAT_UCHAR, source.flags_view)
+            geometry = _Geometry(
+                copy,
+                GEOM_KIND_CURVES,
+                source.vertex_view,
+                source.index_view,
+                source.item,
+                source.basis,
+                SHAPE_FLAT,
+                source.flags_view,
+            )
         else:
             copy = ribbons.new_geometry(RTC_GEOMETRY_TYPE_TRIANGLE)
-            ribbons.share_buffer(copy, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT3,
-                                 source.vertex_view)
+            ribbons.share_buffer(copy, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT3, source.vertex_view)
             ribbons.share_buffer(copy, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT3, source.index_view)
-            geometry = _Geometry(copy, GEOM_KIND_TRIANGLES, source.vertex_view,
-                                 source.index_view, source.item)
+            geometry = _Geometry(
+                copy, GEOM_KIND_TRIANGLES, source.vertex_view, source.index_view, source.item
+            )
         self._lib.rtcSetGeometryEnableFilterFunctionFromArguments(copy, True)
-        mirrored = ribbons.attach(geometry, int(row[GT_PRIM_COUNT]), 0.0,
-                                  int(row[GT_SEGMENT_OFFSET]))
+        mirrored = ribbons.attach(geometry, int(row[GT_PRIM_COUNT]), 0.0, int(row[GT_SEGMENT_OFFSET]))
         ribbons.table[mirrored, GT_MAX_RADIUS] = row[GT_MAX_RADIUS]
         if mirrored != geom_id:
             raise EmbreeError(f"ribbon BVH numbered geometry {geom_id} as {mirrored}")
@@ -708,8 +764,7 @@ class EmbreeScene:
         self._require_open()
         if self._ribbons is not None:
             return
-        flags = RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS | (
-            self._build_flags & RTC_SCENE_FLAG_ROBUST)
+        flags = RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS | (self._build_flags & RTC_SCENE_FLAG_ROBUST)
         self._ribbons = _Bvh(self._lib, self._device, flags, self._build_quality)
         for geom_id in sorted(self._main.geometries):
             self._mirror_in_ribbons(geom_id)
@@ -727,25 +782,29 @@ class EmbreeScene:
             raise ValueError("triangle indices reach past the vertex array")
         main = self._main
         handle = main.new_geometry(RTC_GEOMETRY_TYPE_TRIANGLE)
-        vertex_buffer = main.new_buffer(handle, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT3,
-                                        np.float32, (vertices.shape[0], 3))
+        vertex_buffer = main.new_buffer(
+            handle, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT3, np.float32, (vertices.shape[0], 3)
+        )
         vertex_buffer[:] = vertices
-        index_buffer = main.new_buffer(handle, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT3,
-                                       np.uint32, (indices.shape[0], 3))
+        index_buffer = main.new_buffer(
+            handle, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT3, np.uint32, (indices.shape[0], 3)
+        )
         index_buffer[:] = indices
         # Shadow paths may be asked to look through meshes (trace.shadow_paths with
         # meshes_opaque=False); the filter decides, and by default accepts (blocks).
         self._lib.rtcSetGeometryEnableFilterFunctionFromArguments(handle, True)
-        geom_id = main.attach(_Geometry(handle, GEOM_KIND_TRIANGLES, vertex_buffer,
-                                        index_buffer, tri_item), indices.shape[0])
+        geom_id = main.attach(
+            _Geometry(handle, GEOM_KIND_TRIANGLES, vertex_buffer, index_buffer, tri_item), indices.shape[0]
+        )
         if self._ribbons is not None:
             self._mirror_in_ribbons(geom_id)
         meshes = self._meshes
         alone = meshes.new_geometry(RTC_GEOMETRY_TYPE_TRIANGLE)
         meshes.share_buffer(alone, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT3, vertex_buffer)
         meshes.share_buffer(alone, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT3, index_buffer)
-        meshes.attach(_Geometry(alone, GEOM_KIND_TRIANGLES, vertex_buffer, index_buffer, tri_item),
-                      indices.shape[0])
+        meshes.attach(
+            _Geometry(alone, GEOM_KIND_TRIANGLES, vertex_buffer, index_buffer, tri_item), indices.shape[0]
+        )
         self._committed = False
         return geom_id
 

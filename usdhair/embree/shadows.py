@@ -44,11 +44,11 @@ import numpy as np
 from numba import njit, prange
 
 from usdhair.embree import binding as embree_mod
-from usdhair.rendering import lights as lights_mod
 from usdhair.embree import trace
+from usdhair.rendering import lights as lights_mod
 
 METHODS = ("exact", "ribbons", "vertex", "voxel")
-DEFAULT_METHOD = "ribbons"   # RenderOptions.shadows: chosen by docs/shadows.md
+DEFAULT_METHOD = "ribbons"  # RenderOptions.shadows: chosen by docs/shadows.md
 # Shadow paths stop once every channel of Tf is below e^-20 ≈ 2e-9: the exact method, as
 # the integrator always did.
 LOG_TF_CUTOFF = -20.0
@@ -66,38 +66,44 @@ DEFAULT_VOXEL_START = 1.0
 # Tf from the expected crossings N: 'poisson', the mean of Π āf over a Poisson number of
 # crossings, exp(-Σ n (1 - āf)); or 'mean', Π āf at the mean count, exp(Σ n log āf).
 DEFAULT_VOXEL_TRANSMITTANCE = "poisson"
-_FIELD_CHANNELS = 7          # crossings density n, n(1 - af) x 3, n beta2 x 3 (per length)
+_FIELD_CHANNELS = 7  # crossings density n, n(1 - af) x 3, n beta2 x 3 (per length)
 
 
 class ShadowQuery(NamedTuple):
     """One shadow ray per shading point (R points)."""
-    origins: np.ndarray      # (R, 3) float32, already offset off the surface
-    directions: np.ndarray   # (R, 3) float32 unit, toward the sampled light point
-    tfar: np.ndarray         # (R,) float32 distance to the light point (0: nothing to trace)
-    exclude: np.ndarray      # (R,) int32 the curve being shaded, -1 for none
-    segment: np.ndarray      # (R,) int32 global curve segment of a hair hit, -1 otherwise
-    u: np.ndarray            # (R,) float32 parameter along that segment
+
+    origins: np.ndarray  # (R, 3) float32, already offset off the surface
+    directions: np.ndarray  # (R, 3) float32 unit, toward the sampled light point
+    tfar: np.ndarray  # (R,) float32 distance to the light point (0: nothing to trace)
+    exclude: np.ndarray  # (R,) int32 the curve being shaded, -1 for none
+    segment: np.ndarray  # (R,) int32 global curve segment of a hair hit, -1 otherwise
+    u: np.ndarray  # (R,) float32 parameter along that segment
 
 
 class ShadowResult(NamedTuple):
-    blocked: np.ndarray      # (R,) bool: an opaque mesh is in the way
-    log_tf: np.ndarray       # (R, 3) float32: log Tf
-    sigma2: np.ndarray       # (R, 3) float32: σ̄f²
-    direct: np.ndarray       # (R,) float32: directFraction in [0, 1]
-    crossings: np.ndarray    # (R,) float32: hair crossings (expected, for the estimates)
+    blocked: np.ndarray  # (R,) bool: an opaque mesh is in the way
+    log_tf: np.ndarray  # (R, 3) float32: log Tf
+    sigma2: np.ndarray  # (R, 3) float32: σ̄f²
+    direct: np.ndarray  # (R,) float32: directFraction in [0, 1]
+    crossings: np.ndarray  # (R,) float32: hair crossings (expected, for the estimates)
 
 
 class ShadowTables(NamedTuple):
     """What a crossing of curve ``c`` contributes: rows ``item_set[c]`` of the tables."""
-    item_set: np.ndarray     # (n_curves,) int32
-    af: np.ndarray           # (n_sets, n_theta, 3) āf(θ) on the uniform grid [-π/2, π/2]
-    beta2: np.ndarray        # (n_sets, n_theta, 3) β̄f²(θ)
+
+    item_set: np.ndarray  # (n_curves,) int32
+    af: np.ndarray  # (n_sets, n_theta, 3) āf(θ) on the uniform grid [-π/2, π/2]
+    beta2: np.ndarray  # (n_sets, n_theta, 3) β̄f²(θ)
 
 
 def _empty_result(n):
-    return ShadowResult(np.zeros(n, np.bool_), np.zeros((n, 3), np.float32),
-                        np.zeros((n, 3), np.float32), np.ones(n, np.float32),
-                        np.zeros(n, np.float32))
+    return ShadowResult(
+        np.zeros(n, np.bool_),
+        np.zeros((n, 3), np.float32),
+        np.zeros((n, 3), np.float32),
+        np.ones(n, np.float32),
+        np.zeros(n, np.float32),
+    )
 
 
 def _take(result: ShadowResult, rows, into: ShadowResult) -> None:
@@ -134,8 +140,15 @@ def _aim(anchor, points):
 class ExactShadows:
     """Per-sample shadow paths (``trace.shadow_paths``), on the camera BVH or the ribbons."""
 
-    def __init__(self, embree, tables: ShadowTables, *, ribbons: bool = False,
-                 log_tf_cutoff: float = LOG_TF_CUTOFF, name: str | None = None):
+    def __init__(
+        self,
+        embree,
+        tables: ShadowTables,
+        *,
+        ribbons: bool = False,
+        log_tf_cutoff: float = LOG_TF_CUTOFF,
+        name: str | None = None,
+    ):
         self.name = name or ("ribbons" if ribbons else "exact")
         self.embree = embree
         self.tables = tables
@@ -144,12 +157,25 @@ class ExactShadows:
         self.build_seconds = {}
 
     def trace(self, light_index: int, query: ShadowQuery) -> ShadowResult:
-        paths = trace.shadow_paths(self.embree, query.origins, query.directions, query.tfar,
-                                   query.exclude, self.tables.item_set, self.tables.af,
-                                   self.tables.beta2, self.log_tf_cutoff, ribbons=self.ribbons)
-        return ShadowResult(paths.blocked, paths.log_tf, paths.sigma2,
-                            (paths.n_cross == 0).astype(np.float32),
-                            paths.n_cross.astype(np.float32))
+        paths = trace.shadow_paths(
+            self.embree,
+            query.origins,
+            query.directions,
+            query.tfar,
+            query.exclude,
+            self.tables.item_set,
+            self.tables.af,
+            self.tables.beta2,
+            self.log_tf_cutoff,
+            ribbons=self.ribbons,
+        )
+        return ShadowResult(
+            paths.blocked,
+            paths.log_tf,
+            paths.sigma2,
+            (paths.n_cross == 0).astype(np.float32),
+            paths.n_cross.astype(np.float32),
+        )
 
 
 # --- curve knots (segment ends) ---------------------------------------------------------------
@@ -172,16 +198,16 @@ def _eval_points(vertices, first, basis, u, position, tangent, radius):
 class CurveKnots(NamedTuple):
     """The ends of every curve segment, numbered so that segment s runs from knot
     ``segment_knot[s]`` (u = 0) to knot ``segment_knot[s] + 1`` (u = 1)."""
-    position: np.ndarray      # (K, 3) float32 on the curve's axis
-    tangent: np.ndarray       # (K, 3) float32 unit, root -> tip
-    radius: np.ndarray        # (K,) float32
-    item: np.ndarray          # (K,) int32 curve
+
+    position: np.ndarray  # (K, 3) float32 on the curve's axis
+    tangent: np.ndarray  # (K, 3) float32 unit, root -> tip
+    radius: np.ndarray  # (K,) float32
+    item: np.ndarray  # (K,) int32 curve
     segment_knot: np.ndarray  # (S,) int32, S = EmbreeScene.n_segments
 
 
 def _flat_vertices(batch):
-    return np.ascontiguousarray(
-        np.column_stack([batch.points, batch.radii]).astype(np.float32).ravel())
+    return np.ascontiguousarray(np.column_stack([batch.points, batch.radii]).astype(np.float32).ravel())
 
 
 def _traced_batches(scene):
@@ -200,11 +226,10 @@ def curve_knots(scene) -> CurveKnots:
         n = len(item)
         # A segment continues the previous one when both are of one curve and meet in u.
         joined = np.zeros(n, np.bool_)
-        joined[1:] = (item[1:] == item[:-1]) & np.isclose(u0[1:], u0[:-1] + du[:-1],
-                                                          atol=1e-5)
-        run = np.cumsum(~joined) - 1                 # curves (runs) begun before each segment
-        start = np.arange(n) + run                   # knot at u = 0 of each segment
-        ends = np.nonzero(np.append(~joined[1:], True))[0]   # last segment of each run
+        joined[1:] = (item[1:] == item[:-1]) & np.isclose(u0[1:], u0[:-1] + du[:-1], atol=1e-5)
+        run = np.cumsum(~joined) - 1  # curves (runs) begun before each segment
+        start = np.arange(n) + run  # knot at u = 0 of each segment
+        ends = np.nonzero(np.append(~joined[1:], True))[0]  # last segment of each run
         count = n + len(ends)
         first = np.concatenate([batch.segment_index, batch.segment_index[ends]]).astype(np.int64)
         u = np.concatenate([np.zeros(n), np.ones(len(ends))])
@@ -212,8 +237,9 @@ def curve_knots(scene) -> CurveKnots:
         position = np.empty((len(first), 3), np.float32)
         tangent = np.empty((len(first), 3), np.float32)
         radius = np.empty(len(first), np.float32)
-        _eval_points(_flat_vertices(batch), first, embree_mod.BASIS_CODES[batch.basis], u,
-                     position, tangent, radius)
+        _eval_points(
+            _flat_vertices(batch), first, embree_mod.BASIS_CODES[batch.basis], u, position, tangent, radius
+        )
         batch_position = np.empty((count, 3), np.float32)
         batch_tangent = np.empty((count, 3), np.float32)
         batch_tangent[where] = tangent
@@ -229,10 +255,20 @@ def curve_knots(scene) -> CurveKnots:
         knots.append((start + n_knots).astype(np.int32))
         n_knots += count
     if not positions:
-        return CurveKnots(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32),
-                          np.zeros(0, np.float32), np.zeros(0, np.int32), np.zeros(0, np.int32))
-    return CurveKnots(np.concatenate(positions), np.concatenate(tangents), np.concatenate(radii),
-                      np.concatenate(items), np.concatenate(knots))
+        return CurveKnots(
+            np.zeros((0, 3), np.float32),
+            np.zeros((0, 3), np.float32),
+            np.zeros(0, np.float32),
+            np.zeros(0, np.int32),
+            np.zeros(0, np.int32),
+        )
+    return CurveKnots(
+        np.concatenate(positions),
+        np.concatenate(tangents),
+        np.concatenate(radii),
+        np.concatenate(items),
+        np.concatenate(knots),
+    )
 
 
 def _light_side(points, tangents, radius, directions):
@@ -244,8 +280,9 @@ def _light_side(points, tangents, radius, directions):
     norm = np.linalg.norm(across, axis=1, keepdims=True)
     across = np.where(norm > 1e-6, across / np.maximum(norm, 1e-30), 0.0)
     scale = np.maximum(np.abs(points).max(axis=1), 1.0) * 1e-5
-    return (points + across * radius[:, None]
-            + directions * (radius * 1e-2 + scale)[:, None]).astype(np.float32)
+    return (points + across * radius[:, None] + directions * (radius * 1e-2 + scale)[:, None]).astype(
+        np.float32
+    )
 
 
 class _KnotPaths:
@@ -268,20 +305,31 @@ class VertexCacheShadows:
     are then tested per sample on the mesh-only BVH. Points not on hair (meshes) and dome
     lights use ``fallback`` per sample."""
 
-    def __init__(self, embree, scene, lights, tables: ShadowTables, *,
-                 log_tf_cutoff: float = LOG_TF_CUTOFF, fallback=None):
+    def __init__(
+        self,
+        embree,
+        scene,
+        lights,
+        tables: ShadowTables,
+        *,
+        log_tf_cutoff: float = LOG_TF_CUTOFF,
+        fallback=None,
+    ):
         self.name = "vertex"
         self.embree = embree
         self.lights = lights
         self.tables = tables
         self.log_tf_cutoff = float(log_tf_cutoff)
-        self.fallback = fallback or ExactShadows(embree, tables, ribbons=embree.has_ribbons,
-                                                 log_tf_cutoff=log_tf_cutoff)
+        self.fallback = fallback or ExactShadows(
+            embree, tables, ribbons=embree.has_ribbons, log_tf_cutoff=log_tf_cutoff
+        )
         start = time.perf_counter()
         self.knots = curve_knots(scene)
         if len(self.knots.segment_knot) != embree.n_segments:
-            raise ValueError(f"{len(self.knots.segment_knot)} curve segments in the scene, "
-                             f"{embree.n_segments} in the Embree scene")
+            raise ValueError(
+                f"{len(self.knots.segment_knot)} curve segments in the scene, "
+                f"{embree.n_segments} in the Embree scene"
+            )
         self.build_seconds = {"knots": time.perf_counter() - start}
         self._paths = {}
 
@@ -300,20 +348,27 @@ class VertexCacheShadows:
             knots = self.knots
             position = knots.position[todo]
             directions, distance = _aim(anchor, position)
-            origins = _light_side(position, knots.tangent[todo], knots.radius[todo],
-                                  directions)
+            origins = _light_side(position, knots.tangent[todo], knots.radius[todo], directions)
             walked = trace.shadow_paths(
-                self.embree, origins, directions, distance * (1.0 - 1e-4), knots.item[todo],
-                self.tables.item_set, self.tables.af, self.tables.beta2, self.log_tf_cutoff,
-                ribbons=self.embree.has_ribbons, meshes_opaque=False)
+                self.embree,
+                origins,
+                directions,
+                distance * (1.0 - 1e-4),
+                knots.item[todo],
+                self.tables.item_set,
+                self.tables.af,
+                self.tables.beta2,
+                self.log_tf_cutoff,
+                ribbons=self.embree.has_ribbons,
+                meshes_opaque=False,
+            )
             paths.log_tf[todo] = walked.log_tf
             paths.sigma2[todo] = walked.sigma2
             paths.direct[todo] = walked.n_cross == 0
             paths.crossings[todo] = walked.n_cross
             paths.done[todo] = True
             key = f"light {light_index}"
-            self.build_seconds[key] = self.build_seconds.get(key, 0.0) + (
-                time.perf_counter() - start)
+            self.build_seconds[key] = self.build_seconds.get(key, 0.0) + (time.perf_counter() - start)
         return paths
 
     def trace(self, light_index: int, query: ShadowQuery) -> ShadowResult:
@@ -333,8 +388,9 @@ class VertexCacheShadows:
         result.sigma2[rows] = sigma2
         result.direct[rows] = direct
         result.crossings[rows] = crossings
-        result.blocked[rows] = trace.mesh_occlusion(self.embree, query.origins[rows],
-                                                    query.directions[rows], query.tfar[rows])
+        result.blocked[rows] = trace.mesh_occlusion(
+            self.embree, query.origins[rows], query.directions[rows], query.tfar[rows]
+        )
         return result
 
 
@@ -347,19 +403,28 @@ def interpolate_knots(paths, first, u):
     (log-sum-exp) so that paths of thousands of crossings neither underflow nor turn into
     NaN; it is exact at the knots. σ̄f², directFraction and crossings are linear in u."""
     n = len(first)
-    out = (np.empty((n, 3), np.float32), np.empty((n, 3), np.float32), np.empty(n, np.float32),
-           np.empty(n, np.float32))
-    _interpolate(np.ascontiguousarray(paths.log_tf, np.float32),
-                 np.ascontiguousarray(paths.sigma2, np.float32),
-                 np.ascontiguousarray(paths.direct, np.float32),
-                 np.ascontiguousarray(paths.crossings, np.float32),
-                 np.ascontiguousarray(first, np.int64), np.ascontiguousarray(u, np.float64), *out)
+    out = (
+        np.empty((n, 3), np.float32),
+        np.empty((n, 3), np.float32),
+        np.empty(n, np.float32),
+        np.empty(n, np.float32),
+    )
+    _interpolate(
+        np.ascontiguousarray(paths.log_tf, np.float32),
+        np.ascontiguousarray(paths.sigma2, np.float32),
+        np.ascontiguousarray(paths.direct, np.float32),
+        np.ascontiguousarray(paths.crossings, np.float32),
+        np.ascontiguousarray(first, np.int64),
+        np.ascontiguousarray(u, np.float64),
+        *out,
+    )
     return out
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _interpolate(knot_log_tf, knot_sigma2, knot_direct, knot_crossings, first, u,
-                 log_tf, sigma2, direct, crossings):
+def _interpolate(
+    knot_log_tf, knot_sigma2, knot_direct, knot_crossings, first, u, log_tf, sigma2, direct, crossings
+):
     for k in prange(first.shape[0]):
         a = first[k]
         b = a + 1
@@ -387,9 +452,9 @@ def _subset(query: ShadowQuery, rows) -> ShadowQuery:
 
 # --- voxel grid -------------------------------------------------------------------------------
 class VoxelGrid(NamedTuple):
-    origin: np.ndarray    # (3,) float64 corner of voxel (0, 0, 0)
-    size: float           # voxel edge
-    dims: np.ndarray      # (3,) int64
+    origin: np.ndarray  # (3,) float64 corner of voxel (0, 0, 0)
+    size: float  # voxel edge
+    dims: np.ndarray  # (3,) int64
 
 
 def voxel_grid_for(scene, target_voxels: int = DEFAULT_VOXELS) -> VoxelGrid:
@@ -403,14 +468,30 @@ def voxel_grid_for(scene, target_voxels: int = DEFAULT_VOXELS) -> VoxelGrid:
     pad = max(float(b.radii.max()) for b in batches)
     extent = np.maximum(high - low + 2 * pad, 1e-6)
     size = float(np.cbrt(np.prod(extent) / max(int(target_voxels), 1)))
-    size = max(size, float(extent.max()) / 1024.0)   # keep any axis at most 1024 voxels
+    size = max(size, float(extent.max()) / 1024.0)  # keep any axis at most 1024 voxels
     dims = np.ceil(extent / size).astype(np.int64) + 2
     return VoxelGrid(low - pad - size, size, dims)
 
 
 @njit(cache=True, fastmath=False)
-def _deposit(vertices, first, item, basis, item_set, af, beta2, origin, size, dims,
-             point_light, lx, ly, lz, mean_log, field):
+def _deposit(
+    vertices,
+    first,
+    item,
+    basis,
+    item_set,
+    af,
+    beta2,
+    origin,
+    size,
+    dims,
+    point_light,
+    lx,
+    ly,
+    lz,
+    mean_log,
+    field,
+):
     """Add one batch of segments to ``field`` (nx, ny, nz, 7): per unit ray length toward
     the light, the expected crossings n, n (1 - af) (``mean_log``: n (-log af)) and
     n beta2 (per channel).
@@ -427,8 +508,9 @@ def _deposit(vertices, first, item, basis, item_set, af, beta2, origin, size, di
         ax, ay, az, _, _, _, _ = trace.eval_segment(vertices, first[k], basis, 0.0)
         bx, by, bz, _, _, _, _ = trace.eval_segment(vertices, first[k], basis, 0.5)
         cx, cy, cz, _, _, _, _ = trace.eval_segment(vertices, first[k], basis, 1.0)
-        length = (math.sqrt((bx - ax) ** 2 + (by - ay) ** 2 + (bz - az) ** 2)
-                  + math.sqrt((cx - bx) ** 2 + (cy - by) ** 2 + (cz - bz) ** 2))
+        length = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2 + (bz - az) ** 2) + math.sqrt(
+            (cx - bx) ** 2 + (cy - by) ** 2 + (cz - bz) ** 2
+        )
         pieces = min(max(int(math.ceil(2.0 * length / size)), 1), 256)
         s = item_set[item[k]] if 0 <= item[k] < item_set.shape[0] else 0
         s = min(max(s, 0), n_sets - 1)
@@ -469,15 +551,19 @@ def _deposit(vertices, first, item, basis, item_set, af, beta2, origin, size, di
                 cz_ = iz + ((corner >> 2) & 1)
                 if cx_ < 0 or cy_ < 0 or cz_ < 0 or cx_ >= nx or cy_ >= ny or cz_ >= nz:
                     continue
-                w = ((fx if corner & 1 else 1.0 - fx) * (fy if (corner >> 1) & 1 else 1.0 - fy)
-                     * (fz if (corner >> 2) & 1 else 1.0 - fz))
+                w = (
+                    (fx if corner & 1 else 1.0 - fx)
+                    * (fy if (corner >> 1) & 1 else 1.0 - fy)
+                    * (fz if (corner >> 2) & 1 else 1.0 - fz)
+                )
                 for c in range(_FIELD_CHANNELS):
                     field[cx_, cy_, cz_, c] += w * values[c]
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _march(origins, directions, tfar, field, origin, size, dims, cutoff, start,
-           log_tf, sigma2, direct, crossings):
+def _march(
+    origins, directions, tfar, field, origin, size, dims, cutoff, start, log_tf, sigma2, direct, crossings
+):
     """Integrate the field along each ray (3D DDA over voxels) from ``start`` (a distance
     along the ray) to tfar."""
     for r in prange(origins.shape[0]):
@@ -552,10 +638,19 @@ class VoxelShadows:
     segments); opaque meshes are tested per sample on the mesh-only BVH; dome lights use
     ``fallback``."""
 
-    def __init__(self, embree, scene, lights, tables: ShadowTables, *,
-                 log_tf_cutoff: float = LOG_TF_CUTOFF, target_voxels: int = DEFAULT_VOXELS,
-                 start_offset: float = DEFAULT_VOXEL_START,
-                 transmittance: str = DEFAULT_VOXEL_TRANSMITTANCE, fallback=None):
+    def __init__(
+        self,
+        embree,
+        scene,
+        lights,
+        tables: ShadowTables,
+        *,
+        log_tf_cutoff: float = LOG_TF_CUTOFF,
+        target_voxels: int = DEFAULT_VOXELS,
+        start_offset: float = DEFAULT_VOXEL_START,
+        transmittance: str = DEFAULT_VOXEL_TRANSMITTANCE,
+        fallback=None,
+    ):
         self.name = "voxel"
         self.embree = embree
         self.scene = scene
@@ -571,8 +666,9 @@ class VoxelShadows:
         if transmittance not in ("poisson", "mean"):
             raise ValueError("transmittance must be 'poisson' or 'mean'")
         self.transmittance = transmittance
-        self.fallback = fallback or ExactShadows(embree, tables, ribbons=embree.has_ribbons,
-                                                 log_tf_cutoff=log_tf_cutoff)
+        self.fallback = fallback or ExactShadows(
+            embree, tables, ribbons=embree.has_ribbons, log_tf_cutoff=log_tf_cutoff
+        )
         self.build_seconds = {}
         self._fields = {}
 
@@ -590,11 +686,24 @@ class VoxelShadows:
         point_light = anchor[0] == "point"
         target = anchor[1]
         for batch in _traced_batches(self.scene):
-            _deposit(_flat_vertices(batch), np.asarray(batch.segment_index, np.int64),
-                     np.asarray(batch.segment_item, np.int32),
-                     embree_mod.BASIS_CODES[batch.basis], self.item_set, self.af, self.beta2,
-                     grid.origin, grid.size, grid.dims, point_light, float(target[0]),
-                     float(target[1]), float(target[2]), self.transmittance == "mean", field)
+            _deposit(
+                _flat_vertices(batch),
+                np.asarray(batch.segment_index, np.int64),
+                np.asarray(batch.segment_item, np.int32),
+                embree_mod.BASIS_CODES[batch.basis],
+                self.item_set,
+                self.af,
+                self.beta2,
+                grid.origin,
+                grid.size,
+                grid.dims,
+                point_light,
+                float(target[0]),
+                float(target[1]),
+                float(target[2]),
+                self.transmittance == "mean",
+                field,
+            )
         self._fields[light_index] = field
         self.build_seconds[f"light {light_index}"] = time.perf_counter() - start
         return field
@@ -606,19 +715,28 @@ class VoxelShadows:
         result = _empty_result(n)
         if n:
             grid = self.grid
-            _march(np.ascontiguousarray(origins, np.float32),
-                   np.ascontiguousarray(directions, np.float32),
-                   np.ascontiguousarray(tfar, np.float32), field, grid.origin, grid.size,
-                   grid.dims, self.log_tf_cutoff, self.start_offset * grid.size, result.log_tf,
-                   result.sigma2, result.direct, result.crossings)
+            _march(
+                np.ascontiguousarray(origins, np.float32),
+                np.ascontiguousarray(directions, np.float32),
+                np.ascontiguousarray(tfar, np.float32),
+                field,
+                grid.origin,
+                grid.size,
+                grid.dims,
+                self.log_tf_cutoff,
+                self.start_offset * grid.size,
+                result.log_tf,
+                result.sigma2,
+                result.direct,
+                result.crossings,
+            )
         return result
 
     def trace(self, light_index: int, query: ShadowQuery) -> ShadowResult:
         if light_anchor(self.lights, light_index) is None:
             return self.fallback.trace(light_index, query)
         result = self.march(light_index, query.origins, query.directions, query.tfar)
-        result.blocked[:] = trace.mesh_occlusion(self.embree, query.origins, query.directions,
-                                                 query.tfar)
+        result.blocked[:] = trace.mesh_occlusion(self.embree, query.origins, query.directions, query.tfar)
         return result
 
 
@@ -645,8 +763,9 @@ def make_shadows(method: str, embree, scene, lights, tables: ShadowTables, **opt
     if method in ("exact", "ribbons"):
         # Without a ribbon BVH (flat curves need none: theirs are ribbons already) the
         # 'ribbons' walk is the exact one.
-        return ExactShadows(embree, tables, ribbons=method == "ribbons" and embree.has_ribbons,
-                            name=method, **options)
+        return ExactShadows(
+            embree, tables, ribbons=method == "ribbons" and embree.has_ribbons, name=method, **options
+        )
     if method == "vertex":
         return VertexCacheShadows(embree, scene, lights, tables, **options)
     return VoxelShadows(embree, scene, lights, tables, **options)

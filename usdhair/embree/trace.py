@@ -38,13 +38,50 @@ from numba import carray, cfunc, njit, prange, types
 
 from usdhair.embree import binding as embree
 from usdhair.embree.binding import (
-    BASIS_BEZIER, BASIS_BSPLINE, BASIS_LINEAR, GEOM_KIND_CURVES, GEOM_KIND_TRIANGLES, GT_BASIS,
-    GT_INDEX_PTR, GT_ITEM_PTR, GT_KIND, GT_MAX_RADIUS, GT_PRIM_COUNT, GT_SEGMENT_OFFSET, GT_SHAPE,
-    GT_VERTEX_COUNT, GT_VERTEX_PTR, HITN_GEOM_ID, HITN_NG_X, HITN_NG_Y, HITN_NG_Z, HITN_PRIM_ID,
+    BASIS_BEZIER,
+    BASIS_BSPLINE,
+    BASIS_LINEAR,
+    GEOM_KIND_CURVES,
+    GEOM_KIND_TRIANGLES,
+    GT_BASIS,
+    GT_INDEX_PTR,
+    GT_ITEM_PTR,
+    GT_KIND,
+    GT_MAX_RADIUS,
+    GT_PRIM_COUNT,
+    GT_SEGMENT_OFFSET,
+    GT_SHAPE,
+    GT_VERTEX_COUNT,
+    GT_VERTEX_PTR,
+    HITN_GEOM_ID,
+    HITN_NG_X,
+    HITN_NG_Y,
+    HITN_NG_Z,
+    HITN_PRIM_ID,
     HITN_U,
-    RAYN_DIR_X, RAYN_DIR_Y, RAYN_DIR_Z, RAYN_TFAR, RTC_FEATURE_FLAG_ALL, RTC_INVALID_GEOMETRY_ID,
-    RTC_RAY_QUERY_FLAG_INCOHERENT, SHAPE_ROUND, W_DIR, W_FLAGS, W_GEOM_ID, W_ID, W_INST_ID,
-    W_MASK, W_NG, W_ORG, W_PRIM_ID, W_TFAR, W_TIME, W_TNEAR, W_U, W_V, address_as_pointer,
+    RAYN_DIR_X,
+    RAYN_DIR_Y,
+    RAYN_DIR_Z,
+    RAYN_TFAR,
+    RTC_FEATURE_FLAG_ALL,
+    RTC_INVALID_GEOMETRY_ID,
+    RTC_RAY_QUERY_FLAG_INCOHERENT,
+    SHAPE_ROUND,
+    W_DIR,
+    W_FLAGS,
+    W_GEOM_ID,
+    W_ID,
+    W_INST_ID,
+    W_MASK,
+    W_NG,
+    W_ORG,
+    W_PRIM_ID,
+    W_TFAR,
+    W_TIME,
+    W_TNEAR,
+    W_U,
+    W_V,
+    address_as_pointer,
     call_void3,
 )
 
@@ -52,7 +89,7 @@ KIND_MISS = 0
 KIND_HAIR = 1
 KIND_MESH = 2
 
-CHUNK_RAYS = 256          # rays per prange work item
+CHUNK_RAYS = 256  # rays per prange work item
 DEFAULT_MAX_CROSSINGS = 256
 
 # Shadow-path dedupe: two reported hits of the same fiber closer along the ray than
@@ -62,31 +99,33 @@ DEFAULT_MAX_CROSSINGS = 256
 DEDUPE_RADII = 2.0
 DEDUPE_MIN_SINE = 0.1
 DEDUPE_RELATIVE_T = 1e-5  # plus float32 noise in t on big scenes
-LOG_FLOOR = 1e-30         # log(max(af, 1e-30)) as in the contract
+LOG_FLOOR = 1e-30  # log(max(af, 1e-30)) as in the contract
 
 INVALID_ID = np.uint32(RTC_INVALID_GEOMETRY_ID)
 
 
 class Hits(NamedTuple):
     """Closest hits of a ray batch (R rays); see the module docstring for conventions."""
-    kind: np.ndarray      # (R,) int8: KIND_MISS, KIND_HAIR, KIND_MESH
-    t: np.ndarray         # (R,) float32, inf on a miss
-    item: np.ndarray      # (R,) int32 global curve / triangle id, -1 on a miss
-    u: np.ndarray         # (R,) float32 parameter along the segment (mesh: barycentric u)
-    h: np.ndarray         # (R,) float32 offset across the fiber in [-1, 1] (mesh: 0)
+
+    kind: np.ndarray  # (R,) int8: KIND_MISS, KIND_HAIR, KIND_MESH
+    t: np.ndarray  # (R,) float32, inf on a miss
+    item: np.ndarray  # (R,) int32 global curve / triangle id, -1 on a miss
+    u: np.ndarray  # (R,) float32 parameter along the segment (mesh: barycentric u)
+    h: np.ndarray  # (R,) float32 offset across the fiber in [-1, 1] (mesh: 0)
     position: np.ndarray  # (R, 3) float32
-    tangent: np.ndarray   # (R, 3) float32 unit, root -> tip (mesh: 0)
-    normal: np.ndarray    # (R, 3) float32 unit
-    radius: np.ndarray    # (R,) float32 hair radius at the hit (mesh: 0)
-    segment: np.ndarray   # (R,) int32 global curve segment (EmbreeScene numbering), -1 if none
+    tangent: np.ndarray  # (R, 3) float32 unit, root -> tip (mesh: 0)
+    normal: np.ndarray  # (R, 3) float32 unit
+    radius: np.ndarray  # (R,) float32 hair radius at the hit (mesh: 0)
+    segment: np.ndarray  # (R,) int32 global curve segment (EmbreeScene numbering), -1 if none
 
 
 class ShadowPaths(NamedTuple):
     """What each shadow ray met on its way to the light (R rays)."""
-    blocked: np.ndarray   # (R,) bool: opaque geometry in the way
-    log_tf: np.ndarray    # (R, 3) float32: sum over crossings of log af(theta_k)
-    sigma2: np.ndarray    # (R, 3) float32: sum over crossings of beta_f^2(theta_k)
-    n_cross: np.ndarray   # (R,) int32: hair crossings counted
+
+    blocked: np.ndarray  # (R,) bool: opaque geometry in the way
+    log_tf: np.ndarray  # (R, 3) float32: sum over crossings of log af(theta_k)
+    sigma2: np.ndarray  # (R, 3) float32: sum over crossings of beta_f^2(theta_k)
+    n_cross: np.ndarray  # (R,) int32: hair crossings counted
 
 
 # --- curve evaluation -------------------------------------------------------------------------
@@ -102,18 +141,35 @@ def basis_weights(basis, u):
     if basis == BASIS_LINEAR:
         return (s, u, 0.0, 0.0), (-1.0, 1.0, 0.0, 0.0)
     if basis == BASIS_BEZIER:
-        return ((s * s * s, 3.0 * u * s * s, 3.0 * u * u * s, u * u * u),
-                (-3.0 * s * s, 3.0 * s * s - 6.0 * u * s, 6.0 * u * s - 3.0 * u * u,
-                 3.0 * u * u))
+        return (
+            (s * s * s, 3.0 * u * s * s, 3.0 * u * u * s, u * u * u),
+            (-3.0 * s * s, 3.0 * s * s - 6.0 * u * s, 6.0 * u * s - 3.0 * u * u, 3.0 * u * u),
+        )
     if basis == BASIS_BSPLINE:
-        return ((s * s * s / 6.0, (3.0 * u * u * u - 6.0 * u * u + 4.0) / 6.0,
-                 (-3.0 * u * u * u + 3.0 * u * u + 3.0 * u + 1.0) / 6.0, u * u * u / 6.0),
-                (-0.5 * s * s, 1.5 * u * u - 2.0 * u, -1.5 * u * u + u + 0.5, 0.5 * u * u))
+        return (
+            (
+                s * s * s / 6.0,
+                (3.0 * u * u * u - 6.0 * u * u + 4.0) / 6.0,
+                (-3.0 * u * u * u + 3.0 * u * u + 3.0 * u + 1.0) / 6.0,
+                u * u * u / 6.0,
+            ),
+            (-0.5 * s * s, 1.5 * u * u - 2.0 * u, -1.5 * u * u + u + 0.5, 0.5 * u * u),
+        )
     # BASIS_CATMULL_ROM
-    return ((0.5 * (-u + 2.0 * u * u - u * u * u), 0.5 * (2.0 - 5.0 * u * u + 3.0 * u * u * u),
-             0.5 * (u + 4.0 * u * u - 3.0 * u * u * u), 0.5 * (u * u * u - u * u)),
-            (0.5 * (-1.0 + 4.0 * u - 3.0 * u * u), 0.5 * (-10.0 * u + 9.0 * u * u),
-             0.5 * (1.0 + 8.0 * u - 9.0 * u * u), 0.5 * (3.0 * u * u - 2.0 * u)))
+    return (
+        (
+            0.5 * (-u + 2.0 * u * u - u * u * u),
+            0.5 * (2.0 - 5.0 * u * u + 3.0 * u * u * u),
+            0.5 * (u + 4.0 * u * u - 3.0 * u * u * u),
+            0.5 * (u * u * u - u * u),
+        ),
+        (
+            0.5 * (-1.0 + 4.0 * u - 3.0 * u * u),
+            0.5 * (-10.0 * u + 9.0 * u * u),
+            0.5 * (1.0 + 8.0 * u - 9.0 * u * u),
+            0.5 * (3.0 * u * u - 2.0 * u),
+        ),
+    )
 
 
 @njit(cache=True, fastmath=False)
@@ -176,13 +232,12 @@ def _scratch(nbytes):
     """A zeroed uint8 block of ``nbytes`` starting on a 16-byte boundary."""
     raw = np.zeros(nbytes + 16, np.uint8)
     offset = (16 - raw.ctypes.data % 16) % 16
-    return raw[offset:offset + nbytes]
+    return raw[offset : offset + nbytes]
 
 
 @njit(cache=True, fastmath=False)
 def _curve_arrays(row):
-    vertices = carray(address_as_pointer(row[GT_VERTEX_PTR], np.float32),
-                      (4 * row[GT_VERTEX_COUNT],))
+    vertices = carray(address_as_pointer(row[GT_VERTEX_PTR], np.float32), (4 * row[GT_VERTEX_COUNT],))
     indices = carray(address_as_pointer(row[GT_INDEX_PTR], np.uint32), (row[GT_PRIM_COUNT],))
     items = carray(address_as_pointer(row[GT_ITEM_PTR], np.int32), (row[GT_PRIM_COUNT],))
     return vertices, indices, items
@@ -206,9 +261,25 @@ def _fill_ray(f32, u32, ox, oy, oz, dx, dy, dz, tnear, tfar):
 
 # --- primary rays -----------------------------------------------------------------------------
 @njit(cache=True, fastmath=False, parallel=True, nogil=True)
-def _primary_kernel(intersect, scene, table, origins, directions, tnear, tfar,
-                    kind, t_out, item, u_out, h_out, position, tangent, normal, radius,
-                    segment):
+def _primary_kernel(
+    intersect,
+    scene,
+    table,
+    origins,
+    directions,
+    tnear,
+    tfar,
+    kind,
+    t_out,
+    item,
+    u_out,
+    h_out,
+    position,
+    tangent,
+    normal,
+    radius,
+    segment,
+):
     n_rays = origins.shape[0]
     n_chunks = (n_rays + CHUNK_RAYS - 1) // CHUNK_RAYS
     n_geom = table.shape[0]
@@ -252,8 +323,7 @@ def _primary_kernel(intersect, scene, table, origins, directions, tnear, tfar,
             position[r, 1] = hy
             position[r, 2] = hz
             if row[GT_KIND] == GEOM_KIND_TRIANGLES:
-                items = carray(address_as_pointer(row[GT_ITEM_PTR], np.int32),
-                               (row[GT_PRIM_COUNT],))
+                items = carray(address_as_pointer(row[GT_ITEM_PTR], np.int32), (row[GT_PRIM_COUNT],))
                 kind[r] = KIND_MESH
                 item[r] = items[prim]
                 nx, ny, nz = _normalize(ngx, ngy, ngz)
@@ -284,8 +354,7 @@ def _primary_kernel(intersect, scene, table, origins, directions, tnear, tfar,
                 h = min(1.0, max(-1.0, h))
                 # w: unit part of -D across the fiber; the round fiber's normal at offset h.
                 along = ux * tx + uy * ty + uz * tz
-                wx, wy, wz = _normalize(-(ux - along * tx), -(uy - along * ty),
-                                        -(uz - along * tz))
+                wx, wy, wz = _normalize(-(ux - along * tx), -(uy - along * ty), -(uz - along * tz))
                 c = math.sqrt(max(0.0, 1.0 - h * h))
                 nx, ny, nz = _normalize(h * bx + c * wx, h * by + c * wy, h * bz + c * wz)
             kind[r] = KIND_HAIR
@@ -351,14 +420,28 @@ def trace_primary(scene, origins, directions, tnear=0.0, tfar=np.inf) -> Hits:
     n_rays = origins.shape[0]
     tnear = _per_ray(tnear, n_rays, "tnear")
     tfar = _per_ray(tfar, n_rays, "tfar")
-    hits = Hits(kind=np.empty(n_rays, np.int8), t=np.empty(n_rays, np.float32),
-                item=np.empty(n_rays, np.int32), u=np.empty(n_rays, np.float32),
-                h=np.empty(n_rays, np.float32), position=np.empty((n_rays, 3), np.float32),
-                tangent=np.empty((n_rays, 3), np.float32),
-                normal=np.empty((n_rays, 3), np.float32), radius=np.empty(n_rays, np.float32),
-                segment=np.empty(n_rays, np.int32))
-    _primary_kernel(embree.function_address("rtcIntersect1"), scene.handle,
-                    scene.geometry_table, origins, directions, tnear, tfar, *hits)
+    hits = Hits(
+        kind=np.empty(n_rays, np.int8),
+        t=np.empty(n_rays, np.float32),
+        item=np.empty(n_rays, np.int32),
+        u=np.empty(n_rays, np.float32),
+        h=np.empty(n_rays, np.float32),
+        position=np.empty((n_rays, 3), np.float32),
+        tangent=np.empty((n_rays, 3), np.float32),
+        normal=np.empty((n_rays, 3), np.float32),
+        radius=np.empty(n_rays, np.float32),
+        segment=np.empty(n_rays, np.int32),
+    )
+    _primary_kernel(
+        embree.function_address("rtcIntersect1"),
+        scene.handle,
+        scene.geometry_table,
+        origins,
+        directions,
+        tnear,
+        tfar,
+        *hits,
+    )
     embree.check_errors("rtcIntersect1")
     return hits
 
@@ -371,8 +454,9 @@ def trace_throughput(scene, origins, directions, tnear=0.0, tfar=np.inf):
     tfar = _per_ray(tfar, n_rays, "tfar")
     hit = np.empty(n_rays, np.bool_)
     start = time.perf_counter()
-    _count_kernel(embree.function_address("rtcIntersect1"), scene.handle, origins, directions,
-                  tnear, tfar, hit)
+    _count_kernel(
+        embree.function_address("rtcIntersect1"), scene.handle, origins, directions, tnear, tfar, hit
+    )
     seconds = time.perf_counter() - start
     embree.check_errors("rtcIntersect1")
     return int(hit.sum()), seconds
@@ -382,31 +466,31 @@ def trace_throughput(scene, origins, directions, tnear=0.0, tfar=np.inf):
 # The per-ray context handed to Embree (and so to the filter) as int64 words. Embree's own
 # RTCRayQueryContext (8 bytes in this build) comes first; 32 bytes are reserved for it so a
 # build with more instance levels would still not overwrite our words.
-C_GEOM_TABLE = 4     # address of the geometry table (n_geom, GT_COLUMNS) int64
+C_GEOM_TABLE = 4  # address of the geometry table (n_geom, GT_COLUMNS) int64
 C_N_GEOM = 5
-C_ITEM_SET = 6       # address of item_set (int32)
+C_ITEM_SET = 6  # address of item_set (int32)
 C_N_ITEMS = 7
-C_AF = 8             # address of af_table (n_sets, n_theta, 3) float64
-C_BETA2 = 9          # address of beta2_table, same shape
+C_AF = 8  # address of af_table (n_sets, n_theta, 3) float64
+C_BETA2 = 9  # address of beta2_table, same shape
 C_N_SETS = 10
 C_N_THETA = 11
-C_EXCLUDE = 12       # item to ignore (the fiber the ray starts on)
-C_REC_ITEM = 13      # address of the crossings' items (int32, capacity)
-C_REC_T = 14         # address of the crossings' t (float32, capacity)
+C_EXCLUDE = 12  # item to ignore (the fiber the ray starts on)
+C_REC_ITEM = 13  # address of the crossings' items (int32, capacity)
+C_REC_T = 14  # address of the crossings' t (float32, capacity)
 C_CAPACITY = 15
-C_COUNT = 16         # crossings recorded so far (the ring holds the last `capacity`)
-C_N_CROSS = 17       # crossings counted
-C_ACC = 18           # address of float64[ACC_WORDS]: log_tf[3], sigma2[3], cutoff, tnear
-C_TERMINATED = 19    # 1 once Tf fell below the cutoff (the filter accepted a hit to stop)
+C_COUNT = 16  # crossings recorded so far (the ring holds the last `capacity`)
+C_N_CROSS = 17  # crossings counted
+C_ACC = 18  # address of float64[ACC_WORDS]: log_tf[3], sigma2[3], cutoff, tnear
+C_TERMINATED = 19  # 1 once Tf fell below the cutoff (the filter accepted a hit to stop)
 C_MESHES_OPAQUE = 20  # 0: walk through triangles (hair-only transmittance)
 C_WORDS = 21
 ACC_CUTOFF = 6
-ACC_TNEAR = 7        # the ray's tnear: the excluded fiber's chord is measured from it
+ACC_TNEAR = 7  # the ray's tnear: the excluded fiber's chord is measured from it
 ACC_WORDS = 8
 
 _RAY_BYTES = 48
-_ARGS_OFFSET = 48    # RTCOccludedArguments, 32 bytes
-_CTX_OFFSET = 80     # 16-byte aligned context
+_ARGS_OFFSET = 48  # RTCOccludedArguments, 32 bytes
+_CTX_OFFSET = 80  # 16-byte aligned context
 _BLOCK_BYTES = _CTX_OFFSET + 8 * C_WORDS
 
 
@@ -427,8 +511,7 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
     """Handle one hit reported to the filter; True to accept it (which ends the query)."""
     if geom >= ctx[C_N_GEOM]:
         return True
-    table = carray(address_as_pointer(ctx[C_GEOM_TABLE], np.int64),
-                   (ctx[C_N_GEOM], embree.GT_COLUMNS))
+    table = carray(address_as_pointer(ctx[C_GEOM_TABLE], np.int64), (ctx[C_N_GEOM], embree.GT_COLUMNS))
     row = table[geom]
     if row[GT_KIND] == GEOM_KIND_TRIANGLES and ctx[C_MESHES_OPAQUE] == 0:
         return False  # asked for the hair alone
@@ -458,10 +541,10 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
     # (Embree's curve intersectors can report one hit many times, and neighbouring
     # segments both report a hit near their joint). The geometry's largest radius bounds
     # the chord without reading the control points.
-    radius = carray(address_as_pointer(ctx[C_GEOM_TABLE], np.float64),
-                    (ctx[C_N_GEOM], embree.GT_COLUMNS))[geom, GT_MAX_RADIUS]
-    tolerance = max(DEDUPE_RADII * radius / max(sine_across, DEDUPE_MIN_SINE) / length,
-                    DEDUPE_RELATIVE_T * t)
+    radius = carray(address_as_pointer(ctx[C_GEOM_TABLE], np.float64), (ctx[C_N_GEOM], embree.GT_COLUMNS))[
+        geom, GT_MAX_RADIUS
+    ]
+    tolerance = max(DEDUPE_RADII * radius / max(sine_across, DEDUPE_MIN_SINE) / length, DEDUPE_RELATIVE_T * t)
     acc = carray(address_as_pointer(ctx[C_ACC], np.float64), (ACC_WORDS,))
     # The fiber being shaded: only its own chord at the ray's start is skipped; where the
     # same strand comes back across the ray (curls) it shadows like any other hair.
@@ -516,19 +599,45 @@ def _shadow_filter(args):
     for i in range(n):
         if valid[i] == 0:
             continue
-        accept = _shadow_hit(ctx, hit_u[HITN_GEOM_ID * n + i], hit_u[HITN_PRIM_ID * n + i],
-                             float(ray[RAYN_TFAR * n + i]), float(ray[RAYN_DIR_X * n + i]),
-                             float(ray[RAYN_DIR_Y * n + i]), float(ray[RAYN_DIR_Z * n + i]),
-                             float(hit_f[HITN_NG_X * n + i]), float(hit_f[HITN_NG_Y * n + i]),
-                             float(hit_f[HITN_NG_Z * n + i]), float(hit_f[HITN_U * n + i]))
+        accept = _shadow_hit(
+            ctx,
+            hit_u[HITN_GEOM_ID * n + i],
+            hit_u[HITN_PRIM_ID * n + i],
+            float(ray[RAYN_TFAR * n + i]),
+            float(ray[RAYN_DIR_X * n + i]),
+            float(ray[RAYN_DIR_Y * n + i]),
+            float(ray[RAYN_DIR_Z * n + i]),
+            float(hit_f[HITN_NG_X * n + i]),
+            float(hit_f[HITN_NG_Y * n + i]),
+            float(hit_f[HITN_NG_Z * n + i]),
+            float(hit_f[HITN_U * n + i]),
+        )
         if not accept:
             valid[i] = 0
 
 
 @njit(cache=True, fastmath=False, parallel=True, nogil=True)
-def _shadow_kernel(occluded, filter_address, scene, table, origins, directions, tnear, tfar,
-                   exclude, item_set, af, beta2, cutoff, capacity, meshes_opaque,
-                   blocked, log_tf, sigma2, n_cross):
+def _shadow_kernel(
+    occluded,
+    filter_address,
+    scene,
+    table,
+    origins,
+    directions,
+    tnear,
+    tfar,
+    exclude,
+    item_set,
+    af,
+    beta2,
+    cutoff,
+    capacity,
+    meshes_opaque,
+    blocked,
+    log_tf,
+    sigma2,
+    n_cross,
+):
     n_rays = origins.shape[0]
     n_chunks = (n_rays + CHUNK_RAYS - 1) // CHUNK_RAYS
     for chunk in prange(n_chunks):
@@ -611,10 +720,22 @@ def _back_off_for_ribbons(table, origins, directions, tnear, tfar):
     return origins, tnear, tfar
 
 
-def shadow_paths(scene, origins, directions, tfar, exclude_item, item_set, af_table,
-                 beta2_table, log_tf_cutoff=-20.0, *, tnear=0.0,
-                 max_crossings=DEFAULT_MAX_CROSSINGS, ribbons=None,
-                 meshes_opaque=True) -> ShadowPaths:
+def shadow_paths(
+    scene,
+    origins,
+    directions,
+    tfar,
+    exclude_item,
+    item_set,
+    af_table,
+    beta2_table,
+    log_tf_cutoff=-20.0,
+    *,
+    tnear=0.0,
+    max_crossings=DEFAULT_MAX_CROSSINGS,
+    ribbons=None,
+    meshes_opaque=True,
+) -> ShadowPaths:
     """Walk every shadow ray to ``tfar`` and sum what its hair crossings do to the light.
 
     For each ray: any mesh hit sets ``blocked``. Each hair crossing k contributes, at
@@ -637,12 +758,13 @@ def shadow_paths(scene, origins, directions, tfar, exclude_item, item_set, af_ta
     ``log_tf_cutoff``. Every term is log af <= 0 (af is an energy fraction, <= 1), so the
     true log Tf is at most the reported one and Tf < exp(log_tf_cutoff) (2e-9 for -20):
     the multiple scattering, Tf · df · (2āf + π·db·A_b) of the irradiance, is then wrong by
-    at most about 3·exp(log_tf_cutoff) of it (docs/shadows.md). ``sigma2`` and ``n_cross`` cover only the crossings
-    met so far (in BVH order, not by distance), and an opaque blocker further on may be
-    missed (``blocked`` False while Tf is already negligible). On a blocked ray the other
-    outputs cover only the crossings found before the blocker. Deduplication looks at the
-    last ``max_crossings`` crossings of the ray (a ring), so long walks stay exact as long
-    as a repeated report follows its first within that many crossings.
+    at most about 3·exp(log_tf_cutoff) of it (docs/shadows.md). ``sigma2`` and ``n_cross``
+    cover only the crossings met so far (in BVH order, not by distance), and an opaque
+    blocker further on may be missed (``blocked`` False while Tf is already negligible). On a
+    blocked ray the other outputs cover only the crossings found before the blocker.
+    Deduplication looks at the last ``max_crossings`` crossings of the ray (a ring), so long
+    walks stay exact as long as a repeated report follows its first within that many
+    crossings.
 
     Scenes built with ``shadow_ribbons=True`` trace these rays against ray-facing ribbons
     (same silhouette as the tubes, one hit per crossing, faster) unless ``ribbons=False``
@@ -658,8 +780,9 @@ def shadow_paths(scene, origins, directions, tfar, exclude_item, item_set, af_ta
     tnear = _per_ray(tnear, n_rays, "tnear")
     tfar = _per_ray(tfar, n_rays, "tfar")
     exclude = np.asarray(exclude_item, np.int64)
-    exclude = (np.full(n_rays, exclude, np.int64) if exclude.ndim == 0
-               else np.ascontiguousarray(exclude.reshape(-1)))
+    exclude = (
+        np.full(n_rays, exclude, np.int64) if exclude.ndim == 0 else np.ascontiguousarray(exclude.reshape(-1))
+    )
     if exclude.shape[0] != n_rays:
         raise ValueError(f"exclude_item must have {n_rays} values")
     item_set = np.ascontiguousarray(item_set, np.int32).reshape(-1)
@@ -671,10 +794,12 @@ def shadow_paths(scene, origins, directions, tfar, exclude_item, item_set, af_ta
         raise ValueError(f"beta2_table {beta2.shape} must match af_table {af.shape}")
     if max_crossings < 1:
         raise ValueError("max_crossings must be at least 1")
-    result = ShadowPaths(blocked=np.empty(n_rays, np.bool_),
-                         log_tf=np.empty((n_rays, 3), np.float32),
-                         sigma2=np.empty((n_rays, 3), np.float32),
-                         n_cross=np.empty(n_rays, np.int32))
+    result = ShadowPaths(
+        blocked=np.empty(n_rays, np.bool_),
+        log_tf=np.empty((n_rays, 3), np.float32),
+        sigma2=np.empty((n_rays, 3), np.float32),
+        n_cross=np.empty(n_rays, np.int32),
+    )
     if item_set.size == 0:
         item_set = np.zeros(1, np.int32)
     if ribbons is None:
@@ -686,10 +811,24 @@ def shadow_paths(scene, origins, directions, tfar, exclude_item, item_set, af_ta
         origins, tnear, tfar = _back_off_for_ribbons(table, origins, directions, tnear, tfar)
     else:
         handle, table = scene.handle, scene.main_geometry_table
-    _shadow_kernel(embree.function_address("rtcOccluded1"), _shadow_filter.address,
-                   handle, table, origins, directions, tnear, tfar, exclude, item_set, af,
-                   beta2, float(log_tf_cutoff), int(max_crossings), int(bool(meshes_opaque)),
-                   *result)
+    _shadow_kernel(
+        embree.function_address("rtcOccluded1"),
+        _shadow_filter.address,
+        handle,
+        table,
+        origins,
+        directions,
+        tnear,
+        tfar,
+        exclude,
+        item_set,
+        af,
+        beta2,
+        float(log_tf_cutoff),
+        int(max_crossings),
+        int(bool(meshes_opaque)),
+        *result,
+    )
     embree.check_errors("rtcOccluded1")
     return result
 
@@ -725,7 +864,14 @@ def mesh_occlusion(scene, origins, directions, tfar, *, tnear=0.0) -> np.ndarray
     tfar = _per_ray(tfar, n_rays, "tfar")
     blocked = np.zeros(n_rays, np.bool_)
     if n_rays and scene.has_meshes:
-        _occluded_kernel(embree.function_address("rtcOccluded1"), scene.occluder_handle,
-                         origins, directions, tnear, tfar, blocked)
+        _occluded_kernel(
+            embree.function_address("rtcOccluded1"),
+            scene.occluder_handle,
+            origins,
+            directions,
+            tnear,
+            tfar,
+            blocked,
+        )
         embree.check_errors("rtcOccluded1")
     return blocked

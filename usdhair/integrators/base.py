@@ -9,8 +9,8 @@ from typing import Protocol
 class Integrator(Protocol):
     """One sample pass at a time into a film, from the session's prepared arrays."""
 
-    name: str          # recorded in the result's stats and in checkpoints
-    resumable: bool    # a pass does not depend on the total pass count: films can be continued
+    name: str  # recorded in the result's stats and in checkpoints
+    resumable: bool  # a pass does not depend on the total pass count: films can be continued
 
     def settings(self) -> dict:
         """What the images depend on besides the session's options (JSON-able): checked

@@ -23,11 +23,21 @@ def save_checkpoint(path, film, **meta):
     from usdhair.rendering import publish
 
     arrays = {f"component_{name}": buf for name, buf in film.components.items()}
-    info = {"version": CHECKPOINT_VERSION, "width": film.width, "height": film.height,
-            "samples": film.samples, "meta": meta}
-    publish.write_file(os.fspath(path), lambda tmp: np.savez(tmp, coverage=film.coverage, depth=film.depth,
-                                                             info=np.array(json.dumps(info)), **arrays),
-                       suffix=".npz", verify=publish.verify_npz)
+    info = {
+        "version": CHECKPOINT_VERSION,
+        "width": film.width,
+        "height": film.height,
+        "samples": film.samples,
+        "meta": meta,
+    }
+    publish.write_file(
+        os.fspath(path),
+        lambda tmp: np.savez(
+            tmp, coverage=film.coverage, depth=film.depth, info=np.array(json.dumps(info)), **arrays
+        ),
+        suffix=".npz",
+        verify=publish.verify_npz,
+    )
 
 
 def save_checkpoint_or_warn(warnings, path, film, meta):
@@ -61,15 +71,18 @@ def load_checkpoint(path):
     except CheckpointError:
         raise
     except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as error:
-        raise CheckpointError(path, f"not a usdhair checkpoint ({type(error).__name__}: "
-                                    f"{' '.join(str(error).split())})") from None
+        raise CheckpointError(
+            path, f"not a usdhair checkpoint ({type(error).__name__}: {' '.join(str(error).split())})"
+        ) from None
 
 
 def _read_checkpoint(path):
     with np.load(os.fspath(path), allow_pickle=False) as data:
         info = json.loads(str(data["info"]))
         if info.get("version") != CHECKPOINT_VERSION:
-            raise CheckpointError(path, f"checkpoint version {info.get('version')} is not {CHECKPOINT_VERSION}")
+            raise CheckpointError(
+                path, f"checkpoint version {info.get('version')} is not {CHECKPOINT_VERSION}"
+            )
         film = film_mod.Film(info["width"], info["height"])
         film.samples = int(info["samples"])
         film.coverage[:] = data["coverage"]
@@ -87,4 +100,6 @@ def check_compatible(path, saved, expected, defaults=None):
     defaults = defaults or {}
     for name, value in expected.items():
         if saved.get(name, defaults.get(name)) != value:
-            raise ValueError(f"{os.fspath(path)}: checkpoint {name} {saved.get(name)!r} differs from {value!r}")
+            raise ValueError(
+                f"{os.fspath(path)}: checkpoint {name} {saved.get(name)!r} differs from {value!r}"
+            )

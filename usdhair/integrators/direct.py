@@ -72,8 +72,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
 
     rays = camera_model.generate(sample_index, options.spp, options.seed)
     with Timer(stats, "trace"):
-        hits = trace.trace_primary(prepared.embree, rays.origins, rays.directions,
-                                   rays.tnear, rays.tfar)
+        hits = trace.trace_primary(prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
     stats.camera_rays += len(rays.origins)
     hit_pixels = np.nonzero(hits.kind != 0)[0]
     film.add_coverage(hit_pixels, hits.t[hit_pixels] * rays.depth_scale[hit_pixels])
@@ -117,23 +116,42 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
         live = np.any(weight > 0, axis=1)
         tfar = np.where(live, np.maximum(dist * (1.0 - 1e-4), 0.0), 0.0).astype(np.float32)
         with Timer(stats, "shadow"):
-            shadow = prepared.shadows.trace(li, ShadowQuery(
-                origin.astype(np.float32), wi, tfar, exclude, segment, along))
-            blocked, log_tf, sigma2, direct = (shadow.blocked, shadow.log_tf, shadow.sigma2,
-                                               shadow.direct)
+            shadow = prepared.shadows.trace(
+                li, ShadowQuery(origin.astype(np.float32), wi, tfar, exclude, segment, along)
+            )
+            blocked, log_tf, sigma2, direct = (shadow.blocked, shadow.log_tf, shadow.sigma2, shadow.direct)
         stats.shadow_rays += int(live.sum())
         lines = None
         if prepared.ms_lines is not None and n_hair:
-            with Timer(stats, "ms_lines"):   # --ms transport: expected crossings both ways
+            with Timer(stats, "ms_lines"):  # --ms transport: expected crossings both ways
                 lines = prepared.ms_lines.crossings(li, origin[:n_hair], wi[:n_hair], tfar[:n_hair])
         visible = (~blocked) & live
         weight = weight * visible[:, None]
         with Timer(stats, "shade"):
-            _shade_hair(prepared, film, hits, hair_px, wi[:n_hair], wr[:n_hair],
-                        weight[:n_hair], log_tf[:n_hair], sigma2[:n_hair], direct[:n_hair], lines)
+            _shade_hair(
+                prepared,
+                film,
+                hits,
+                hair_px,
+                wi[:n_hair],
+                wr[:n_hair],
+                weight[:n_hair],
+                log_tf[:n_hair],
+                sigma2[:n_hair],
+                direct[:n_hair],
+                lines,
+            )
             if len(mesh_px):
-                _shade_mesh(prepared, film, hits, mesh_px, wi[n_hair:], normal[n_hair:],
-                            weight[n_hair:], log_tf[n_hair:])
+                _shade_mesh(
+                    prepared,
+                    film,
+                    hits,
+                    mesh_px,
+                    wi[n_hair:],
+                    normal[n_hair:],
+                    weight[n_hair:],
+                    log_tf[n_hair:],
+                )
 
 
 def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):
@@ -161,15 +179,27 @@ def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, di
         sel = np.nonzero(which == index)[0]
         if len(sel) == 0:
             continue
-        points = ShadingPoints(wi[sel], wr[sel], tangent[sel], h[sel], curve[sel], log_tf[sel], sigma2[sel],
-                               direct_fraction[sel])
+        points = ShadingPoints(
+            wi[sel], wr[sel], tangent[sel], h[sel], curve[sel], log_tf[sel], sigma2[sel], direct_fraction[sel]
+        )
         if lines is not None and model.name == "dual":
             from usdhair.shading import ms_transport
 
             data = shading.data[index]
-            comps = ms_transport.shade(points.wi, points.wr, points.tangent, points.curve, data.single, data.ms,
-                                       data.curve_set, prepared.ms_tables, lines[0][sel], lines[1][sel],
-                                       points.direct_fraction, GLINT_SEED)
+            comps = ms_transport.shade(
+                points.wi,
+                points.wr,
+                points.tangent,
+                points.curve,
+                data.single,
+                data.ms,
+                data.curve_set,
+                prepared.ms_tables,
+                lines[0][sel],
+                lines[1][sel],
+                points.direct_fraction,
+                GLINT_SEED,
+            )
         else:
             comps = model.shade(shading.data[index], points)
         w = scaled[sel]

@@ -64,6 +64,7 @@ class LightLines:
             def count(d, far):
                 q = shadows_mod.ShadowQuery(origins, d, far, none, none, zeros)
                 return self.exact.trace(light_index, q).crossings
+
             return count(directions, tfar), count(back, behind)
         front = self.field.march(light_index, origins, directions, tfar).crossings
         return front, self.field.march(light_index, origins, back, behind).crossings

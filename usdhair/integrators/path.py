@@ -147,9 +147,9 @@ DIM_LIGHT = 8
 
 @dataclass
 class PathOptions:
-    max_bounces: int = DEFAULT_MAX_BOUNCES   # scattering events per path (0: black, 1: direct)
-    rr_start: int = DEFAULT_RR_START         # events before Russian roulette may end a path
-    mis: bool = True                         # light + BSDF sampling, power heuristic (False: NEE only)
+    max_bounces: int = DEFAULT_MAX_BOUNCES  # scattering events per path (0: black, 1: direct)
+    rr_start: int = DEFAULT_RR_START  # events before Russian roulette may end a path
+    mis: bool = True  # light + BSDF sampling, power heuristic (False: NEE only)
 
     def __post_init__(self):
         if int(self.max_bounces) < 0:
@@ -167,8 +167,9 @@ def _light_kernel(key, pixels, first_dim, light, points, wi, dist, weight):
     for k in prange(points.shape[0]):
         u0 = uniform(key, pixels[k], first_dim)
         u1 = uniform(key, pixels[k], first_dim + 1)
-        dist[k] = lights_mod.sample_one(light, points[k, 0], points[k, 1], points[k, 2], u0, u1, wi[k],
-                                        weight[k])
+        dist[k] = lights_mod.sample_one(
+            light, points[k, 0], points[k, 1], points[k, 2], u0, u1, wi[k], weight[k]
+        )
 
 
 def sample_light(table, index, points, key, pixels, first_dim):
@@ -178,8 +179,16 @@ def sample_light(table, index, points, key, pixels, first_dim):
     dist = np.zeros(n, np.float32)
     weight = np.zeros((n, 3), np.float32)
     if n:
-        _light_kernel(key, pixels, first_dim, lights_mod.one_light(table, index),
-                      np.ascontiguousarray(points, np.float32), wi, dist, weight)
+        _light_kernel(
+            key,
+            pixels,
+            first_dim,
+            lights_mod.one_light(table, index),
+            np.ascontiguousarray(points, np.float32),
+            wi,
+            dist,
+            weight,
+        )
     return wi, dist, weight
 
 
@@ -238,8 +247,10 @@ def _mesh_sample(rows, normal, item, tri_color, u, wi_out, weight_out, pdf_out, 
         for c in range(3):
             weight_out[k, c] = color[c]  # (color/π) cos / (cos/π)
         backward_out[k] = True
-        pdf_out[k] = max(wi_out[k, 0] * normal[k, 0] + wi_out[k, 1] * normal[k, 1]
-                         + wi_out[k, 2] * normal[k, 2], 0.0) / PI
+        pdf_out[k] = (
+            max(wi_out[k, 0] * normal[k, 0] + wi_out[k, 1] * normal[k, 1] + wi_out[k, 2] * normal[k, 2], 0.0)
+            / PI
+        )
 
 
 @njit(cache=True, fastmath=False)  # cheap per vertex: a parallel launch costs more
@@ -273,8 +284,9 @@ def _light_pdf_kernel(position, wi, weight, light):
         if weight[k, 0] == 0.0 and weight[k, 1] == 0.0 and weight[k, 2] == 0.0:
             continue
         le = np.empty(3)
-        _, out[k] = lights_mod.hit_one(light, position[k, 0], position[k, 1], position[k, 2],
-                                       wi[k, 0], wi[k, 1], wi[k, 2], le)
+        _, out[k] = lights_mod.hit_one(
+            light, position[k, 0], position[k, 1], position[k, 2], wi[k, 0], wi[k, 1], wi[k, 2], le
+        )
     return out
 
 
@@ -304,8 +316,9 @@ def _emission_kernel(position, wi, pdf_bsdf, hit_t, light, li_weight, seen):
         if not pb > 0.0:
             continue
         le = np.empty(3)
-        t, p_light = lights_mod.hit_one(light, position[k, 0], position[k, 1], position[k, 2],
-                                        wi[k, 0], wi[k, 1], wi[k, 2], le)
+        t, p_light = lights_mod.hit_one(
+            light, position[k, 0], position[k, 1], position[k, 2], wi[k, 0], wi[k, 1], wi[k, 2], le
+        )
         if not p_light > 0.0:
             continue
         if hit_t[k] < t * (1.0 - 1e-4):
@@ -322,15 +335,17 @@ class _Shading:
     """The shading table (``usdhair.shading.models``) as the vertex kernels read it."""
 
     table: models.ShadingTable
-    tri_color: np.ndarray     # (T, 3) float32, at least one row
-    components: tuple         # per model: film indices of its path lobes
+    tri_color: np.ndarray  # (T, 3) float32, at least one row
+    components: tuple  # per model: film indices of its path lobes
 
     @classmethod
     def from_prepared(cls, prepared):
         tri = prepared.triangle_color
         tri = np.zeros((1, 3), np.float32) if len(tri) == 0 else np.ascontiguousarray(tri, np.float32)
-        components = tuple(np.array([film_mod.COMPONENTS.index(name) for name in model.path.components], np.int64)
-                           for model in MODELS)
+        components = tuple(
+            np.array([film_mod.COMPONENTS.index(name) for name in model.path.components], np.int64)
+            for model in MODELS
+        )
         return cls(prepared.shading, tri, components)
 
     def vertex_model(self, kind, item):
@@ -357,8 +372,9 @@ class _Shading:
         active = visible & np.any(li_weight != 0.0, axis=1)
         rows = np.nonzero(active & (vertex_model == MESH))[0]
         if len(rows):
-            _add_mesh(acc, rows, wi, v.normal, v.item, self.tri_color, v.throughput, li_weight, first,
-                      v.first_mesh)
+            _add_mesh(
+                acc, rows, wi, v.normal, v.item, self.tri_color, v.throughput, li_weight, first, v.first_mesh
+            )
         for index, model in enumerate(MODELS):
             if not (first or model.path.scatter is not None):
                 continue
@@ -367,11 +383,29 @@ class _Shading:
                 continue
             args = (self.table.data[index], v.item[rows], wi[rows], v.wr[rows], v.tangent[rows], v.h[rows])
             if first:
-                _add_lobes(acc, rows, self.components[index], model.path.lobes(*args), wi, v.tangent,
-                           v.throughput, li_weight)
+                _add_lobes(
+                    acc,
+                    rows,
+                    self.components[index],
+                    model.path.lobes(*args),
+                    wi,
+                    v.tangent,
+                    v.throughput,
+                    li_weight,
+                )
             else:
-                _add_scattered(acc, rows, model.path.scatter(*args), wi, v.wr, v.tangent, v.throughput,
-                               li_weight, v.first_mesh, v.backward)
+                _add_scattered(
+                    acc,
+                    rows,
+                    model.path.scatter(*args),
+                    wi,
+                    v.wr,
+                    v.tangent,
+                    v.throughput,
+                    li_weight,
+                    v.first_mesh,
+                    v.backward,
+                )
 
     def sample(self, v, vertex_model, key):
         """Each vertex's continuation: (wi, weight f cos θi / pdf, backward event, the
@@ -392,7 +426,8 @@ class _Shading:
             rows = np.nonzero(vertex_model == index)[0]
             if len(rows):
                 wi[rows], weight[rows], pdf[rows], backward[rows] = model.path.sample(
-                    self.table.data[index], v.item[rows], v.wr[rows], v.tangent[rows], v.h[rows], u[rows])
+                    self.table.data[index], v.item[rows], v.wr[rows], v.tangent[rows], v.h[rows], u[rows]
+                )
         _checked_samples(weight, pdf)
         return wi, weight, backward, u_rr, pdf
 
@@ -408,28 +443,30 @@ class _Shading:
                 continue
             rows = np.nonzero(where & (vertex_model == index))[0]
             if len(rows):
-                out[rows] = model.path.pdf(self.table.data[index], v.item[rows], wi[rows], v.wr[rows],
-                                           v.tangent[rows], v.h[rows])
+                out[rows] = model.path.pdf(
+                    self.table.data[index], v.item[rows], wi[rows], v.wr[rows], v.tangent[rows], v.h[rows]
+                )
         return out
 
 
 @dataclass
 class _Vertices:
     """Alive paths (compact): their pixel, throughput, classification, and current hit."""
-    pixel: np.ndarray       # (K,) int64
+
+    pixel: np.ndarray  # (K,) int64
     throughput: np.ndarray  # (K, 3) float64
     first_mesh: np.ndarray  # (K,) bool: the camera saw a mesh
-    backward: np.ndarray    # (K,) bool: an event after the first scattered backward
+    backward: np.ndarray  # (K,) bool: an event after the first scattered backward
     kind: np.ndarray
     item: np.ndarray
     h: np.ndarray
-    position: np.ndarray    # (K, 3) float64: the hit, where lights are sampled from
-    origin: np.ndarray      # (K, 3) float64: where NEE and bounce rays leave
-    offset: np.ndarray      # (K, 3) float64: hair: the hit's offset from the fiber axis
-    tangent: np.ndarray     # float64
-    normal: np.ndarray      # float64
-    radius: np.ndarray      # float64
-    wr: np.ndarray          # (K, 3) float64, toward the previous vertex
+    position: np.ndarray  # (K, 3) float64: the hit, where lights are sampled from
+    origin: np.ndarray  # (K, 3) float64: where NEE and bounce rays leave
+    offset: np.ndarray  # (K, 3) float64: hair: the hit's offset from the fiber axis
+    tangent: np.ndarray  # float64
+    normal: np.ndarray  # float64
+    radius: np.ndarray  # float64
+    wr: np.ndarray  # (K, 3) float64, toward the previous vertex
 
     def take(self, sel):
         return _Vertices(**{name: value[sel] for name, value in self.__dict__.items()})
@@ -462,12 +499,22 @@ def _axis_offsets(hits, sel, wr, flat):
 
 def _vertices_from_hits(hits, sel, directions, pixel, throughput, first_mesh, backward, flat):
     wr = -np.asarray(directions[sel], np.float64)
-    return _Vertices(pixel=pixel, throughput=throughput, first_mesh=first_mesh, backward=backward,
-                     kind=hits.kind[sel], item=hits.item[sel], h=hits.h[sel].astype(np.float64),
-                     position=hits.position[sel].astype(np.float64),
-                     origin=_ray_origins(hits, sel), offset=_axis_offsets(hits, sel, wr, flat), tangent=hits.tangent[sel].astype(np.float64),
-                     normal=hits.normal[sel].astype(np.float64), radius=hits.radius[sel].astype(np.float64),
-                     wr=wr)
+    return _Vertices(
+        pixel=pixel,
+        throughput=throughput,
+        first_mesh=first_mesh,
+        backward=backward,
+        kind=hits.kind[sel],
+        item=hits.item[sel],
+        h=hits.h[sel].astype(np.float64),
+        position=hits.position[sel].astype(np.float64),
+        origin=_ray_origins(hits, sel),
+        offset=_axis_offsets(hits, sel, wr, flat),
+        tangent=hits.tangent[sel].astype(np.float64),
+        normal=hits.normal[sel].astype(np.float64),
+        radius=hits.radius[sel].astype(np.float64),
+        wr=wr,
+    )
 
 
 def _exit_distance(directions, tangent, offset, radius):
@@ -503,7 +550,9 @@ def trace_leaving(embree, origins, directions, own_item, own_radius, own_tangent
     hits = trace.trace_primary(embree, origins, directions, tnear, np.inf)
     limit = (SELF_CHORD_RADII / np.maximum(sine, SELF_MIN_SINE) + 1.0) * own_radius
     for attempt in range(SELF_SKIP_ATTEMPTS + 1):
-        own = np.nonzero(hair & (hits.kind == trace.KIND_HAIR) & (hits.item == own_item) & (hits.t <= limit))[0]
+        own = np.nonzero(hair & (hits.kind == trace.KIND_HAIR) & (hits.item == own_item) & (hits.t <= limit))[
+            0
+        ]
         if len(own) == 0:
             break
         if attempt == SELF_SKIP_ATTEMPTS:
@@ -536,8 +585,18 @@ def _visible(prepared, vertices, wi, dist, weight):
     opaque = np.zeros((1, 2, 3))  # log(af) = log(1e-30) per crossing: the first one stops the ray
     # ribbons=False: the camera BVH, the very geometry bounce rays hit (shadow ribbons face
     # the ray origin, so near a fiber their silhouette differs from the tube's).
-    result = trace.shadow_paths(prepared.embree, origin.astype(np.float32), wi, tfar, exclude,
-                                np.zeros(1, np.int32), opaque, opaque, -20.0, ribbons=False)
+    result = trace.shadow_paths(
+        prepared.embree,
+        origin.astype(np.float32),
+        wi,
+        tfar,
+        exclude,
+        np.zeros(1, np.int32),
+        opaque,
+        opaque,
+        -20.0,
+        ribbons=False,
+    )
     return live & ~result.blocked & (result.n_cross == 0)
 
 
@@ -552,7 +611,7 @@ class PathIntegrator:
     """The path tracer behind the integrator protocol (``usdhair.integrators.base``)."""
 
     name = "path"
-    resumable = True   # the camera's progressive pattern: pass s does not depend on the total
+    resumable = True  # the camera's progressive pattern: pass s does not depend on the total
 
     def __init__(self, options: PathOptions | None = None):
         self.options = options or PathOptions()
@@ -567,8 +626,12 @@ class PathIntegrator:
         render_pass(prepared, camera_model, film, sample_index, options, stats, self.options)
 
     def summary(self, stats):
-        return {"integrator": self.name, "bounce_rays": stats.bounce_rays,
-                "max_throughput": stats.max_throughput, **asdict(self.options)}
+        return {
+            "integrator": self.name,
+            "bounce_rays": stats.bounce_rays,
+            "max_throughput": stats.max_throughput,
+            **asdict(self.options),
+        }
 
 
 def render_pass(prepared, camera_model, film, sample_index, options, stats, path_options):
@@ -589,8 +652,16 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
     shading = _Shading.from_prepared(prepared)
     k = len(hit_pixels)
     flat = options.curve_shape == "flat"
-    v = _vertices_from_hits(hits, hit_pixels, rays.directions, hit_pixels.astype(np.int64),
-                            np.ones((k, 3)), hits.kind[hit_pixels] == trace.KIND_MESH, np.zeros(k, bool), flat)
+    v = _vertices_from_hits(
+        hits,
+        hit_pixels,
+        rays.directions,
+        hit_pixels.astype(np.int64),
+        np.ones((k, 3)),
+        hits.kind[hit_pixels] == trace.KIND_MESH,
+        np.zeros(k, bool),
+        flat,
+    )
     table = prepared.lights
     mis_lights = [li for li in range(n_lights) if po.mis and lights_mod.mis_eligible(table, li)]
     mis_set = set(mis_lights)
@@ -607,7 +678,9 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
         acc = np.zeros((len(model), N_FILM, 3))
         for li in range(n_lights):
             with Timer(stats, "lights"):
-                wi, dist, weight = sample_light(prepared.lights, li, v.position, key, v.pixel, DIM_LIGHT + 2 * li)
+                wi, dist, weight = sample_light(
+                    prepared.lights, li, v.position, key, v.pixel, DIM_LIGHT + 2 * li
+                )
             with Timer(stats, "shadow"):
                 visible = _visible(prepared, v, wi, dist, weight)
             stats.shadow_rays += int(np.count_nonzero(np.any(weight > 0, axis=1)))
@@ -637,15 +710,24 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
             vl = v.take(live)
             own = np.where(vl.kind == trace.KIND_HAIR, vl.item, -1).astype(np.int32)
             with Timer(stats, "bounce"):
-                traced = trace_leaving(prepared.embree, vl.origin, wi[live], own, vl.radius, vl.tangent, vl.offset)
+                traced = trace_leaving(
+                    prepared.embree, vl.origin, wi[live], own, vl.radius, vl.tangent, vl.offset
+                )
             stats.bounce_rays += len(live)
             hit_t = np.where(traced.kind != trace.KIND_MISS, traced.t.astype(np.float64), np.inf)
             li_weight = np.zeros((len(live), 3))
             seen = np.zeros(len(live), np.bool_)
             with Timer(stats, "lights"):
                 for li in mis_lights:
-                    _emission_kernel(vl.position, wi[live], pdf_bsdf[live], hit_t, lights_mod.one_light(table, li),
-                                     li_weight, seen)
+                    _emission_kernel(
+                        vl.position,
+                        wi[live],
+                        pdf_bsdf[live],
+                        hit_t,
+                        lights_mod.one_light(table, li),
+                        li_weight,
+                        seen,
+                    )
             if seen.any():
                 acc = np.zeros((len(live), N_FILM, 3))
                 with Timer(stats, "shade"):
@@ -680,7 +762,13 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
         hit = np.nonzero(nxt.kind != trace.KIND_MISS)[0]
         if len(hit) == 0:
             break
-        v = _vertices_from_hits(nxt, hit, wi.astype(np.float32), v.pixel[hit], v.throughput[hit],
-                                v.first_mesh[hit], v.backward[hit], flat)
-
-
+        v = _vertices_from_hits(
+            nxt,
+            hit,
+            wi.astype(np.float32),
+            v.pixel[hit],
+            v.throughput[hit],
+            v.first_mesh[hit],
+            v.backward[hit],
+            flat,
+        )

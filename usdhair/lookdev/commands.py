@@ -135,12 +135,12 @@ def frame_path(pattern: str, index: int) -> str:
 
 def turntable_main(argv) -> int:
     args = turntable_parser().parse_args(argv)
-    from usdhair.rendering.output import working_space
     from usdhair.lookdev import staging as staging_mod
     from usdhair.lookdev.live import view_resolution
     from usdhair.lookdev.look_layer import LookLayer
     from usdhair.rendering import output
     from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.output import working_space
     from usdhair.rendering.session import RenderSession
     from usdhair.usd.scene import open_stage
 

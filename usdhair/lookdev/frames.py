@@ -22,8 +22,8 @@ def _processor():
     tables) costs far more than applying it to a 512×512 frame."""
     import PyOpenColorIO as ocio
 
-    from usdhair.rendering.output import working_space
     from usdhair.rendering import output
+    from usdhair.rendering.output import working_space
 
     config = output.load_ocio_config()
     display = config.getDefaultDisplay()

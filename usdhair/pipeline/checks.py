@@ -30,8 +30,10 @@ def check_aovs(aovs):
     known = film.COMPONENTS + (film.BEAUTY, film.DEPTH, film.ALPHA) + film.BEAUTY_ALIASES
     unknown = [a for a in aovs if a not in known]
     if unknown:
-        raise UsageError(f"--aov: unknown AOV {unknown[0]!r} (component layers: "
-                         f"{', '.join(film.COMPONENTS)}; beauty and depth are always written)")
+        raise UsageError(
+            f"--aov: unknown AOV {unknown[0]!r} (component layers: "
+            f"{', '.join(film.COMPONENTS)}; beauty and depth are always written)"
+        )
 
 
 def check_checkpoint(args):
@@ -39,8 +41,7 @@ def check_checkpoint(args):
     --resume an existing file that loads as a checkpoint (else one line, before rendering)."""
     if args.integrator != "path":
         if args.checkpoint or args.resume or args.checkpoint_every or args.no_mis:
-            raise UsageError("--checkpoint, --resume, --checkpoint-every and --no-mis need "
-                             "--integrator path")
+            raise UsageError("--checkpoint, --resume, --checkpoint-every and --no-mis need --integrator path")
         return
     if args.resume and not args.checkpoint:
         raise UsageError("--resume needs --checkpoint PATH")
@@ -52,8 +53,10 @@ def check_checkpoint(args):
 
     publish.check_target(args.checkpoint)
     if args.resume and not os.path.exists(args.checkpoint):
-        print(f"usdhair: warning: {args.checkpoint}: no checkpoint yet; --resume starts from 0 samples",
-              file=sys.stderr)
+        print(
+            f"usdhair: warning: {args.checkpoint}: no checkpoint yet; --resume starts from 0 samples",
+            file=sys.stderr,
+        )
     elif args.resume:
         from usdhair.errors import StageError
         from usdhair.integrators import checkpoint
@@ -140,6 +143,10 @@ def with_light_context(error, session):
         return error
     for light in scene.lights:
         if light.texture_file and error.file == light.texture_file:
-            return SceneError(f"{light.texture_file}: {error.message}", file=scene.stage_path,
-                              prim=light.prim_path, attribute="inputs:texture:file")
+            return SceneError(
+                f"{light.texture_file}: {error.message}",
+                file=scene.stage_path,
+                prim=light.prim_path,
+                attribute="inputs:texture:file",
+            )
     return error

@@ -37,8 +37,9 @@ def frames_from_args(args):
             if args.frame is None:
                 raise UsageError("-n/--count and -i/--increment need -f START")
             start = float(args.frame)
-            return frames_mod.husk_frames(start, args.count or 1,
-                                          1.0 if args.increment is None else args.increment)
+            return frames_mod.husk_frames(
+                start, args.count or 1, 1.0 if args.increment is None else args.increment
+            )
         return None if args.frame is None else frames_mod.parse_frames(args.frame)
     except frames_mod.FrameSpecError as error:
         raise UsageError(f"--frame: {error}") from None
@@ -73,8 +74,9 @@ def plan_from_args(args, stage, frame_list):
     products = [] if args.output else products_mod.read_products(stage, frame_list[0])
     products_mod.check_names(stage, products)
     try:
-        jobs = sequence.make_plan(frame_list, products, output=args.output, stage_path=args.stage,
-                                  preview=not args.no_preview)
+        jobs = sequence.make_plan(
+            frame_list, products, output=args.output, stage_path=args.stage, preview=not args.no_preview
+        )
     except sequence.PlanError as error:
         raise UsageError(str(error)) from None
     inputs = checks.input_files(stage, frame_list[0])
@@ -96,8 +98,11 @@ def header(args, stats, frame, product):
         "usdhair:curveShape": args.curve_shape,
         "usdhair:shadows": args.shadows,
         "usdhair:integrator": args.integrator,
-        **({"usdhair:mis": "off" if args.no_mis else "on",
-            "usdhair:maxBounces": args.max_bounces} if args.integrator == "path" else {}),
+        **(
+            {"usdhair:mis": "off" if args.no_mis else "on", "usdhair:maxBounces": args.max_bounces}
+            if args.integrator == "path"
+            else {}
+        ),
         **({"usdhair:renderProduct": product.path} if product.path else {}),
         "usdhair:cameraRays": outputs.header_int(stats["camera_rays"]),
         "usdhair:shadowRays": outputs.header_int(stats["shadow_rays"]),
@@ -112,19 +117,33 @@ def render_frame(session, args):
     if args.integrator == "path":
         from usdhair.integrators import path as pathtrace
 
-        integrator = pathtrace.PathIntegrator(pathtrace.PathOptions(
-            max_bounces=args.max_bounces, rr_start=args.rr_start, mis=not args.no_mis))
-        return session.render(integrator, spp=args.spp, checkpoint=args.checkpoint, resume=args.resume,
-                              checkpoint_every=args.checkpoint_every)
+        integrator = pathtrace.PathIntegrator(
+            pathtrace.PathOptions(max_bounces=args.max_bounces, rr_start=args.rr_start, mis=not args.no_mis)
+        )
+        return session.render(
+            integrator,
+            spp=args.spp,
+            checkpoint=args.checkpoint,
+            resume=args.resume,
+            checkpoint_every=args.checkpoint_every,
+        )
     return session.render()
 
 
 def render_options(args, aovs, progress=None):
     from usdhair.rendering.options import RenderOptions
 
-    return RenderOptions(spp=args.spp, seed=args.seed, resolution=args.resolution,
-                         camera=args.camera, aovs=aovs, curve_shape=args.curve_shape,
-                         skip_invalid=args.skip_invalid, shadows=args.shadows, progress=progress)
+    return RenderOptions(
+        spp=args.spp,
+        seed=args.seed,
+        resolution=args.resolution,
+        camera=args.camera,
+        aovs=aovs,
+        curve_shape=args.curve_shape,
+        skip_invalid=args.skip_invalid,
+        shadows=args.shadows,
+        progress=progress,
+    )
 
 
 def _print_settings(args, stage, jobs):
@@ -132,9 +151,12 @@ def _print_settings(args, stage, jobs):
 
     width, height = image_size(stage, args.resolution)
     more = f" and {len(jobs) - 1} more frame(s)" if len(jobs) > 1 else ""
-    print(f"usdhair: rendering {args.stage} to {jobs[0].outputs[0].path}{more}: {width}x{height}, "
-          f"{args.spp} spp, integrator {args.integrator}, shadows {args.shadows}, seed {args.seed}, "
-          f"{args.threads or 'all'} threads", file=sys.stderr)
+    print(
+        f"usdhair: rendering {args.stage} to {jobs[0].outputs[0].path}{more}: {width}x{height}, "
+        f"{args.spp} spp, integrator {args.integrator}, shadows {args.shadows}, seed {args.seed}, "
+        f"{args.threads or 'all'} threads",
+        file=sys.stderr,
+    )
 
 
 def run(args) -> int:
@@ -154,8 +176,9 @@ def run(args) -> int:
     if frame_list is not None and len(frame_list) > 1 and args.checkpoint:
         raise UsageError("--checkpoint holds one frame's film: render one frame with it")
     if args.output:
-        checks.check_outputs(args.output, None if args.no_preview else sequence.preview_name(args.output),
-                             args.checkpoint)
+        checks.check_outputs(
+            args.output, None if args.no_preview else sequence.preview_name(args.output), args.checkpoint
+        )
     checks.check_checkpoint(args)
     if args.threads:
         import numba
@@ -229,16 +252,22 @@ def _run_local(args, stage, aovs, jobs, done, t0):
             if len(jobs) > 1:
                 log(args, f"frame {frames_mod.format_frame(job.frame)}: wrote {', '.join(written)}")
     except Stopped as stop:
-        what = ("the render had finished" if len(jobs) == 1
-                else f"frame {frames_mod.format_frame(job.frame)} had finished")
+        what = (
+            "the render had finished"
+            if len(jobs) == 1
+            else f"frame {frames_mod.format_frame(job.frame)} had finished"
+        )
         print(f"usdhair: interrupted; {what} and {', '.join(stop.written)} were written", file=sys.stderr)
         return 128 + stop.signum
-    except KeyboardInterrupt as stop:   # Ctrl-C while rendering, or a signal while writing
+    except KeyboardInterrupt as stop:  # Ctrl-C while rendering, or a signal while writing
         if not summaries:
-            raise   # nothing written yet: the command line says so
+            raise  # nothing written yet: the command line says so
         state = f" ({stop.state})" if getattr(stop, "state", "") else ""
-        print(f"usdhair: interrupted; frame {frames_mod.format_frame(job.frame)} was not written{state}; "
-              f"{len(summaries)} complete frame(s) were written before it", file=sys.stderr)
+        print(
+            f"usdhair: interrupted; frame {frames_mod.format_frame(job.frame)} was not written{state}; "
+            f"{len(summaries)} complete frame(s) were written before it",
+            file=sys.stderr,
+        )
         return getattr(stop, "exit_code", 130)
     finally:
         session.close()
@@ -278,20 +307,29 @@ def _run_on_farm(args, aovs, jobs, done, t0) -> int:
         raise
     except farm.StageInvalid as error:
         return farm.report_invalid(error)
-    except Stopped as stop:   # a signal while a frame's files were being renamed
-        print(f"usdhair: interrupted; {len(summaries) + 1} complete frame(s) were written "
-              f"(the last: {', '.join(stop.written)}), no other output was touched", file=sys.stderr)
+    except Stopped as stop:  # a signal while a frame's files were being renamed
+        print(
+            f"usdhair: interrupted; {len(summaries) + 1} complete frame(s) were written "
+            f"(the last: {', '.join(stop.written)}), no other output was touched",
+            file=sys.stderr,
+        )
         return 128 + stop.signum
-    except KeyboardInterrupt as stop:   # Ctrl-C, or a signal while a frame was being written
+    except KeyboardInterrupt as stop:  # Ctrl-C, or a signal while a frame was being written
         state = f" ({stop.state})" if getattr(stop, "state", "") else ""
-        print(f"usdhair: interrupted; {len(summaries)} complete frame(s) were written, no other "
-              f"output was touched{state}", file=sys.stderr)
+        print(
+            f"usdhair: interrupted; {len(summaries)} complete frame(s) were written, no other "
+            f"output was touched{state}",
+            file=sys.stderr,
+        )
         return getattr(stop, "exit_code", 130)
-    except KilledWorker as error:   # the task killed every worker it was given
-        print(f"usdhair: error: task {error.args[0] if error.args else '?'} took down every worker "
-              f"it ran on (out of memory?); {len(summaries)} frame(s) were written", file=sys.stderr)
+    except KilledWorker as error:  # the task killed every worker it was given
+        print(
+            f"usdhair: error: task {error.args[0] if error.args else '?'} took down every worker "
+            f"it ran on (out of memory?); {len(summaries)} frame(s) were written",
+            file=sys.stderr,
+        )
         return 1
-    except OSError as error:   # no scheduler at that address
+    except OSError as error:  # no scheduler at that address
         raise UsageError(f"--scheduler {args.scheduler}: cannot connect ({error})") from None
     finally:
         if client is not None:
@@ -342,13 +380,19 @@ def report(args, summaries, written, done, t0):
     if len(summaries) == 1 and not done:
         stats = summaries[0]
         stats["phases"]["total"] = time.perf_counter() - t0
-        summary = {"outputs": written, "peak_memory_mb": round(_peak_memory_mb(), 1),
-                   **{k: v for k, v in stats.items() if k not in ("frame", "outputs")}}
+        summary = {
+            "outputs": written,
+            "peak_memory_mb": round(_peak_memory_mb(), 1),
+            **{k: v for k, v in stats.items() if k not in ("frame", "outputs")},
+        }
     else:
-        summary = {"outputs": written, "frames": summaries,
-                   "skipped": [job.frame for job in done],
-                   "total_seconds": time.perf_counter() - t0,
-                   "peak_memory_mb": round(_peak_memory_mb(), 1)}
+        summary = {
+            "outputs": written,
+            "frames": summaries,
+            "skipped": [job.frame for job in done],
+            "total_seconds": time.perf_counter() - t0,
+            "peak_memory_mb": round(_peak_memory_mb(), 1),
+        }
     if args.json:
         print(json.dumps(summary, indent=2, default=float))
     elif not args.quiet:
@@ -356,8 +400,10 @@ def report(args, summaries, written, done, t0):
             phases = ", ".join(f"{k} {v:.2f}s" for k, v in summary["phases"].items())
             print(f"usdhair: wrote {', '.join(written)} ({phases})")
         else:
-            print(f"usdhair: {len(summaries)} frame(s) rendered, {len(done)} skipped "
-                  f"in {summary['total_seconds']:.1f}s")
+            print(
+                f"usdhair: {len(summaries)} frame(s) rendered, {len(done)} skipped "
+                f"in {summary['total_seconds']:.1f}s"
+            )
 
 
 # -- usdhair wedge -------------------------------------------------------------------------
@@ -389,15 +435,20 @@ def wedge_main(args) -> int:
         for warning in stats["warnings"]:
             print(f"usdhair: warning: {warning}", file=sys.stderr)
         path = os.path.join(out_dir, f"wedge_{k:03d}.exr")
-        metadata = {"usdhair:stage": os.path.abspath(args.stage), "usdhair:wedge": labels[k],
-                    "usdhair:spp": args.spp, "usdhair:seed": outputs.header_int(args.seed),
-                    "usdhair:frame": "default" if frame is None else float(frame)}
+        metadata = {
+            "usdhair:stage": os.path.abspath(args.stage),
+            "usdhair:wedge": labels[k],
+            "usdhair:spp": args.spp,
+            "usdhair:seed": outputs.header_int(args.seed),
+            "usdhair:frame": "default" if frame is None else float(frame),
+        }
         published = outputs.publish_pair(path, None, dict(images), metadata)
         written.append(os.path.abspath(path))
         if published.signum:
             raise Stopped(published.signum, written)
-        tiles[k] = output.display_transform(images["beauty"][..., :3],
-                                            source_colorspace=output.working_space())
+        tiles[k] = output.display_transform(
+            images["beauty"][..., :3], source_colorspace=output.working_space()
+        )
         log(args, f"wedge {k}: {labels[k]} -> {path}")
 
     try:
@@ -406,8 +457,10 @@ def wedge_main(args) -> int:
         else:
             code = _wedges_here(args, stage, wedges, frame, publish)
     except Stopped as stop:
-        print(f"usdhair: interrupted; {len(stop.written)} wedge(s) were written, the contact sheet was not",
-              file=sys.stderr)
+        print(
+            f"usdhair: interrupted; {len(stop.written)} wedge(s) were written, the contact sheet was not",
+            file=sys.stderr,
+        )
         return 128 + stop.signum
     if code:
         return code
@@ -426,9 +479,16 @@ def _wedges_here(args, stage, wedges, frame, publish) -> int:
     from usdhair.rendering.options import RenderOptions
     from usdhair.rendering.session import RenderSession
 
-    options = RenderOptions(spp=args.spp, seed=args.seed, resolution=args.resolution,
-                            camera=args.camera, time=frame, curve_shape=args.curve_shape,
-                            skip_invalid=args.skip_invalid, shadows=args.shadows)
+    options = RenderOptions(
+        spp=args.spp,
+        seed=args.seed,
+        resolution=args.resolution,
+        camera=args.camera,
+        time=frame,
+        curve_shape=args.curve_shape,
+        skip_invalid=args.skip_invalid,
+        shadows=args.shadows,
+    )
     with RenderSession(stage, options) as session:
         for k, edits in enumerate(wedges):
             wedge.apply(stage, edits)
@@ -448,8 +508,9 @@ def _wedges_here(args, stage, wedges, frame, publish) -> int:
 def _wedges_on_farm(args, stage, wedges, frame, publish) -> int:
     from usdhair.pipeline import farm
 
-    edits = [tuple((str(attr.GetPrim().GetPath()), attr.GetName(), value) for attr, value, _ in w)
-             for w in wedges]
+    edits = [
+        tuple((str(attr.GetPrim().GetPath()), attr.GetName(), value) for attr, value, _ in w) for w in wedges
+    ]
     args.aov = None
     spec = farm.spec_from_args(args, None)
     items = [(k, frame, e) for k, e in enumerate(edits)]

@@ -30,10 +30,10 @@ RETRIES = 3
 class JobSpec:
     """What a worker needs to open and render the stage as the command asked (picklable)."""
 
-    stage: str                       # absolute path
-    options: dict                    # RenderOptions fields, less time and progress
-    settings: str | None = None      # --settings PRIM
-    variants: tuple = ()             # ((SET, NAME), ...)
+    stage: str  # absolute path
+    options: dict  # RenderOptions fields, less time and progress
+    settings: str | None = None  # --settings PRIM
+    variants: tuple = ()  # ((SET, NAME), ...)
     integrator: str = "dual"
     path_options: dict = field(default_factory=dict)
 
@@ -48,8 +48,10 @@ def check_args(args) -> None:
 
     if args.workers and args.scheduler:
         raise UsageError("--workers starts a local cluster, --scheduler uses an existing one: pass one")
-    if args.scheduler and not (args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ucx://"))
-                               and ":" in args.scheduler.split("://", 1)[1]):
+    if args.scheduler and not (
+        args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ucx://"))
+        and ":" in args.scheduler.split("://", 1)[1]
+    ):
         raise UsageError(f"--scheduler: expected tcp://HOST:PORT, got {args.scheduler!r}")
     if args.tiles > 1 and args.integrator == "path":
         raise UsageError("--tiles: the path integrator renders whole frames only (pass --tiles 1)")
@@ -62,8 +64,8 @@ def check_args(args) -> None:
 
 
 # -- worker side ---------------------------------------------------------------------------
-_SESSIONS = {}   # JobSpec.key() -> RenderSession, one per job on each worker process
-_EDITS = {}      # JobSpec.key() -> the wedge edits authored in that session's session layer
+_SESSIONS = {}  # JobSpec.key() -> RenderSession, one per job on each worker process
+_EDITS = {}  # JobSpec.key() -> the wedge edits authored in that session's session layer
 
 
 def _session(spec: JobSpec):
@@ -74,7 +76,7 @@ def _session(spec: JobSpec):
 
     key = spec.key()
     if key not in _SESSIONS:
-        for old in _SESSIONS.values():   # a worker serves one job at a time
+        for old in _SESSIONS.values():  # a worker serves one job at a time
             old.close()
         _SESSIONS.clear()
         _EDITS.clear()
@@ -116,7 +118,7 @@ def render_task(spec: JobSpec, frame, window, edits=()):
     session.options.time = frame
     try:
         return _render(spec, session, window)
-    except ValidationFailed as failure:   # the findings, which the exception would not carry back
+    except ValidationFailed as failure:  # the findings, which the exception would not carry back
         return Invalid(str(failure), [finding.format() for finding in failure.findings])
 
 
@@ -167,8 +169,9 @@ def connect(workers=None, scheduler=None):
 
     if scheduler:
         return Client(scheduler, timeout="20s")
-    cluster = LocalCluster(n_workers=int(workers or 1), threads_per_worker=1, processes=True,
-                           dashboard_address=":0")
+    cluster = LocalCluster(
+        n_workers=int(workers or 1), threads_per_worker=1, processes=True, dashboard_address=":0"
+    )
     return Client(cluster)
 
 
@@ -216,13 +219,21 @@ def render_items(client, spec, items, size, n_tiles, on_done, on_tile=None):
             # The key names the work (a scheduler hands back a result it still holds for a
             # key), so it covers everything the task depends on.
             what = hashlib.sha1(repr((job, index, frame, window, tuple(edits))).encode()).hexdigest()[:16]
-            future = client.submit(render_task, spec, frame, window, tuple(edits), retries=RETRIES,
-                                   pure=False, key=f"usdhair-{what}")
+            future = client.submit(
+                render_task,
+                spec,
+                frame,
+                window,
+                tuple(edits),
+                retries=RETRIES,
+                pure=False,
+                key=f"usdhair-{what}",
+            )
             futures[future] = (index, k)
     arrived = {index: {} for index in range(len(items))}
     for future in as_completed(list(futures)):
         index, k = futures.pop(future)
-        answer = future.result()   # a task's error is raised here, in the client
+        answer = future.result()  # a task's error is raised here, in the client
         future.release()
         if isinstance(answer, Invalid):
             for other in futures:
@@ -236,8 +247,7 @@ def render_items(client, spec, items, size, n_tiles, on_done, on_tile=None):
             if windows == [None]:
                 images, stats = pieces[0]
             else:
-                images = tiles.merge(width, height,
-                                     [(windows[i], pieces[i][0]) for i in range(len(windows))])
+                images = tiles.merge(width, height, [(windows[i], pieces[i][0]) for i in range(len(windows))])
                 stats = _merged_stats([pieces[i][1] for i in range(len(windows))], size)
             on_done(items[index][0], images, stats)
 
@@ -259,11 +269,26 @@ def _merged_stats(parts, size):
 def spec_from_args(args, aovs) -> JobSpec:
     from usdhair.pipeline import wedge
 
-    options = {"spp": args.spp, "seed": args.seed,
-               "resolution": tuple(args.resolution) if args.resolution else None,
-               "camera": args.camera, "aovs": aovs, "curve_shape": args.curve_shape,
-               "skip_invalid": args.skip_invalid, "shadows": args.shadows}
-    path_options = ({"max_bounces": args.max_bounces, "rr_start": args.rr_start, "mis": not args.no_mis}
-                    if args.integrator == "path" else {})
-    return JobSpec(os.path.abspath(args.stage), options, args.settings,
-                   tuple(wedge.parse_variant(v) for v in args.variant or ()), args.integrator, path_options)
+    options = {
+        "spp": args.spp,
+        "seed": args.seed,
+        "resolution": tuple(args.resolution) if args.resolution else None,
+        "camera": args.camera,
+        "aovs": aovs,
+        "curve_shape": args.curve_shape,
+        "skip_invalid": args.skip_invalid,
+        "shadows": args.shadows,
+    }
+    path_options = (
+        {"max_bounces": args.max_bounces, "rr_start": args.rr_start, "mis": not args.no_mis}
+        if args.integrator == "path"
+        else {}
+    )
+    return JobSpec(
+        os.path.abspath(args.stage),
+        options,
+        args.settings,
+        tuple(wedge.parse_variant(v) for v in args.variant or ()),
+        args.integrator,
+        path_options,
+    )

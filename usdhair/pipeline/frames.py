@@ -52,8 +52,9 @@ def parse_frames(spec: str) -> list[float]:
     for item in spec.split(","):
         match = _ITEM.match(item)
         if not match:
-            raise FrameSpecError(f"{spec!r}: cannot read {item.strip()!r} (expected 12, 1-24, "
-                                 "1:24x2 or a comma list of those)")
+            raise FrameSpecError(
+                f"{spec!r}: cannot read {item.strip()!r} (expected 12, 1-24, 1:24x2 or a comma list of those)"
+            )
         start = _number(match.group(1), spec)
         if match.group(2) is None:
             frames.append(start)

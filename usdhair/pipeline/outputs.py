@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import os
 
+
 def header_int(value):
     """EXR header ints are 32-bit: larger values (a big seed) go in as text."""
-    return value if -2**31 <= value < 2**31 else str(value)
+    return value if -(2**31) <= value < 2**31 else str(value)
 
 
 def publish_pair(out_path, preview, images, metadata):
@@ -20,8 +21,11 @@ def publish_pair(out_path, preview, images, metadata):
     files = [output.exr_file(out_path, images, metadata)]
     if preview:
         beauty = images["beauty"]
-        files.append(output.preview_file(preview, beauty[..., :3], alpha=beauty[..., 3],
-                                         source_colorspace=output.working_space()))
+        files.append(
+            output.preview_file(
+                preview, beauty[..., :3], alpha=beauty[..., 3], source_colorspace=output.working_space()
+            )
+        )
     return publish.publish_files(files)
 
 

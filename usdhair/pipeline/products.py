@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 @dataclass
 class Product:
-    path: str                      # the RenderProduct prim ("" for the implicit product of -o)
-    name: str                      # productName (frame tokens not yet expanded)
-    layers: list | None = None     # component layers its RenderVars name; None: no RenderVars
+    path: str  # the RenderProduct prim ("" for the implicit product of -o)
+    name: str  # productName (frame tokens not yet expanded)
+    layers: list | None = None  # component layers its RenderVars name; None: no RenderVars
 
 
 def _file(stage):
@@ -40,8 +40,12 @@ def choose_settings(stage, prim_path: str) -> None:
     prim = stage.GetPrimAtPath(prim_path)
     if not prim or not prim.IsA(UsdRender.Settings):
         found = [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdRender.Settings)]
-        raise SceneError(f"--settings: no RenderSettings prim here (RenderSettings on the stage: "
-                         f"{', '.join(found) or 'none'})", file=_file(stage), prim=prim_path)
+        raise SceneError(
+            f"--settings: no RenderSettings prim here (RenderSettings on the stage: "
+            f"{', '.join(found) or 'none'})",
+            file=_file(stage),
+            prim=prim_path,
+        )
     stage.GetSessionLayer().pseudoRoot.SetInfo("renderSettingsPrimPath", prim_path)
 
 
@@ -75,19 +79,31 @@ def read_products(stage, time=None) -> list[Product]:
     for product_path in settings.GetProductsRel().GetForwardedTargets():
         product = UsdRender.Product(stage.GetPrimAtPath(product_path))
         if not product:
-            raise SceneError("products target is not a RenderProduct", file=_file(stage),
-                             prim=str(settings.GetPath()), attribute="products")
+            raise SceneError(
+                "products target is not a RenderProduct",
+                file=_file(stage),
+                prim=str(settings.GetPath()),
+                attribute="products",
+            )
         var_paths = product.GetOrderedVarsRel().GetForwardedTargets()
         layers = [] if var_paths else None
         for var_path in var_paths:
             var = UsdRender.Var(stage.GetPrimAtPath(var_path))
             if not var:
-                raise SceneError("orderedVars target is not a RenderVar", file=_file(stage),
-                                 prim=str(product_path), attribute="orderedVars")
+                raise SceneError(
+                    "orderedVars target is not a RenderVar",
+                    file=_file(stage),
+                    prim=str(product_path),
+                    attribute="orderedVars",
+                )
             source = str(var.GetSourceNameAttr().Get(when) or "")
             if source not in known:
-                raise SceneError(f"unknown sourceName {source!r} (known: {', '.join(known)})",
-                                 file=_file(stage), prim=str(var_path), attribute="sourceName")
+                raise SceneError(
+                    f"unknown sourceName {source!r} (known: {', '.join(known)})",
+                    file=_file(stage),
+                    prim=str(var_path),
+                    attribute="sourceName",
+                )
             if source in film.COMPONENTS and source not in layers:
                 layers.append(source)
         name = product.GetProductNameAttr().Get(when)
@@ -101,12 +117,20 @@ def check_names(stage, products) -> None:
 
     for product in products:
         if not product.name:
-            raise SceneError("no productName (the file to write; or pass -o)", file=_file(stage),
-                             prim=product.path, attribute="productName")
+            raise SceneError(
+                "no productName (the file to write; or pass -o)",
+                file=_file(stage),
+                prim=product.path,
+                attribute="productName",
+            )
         if not product.name.lower().endswith(".exr"):
-            raise SceneError(f"productName {product.name!r} is not an .exr file (usdhair writes EXR; "
-                             "-o names another file)",
-                             file=_file(stage), prim=product.path, attribute="productName")
+            raise SceneError(
+                f"productName {product.name!r} is not an .exr file (usdhair writes EXR; "
+                "-o names another file)",
+                file=_file(stage),
+                prim=product.path,
+                attribute="productName",
+            )
 
 
 def images_for(images: dict, product: Product, all_layers: bool) -> dict:

@@ -21,8 +21,10 @@ class ProgressBar:
         width = 30
         filled = int(width * done / total)
         elapsed = time.perf_counter() - self.start
-        self.stream.write(f"\rrendering [{'#' * filled}{'.' * (width - filled)}] "
-                          f"{done}/{total} samples {elapsed:6.1f}s{_eta(elapsed, done, total):<18}")
+        self.stream.write(
+            f"\rrendering [{'#' * filled}{'.' * (width - filled)}] "
+            f"{done}/{total} samples {elapsed:6.1f}s{_eta(elapsed, done, total):<18}"
+        )
         if done == total:
             self.stream.write("\n")
         self.stream.flush()

@@ -22,9 +22,9 @@ class PlanError(ValueError):
 @dataclass
 class Output:
     product: Product
-    path: str                   # the EXR, tokens expanded
-    preview: str | None         # the PNG beside it, or None
-    all_layers: bool = False    # -o: every layer rendered goes in this file
+    path: str  # the EXR, tokens expanded
+    preview: str | None  # the PNG beside it, or None
+    all_layers: bool = False  # -o: every layer rendered goes in this file
 
 
 @dataclass
@@ -51,7 +51,7 @@ def make_plan(frames, products, *, output=None, stage_path="", preview=True) -> 
         targets = [(product, False) for product in products]
     else:
         targets = [(Product("", default_name(stage_path), None), True)]
-    if frames == [None]:   # the default time: no frame number to put in a name
+    if frames == [None]:  # the default time: no frame number to put in a name
         for product, _ in targets:
             if tokens.has_frame_token(product.name):
                 raise PlanError(f"{product.name}: the name has a frame token ($F, $F4, ####); give --frame")
@@ -59,8 +59,10 @@ def make_plan(frames, products, *, output=None, stage_path="", preview=True) -> 
         for product, _ in targets:
             if not tokens.has_frame_token(product.name):
                 where = f"{product.path}.productName " if product.path else "-o "
-                raise PlanError(f"{where}{product.name!r} has no frame token ($F, $F4 or ####): "
-                                f"{len(frames)} frames would write one file")
+                raise PlanError(
+                    f"{where}{product.name!r} has no frame token ($F, $F4 or ####): "
+                    f"{len(frames)} frames would write one file"
+                )
     jobs, seen = [], {}
     for frame in frames:
         job = Job(frame)
@@ -68,8 +70,7 @@ def make_plan(frames, products, *, output=None, stage_path="", preview=True) -> 
             path = tokens.expand(product.name, frame)
             key = os.path.abspath(path)
             if key in seen:
-                raise PlanError(f"{path!r} would be written twice ({seen[key]} and "
-                                f"{product.path or '-o'})")
+                raise PlanError(f"{path!r} would be written twice ({seen[key]} and {product.path or '-o'})")
             seen[key] = product.path or "-o"
             job.outputs.append(Output(product, path, preview_name(path) if preview else None, all_layers))
         jobs.append(job)
@@ -85,7 +86,7 @@ def is_complete_exr(path: str) -> bool:
     # ImageInput, not ImageBuf: the image cache would answer for a file since replaced.
     image = oiio.ImageInput.open(os.fspath(path))
     if image is None:
-        oiio.geterror()   # a truncated file's message is our answer, not a warning at exit
+        oiio.geterror()  # a truncated file's message is our answer, not a warning at exit
         return False
     try:
         return image.spec().width > 0 and image.read_image(oiio.FLOAT) is not None

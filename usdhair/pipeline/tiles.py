@@ -24,9 +24,12 @@ def split(width: int, height: int, count: int) -> list[tuple]:
     rows = max(1, min(height, math.ceil(count / cols)))
     xs = np.linspace(0, width, cols + 1).round().astype(int)
     ys = np.linspace(0, height, rows + 1).round().astype(int)
-    return [(int(xs[i]), int(ys[j]), int(xs[i + 1]), int(ys[j + 1]))
-            for j in range(rows) for i in range(cols)
-            if xs[i + 1] > xs[i] and ys[j + 1] > ys[j]]
+    return [
+        (int(xs[i]), int(ys[j]), int(xs[i + 1]), int(ys[j + 1]))
+        for j in range(rows)
+        for i in range(cols)
+        if xs[i + 1] > xs[i] and ys[j + 1] > ys[j]
+    ]
 
 
 def render_tile(session, window):
@@ -63,8 +66,9 @@ def merge(width: int, height: int, pieces) -> dict:
         x0, y0, x1, y1 = window
         if layers is None:
             layers = list(images)
-            out = {name: np.zeros((height, width, images[name].shape[2]), images[name].dtype)
-                   for name in layers}
+            out = {
+                name: np.zeros((height, width, images[name].shape[2]), images[name].dtype) for name in layers
+            }
         if list(images) != layers:
             raise ValueError(f"tile {window} has layers {list(images)}, not {layers}")
         for name in layers:

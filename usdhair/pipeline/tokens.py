@@ -20,9 +20,9 @@ def has_frame_token(name: str) -> bool:
 def _frame_text(frame: float, width: int) -> str:
     whole = math.trunc(frame)
     fraction = abs(frame - whole)
-    text = f"{int(whole):0{width}d}"   # printf's %04d: a minus sign takes a digit's place
+    text = f"{int(whole):0{width}d}"  # printf's %04d: a minus sign takes a digit's place
     if fraction:
-        text += f"{fraction:.6f}".rstrip("0")[1:]   # ".5"
+        text += f"{fraction:.6f}".rstrip("0")[1:]  # ".5"
     return text
 
 

@@ -21,10 +21,10 @@ class WedgeError(UsdHairError):
 
 @dataclass
 class Setting:
-    text: str            # as given, for labels and errors
-    name: str            # the attribute name
-    prim: str | None     # the prim path it names, or None: every prim with the attribute
-    values: list         # the raw value texts
+    text: str  # as given, for labels and errors
+    name: str  # the attribute name
+    prim: str | None  # the prim path it names, or None: every prim with the attribute
+    values: list  # the raw value texts
 
 
 def parse_set(text: str, prim: str | None = None) -> Setting:
@@ -69,8 +69,10 @@ def apply_variant(stage, variant) -> list[str]:
             vset = sets.GetVariantSet(set_name)
             names = vset.GetVariantNames()
             if selection not in names:
-                raise WedgeError(f"{_file(stage)}:{prim.GetPath()}: variant set {set_name!r} has no "
-                                 f"variant {selection!r} (it has: {', '.join(names)})")
+                raise WedgeError(
+                    f"{_file(stage)}:{prim.GetPath()}: variant set {set_name!r} has no "
+                    f"variant {selection!r} (it has: {', '.join(names)})"
+                )
             vset.SetVariantSelection(selection)
             changed.append(str(prim.GetPath()))
     if not changed:
@@ -89,14 +91,16 @@ def _attributes(stage, setting):
             raise WedgeError(f"{_file(stage)}:{setting.prim}: no such prim (--set {setting.text!r})")
         attr = prim.GetAttribute(setting.name)
         if not attr:
-            raise WedgeError(f"{_file(stage)}:{setting.prim}: no attribute {setting.name!r} "
-                             f"(--set {setting.text!r})")
+            raise WedgeError(
+                f"{_file(stage)}:{setting.prim}: no attribute {setting.name!r} (--set {setting.text!r})"
+            )
         return [attr]
-    attrs = [prim.GetAttribute(setting.name) for prim in stage.Traverse()
-             if prim.HasAttribute(setting.name)]
+    attrs = [prim.GetAttribute(setting.name) for prim in stage.Traverse() if prim.HasAttribute(setting.name)]
     if not attrs:
-        raise WedgeError(f"{_file(stage)}: no prim has attribute {setting.name!r} "
-                         f"(--set {setting.text!r}; name one with --prim or /prim.attr)")
+        raise WedgeError(
+            f"{_file(stage)}: no prim has attribute {setting.name!r} "
+            f"(--set {setting.text!r}; name one with --prim or /prim.attr)"
+        )
     return attrs
 
 
@@ -119,8 +123,10 @@ def _convert(attr, text, setting):
         parts = [float(p) for p in text.replace("(", " ").replace(")", " ").split()]
         return python(*parts)
     except (ValueError, TypeError):
-        raise WedgeError(f"{_file(attr.GetStage())}:{where}: {str(type_name)!r} cannot take "
-                         f"{text!r} (--set {setting.text!r})") from None
+        raise WedgeError(
+            f"{_file(attr.GetStage())}:{where}: {str(type_name)!r} cannot take "
+            f"{text!r} (--set {setting.text!r})"
+        ) from None
 
 
 def plan(stage, settings, zip_values=False) -> list[list]:
@@ -131,14 +137,15 @@ def plan(stage, settings, zip_values=False) -> list[list]:
         attrs = _attributes(stage, setting)
         column = []
         for text in setting.values:
-            column.append([(attr, _convert(attr, text, setting), f"{setting.name}={text}")
-                           for attr in attrs])
+            column.append([(attr, _convert(attr, text, setting), f"{setting.name}={text}") for attr in attrs])
         columns.append(column)
     if zip_values:
         lengths = {len(c) for c in columns}
         if len(lengths) > 1:
-            raise WedgeError(f"--zip needs the same number of values in every --set, got "
-                             f"{', '.join(str(len(c)) for c in columns)}")
+            raise WedgeError(
+                f"--zip needs the same number of values in every --set, got "
+                f"{', '.join(str(len(c)) for c in columns)}"
+            )
         combos = zip(*columns)
     else:
         combos = itertools.product(*columns)
@@ -184,8 +191,9 @@ def contact_sheet(path, tiles, labels, *, columns=None, label_height=18):
         x, y = (k % columns) * w, (k // columns) * cell_h
         sheet.set_pixels(oiio.ROI(x, x + w, y, y + h, 0, 1, 0, 3), np.ascontiguousarray(tile, np.float32))
         size = max(8, label_height - 6)
-        if not oiio.ImageBufAlgo.render_text(sheet, x + 3, y + h + size, text, size,
-                                             textcolor=(1.0, 1.0, 1.0)):
+        if not oiio.ImageBufAlgo.render_text(
+            sheet, x + 3, y + h + size, text, size, textcolor=(1.0, 1.0, 1.0)
+        ):
             warning = f"{path}: labels not drawn ({sheet.geterror() or 'no font'})"
     file = output.display_file(path, sheet.get_pixels(oiio.FLOAT))
     publish.write_file(file.target, file.write, suffix=file.suffix, verify=file.verify)

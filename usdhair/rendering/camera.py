@@ -27,10 +27,10 @@ _R2 = np.array([1.0 / _PLASTIC, 1.0 / (_PLASTIC * _PLASTIC)])
 
 @dataclass
 class RayBatch:
-    origins: np.ndarray      # (P, 3) float32, world
-    directions: np.ndarray   # (P, 3) float32, unit, world
-    tnear: np.ndarray        # (P,) float32, clipping range along the ray
-    tfar: np.ndarray         # (P,) float32
+    origins: np.ndarray  # (P, 3) float32, world
+    directions: np.ndarray  # (P, 3) float32, unit, world
+    tnear: np.ndarray  # (P,) float32, clipping range along the ray
+    tfar: np.ndarray  # (P,) float32
     depth_scale: np.ndarray  # (P,) float32: camera-space depth = t * depth_scale
     pixels: np.ndarray = None  # (P,) int64 row-major index of each ray's pixel in the full image
 
@@ -39,10 +39,10 @@ class RayBatch:
 class CameraModel:
     """Everything needed to turn pixel coordinates into world rays."""
 
-    to_world: np.ndarray          # (4, 4) float64, column-vector convention
+    to_world: np.ndarray  # (4, 4) float64, column-vector convention
     orthographic: bool
-    half_width: float             # film half extents after conforming, in focal-length units
-    half_height: float            # (perspective) or in scene units (orthographic)
+    half_width: float  # film half extents after conforming, in focal-length units
+    half_height: float  # (perspective) or in scene units (orthographic)
     offset_x: float
     offset_y: float
     near: float
@@ -91,8 +91,10 @@ class CameraModel:
         if self.window is None:
             return np.arange(self.width * self.height, dtype=np.int64)
         x0, y0, x1, y1 = self.window
-        return (np.arange(y0, y1, dtype=np.int64)[:, None] * self.width
-                + np.arange(x0, x1, dtype=np.int64)[None, :]).ravel()
+        return (
+            np.arange(y0, y1, dtype=np.int64)[:, None] * self.width
+            + np.arange(x0, x1, dtype=np.int64)[None, :]
+        ).ravel()
 
     def pixel_offsets(self, sample_index: int, spp: int, seed: int) -> np.ndarray:
         """(P, 2) sub-pixel positions in [0, 1)² for one sample pass, stratified (drawn for

@@ -16,7 +16,7 @@ class RenderDelegate:
         self.curve_shape = curve_shape
         self.shadow_ribbons = False
         self.embree = None
-        self._curve_geometry = {}   # prim path -> geom id
+        self._curve_geometry = {}  # prim path -> geom id
         self.triangle_color = np.zeros((0, 3), np.float32)
 
     def populate(self, scene) -> None:
@@ -29,8 +29,14 @@ class RenderDelegate:
         for batch in scene.curves:
             if len(batch.segment_index) == 0:
                 continue
-            gid = self.embree.add_curves(batch.points, batch.radii, batch.segment_index,
-                                         batch.basis, self.curve_shape, batch.segment_item)
+            gid = self.embree.add_curves(
+                batch.points,
+                batch.radii,
+                batch.segment_index,
+                batch.basis,
+                self.curve_shape,
+                batch.segment_item,
+            )
             self._curve_geometry[batch.prim_path] = gid
         colors = []
         for mesh in scene.meshes:
@@ -39,8 +45,9 @@ class RenderDelegate:
             items = np.arange(mesh.tri_offset, mesh.tri_offset + len(mesh.indices), dtype=np.int32)
             self.embree.add_triangles(mesh.vertices, mesh.indices, items)
             colors.append(mesh.color)
-        self.triangle_color = (np.concatenate(colors).astype(np.float32) if colors
-                               else np.zeros((0, 3), np.float32))
+        self.triangle_color = (
+            np.concatenate(colors).astype(np.float32) if colors else np.zeros((0, 3), np.float32)
+        )
         self.embree.commit()
 
     def ensure_shadow_ribbons(self) -> None:

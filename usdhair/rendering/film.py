@@ -13,10 +13,14 @@ import numpy as np
 
 # Canonical order of every component a model can produce (EXR layer order).
 COMPONENTS = (
-    "specular", "transmission", "subspecular", "glints",
-    "volumeDiffuse", "volumeTransmission",
-    "residual",   # physical model: light after more than two internal reflections
-    "diffuse",    # Kajiya-Kay diffuse and Lambert meshes
+    "specular",
+    "transmission",
+    "subspecular",
+    "glints",
+    "volumeDiffuse",
+    "volumeTransmission",
+    "residual",  # physical model: light after more than two internal reflections
+    "diffuse",  # Kajiya-Kay diffuse and Lambert meshes
 )
 BEAUTY = "beauty"
 DEPTH = "depth"
@@ -70,8 +74,10 @@ class Film:
         alpha = self.coverage * scale
         beauty = np.concatenate([rgb, alpha[:, None]], axis=1)
         depth = np.where(np.isfinite(self.depth), self.depth, 0.0)
-        out = {BEAUTY: beauty.reshape(h, w, 4).astype(np.float32),
-               DEPTH: depth.reshape(h, w, 1).astype(np.float32)}
+        out = {
+            BEAUTY: beauty.reshape(h, w, 4).astype(np.float32),
+            DEPTH: depth.reshape(h, w, 1).astype(np.float32),
+        }
         wanted = COMPONENTS if aovs is None else [a for a in COMPONENTS if a in set(aovs)]
         for name in wanted:
             out[name] = comps[name].reshape(h, w, 3).astype(np.float32)

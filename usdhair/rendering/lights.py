@@ -43,18 +43,18 @@ INFINITE = np.float32(1e30)
 
 @dataclass
 class LightTable:
-    kinds: np.ndarray      # (L,) int32
-    radiance: np.ndarray   # (L, 3) float32, emitted radiance after normalization
-    frames: np.ndarray     # (L, 4, 3) float32: position, world X, Y, Z axes (with scale)
-    sizes: np.ndarray      # (L, 3) float32: distant (cos half angle, solid angle, delta?),
+    kinds: np.ndarray  # (L,) int32
+    radiance: np.ndarray  # (L, 3) float32, emitted radiance after normalization
+    frames: np.ndarray  # (L, 4, 3) float32: position, world X, Y, Z axes (with scale)
+    sizes: np.ndarray  # (L, 3) float32: distant (cos half angle, solid angle, delta?),
     #                        sphere (radius,), rect (width, height), disk (radius,)
     tex_index: np.ndarray  # (L,) int32 row into the texture atlas, -1 without texture
-    tex_pixels: np.ndarray     # (sum of texels, 3) float32, every dome texture concatenated
-    tex_offsets: np.ndarray    # (T, 3) int64: first texel, width, height
-    tex_cdf_rows: np.ndarray   # (sum of rows,) float64 marginal CDF over rows, per texture
-    tex_cdf_cols: np.ndarray   # (sum of texels,) float64 conditional CDF over columns
+    tex_pixels: np.ndarray  # (sum of texels, 3) float32, every dome texture concatenated
+    tex_offsets: np.ndarray  # (T, 3) int64: first texel, width, height
+    tex_cdf_rows: np.ndarray  # (sum of rows,) float64 marginal CDF over rows, per texture
+    tex_cdf_cols: np.ndarray  # (sum of texels,) float64 conditional CDF over columns
     tex_row_offsets: np.ndarray  # (T,) int64 first row of each texture in tex_cdf_rows
-    tex_total: np.ndarray      # (T,) float64 integral of the sampling density's luminance
+    tex_total: np.ndarray  # (T,) float64 integral of the sampling density's luminance
     paths: list
 
     def __len__(self):
@@ -65,11 +65,11 @@ class OneLight(NamedTuple):
     """One light of a LightTable as the numba samplers read it (``sample_one``, ``hit_one``)."""
 
     kind: int
-    radiance: np.ndarray     # (3,) float32
-    frame: np.ndarray        # (4, 3) float32
-    size: np.ndarray         # (3,) float32
-    tex: int                 # row into the texture atlas, -1 without texture
-    tex_pixels: np.ndarray   # the table's whole atlas (every light shares it)
+    radiance: np.ndarray  # (3,) float32
+    frame: np.ndarray  # (4, 3) float32
+    size: np.ndarray  # (3,) float32
+    tex: int  # row into the texture atlas, -1 without texture
+    tex_pixels: np.ndarray  # the table's whole atlas (every light shares it)
     tex_offsets: np.ndarray
     cdf_rows: np.ndarray
     cdf_cols: np.ndarray
@@ -79,9 +79,19 @@ class OneLight(NamedTuple):
 
 def one_light(table: LightTable, index: int) -> OneLight:
     """Light ``index`` of ``table`` for a numba kernel."""
-    return OneLight(int(table.kinds[index]), table.radiance[index], table.frames[index], table.sizes[index],
-                    int(table.tex_index[index]), table.tex_pixels, table.tex_offsets, table.tex_cdf_rows,
-                    table.tex_cdf_cols, table.tex_row_offsets, table.tex_total)
+    return OneLight(
+        int(table.kinds[index]),
+        table.radiance[index],
+        table.frames[index],
+        table.sizes[index],
+        int(table.tex_index[index]),
+        table.tex_pixels,
+        table.tex_offsets,
+        table.tex_cdf_rows,
+        table.tex_cdf_cols,
+        table.tex_row_offsets,
+        table.tex_total,
+    )
 
 
 def _luminance(rgb):
@@ -131,7 +141,7 @@ def build_light_table(lights, textures=None) -> LightTable:
             half = math.radians(max(float(light.angle), 0.0)) * 0.5
             solid = 2.0 * math.pi * (1.0 - math.cos(half))
             if half < 1e-6:
-                sizes[i] = (1.0, 0.0, 1.0)          # delta light: radiance is the irradiance
+                sizes[i] = (1.0, 0.0, 1.0)  # delta light: radiance is the irradiance
             else:
                 sizes[i] = (math.cos(half), solid, 0.0)
                 if light.normalize:
@@ -169,17 +179,25 @@ def build_light_table(lights, textures=None) -> LightTable:
             texel_base += w * h
             row_base += h
         radiance[i] = rad
+
     def cat(parts, dtype, width=None):
         if parts:
             return np.ascontiguousarray(np.concatenate(parts), dtype=dtype)
         shape = (0,) if width is None else (0, width)
         return np.zeros(shape, dtype)
+
     return LightTable(
-        kinds=kinds, radiance=radiance, frames=frames, sizes=sizes, tex_index=tex_index,
+        kinds=kinds,
+        radiance=radiance,
+        frames=frames,
+        sizes=sizes,
+        tex_index=tex_index,
         tex_pixels=cat(atlas, np.float32, 3),
         tex_offsets=np.array(offsets, np.int64).reshape(-1, 3),
-        tex_cdf_rows=cat(cdf_rows, np.float64), tex_cdf_cols=cat(cdf_cols, np.float64),
-        tex_row_offsets=np.array(row_offsets, np.int64), tex_total=np.array(totals, np.float64),
+        tex_cdf_rows=cat(cdf_rows, np.float64),
+        tex_cdf_cols=cat(cdf_cols, np.float64),
+        tex_row_offsets=np.array(row_offsets, np.int64),
+        tex_total=np.array(totals, np.float64),
         paths=[light.prim_path for light in lights],
     )
 
@@ -467,8 +485,16 @@ def hit_one(light, px, py, pz, wx, wy, wz, out_le):
 @njit(cache=True, parallel=True)
 def _hit_batch(light, points, directions, le, dist, pdf):
     for k in prange(points.shape[0]):
-        dist[k], pdf[k] = hit_one(light, points[k, 0], points[k, 1], points[k, 2], directions[k, 0],
-                                  directions[k, 1], directions[k, 2], le[k])
+        dist[k], pdf[k] = hit_one(
+            light,
+            points[k, 0],
+            points[k, 1],
+            points[k, 2],
+            directions[k, 0],
+            directions[k, 1],
+            directions[k, 2],
+            le[k],
+        )
 
 
 def intersect_light(table: LightTable, index: int, points: np.ndarray, directions: np.ndarray):
@@ -482,8 +508,14 @@ def intersect_light(table: LightTable, index: int, points: np.ndarray, direction
     dist = np.zeros(k)
     pdf = np.zeros(k)
     if k:
-        _hit_batch(one_light(table, index), np.ascontiguousarray(points, np.float64),
-                   np.ascontiguousarray(directions, np.float64), le, dist, pdf)
+        _hit_batch(
+            one_light(table, index),
+            np.ascontiguousarray(points, np.float64),
+            np.ascontiguousarray(directions, np.float64),
+            le,
+            dist,
+            pdf,
+        )
     return le, dist, pdf
 
 
@@ -520,8 +552,9 @@ def mis_eligible(table: LightTable, index: int) -> bool:
 @njit(cache=True, parallel=True)
 def _sample_batch(light, points, u, wi, dist, weight):
     for k in prange(points.shape[0]):
-        dist[k] = sample_one(light, points[k, 0], points[k, 1], points[k, 2], u[k, 0], u[k, 1], wi[k],
-                             weight[k])
+        dist[k] = sample_one(
+            light, points[k, 0], points[k, 1], points[k, 2], u[k, 0], u[k, 1], wi[k], weight[k]
+        )
 
 
 def sample_light(table: LightTable, index: int, points: np.ndarray, u: np.ndarray):
@@ -531,6 +564,12 @@ def sample_light(table: LightTable, index: int, points: np.ndarray, u: np.ndarra
     dist = np.zeros(k, np.float32)
     weight = np.zeros((k, 3), np.float32)
     if k:
-        _sample_batch(one_light(table, index), np.ascontiguousarray(points, np.float32),
-                      np.ascontiguousarray(u, np.float64), wi, dist, weight)
+        _sample_batch(
+            one_light(table, index),
+            np.ascontiguousarray(points, np.float32),
+            np.ascontiguousarray(u, np.float64),
+            wi,
+            dist,
+            weight,
+        )
     return wi, dist, weight

@@ -6,7 +6,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-
 # Multiple-scattering estimators of the artist model under the default integrator:
 # 'dual' Zinke's dual scattering (usdhair.shading.dual), 'transport' tabulated transport
 # per parameter set (usdhair.shading.ms_tables, ms_transport).
@@ -17,17 +16,17 @@ MS_METHODS = ("dual", "transport")
 class RenderOptions:
     spp: int = 4
     seed: int = 0
-    resolution: tuple | None = None     # (width, height); None: render settings, else 640x480
-    camera: str | None = None           # camera prim path; None: render settings camera
-    aovs: list | None = None            # component layers to write; None: RenderVars, else all
-    time: float | None = None           # USD time code; None: the default time
-    curve_shape: str = "round"          # 'round' tubes or 'flat' ray-facing ribbons
-    skip_invalid: bool = False          # render a stage with validation errors anyway
+    resolution: tuple | None = None  # (width, height); None: render settings, else 640x480
+    camera: str | None = None  # camera prim path; None: render settings camera
+    aovs: list | None = None  # component layers to write; None: RenderVars, else all
+    time: float | None = None  # USD time code; None: the default time
+    curve_shape: str = "round"  # 'round' tubes or 'flat' ray-facing ribbons
+    skip_invalid: bool = False  # render a stage with validation errors anyway
     validate: bool = True
-    progress: object = None             # callable(done, total) or None
-    shadows: str = "ribbons"            # shadow method (usdhair.embree.shadows.METHODS, docs/shadows.md)
-    dual_tables: object = None          # shading.dual.TableSettings to measure table convergence; None: defaults
-    ms: str = "dual"                    # artist multiple-scattering estimator (MS_METHODS, docs/multiple_scattering.md)
+    progress: object = None  # callable(done, total) or None
+    shadows: str = "ribbons"  # shadow method (usdhair.embree.shadows.METHODS, docs/shadows.md)
+    dual_tables: object = None  # shading.dual.TableSettings to measure table convergence; None: defaults
+    ms: str = "dual"  # artist multiple-scattering estimator (MS_METHODS, docs/multiple_scattering.md)
 
     def __post_init__(self):
         if self.spp < 1:
@@ -55,8 +54,8 @@ class Stats:
     phases: dict = field(default_factory=dict)
     camera_rays: int = 0
     shadow_rays: int = 0
-    bounce_rays: int = 0          # path tracer: continuation rays traced
-    max_throughput: float = 0.0   # path tracer: largest path throughput after Russian roulette
+    bounce_rays: int = 0  # path tracer: continuation rays traced
+    max_throughput: float = 0.0  # path tracer: largest path throughput after Russian roulette
 
     def add(self, phase, seconds):
         self.phases[phase] = self.phases.get(phase, 0.0) + seconds

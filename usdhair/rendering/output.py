@@ -48,6 +48,7 @@ _DEFAULT_CONFIG_URI = "ocio://default"
 
 # --------------------------------------------------------------------------- EXR
 
+
 def exr_channel_names(aovs: Mapping[str, np.ndarray]) -> list[str]:
     """The EXR channel names :func:`write_exr` produces for ``aovs``, in the order
     handed to OpenImageIO (OpenEXR itself stores the layers after R G B A Z sorted by
@@ -58,9 +59,14 @@ def exr_channel_names(aovs: Mapping[str, np.ndarray]) -> list[str]:
     return names
 
 
-def write_exr(path: str | os.PathLike, aovs: Mapping[str, np.ndarray],
-              metadata: Mapping[str, str | float | int] | None = None,
-              *, half: bool = False, compression: str = "zip") -> None:
+def write_exr(
+    path: str | os.PathLike,
+    aovs: Mapping[str, np.ndarray],
+    metadata: Mapping[str, str | float | int] | None = None,
+    *,
+    half: bool = False,
+    compression: str = "zip",
+) -> None:
     """Write ``aovs`` (layer name -> (H, W, C) array) as one multi-channel scanline EXR.
 
     ``half=True`` stores 16-bit floats instead of float32. Raises :class:`OutputError`
@@ -71,9 +77,14 @@ def write_exr(path: str | os.PathLike, aovs: Mapping[str, np.ndarray],
     publish.write_file(file.target, file.write, suffix=file.suffix, verify=file.verify)
 
 
-def exr_file(path: str | os.PathLike, aovs: Mapping[str, np.ndarray],
-             metadata: Mapping[str, str | float | int] | None = None,
-             *, half: bool = False, compression: str = "zip") -> publish.FileWrite:
+def exr_file(
+    path: str | os.PathLike,
+    aovs: Mapping[str, np.ndarray],
+    metadata: Mapping[str, str | float | int] | None = None,
+    *,
+    half: bool = False,
+    compression: str = "zip",
+) -> publish.FileWrite:
     """The EXR :func:`write_exr` writes, as a file to publish (with other files)."""
     path = os.fspath(path)
     pixels, names = _pack_layers(path, aovs)
@@ -89,8 +100,9 @@ def exr_file(path: str | os.PathLike, aovs: Mapping[str, np.ndarray],
     for key, value in (metadata or {}).items():
         spec.attribute(key, _header_value(path, key, value))
 
-    return publish.FileWrite(path, lambda tmp: _oiio_write(tmp, spec, pixels), ".exr",
-                             lambda tmp: _oiio_verify(tmp, spec))
+    return publish.FileWrite(
+        path, lambda tmp: _oiio_write(tmp, spec, pixels), ".exr", lambda tmp: _oiio_verify(tmp, spec)
+    )
 
 
 def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -120,8 +132,7 @@ def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
             return [i for _, i in sorted(zip((rank[s] for s in suffix), indices))]
         return indices
 
-    return {layer: np.ascontiguousarray(pixels[..., order(layer, idx)])
-            for layer, idx in groups.items()}
+    return {layer: np.ascontiguousarray(pixels[..., order(layer, idx)]) for layer, idx in groups.items()}
 
 
 def read_exr_metadata(path: str | os.PathLike) -> dict[str, object]:
@@ -158,13 +169,13 @@ def _pack_layers(path: str, aovs: Mapping[str, np.ndarray]) -> tuple[np.ndarray,
         if data.ndim == 2 and len(channels) == 1:
             data = data[..., None]
         if data.ndim != 3 or data.shape[2] != len(channels):
-            raise OutputError(path, f"layer {layer!r} has shape {data.shape}, "
-                                    f"expected (H, W, {len(channels)})")
+            raise OutputError(
+                path, f"layer {layer!r} has shape {data.shape}, expected (H, W, {len(channels)})"
+            )
         if size is None:
             size = data.shape[:2]
         elif data.shape[:2] != size:
-            raise OutputError(path, f"layer {layer!r} is {data.shape[:2]}, "
-                                    f"other layers are {size}")
+            raise OutputError(path, f"layer {layer!r} is {data.shape[:2]}, other layers are {size}")
         if 0 in data.shape:
             raise OutputError(path, f"layer {layer!r} is empty")
         arrays.append(data.astype(np.float32, copy=False))
@@ -185,6 +196,7 @@ def _header_value(path: str, key: str, value) -> str | float | int:
 
 
 # --------------------------------------------------------------------------- preview
+
 
 def load_ocio_config(config: ocio.Config | str | os.PathLike | None = None) -> ocio.Config:
     """The OCIO config to use: ``config`` (object, file path or ``ocio://`` URI),
@@ -213,9 +225,13 @@ def working_space(config=None) -> str | None:
     return None
 
 
-def display_transform(rgb_linear: np.ndarray, config=None, display: str | None = None,
-                      view: str | None = None, source_colorspace: str | None = None
-                      ) -> np.ndarray:
+def display_transform(
+    rgb_linear: np.ndarray,
+    config=None,
+    display: str | None = None,
+    view: str | None = None,
+    source_colorspace: str | None = None,
+) -> np.ndarray:
     """Apply an OCIO display view to (..., 3) scene-linear values; returns float32
     display code values (not clipped)."""
     cfg = load_ocio_config(config)
@@ -233,10 +249,15 @@ def display_transform(rgb_linear: np.ndarray, config=None, display: str | None =
     return values.reshape(np.shape(rgb_linear))
 
 
-def write_preview(path: str | os.PathLike, rgb_linear: np.ndarray,
-                  alpha: np.ndarray | None = None, config=None,
-                  display: str | None = None, view: str | None = None,
-                  source_colorspace: str | None = None) -> None:
+def write_preview(
+    path: str | os.PathLike,
+    rgb_linear: np.ndarray,
+    alpha: np.ndarray | None = None,
+    config=None,
+    display: str | None = None,
+    view: str | None = None,
+    source_colorspace: str | None = None,
+) -> None:
     """Write an 8-bit PNG of ``rgb_linear`` (H, W, 3) through an OCIO display view.
 
     ``rgb_linear`` is premultiplied (like the beauty AOV). With ``alpha`` (H, W) or
@@ -248,10 +269,15 @@ def write_preview(path: str | os.PathLike, rgb_linear: np.ndarray,
     publish.write_file(file.target, file.write, suffix=file.suffix, verify=file.verify)
 
 
-def preview_file(path: str | os.PathLike, rgb_linear: np.ndarray,
-                 alpha: np.ndarray | None = None, config=None,
-                 display: str | None = None, view: str | None = None,
-                 source_colorspace: str | None = None) -> publish.FileWrite:
+def preview_file(
+    path: str | os.PathLike,
+    rgb_linear: np.ndarray,
+    alpha: np.ndarray | None = None,
+    config=None,
+    display: str | None = None,
+    view: str | None = None,
+    source_colorspace: str | None = None,
+) -> publish.FileWrite:
     """The PNG :func:`write_preview` writes, as a file to publish (with other files)."""
     path = os.fspath(path)
     rgb = np.asarray(rgb_linear, dtype=np.float32)
@@ -274,8 +300,9 @@ def preview_file(path: str | os.PathLike, rgb_linear: np.ndarray,
     return display_file(path, np.concatenate(channels, axis=2), has_alpha=alpha is not None)
 
 
-def display_file(path: str | os.PathLike, values: np.ndarray, *,
-                 has_alpha: bool = False) -> publish.FileWrite:
+def display_file(
+    path: str | os.PathLike, values: np.ndarray, *, has_alpha: bool = False
+) -> publish.FileWrite:
     """An 8-bit PNG of display values (H, W, C) in [0, 1] (a preview, a contact sheet), as
     a file to publish; ``has_alpha``: the last channel is alpha."""
     path = os.fspath(path)
@@ -284,8 +311,9 @@ def display_file(path: str | os.PathLike, values: np.ndarray, *,
     spec = oiio.ImageSpec(width, height, nchannels, oiio.UINT8)
     if has_alpha:
         spec.alpha_channel = nchannels - 1
-    return publish.FileWrite(path, lambda tmp: _oiio_write(tmp, spec, pixels), ".png",
-                             lambda tmp: _oiio_verify(tmp, spec))
+    return publish.FileWrite(
+        path, lambda tmp: _oiio_write(tmp, spec, pixels), ".png", lambda tmp: _oiio_verify(tmp, spec)
+    )
 
 
 def _quantize_8bit(values: np.ndarray) -> np.ndarray:
@@ -293,6 +321,7 @@ def _quantize_8bit(values: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- files
+
 
 def _oiio_write(filename: str, spec: oiio.ImageSpec, pixels: np.ndarray) -> None:
     out = oiio.ImageOutput.create(filename)
@@ -318,8 +347,10 @@ def _oiio_verify(filename: str, spec: oiio.ImageSpec) -> None:
     try:
         got = inp.spec()
         if (got.width, got.height, got.nchannels) != (spec.width, spec.height, spec.nchannels):
-            raise RuntimeError(f"the written file reads back as {got.width}x{got.height}x{got.nchannels}, "
-                               f"not {spec.width}x{spec.height}x{spec.nchannels}")
+            raise RuntimeError(
+                f"the written file reads back as {got.width}x{got.height}x{got.nchannels}, "
+                f"not {spec.width}x{spec.height}x{spec.nchannels}"
+            )
         pixels = inp.read_image(spec.format)
         if pixels is None or inp.has_error:
             raise RuntimeError(f"the written pixels do not read back ({' '.join(inp.geterror().split())})")

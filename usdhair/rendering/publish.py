@@ -81,6 +81,7 @@ class Published(NamedTuple):
 
 # --------------------------------------------------------------------------- checks
 
+
 def check_target(path: str, *, suffixes: Sequence[str] = ()) -> None:
     """Raise OutputError before any work is spent when ``path`` cannot be published: a
     wrong suffix, a directory, a directory that cannot be created, written, or that takes
@@ -108,8 +109,11 @@ def _probe_removal(path: str, directory: str) -> None:
     try:
         os.unlink(probe)
     except OSError as error:
-        raise OutputError(path, f"{directory!r} takes new files but does not let them be removed "
-                                f"({error.strerror}); the empty file {probe!r} is left there") from None
+        raise OutputError(
+            path,
+            f"{directory!r} takes new files but does not let them be removed "
+            f"({error.strerror}); the empty file {probe!r} is left there",
+        ) from None
 
 
 def refuse_inputs(path: str, inputs: Sequence[str], what: str) -> None:
@@ -117,7 +121,9 @@ def refuse_inputs(path: str, inputs: Sequence[str], what: str) -> None:
     textures, another output): writing ``what`` there would destroy it."""
     for source in inputs:
         if source and _same_file(path, source):
-            raise OutputError(path, f"the {what} would overwrite {source!r}, an input or output of this render")
+            raise OutputError(
+                path, f"the {what} would overwrite {source!r}, an input or output of this render"
+            )
 
 
 def _same_file(a: str, b: str) -> bool:
@@ -136,6 +142,7 @@ def make_directory_for(path: str) -> None:
 
 
 # --------------------------------------------------------------------------- signals
+
 
 class _SignalGuard:
     """Turns the caught signals into :class:`Interrupted` while temporaries may be removed
@@ -197,8 +204,10 @@ def _signals_guarded():
 
 # --------------------------------------------------------------------------- writing
 
-def write_file(target: str, write: Callable[[str], None], *, suffix: str,
-               verify: Callable[[str], None] | None = None) -> None:
+
+def write_file(
+    target: str, write: Callable[[str], None], *, suffix: str, verify: Callable[[str], None] | None = None
+) -> None:
     """Publish one file (see the module docstring). Raises OutputError (nothing written,
     ``target`` untouched), WriteFailed (the write itself failed, ``target`` untouched) or
     Interrupted (``state`` says whether ``target`` was replaced)."""
@@ -260,7 +269,9 @@ def _temporary_beside(path: str, suffix: str) -> str:
     directory = os.path.dirname(os.path.abspath(path))
     try:
         # The suffix keeps a name format libraries recognise; the leading dot hides it.
-        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=f".part{suffix}", dir=directory)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{os.path.basename(path)}.", suffix=f".part{suffix}", dir=directory
+        )
     except FileNotFoundError:
         raise OutputError(path, f"directory {directory!r} does not exist") from None
     except OSError as error:

@@ -23,12 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usdhair.rendering import film as film_mod
-from usdhair.rendering import lights as lights_mod
 from usdhair.errors import SceneError, ValidationFailed
-from usdhair.rendering.options import RenderOptions, RenderResult, Stats
 from usdhair.integrators import checkpoint as checkpoint_mod
 from usdhair.integrators.direct import DirectIntegrator
+from usdhair.rendering import film as film_mod
+from usdhair.rendering import lights as lights_mod
+from usdhair.rendering.options import RenderOptions, RenderResult, Stats
 from usdhair.shading import models
 
 
@@ -41,13 +41,13 @@ class Prepared:
     lights: lights_mod.LightTable
     params: object
     triangle_color: np.ndarray
-    shading: models.ShadingTable    # per curve its shading model, per model its prepared data
-    curve_shadow_set: np.ndarray    # (n,) int32 row of af/beta2 tables a crossing of this curve reads
-    af_table: np.ndarray            # (m + 1, n_theta, 3) float32
+    shading: models.ShadingTable  # per curve its shading model, per model its prepared data
+    curve_shadow_set: np.ndarray  # (n,) int32 row of af/beta2 tables a crossing of this curve reads
+    af_table: np.ndarray  # (m + 1, n_theta, 3) float32
     beta2_table: np.ndarray
-    shadows: object = None          # shadow method (usdhair.embree.shadows), made by _prepare
-    ms_tables: object = None        # ms_tables.TransportTables of the dual sets (options.ms == 'transport')
-    ms_lines: object = None         # integrators.ms_lines.LightLines (options.ms == 'transport')
+    shadows: object = None  # shadow method (usdhair.embree.shadows), made by _prepare
+    ms_tables: object = None  # ms_tables.TransportTables of the dual sets (options.ms == 'transport')
+    ms_lines: object = None  # integrators.ms_lines.LightLines (options.ms == 'transport')
 
 
 def _is_shading_property(path) -> bool:
@@ -68,10 +68,10 @@ class RenderSession:
         self.warnings = []
         self._delegate = None
         self._prepared = None
-        self._model_cache = {}    # shading models' caches across commits (dual: its TableCache)
+        self._model_cache = {}  # shading models' caches across commits (dual: its TableCache)
         self._geometry_dirty = True
         self._params_dirty = True
-        self._synced_time = None     # options.time of the last geometry sync
+        self._synced_time = None  # options.time of the last geometry sync
         self._listener = Tf.Notice.Register(Usd.Notice.ObjectsChanged, self._on_objects_changed, stage)
         self.syncs = {"geometry": 0, "params": 0}
 
@@ -104,14 +104,17 @@ class RenderSession:
             return set()
         from usdhair.usd import validation as validate
 
-        findings = validate.check_stage(self.stage, time=self.options.time, stock=False,
-                                        for_render=True, ms_estimator=self.options.ms)
+        findings = validate.check_stage(
+            self.stage, time=self.options.time, stock=False, for_render=True, ms_estimator=self.options.ms
+        )
         self.findings = findings
         errors = [f for f in findings if f.severity == "error"]
         if errors and not self.options.skip_invalid:
             raise ValidationFailed(
-                f"{len(errors)} validation error(s); fix them or pass --skip-invalid", errors,
-                file=self.stage.GetRootLayer().identifier)
+                f"{len(errors)} validation error(s); fix them or pass --skip-invalid",
+                errors,
+                file=self.stage.GetRootLayer().identifier,
+            )
         skipped = validate.prims_to_skip(findings)
         for finding in findings:
             if finding.severity == "warning":  # shown, never blocking (usdhair validate: all)
@@ -128,14 +131,18 @@ class RenderSession:
 
         t0 = time.perf_counter()
         if self.options.time != self._synced_time:
-            self._geometry_dirty = True   # another frame: anything may be animated
+            self._geometry_dirty = True  # another frame: anything may be animated
         if self._geometry_dirty:
             self._synced_time = self.options.time
             self.warnings = []
             skipped = self._validate()
-            self.scene = scene_mod.extract_scene(self.stage, self._time(),
-                                                 camera_path=self.options.camera, skip=skipped,
-                                                 warnings=self.warnings)
+            self.scene = scene_mod.extract_scene(
+                self.stage,
+                self._time(),
+                camera_path=self.options.camera,
+                skip=skipped,
+                warnings=self.warnings,
+            )
             stats.add("sync", time.perf_counter() - t0)
             t1 = time.perf_counter()
             if self._delegate is None:
@@ -150,8 +157,9 @@ class RenderSession:
             # Validation ran at the geometry sync; edited values are clamped to the
             # schema's hard limits by params.py, with a warning each.
             self.warnings = [w for w in self.warnings if w.startswith(("skip-invalid", "validation"))]
-            self.scene.params = scene_mod.extract_params(self.stage, self.scene, self._time(),
-                                                         warnings=self.warnings)
+            self.scene.params = scene_mod.extract_params(
+                self.stage, self.scene, self._time(), warnings=self.warnings
+            )
             stats.add("sync", time.perf_counter() - t0)
             self.syncs["params"] += 1
             self._prepared = None
@@ -169,10 +177,15 @@ class RenderSession:
         curve_shadow_set, af_table, beta2_table = shading.crossing_tables()
         light_table = lights_mod.build_light_table(scene.lights)
         prepared = Prepared(
-            scene=scene, embree=self._delegate.embree,
+            scene=scene,
+            embree=self._delegate.embree,
             lights=light_table,
-            params=params, triangle_color=self._delegate.triangle_color, shading=shading,
-            curve_shadow_set=curve_shadow_set, af_table=af_table, beta2_table=beta2_table,
+            params=params,
+            triangle_color=self._delegate.triangle_color,
+            shading=shading,
+            curve_shadow_set=curve_shadow_set,
+            af_table=af_table,
+            beta2_table=beta2_table,
         )
         prepared.shadows = self._make_shadows(prepared, self.options.shadows)
         dual_data = shading.get("dual")
@@ -182,19 +195,27 @@ class RenderSession:
             from usdhair.shading import ms_tables
 
             prepared.ms_tables = ms_tables.build_tables(dual_data.tables, cache=ms_tables.SHARED_CACHE)
-            prepared.ms_lines = LightLines(self._delegate.embree, scene, light_table,
-                                           shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table))
+            prepared.ms_lines = LightLines(
+                self._delegate.embree,
+                scene,
+                light_table,
+                shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table),
+            )
         return prepared
 
     def _make_shadows(self, prepared, method, **method_options):
         from usdhair.embree import shadows as shadows_mod
 
         if shadows_mod.uses_ribbons(method) and self.options.curve_shape == "round":
-            self._delegate.ensure_shadow_ribbons()   # flat curves are ribbons already
+            self._delegate.ensure_shadow_ribbons()  # flat curves are ribbons already
         return shadows_mod.make_shadows(
-            method, prepared.embree, prepared.scene, prepared.lights,
+            method,
+            prepared.embree,
+            prepared.scene,
+            prepared.lights,
             shadows_mod.ShadowTables(prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table),
-            **method_options)
+            **method_options,
+        )
 
     def set_shadow_method(self, method: str, **method_options):
         """Trace the prepared frame's shadows with ``method`` and its options (e.g.
@@ -217,18 +238,21 @@ class RenderSession:
         self.sync(stats)
         scene = self.scene
         if scene.camera is None:
-            raise SceneError("no camera to render from (add a UsdGeom.Camera or pass --camera)",
-                             file=self.stage.GetRootLayer().identifier)
+            raise SceneError(
+                "no camera to render from (add a UsdGeom.Camera or pass --camera)",
+                file=self.stage.GetRootLayer().identifier,
+            )
         width, height = self.options.resolution or scene.settings.resolution
         from usdhair.usd.scene import MAX_PIXELS
 
         if self.options.resolution is None and width * height > MAX_PIXELS:
             raise SceneError(
-                f"({width}, {height}) is more than {MAX_PIXELS} pixels; pass a "
-                "smaller --resolution", file=self.stage.GetRootLayer().identifier,
-                prim=scene.settings.settings_path, attribute="resolution")
-        return CameraModel.from_scene_camera(scene.camera, width, height,
-                                             scene.settings.pixel_aspect_ratio)
+                f"({width}, {height}) is more than {MAX_PIXELS} pixels; pass a smaller --resolution",
+                file=self.stage.GetRootLayer().identifier,
+                prim=scene.settings.settings_path,
+                attribute="resolution",
+            )
+        return CameraModel.from_scene_camera(scene.camera, width, height, scene.settings.pixel_aspect_ratio)
 
     def finish_frame(self, film, stats: Stats, **summary) -> RenderResult:
         """The film's images (the component layers the options or RenderVars ask for)
@@ -238,16 +262,22 @@ class RenderSession:
         if aovs is None and scene.settings.aovs:
             aovs = [a for a in scene.settings.aovs if a not in film_mod.BEAUTY_ALIASES]
         stats_summary = {
-            "phases": stats.phases, "camera_rays": stats.camera_rays,
-            "shadow_rays": stats.shadow_rays, "spp": film.samples,
-            "resolution": [film.width, film.height], "curves": scene.n_curves,
-            "triangles": scene.n_triangles, "lights": len(scene.lights),
-            "syncs": dict(self.syncs), "warnings": list(self.warnings),
+            "phases": stats.phases,
+            "camera_rays": stats.camera_rays,
+            "shadow_rays": stats.shadow_rays,
+            "spp": film.samples,
+            "resolution": [film.width, film.height],
+            "curves": scene.n_curves,
+            "triangles": scene.n_triangles,
+            "lights": len(scene.lights),
+            "syncs": dict(self.syncs),
+            "warnings": list(self.warnings),
         }
         return RenderResult(film.images(aovs), {**stats_summary, **summary})
 
-    def render(self, integrator=None, *, spp=None, checkpoint=None, resume=False,
-               checkpoint_every=0) -> RenderResult:
+    def render(
+        self, integrator=None, *, spp=None, checkpoint=None, resume=False, checkpoint_every=0
+    ) -> RenderResult:
         """Render the frame with ``integrator`` (``usdhair.integrators.base.Integrator``;
         default: the dual-scattering ``DirectIntegrator``).
 
@@ -266,14 +296,17 @@ class RenderSession:
         film = None
         if checkpoint is not None:
             options = self.options
-            expected = {"integrator": integrator.name, "seed": int(options.seed),
-                        "resolution": [int(width), int(height)], "curve_shape": options.curve_shape,
-                        **integrator.settings()}
+            expected = {
+                "integrator": integrator.name,
+                "seed": int(options.seed),
+                "resolution": [int(width), int(height)],
+                "curve_shape": options.curve_shape,
+                **integrator.settings(),
+            }
             meta = {**expected, "camera": options.camera, "time": options.time}
             if resume and os.path.exists(checkpoint):
                 film, saved = checkpoint_mod.load_checkpoint(checkpoint)
-                checkpoint_mod.check_compatible(checkpoint, saved, expected,
-                                                integrator.checkpoint_defaults())
+                checkpoint_mod.check_compatible(checkpoint, saved, expected, integrator.checkpoint_defaults())
         if film is None:
             film = film_mod.Film(width, height)
         t0 = time.perf_counter()
@@ -312,7 +345,10 @@ def render(stage_or_path, **options) -> RenderResult:
     The result's ``stats`` holds timings per phase and ray counts."""
     from usdhair.usd.scene import open_stage
 
-    stage = open_stage(stage_or_path) if isinstance(stage_or_path, (str, bytes)) or hasattr(
-        stage_or_path, "__fspath__") else stage_or_path
+    stage = (
+        open_stage(stage_or_path)
+        if isinstance(stage_or_path, (str, bytes)) or hasattr(stage_or_path, "__fspath__")
+        else stage_or_path
+    )
     with RenderSession(stage, RenderOptions(**options)) as session:
         return session.render()

@@ -49,8 +49,15 @@ from usdhair.integrators.sampling import sample_truncated_normal, truncated_mass
 from usdhair.shading import layout as L
 from usdhair.shading.frame import fiber_angles
 from usdhair.shading.interface import PathKernels, ShadingModel
-from usdhair.shading.lobes import (COS2_THETA_D_FLOOR, PI, SQRT_TWO_PI, floored_width, g_unit_height,
-                                   inv_cos2_theta_d, wrap_angle)
+from usdhair.shading.lobes import (
+    COS2_THETA_D_FLOOR,
+    PI,
+    SQRT_TWO_PI,
+    floored_width,
+    g_unit_height,
+    inv_cos2_theta_d,
+    wrap_angle,
+)
 
 COMPONENT_NAMES = ("specular", "transmission", "subspecular", "glints")
 # The glint pattern is part of the look, not of the sampling: renderers hash strands with
@@ -65,6 +72,7 @@ N_COMPONENTS = 4
 # Per lobe: first color column and scale column.
 _COLOR_COLUMN = np.array([L.R_COLOR, L.TT_COLOR, L.TRT_COLOR, L.G_COLOR], dtype=np.int64)
 _SCALE_COLUMN = np.array([L.R_SCALE, L.TT_SCALE, L.TRT_SCALE, L.G_SCALE], dtype=np.int64)
+
 
 @njit(cache=True, fastmath=False)
 def glint_shift(curve_index, seed, variation):
@@ -140,7 +148,6 @@ def eval_total(theta_i, theta_r, phi, p, glint_shift, out):
             out[c] += lobe_weight(p, lobe, c) * shape
 
 
-
 @njit(cache=True, fastmath=False, parallel=True)
 def shade_kernel(wi, wr, tangent, curve, single, seed):
     """Unchecked batch kernel behind ``shade`` (callable from other numba code)."""
@@ -178,6 +185,7 @@ def shade(wi, wr, tangent, curve, single, seed):
     if k_count and (curve.min() < 0 or curve.max() >= single.shape[0]):
         raise IndexError("curve index out of range of the single-scattering array")
     return shade_kernel(wi, wr, tangent, curve, single, np.int64(seed))
+
 
 # --- sampling the normalized set f′s_norm = f′s / max_rgb ρ(θi) ------------------------------
 # What the path tracer continues artist paths with (usdhair.shading.dual's model; ρ from the
@@ -257,8 +265,9 @@ def artist_lobe_table(p, shift, theta_r, rho_table, set_index, prob, mass):
         alpha, beta = lobe_offset_width(p, x)
         center = 2.0 * alpha - theta_r
         width = 2.0 * beta
-        m_theta = width * SQRT_TWO_PI * truncated_mass((-HALF_PI - center) / width,
-                                                      (HALF_PI - center) / width)
+        m_theta = (
+            width * SQRT_TWO_PI * truncated_mass((-HALF_PI - center) / width, (HALF_PI - center) / width)
+        )
         mass[x] = m_theta * _azimuthal_mass(p, x, shift)
         w = max(lobe_weight(p, x, 0), lobe_weight(p, x, 1), lobe_weight(p, x, 2))
         prob[x] = 0.0
@@ -398,8 +407,20 @@ def artist_sample_kernel(wr, tangent, rows, shifts, rho_table, sets, u):
     weight = np.empty((k_count, 3))
     angles = np.empty((k_count, 3))
     for k in prange(k_count):
-        d, ti, tr, ph = artist_sample(wr[k], tangent[k], rows[k], shifts[k], rho_table, sets[k],
-                                      u[k, 0], u[k, 1], u[k, 2], u[k, 3], wi[k], weight[k])
+        d, ti, tr, ph = artist_sample(
+            wr[k],
+            tangent[k],
+            rows[k],
+            shifts[k],
+            rho_table,
+            sets[k],
+            u[k, 0],
+            u[k, 1],
+            u[k, 2],
+            u[k, 3],
+            wi[k],
+            weight[k],
+        )
         density[k] = d
         angles[k, 0] = ti
         angles[k, 1] = tr
@@ -441,8 +462,9 @@ def norm_eval_kernel(set_rows, rho_table, curve_set, curve, wi, wr, tangent, see
         s = curve_set[curve[k]]
         p = set_rows[s]
         theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
-        artist_norm_eval(theta_i, theta_r, phi, p, glint_shift(curve[k], seed, p[L.G_VARIATION]),
-                         rho_table, s, out[k])
+        artist_norm_eval(
+            theta_i, theta_r, phi, p, glint_shift(curve[k], seed, p[L.G_VARIATION]), rho_table, s, out[k]
+        )
     return out
 
 
@@ -457,8 +479,20 @@ def norm_sample_kernel(set_rows, rho_table, curve_set, curve, wr, tangent, u, se
     for k in prange(k_count):
         s = curve_set[curve[k]]
         p = set_rows[s]
-        d, _, _, phi = artist_sample(wr[k], tangent[k], p, glint_shift(curve[k], seed, p[L.G_VARIATION]),
-                                     rho_table, s, u[k, 0], u[k, 1], u[k, 2], u[k, 3], wi[k], weight[k])
+        d, _, _, phi = artist_sample(
+            wr[k],
+            tangent[k],
+            p,
+            glint_shift(curve[k], seed, p[L.G_VARIATION]),
+            rho_table,
+            s,
+            u[k, 0],
+            u[k, 1],
+            u[k, 2],
+            u[k, 3],
+            wi[k],
+            weight[k],
+        )
         backward[k] = abs(phi) < HALF_PI
         density[k] = d
     return wi, weight, density, backward
@@ -471,14 +505,15 @@ def norm_pdf_kernel(set_rows, rho_table, curve_set, curve, wi, wr, tangent, seed
     for k in prange(wi.shape[0]):
         s = curve_set[curve[k]]
         p = set_rows[s]
-        out[k] = artist_pdf(wi[k], wr[k], tangent[k], p, glint_shift(curve[k], seed, p[L.G_VARIATION]),
-                            rho_table, s)
+        out[k] = artist_pdf(
+            wi[k], wr[k], tangent[k], p, glint_shift(curve[k], seed, p[L.G_VARIATION]), rho_table, s
+        )
     return out
 
 
 # --- the model (usdhair.shading.interface): artist with multiple scattering off ----------------
 class ArtistData(NamedTuple):
-    single: np.ndarray   # (n, SINGLE_SIZE) float32, per curve
+    single: np.ndarray  # (n, SINGLE_SIZE) float32, per curve
 
 
 def _claims(params):
@@ -498,5 +533,11 @@ def path_lobes(data, curve, wi, wr, tangent, h):
     return lobes_kernel(data.single, curve, wi, wr, tangent, np.int64(GLINT_SEED))
 
 
-MODEL = ShadingModel(name="artist", claims=_claims, prepare=_prepare, components=COMPONENT_NAMES,
-                     shade=_shade, path=PathKernels(COMPONENT_NAMES, path_lobes))
+MODEL = ShadingModel(
+    name="artist",
+    claims=_claims,
+    prepare=_prepare,
+    components=COMPONENT_NAMES,
+    shade=_shade,
+    path=PathKernels(COMPONENT_NAMES, path_lobes),
+)

@@ -42,12 +42,23 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from usdhair.shading import layout as L
 from usdhair.shading import artist
-from usdhair.shading.artist import GLINT_SEED, N_COMPONENTS as N_SINGLE, eval_components, glint_shift
-from usdhair.shading.dual_tables import (DualTables, TableCache, TableSettings, build_tables, lerp_rgb, lobe_center,  # noqa: F401
-                                         lobe_width, normalized_lobe_at, pole_coordinate, shadow_tables,
-                                         theta_coordinate)
+from usdhair.shading import layout as L
+from usdhair.shading.artist import GLINT_SEED, eval_components, glint_shift
+from usdhair.shading.artist import N_COMPONENTS as N_SINGLE
+from usdhair.shading.dual_tables import (
+    DualTables,
+    TableCache,
+    TableSettings,  # noqa: F401  (re-exported: RenderOptions.dual_tables takes a dual.TableSettings)
+    build_tables,
+    lerp_rgb,
+    lobe_center,  # noqa: F401
+    lobe_width,
+    normalized_lobe_at,
+    pole_coordinate,
+    shadow_tables,
+    theta_coordinate,
+)
 from usdhair.shading.frame import fiber_angles
 from usdhair.shading.interface import PathKernels, ShadingModel
 from usdhair.shading.lobes import PI, inv_cos2_theta_d
@@ -69,8 +80,25 @@ QUANT_DENSITY_STEP = 0.01
 KMEANS_ITERATIONS = 25
 
 _COLOR_SCALE_COLUMNS = np.array(
-    [L.R_COLOR, L.R_COLOR + 1, L.R_COLOR + 2, L.R_SCALE, L.TT_COLOR, L.TT_COLOR + 1, L.TT_COLOR + 2, L.TT_SCALE,
-     L.TRT_COLOR, L.TRT_COLOR + 1, L.TRT_COLOR + 2, L.TRT_SCALE, L.G_COLOR, L.G_COLOR + 1, L.G_COLOR + 2, L.G_SCALE])
+    [
+        L.R_COLOR,
+        L.R_COLOR + 1,
+        L.R_COLOR + 2,
+        L.R_SCALE,
+        L.TT_COLOR,
+        L.TT_COLOR + 1,
+        L.TT_COLOR + 2,
+        L.TT_SCALE,
+        L.TRT_COLOR,
+        L.TRT_COLOR + 1,
+        L.TRT_COLOR + 2,
+        L.TRT_SCALE,
+        L.G_COLOR,
+        L.G_COLOR + 1,
+        L.G_COLOR + 2,
+        L.G_SCALE,
+    ]
+)
 _ANGLE_COLUMNS = np.array([c for c in range(L.SINGLE_SIZE) if c not in set(_COLOR_SCALE_COLUMNS.tolist())])
 
 
@@ -128,30 +156,42 @@ def assign_sets(ms_single, ms, max_sets=64):
     enabled = np.flatnonzero(ms[:, L.MS_ENABLE] > 0.5)
     if enabled.size == 0:
         return np.zeros((0, L.SINGLE_SIZE)), np.zeros(0), curve_set
-    keys = np.concatenate([ms_single[enabled], ms[enabled, L.MS_BACKWARD_DENSITY:L.MS_BACKWARD_DENSITY + 1]], axis=1)
+    keys = np.concatenate(
+        [ms_single[enabled], ms[enabled, L.MS_BACKWARD_DENSITY : L.MS_BACKWARD_DENSITY + 1]], axis=1
+    )
     unique, inverse = np.unique(keys, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     if len(unique) > max_sets:
-        cells, cell_of_key, counts = np.unique(np.round(_features(unique)), axis=0, return_inverse=True,
-                                               return_counts=True)
+        cells, cell_of_key, counts = np.unique(
+            np.round(_features(unique)), axis=0, return_inverse=True, return_counts=True
+        )
         cell_of_key = cell_of_key.reshape(-1)
-        group_of_cell = (np.arange(len(cells)) if len(cells) <= max_sets
-                         else _weighted_kmeans(cells, counts.astype(np.float64), max_sets))
+        group_of_cell = (
+            np.arange(len(cells))
+            if len(cells) <= max_sets
+            else _weighted_kmeans(cells, counts.astype(np.float64), max_sets)
+        )
         group_of_key = group_of_cell[cell_of_key]
         used, group_of_key = np.unique(group_of_key, return_inverse=True)
         per_key = np.bincount(inverse, minlength=len(unique)).astype(np.float64)
-        unique = np.array([np.average(unique[group_of_key == g], axis=0, weights=per_key[group_of_key == g])
-                           for g in range(len(used))])
+        unique = np.array(
+            [
+                np.average(unique[group_of_key == g], axis=0, weights=per_key[group_of_key == g])
+                for g in range(len(used))
+            ]
+        )
         inverse = group_of_key.reshape(-1)[inverse]
     curve_set[enabled] = inverse.astype(np.int32)
-    return np.ascontiguousarray(unique[:, :L.SINGLE_SIZE]), np.ascontiguousarray(unique[:, -1]), curve_set
+    return np.ascontiguousarray(unique[:, : L.SINGLE_SIZE]), np.ascontiguousarray(unique[:, -1]), curve_set
 
 
 # --- evaluation -----------------------------------------------------------------------
 
+
 @njit(cache=True, fastmath=False)
-def shade_point(theta_i, theta_r, phi, p, shift, q, set_index, tables, log_tf, sigma2_f, direct_fraction,
-                scratch, out):
+def shade_point(
+    theta_i, theta_r, phi, p, shift, q, set_index, tables, log_tf, sigma2_f, direct_fraction, scratch, out
+):
     """The six components of one shading point (``out`` (6, 3), overwritten).
 
     p: the curve's ``single`` row; shift: its glint shift; q: its ``ms`` row; set_index:
@@ -195,7 +235,9 @@ def shade_point(theta_i, theta_r, phi, p, shift, q, set_index, tables, log_tf, s
         nj, nfj = pole_coordinate(2.0 * c_x - theta_i, n_t)
         beta = t_lobe_beta[set_index, x]
         for c in range(3):
-            energy = (1.0 - frac) * t_fs_energy[set_index, i, x, c] + frac * t_fs_energy[set_index, i + 1, x, c]
+            energy = (1.0 - frac) * t_fs_energy[set_index, i, x, c] + frac * t_fs_energy[
+                set_index, i + 1, x, c
+            ]
             if energy > 0.0 and scattered[c] > 0.0:
                 width = lobe_width(math.sqrt(beta * beta + max(float(sigma2_f[c]), 0.0)))
                 fs[c] += normalized_lobe_at(lobe_norm, energy, width, c_x, theta_h, inv_c2, ni, nfi, nj, nfj)
@@ -216,12 +258,16 @@ def shade_point(theta_i, theta_r, phi, p, shift, q, set_index, tables, log_tf, s
 
         back_color = max(float(q[L.VD_COLOR + c]), 0.0) * back_scale
         forward_color = max(float(q[L.VT_COLOR + c]), 0.0) * forward_scale
-        out[VOLUME_DIFFUSE, c] = back_color * db * (direct_fraction * fb_direct + scattered[c] * df * PI * fb_scatter)
+        out[VOLUME_DIFFUSE, c] = (
+            back_color * db * (direct_fraction * fb_direct + scattered[c] * df * PI * fb_scatter)
+        )
         out[VOLUME_TRANSMISSION, c] = forward_color * scattered[c] * df * fs[c]
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, tables, log_tf, sigma2_f, direct_fraction, seed):
+def shade_kernel(
+    wi, wr, tangent, curve, single, ms, curve_set, tables, log_tf, sigma2_f, direct_fraction, seed
+):
     """Unchecked batch kernel behind ``shade`` (callable from other numba code)."""
     k_count = wi.shape[0]
     out = np.empty((k_count, N_COMPONENTS, 3), dtype=np.float32)
@@ -232,8 +278,21 @@ def shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, tables, log_tf, 
         p = single[row]
         theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
         shift = glint_shift(row, seed, p[L.G_VARIATION])
-        shade_point(theta_i, theta_r, phi, p, shift, ms[row], curve_set[row], tables,
-                    log_tf[k], sigma2_f[k], float(direct_fraction[k]), scratch, point)
+        shade_point(
+            theta_i,
+            theta_r,
+            phi,
+            p,
+            shift,
+            ms[row],
+            curve_set[row],
+            tables,
+            log_tf[k],
+            sigma2_f[k],
+            float(direct_fraction[k]),
+            scratch,
+            point,
+        )
         for x in range(N_COMPONENTS):
             for c in range(3):
                 out[k, x, c] = point[x, c]
@@ -243,22 +302,32 @@ def shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, tables, log_tf, 
 class KernelTables(NamedTuple):
     """The DualTables arrays the shading kernels read."""
 
-    db: np.ndarray          # (m,)
-    a_b: np.ndarray         # (m, n_theta, 3)
-    delta_b: np.ndarray     # (m, n_theta, 3)
-    sigma_b: np.ndarray     # (m, n_theta, 3)
-    fs_energy: np.ndarray   # (m, n_theta, 4, 3)
+    db: np.ndarray  # (m,)
+    a_b: np.ndarray  # (m, n_theta, 3)
+    delta_b: np.ndarray  # (m, n_theta, 3)
+    sigma_b: np.ndarray  # (m, n_theta, 3)
+    fs_energy: np.ndarray  # (m, n_theta, 4, 3)
     lobe_alpha: np.ndarray  # (m, 4)
-    lobe_beta: np.ndarray   # (m, 4)
-    lobe_norm: np.ndarray   # (NORM_N_THETA, NORM_N_T, NORM_N_SIGMA)
+    lobe_beta: np.ndarray  # (m, 4)
+    lobe_norm: np.ndarray  # (NORM_N_THETA, NORM_N_T, NORM_N_SIGMA)
 
 
 def kernel_tables(tables) -> KernelTables:
-    return KernelTables(tables.db, tables.A_b, tables.delta_b, tables.sigma_b, tables.fs_energy,
-                        tables.lobe_alpha, tables.lobe_beta, tables.lobe_norm)
+    return KernelTables(
+        tables.db,
+        tables.A_b,
+        tables.delta_b,
+        tables.sigma_b,
+        tables.fs_energy,
+        tables.lobe_alpha,
+        tables.lobe_beta,
+        tables.lobe_norm,
+    )
 
 
-def shade(wi, wr, tangent, curve, single, ms_single, ms, curve_set, tables, log_tf, sigma2_f, direct_fraction, seed):
+def shade(
+    wi, wr, tangent, curve, single, ms_single, ms, curve_set, tables, log_tf, sigma2_f, direct_fraction, seed
+):
     """The six components for K shading points and one light each: float32 (K, 6, 3).
 
     wi, wr, tangent: (K, 3) toward the light, toward the viewer, fiber tangent. curve:
@@ -294,19 +363,31 @@ def shade(wi, wr, tangent, curve, single, ms_single, ms, curve_set, tables, log_
     m = tables.A_b.shape[0]
     if n and (curve_set.min() < -1 or curve_set.max() >= m):
         raise IndexError("curve_set refers to a table set that does not exist")
-    return shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, kernel_tables(tables),
-                        log_tf, sigma2_f, direct_fraction, np.int64(seed))
+    return shade_kernel(
+        wi,
+        wr,
+        tangent,
+        curve,
+        single,
+        ms,
+        curve_set,
+        kernel_tables(tables),
+        log_tf,
+        sigma2_f,
+        direct_fraction,
+        np.int64(seed),
+    )
 
 
 # --- the model (usdhair.shading.interface): artist with multiple scattering on -----------------
 class DualData(NamedTuple):
-    single: np.ndarray      # (n, SINGLE_SIZE) float32 per curve: the lobes at the shading point
-    ms_single: np.ndarray   # (n, SINGLE_SIZE) per curve (its set's row is what scatters)
-    ms: np.ndarray          # (n, MS_SIZE) per curve
-    curve_set: np.ndarray   # (n,) int32 table set per curve, −1: not this model's curve
+    single: np.ndarray  # (n, SINGLE_SIZE) float32 per curve: the lobes at the shading point
+    ms_single: np.ndarray  # (n, SINGLE_SIZE) per curve (its set's row is what scatters)
+    ms: np.ndarray  # (n, MS_SIZE) per curve
+    curve_set: np.ndarray  # (n,) int32 table set per curve, −1: not this model's curve
     tables: DualTables
-    set_rows: np.ndarray    # (m, SINGLE_SIZE) float64: the sets' rows (the path tracer's f′s_norm)
-    rho: np.ndarray         # (m, n_theta) float64: their max_rgb ρ(θ)
+    set_rows: np.ndarray  # (m, SINGLE_SIZE) float64: the sets' rows (the path tracer's f′s_norm)
+    rho: np.ndarray  # (m, n_theta) float64: their max_rgb ρ(θ)
 
 
 def _claims(params):
@@ -322,17 +403,40 @@ def _prepare(params, curves, context):
         cache = context.cache.setdefault("dual", TableCache())
         tables = build_tables(set_rows, set_db, cache=cache)
     else:  # measurement settings: built apart from the cache of default tables
-        tables = build_tables(set_rows, set_db, n_theta=settings.n_theta, quadrature=settings.quadrature,
-                              lobe_norm_grid=settings.lobe_norm_grid)
-    return DualData(np.ascontiguousarray(params.single, np.float32), params.ms_single, params.ms,
-                    np.ascontiguousarray(curve_set, np.int32), tables,
-                    np.ascontiguousarray(tables.rows, np.float64),
-                    np.ascontiguousarray(tables.rho_max, np.float64))
+        tables = build_tables(
+            set_rows,
+            set_db,
+            n_theta=settings.n_theta,
+            quadrature=settings.quadrature,
+            lobe_norm_grid=settings.lobe_norm_grid,
+        )
+    return DualData(
+        np.ascontiguousarray(params.single, np.float32),
+        params.ms_single,
+        params.ms,
+        np.ascontiguousarray(curve_set, np.int32),
+        tables,
+        np.ascontiguousarray(tables.rows, np.float64),
+        np.ascontiguousarray(tables.rho_max, np.float64),
+    )
 
 
 def _shade(data, points):
-    return shade(points.wi, points.wr, points.tangent, points.curve, data.single, data.ms_single, data.ms,
-                 data.curve_set, data.tables, points.log_tf, points.sigma2, points.direct_fraction, GLINT_SEED)
+    return shade(
+        points.wi,
+        points.wr,
+        points.tangent,
+        points.curve,
+        data.single,
+        data.ms_single,
+        data.ms,
+        data.curve_set,
+        data.tables,
+        points.log_tf,
+        points.sigma2,
+        points.direct_fraction,
+        GLINT_SEED,
+    )
 
 
 def _crossings(data):
@@ -341,22 +445,32 @@ def _crossings(data):
 
 
 def _scatter(data, curve, wi, wr, tangent, h):
-    return artist.norm_eval_kernel(data.set_rows, data.rho, data.curve_set, curve, wi, wr, tangent,
-                                   np.int64(GLINT_SEED))
+    return artist.norm_eval_kernel(
+        data.set_rows, data.rho, data.curve_set, curve, wi, wr, tangent, np.int64(GLINT_SEED)
+    )
 
 
 def _sample(data, curve, wr, tangent, h, u):
-    return artist.norm_sample_kernel(data.set_rows, data.rho, data.curve_set, curve, wr, tangent, u,
-                                     np.int64(GLINT_SEED))
+    return artist.norm_sample_kernel(
+        data.set_rows, data.rho, data.curve_set, curve, wr, tangent, u, np.int64(GLINT_SEED)
+    )
 
 
 def _pdf(data, curve, wi, wr, tangent, h):
-    return artist.norm_pdf_kernel(data.set_rows, data.rho, data.curve_set, curve, wi, wr, tangent,
-                                  np.int64(GLINT_SEED))
+    return artist.norm_pdf_kernel(
+        data.set_rows, data.rho, data.curve_set, curve, wi, wr, tangent, np.int64(GLINT_SEED)
+    )
 
 
 # The path tracer continues these paths with the normalized set f′s_norm, the function dual
 # scattering approximates; at the camera's vertex it uses the artist lobes as dual does.
-MODEL = ShadingModel(name="dual", claims=_claims, prepare=_prepare, components=COMPONENT_NAMES,
-                     shade=_shade, reads_shadow_terms=True, crossings=_crossings,
-                     path=PathKernels(artist.COMPONENT_NAMES, artist.path_lobes, _scatter, _sample, _pdf))
+MODEL = ShadingModel(
+    name="dual",
+    claims=_claims,
+    prepare=_prepare,
+    components=COMPONENT_NAMES,
+    shade=_shade,
+    reads_shadow_terms=True,
+    crossings=_crossings,
+    path=PathKernels(artist.COMPONENT_NAMES, artist.path_lobes, _scatter, _sample, _pdf),
+)

@@ -47,7 +47,7 @@ import numpy as np
 from numba import njit
 
 from usdhair.shading import layout as L
-from usdhair.shading.artist import G, N_COMPONENTS, lobe_offset_width, lobe_weight, m_prime, n_prime
+from usdhair.shading.artist import N_COMPONENTS, G, lobe_offset_width, lobe_weight, m_prime, n_prime
 from usdhair.shading.lobes import COS2_THETA_D_FLOOR, PI, SQRT_TWO_PI, floored_width, inv_cos2_theta_d
 
 HALF_PI = 0.5 * math.pi
@@ -88,6 +88,7 @@ def gauss_legendre(order):
 
 
 # --- integrals --------------------------------------------------------------------
+
 
 @njit(cache=True, fastmath=False)
 def _panel_breaks(center, width, theta_i, lo, hi, out):
@@ -193,6 +194,7 @@ def azimuthal_integrals(p, gl_x, gl_w, n_panels, sx, sw, n_shift_panels, front, 
 
 # --- one parameter set --------------------------------------------------------------
 
+
 @njit(cache=True, fastmath=False)
 def _weighted_mean(weights, values):
     total = 0.0
@@ -215,8 +217,9 @@ def backscatter_terms(af, ab, alpha_f, alpha_b, beta2_f, beta2_b, db):
     ab2 = ab * ab
     one = 1.0 - af2
     a_b = ab * af2 / one + ab * ab2 * af2 / (one * one * one)
-    delta = (alpha_b * (1.0 - 2.0 * ab2 / (one * one))
-             + alpha_f * (2.0 * one * one + 4.0 * af2 * ab2) / (one * one * one))
+    delta = alpha_b * (1.0 - 2.0 * ab2 / (one * one)) + alpha_f * (2.0 * one * one + 4.0 * af2 * ab2) / (
+        one * one * one
+    )
     delta = min(max(delta, -HALF_PI), HALF_PI)  # θh cannot leave [−π/2, π/2]
     bf2 = max(beta2_f, 0.0)
     bb2 = max(beta2_b, 0.0)
@@ -231,9 +234,33 @@ def backscatter_terms(af, ab, alpha_f, alpha_b, beta2_f, beta2_b, db):
 
 
 @njit(cache=True, fastmath=False)
-def build_set_kernel(p, db, theta, gl_x, gl_w, px, pw, n_phi_panels, sx, sw, n_shift_panels,
-                     rho_max, lobe_af, lobe_ab, af, ab, alpha_f, beta2_f, alpha_b, beta2_b,
-                     a_b, delta_b, sigma_b, ng, fs_energy):
+def build_set_kernel(
+    p,
+    db,
+    theta,
+    gl_x,
+    gl_w,
+    px,
+    pw,
+    n_phi_panels,
+    sx,
+    sw,
+    n_shift_panels,
+    rho_max,
+    lobe_af,
+    lobe_ab,
+    af,
+    ab,
+    alpha_f,
+    beta2_f,
+    alpha_b,
+    beta2_b,
+    a_b,
+    delta_b,
+    sigma_b,
+    ng,
+    fs_energy,
+):
     """Fill the tables of one set ``p`` (float64 row) with backward density ``db``.
 
     Output arrays are (n_theta, …) slices of the (m, n_theta, …) tables."""
@@ -304,8 +331,16 @@ def build_set_kernel(p, db, theta, gl_x, gl_w, px, pw, n_phi_panels, sx, sw, n_s
             # A channel with no energy borrows the channel-summed weights, so its
             # shifts/variances stay those of the set (they multiply a zero anyway).
             for x in range(N_COMPONENTS):
-                wf[x] = lobe_af[j, x, c] if f_sum > 0.0 else lobe_af[j, x, 0] + lobe_af[j, x, 1] + lobe_af[j, x, 2]
-                wb[x] = lobe_ab[j, x, c] if b_sum > 0.0 else lobe_ab[j, x, 0] + lobe_ab[j, x, 1] + lobe_ab[j, x, 2]
+                wf[x] = (
+                    lobe_af[j, x, c]
+                    if f_sum > 0.0
+                    else lobe_af[j, x, 0] + lobe_af[j, x, 1] + lobe_af[j, x, 2]
+                )
+                wb[x] = (
+                    lobe_ab[j, x, c]
+                    if b_sum > 0.0
+                    else lobe_ab[j, x, 0] + lobe_ab[j, x, 1] + lobe_ab[j, x, 2]
+                )
             af[j, c] = min(f_sum, AF_MAX)
             ab[j, c] = b_sum
             alpha_f[j, c] = _weighted_mean(wf, alphas)
@@ -313,10 +348,12 @@ def build_set_kernel(p, db, theta, gl_x, gl_w, px, pw, n_phi_panels, sx, sw, n_s
             alpha_b[j, c] = _weighted_mean(wb, alphas)
             beta2_b[j, c] = _weighted_mean(wb, betas2)
             a_b[j, c], delta_b[j, c], sigma_b[j, c] = backscatter_terms(
-                af[j, c], ab[j, c], alpha_f[j, c], alpha_b[j, c], beta2_f[j, c], beta2_b[j, c], db)
+                af[j, c], ab[j, c], alpha_f[j, c], alpha_b[j, c], beta2_f[j, c], beta2_b[j, c], db
+            )
 
 
 # --- backscatter-lobe normalization (one table for every set) ----------------------
+
 
 @njit(cache=True, fastmath=False)
 def pole_angle_from_s(s):
@@ -441,7 +478,9 @@ def normalized_lobe_at(table, energy, s, c, theta_h, inv_c2, i, fi, j, fj):
     (j, fj) already computed, for loops that share them."""
     k, fk = sigma_coordinate(s, table.shape[2])
     x = (theta_h - c) / s
-    return energy * inv_c2 / (s * SQRT_TWO_PI) * math.exp(-0.5 * x * x - _trilinear(table, i, fi, j, fj, k, fk))
+    return (
+        energy * inv_c2 / (s * SQRT_TWO_PI) * math.exp(-0.5 * x * x - _trilinear(table, i, fi, j, fj, k, fk))
+    )
 
 
 @njit(cache=True, fastmath=False)
@@ -460,6 +499,7 @@ def normalized_lobe(table, energy, sigma, center, theta_i, theta_h, inv_c2):
 
 
 # --- table lookup helpers (also for the trace layer) ------------------------------
+
 
 @njit(cache=True, fastmath=False)
 def theta_coordinate(n_theta, theta):
@@ -483,32 +523,48 @@ def interp_rgb(table, set_index, theta, out):
 
 # --- tables for many sets -------------------------------------------------------------
 
+
 class DualTables(NamedTuple):
     """Dual-scattering tables of m parameter sets (leading axis), θ on ``theta``."""
-    theta: np.ndarray       # (n_theta,) uniform on [−π/2, π/2]
-    rows: np.ndarray        # (m, SINGLE_SIZE) the sets' multiple-scattering rows
-    db: np.ndarray          # (m,) backward density d_b each set was built with
-    rho_max: np.ndarray     # (m, n_theta) max_rgb ρ(θ) of the unnormalized set
-    lobe_af: np.ndarray     # (m, n_theta, 4, 3) each lobe's share of af (normalized)
-    lobe_ab: np.ndarray     # (m, n_theta, 4, 3) each lobe's share of ab (normalized)
-    af: np.ndarray          # (m, n_theta, 3) clamped to AF_MAX
-    ab: np.ndarray          # (m, n_theta, 3)
-    alpha_f: np.ndarray     # (m, n_theta, 3) radians (θh shift)
-    beta2_f: np.ndarray     # (m, n_theta, 3) radians²
-    alpha_b: np.ndarray     # (m, n_theta, 3)
-    beta2_b: np.ndarray     # (m, n_theta, 3)
-    A_b: np.ndarray         # (m, n_theta, 3)
-    delta_b: np.ndarray     # (m, n_theta, 3) radians
-    sigma_b: np.ndarray     # (m, n_theta, 3) radians
-    ng: np.ndarray          # (m, n_theta, 4) NG_X
-    fs_energy: np.ndarray   # (m, n_theta, 4, 3) energy of lobe X in fs_scatter
+
+    theta: np.ndarray  # (n_theta,) uniform on [−π/2, π/2]
+    rows: np.ndarray  # (m, SINGLE_SIZE) the sets' multiple-scattering rows
+    db: np.ndarray  # (m,) backward density d_b each set was built with
+    rho_max: np.ndarray  # (m, n_theta) max_rgb ρ(θ) of the unnormalized set
+    lobe_af: np.ndarray  # (m, n_theta, 4, 3) each lobe's share of af (normalized)
+    lobe_ab: np.ndarray  # (m, n_theta, 4, 3) each lobe's share of ab (normalized)
+    af: np.ndarray  # (m, n_theta, 3) clamped to AF_MAX
+    ab: np.ndarray  # (m, n_theta, 3)
+    alpha_f: np.ndarray  # (m, n_theta, 3) radians (θh shift)
+    beta2_f: np.ndarray  # (m, n_theta, 3) radians²
+    alpha_b: np.ndarray  # (m, n_theta, 3)
+    beta2_b: np.ndarray  # (m, n_theta, 3)
+    A_b: np.ndarray  # (m, n_theta, 3)
+    delta_b: np.ndarray  # (m, n_theta, 3) radians
+    sigma_b: np.ndarray  # (m, n_theta, 3) radians
+    ng: np.ndarray  # (m, n_theta, 4) NG_X
+    fs_energy: np.ndarray  # (m, n_theta, 4, 3) energy of lobe X in fs_scatter
     lobe_alpha: np.ndarray  # (m, 4) αX of each set
-    lobe_beta: np.ndarray   # (m, 4) βX of each set (floored)
-    lobe_norm: np.ndarray   # (NORM_N_THETA, NORM_N_T, NORM_N_SIGMA) log Z, shared
+    lobe_beta: np.ndarray  # (m, 4) βX of each set (floored)
+    lobe_norm: np.ndarray  # (NORM_N_THETA, NORM_N_T, NORM_N_SIGMA) log Z, shared
 
 
-_PER_THETA_FIELDS = ("rho_max", "lobe_af", "lobe_ab", "af", "ab", "alpha_f", "beta2_f", "alpha_b", "beta2_b",
-                     "A_b", "delta_b", "sigma_b", "ng", "fs_energy")
+_PER_THETA_FIELDS = (
+    "rho_max",
+    "lobe_af",
+    "lobe_ab",
+    "af",
+    "ab",
+    "alpha_f",
+    "beta2_f",
+    "alpha_b",
+    "beta2_b",
+    "A_b",
+    "delta_b",
+    "sigma_b",
+    "ng",
+    "fs_energy",
+)
 _PER_THETA_SHAPES = {"rho_max": (), "lobe_af": (4, 3), "lobe_ab": (4, 3), "ng": (4,), "fs_energy": (4, 3)}
 
 
@@ -523,8 +579,13 @@ def build_one_set(row, db, n_theta=N_THETA, quadrature=None):
 
     ``quadrature``: optional dict overriding GL_ORDER_THETA, GL_ORDER_PHI, N_PANELS_PHI,
     GL_ORDER_SHIFT, N_PANELS_SHIFT (used to measure convergence)."""
-    q = dict(GL_ORDER_THETA=GL_ORDER_THETA, GL_ORDER_PHI=GL_ORDER_PHI, N_PANELS_PHI=N_PANELS_PHI,
-             GL_ORDER_SHIFT=GL_ORDER_SHIFT, N_PANELS_SHIFT=N_PANELS_SHIFT)
+    q = dict(
+        GL_ORDER_THETA=GL_ORDER_THETA,
+        GL_ORDER_PHI=GL_ORDER_PHI,
+        N_PANELS_PHI=N_PANELS_PHI,
+        GL_ORDER_SHIFT=GL_ORDER_SHIFT,
+        N_PANELS_SHIFT=N_PANELS_SHIFT,
+    )
     q.update(quadrature or {})
     row = np.ascontiguousarray(row, np.float64)
     if row.shape != (L.SINGLE_SIZE,):
@@ -534,8 +595,20 @@ def build_one_set(row, db, n_theta=N_THETA, quadrature=None):
     gl_x, gl_w = gauss_legendre(q["GL_ORDER_THETA"])
     px, pw = gauss_legendre(q["GL_ORDER_PHI"])
     sx, sw = gauss_legendre(q["GL_ORDER_SHIFT"])
-    build_set_kernel(row, float(db), theta, gl_x, gl_w, px, pw, int(q["N_PANELS_PHI"]), sx, sw,
-                     int(q["N_PANELS_SHIFT"]), *(out[n] for n in _PER_THETA_FIELDS))
+    build_set_kernel(
+        row,
+        float(db),
+        theta,
+        gl_x,
+        gl_w,
+        px,
+        pw,
+        int(q["N_PANELS_PHI"]),
+        sx,
+        sw,
+        int(q["N_PANELS_SHIFT"]),
+        *(out[n] for n in _PER_THETA_FIELDS),
+    )
     alpha = np.empty(4)
     beta = np.empty(4)
     for x in range(4):
@@ -547,7 +620,11 @@ def build_one_set(row, db, n_theta=N_THETA, quadrature=None):
 
 def set_key(row, db, n_theta=N_THETA):
     """Cache key: the exact bytes of the float64 row and d_b, and the resolution."""
-    return np.ascontiguousarray(row, np.float64).tobytes() + np.float64(db).tobytes() + np.int64(n_theta).tobytes()
+    return (
+        np.ascontiguousarray(row, np.float64).tobytes()
+        + np.float64(db).tobytes()
+        + np.int64(n_theta).tobytes()
+    )
 
 
 class TableCache:
@@ -579,12 +656,13 @@ class TableSettings(NamedTuple):
     other settings measure convergence (``RenderOptions.dual_tables``, bench/)."""
 
     n_theta: int = N_THETA
-    quadrature: dict | None = None      # overrides of build_one_set's quadrature orders
+    quadrature: dict | None = None  # overrides of build_one_set's quadrature orders
     lobe_norm_grid: tuple | None = None  # (n_theta, n_t, n_sigma) of lobe_norm_table
 
 
-def build_tables(ms_single_rows, backward_density, cache=None, n_theta=N_THETA, quadrature=None,
-                 lobe_norm_grid=None):
+def build_tables(
+    ms_single_rows, backward_density, cache=None, n_theta=N_THETA, quadrature=None, lobe_norm_grid=None
+):
     """DualTables for m sets: rows (m, SINGLE_SIZE), backward densities (m,).
 
     ``cache``: a TableCache to reuse sets already built (None: build all; it holds
@@ -598,8 +676,12 @@ def build_tables(ms_single_rows, backward_density, cache=None, n_theta=N_THETA, 
     if cache is not None and quadrature:
         raise ValueError("the table cache holds default-quadrature sets only")
     m = rows.shape[0]
-    per_set = [cache.get(rows[s], db[s], n_theta) if cache is not None
-               else build_one_set(rows[s], db[s], n_theta, quadrature=quadrature) for s in range(m)]
+    per_set = [
+        cache.get(rows[s], db[s], n_theta)
+        if cache is not None
+        else build_one_set(rows[s], db[s], n_theta, quadrature=quadrature)
+        for s in range(m)
+    ]
     fields = {}
     for name in _PER_THETA_FIELDS + ("lobe_alpha", "lobe_beta"):
         tail = (4,) if name in ("lobe_alpha", "lobe_beta") else (n_theta,) + _PER_THETA_SHAPES.get(name, (3,))
@@ -608,8 +690,9 @@ def build_tables(ms_single_rows, backward_density, cache=None, n_theta=N_THETA, 
             stack[s] = per_set[s][name]
         fields[name] = stack
     lobe_norm = lobe_norm_table(*lobe_norm_grid) if lobe_norm_grid else lobe_norm_table()
-    return DualTables(theta=theta_grid(n_theta), rows=rows.copy(), db=db.copy(), lobe_norm=lobe_norm,
-                      **fields)
+    return DualTables(
+        theta=theta_grid(n_theta), rows=rows.copy(), db=db.copy(), lobe_norm=lobe_norm, **fields
+    )
 
 
 def shadow_tables(tables):

@@ -23,7 +23,6 @@ Degenerate cases, all finite:
 import math
 
 import numpy as np
-
 from numba import njit
 
 from usdhair.shading.lobes import wrap_angle

@@ -12,8 +12,9 @@ multiplies by the light or by cos θi: the integrators do.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,21 +22,21 @@ import numpy as np
 class ShadingPoints(NamedTuple):
     """K hair points the default integrator shades for one light, with their shadow path."""
 
-    wi: np.ndarray               # (K, 3) float32
-    wr: np.ndarray               # (K, 3) float32
-    tangent: np.ndarray          # (K, 3) float32
-    h: np.ndarray                # (K,) float32
-    curve: np.ndarray            # (K,) int32
-    log_tf: np.ndarray           # (K, 3) Σ log af over the hairs the shadow path crossed
-    sigma2: np.ndarray           # (K, 3) Σ β̄f² over the same crossings
+    wi: np.ndarray  # (K, 3) float32
+    wr: np.ndarray  # (K, 3) float32
+    tangent: np.ndarray  # (K, 3) float32
+    h: np.ndarray  # (K,) float32
+    curve: np.ndarray  # (K,) int32
+    log_tf: np.ndarray  # (K, 3) Σ log af over the hairs the shadow path crossed
+    sigma2: np.ndarray  # (K, 3) Σ β̄f² over the same crossings
     direct_fraction: np.ndarray  # (K,) share of the light that crossed no hair
 
 
 class PrepareContext(NamedTuple):
     """What ``ShadingModel.prepare`` may read besides the parameters."""
 
-    options: object   # the session's RenderOptions (e.g. ``dual_tables`` settings)
-    cache: dict       # lives as long as the session: per-model caches across commits
+    options: object  # the session's RenderOptions (e.g. ``dual_tables`` settings)
+    cache: dict  # lives as long as the session: per-model caches across commits
 
 
 class PathKernels(NamedTuple):
@@ -61,10 +62,10 @@ class ShadingModel:
     """One shading model as both integrators see it."""
 
     name: str
-    claims: Callable       # (params) -> (n,) bool: the curves it shades (disjoint from the others')
-    prepare: Callable      # (params, curves (n,) bool, PrepareContext) -> data, once per commit
-    components: tuple      # film components ``shade`` returns, in order
-    shade: Callable        # (data, ShadingPoints) -> (K, len(components), 3) float32
+    claims: Callable  # (params) -> (n,) bool: the curves it shades (disjoint from the others')
+    prepare: Callable  # (params, curves (n,) bool, PrepareContext) -> data, once per commit
+    components: tuple  # film components ``shade`` returns, in order
+    shade: Callable  # (data, ShadingPoints) -> (K, len(components), 3) float32
     path: PathKernels
     # True: ``shade`` reads the shadow terms itself; False: the integrator multiplies it by
     # the shadow path's transmittance Tf = exp(log_tf).

@@ -124,7 +124,7 @@ def path_lobes_kernel(kajiya, curve, wi, wr, tangent):
 
 # --- the model (usdhair.shading.interface): paths end at a Kajiya–Kay hair ---------------------
 class KajiyaData(NamedTuple):
-    kajiya: np.ndarray   # (n, KK_SIZE) float32 per curve
+    kajiya: np.ndarray  # (n, KK_SIZE) float32 per curve
 
 
 def _claims(params):
@@ -143,5 +143,11 @@ def _path_lobes(data, curve, wi, wr, tangent, h):
     return path_lobes_kernel(data.kajiya, curve, wi, wr, tangent)
 
 
-MODEL = ShadingModel(name="kajiya", claims=_claims, prepare=_prepare, components=COMPONENT_NAMES,
-                     shade=_shade, path=PathKernels(COMPONENT_NAMES, _path_lobes))
+MODEL = ShadingModel(
+    name="kajiya",
+    claims=_claims,
+    prepare=_prepare,
+    components=COMPONENT_NAMES,
+    shade=_shade,
+    path=PathKernels(COMPONENT_NAMES, _path_lobes),
+)

@@ -15,7 +15,6 @@ from below before dividing.
 import math
 
 import numpy as np
-
 from numba import njit
 
 from usdhair.shading.layout import ROUGHNESS_FLOOR
@@ -60,9 +59,9 @@ def wrap_angle(x):
         return float(x)
     r = np.fmod(x + PI, TWO_PI)  # (−2π, 2π); numba has no math.fmod
     if r <= 0.0:
-        r += TWO_PI                # (0, 2π]
+        r += TWO_PI  # (0, 2π]
     w = r - PI
-    if w <= -PI:                   # r rounded to a hair above 0
+    if w <= -PI:  # r rounded to a hair above 0
         w = PI
     return w
 

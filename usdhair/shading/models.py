@@ -19,8 +19,8 @@ from usdhair.shading.interface import PrepareContext
 DEFAULT_CROSSING_TRANSMITTANCE = 0.5
 
 MODELS = (
-    dual.MODEL,        # artist, multiple scattering on
-    artist.MODEL,      # artist, multiple scattering off
+    dual.MODEL,  # artist, multiple scattering on
+    artist.MODEL,  # artist, multiple scattering off
     physical.MODEL,
     kajiya.MODEL,
 )
@@ -31,8 +31,8 @@ NO_MODEL = -1
 class ShadingTable:
     """Per curve its model (index into ``MODELS``, NO_MODEL: unshaded); per model its data."""
 
-    curve_model: np.ndarray   # (n,) int8
-    data: tuple               # len(MODELS): prepared data, None where no curve uses the model
+    curve_model: np.ndarray  # (n,) int8
+    data: tuple  # len(MODELS): prepared data, None where no curve uses the model
 
     def get(self, name):
         """The prepared data of the model called ``name`` (None: no curve uses it)."""
@@ -40,7 +40,6 @@ class ShadingTable:
             if model.name == name:
                 return data
         raise KeyError(f"no shading model called {name!r}")
-
 
     def crossing_tables(self):
         """(curve_row (n,) int32, af (m, n_theta, 3), beta2 (m, n_theta, 3)) float32: the

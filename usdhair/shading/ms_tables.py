@@ -31,27 +31,34 @@ from numba import njit, prange
 
 from usdhair.hashing import GOLDEN_GAMMA, mix64, unit_float
 from usdhair.shading import layout as L
-from usdhair.shading.artist import N_COMPONENTS as N_LOBES, artist_sample, lobe_weight, m_prime, n_prime, rho_at
+from usdhair.shading.artist import N_COMPONENTS as N_LOBES
+from usdhair.shading.artist import (
+    artist_sample,
+    lobe_weight,
+    m_prime,
+    n_prime,
+    rho_at,
+)
 from usdhair.shading.lobes import PI, inv_cos2_theta_d
 
 HALF_PI = 0.5 * math.pi
 
 # Table axes (nodes; linear interpolation between them).
-N_THETA_I = 19        # light inclination, 10° over [−90°, 90°]
+N_THETA_I = 19  # light inclination, 10° over [−90°, 90°]
 # Canonical slabs, thickness in crossings along the light (thicker hair reads as the last).
 THICKNESS = np.array([0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0])
 N_THICKNESS = THICKNESS.shape[0]
 # Relative depth bins, uniform in x with s = (1 − cos πx)/2: finer near both faces.
 N_DEPTH = 12
-N_THETA_R = 19        # view inclination, 10°
-N_PHI = 19            # |φ| between light and view azimuth, 10° over [0, 180°]
+N_THETA_R = 19  # view inclination, 10°
+N_PHI = 19  # |φ| between light and view azimuth, 10° over [0, 180°]
 # Histogram of the arriving direction (bins).
-N_BIN_THETA = 18      # 10°
-N_BIN_PHI = 36        # 10° over [−180°, 180°], azimuth relative to the light's
-SUBSAMPLES = 24       # per cell and axis when the fiber function is averaged over a cell (0.4°)
-N_GLINT_SHIFTS = 8    # strands whose glint shift the table averages over
+N_BIN_THETA = 18  # 10°
+N_BIN_PHI = 36  # 10° over [−180°, 180°], azimuth relative to the light's
+SUBSAMPLES = 24  # per cell and axis when the fiber function is averaged over a cell (0.4°)
+N_GLINT_SHIFTS = 8  # strands whose glint shift the table averages over
 THETA_I_LIMIT = math.radians(87.0)  # light along the fibers never enters: the last node is simulated here
-DEFAULT_PHOTONS = 1500              # per light inclination and slab
+DEFAULT_PHOTONS = 1500  # per light inclination and slab
 RR_WEIGHT = 0.05
 MAX_EVENTS = 100000
 
@@ -99,7 +106,7 @@ def photon_histogram(p, rho_table, theta_i, thickness, n_photons, seed):
     hist = np.zeros((2, n_i, n_j, N_DEPTH, N_BIN_THETA, N_BIN_PHI, 3))
     v = abs(float(p[L.G_VARIATION]))
     tangent = np.array([1.0, 0.0, 0.0])
-    for task in prange(n_i * n_j):   # each task writes its own (i, j) slice
+    for task in prange(n_i * n_j):  # each task writes its own (i, j) slice
         i = task // n_j
         j = task % n_j
         ti = min(max(theta_i[i], -THETA_I_LIMIT), THETA_I_LIMIT)
@@ -112,7 +119,7 @@ def photon_histogram(p, rho_table, theta_i, thickness, n_photons, seed):
         for k in range(n_photons):
             state = mix64(mix64(np.uint64(seed) + np.uint64(task) * GOLDEN_GAMMA) + np.uint64(k))
             d[0], d[1], d[2] = -math.sin(ti), 0.0, -math.cos(ti)
-            z = 0.0   # depth below the lit face along its normal (= crossings along the light)
+            z = 0.0  # depth below the lit face along its normal (= crossings along the light)
             weight[:] = 1.0 / n_photons
             backward = False
             for event in range(MAX_EVENTS):
@@ -142,8 +149,9 @@ def photon_histogram(p, rho_table, theta_i, thickness, n_photons, seed):
                 # f′s is symmetric in its two directions, so the path tracer's sampler of ωi
                 # given ωr draws the outgoing direction given the arriving one; its weight is
                 # normalized by ρ of the drawn θ, the photon's by ρ of the arriving θ.
-                pdf, theta_out, theta_in, phi = artist_sample(src, tangent, p, shift, rho_table, 0,
-                                                              u0, u1, u2, u3, out_dir, w_step)
+                pdf, theta_out, theta_in, phi = artist_sample(
+                    src, tangent, p, shift, rho_table, 0, u0, u1, u2, u3, out_dir, w_step
+                )
                 if not pdf > 0.0:
                     break
                 rho_in = rho_at(rho_table, 0, theta_in)
@@ -210,9 +218,12 @@ def _lobe_factors(p, rho_table, shifts, theta_r, phi_r, m_out, n_out):
 
 class TransportTables(NamedTuple):
     """Tabulated multiple scattering of m sets (leading axis)."""
-    radiance: np.ndarray    # (m, 2, N_THETA_I, N_THICKNESS, N_DEPTH, N_THETA_R, N_PHI, 3) float32; class 0 vD, 1 vT
-    center: np.ndarray      # (m, N_THETA_I, N_THICKNESS, N_DEPTH, 3) float32: θr centroid of the vD flux
-    photons: int            # per light inclination and slab
+
+    radiance: (
+        np.ndarray
+    )  # (m, 2, N_THETA_I, N_THICKNESS, N_DEPTH, N_THETA_R, N_PHI, 3) float32; class 0 vD, 1 vT
+    center: np.ndarray  # (m, N_THETA_I, N_THICKNESS, N_DEPTH, 3) float32: θr centroid of the vD flux
+    photons: int  # per light inclination and slab
 
 
 def build_one_set(row, rho_max, n_photons=DEFAULT_PHOTONS, seed=0):
@@ -222,11 +233,10 @@ def build_one_set(row, rho_max, n_photons=DEFAULT_PHOTONS, seed=0):
     p = np.ascontiguousarray(row, np.float64)
     rho_table = np.ascontiguousarray(rho_max, np.float64).reshape(1, -1)
     hist = photon_histogram(p, rho_table, theta_i_nodes(), THICKNESS, int(n_photons), int(seed))
-    bin_depth = THICKNESS[:, None] * np.diff(depth_bin_edges())[None, :]     # (T, s) in free paths
+    bin_depth = THICKNESS[:, None] * np.diff(depth_bin_edges())[None, :]  # (T, s) in free paths
     hist /= bin_depth[None, None, :, :, None, None, None]
     v = abs(float(p[L.G_VARIATION]))
-    shifts = (np.zeros(1) if v == 0.0 else
-              -v + (np.arange(N_GLINT_SHIFTS) + 0.5) * 2.0 * v / N_GLINT_SHIFTS)
+    shifts = np.zeros(1) if v == 0.0 else -v + (np.arange(N_GLINT_SHIFTS) + 0.5) * 2.0 * v / N_GLINT_SHIFTS
     m_f = np.empty((N_LOBES, N_BIN_THETA, N_THETA_R))
     n_f = np.empty((N_LOBES, N_BIN_PHI, N_PHI))
     _lobe_factors(p, rho_table, shifts, theta_r_nodes(), phi_nodes(), m_f, n_f)
@@ -245,8 +255,8 @@ def build_one_set(row, rho_max, n_photons=DEFAULT_PHOTONS, seed=0):
     # M[cls, i, j, s, r, k, c] = Σ_X w[X, c] Σ_t m_f[X, t, r] Σ_q hist[cls, i, j, s, t, q, c] n_f[X, q, k]
     radiance = np.einsum("xc,xtr,zijstqc,xqk->zijsrkc", w, m_f, hist, n_f, optimize=True)
     radiance = np.maximum(radiance, 0.0)
-    cos2_r = np.cos(theta_r_nodes()) ** 2                # the hair measure: flux = radiance · cos²θr dθr dφ
-    vd = radiance[VOLUME_DIFFUSE].sum(axis=4)            # (i, j, s, r, c) summed over φ
+    cos2_r = np.cos(theta_r_nodes()) ** 2  # the hair measure: flux = radiance · cos²θr dθr dφ
+    vd = radiance[VOLUME_DIFFUSE].sum(axis=4)  # (i, j, s, r, c) summed over φ
     mass = np.einsum("ijsrc,r->ijsc", vd, cos2_r)
     moment = np.einsum("ijsrc,r->ijsc", vd, cos2_r * theta_r_nodes())
     center = np.where(mass > 0, moment / np.where(mass > 0, mass, 1.0), 0.0)
@@ -254,8 +264,12 @@ def build_one_set(row, rho_max, n_photons=DEFAULT_PHOTONS, seed=0):
 
 
 def set_key(row, rho_max, n_photons, seed):
-    return (np.ascontiguousarray(row, np.float64).tobytes() + np.ascontiguousarray(rho_max, np.float64).tobytes()
-            + np.int64(n_photons).tobytes() + np.int64(seed).tobytes())
+    return (
+        np.ascontiguousarray(row, np.float64).tobytes()
+        + np.ascontiguousarray(rho_max, np.float64).tobytes()
+        + np.int64(n_photons).tobytes()
+        + np.int64(seed).tobytes()
+    )
 
 
 class TransportCache:
@@ -286,8 +300,14 @@ SHARED_CACHE = TransportCache()
 def build_tables(dual_tables, cache=None, n_photons=DEFAULT_PHOTONS, seed=0):
     """TransportTables for the sets of ``dual_tables`` (their rows and max ρ)."""
     m = dual_tables.rows.shape[0]
-    per_set = [(cache.get(dual_tables.rows[s], dual_tables.rho_max[s], n_photons, seed) if cache is not None
-                else build_one_set(dual_tables.rows[s], dual_tables.rho_max[s], n_photons, seed)) for s in range(m)]
+    per_set = [
+        (
+            cache.get(dual_tables.rows[s], dual_tables.rho_max[s], n_photons, seed)
+            if cache is not None
+            else build_one_set(dual_tables.rows[s], dual_tables.rho_max[s], n_photons, seed)
+        )
+        for s in range(m)
+    ]
     radiance = np.zeros((m, 2, N_THETA_I, N_THICKNESS, N_DEPTH, N_THETA_R, N_PHI, 3), np.float32)
     center = np.zeros((m, N_THETA_I, N_THICKNESS, N_DEPTH, 3), np.float32)
     for s, (rad, cen) in enumerate(per_set):

@@ -26,11 +26,19 @@ import numpy as np
 from numba import njit, prange
 
 from usdhair.shading import layout as L
-from usdhair.shading.artist import N_COMPONENTS as N_SINGLE, eval_components, glint_shift
+from usdhair.shading.artist import N_COMPONENTS as N_SINGLE
+from usdhair.shading.artist import eval_components, glint_shift
 from usdhair.shading.dual import N_COMPONENTS, VOLUME_DIFFUSE, VOLUME_TRANSMISSION
 from usdhair.shading.frame import fiber_angles
-from usdhair.shading.ms_tables import (N_DEPTH, N_PHI, N_THETA_I, N_THETA_R, N_THICKNESS, THICKNESS,
-                                       depth_bin_x)
+from usdhair.shading.ms_tables import (
+    N_DEPTH,
+    N_PHI,
+    N_THETA_I,
+    N_THETA_R,
+    N_THICKNESS,
+    THICKNESS,
+    depth_bin_x,
+)
 
 HALF_PI = 0.5 * math.pi
 PI = math.pi
@@ -84,13 +92,31 @@ def lookup(table, set_index, cls, ti, fi, ta, fa, tb, fb, theta_r, phi_abs, chan
                     continue
                 for e4 in range(2):
                     row = table[set_index, cls, ti + e1, ta + e2, tb + e3, r + e4]
-                    acc += w3 * (fr if e4 else 1.0 - fr) * ((1.0 - fk) * row[k, channel] + fk * row[k + 1, channel])
+                    acc += (
+                        w3
+                        * (fr if e4 else 1.0 - fr)
+                        * ((1.0 - fk) * row[k, channel] + fk * row[k + 1, channel])
+                    )
     return acc
 
 
 @njit(cache=True, fastmath=False)
-def shade_point(theta_i, theta_r, phi, p, shift, q, set_index, radiance, center, n_front, n_behind,
-                direct_fraction, scratch, out):
+def shade_point(
+    theta_i,
+    theta_r,
+    phi,
+    p,
+    shift,
+    q,
+    set_index,
+    radiance,
+    center,
+    n_front,
+    n_behind,
+    direct_fraction,
+    scratch,
+    out,
+):
     """The six components of one point (``out`` (6, 3), overwritten); see the module docstring."""
     eval_components(theta_i, theta_r, phi, p, shift, scratch)
     for x in range(N_SINGLE):
@@ -116,24 +142,34 @@ def shade_point(theta_i, theta_r, phi, p, shift, q, set_index, radiance, center,
             for e1 in range(2):
                 for e2 in range(2):
                     for e3 in range(2):
-                        cen += ((fi if e1 else 1.0 - fi) * (fa if e2 else 1.0 - fa) * (fb if e3 else 1.0 - fb)
-                                * center[set_index, ti + e1, ta + e2, tb + e3, c])
+                        cen += (
+                            (fi if e1 else 1.0 - fi)
+                            * (fa if e2 else 1.0 - fa)
+                            * (fb if e3 else 1.0 - fb)
+                            * center[set_index, ti + e1, ta + e2, tb + e3, c]
+                        )
             theta_b = cen + (theta_r - cen - 2.0 * back_offset) / back_width
             if abs(theta_b) <= HALF_PI:
                 # the flux profile (radiance · cos²θr) is what moves and widens
                 flux_ratio = 1.0
                 if back_offset != 0.0 or back_width != 1.0:
                     flux_ratio = math.cos(theta_b) ** 2 / max(math.cos(theta_r) ** 2, COS2_FLOOR)
-                out[VOLUME_DIFFUSE, c] = back_color * flux_ratio * lookup(
-                    radiance, set_index, 0, ti, fi, ta, fa, tb, fb, theta_b, phi_abs, c) / back_width
+                out[VOLUME_DIFFUSE, c] = (
+                    back_color
+                    * flux_ratio
+                    * lookup(radiance, set_index, 0, ti, fi, ta, fa, tb, fb, theta_b, phi_abs, c)
+                    / back_width
+                )
         if forward_color > 0.0:
-            out[VOLUME_TRANSMISSION, c] = forward_color * lookup(radiance, set_index, 1, ti, fi, ta, fa, tb, fb,
-                                                                 theta_r, phi_abs, c)
+            out[VOLUME_TRANSMISSION, c] = forward_color * lookup(
+                radiance, set_index, 1, ti, fi, ta, fa, tb, fb, theta_r, phi_abs, c
+            )
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, radiance, center, n_front, n_behind,
-                 direct_fraction, seed):
+def shade_kernel(
+    wi, wr, tangent, curve, single, ms, curve_set, radiance, center, n_front, n_behind, direct_fraction, seed
+):
     k_count = wi.shape[0]
     out = np.empty((k_count, N_COMPONENTS, 3), dtype=np.float32)
     for k in prange(k_count):
@@ -143,8 +179,22 @@ def shade_kernel(wi, wr, tangent, curve, single, ms, curve_set, radiance, center
         p = single[row]
         theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
         shift = glint_shift(row, seed, p[L.G_VARIATION])
-        shade_point(theta_i, theta_r, phi, p, shift, ms[row], curve_set[row], radiance, center,
-                    float(n_front[k]), float(n_behind[k]), float(direct_fraction[k]), scratch, point)
+        shade_point(
+            theta_i,
+            theta_r,
+            phi,
+            p,
+            shift,
+            ms[row],
+            curve_set[row],
+            radiance,
+            center,
+            float(n_front[k]),
+            float(n_behind[k]),
+            float(direct_fraction[k]),
+            scratch,
+            point,
+        )
         for x in range(N_COMPONENTS):
             for c in range(3):
                 out[k, x, c] = point[x, c]
@@ -161,8 +211,16 @@ def shade(wi, wr, tangent, curve, single, ms, curve_set, tables, n_front, n_behi
     arrays = [np.ascontiguousarray(x, np.float32) for x in (n_front, n_behind, direct_fraction)]
     if any(a.shape != (k_count,) for a in arrays):
         raise ValueError("n_front, n_behind and direct_fraction must have shape (K,)")
-    return shade_kernel(np.ascontiguousarray(wi, np.float32), np.ascontiguousarray(wr, np.float32),
-                        np.ascontiguousarray(tangent, np.float32), np.ascontiguousarray(curve, np.int32),
-                        np.ascontiguousarray(single, np.float32), np.ascontiguousarray(ms, np.float32),
-                        np.ascontiguousarray(curve_set, np.int32), tables.radiance, tables.center,
-                        *arrays, int(seed))
+    return shade_kernel(
+        np.ascontiguousarray(wi, np.float32),
+        np.ascontiguousarray(wr, np.float32),
+        np.ascontiguousarray(tangent, np.float32),
+        np.ascontiguousarray(curve, np.int32),
+        np.ascontiguousarray(single, np.float32),
+        np.ascontiguousarray(ms, np.float32),
+        np.ascontiguousarray(curve_set, np.int32),
+        tables.radiance,
+        tables.center,
+        *arrays,
+        int(seed),
+    )

@@ -100,16 +100,16 @@ TILT_MULTIPLES = (-2.0, 1.0, 4.0)
 
 # --- derived row: what the kernels read (``derive``) ---------------------------------
 DERIVED_ETA = 0
-DERIVED_V = 1                # 1..4   v_p, p = 0..3
-DERIVED_INV_V = 5            # 5..8   1/v_p
-DERIVED_MP_LOG_NORM = 9      # 9..12  log(2 v_p sinh(1/v_p)), the log of M_p's normaliser
-DERIVED_EXP_M2_INV_V = 13    # 13..16 exp(−2/v_p), for sampling M_p
-DERIVED_S = 17               # logistic scale s
-DERIVED_LOGISTIC_NORM = 18   # 1 / (F(π) − F(−π)), F the logistic CDF of scale s
+DERIVED_V = 1  # 1..4   v_p, p = 0..3
+DERIVED_INV_V = 5  # 5..8   1/v_p
+DERIVED_MP_LOG_NORM = 9  # 9..12  log(2 v_p sinh(1/v_p)), the log of M_p's normaliser
+DERIVED_EXP_M2_INV_V = 13  # 13..16 exp(−2/v_p), for sampling M_p
+DERIVED_S = 17  # logistic scale s
+DERIVED_LOGISTIC_NORM = 18  # 1 / (F(π) − F(−π)), F the logistic CDF of scale s
 DERIVED_LOGISTIC_CDF_LO = 19  # F(−π)
-DERIVED_SIN_TILT = 20        # 20..22 sin of the tilt of p = 0, 1, 2 (TILT_MULTIPLES · α)
-DERIVED_COS_TILT = 23        # 23..25 cos of the same
-DERIVED_SIGMA_A = 26         # 26..28 σa, rgb
+DERIVED_SIN_TILT = 20  # 20..22 sin of the tilt of p = 0, 1, 2 (TILT_MULTIPLES · α)
+DERIVED_COS_TILT = 23  # 23..25 cos of the same
+DERIVED_SIGMA_A = 26  # 26..28 σa, rgb
 DERIVED_SIZE = 29
 
 
@@ -141,8 +141,9 @@ def _smallest_beta(width_of_beta, width):
 # β floors: the TT longitudinal standard deviation √(v0/4) and the logistic's standard
 # deviation π s/√3 never drop below ROUGHNESS_FLOOR (≈ 0.024 and 0.026).
 BETA_M_FLOOR = _smallest_beta(lambda b: math.sqrt(0.25 * float(longitudinal_variance(b))), L.ROUGHNESS_FLOOR)
-BETA_N_FLOOR = _smallest_beta(lambda b: PI * float(azimuthal_logistic_scale(b)) / math.sqrt(3.0),
-                              L.ROUGHNESS_FLOOR)
+BETA_N_FLOOR = _smallest_beta(
+    lambda b: PI * float(azimuthal_logistic_scale(b)) / math.sqrt(3.0), L.ROUGHNESS_FLOOR
+)
 
 
 def sigma_a_from_melanin(eumelanin, pheomelanin):
@@ -174,14 +175,15 @@ def physical_rows(ior=1.55, beta_m=0.3, beta_n=0.3, alpha=math.radians(2.0), sig
     The scene reader builds these rows from USD; this helper serves tests and scripts."""
     sigma_a = np.asarray(sigma_a, dtype=np.float64)
     ior, beta_m, beta_n, alpha, _ = np.broadcast_arrays(
-        *(np.asarray(a, dtype=np.float64) for a in (ior, beta_m, beta_n, alpha)), sigma_a[..., 0])
+        *(np.asarray(a, dtype=np.float64) for a in (ior, beta_m, beta_n, alpha)), sigma_a[..., 0]
+    )
     n = ior.size
     rows = np.zeros((n, L.PHYS_SIZE), dtype=np.float32)
     rows[:, L.PHYS_IOR] = ior.ravel()
     rows[:, L.PHYS_BETA_M] = beta_m.ravel()
     rows[:, L.PHYS_BETA_N] = beta_n.ravel()
     rows[:, L.PHYS_ALPHA] = alpha.ravel()
-    rows[:, L.PHYS_SIGMA_A:L.PHYS_SIGMA_A + 3] = np.broadcast_to(sigma_a, ior.shape + (3,)).reshape(n, 3)
+    rows[:, L.PHYS_SIGMA_A : L.PHYS_SIGMA_A + 3] = np.broadcast_to(sigma_a, ior.shape + (3,)).reshape(n, 3)
     return rows
 
 
@@ -203,12 +205,12 @@ def derive(physical):
     v0 = longitudinal_variance(beta_m)
     v = np.stack([v0, 0.25 * v0, 4.0 * v0, 4.0 * v0], axis=1)
     inv_v = 1.0 / v
-    d[:, DERIVED_V:DERIVED_V + 4] = v
-    d[:, DERIVED_INV_V:DERIVED_INV_V + 4] = inv_v
+    d[:, DERIVED_V : DERIVED_V + 4] = v
+    d[:, DERIVED_INV_V : DERIVED_INV_V + 4] = inv_v
     # M_p = exp(−b) I0(a) / (2 v sinh(1/v)) (d'Eon et al. 2011); log of the denominator
     # written as log v + 1/v + log(1 − e^{−2/v}) so it never overflows for small v.
-    d[:, DERIVED_MP_LOG_NORM:DERIVED_MP_LOG_NORM + 4] = np.log(v) + inv_v + np.log1p(-np.exp(-2.0 * inv_v))
-    d[:, DERIVED_EXP_M2_INV_V:DERIVED_EXP_M2_INV_V + 4] = np.exp(-2.0 * inv_v)
+    d[:, DERIVED_MP_LOG_NORM : DERIVED_MP_LOG_NORM + 4] = np.log(v) + inv_v + np.log1p(-np.exp(-2.0 * inv_v))
+    d[:, DERIVED_EXP_M2_INV_V : DERIVED_EXP_M2_INV_V + 4] = np.exp(-2.0 * inv_v)
 
     # Azimuthal logistic, trimmed to [−π, π]: F(−π) = 1/(1 + e^{π/s}) in overflow-free form.
     beta_n = np.fmax(np.fmin(p[:, L.PHYS_BETA_N], 1.0), BETA_N_FLOOR)
@@ -224,7 +226,7 @@ def derive(physical):
         d[:, DERIVED_SIN_TILT + k] = np.sin(m * alpha)
         d[:, DERIVED_COS_TILT + k] = np.cos(m * alpha)
 
-    d[:, DERIVED_SIGMA_A:DERIVED_SIGMA_A + 3] = np.fmax(p[:, L.PHYS_SIGMA_A:L.PHYS_SIGMA_A + 3], 0.0)
+    d[:, DERIVED_SIGMA_A : DERIVED_SIGMA_A + 3] = np.fmax(p[:, L.PHYS_SIGMA_A : L.PHYS_SIGMA_A + 3], 0.0)
     return d
 
 
@@ -401,7 +403,10 @@ def lobe_shapes(sin_o, cos_o, sin_i, cos_i, dphi, gamma_o, gamma_t, d):
             m1 = mp * np_
         else:
             m2 = mp * np_
-    m3 = longitudinal_m(sin_i, cos_i, sin_o, cos_o, d[DERIVED_INV_V + 3], d[DERIVED_MP_LOG_NORM + 3]) * INV_TWO_PI
+    m3 = (
+        longitudinal_m(sin_i, cos_i, sin_o, cos_o, d[DERIVED_INV_V + 3], d[DERIVED_MP_LOG_NORM + 3])
+        * INV_TWO_PI
+    )
     return m0, m1, m2, m3
 
 
@@ -619,8 +624,9 @@ def sample_kernel(wo, tangent, h, curve, derived, u):
     density = np.empty(k_count)
     f = np.empty((k_count, 3))
     for k in prange(k_count):
-        density[k] = sample_into(wo[k], tangent[k], h[k], derived[curve[k]],
-                                 u[k, 0], u[k, 1], u[k, 2], u[k, 3], wi[k], f[k])
+        density[k] = sample_into(
+            wo[k], tangent[k], h[k], derived[curve[k]], u[k, 0], u[k, 1], u[k, 2], u[k, 3], wi[k], f[k]
+        )
     return wi, density, f
 
 
@@ -712,8 +718,9 @@ def path_sample_kernel(derived, curve, wr, tangent, h, u):
     backward = np.empty(k_count, np.bool_)
     for k in prange(k_count):
         f = np.empty(3)
-        d = sample_into(wr[k], tangent[k], -h[k], derived[curve[k]], u[k, 0], u[k, 1], u[k, 2], u[k, 3],
-                        wi[k], f)
+        d = sample_into(
+            wr[k], tangent[k], -h[k], derived[curve[k]], u[k, 0], u[k, 1], u[k, 2], u[k, 3], wi[k], f
+        )
         if d > 0.0:
             cos = longitudinal_cos(wi[k], tangent[k])
             for c in range(3):
@@ -734,7 +741,7 @@ def path_pdf_kernel(derived, curve, wi, wr, tangent, h):
 
 # --- the model (usdhair.shading.interface) -----------------------------------------------------
 class PhysicalData(NamedTuple):
-    derived: np.ndarray   # (n, DERIVED_SIZE) float64 per curve (``derive``)
+    derived: np.ndarray  # (n, DERIVED_SIZE) float64 per curve (``derive``)
 
 
 def _claims(params):
@@ -766,6 +773,11 @@ def _path_pdf(data, curve, wi, wr, tangent, h):
     return path_pdf_kernel(data.derived, curve, wi, wr, tangent, h)
 
 
-MODEL = ShadingModel(name="physical", claims=_claims, prepare=_prepare, components=COMPONENT_NAMES,
-                     shade=_shade,
-                     path=PathKernels(COMPONENT_NAMES, _path_lobes, _path_scatter, _path_sample, _path_pdf))
+MODEL = ShadingModel(
+    name="physical",
+    claims=_claims,
+    prepare=_prepare,
+    components=COMPONENT_NAMES,
+    shade=_shade,
+    path=PathKernels(COMPONENT_NAMES, _path_lobes, _path_scatter, _path_sample, _path_pdf),
+)

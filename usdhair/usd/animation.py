@@ -13,23 +13,29 @@ from dataclasses import dataclass
 
 @dataclass
 class SampledOnly:
-    prim: str          # the camera, curves or light the attribute moves
-    owner: str         # the prim holding the attribute (the prim itself or an ancestor)
+    prim: str  # the camera, curves or light the attribute moves
+    owner: str  # the prim holding the attribute (the prim itself or an ancestor)
     attribute: str
     samples: int
 
     def message(self) -> str:
         moved = "" if self.owner == self.prim else f" (moves {self.prim})"
-        return (f"has {self.samples} time sample(s) and no default value{moved}, and the stage "
-                "authors no startTimeCode/endTimeCode: a render without --frame uses the "
-                "default time, where it has no value")
+        return (
+            f"has {self.samples} time sample(s) and no default value{moved}, and the stage "
+            "authors no startTimeCode/endTimeCode: a render without --frame uses the "
+            "default time, where it has no value"
+        )
 
 
 def _renderable(prim) -> bool:
     from pxr import UsdGeom, UsdLux
 
-    return prim.IsA(UsdGeom.Camera) or prim.IsA(UsdGeom.BasisCurves) or prim.IsA(UsdGeom.Mesh) or \
-        prim.HasAPI(UsdLux.LightAPI)
+    return (
+        prim.IsA(UsdGeom.Camera)
+        or prim.IsA(UsdGeom.BasisCurves)
+        or prim.IsA(UsdGeom.Mesh)
+        or prim.HasAPI(UsdLux.LightAPI)
+    )
 
 
 def _sampled_only(attr) -> int:
@@ -59,7 +65,7 @@ def time_sampled_only(stage) -> list[SampledOnly]:
             for attr in owner.GetAuthoredAttributes():
                 name = attr.GetName()
                 if not own and not name.startswith("xformOp"):
-                    continue   # only an ancestor's transform moves this prim
+                    continue  # only an ancestor's transform moves this prim
                 key = (str(owner.GetPath()), name)
                 if key in seen:
                     continue

@@ -51,7 +51,7 @@ class Limits:
     seconds: float | None = DEFAULT_SECONDS
 
     @classmethod
-    def from_environment(cls, environ=None) -> "Limits":
+    def from_environment(cls, environ=None) -> Limits:
         """The defaults, overridden by USDHAIR_READ_MEMORY and USDHAIR_READ_SECONDS."""
         environ = os.environ if environ is None else environ
         memory = _parse_bytes(environ.get(MEMORY_VARIABLE), DEFAULT_MEMORY)
@@ -91,7 +91,9 @@ def _address_space() -> int | None:
 
 def is_out_of_memory(error: BaseException) -> bool:
     """Whether ``error`` is a reader's allocation failure (what the memory guard causes)."""
-    return isinstance(error, MemoryError) or "bad_alloc" in str(error) or "out of memory" in str(error).lower()
+    return (
+        isinstance(error, MemoryError) or "bad_alloc" in str(error) or "out of memory" in str(error).lower()
+    )
 
 
 @contextlib.contextmanager
@@ -120,8 +122,10 @@ def _memory_limit(budget: int | None):
 
 
 def _timed_out(file: str, what: str, seconds: float, exit_code: int, stderr_fd: int | None) -> None:
-    message = (f"usdhair: {file}: {what} took longer than {seconds:g} s (the {SECONDS_VARIABLE} "
-               "guard; 0 turns it off); stopped, nothing was written\n")
+    message = (
+        f"usdhair: {file}: {what} took longer than {seconds:g} s (the {SECONDS_VARIABLE} "
+        "guard; 0 turns it off); stopped, nothing was written\n"
+    )
     if stderr_fd is not None:
         os.write(stderr_fd, message.encode(errors="replace"))
     os._exit(exit_code)
@@ -136,8 +140,9 @@ def guarded(file: str, what: str, limits: Limits | None = None, *, exit_code: in
     timer = None
     if limits.seconds:
         sys.stderr.flush()
-        timer = threading.Timer(limits.seconds, _timed_out,
-                                (file, what, limits.seconds, exit_code, _TERMINAL_FD))
+        timer = threading.Timer(
+            limits.seconds, _timed_out, (file, what, limits.seconds, exit_code, _TERMINAL_FD)
+        )
         timer.daemon = True
         timer.start()
     try:
@@ -145,8 +150,11 @@ def guarded(file: str, what: str, limits: Limits | None = None, *, exit_code: in
             yield
     except Exception as error:
         if limits.memory and is_out_of_memory(error):
-            raise GuardTripped(f"{what} needs more than {limits.memory / 2**30:g} GiB of memory "
-                               f"(the {MEMORY_VARIABLE} guard; 0 turns it off)", file=file) from None
+            raise GuardTripped(
+                f"{what} needs more than {limits.memory / 2**30:g} GiB of memory "
+                f"(the {MEMORY_VARIABLE} guard; 0 turns it off)",
+                file=file,
+            ) from None
         raise
     finally:
         if timer is not None:

@@ -4,9 +4,9 @@ Everything usdhair knows about a parameter (type, fallback, limits, display name
 unit, packed column) is declared in ``schemas/usdHair/schema.usda``; this module is the one
 reader of it. The reader (``usdhair.usd.params``) and the validators read the table from the
 registered ``usdhair/schema/generatedSchema.usda`` (:func:`hair_params`);
-``schemas/generate.py`` reads the same table from the source layer (:func:`params_from_layer`) to write ``usdhair/shading/layout.py`` and
-``docs/schema.md``. It imports nothing of usdhair, so the generator can load it by path without
-registering the plugin whose files it writes.
+``schemas/generate.py`` reads the same table from the source layer (:func:`params_from_layer`)
+to write ``usdhair/shading/layout.py`` and ``docs/schema.md``. It imports nothing of usdhair,
+so the generator can load it by path without registering the plugin whose files it writes.
 
 The ``usdhair`` customData of each attribute (docs/schema.md, "Packing"): ``role`` (``color``,
 ``width``: a zero is a delta lobe; ``angle``, ``amount``, ``switch``, ``choice``), ``unit``
@@ -41,8 +41,8 @@ class Param:
     """
 
     name: str
-    type_name: str              # 'float' | 'color3f' | 'bool' | 'token'
-    kind: str                   # 'float' | 'color' | 'bool' | 'token'
+    type_name: str  # 'float' | 'color3f' | 'bool' | 'token'
+    kind: str  # 'float' | 'color' | 'bool' | 'token'
     width: int
     fallback: np.ndarray
     fallback_value: object
@@ -122,15 +122,22 @@ def make_param(name: str, type_name: str, fallback_value, metadata: dict) -> Par
     custom = dict((metadata.get("customData") or {}).get(CUSTOM_KEY) or {})
     role, unit = custom.get("role"), custom.get("unit", "")
     if role not in ROLES or unit not in UNITS:
-        raise SchemaTableError(f"{name}: customData {CUSTOM_KEY} needs a role in {ROLES} and a "
-                               f"unit in {UNITS}, has {custom}")
+        raise SchemaTableError(
+            f"{name}: customData {CUSTOM_KEY} needs a role in {ROLES} and a unit in {UNITS}, has {custom}"
+        )
     placed = "array" in custom and "column" in custom and "index" in custom
     if placed == ("input" in custom):
-        raise SchemaTableError(f"{name}: customData {CUSTOM_KEY} needs array, column and index, "
-                               f"or input (one of the two), has {custom}")
+        raise SchemaTableError(
+            f"{name}: customData {CUSTOM_KEY} needs array, column and index, "
+            f"or input (one of the two), has {custom}"
+        )
     limits = metadata.get("limits") or {}
     return Param(
-        name=name, type_name=type_name, kind=kind, width=width, fallback=fallback,
+        name=name,
+        type_name=type_name,
+        kind=kind,
+        width=width,
+        fallback=fallback,
         fallback_value=fallback_value,
         hard_min=_bound(limits, "hard", "minimum", width, -math.inf),
         hard_max=_bound(limits, "hard", "maximum", width, math.inf),
@@ -138,14 +145,25 @@ def make_param(name: str, type_name: str, fallback_value, metadata: dict) -> Par
         soft_max=_bound(limits, "soft", "maximum", width, math.inf),
         display_name=metadata.get("displayName") or name,
         display_group=metadata.get("displayGroup") or "",
-        doc=metadata.get("documentation") or "", tokens=tokens, role=role, unit=unit,
-        array=custom.get("array"), column=custom.get("column"),
+        doc=metadata.get("documentation") or "",
+        tokens=tokens,
+        role=role,
+        unit=unit,
+        array=custom.get("array"),
+        column=custom.get("column"),
         index=None if custom.get("index") is None else int(custom["index"]),
-        input=custom.get("input"))
+        input=custom.get("input"),
+    )
 
 
-_METADATA_KEYS = ("limits", "displayName", "displayGroup", "documentation", "allowedTokens",
-                  "customData")  # the Sdf info keys a Param is made of
+_METADATA_KEYS = (
+    "limits",
+    "displayName",
+    "displayGroup",
+    "documentation",
+    "allowedTokens",
+    "customData",
+)  # the Sdf info keys a Param is made of
 
 
 GENERATED_SCHEMA = pathlib.Path(__file__).resolve().parent.parent / "schema" / "generatedSchema.usda"

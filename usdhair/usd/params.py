@@ -37,8 +37,8 @@ token) raises ``SceneError`` naming the file, the prim and the attribute.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -85,7 +85,7 @@ class CurveParams:
         return int(self.model.shape[0])
 
     @classmethod
-    def empty(cls, n: int) -> "CurveParams":
+    def empty(cls, n: int) -> CurveParams:
         """Zero-filled arrays for ``n`` curves."""
         arrays = {name: np.zeros((n, width), np.float32) for name, width in ARRAY_WIDTHS.items()}
         return cls(model=np.zeros(n, np.int32), prim_index=np.zeros(n, np.int32), **arrays)
@@ -135,10 +135,10 @@ def read_params_bulk(prims_and_counts: Sequence, time, *, warnings: list | None 
         out.prim_index[rows] = index
         reader = _PrimReader(prim, time, n, specs, warnings)
         for name, array, column, width in DESTINATIONS:
-            targets[array][rows, column:column + width] = reader.value(name)
+            targets[array][rows, column : column + width] = reader.value(name)
         for name, array in RESOLUTION_INPUTS.items():
             value = reader.value(name)
-            targets[array][rows, :value.shape[1]] = value
+            targets[array][rows, : value.shape[1]] = value
         offset += n
 
     linked = scratch["linked"][:, 0] != 0.0
@@ -176,7 +176,8 @@ class _PrimReader:
         self.primvars = {
             pv.GetPrimvarName(): pv
             for pv in UsdGeom.PrimvarsAPI(prim).FindPrimvarsWithInheritance()
-            if pv.GetPrimvarName().startswith("hair:") and pv.HasAuthoredValue()}
+            if pv.GetPrimvarName().startswith("hair:") and pv.HasAuthoredValue()
+        }
 
     def value(self, name: str) -> np.ndarray:
         spec = self.specs[name]
@@ -203,8 +204,11 @@ class _PrimReader:
         attribute = primvar.GetAttr()
         interpolation = str(primvar.GetInterpolation())
         if interpolation not in ("constant", "uniform"):
-            raise self._error(attribute, f"primvar interpolation is '{interpolation}'; per-strand "
-                                         "parameters must be 'constant' or 'uniform' (one value per curve)")
+            raise self._error(
+                attribute,
+                f"primvar interpolation is '{interpolation}'; per-strand "
+                "parameters must be 'constant' or 'uniform' (one value per curve)",
+            )
         if primvar.GetElementSize() != 1:
             raise self._error(attribute, f"primvar elementSize is {primvar.GetElementSize()}, must be 1")
         value = primvar.ComputeFlattened(self.time)
@@ -217,9 +221,12 @@ class _PrimReader:
             codes = self._numeric(spec, value, attribute)
         expected = 1 if interpolation == "constant" else self.n
         if codes.shape[0] != expected:
-            raise self._error(attribute, f"primvar has {codes.shape[0]} values; {interpolation} "
-                                         f"interpolation needs {expected}"
-                                         + (" (one per curve)" if interpolation == "uniform" else ""))
+            raise self._error(
+                attribute,
+                f"primvar has {codes.shape[0]} values; {interpolation} "
+                f"interpolation needs {expected}"
+                + (" (one per curve)" if interpolation == "uniform" else ""),
+            )
         return codes
 
     def _check_authored_type(self, spec, attribute) -> None:
@@ -234,8 +241,9 @@ class _PrimReader:
             authored = getattr(prop, "typeName", None)
             if authored:
                 if authored.type != expected.type:
-                    raise self._error(attribute, f"is authored as {authored}, but the schema type is "
-                                                 f"{expected}")
+                    raise self._error(
+                        attribute, f"is authored as {authored}, but the schema type is {expected}"
+                    )
                 return
 
     def _numeric(self, spec, value, attribute) -> np.ndarray:
@@ -250,8 +258,11 @@ class _PrimReader:
             return array.reshape(1, 3)  # one color, not an array of colors
         wrong_colors = spec.width == 3 and (array.ndim != 2 or array.shape[1] != 3)
         if (spec.width == 1 and array.ndim != 1) or wrong_colors:
-            raise self._error(attribute, f"values of shape {array.shape} do not match the schema type "
-                                         f"{'color3f' if spec.kind == 'color' else spec.kind}")
+            raise self._error(
+                attribute,
+                f"values of shape {array.shape} do not match the schema type "
+                f"{'color3f' if spec.kind == 'color' else spec.kind}",
+            )
         return array.reshape(-1, spec.width)
 
     def _token_codes(self, spec, tokens, attribute) -> np.ndarray:
@@ -269,13 +280,19 @@ class _PrimReader:
         bad = ~np.isfinite(raw)
         if bad.any():
             raw = np.where(bad, spec.fallback[None, :], raw)
-            self._warn(attribute, f"{int(bad.any(axis=1).sum())} non-finite value(s) replaced by the "
-                                  f"fallback {_fmt(spec.fallback)}")
+            self._warn(
+                attribute,
+                f"{int(bad.any(axis=1).sum())} non-finite value(s) replaced by the "
+                f"fallback {_fmt(spec.fallback)}",
+            )
         low, high = raw < spec.hard_min, raw > spec.hard_max
         if low.any() or high.any():
             count = int((low | high).any(axis=1).sum())
-            self._warn(attribute, f"{count} value(s) outside the hard limits [{_fmt(spec.hard_min)}, "
-                                  f"{_fmt(spec.hard_max)}] clamped")
+            self._warn(
+                attribute,
+                f"{count} value(s) outside the hard limits [{_fmt(spec.hard_min)}, "
+                f"{_fmt(spec.hard_max)}] clamped",
+            )
             raw = np.clip(raw, spec.hard_min, spec.hard_max)
         return raw
 
@@ -283,8 +300,11 @@ class _PrimReader:
         """File of the strongest opinion of ``attribute`` (else the stage's root layer)."""
         stack = attribute.GetPropertyStack(self.time) if attribute else []
         layer = stack[0].layer if stack else self.prim.GetStage().GetRootLayer()
-        return {"file": layer.realPath or layer.identifier, "prim": str(self.prim.GetPath()),
-                "attribute": attribute.GetName() if attribute else None}
+        return {
+            "file": layer.realPath or layer.identifier,
+            "prim": str(self.prim.GetPath()),
+            "attribute": attribute.GetName() if attribute else None,
+        }
 
     def _error(self, attribute, message) -> SceneError:
         return SceneError(message, **self._where(attribute))
@@ -322,12 +342,14 @@ def _resolve_sigma_a(out: CurveParams, scratch: dict) -> None:
     sigma = np.zeros((out.n, 3), np.float64)
     rows = physical_rows & (mode == modes.index("melanin"))
     if rows.any():
-        sigma[rows] = physical.sigma_a_from_melanin(scratch["melanin"][rows, 0],
-                                                    scratch["red_melanin"][rows, 0])
+        sigma[rows] = physical.sigma_a_from_melanin(
+            scratch["melanin"][rows, 0], scratch["red_melanin"][rows, 0]
+        )
     rows = physical_rows & (mode == modes.index("absorption"))
     sigma[rows] = scratch["absorption"][rows]
     rows = physical_rows & (mode == modes.index("color"))
     if rows.any():
         sigma[rows] = physical.sigma_a_from_color(
-            scratch["color"][rows], out.physical[rows, layout.PHYS_BETA_N].astype(np.float64))
-    out.physical[:, layout.PHYS_SIGMA_A:layout.PHYS_SIGMA_A + 3] = sigma
+            scratch["color"][rows], out.physical[rows, layout.PHYS_BETA_N].astype(np.float64)
+        )
+    out.physical[:, layout.PHYS_SIGMA_A : layout.PHYS_SIGMA_A + 3] = sigma

@@ -62,18 +62,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from usdhair.usd import guards
-from usdhair.usd import params as _params
-from usdhair.usd import topology
 from usdhair.errors import SceneError, StageError
+from usdhair.usd import guards, topology
+from usdhair.usd import params as _params
 
 DEFAULT_RESOLUTION = (640, 480)
-FALLBACK_WIDTH = 0.01          # brief/contract: width used when a curves prim authors none
+FALLBACK_WIDTH = 0.01  # brief/contract: width used when a curves prim authors none
 FALLBACK_DISPLAY_COLOR = 0.18  # mid grey, the usual default albedo
 
 CURVE_BASES = ("linear", "bezier", "bspline", "catmullRom")
 CURVE_WRAPS = ("nonperiodic", "periodic", "pinned")
-MAX_PIXELS = 64_000_000        # the largest image a render accepts (as the --resolution option)
+MAX_PIXELS = 64_000_000  # the largest image a render accepts (as the --resolution option)
 LIGHT_KINDS = ("distant", "sphere", "rect", "disk", "dome")
 
 
@@ -388,11 +387,21 @@ def extract_scene(stage, time=None, *, camera_path=None, prims=None, skip=(), wa
 
     params = _params.read_params_bulk(curve_prims, time, warnings=collected)
     return Scene(
-        stage_path=file, time=None if time.IsDefault() else float(time.GetValue()),
-        curves=curves, meshes=meshes, camera=camera, lights=lights, settings=settings,
-        params=params, n_curves=curve_offset, n_triangles=tri_offset, origin=origin,
+        stage_path=file,
+        time=None if time.IsDefault() else float(time.GetValue()),
+        curves=curves,
+        meshes=meshes,
+        camera=camera,
+        lights=lights,
+        settings=settings,
+        params=params,
+        n_curves=curve_offset,
+        n_triangles=tri_offset,
+        origin=origin,
         meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
-        up_axis=str(UsdGeom.GetStageUpAxis(stage)), warnings=collected)
+        up_axis=str(UsdGeom.GetStageUpAxis(stage)),
+        warnings=collected,
+    )
 
 
 def extract_params(stage, scene: Scene, time=None, *, warnings=None) -> _params.CurveParams:
@@ -407,8 +416,11 @@ def extract_params(stage, scene: Scene, time=None, *, warnings=None) -> _params.
     for batch in scene.curves:
         prim = stage.GetPrimAtPath(batch.prim_path)
         if not prim:
-            raise SceneError("prim no longer exists; extract the scene again",
-                             file=_stage_file(stage), prim=batch.prim_path)
+            raise SceneError(
+                "prim no longer exists; extract the scene again",
+                file=_stage_file(stage),
+                prim=batch.prim_path,
+            )
         pairs.append((prim, batch.curve_count))
     return _params.read_params_bulk(pairs, time, warnings=warnings)
 
@@ -497,12 +509,17 @@ def _points_array(value, prim, attribute_name, file) -> np.ndarray:
         if points.ndim != 2 or points.shape[1] != 3:
             raise ValueError
     except (TypeError, ValueError):
-        raise SceneError(f"value of type {type(value).__name__} is not an array of 3-vectors",
-                         **_where(prim, attribute_name, file)) from None
+        raise SceneError(
+            f"value of type {type(value).__name__} is not an array of 3-vectors",
+            **_where(prim, attribute_name, file),
+        ) from None
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
-        raise SceneError(f"{int(bad.sum())} of {points.shape[0]} points are NaN or infinite "
-                         f"(first: point {int(np.flatnonzero(bad)[0])})", **_where(prim, attribute_name, file))
+        raise SceneError(
+            f"{int(bad.sum())} of {points.shape[0]} points are NaN or infinite "
+            f"(first: point {int(np.flatnonzero(bad)[0])})",
+            **_where(prim, attribute_name, file),
+        )
     return points
 
 
@@ -512,16 +529,22 @@ def _number(prim, attribute, time, file, *, minimum=None, maximum=None, positive
     try:
         number = float(value)
     except (TypeError, ValueError):
-        raise SceneError(f"value {value!r} of type {type(value).__name__} is not a number",
-                         **_where(prim, attribute.GetName(), file)) from None
+        raise SceneError(
+            f"value {value!r} of type {type(value).__name__} is not a number",
+            **_where(prim, attribute.GetName(), file),
+        ) from None
     if finite and not math.isfinite(number):
         raise SceneError(f"is {number}, not a finite number", **_where(prim, attribute.GetName(), file))
     if positive and not number > 0:
         raise SceneError(f"is {number:g}, must be greater than 0", **_where(prim, attribute.GetName(), file))
     if minimum is not None and not number >= minimum:
-        raise SceneError(f"is {number:g}, must be at least {minimum:g}", **_where(prim, attribute.GetName(), file))
+        raise SceneError(
+            f"is {number:g}, must be at least {minimum:g}", **_where(prim, attribute.GetName(), file)
+        )
     if maximum is not None and not number <= maximum:
-        raise SceneError(f"is {number:g}, must be at most {maximum:g}", **_where(prim, attribute.GetName(), file))
+        raise SceneError(
+            f"is {number:g}, must be at most {maximum:g}", **_where(prim, attribute.GetName(), file)
+        )
     return number
 
 
@@ -531,13 +554,19 @@ def _vector(prim, attribute, time, file, size, *, minimum=None) -> np.ndarray:
     try:
         vector = np.array(value, np.float64).reshape(size)
     except (TypeError, ValueError):
-        raise SceneError(f"value {value!r} of type {type(value).__name__} is not a {size}-vector",
-                         **_where(prim, attribute.GetName(), file)) from None
+        raise SceneError(
+            f"value {value!r} of type {type(value).__name__} is not a {size}-vector",
+            **_where(prim, attribute.GetName(), file),
+        ) from None
     if not np.isfinite(vector).all():
-        raise SceneError(f"is {tuple(vector.tolist())}, not finite", **_where(prim, attribute.GetName(), file))
+        raise SceneError(
+            f"is {tuple(vector.tolist())}, not finite", **_where(prim, attribute.GetName(), file)
+        )
     if minimum is not None and (vector < minimum).any():
-        raise SceneError(f"is {tuple(vector.tolist())}, components must be at least {minimum:g}",
-                         **_where(prim, attribute.GetName(), file))
+        raise SceneError(
+            f"is {tuple(vector.tolist())}, components must be at least {minimum:g}",
+            **_where(prim, attribute.GetName(), file),
+        )
     return vector
 
 
@@ -546,8 +575,10 @@ def _finite_matrix(xforms, prim, file, time=None) -> np.ndarray:
     matrix = _matrix(xforms, prim)
     if not np.isfinite(matrix).all():
         culprit, attribute = _non_finite_op(prim, time)
-        raise SceneError("the world transform is not finite (NaN or infinite xformOp values)",
-                         **_where(culprit, attribute, file))
+        raise SceneError(
+            "the world transform is not finite (NaN or infinite xformOp values)",
+            **_where(culprit, attribute, file),
+        )
     return matrix
 
 
@@ -588,12 +619,12 @@ class _CurveLayout:
     vstep: int
     periodic: bool
     pinned: bool
-    counts: np.ndarray          # authored points per curve
-    segments: np.ndarray        # segments per curve
+    counts: np.ndarray  # authored points per curve
+    segments: np.ndarray  # segments per curve
     a: np.ndarray
     b: np.ndarray
     w: np.ndarray
-    point_offset: np.ndarray    # (n + 1,) expanded points per curve, cumulative
+    point_offset: np.ndarray  # (n + 1,) expanded points per curve, cumulative
     authored_offset: np.ndarray  # (n,) first authored point of each curve
 
     def expand(self, values: np.ndarray) -> np.ndarray:
@@ -636,9 +667,19 @@ def _curve_layout(counts: np.ndarray, basis: str, wrap: str) -> _CurveLayout:
     else:
         local = other = k
     base = authored_offset[curve]
-    return _CurveLayout(order=order, vstep=vstep, periodic=periodic, pinned=pinned,
-                        counts=counts, segments=segments, a=base + local, b=base + other,
-                        w=w, point_offset=point_offset, authored_offset=authored_offset)
+    return _CurveLayout(
+        order=order,
+        vstep=vstep,
+        periodic=periodic,
+        pinned=pinned,
+        counts=counts,
+        segments=segments,
+        a=base + local,
+        b=base + other,
+        w=w,
+        point_offset=point_offset,
+        authored_offset=authored_offset,
+    )
 
 
 def _varying_to_points(layout: _CurveLayout, basis: str, values: np.ndarray) -> np.ndarray:
@@ -674,37 +715,49 @@ def _read_curves(prim, time, xforms, curve_offset, file, origin) -> CurveBatch |
     basis = "linear" if curve_type == "linear" else str(curves.GetBasisAttr().Get(time))
     wrap = str(curves.GetWrapAttr().Get(time))
     if wrap not in CURVE_WRAPS:
-        raise SceneError(f"unsupported wrap '{wrap}' ({', '.join(CURVE_WRAPS)})", **_where(prim, "wrap", file))
+        raise SceneError(
+            f"unsupported wrap '{wrap}' ({', '.join(CURVE_WRAPS)})", **_where(prim, "wrap", file)
+        )
     if basis not in CURVE_BASES:
-        raise SceneError(f"unsupported basis '{basis}' (bezier, bspline or catmullRom)",
-                         **_where(prim, "basis", file))
+        raise SceneError(
+            f"unsupported basis '{basis}' (bezier, bspline or catmullRom)", **_where(prim, "basis", file)
+        )
     counts_value = curves.GetCurveVertexCountsAttr().Get(time)
     counts = np.array(counts_value if counts_value is not None else [], np.int64)
     points_value = curves.GetPointsAttr().Get(time)
     if points_value is None and counts.shape[0]:
         when = "the default time" if time.IsDefault() else f"time {time.GetValue():g}"
-        raise SceneError(f"no points at {when} (time-sampled only? render a frame)",
-                         **_where(prim, "points", file))
+        raise SceneError(
+            f"no points at {when} (time-sampled only? render a frame)", **_where(prim, "points", file)
+        )
     points = _points_array(points_value, prim, "points", file)
     if counts.shape[0] == 0 and points.shape[0] == 0:
         return None
     if np.any(counts < 1):
         first = int(np.flatnonzero(counts < 1)[0])
-        raise SceneError(f"curve {first} has {int(counts[first])} points",
-                         **_where(prim, "curveVertexCounts", file))
+        raise SceneError(
+            f"curve {first} has {int(counts[first])} points", **_where(prim, "curveVertexCounts", file)
+        )
     if counts.shape[0] == 0 or int(counts.sum()) != points.shape[0]:
-        raise SceneError(f"curveVertexCounts sums to {int(counts.sum())} but there are "
-                         f"{points.shape[0]} points", **_where(prim, "curveVertexCounts", file))
+        raise SceneError(
+            f"curveVertexCounts sums to {int(counts.sum())} but there are {points.shape[0]} points",
+            **_where(prim, "curveVertexCounts", file),
+        )
 
     layout = _curve_layout(counts, basis, wrap)
     valid, rule = topology.valid_vertex_counts(counts, curve_type, basis, wrap)
     # The expansion must give the segments USD counts (a guard on _curve_layout itself).
-    bad = np.flatnonzero(~valid | (layout.segments < 1)
-                         | (layout.segments != np.array(curves.ComputeSegmentCounts(time), np.int64)))
+    bad = np.flatnonzero(
+        ~valid
+        | (layout.segments < 1)
+        | (layout.segments != np.array(curves.ComputeSegmentCounts(time), np.int64))
+    )
     if bad.size:
         first = int(bad[0])
-        raise SceneError(f"curve {first} has {int(counts[first])} points: {rule} ({bad.size} invalid "
-                         "curve(s))", **_where(prim, "curveVertexCounts", file))
+        raise SceneError(
+            f"curve {first} has {int(counts[first])} points: {rule} ({bad.size} invalid curve(s))",
+            **_where(prim, "curveVertexCounts", file),
+        )
 
     matrix = _relative(_finite_matrix(xforms, prim, file, time), origin)
     widths = _read_widths(curves, prim, time, layout, basis, file)
@@ -717,14 +770,18 @@ def _read_curves(prim, time, xforms, curve_offset, file, origin) -> CurveBatch |
     np.cumsum(segments[:-1], out=segment_offset[1:])
     local = np.arange(segment_curve.shape[0]) - segment_offset[segment_curve]
     return CurveBatch(
-        prim_path=str(prim.GetPath()), basis=basis,
+        prim_path=str(prim.GetPath()),
+        basis=basis,
         points=_to_world(layout.expand(points), matrix),
         radii=radii.astype(np.float32),
         segment_index=(layout.point_offset[segment_curve] + local * layout.vstep).astype(np.uint32),
         segment_item=(segment_curve + curve_offset).astype(np.int32),
         segment_u0=(local / segments[segment_curve]).astype(np.float32),
         segment_du=(1.0 / segments[segment_curve]).astype(np.float32),
-        curve_offset=curve_offset, curve_count=n, curve_point_offset=layout.point_offset)
+        curve_offset=curve_offset,
+        curve_count=n,
+        curve_point_offset=layout.point_offset,
+    )
 
 
 def _read_widths(curves, prim, time, layout: _CurveLayout, basis, file) -> np.ndarray:
@@ -758,8 +815,11 @@ def _read_widths(curves, prim, time, layout: _CurveLayout, basis, file) -> np.nd
         guessed = "" if authored else str(curves.ComputeInterpolationForSize(values.shape[0], time))
         if guessed not in sizes or sizes[guessed] != values.shape[0]:
             expected = ", ".join(f"{k} {v}" for k, v in sizes.items())
-            raise SceneError(f"{values.shape[0]} widths do not fit the '{interpolation}' interpolation "
-                             f"(sizes: {expected})", **_where(prim, attribute.GetName(), file))
+            raise SceneError(
+                f"{values.shape[0]} widths do not fit the '{interpolation}' interpolation "
+                f"(sizes: {expected})",
+                **_where(prim, attribute.GetName(), file),
+            )
         interpolation = guessed
     if interpolation == "constant":
         return np.full(n_points, values[0])
@@ -781,11 +841,16 @@ def _read_mesh(prim, time, xforms, tri_offset, file, origin) -> MeshBatch:
     counts = np.array(mesh.GetFaceVertexCountsAttr().Get(time) or [], np.int64)
     indices = np.array(mesh.GetFaceVertexIndicesAttr().Get(time) or [], np.int64)
     if int(counts.sum()) != indices.shape[0]:
-        raise SceneError(f"faceVertexCounts sums to {int(counts.sum())} but there are "
-                         f"{indices.shape[0]} faceVertexIndices", **_where(prim, "faceVertexCounts", file))
+        raise SceneError(
+            f"faceVertexCounts sums to {int(counts.sum())} but there are "
+            f"{indices.shape[0]} faceVertexIndices",
+            **_where(prim, "faceVertexCounts", file),
+        )
     if indices.size and (indices.min() < 0 or indices.max() >= points.shape[0]):
-        raise SceneError(f"faceVertexIndices reach {int(indices.max())} but there are "
-                         f"{points.shape[0]} points", **_where(prim, "faceVertexIndices", file))
+        raise SceneError(
+            f"faceVertexIndices reach {int(indices.max())} but there are {points.shape[0]} points",
+            **_where(prim, "faceVertexIndices", file),
+        )
 
     keep = counts >= 3
     holes = np.array(mesh.GetHoleIndicesAttr().Get(time) or [], np.int64)
@@ -807,9 +872,13 @@ def _read_mesh(prim, time, xforms, tri_offset, file, origin) -> MeshBatch:
         corners = corners[:, [0, 2, 1]]
     triangles = indices[corners] if corners.size else np.zeros((0, 3), np.int64)
     color = _triangle_colors(prim, time, face, corners, triangles, counts, points.shape[0], file)
-    return MeshBatch(prim_path=str(prim.GetPath()), vertices=_to_world(points, matrix),
-                     indices=triangles.astype(np.uint32).reshape(-1, 3),
-                     color=color, tri_offset=tri_offset)
+    return MeshBatch(
+        prim_path=str(prim.GetPath()),
+        vertices=_to_world(points, matrix),
+        indices=triangles.astype(np.uint32).reshape(-1, 3),
+        color=color,
+        tri_offset=tri_offset,
+    )
 
 
 def _triangle_colors(prim, time, face, corners, triangles, counts, n_points, file) -> np.ndarray:
@@ -822,11 +891,19 @@ def _triangle_colors(prim, time, face, corners, triangles, counts, n_points, fil
         return np.full((n_tris, 3), FALLBACK_DISPLAY_COLOR, np.float32)
     colors = np.array(value, np.float32).reshape(-1, 3)
     interpolation = str(primvar.GetInterpolation())
-    expected = {"constant": 1, "uniform": counts.shape[0], "vertex": n_points, "varying": n_points,
-                "faceVarying": int(counts.sum())}
+    expected = {
+        "constant": 1,
+        "uniform": counts.shape[0],
+        "vertex": n_points,
+        "varying": n_points,
+        "faceVarying": int(counts.sum()),
+    }
     if expected.get(interpolation) != colors.shape[0]:
-        raise SceneError(f"{colors.shape[0]} colors for '{interpolation}' interpolation, expected "
-                         f"{expected.get(interpolation)}", **_where(prim, primvar.GetName(), file))
+        raise SceneError(
+            f"{colors.shape[0]} colors for '{interpolation}' interpolation, expected "
+            f"{expected.get(interpolation)}",
+            **_where(prim, primvar.GetName(), file),
+        )
     if interpolation == "constant":
         return np.repeat(colors, n_tris, axis=0)
     if interpolation == "uniform":
@@ -861,41 +938,57 @@ def _read_camera(prim, time, xforms, file=None) -> Camera:
     file = file if file is not None else _stage_file(prim.GetStage())
     projection = str(camera.GetProjectionAttr().Get(time))
     if projection not in ("perspective", "orthographic"):
-        raise SceneError(f"unsupported projection '{projection}' (perspective or orthographic)",
-                         **_where(prim, "projection", file))
+        raise SceneError(
+            f"unsupported projection '{projection}' (perspective or orthographic)",
+            **_where(prim, "projection", file),
+        )
     clipping = camera.GetClippingRangeAttr()
     value = clipping.Get(time)
     try:
         near, far = (float(v) for v in value)
     except (TypeError, ValueError):
-        raise SceneError(f"value {value!r} is not a clipping range",
-                         **_where(prim, clipping.GetName(), file)) from None
+        raise SceneError(
+            f"value {value!r} is not a clipping range", **_where(prim, clipping.GetName(), file)
+        ) from None
     # 0 ≤ near < far; far may be +inf (a ray tracer has no depth buffer to protect).
     if not (math.isfinite(near) and 0 <= near < far) or math.isnan(far):
-        raise SceneError(f"({near:g}, {far:g}) is not a clipping range (need 0 <= near < far)",
-                         **_where(prim, clipping.GetName(), file))
+        raise SceneError(
+            f"({near:g}, {far:g}) is not a clipping range (need 0 <= near < far)",
+            **_where(prim, clipping.GetName(), file),
+        )
     to_world = _finite_matrix(xforms, prim, file, time)
     singular = np.linalg.svd(to_world[:3, :3], compute_uv=False)
     if singular[-1] <= 1e-12 * max(singular[0], 1e-300):
-        raise SceneError("the camera's world transform is singular (a scale of 0?): it has no view",
-                         **_where(prim, "xformOpOrder", file))
+        raise SceneError(
+            "the camera's world transform is singular (a scale of 0?): it has no view",
+            **_where(prim, "xformOpOrder", file),
+        )
     return Camera(
-        prim_path=str(prim.GetPath()), to_world=to_world,
+        prim_path=str(prim.GetPath()),
+        to_world=to_world,
         projection=projection,
-        focal_length=_number(prim, camera.GetFocalLengthAttr(), time, file, positive=projection == "perspective"),
+        focal_length=_number(
+            prim, camera.GetFocalLengthAttr(), time, file, positive=projection == "perspective"
+        ),
         horizontal_aperture=_number(prim, camera.GetHorizontalApertureAttr(), time, file, positive=True),
         vertical_aperture=_number(prim, camera.GetVerticalApertureAttr(), time, file, positive=True),
         horizontal_aperture_offset=_number(prim, camera.GetHorizontalApertureOffsetAttr(), time, file),
         vertical_aperture_offset=_number(prim, camera.GetVerticalApertureOffsetAttr(), time, file),
-        clipping_range=(float(near), float(far)))
+        clipping_range=(float(near), float(far)),
+    )
 
 
 def _light_kind(prim):
     from pxr import UsdLux
 
-    for schema, kind in ((UsdLux.DistantLight, "distant"), (UsdLux.SphereLight, "sphere"),
-                         (UsdLux.RectLight, "rect"), (UsdLux.DiskLight, "disk"),
-                         (UsdLux.DomeLight, "dome"), (UsdLux.DomeLight_1, "dome")):
+    for schema, kind in (
+        (UsdLux.DistantLight, "distant"),
+        (UsdLux.SphereLight, "sphere"),
+        (UsdLux.RectLight, "rect"),
+        (UsdLux.DiskLight, "disk"),
+        (UsdLux.DomeLight, "dome"),
+        (UsdLux.DomeLight_1, "dome"),
+    ):
         if prim.IsA(schema):
             return kind, schema(prim)
     return None, None
@@ -906,8 +999,13 @@ def _read_light(prim, time, xforms, file, warnings) -> Light | None:
 
     kind, light = _light_kind(prim)
     if kind is None:
-        warnings.append(SceneError(f"light type {prim.GetTypeName() or '(API only)'} is not supported; "
-                                   "ignored", file=file, prim=str(prim.GetPath())).format())
+        warnings.append(
+            SceneError(
+                f"light type {prim.GetTypeName() or '(API only)'} is not supported; ignored",
+                file=file,
+                prim=str(prim.GetPath()),
+            ).format()
+        )
         return None
     api = UsdLux.LightAPI(prim)
     # Negative or non-finite emission would turn the image negative or NaN: refuse it.
@@ -915,16 +1013,25 @@ def _read_light(prim, time, xforms, file, warnings) -> Light | None:
     exposure = _number(prim, api.GetExposureAttr(), time, file)
     color = _vector(prim, api.GetColorAttr(), time, file, 3, minimum=0.0).astype(np.float32)
     with np.errstate(over="ignore", invalid="ignore"):
-        radiance = intensity * 2.0 ** exposure * color.astype(np.float64)
+        radiance = intensity * 2.0**exposure * color.astype(np.float64)
         if api.GetEnableColorTemperatureAttr().Get(time):
             temperature = _number(prim, api.GetColorTemperatureAttr(), time, file, positive=True)
             radiance = radiance * np.array(UsdLux.BlackbodyTemperatureAsRgb(temperature), np.float64)
     if not (np.abs(radiance) <= np.finfo(np.float32).max).all():  # also false for NaN
-        raise SceneError(f"intensity {intensity:g} with exposure {exposure:g} overflows (radiance is "
-                         "not a finite float)", **_where(prim, api.GetExposureAttr().GetName(), file))
-    record = Light(prim_path=str(prim.GetPath()), kind=kind, to_world=_finite_matrix(xforms, prim, file, time),
-                   radiance=radiance.astype(np.float32), intensity=intensity, exposure=exposure,
-                   color=color, normalize=bool(api.GetNormalizeAttr().Get(time)))
+        raise SceneError(
+            f"intensity {intensity:g} with exposure {exposure:g} overflows (radiance is not a finite float)",
+            **_where(prim, api.GetExposureAttr().GetName(), file),
+        )
+    record = Light(
+        prim_path=str(prim.GetPath()),
+        kind=kind,
+        to_world=_finite_matrix(xforms, prim, file, time),
+        radiance=radiance.astype(np.float32),
+        intensity=intensity,
+        exposure=exposure,
+        color=color,
+        normalize=bool(api.GetNormalizeAttr().Get(time)),
+    )
     if kind == "distant":
         record.angle = _number(prim, light.GetAngleAttr(), time, file, minimum=0.0, maximum=180.0)
     elif kind in ("sphere", "disk"):
@@ -948,7 +1055,9 @@ def _resolved_asset(prim, attribute, time, file) -> str | None:
     resolved = os.path.abspath(asset.resolvedPath)
     reason = _unreadable_image(resolved)
     if reason:
-        raise SceneError(f"file '{asset.path}' ({resolved}) {reason}", **_where(prim, attribute.GetName(), file))
+        raise SceneError(
+            f"file '{asset.path}' ({resolved}) {reason}", **_where(prim, attribute.GetName(), file)
+        )
     return resolved
 
 
@@ -979,27 +1088,39 @@ def _read_render_settings(stage, time, file) -> RenderSettings:
     for product_path in settings.GetProductsRel().GetForwardedTargets():
         product = UsdRender.Product(stage.GetPrimAtPath(product_path))
         if not product:
-            raise SceneError("products target is not a RenderProduct", file=file,
-                             prim=str(settings.GetPath()), attribute="products")
+            raise SceneError(
+                "products target is not a RenderProduct",
+                file=file,
+                prim=str(settings.GetPath()),
+                attribute="products",
+            )
         names = []
         for var_path in product.GetOrderedVarsRel().GetForwardedTargets():
             var = UsdRender.Var(stage.GetPrimAtPath(var_path))
             if not var:
-                raise SceneError("orderedVars target is not a RenderVar", file=file,
-                                 prim=str(product_path), attribute="orderedVars")
+                raise SceneError(
+                    "orderedVars target is not a RenderVar",
+                    file=file,
+                    prim=str(product_path),
+                    attribute="orderedVars",
+                )
             names.append(str(var.GetSourceNameAttr().Get(time)))
         products.append((str(product_path), str(product.GetProductNameAttr().Get(time)), names))
         aovs += [name for name in names if name not in aovs]
     prim = settings.GetPrim()
     width, height = (int(v) for v in _vector(prim, settings.GetResolutionAttr(), time, file, 2))
     if width < 1 or height < 1:
-        raise SceneError(f"({width}, {height}) is not a usable resolution (each at least 1)",
-                         **_where(prim, "resolution", file))
+        raise SceneError(
+            f"({width}, {height}) is not a usable resolution (each at least 1)",
+            **_where(prim, "resolution", file),
+        )
     # Too many pixels is refused only when this resolution is the one rendered
     # (session.begin_frame): a --resolution preview of an 8K final is fine.
     return RenderSettings(
         settings_path=str(settings.GetPath()),
         resolution=(width, height),
         camera_path=str(camera_targets[0]) if camera_targets else None,
-        aovs=aovs, products=products,
-        pixel_aspect_ratio=_number(prim, settings.GetPixelAspectRatioAttr(), time, file, positive=True))
+        aovs=aovs,
+        products=products,
+        pixel_aspect_ratio=_number(prim, settings.GetPixelAspectRatioAttr(), time, file, positive=True),
+    )

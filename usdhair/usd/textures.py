@@ -134,8 +134,7 @@ def _box_filtered(image, path, width, height, channels, factor) -> tuple[np.ndar
         bad_total += bad
         starts = np.arange(0, y1 - y0, factor)
         row_counts = np.diff(np.append(starts, y1 - y0))
-        sums = np.add.reduceat(np.add.reduceat(strip, starts, axis=0, dtype=np.float64),
-                               columns, axis=1)
+        sums = np.add.reduceat(np.add.reduceat(strip, starts, axis=0, dtype=np.float64), columns, axis=1)
         first = y0 // factor
-        out[first:first + starts.size] = sums / (row_counts[:, None, None] * column_counts[None, :, None])
+        out[first : first + starts.size] = sums / (row_counts[:, None, None] * column_counts[None, :, None])
     return out, bad_total

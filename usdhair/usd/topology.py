@@ -33,6 +33,8 @@ def valid_vertex_counts(counts: np.ndarray, curve_type: str, basis: str, wrap: s
     if wrap == "pinned" and vstep == 1:
         return counts >= 2, f"pinned {basis} curves need at least 2 vertices"
     if vstep == 3:
-        return ((counts >= 4) & ((counts - 4) % 3 == 0),
-                "nonperiodic bezier curves need 4 + 3k vertices (4, 7, 10, ...)")
+        return (
+            (counts >= 4) & ((counts - 4) % 3 == 0),
+            "nonperiodic bezier curves need 4 + 3k vertices (4, 7, 10, ...)",
+        )
     return counts >= 4, f"nonperiodic {basis} curves need at least 4 vertices"

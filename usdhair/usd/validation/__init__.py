@@ -19,16 +19,39 @@ parameters a check reads), ``checks`` (one function per check), ``fixers``, ``re
 from usdhair.usd.hair_schema import hair_params
 from usdhair.usd.validation.checks import FORWARD_FRACTION_WARN, Check
 from usdhair.usd.validation.cli import main
-from usdhair.usd.validation.findings import (KEYWORD, SEVERITIES, Finding, TimeSelection,
-                                             findings_from_errors)
+from usdhair.usd.validation.findings import KEYWORD, SEVERITIES, Finding, TimeSelection, findings_from_errors
 from usdhair.usd.validation.fixers import CLAMP_FIXER, REMOVE_API_FIXER
-from usdhair.usd.validation.registry import (CHECKS, PLUGIN_NAME, AppliedFix, apply_fixes,
-                                             check_stage, plug_info_validators, prims_to_skip,
-                                             summarize, usdhair_validators)
+from usdhair.usd.validation.registry import (
+    CHECKS,
+    PLUGIN_NAME,
+    AppliedFix,
+    apply_fixes,
+    check_stage,
+    plug_info_validators,
+    prims_to_skip,
+    summarize,
+    usdhair_validators,
+)
 
 __all__ = [
-    "CHECKS", "CLAMP_FIXER", "FORWARD_FRACTION_WARN", "KEYWORD", "PLUGIN_NAME", "REMOVE_API_FIXER",
-    "SEVERITIES", "AppliedFix", "Check", "Finding", "TimeSelection", "apply_fixes", "check_stage",
-    "findings_from_errors", "hair_params", "main", "plug_info_validators", "prims_to_skip",
-    "summarize", "usdhair_validators",
+    "CHECKS",
+    "CLAMP_FIXER",
+    "FORWARD_FRACTION_WARN",
+    "KEYWORD",
+    "PLUGIN_NAME",
+    "REMOVE_API_FIXER",
+    "SEVERITIES",
+    "AppliedFix",
+    "Check",
+    "Finding",
+    "TimeSelection",
+    "apply_fixes",
+    "check_stage",
+    "findings_from_errors",
+    "hair_params",
+    "main",
+    "plug_info_validators",
+    "prims_to_skip",
+    "summarize",
+    "usdhair_validators",
 ]

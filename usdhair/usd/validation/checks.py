@@ -9,19 +9,30 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
-
-from pxr import Tf, Usd, UsdGeom, UsdValidation
 
 from usdhair import SCHEMA_NAME
 from usdhair.usd.hair_schema import hair_params
 from usdhair.usd.topology import valid_vertex_counts
 from usdhair.usd.validation.findings import Finding, TimeSelection, attr_finding, prim_finding
-from usdhair.usd.validation.values import (PARAM_PREFIX, PRIMVARS_PREFIX, authored_type, category,
-                                           effective, fmt, hair_attributes, hair_primvars,
-                                           is_curves, numbers, schema_type, shaped_limit)
+from usdhair.usd.validation.values import (
+    PARAM_PREFIX,
+    PRIMVARS_PREFIX,
+    authored_type,
+    category,
+    effective,
+    fmt,
+    hair_attributes,
+    hair_primvars,
+    is_curves,
+    numbers,
+    schema_type,
+    shaped_limit,
+)
+
+from pxr import Tf, Usd, UsdGeom, UsdValidation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,9 +41,9 @@ class Check:
 
     name: str
     doc: str
-    severity: str                       # severity of its usual finding
-    run: Callable[..., list[Finding]]   # (prim | stage, TimeSelection) -> findings
-    schema_type: str | None = None      # TfType name; None for stage checks
+    severity: str  # severity of its usual finding
+    run: Callable[..., list[Finding]]  # (prim | stage, TimeSelection) -> findings
+    schema_type: str | None = None  # TfType name; None for stage checks
     time_dependent: bool = False
     fixers: tuple[Callable[[], UsdValidation.ValidationFixer], ...] = ()
 
@@ -54,8 +65,10 @@ def check_limits(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Fin
     for attr, param in hair_attributes(prim):
         if category(schema_type(param)) not in ("number", "vec3"):
             continue
-        if (category(attr.GetTypeName()) != category(schema_type(param))
-                or authored_type(attr).type != attr.GetTypeName().type):
+        if (
+            category(attr.GetTypeName()) != category(schema_type(param))
+            or authored_type(attr).type != attr.GetTypeName().type
+        ):
             continue  # usdhair:ParameterOverrides reports the wrong type
         override = attr.GetName().startswith(PRIMVARS_PREFIX)
         what = f"{param.label}{' override' if override else ''}"
@@ -63,8 +76,9 @@ def check_limits(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Fin
             value = attr.Get(code)
             if value is None:
                 continue
-            findings += _value_findings(check, attr, param, what, numbers(value, param.width),
-                                        attr.GetTypeName().isArray, code)
+            findings += _value_findings(
+                check, attr, param, what, numbers(value, param.width), attr.GetTypeName().isArray, code
+            )
     return findings
 
 
@@ -77,8 +91,10 @@ def _value_findings(check, attr, param, what, values, is_array, code) -> list[Fi
         if not index.size:
             return
         if is_array:
-            detail = (f"has {index.size} of {len(values)} values {problem} (first: element "
-                      f"{index[0]} = {fmt(values[index[0]])})")
+            detail = (
+                f"has {index.size} of {len(values)} values {problem} (first: element "
+                f"{index[0]} = {fmt(values[index[0]])})"
+            )
         else:
             detail = f"is {fmt(values[0])}, {problem}"
         findings.append(attr_finding(check, attr, code_name, f"{what} {detail}", code))
@@ -88,18 +104,27 @@ def _value_findings(check, attr, param, what, values, is_array, code) -> list[Fi
     safe = np.where(finite, values, 0.0)
     soft_min = shaped_limit(param, param.soft_min)
     if param.has_hard_min:
-        by_hand = (f"; 0 is not renderable either, set at least {fmt(soft_min)} by "
-                   "hand" if param.is_width and param.has_soft_min else "")
-        report("OutOfHardLimits", finite & (safe < shaped_limit(param, param.hard_min)),
-               f"below its hard minimum {fmt(shaped_limit(param, param.hard_min))}{by_hand}")
+        by_hand = (
+            f"; 0 is not renderable either, set at least {fmt(soft_min)} by hand"
+            if param.is_width and param.has_soft_min
+            else ""
+        )
+        report(
+            "OutOfHardLimits",
+            finite & (safe < shaped_limit(param, param.hard_min)),
+            f"below its hard minimum {fmt(shaped_limit(param, param.hard_min))}{by_hand}",
+        )
     if param.has_hard_max:
-        report("OutOfHardLimits", finite & (safe > shaped_limit(param, param.hard_max)),
-               f"above its hard maximum {fmt(shaped_limit(param, param.hard_max))}")
+        report(
+            "OutOfHardLimits",
+            finite & (safe > shaped_limit(param, param.hard_max)),
+            f"above its hard maximum {fmt(shaped_limit(param, param.hard_max))}",
+        )
     if param.is_width:
-        hint = (f"; use at least its soft minimum {fmt(soft_min)}"
-                if param.has_soft_min else "")
-        report("ZeroWidth", finite & (safe == 0.0),
-               f"zero: a zero-width (delta) lobe cannot be rendered{hint}")
+        hint = f"; use at least its soft minimum {fmt(soft_min)}" if param.has_soft_min else ""
+        report(
+            "ZeroWidth", finite & (safe == 0.0), f"zero: a zero-width (delta) lobe cannot be rendered{hint}"
+        )
     return findings
 
 
@@ -120,10 +145,15 @@ def check_tokens(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Fin
             for token in bad:
                 guess = difflib.get_close_matches(token, param.tokens, n=1)
                 hint = f"; did you mean '{guess[0]}'?" if guess else ""
-                findings.append(attr_finding(
-                    check, attr, "TokenNotAllowed",
-                    f"{param.label} is '{token}', not one of "
-                    f"{', '.join(param.tokens)}{hint}", code))
+                findings.append(
+                    attr_finding(
+                        check,
+                        attr,
+                        "TokenNotAllowed",
+                        f"{param.label} is '{token}', not one of {', '.join(param.tokens)}{hint}",
+                        code,
+                    )
+                )
     return findings
 
 
@@ -139,10 +169,15 @@ def check_overrides(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[
     def unknown(attr, name):
         guess = difflib.get_close_matches(name, params, n=1)
         hint = f" (did you mean {guess[0]}?)" if guess else ""
-        findings.append(attr_finding(
-            check, attr, "UnknownParameter",
-            f"{name} is not a {SCHEMA_NAME} parameter{hint}; it has no effect",
-            severity="warning"))
+        findings.append(
+            attr_finding(
+                check,
+                attr,
+                "UnknownParameter",
+                f"{name} is not a {SCHEMA_NAME} parameter{hint}; it has no effect",
+                severity="warning",
+            )
+        )
 
     for attr in prim.GetAuthoredAttributes():
         name = attr.GetName()
@@ -151,15 +186,26 @@ def check_overrides(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[
         if name not in params:
             unknown(attr, name)
         elif (authored := authored_type(attr)).type != schema_type(params[name]).type:
-            findings.append(attr_finding(
-                check, attr, "AuthoredType",
-                f"{name} is authored as {authored}, but the schema type is "
-                f"{schema_type(params[name])}: the renderer refuses it"))
+            findings.append(
+                attr_finding(
+                    check,
+                    attr,
+                    "AuthoredType",
+                    f"{name} is authored as {authored}, but the schema type is "
+                    f"{schema_type(params[name])}: the renderer refuses it",
+                )
+            )
         elif not has_api:
-            findings.append(attr_finding(
-                check, attr, "IgnoredWithoutApi",
-                f"{name} is authored but the prim does not have {SCHEMA_NAME}, so it is "
-                f"ignored; apply the API or author primvars:{name}", severity="warning"))
+            findings.append(
+                attr_finding(
+                    check,
+                    attr,
+                    "IgnoredWithoutApi",
+                    f"{name} is authored but the prim does not have {SCHEMA_NAME}, so it is "
+                    f"ignored; apply the API or author primvars:{name}",
+                    severity="warning",
+                )
+            )
     for primvar in hair_primvars(prim):
         name, attr = str(primvar.GetPrimvarName()), primvar.GetAttr()
         param = params.get(name)
@@ -175,29 +221,50 @@ def _override_findings(check, prim, primvar, param, times) -> list[Finding]:
     findings = []
     want, got = category(schema_type(param)), category(primvar.GetTypeName())
     if want != got:
-        findings.append(attr_finding(
-            check, attr, "OverrideType",
-            f"overrides {param.label} ({schema_type(param)}) with {primvar.GetTypeName()} "
-            f"values; use {schema_type(param)}[]"))
+        findings.append(
+            attr_finding(
+                check,
+                attr,
+                "OverrideType",
+                f"overrides {param.label} ({schema_type(param)}) with {primvar.GetTypeName()} "
+                f"values; use {schema_type(param)}[]",
+            )
+        )
     interpolation = primvar.GetInterpolation()
     if interpolation not in (UsdGeom.Tokens.constant, UsdGeom.Tokens.uniform):
-        findings.append(attr_finding(
-            check, attr, "OverrideInterpolation",
-            f"overrides {param.label} with '{interpolation}' interpolation; per-strand "
-            "overrides must be 'constant' or 'uniform' (one value per curve)"))
+        findings.append(
+            attr_finding(
+                check,
+                attr,
+                "OverrideInterpolation",
+                f"overrides {param.label} with '{interpolation}' interpolation; per-strand "
+                "overrides must be 'constant' or 'uniform' (one value per curve)",
+            )
+        )
     if primvar.GetElementSize() != 1:
-        findings.append(attr_finding(
-            check, attr, "OverrideElementSize",
-            f"overrides {param.label} with elementSize {primvar.GetElementSize()}; it must "
-            "be 1 (one value per curve)"))
+        findings.append(
+            attr_finding(
+                check,
+                attr,
+                "OverrideElementSize",
+                f"overrides {param.label} with elementSize {primvar.GetElementSize()}; it must "
+                "be 1 (one value per curve)",
+            )
+        )
     if attr.GetPrim() != prim and attr.GetTypeName().isArray:
         # Inherited from an ancestor: usdhair:PrimvarSizes only sees the curves' own.
         for code in times.codes(attr):
             value = primvar.ComputeFlattened(code)
             if value is not None and len(value) != 1:
-                findings.append(attr_finding(
-                    check, attr, "PrimvarSizeMismatch",
-                    f"has {len(value)} values but 'constant' interpolation needs 1", code))
+                findings.append(
+                    attr_finding(
+                        check,
+                        attr,
+                        "PrimvarSizeMismatch",
+                        f"has {len(value)} values but 'constant' interpolation needs 1",
+                        code,
+                    )
+                )
     return findings
 
 
@@ -219,14 +286,23 @@ def check_unlinked(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[F
         if linked.all() or not enabled.any():
             continue
         at_fallback = all(
-            np.all(effective(prim, name, code)
-                   == numbers(hair_params()[name].fallback_value, hair_params()[name].width))
-            for name in _ms_params())
+            np.all(
+                effective(prim, name, code)
+                == numbers(hair_params()[name].fallback_value, hair_params()[name].width)
+            )
+            for name in _ms_params()
+        )
         if at_fallback:
-            findings.append(attr_finding(
-                check, linked_attr, "UnlinkedNothingAuthored",
-                "Multiple Scattering is unlinked but nothing is authored under hair:ms:* — "
-                "renders as the fallback look (unlinking copies nothing)", code))
+            findings.append(
+                attr_finding(
+                    check,
+                    linked_attr,
+                    "UnlinkedNothingAuthored",
+                    "Multiple Scattering is unlinked but nothing is authored under hair:ms:* — "
+                    "renders as the fallback look (unlinking copies nothing)",
+                    code,
+                )
+            )
     return findings
 
 
@@ -239,13 +315,14 @@ def _renders_black(prim: Usd.Prim, code: Usd.TimeCode) -> str | None:
     Conservative: a part counts as off only when it is off on every curve (all scales
     zero, or all colors black), so mixed per-curve overrides never warn.
     """
+
     def off(scale: str, color: str) -> bool:
-        return bool(np.all(effective(prim, scale, code) == 0.0)
-                    or np.all(effective(prim, color, code) == 0.0))
+        return bool(
+            np.all(effective(prim, scale, code) == 0.0) or np.all(effective(prim, color, code) == 0.0)
+        )
 
     def artist_set_off(prefix: str) -> bool:
-        return all(off(f"{prefix}{lobe}:scale", f"{prefix}{lobe}:color")
-                   for lobe in _ARTIST_LOBES)
+        return all(off(f"{prefix}{lobe}:scale", f"{prefix}{lobe}:color") for lobe in _ARTIST_LOBES)
 
     def zero(name: str) -> bool:
         return bool(np.all(effective(prim, name, code) == 0.0))
@@ -256,26 +333,31 @@ def _renders_black(prim: Usd.Prim, code: Usd.TimeCode) -> str | None:
             if not artist_set_off("hair:"):
                 return None
             linked = effective(prim, "hair:multipleScattering:linked", code)
-            ms_sets = (["hair:"] if linked.any() else []) + (["hair:ms:"] if not linked.all()
-                                                           else [])
-            volume_diffuse_off = (off("hair:volumeDiffuse:scale", "hair:volumeDiffuse:color")
-                                  or zero("hair:multipleScattering:backwardDensity"))
-            volume_transmission_off = (
-                off("hair:volumeTransmission:scale", "hair:volumeTransmission:color")
-                or zero("hair:multipleScattering:forwardDensity"))
-            ms_off = (not effective(prim, "hair:multipleScattering:enable", code).any()
-                      or all(artist_set_off(prefix) for prefix in ms_sets)
-                      or (volume_diffuse_off and volume_transmission_off))
+            ms_sets = (["hair:"] if linked.any() else []) + (["hair:ms:"] if not linked.all() else [])
+            volume_diffuse_off = off("hair:volumeDiffuse:scale", "hair:volumeDiffuse:color") or zero(
+                "hair:multipleScattering:backwardDensity"
+            )
+            volume_transmission_off = off(
+                "hair:volumeTransmission:scale", "hair:volumeTransmission:color"
+            ) or zero("hair:multipleScattering:forwardDensity")
+            ms_off = (
+                not effective(prim, "hair:multipleScattering:enable", code).any()
+                or all(artist_set_off(prefix) for prefix in ms_sets)
+                or (volume_diffuse_off and volume_transmission_off)
+            )
             if not ms_off:
                 return None
-            reasons.append("Specular, Transmission, Subspecular and Glints all have zero "
-                           "scale or black color, and multiple scattering is off or zero")
+            reasons.append(
+                "Specular, Transmission, Subspecular and Glints all have zero "
+                "scale or black color, and multiple scattering is off or zero"
+            )
         elif model == "kajiyaKay":
-            if not (off("hair:kajiyaKay:diffuse:scale", "hair:kajiyaKay:diffuse:color")
-                    and off("hair:kajiyaKay:specular:scale", "hair:kajiyaKay:specular:color")):
+            if not (
+                off("hair:kajiyaKay:diffuse:scale", "hair:kajiyaKay:diffuse:color")
+                and off("hair:kajiyaKay:specular:scale", "hair:kajiyaKay:specular:color")
+            ):
                 return None
-            reasons.append("Kajiya-Kay diffuse and specular both have zero scale or black "
-                           "color")
+            reasons.append("Kajiya-Kay diffuse and specular both have zero scale or black color")
         else:
             return None  # physical: no artist scale turns it off; unknown: see AllowedTokens
     return "; ".join(reasons) or None
@@ -289,8 +371,9 @@ def check_black(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Find
     for code in times.codes(*attrs):
         why = _renders_black(prim, code)
         if why:
-            findings.append(prim_finding(check, prim, "RendersBlack",
-                                          f"{why}: this hair renders black", time=code))
+            findings.append(
+                prim_finding(check, prim, "RendersBlack", f"{why}: this hair renders black", time=code)
+            )
     return findings
 
 
@@ -308,7 +391,7 @@ def _forward_fraction(row_bytes: bytes, db: float) -> float:
     from usdhair.shading import dual_tables
 
     row = np.frombuffer(row_bytes, np.float64)
-    tables = dual_tables.build_one_set(row, db, n_theta=3)   # θ = −90°, 0°, 90°
+    tables = dual_tables.build_one_set(row, db, n_theta=3)  # θ = −90°, 0°, 90°
     af, ab = tables["af"][1], tables["ab"][1]
     if not np.any(af + ab > 0.0):
         return 1.0  # a set that scatters nothing is RendersBlack's concern, not this one
@@ -318,8 +401,8 @@ def _forward_fraction(row_bytes: bytes, db: float) -> float:
 def check_dual_fidelity(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Finding]:
     """A multiple-scattering set whose normalized function sends most energy backward, where
     dual scattering under-estimates the multiple scattering several times over."""
-    from usdhair.usd import params as params_mod
     from usdhair.shading import layout as L
+    from usdhair.usd import params as params_mod
 
     if not is_curves(prim):
         return []
@@ -337,8 +420,13 @@ def check_dual_fidelity(check: Check, prim: Usd.Prim, times: TimeSelection) -> l
         on = (values.model == L.MODEL_ARTIST) & (values.ms[:, L.MS_ENABLE] > 0.5)
         if not on.any():
             continue
-        keys = np.concatenate([values.ms_single[on].astype(np.float64),
-                               values.ms[on, L.MS_BACKWARD_DENSITY:L.MS_BACKWARD_DENSITY + 1]], axis=1)
+        keys = np.concatenate(
+            [
+                values.ms_single[on].astype(np.float64),
+                values.ms[on, L.MS_BACKWARD_DENSITY : L.MS_BACKWARD_DENSITY + 1],
+            ],
+            axis=1,
+        )
         unique, curves = np.unique(keys, axis=0, return_counts=True)
         worst, affected = 1.0, 0
         for key, n in zip(unique, curves):
@@ -347,14 +435,21 @@ def check_dual_fidelity(check: Check, prim: Usd.Prim, times: TimeSelection) -> l
                 worst, affected = min(worst, af), affected + int(n)
         if affected:
             share = "every curve" if affected == int(on.sum()) else f"{affected} of {int(on.sum())} curves"
-            findings.append(prim_finding(
-                check, prim, "BackwardDominatedMultipleScattering",
-                f"the multiple-scattering set of {share} is backward-dominated (normalized "
-                f"forward fraction af = {worst:.2f} < {FORWARD_FRACTION_WARN} at normal "
-                "incidence): dual scattering under-estimates its multiple scattering several "
-                "times over (docs/dual_scattering.md). Raise Transmission or lower Specular, "
-                "Subspecular and Glints in the multiple-scattering set (unlink it to keep the direct look), "
-                "or check against --integrator path", time=code))
+            findings.append(
+                prim_finding(
+                    check,
+                    prim,
+                    "BackwardDominatedMultipleScattering",
+                    f"the multiple-scattering set of {share} is backward-dominated (normalized "
+                    f"forward fraction af = {worst:.2f} < {FORWARD_FRACTION_WARN} at normal "
+                    "incidence): dual scattering under-estimates its multiple scattering several "
+                    "times over (docs/dual_scattering.md). Raise Transmission or lower Specular, "
+                    "Subspecular and Glints in the multiple-scattering set (unlink it to keep the "
+                    "direct look), "
+                    "or check against --integrator path",
+                    time=code,
+                )
+            )
     return findings
 
 
@@ -363,18 +458,26 @@ def check_without_api(check: Check, prim: Usd.Prim, times: TimeSelection) -> lis
     validators cover curves with it)."""
     if prim.HasAPI(SCHEMA_NAME):
         return []
-    return (check_limits(check, prim, times) + check_tokens(check, prim, times)
-            + check_overrides(check, prim, times))
+    return (
+        check_limits(check, prim, times)
+        + check_tokens(check, prim, times)
+        + check_overrides(check, prim, times)
+    )
 
 
 def check_api_target(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Finding]:
     if is_curves(prim):
         return []
     kind = f"a {prim.GetTypeName()}" if prim.GetTypeName() else "a typeless prim"
-    return [prim_finding(
-        check, prim, "ApiOnNonCurves",
-        f"{SCHEMA_NAME} is applied to {kind}, but it only applies to BasisCurves; it has no "
-        "effect here", info_key="apiSchemas")]
+    return [
+        prim_finding(
+            check,
+            prim,
+            "ApiOnNonCurves",
+            f"{SCHEMA_NAME} is applied to {kind}, but it only applies to BasisCurves; it has no effect here",
+            info_key="apiSchemas",
+        )
+    ]
 
 
 def check_topology(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Finding]:
@@ -391,21 +494,38 @@ def check_topology(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[F
             w = np.asarray(widths, dtype=np.float64).reshape(-1)
             bad = np.flatnonzero(~np.isfinite(w))
             if bad.size:
-                findings.append(attr_finding(
-                    check, widths_attr, "NonFiniteWidths",
-                    f"{bad.size} of {w.size} widths are NaN or infinite (first: element "
-                    f"{bad[0]})", code))
+                findings.append(
+                    attr_finding(
+                        check,
+                        widths_attr,
+                        "NonFiniteWidths",
+                        f"{bad.size} of {w.size} widths are NaN or infinite (first: element {bad[0]})",
+                        code,
+                    )
+                )
             negative = np.flatnonzero(np.isfinite(w) & (w < 0))
             if negative.size:
-                findings.append(attr_finding(
-                    check, widths_attr, "NegativeWidths",
-                    f"{negative.size} of {w.size} widths are negative (first: element "
-                    f"{negative[0]} = {fmt(w[negative[0]])})", code))
+                findings.append(
+                    attr_finding(
+                        check,
+                        widths_attr,
+                        "NegativeWidths",
+                        f"{negative.size} of {w.size} widths are negative (first: element "
+                        f"{negative[0]} = {fmt(w[negative[0]])})",
+                        code,
+                    )
+                )
             if np.all(w == 0.0):
-                findings.append(attr_finding(
-                    check, widths_attr, "ZeroWidths",
-                    "every width is 0: these curves are invisible (no ray can hit them)", code,
-                    severity="warning"))
+                findings.append(
+                    attr_finding(
+                        check,
+                        widths_attr,
+                        "ZeroWidths",
+                        "every width is 0: these curves are invisible (no ray can hit them)",
+                        code,
+                        severity="warning",
+                    )
+                )
     return findings
 
 
@@ -414,32 +534,57 @@ def _topology_findings(check, curves, counts, points, code) -> list[Finding]:
     findings = []
     negative = np.flatnonzero(counts < 0)
     if negative.size:
-        findings.append(attr_finding(
-            check, counts_attr, "NegativeVertexCount",
-            f"{negative.size} curves have a negative vertex count (first: curve "
-            f"{negative[0]} = {counts[negative[0]]})", code))
-    valid, rule = valid_vertex_counts(counts, str(curves.GetTypeAttr().Get(code)),
-                                      str(curves.GetBasisAttr().Get(code)),
-                                      str(curves.GetWrapAttr().Get(code)))
+        findings.append(
+            attr_finding(
+                check,
+                counts_attr,
+                "NegativeVertexCount",
+                f"{negative.size} curves have a negative vertex count (first: curve "
+                f"{negative[0]} = {counts[negative[0]]})",
+                code,
+            )
+        )
+    valid, rule = valid_vertex_counts(
+        counts,
+        str(curves.GetTypeAttr().Get(code)),
+        str(curves.GetBasisAttr().Get(code)),
+        str(curves.GetWrapAttr().Get(code)),
+    )
     if valid is not None:
         invalid = np.flatnonzero(~valid & (counts >= 0))
         if invalid.size:
-            findings.append(attr_finding(
-                check, counts_attr, "InvalidVertexCount",
-                f"{invalid.size} of {counts.size} curves have a vertex count their basis "
-                f"cannot have: {rule} (first: curve {invalid[0]} with {counts[invalid[0]]})",
-                code))
+            findings.append(
+                attr_finding(
+                    check,
+                    counts_attr,
+                    "InvalidVertexCount",
+                    f"{invalid.size} of {counts.size} curves have a vertex count their basis "
+                    f"cannot have: {rule} (first: curve {invalid[0]} with {counts[invalid[0]]})",
+                    code,
+                )
+            )
     total = int(counts.sum())
     if total != len(points):
-        findings.append(attr_finding(
-            check, counts_attr, "VertexCountMismatch",
-            f"curveVertexCounts sum to {total} but there are {len(points)} points", code))
+        findings.append(
+            attr_finding(
+                check,
+                counts_attr,
+                "VertexCountMismatch",
+                f"curveVertexCounts sum to {total} but there are {len(points)} points",
+                code,
+            )
+        )
     nonfinite = np.flatnonzero(~np.isfinite(points).all(axis=1))
     if nonfinite.size:
-        findings.append(attr_finding(
-            check, points_attr, "NonFinitePoints",
-            f"{nonfinite.size} of {len(points)} points are NaN or infinite (first: point "
-            f"{nonfinite[0]})", code))
+        findings.append(
+            attr_finding(
+                check,
+                points_attr,
+                "NonFinitePoints",
+                f"{nonfinite.size} of {len(points)} points are NaN or infinite (first: point {nonfinite[0]})",
+                code,
+            )
+        )
     if total == len(points) and counts.size and (counts > 0).all():
         offsets = np.concatenate(([0], np.cumsum(counts)[:-1]))
         low = np.minimum.reduceat(points, offsets, axis=0)
@@ -449,11 +594,17 @@ def _topology_findings(check, curves, counts, points, code) -> list[Finding]:
             coincident &= valid  # a curve with a bad count is reported above already
         degenerate = np.flatnonzero(coincident)
         if degenerate.size:
-            findings.append(attr_finding(
-                check, points_attr, "ZeroLengthCurve",
-                f"{degenerate.size} of {counts.size} curves have all their points coincident "
-                f"(zero length; first: curve {degenerate[0]}); they render as dots of their width", code,
-                severity="warning"))
+            findings.append(
+                attr_finding(
+                    check,
+                    points_attr,
+                    "ZeroLengthCurve",
+                    f"{degenerate.size} of {counts.size} curves have all their points coincident "
+                    f"(zero length; first: curve {degenerate[0]}); they render as dots of their width",
+                    code,
+                    severity="warning",
+                )
+            )
     return findings
 
 
@@ -461,11 +612,14 @@ def check_primvar_sizes(check: Check, prim: Usd.Prim, times: TimeSelection) -> l
     """Widths, normals and every primvar must have the size their interpolation implies."""
     curves = UsdGeom.BasisCurves(prim)
     counts_attr = curves.GetCurveVertexCountsAttr()
-    targets = [(curves.GetWidthsAttr(), lambda: curves.GetWidthsInterpolation(), 1, None),
-               (curves.GetNormalsAttr(), lambda: curves.GetNormalsInterpolation(), 1, None)]
+    targets = [
+        (curves.GetWidthsAttr(), lambda: curves.GetWidthsInterpolation(), 1, None),
+        (curves.GetNormalsAttr(), lambda: curves.GetNormalsInterpolation(), 1, None),
+    ]
     for primvar in UsdGeom.PrimvarsAPI(prim).GetPrimvarsWithValues():
-        targets.append((primvar.GetAttr(), primvar.GetInterpolation,
-                        max(primvar.GetElementSize(), 1), primvar))
+        targets.append(
+            (primvar.GetAttr(), primvar.GetInterpolation, max(primvar.GetElementSize(), 1), primvar)
+        )
     findings = []
     for attr, interpolation_of, element_size, primvar in targets:
         if not attr or not attr.HasAuthoredValue():
@@ -480,16 +634,21 @@ def check_primvar_sizes(check: Check, prim: Usd.Prim, times: TimeSelection) -> l
                 continue
             indices = primvar.GetIndices(code) if primvar is not None else None
             size = len(indices) if indices else len(value)
-            findings += _size_findings(check, curves, attr, interpolation_of(), element_size,
-                                       size, code)
+            findings += _size_findings(check, curves, attr, interpolation_of(), element_size, size, code)
             if indices:
                 index = np.asarray(indices, dtype=np.int64)
                 bad = np.flatnonzero((index < 0) | (index >= len(value)))
                 if bad.size:
-                    findings.append(attr_finding(
-                        check, attr, "PrimvarIndexOutOfRange",
-                        f"{bad.size} indices point outside its {len(value)} values (first: "
-                        f"index {bad[0]} = {index[bad[0]]})", code))
+                    findings.append(
+                        attr_finding(
+                            check,
+                            attr,
+                            "PrimvarIndexOutOfRange",
+                            f"{bad.size} indices point outside its {len(value)} values (first: "
+                            f"index {bad[0]} = {index[bad[0]]})",
+                            code,
+                        )
+                    )
     return findings
 
 
@@ -513,20 +672,35 @@ def _data_sizes(curves: UsdGeom.BasisCurves, code: Usd.TimeCode) -> dict[str, in
 
 def _size_findings(check, curves, attr, interpolation, element_size, size, code):
     if size % element_size:
-        return [attr_finding(check, attr, "PrimvarSizeMismatch",
-                              f"has {size} values, not a multiple of its elementSize "
-                              f"{element_size}", code)]
+        return [
+            attr_finding(
+                check,
+                attr,
+                "PrimvarSizeMismatch",
+                f"has {size} values, not a multiple of its elementSize {element_size}",
+                code,
+            )
+        ]
     count = size // element_size
     sizes = _data_sizes(curves, code)
     # On curves, faceVarying means varying (one value per segment end).
-    want = sizes.get(str(interpolation) if interpolation != UsdGeom.Tokens.faceVarying
-                     else str(UsdGeom.Tokens.varying))
+    want = sizes.get(
+        str(interpolation) if interpolation != UsdGeom.Tokens.faceVarying else str(UsdGeom.Tokens.varying)
+    )
     if want is None or count == want:
         return []
     fits = [name for name, needed in sizes.items() if needed == count]
-    fit = (f"the size fits '{fits[0]}' interpolation" if fits else
-           "the size fits no interpolation (" + ", ".join(f"{k} {v}" for k, v in sizes.items())
-           + ")")
-    return [attr_finding(check, attr, "PrimvarSizeMismatch",
-                          f"has {count} values but '{interpolation}' interpolation needs {want} "
-                          f"on this topology; {fit}", code)]
+    fit = (
+        f"the size fits '{fits[0]}' interpolation"
+        if fits
+        else "the size fits no interpolation (" + ", ".join(f"{k} {v}" for k, v in sizes.items()) + ")"
+    )
+    return [
+        attr_finding(
+            check,
+            attr,
+            "PrimvarSizeMismatch",
+            f"has {count} values but '{interpolation}' interpolation needs {want} on this topology; {fit}",
+            code,
+        )
+    ]

@@ -13,7 +13,6 @@ import math
 
 from pxr import Gf, Usd, UsdValidation
 
-
 KEYWORD = "usdhair"
 
 
@@ -24,14 +23,14 @@ SEVERITIES = ("error", "warning", "info")
 class Finding:
     """One problem found on a stage, located by layer, prim, attribute and time."""
 
-    severity: str             # 'error' | 'warning' | 'info'
-    validator: str            # e.g. 'usdhair:ParameterLimits', 'usdGeomValidators:...'
-    file: str                 # identifier of the layer holding the offending opinion
-    prim_path: str            # '/' for stage-wide findings
-    attribute: str | None     # property name, or None for prim- and stage-level findings
-    time: float | None        # time sample the finding holds at; None for the default value
+    severity: str  # 'error' | 'warning' | 'info'
+    validator: str  # e.g. 'usdhair:ParameterLimits', 'usdGeomValidators:...'
+    file: str  # identifier of the layer holding the offending opinion
+    prim_path: str  # '/' for stage-wide findings
+    attribute: str | None  # property name, or None for prim- and stage-level findings
+    time: float | None  # time sample the finding holds at; None for the default value
     message: str
-    code: str = ""            # the error name, e.g. 'OutOfHardLimits'
+    code: str = ""  # the error name, e.g. 'OutOfHardLimits'
 
     def format(self) -> str:
         where = f"{self.file}:{self.prim_path}"
@@ -54,9 +53,14 @@ TYPE_OF_SEVERITY = {severity: kind for kind, severity in SEVERITY_OF_TYPE.items(
 
 
 def sort_key(finding: Finding):
-    return (SEVERITIES.index(finding.severity), finding.prim_path, finding.attribute or "",
-            -math.inf if finding.time is None else finding.time, finding.validator,
-            finding.message)
+    return (
+        SEVERITIES.index(finding.severity),
+        finding.prim_path,
+        finding.attribute or "",
+        -math.inf if finding.time is None else finding.time,
+        finding.validator,
+        finding.message,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,11 +77,10 @@ class TimeSelection:
     include_default: bool = True
 
     @classmethod
-    def from_range(cls, time_range: UsdValidation.ValidationTimeRange) -> "TimeSelection":
+    def from_range(cls, time_range: UsdValidation.ValidationTimeRange) -> TimeSelection:
         interval = time_range.GetInterval()
         include_default = time_range.IncludesTimeCodeDefault()
-        single = (not interval.isEmpty and interval.min == interval.max
-                  and math.isfinite(interval.min))
+        single = not interval.isEmpty and interval.min == interval.max and math.isfinite(interval.min)
         if single and not include_default:
             return cls(frame=interval.min)
         return cls(interval=interval, include_default=include_default)
@@ -96,8 +99,9 @@ class TimeSelection:
         if self.frame is not None:
             return [Usd.TimeCode(self.frame)]
         attrs = [attr for attr in attrs if attr]
-        codes = ([Usd.TimeCode.Default()]
-                 if self.include_default and not any(map(_samples_only, attrs)) else [])
+        codes = (
+            [Usd.TimeCode.Default()] if self.include_default and not any(map(_samples_only, attrs)) else []
+        )
         if self.interval.isEmpty:
             return codes
         samples: set[float] = set()
@@ -109,7 +113,8 @@ class TimeSelection:
 def _samples_only(attr: Usd.Attribute) -> bool:
     """Animated, with no default value in any layer."""
     return attr.GetNumTimeSamples() > 0 and not any(
-        spec.HasDefaultValue() for spec in attr.GetPropertyStack(Usd.TimeCode.Default()))
+        spec.HasDefaultValue() for spec in attr.GetPropertyStack(Usd.TimeCode.Default())
+    )
 
 
 def time_of(code: Usd.TimeCode) -> float | None:
@@ -145,21 +150,47 @@ def attr_layer(attr: Usd.Attribute, code: Usd.TimeCode) -> str:
     return stack[0].layer.identifier if stack else prim_layer(attr.GetPrim())
 
 
-def prim_finding(check, prim: Usd.Prim, code: str, message: str,
-                  *, info_key: str | None = None, time: Usd.TimeCode | None = None,
-                  severity: str | None = None) -> Finding:
-    return Finding(severity or check.severity, check.name, prim_layer(prim, info_key),
-                   str(prim.GetPath()), None, None if time is None else time_of(time),
-                   message + ("" if time is None else at_time(time)), code)
+def prim_finding(
+    check,
+    prim: Usd.Prim,
+    code: str,
+    message: str,
+    *,
+    info_key: str | None = None,
+    time: Usd.TimeCode | None = None,
+    severity: str | None = None,
+) -> Finding:
+    return Finding(
+        severity or check.severity,
+        check.name,
+        prim_layer(prim, info_key),
+        str(prim.GetPath()),
+        None,
+        None if time is None else time_of(time),
+        message + ("" if time is None else at_time(time)),
+        code,
+    )
 
 
-def attr_finding(check, attr: Usd.Property, code: str, message: str,
-                  time: Usd.TimeCode = Usd.TimeCode.Default(),
-                  severity: str | None = None) -> Finding:
-    layer = (attr_layer(attr, time) if isinstance(attr, Usd.Attribute)
-             else prim_layer(attr.GetPrim()))
-    return Finding(severity or check.severity, check.name, layer, str(attr.GetPrim().GetPath()),
-                   attr.GetName(), time_of(time), message + at_time(time), code)
+def attr_finding(
+    check,
+    attr: Usd.Property,
+    code: str,
+    message: str,
+    time: Usd.TimeCode = Usd.TimeCode.Default(),
+    severity: str | None = None,
+) -> Finding:
+    layer = attr_layer(attr, time) if isinstance(attr, Usd.Attribute) else prim_layer(attr.GetPrim())
+    return Finding(
+        severity or check.severity,
+        check.name,
+        layer,
+        str(attr.GetPrim().GetPath()),
+        attr.GetName(),
+        time_of(time),
+        message + at_time(time),
+        code,
+    )
 
 
 def _site_location(stage: Usd.Stage, site) -> tuple[str, str | None, str]:
@@ -177,8 +208,7 @@ def _site_location(stage: Usd.Stage, site) -> tuple[str, str | None, str]:
         return str(prim.GetPath()), prop.GetName(), file
     if site.IsPrim() and site.GetPrim():
         prim = site.GetPrim()
-        file = layer.identifier if layer else (
-            root_layer(stage) if prim.IsPseudoRoot() else prim_layer(prim))
+        file = layer.identifier if layer else (root_layer(stage) if prim.IsPseudoRoot() else prim_layer(prim))
         return str(prim.GetPath()), None, file
     spec = site.GetPropertySpec() or site.GetPrimSpec()
     if spec:
@@ -196,10 +226,19 @@ def findings_from_errors(stage: Usd.Stage, errors) -> list[Finding]:
         if severity is None or error.HasNoError():
             continue
         validator = error.GetValidator()
-        name = (validator.GetMetadata().name if validator
-                else error.GetIdentifier().rsplit(".", 1)[0])
+        name = validator.GetMetadata().name if validator else error.GetIdentifier().rsplit(".", 1)[0]
         for site in error.GetSites() or [UsdValidation.ValidationErrorSite()]:
             prim_path, attribute, file = _site_location(stage, site)
-            findings.append(Finding(severity, str(name), file, prim_path, attribute, None,
-                                    error.GetMessage(), str(error.GetName())))
+            findings.append(
+                Finding(
+                    severity,
+                    str(name),
+                    file,
+                    prim_path,
+                    attribute,
+                    None,
+                    error.GetMessage(),
+                    str(error.GetName()),
+                )
+            )
     return findings

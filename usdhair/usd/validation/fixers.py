@@ -1,5 +1,4 @@
-"""Fixers: the unambiguous repairs UsdValidation can apply (clamp to hard limits, remove the API).
-"""
+"""Fixers: the unambiguous repairs UsdValidation can apply (clamp to hard limits, remove the API)."""
 
 from __future__ import annotations
 
@@ -7,13 +6,12 @@ import dataclasses
 
 import numpy as np
 
-from pxr import Gf, Usd, UsdValidation
-
 from usdhair import SCHEMA_NAME
 from usdhair.usd.hair_schema import Param
 from usdhair.usd.validation.findings import KEYWORD
-from usdhair.usd.validation.values import (category, is_curves, numbers, param_of, schema_type,
-                                           shaped_limit)
+from usdhair.usd.validation.values import category, is_curves, numbers, param_of, schema_type, shaped_limit
+
+from pxr import Gf, Usd, UsdValidation
 
 
 def _site_attribute(error: UsdValidation.ValidationError) -> Usd.Attribute | None:
@@ -35,15 +33,18 @@ def _site_prim(error: UsdValidation.ValidationError) -> Usd.Prim | None:
 
 def _can_edit(prim: Usd.Prim, edit_target: Usd.EditTarget) -> bool:
     stage = prim.GetStage()
-    return (not prim.IsInstanceProxy() and edit_target.IsValid()
-            and edit_target.GetLayer() in stage.GetLayerStack())
+    return (
+        not prim.IsInstanceProxy()
+        and edit_target.IsValid()
+        and edit_target.GetLayer() in stage.GetLayerStack()
+    )
 
 
 @dataclasses.dataclass
 class _ClampPlan:
     """The clamped values of one attribute: default and every time sample."""
 
-    default: object = None                         # clamped default, None when in range
+    default: object = None  # clamped default, None when in range
     samples: dict = dataclasses.field(default_factory=dict)  # time -> clamped value
     samples_change: bool = False
     fixable: bool = True
@@ -71,8 +72,11 @@ def _clamped(value, param: Param):
 
 def _clamp_plan(attr: Usd.Attribute) -> _ClampPlan | None:
     param = param_of(attr.GetName())
-    if param is None or category(attr.GetTypeName()) not in ("number", "vec3") \
-            or category(attr.GetTypeName()) != category(schema_type(param)):
+    if (
+        param is None
+        or category(attr.GetTypeName()) not in ("number", "vec3")
+        or category(attr.GetTypeName()) != category(schema_type(param))
+    ):
         return None
     plan = _ClampPlan()
     if attr.HasAuthoredValue() and attr.Get(Usd.TimeCode.Default()) is not None:
@@ -118,8 +122,7 @@ def _clamp_apply(error, edit_target, time_code) -> bool:
 
 def _remove_api_can_apply(error, edit_target, time_code) -> bool:
     prim = _site_prim(error)
-    return bool(prim) and prim.HasAPI(SCHEMA_NAME) and not is_curves(prim) \
-        and _can_edit(prim, edit_target)
+    return bool(prim) and prim.HasAPI(SCHEMA_NAME) and not is_curves(prim) and _can_edit(prim, edit_target)
 
 
 def _remove_api_apply(error, edit_target, time_code) -> bool:
@@ -140,15 +143,20 @@ REMOVE_API_FIXER = "usdhair:RemoveHairShadingAPI"
 def clamp_fixer() -> UsdValidation.ValidationFixer:
     return UsdValidation.ValidationFixer(
         name=CLAMP_FIXER,
-        description="clamp every value (default and time samples) to the schema's hard "
-                    "limits",
-        fixerImplFn=_clamp_apply, canApplyFn=_clamp_can_apply,
-        keywords=[KEYWORD], errorName="OutOfHardLimits")
+        description="clamp every value (default and time samples) to the schema's hard limits",
+        fixerImplFn=_clamp_apply,
+        canApplyFn=_clamp_can_apply,
+        keywords=[KEYWORD],
+        errorName="OutOfHardLimits",
+    )
 
 
 def remove_api_fixer() -> UsdValidation.ValidationFixer:
     return UsdValidation.ValidationFixer(
         name=REMOVE_API_FIXER,
         description=f"remove {SCHEMA_NAME} from a prim that is not BasisCurves",
-        fixerImplFn=_remove_api_apply, canApplyFn=_remove_api_can_apply,
-        keywords=[KEYWORD], errorName="ApiOnNonCurves")
+        fixerImplFn=_remove_api_apply,
+        canApplyFn=_remove_api_can_apply,
+        keywords=[KEYWORD],
+        errorName="ApiOnNonCurves",
+    )

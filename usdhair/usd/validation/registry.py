@@ -11,23 +11,46 @@ from __future__ import annotations
 import dataclasses
 import os
 import traceback
-from typing import Iterable, Sequence
-
-from pxr import Sdf, Usd, UsdValidation
+from collections.abc import Iterable, Sequence
 
 from usdhair import SCHEMA_TYPE_NAME
 from usdhair.usd.validation.checks import (
-    Check, check_api_target, check_black, check_dual_fidelity, check_limits, check_overrides,
-    check_primvar_sizes, check_tokens, check_topology, check_unlinked, check_without_api)
-from usdhair.usd.validation.findings import (KEYWORD, SEVERITIES, TYPE_OF_SEVERITY, Finding,
-                                             TimeSelection, findings_from_errors, root_layer,
-                                             sort_key)
+    Check,
+    check_api_target,
+    check_black,
+    check_dual_fidelity,
+    check_limits,
+    check_overrides,
+    check_primvar_sizes,
+    check_tokens,
+    check_topology,
+    check_unlinked,
+    check_without_api,
+)
+from usdhair.usd.validation.findings import (
+    KEYWORD,
+    SEVERITIES,
+    TYPE_OF_SEVERITY,
+    Finding,
+    TimeSelection,
+    findings_from_errors,
+    root_layer,
+    sort_key,
+)
 from usdhair.usd.validation.fixers import clamp_fixer, remove_api_fixer
-from usdhair.usd.validation.stage_checks import (check_asset_paths, check_camera, check_light_textures,
-                                                 check_lights, check_products, check_time_sampled_only,
-                                                 check_transforms,
-                                                 scene_refusal)
+from usdhair.usd.validation.stage_checks import (
+    check_asset_paths,
+    check_camera,
+    check_light_textures,
+    check_lights,
+    check_products,
+    check_time_sampled_only,
+    check_transforms,
+    scene_refusal,
+)
 from usdhair.usd.validation.values import CURVES_TYPE_NAME, traverse
+
+from pxr import Sdf, Usd, UsdValidation
 
 
 def _check_scene_readable(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
@@ -43,73 +66,144 @@ def _check_scene_readable(check: Check, stage: Usd.Stage, times: TimeSelection) 
 
 
 CHECKS: tuple[Check, ...] = (
-    Check("usdhair:ParameterLimits",
-          "HairShadingAPI values and primvars:hair:* overrides lie inside the schema's hard "
-          "limits, are finite, and no Roughness or Spread is 0, at every time sample.",
-          "error", check_limits, SCHEMA_TYPE_NAME, True, (clamp_fixer,)),
-    Check("usdhair:AllowedTokens",
-          "Token parameters (hair:model, hair:physical:colorMode) hold one of the schema's "
-          "allowedTokens.",
-          "error", check_tokens, SCHEMA_TYPE_NAME, True),
-    Check("usdhair:ParameterOverrides",
-          "hair:* names exist in the schema; primvar overrides have the parameter's type and "
-          "constant or uniform interpolation.",
-          "error", check_overrides, SCHEMA_TYPE_NAME),
-    Check("usdhair:UnlinkedFallbacks",
-          "An unlinked multiple-scattering set has something authored under hair:ms:*.",
-          "warning", check_unlinked, SCHEMA_TYPE_NAME, True),
-    Check("usdhair:RendersBlack",
-          "Some lobe of the hair can reflect light (not every scale or color is zero).",
-          "warning", check_black, SCHEMA_TYPE_NAME, True),
-    Check("usdhair:DualScatteringFidelity",
-          "The normalized multiple-scattering set is not backward-dominated (forward "
-          "fraction at least 0.6), where dual scattering holds (docs/dual_scattering.md).",
-          "warning", check_dual_fidelity, SCHEMA_TYPE_NAME, True),
-    Check("usdhair:StrandOverrides",
-          "On BasisCurves without HairShadingAPI, the primvars:hair:* overrides (which "
-          "usdhair still reads) pass the same checks as on curves with it.",
-          "error", check_without_api,
-          CURVES_TYPE_NAME, True, (clamp_fixer,)),
-    Check("usdhair:ApiOnCurvesOnly",
-          "HairShadingAPI is applied only to BasisCurves.",
-          "error", check_api_target, SCHEMA_TYPE_NAME, False, (remove_api_fixer,)),
-    Check("usdhair:CurveTopology",
-          "BasisCurves vertex counts fit their basis and their points; points and widths are "
-          "finite, widths non-negative, no curve has zero length.",
-          "error", check_topology, CURVES_TYPE_NAME, True),
-    Check("usdhair:PrimvarSizes",
-          "Widths, normals and primvars of BasisCurves have the size their interpolation "
-          "needs; indices stay in range.",
-          "error", check_primvar_sizes, CURVES_TYPE_NAME, True),
-    Check("usdhair:RenderCamera",
-          "The stage has a camera, and render settings and products point at one.",
-          "error", check_camera),
-    Check("usdhair:Lights",
-          "The stage has at least one UsdLux light; light values are finite and in UsdLux's "
-          "ranges (a distant light's angle in [0, 180] degrees; intensity, color and sizes not "
-          "negative); no rect or disk light has zero area.",
-          "warning", check_lights),
-    Check("usdhair:LightTextures",
-          "Dome textures hold no NaN or infinite texel.",
-          "error", check_light_textures),
-    Check("usdhair:TimeSampledOnly",
-          "On a stage with no authored time range, no camera, curves, mesh or light (or an "
-          "ancestor's transform) has time samples but no default value.",
-          "warning", check_time_sampled_only),
-    Check("usdhair:Transforms",
-          "The xformOps of rendered prims and their ancestors are finite and not singular.",
-          "error", check_transforms),
-    Check("usdhair:RenderProducts",
-          "Render products are OpenEXR rasters (what usdhair writes); a productName that is "
-          "absolute or leaves the stage's folder tree is reported.",
-          "error", check_products),
-    Check("usdhair:AssetPaths",
-          "Sublayers, references and payloads stay inside the stage's folder tree.",
-          "warning", check_asset_paths),
-    Check("usdhair:SceneReadable",
-          "The renderer can read the stage: camera, render settings, lights, meshes and "
-          "curves hold values it accepts (its first refusal is reported).",
-          "error", _check_scene_readable),
+    Check(
+        "usdhair:ParameterLimits",
+        "HairShadingAPI values and primvars:hair:* overrides lie inside the schema's hard "
+        "limits, are finite, and no Roughness or Spread is 0, at every time sample.",
+        "error",
+        check_limits,
+        SCHEMA_TYPE_NAME,
+        True,
+        (clamp_fixer,),
+    ),
+    Check(
+        "usdhair:AllowedTokens",
+        "Token parameters (hair:model, hair:physical:colorMode) hold one of the schema's allowedTokens.",
+        "error",
+        check_tokens,
+        SCHEMA_TYPE_NAME,
+        True,
+    ),
+    Check(
+        "usdhair:ParameterOverrides",
+        "hair:* names exist in the schema; primvar overrides have the parameter's type and "
+        "constant or uniform interpolation.",
+        "error",
+        check_overrides,
+        SCHEMA_TYPE_NAME,
+    ),
+    Check(
+        "usdhair:UnlinkedFallbacks",
+        "An unlinked multiple-scattering set has something authored under hair:ms:*.",
+        "warning",
+        check_unlinked,
+        SCHEMA_TYPE_NAME,
+        True,
+    ),
+    Check(
+        "usdhair:RendersBlack",
+        "Some lobe of the hair can reflect light (not every scale or color is zero).",
+        "warning",
+        check_black,
+        SCHEMA_TYPE_NAME,
+        True,
+    ),
+    Check(
+        "usdhair:DualScatteringFidelity",
+        "The normalized multiple-scattering set is not backward-dominated (forward "
+        "fraction at least 0.6), where dual scattering holds (docs/dual_scattering.md).",
+        "warning",
+        check_dual_fidelity,
+        SCHEMA_TYPE_NAME,
+        True,
+    ),
+    Check(
+        "usdhair:StrandOverrides",
+        "On BasisCurves without HairShadingAPI, the primvars:hair:* overrides (which "
+        "usdhair still reads) pass the same checks as on curves with it.",
+        "error",
+        check_without_api,
+        CURVES_TYPE_NAME,
+        True,
+        (clamp_fixer,),
+    ),
+    Check(
+        "usdhair:ApiOnCurvesOnly",
+        "HairShadingAPI is applied only to BasisCurves.",
+        "error",
+        check_api_target,
+        SCHEMA_TYPE_NAME,
+        False,
+        (remove_api_fixer,),
+    ),
+    Check(
+        "usdhair:CurveTopology",
+        "BasisCurves vertex counts fit their basis and their points; points and widths are "
+        "finite, widths non-negative, no curve has zero length.",
+        "error",
+        check_topology,
+        CURVES_TYPE_NAME,
+        True,
+    ),
+    Check(
+        "usdhair:PrimvarSizes",
+        "Widths, normals and primvars of BasisCurves have the size their interpolation "
+        "needs; indices stay in range.",
+        "error",
+        check_primvar_sizes,
+        CURVES_TYPE_NAME,
+        True,
+    ),
+    Check(
+        "usdhair:RenderCamera",
+        "The stage has a camera, and render settings and products point at one.",
+        "error",
+        check_camera,
+    ),
+    Check(
+        "usdhair:Lights",
+        "The stage has at least one UsdLux light; light values are finite and in UsdLux's "
+        "ranges (a distant light's angle in [0, 180] degrees; intensity, color and sizes not "
+        "negative); no rect or disk light has zero area.",
+        "warning",
+        check_lights,
+    ),
+    Check(
+        "usdhair:LightTextures", "Dome textures hold no NaN or infinite texel.", "error", check_light_textures
+    ),
+    Check(
+        "usdhair:TimeSampledOnly",
+        "On a stage with no authored time range, no camera, curves, mesh or light (or an "
+        "ancestor's transform) has time samples but no default value.",
+        "warning",
+        check_time_sampled_only,
+    ),
+    Check(
+        "usdhair:Transforms",
+        "The xformOps of rendered prims and their ancestors are finite and not singular.",
+        "error",
+        check_transforms,
+    ),
+    Check(
+        "usdhair:RenderProducts",
+        "Render products are OpenEXR rasters (what usdhair writes); a productName that is "
+        "absolute or leaves the stage's folder tree is reported.",
+        "error",
+        check_products,
+    ),
+    Check(
+        "usdhair:AssetPaths",
+        "Sublayers, references and payloads stay inside the stage's folder tree.",
+        "warning",
+        check_asset_paths,
+    ),
+    Check(
+        "usdhair:SceneReadable",
+        "The renderer can read the stage: camera, render settings, lights, meshes and "
+        "curves hold values it accepts (its first refusal is reported).",
+        "error",
+        _check_scene_readable,
+    ),
 )
 
 
@@ -129,10 +223,19 @@ def _run_check(check: Check, target, times: TimeSelection) -> list[Finding]:
         frame = traceback.extract_tb(exc.__traceback__)[-1]
         where = target.GetPseudoRoot() if isinstance(target, Usd.Stage) else target
         stage = target if isinstance(target, Usd.Stage) else target.GetStage()
-        return [Finding("error", check.name, root_layer(stage), str(where.GetPath()), None,
-                        None, f"validator failed: {type(exc).__name__}: {exc} "
-                              f"({os.path.basename(frame.filename)}:{frame.lineno})",
-                        "InternalError")]
+        return [
+            Finding(
+                "error",
+                check.name,
+                root_layer(stage),
+                str(where.GetPath()),
+                None,
+                None,
+                f"validator failed: {type(exc).__name__}: {exc} "
+                f"({os.path.basename(frame.filename)}:{frame.lineno})",
+                "InternalError",
+            )
+        ]
 
 
 def _to_validation_error(stage: Usd.Stage, finding: Finding) -> UsdValidation.ValidationError:
@@ -140,10 +243,14 @@ def _to_validation_error(stage: Usd.Stage, finding: Finding) -> UsdValidation.Va
     if finding.attribute:
         path = path.AppendProperty(finding.attribute)
     layer = Sdf.Layer.Find(finding.file)
-    site = (UsdValidation.ValidationErrorSite(stage, path, layer) if layer
-            else UsdValidation.ValidationErrorSite(stage, path))
-    return UsdValidation.ValidationError(finding.code, TYPE_OF_SEVERITY[finding.severity],
-                                         [site], finding.message)
+    site = (
+        UsdValidation.ValidationErrorSite(stage, path, layer)
+        if layer
+        else UsdValidation.ValidationErrorSite(stage, path)
+    )
+    return UsdValidation.ValidationError(
+        finding.code, TYPE_OF_SEVERITY[finding.severity], [site], finding.message
+    )
 
 
 def _prim_task(check: Check):
@@ -152,6 +259,7 @@ def _prim_task(check: Check):
             return []
         findings = _run_check(check, prim, TimeSelection.from_range(time_range))
         return [_to_validation_error(prim.GetStage(), f) for f in findings]
+
     return task
 
 
@@ -159,6 +267,7 @@ def _stage_task(check: Check):
     def task(stage, time_range):
         findings = _run_check(check, stage, TimeSelection.from_range(time_range))
         return [_to_validation_error(stage, f) for f in findings]
+
     return task
 
 
@@ -177,12 +286,15 @@ def plug_info_validators() -> dict:
     The block in plugInfo.json must equal this (a test compares them); it is what USD
     reports for our validators before anything of usdhair is imported.
     """
-    return {check.name.split(":", 1)[1]: {
-                "doc": check.doc,
-                "keywords": [KEYWORD],
-                "schemaTypes": [] if check.is_stage_check else [check.schema_type],
-                "isTimeDependent": check.time_dependent}
-            for check in CHECKS}
+    return {
+        check.name.split(":", 1)[1]: {
+            "doc": check.doc,
+            "keywords": [KEYWORD],
+            "schemaTypes": [] if check.is_stage_check else [check.schema_type],
+            "isTimeDependent": check.time_dependent,
+        }
+        for check in CHECKS
+    }
 
 
 def _register() -> None:
@@ -208,8 +320,7 @@ def _register() -> None:
             else:
                 registry.RegisterPluginPrimValidator(check.name, task, fixers)
             continue
-        metadata = UsdValidation.ValidatorMetadata(
-            name=check.name, **plug_info[check.name.split(":", 1)[1]])
+        metadata = UsdValidation.ValidatorMetadata(name=check.name, **plug_info[check.name.split(":", 1)[1]])
         if check.is_stage_check:
             registry.RegisterStageValidator(metadata, task, fixers)
         else:
@@ -226,8 +337,11 @@ def usdhair_validators() -> list[UsdValidation.Validator]:
 
 
 def _stock_metadata() -> list[UsdValidation.ValidatorMetadata]:
-    return [m for m in UsdValidation.ValidationRegistry().GetAllValidatorMetadata()
-            if not m.isSuite and not str(m.name).startswith(KEYWORD + ":")]
+    return [
+        m
+        for m in UsdValidation.ValidationRegistry().GetAllValidatorMetadata()
+        if not m.isSuite and not str(m.name).startswith(KEYWORD + ":")
+    ]
 
 
 def _resolve_prims(stage: Usd.Stage, prims) -> tuple[list[Usd.Prim], list[Finding]]:
@@ -237,14 +351,24 @@ def _resolve_prims(stage: Usd.Stage, prims) -> tuple[list[Usd.Prim], list[Findin
         if prim and prim.IsValid():
             found.append(prim)
         else:
-            missing.append(Finding("error", "usdhair:check_stage", root_layer(stage),
-                                   str(item), None, None, "no such prim on the stage",
-                                   "NoSuchPrim"))
+            missing.append(
+                Finding(
+                    "error",
+                    "usdhair:check_stage",
+                    root_layer(stage),
+                    str(item),
+                    None,
+                    None,
+                    "no such prim on the stage",
+                    "NoSuchPrim",
+                )
+            )
     return found, missing
 
 
-def _usdhair_findings(stage: Usd.Stage, targets, times: TimeSelection,
-                      checks: Sequence[Check] = CHECKS) -> list[Finding]:
+def _usdhair_findings(
+    stage: Usd.Stage, targets, times: TimeSelection, checks: Sequence[Check] = CHECKS
+) -> list[Finding]:
     """Every usdhair check but the reader check (_READER_CHECK), on the stage and ``targets``."""
     findings = []
     for check in checks:
@@ -263,16 +387,22 @@ DUAL_FIDELITY_CHECK = "usdhair:DualScatteringFidelity"
 
 # What a render leaves out of check_stage, and why (docs/validation.md, "What a render checks").
 RENDER_SKIPS = {
-    "usdhair:SceneReadable": "the render reads the stage itself right after and stops with the "
-                             "same message",
+    "usdhair:SceneReadable": "the render reads the stage itself right after and stops with the same message",
     "stock USD validators": "stage metadata and conventions (defaultPrim, metersPerUnit, ...) "
-                            "do not change the image",
+    "do not change the image",
 }
 
 
-def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
-                stock: bool = True, for_render: bool = False,
-                asset_severity: str = "warning", ms_estimator: str = "dual") -> list[Finding]:
+def check_stage(
+    stage: Usd.Stage,
+    time: float | None = None,
+    prims=None,
+    *,
+    stock: bool = True,
+    for_render: bool = False,
+    asset_severity: str = "warning",
+    ms_estimator: str = "dual",
+) -> list[Finding]:
     """Validate what is about to be rendered; returns findings sorted errors first.
 
     time:  check values as they resolve at this frame only (None: the default value and
@@ -290,9 +420,11 @@ def check_stage(stage: Usd.Stage, time: float | None = None, prims=None, *,
     """
     if asset_severity not in SEVERITIES:
         raise ValueError(f"asset_severity must be one of {SEVERITIES}, not {asset_severity!r}")
-    checks = [dataclasses.replace(check, severity=asset_severity)
-              if check.name == ASSET_PATHS_CHECK else check for check in CHECKS
-              if ms_estimator == "dual" or check.name != DUAL_FIDELITY_CHECK]
+    checks = [
+        dataclasses.replace(check, severity=asset_severity) if check.name == ASSET_PATHS_CHECK else check
+        for check in CHECKS
+        if ms_estimator == "dual" or check.name != DUAL_FIDELITY_CHECK
+    ]
     times = TimeSelection(frame=None if time is None else float(time))
     if prims is None:
         targets, findings = list(traverse(stage)), []
@@ -325,15 +457,22 @@ def prims_to_skip(findings: Iterable[Finding]) -> set[str]:
     """Prims a render that skips invalid input must leave out: those with a usdhair error
     the reader cannot repair. Stage-wide findings ('/') and stock USD findings never
     name a prim to skip."""
-    return {f.prim_path for f in findings
-            if f.severity == "error" and f.validator.startswith(KEYWORD + ":")
-            and f.prim_path != "/" and f.code not in _REPAIRABLE_CODES}
+    return {
+        f.prim_path
+        for f in findings
+        if f.severity == "error"
+        and f.validator.startswith(KEYWORD + ":")
+        and f.prim_path != "/"
+        and f.code not in _REPAIRABLE_CODES
+    }
 
 
 def summarize(findings: Sequence[Finding]) -> dict[str, int]:
-    return {"errors": sum(f.severity == "error" for f in findings),
-            "warnings": sum(f.severity == "warning" for f in findings),
-            "info": sum(f.severity == "info" for f in findings)}
+    return {
+        "errors": sum(f.severity == "error" for f in findings),
+        "warnings": sum(f.severity == "warning" for f in findings),
+        "info": sum(f.severity == "info" for f in findings),
+    }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -345,8 +484,7 @@ class AppliedFix:
     description: str
 
     def format(self) -> str:
-        where = f"{self.file}:{self.prim_path}" + (f".{self.attribute}" if self.attribute
-                                                   else "")
+        where = f"{self.file}:{self.prim_path}" + (f".{self.attribute}" if self.attribute else "")
         return f"fixed: {where}: {self.description} [{self.fixer}]"
 
 
@@ -370,9 +508,15 @@ def apply_fixes(stage: Usd.Stage, time: float | None = None) -> list[AppliedFix]
             done.add(key)
             if fixer.ApplyFix(error, edit_target):
                 finding = findings_from_errors(stage, [error])[0]
-                applied.append(AppliedFix(str(fixer.name), edit_target.GetLayer().identifier,
-                                          finding.prim_path, finding.attribute,
-                                          fixer.description))
+                applied.append(
+                    AppliedFix(
+                        str(fixer.name),
+                        edit_target.GetLayer().identifier,
+                        finding.prim_path,
+                        finding.attribute,
+                        fixer.description,
+                    )
+                )
     return applied
 
 

@@ -9,17 +9,18 @@ import os
 
 import numpy as np
 
-from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdRender
-
 from usdhair.usd.scene import quiet_usd_stderr
 from usdhair.usd.validation.checks import Check
 from usdhair.usd.validation.findings import Finding, TimeSelection, attr_finding, attr_layer, root_layer
 from usdhair.usd.validation.values import fmt, traverse
 
-def _stage_finding(check: Check, stage: Usd.Stage, code: str, message: str,
-                   severity: str | None = None) -> Finding:
-    return Finding(severity or check.severity, check.name, root_layer(stage), "/", None,
-                   None, message, code)
+from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdRender
+
+
+def _stage_finding(
+    check: Check, stage: Usd.Stage, code: str, message: str, severity: str | None = None
+) -> Finding:
+    return Finding(severity or check.severity, check.name, root_layer(stage), "/", None, None, message, code)
 
 
 def _is_camera(prim: Usd.Prim) -> bool:
@@ -30,48 +31,76 @@ def check_camera(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[F
     findings = []
     prims = list(traverse(stage))
     if not any(prim.IsA(UsdGeom.Camera) for prim in prims):
-        findings.append(_stage_finding(check, stage, "NoCamera",
-                                       "the stage has no Camera: there is nothing to render "
-                                       "from"))
+        findings.append(
+            _stage_finding(
+                check, stage, "NoCamera", "the stage has no Camera: there is nothing to render from"
+            )
+        )
     for prim in prims:
         if prim.IsA(UsdRender.Settings) or prim.IsA(UsdRender.Product):
             rel = UsdRender.SettingsBase(prim).GetCameraRel()
             for target in rel.GetForwardedTargets():
                 if not _is_camera(stage.GetPrimAtPath(target)):
-                    findings.append(attr_finding(
-                        check, rel, "MissingRenderCamera",
-                        f"points at <{target}>, which is not an active Camera on this stage"))
+                    findings.append(
+                        attr_finding(
+                            check,
+                            rel,
+                            "MissingRenderCamera",
+                            f"points at <{target}>, which is not an active Camera on this stage",
+                        )
+                    )
     settings_path = stage.GetMetadata("renderSettingsPrimPath")
     if settings_path:
         settings = stage.GetPrimAtPath(settings_path)
         if not (settings and settings.IsA(UsdRender.Settings)):
-            findings.append(_stage_finding(
-                check, stage, "MissingRenderSettings",
-                f"renderSettingsPrimPath is <{settings_path}>, which is not a RenderSettings "
-                "prim on this stage"))
+            findings.append(
+                _stage_finding(
+                    check,
+                    stage,
+                    "MissingRenderSettings",
+                    f"renderSettingsPrimPath is <{settings_path}>, which is not a RenderSettings "
+                    "prim on this stage",
+                )
+            )
     return findings
 
 
 def check_lights(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
     lights = [prim for prim in traverse(stage) if prim.HasAPI(UsdLux.LightAPI)]
     if not lights:
-        return [_stage_finding(check, stage, "NoLight",
-                               "the stage has no UsdLux light: the hair renders black unless the "
-                               "renderer adds a light of its own")]
+        return [
+            _stage_finding(
+                check,
+                stage,
+                "NoLight",
+                "the stage has no UsdLux light: the hair renders black unless the "
+                "renderer adds a light of its own",
+            )
+        ]
     findings = []
     for prim in lights:
         findings += _light_value_findings(check, prim, times)
-    for prim in lights:   # an area light of zero area emits nothing (a sphere of radius 0 is a point)
-        sizes = ([UsdLux.RectLight(prim).GetWidthAttr(), UsdLux.RectLight(prim).GetHeightAttr()]
-                 if prim.IsA(UsdLux.RectLight) else
-                 [UsdLux.DiskLight(prim).GetRadiusAttr()] if prim.IsA(UsdLux.DiskLight) else [])
+    for prim in lights:  # an area light of zero area emits nothing (a sphere of radius 0 is a point)
+        sizes = (
+            [UsdLux.RectLight(prim).GetWidthAttr(), UsdLux.RectLight(prim).GetHeightAttr()]
+            if prim.IsA(UsdLux.RectLight)
+            else [UsdLux.DiskLight(prim).GetRadiusAttr()]
+            if prim.IsA(UsdLux.DiskLight)
+            else []
+        )
         for attr in sizes:
             for code in times.codes(attr):
                 if attr.Get(code) == 0:
-                    findings.append(attr_finding(
-                        check, attr, "ZeroAreaLight",
-                        f"{attr.GetName()} is 0: this {prim.GetTypeName()} has no area and emits "
-                        "nothing", code, severity="warning"))
+                    findings.append(
+                        attr_finding(
+                            check,
+                            attr,
+                            "ZeroAreaLight",
+                            f"{attr.GetName()} is 0: this {prim.GetTypeName()} has no area and emits nothing",
+                            code,
+                            severity="warning",
+                        )
+                    )
     return findings
 
 
@@ -87,26 +116,42 @@ def scene_refusal(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[
     try:
         with quiet_usd_stderr():
             scene = extract_scene(stage, time)
-            build_light_table(scene.lights)   # reads the dome textures, as a render does
+            build_light_table(scene.lights)  # reads the dome textures, as a render does
     except UsdHairError as error:
         file = error.file or root_layer(stage)
-        prim = stage.GetPrimAtPath(error.prim) if error.prim and Sdf.Path.IsValidPathString(error.prim) else None
+        prim = (
+            stage.GetPrimAtPath(error.prim) if error.prim and Sdf.Path.IsValidPathString(error.prim) else None
+        )
         attr = prim.GetAttribute(error.attribute) if prim and error.attribute else None
         if attr and attr.HasAuthoredValue():
-            file = attr_layer(attr, time)   # the layer that authored the refused value
-        return [Finding("error", check.name, file, error.prim or "/", error.attribute, times.frame,
-                        error.message, "Unrenderable")]
+            file = attr_layer(attr, time)  # the layer that authored the refused value
+        return [
+            Finding(
+                "error",
+                check.name,
+                file,
+                error.prim or "/",
+                error.attribute,
+                times.frame,
+                error.message,
+                "Unrenderable",
+            )
+        ]
     return []
 
 
 # --- light values -----------------------------------------------------------------------------
 
+
 # UsdLux's meaning of each value, as (getter, minimum, maximum): a distant light's angle is a
 # cone's angular diameter in [0°, 180°]; sizes and emission are non-negative.
 def _light_ranges(prim: Usd.Prim) -> list[tuple[Usd.Attribute, float, float]]:
     api = UsdLux.LightAPI(prim)
-    ranges = [(api.GetIntensityAttr(), 0.0, math.inf), (api.GetExposureAttr(), -math.inf, math.inf),
-              (api.GetColorAttr(), 0.0, math.inf)]
+    ranges = [
+        (api.GetIntensityAttr(), 0.0, math.inf),
+        (api.GetExposureAttr(), -math.inf, math.inf),
+        (api.GetColorAttr(), 0.0, math.inf),
+    ]
     if prim.IsA(UsdLux.DistantLight):
         ranges.append((UsdLux.DistantLight(prim).GetAngleAttr(), 0.0, 180.0))
     elif prim.IsA(UsdLux.SphereLight):
@@ -114,8 +159,10 @@ def _light_ranges(prim: Usd.Prim) -> list[tuple[Usd.Attribute, float, float]]:
     elif prim.IsA(UsdLux.DiskLight):
         ranges.append((UsdLux.DiskLight(prim).GetRadiusAttr(), 0.0, math.inf))
     elif prim.IsA(UsdLux.RectLight):
-        ranges += [(UsdLux.RectLight(prim).GetWidthAttr(), 0.0, math.inf),
-                   (UsdLux.RectLight(prim).GetHeightAttr(), 0.0, math.inf)]
+        ranges += [
+            (UsdLux.RectLight(prim).GetWidthAttr(), 0.0, math.inf),
+            (UsdLux.RectLight(prim).GetHeightAttr(), 0.0, math.inf),
+        ]
     return ranges
 
 
@@ -131,25 +178,50 @@ def _light_value_findings(check, prim, times) -> list[Finding]:
             except (TypeError, ValueError):
                 continue  # the reader reports a value of the wrong type (usdhair:SceneReadable)
             if not np.isfinite(values).all():
-                findings.append(attr_finding(check, attr, "NonFiniteLightValue",
-                                             f"{attr.GetName()} is {fmt(values)}, NaN or infinite", code,
-                                             severity="error"))
+                findings.append(
+                    attr_finding(
+                        check,
+                        attr,
+                        "NonFiniteLightValue",
+                        f"{attr.GetName()} is {fmt(values)}, NaN or infinite",
+                        code,
+                        severity="error",
+                    )
+                )
             elif (values < low).any() or (values > high).any():
                 bound = f"[{low:g}, {high:g}]" if math.isfinite(high) else f"at least {low:g}"
-                findings.append(attr_finding(check, attr, "LightValueOutOfRange",
-                                             f"{attr.GetName()} is {fmt(values)}; UsdLux needs {bound}", code,
-                                             severity="error"))
+                findings.append(
+                    attr_finding(
+                        check,
+                        attr,
+                        "LightValueOutOfRange",
+                        f"{attr.GetName()} is {fmt(values)}; UsdLux needs {bound}",
+                        code,
+                        severity="error",
+                    )
+                )
     api = UsdLux.LightAPI(prim)
     for code in times.codes(api.GetIntensityAttr(), api.GetExposureAttr()):
         intensity = _as_float(api.GetIntensityAttr().Get(code))
         exposure = _as_float(api.GetExposureAttr().Get(code))
-        if intensity is None or exposure is None or not (math.isfinite(intensity) and math.isfinite(exposure)):
+        if (
+            intensity is None
+            or exposure is None
+            or not (math.isfinite(intensity) and math.isfinite(exposure))
+        ):
             continue  # reported above, or the reader names the wrong type
         scale = abs(intensity) * 2.0 ** min(exposure, 200.0)  # 2**128 already overflows float32
         if not scale <= float(np.finfo(np.float32).max):
-            findings.append(attr_finding(check, api.GetExposureAttr(), "LightValueOutOfRange",
-                                         f"intensity {intensity:g} with exposure {exposure:g} overflows a "
-                                         "float", code, severity="error"))
+            findings.append(
+                attr_finding(
+                    check,
+                    api.GetExposureAttr(),
+                    "LightValueOutOfRange",
+                    f"intensity {intensity:g} with exposure {exposure:g} overflows a float",
+                    code,
+                    severity="error",
+                )
+            )
     return findings
 
 
@@ -161,6 +233,7 @@ def _as_float(value) -> float | None:
 
 
 # --- textures ---------------------------------------------------------------------------------
+
 
 def check_light_textures(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
     """Dome textures that hold NaN or infinite texels."""
@@ -182,15 +255,22 @@ def check_light_textures(check: Check, stage: Usd.Stage, times: TimeSelection) -
                 continue  # not an image: the reader's refusal names it (usdhair:SceneReadable)
             if texture.non_finite:
                 width, height = texture.size
-                findings.append(attr_finding(
-                    check, attr, "NonFiniteTexels",
-                    f"texture '{asset.path}' ({asset.resolvedPath}) has {texture.non_finite} NaN or "
-                    f"infinite texel(s) of {width}x{height}: the dome would light nothing (a render "
-                    "with --skip-invalid reads them as 0)", code))
+                findings.append(
+                    attr_finding(
+                        check,
+                        attr,
+                        "NonFiniteTexels",
+                        f"texture '{asset.path}' ({asset.resolvedPath}) has {texture.non_finite} NaN or "
+                        f"infinite texel(s) of {width}x{height}: the dome would light nothing (a render "
+                        "with --skip-invalid reads them as 0)",
+                        code,
+                    )
+                )
     return findings
 
 
 # --- transforms -------------------------------------------------------------------------------
+
 
 def _rendered(stage: Usd.Stage) -> list[Usd.Prim]:
     """The prims a render reads (curves, meshes, cameras, lights) and their ancestors."""
@@ -200,12 +280,18 @@ def _rendered(stage: Usd.Stage) -> list[Usd.Prim]:
     for prim in iterator:
         if prim.IsA(UsdGeom.Imageable):
             imageable = UsdGeom.Imageable(prim)
-            if (imageable.GetVisibilityAttr().Get() == UsdGeom.Tokens.invisible
-                    or imageable.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)):
+            if (
+                imageable.GetVisibilityAttr().Get() == UsdGeom.Tokens.invisible
+                or imageable.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
+            ):
                 iterator.PruneChildren()
                 continue
-        if not (prim.IsA(UsdGeom.BasisCurves) or prim.IsA(UsdGeom.Mesh) or prim.IsA(UsdGeom.Camera)
-                or prim.HasAPI(UsdLux.LightAPI)):
+        if not (
+            prim.IsA(UsdGeom.BasisCurves)
+            or prim.IsA(UsdGeom.Mesh)
+            or prim.IsA(UsdGeom.Camera)
+            or prim.HasAPI(UsdLux.LightAPI)
+        ):
             continue
         chain = prim
         while chain and not chain.IsPseudoRoot() and chain.GetPath() not in seen:
@@ -230,16 +316,29 @@ def check_transforms(check: Check, stage: Usd.Stage, times: TimeSelection) -> li
                 except Exception:  # noqa: BLE001 - an op without a value: nothing to check here
                     continue
                 if not np.isfinite(matrix).all():
-                    findings.append(attr_finding(check, attr, "NonFiniteTransform",
-                                                 f"{op.GetOpName()} is not finite (NaN or infinite): "
-                                                 f"{prim.GetPath()} cannot be placed", code))
+                    findings.append(
+                        attr_finding(
+                            check,
+                            attr,
+                            "NonFiniteTransform",
+                            f"{op.GetOpName()} is not finite (NaN or infinite): "
+                            f"{prim.GetPath()} cannot be placed",
+                            code,
+                        )
+                    )
                     continue
                 singular = np.linalg.svd(matrix[:3, :3], compute_uv=False)
                 if singular[-1] <= 1e-12 * max(singular[0], 1e-300):
-                    findings.append(attr_finding(check, attr, "SingularTransform",
-                                                 f"{op.GetOpName()} is singular (a scale of 0?): "
-                                                 f"{prim.GetPath()} collapses to a plane, line or point",
-                                                 code))
+                    findings.append(
+                        attr_finding(
+                            check,
+                            attr,
+                            "SingularTransform",
+                            f"{op.GetOpName()} is singular (a scale of 0?): "
+                            f"{prim.GetPath()} collapses to a plane, line or point",
+                            code,
+                        )
+                    )
     return findings
 
 
@@ -283,31 +382,57 @@ def _product_findings(check, product, folder, times) -> list[Finding]:
     for code in times.codes(type_attr):
         kind = type_attr.Get(code)
         if kind is not None and str(kind) != "raster":
-            findings.append(attr_finding(check, type_attr, "UnwritableProduct",
-                                         f"productType is '{kind}'; usdhair writes 'raster' products only",
-                                         code))
+            findings.append(
+                attr_finding(
+                    check,
+                    type_attr,
+                    "UnwritableProduct",
+                    f"productType is '{kind}'; usdhair writes 'raster' products only",
+                    code,
+                )
+            )
     for code in times.codes(name_attr):
         name = str(name_attr.Get(code) or "")
         if not name:
             continue
         if os.path.splitext(name)[1].lower() not in WRITABLE_PRODUCT_EXTENSIONS:
-            findings.append(attr_finding(
-                check, name_attr, "UnwritableProduct",
-                f"productName '{name}' is not an OpenEXR file (.exr): usdhair cannot write it", code))
+            findings.append(
+                attr_finding(
+                    check,
+                    name_attr,
+                    "UnwritableProduct",
+                    f"productName '{name}' is not an OpenEXR file (.exr): usdhair cannot write it",
+                    code,
+                )
+            )
         if os.path.isabs(name):
-            findings.append(attr_finding(
-                check, name_attr, "AbsoluteProductName",
-                f"productName '{name}' is absolute: the render writes there, wherever the stage is "
-                "(-o or --outputs-under override it)", code, severity="warning"))
+            findings.append(
+                attr_finding(
+                    check,
+                    name_attr,
+                    "AbsoluteProductName",
+                    f"productName '{name}' is absolute: the render writes there, wherever the stage is "
+                    "(-o or --outputs-under override it)",
+                    code,
+                    severity="warning",
+                )
+            )
         elif folder is not None and _outside(folder, os.path.join(folder, name)):
-            findings.append(attr_finding(
-                check, name_attr, "ProductOutsideStageFolder",
-                f"productName '{name}' resolves outside the stage's folder {folder}", code,
-                severity="warning"))
+            findings.append(
+                attr_finding(
+                    check,
+                    name_attr,
+                    "ProductOutsideStageFolder",
+                    f"productName '{name}' resolves outside the stage's folder {folder}",
+                    code,
+                    severity="warning",
+                )
+            )
     return findings
 
 
 # --- asset paths ------------------------------------------------------------------------------
+
 
 def check_asset_paths(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
     """Sublayers, references and payloads that leave the stage's folder tree (absolute or
@@ -324,9 +449,19 @@ def check_asset_paths(check: Check, stage: Usd.Stage, times: TimeSelection) -> l
             resolved = layer.ComputeAbsolutePath(asset)
             if not resolved or "://" in resolved or _outside(folder, os.path.abspath(resolved)):
                 where = "absolute" if os.path.isabs(asset) else "relative"
-                findings.append(Finding(check.severity, check.name, layer.identifier, "/", None, None,
-                                        f"{where} asset path '{asset}' leaves the stage's folder "
-                                        f"{folder} (resolves to {resolved})", "AssetOutsideStageFolder"))
+                findings.append(
+                    Finding(
+                        check.severity,
+                        check.name,
+                        layer.identifier,
+                        "/",
+                        None,
+                        None,
+                        f"{where} asset path '{asset}' leaves the stage's folder "
+                        f"{folder} (resolves to {resolved})",
+                        "AssetOutsideStageFolder",
+                    )
+                )
     return findings
 
 
@@ -335,5 +470,16 @@ def check_time_sampled_only(check: Check, stage: Usd.Stage, times: TimeSelection
     range: a render without --frame uses the default time, where they have no value."""
     from usdhair.usd.animation import time_sampled_only
 
-    return [Finding(check.severity, check.name, root_layer(stage), item.owner, item.attribute, None,
-                    item.message(), "TimeSampledOnly") for item in time_sampled_only(stage)]
+    return [
+        Finding(
+            check.severity,
+            check.name,
+            root_layer(stage),
+            item.owner,
+            item.attribute,
+            None,
+            item.message(),
+            "TimeSampledOnly",
+        )
+        for item in time_sampled_only(stage)
+    ]

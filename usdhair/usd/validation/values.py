@@ -6,15 +6,14 @@ the authored attributes and primvar overrides that set them, and resolve their v
 
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
-
-from pxr import Sdf, Usd, UsdGeom
 
 from usdhair import SCHEMA_NAME
 from usdhair.usd.hair_schema import Param, hair_params
 
+from pxr import Sdf, Usd, UsdGeom
 
 CURVES_TYPE_NAME = "UsdGeomBasisCurves"
 
@@ -34,12 +33,15 @@ def shaped_limit(param: Param, values: np.ndarray) -> np.ndarray:
     return values if param.width == 3 else values.reshape(())
 
 
-_NUMBER_TYPES = {Sdf.ValueTypeNames.Float.type, Sdf.ValueTypeNames.Double.type,
-                 Sdf.ValueTypeNames.Half.type, Sdf.ValueTypeNames.Int.type}
+_NUMBER_TYPES = {
+    Sdf.ValueTypeNames.Float.type,
+    Sdf.ValueTypeNames.Double.type,
+    Sdf.ValueTypeNames.Half.type,
+    Sdf.ValueTypeNames.Int.type,
+}
 
 
-_VEC3_TYPES = {Sdf.ValueTypeNames.Float3.type, Sdf.ValueTypeNames.Double3.type,
-               Sdf.ValueTypeNames.Half3.type}
+_VEC3_TYPES = {Sdf.ValueTypeNames.Float3.type, Sdf.ValueTypeNames.Double3.type, Sdf.ValueTypeNames.Half3.type}
 
 
 _TOKEN_TYPES = {Sdf.ValueTypeNames.Token.type, Sdf.ValueTypeNames.String.type}
@@ -62,16 +64,18 @@ def category(type_name: Sdf.ValueTypeName) -> str:
 def param_of(attr_name: str) -> Param | None:
     """The parameter an attribute or its primvar override (primvars:hair:...) sets."""
     if attr_name.startswith(PRIMVARS_PREFIX):
-        attr_name = attr_name[len(PRIMVARS_PREFIX):]
+        attr_name = attr_name[len(PRIMVARS_PREFIX) :]
     return hair_params().get(attr_name)
 
 
 def hair_primvars(prim: Usd.Prim) -> list[UsdGeom.Primvar]:
     """The authored primvars:hair:* that reach ``prim``: its own and the constant ones it
     inherits from ancestors (USD primvar inheritance), as usdhair.usd.params reads them."""
-    return [primvar for primvar in UsdGeom.PrimvarsAPI(prim).FindPrimvarsWithInheritance()
-            if str(primvar.GetPrimvarName()).startswith(PARAM_PREFIX)
-            and primvar.HasAuthoredValue()]
+    return [
+        primvar
+        for primvar in UsdGeom.PrimvarsAPI(prim).FindPrimvarsWithInheritance()
+        if str(primvar.GetPrimvarName()).startswith(PARAM_PREFIX) and primvar.HasAuthoredValue()
+    ]
 
 
 def hair_attributes(prim: Usd.Prim) -> list[tuple[Usd.Attribute, Param]]:
