@@ -414,7 +414,7 @@ def lobe_norm_table(n_theta=NORM_N_THETA, n_t=NORM_N_T, n_sigma=NORM_N_SIGMA):
 
 
 @njit(cache=True, fastmath=False)
-def _axis(x, n):
+def axis(x, n):
     """(i, frac) of x ∈ [0, n−1] for linear interpolation, clamped (NaN → 0)."""
     if not x > 0.0:
         return 0, 0.0
@@ -427,14 +427,14 @@ def _axis(x, n):
 @njit(cache=True, fastmath=False)
 def pole_coordinate(angle, n):
     """(index, frac) of θi or t on a lobe-norm table axis of n samples."""
-    return _axis(0.5 * (pole_s_from_angle(angle) + 1.0) * (n - 1), n)
+    return axis(0.5 * (pole_s_from_angle(angle) + 1.0) * (n - 1), n)
 
 
 @njit(cache=True, fastmath=False)
 def sigma_coordinate(sigma, n):
     """(index, frac) of a width on the lobe-norm table's log σ axis; σ already in range."""
     log_lo = math.log(L.ROUGHNESS_FLOOR)
-    return _axis((math.log(sigma) - log_lo) / (math.log(NORM_SIGMA_MAX) - log_lo) * (n - 1), n)
+    return axis((math.log(sigma) - log_lo) / (math.log(NORM_SIGMA_MAX) - log_lo) * (n - 1), n)
 
 
 @njit(cache=True, fastmath=False)
@@ -504,7 +504,7 @@ def normalized_lobe(table, energy, sigma, center, theta_i, theta_h, inv_c2):
 @njit(cache=True, fastmath=False)
 def theta_coordinate(n_theta, theta):
     """(i, frac) of θ on the uniform grid of [−π/2, π/2], clamped (NaN → the first sample)."""
-    return _axis((theta + HALF_PI) / PI * (n_theta - 1), n_theta)
+    return axis((theta + HALF_PI) / PI * (n_theta - 1), n_theta)
 
 
 @njit(cache=True, fastmath=False)

@@ -29,6 +29,7 @@ from usdhair.shading import layout as L
 from usdhair.shading.artist import N_COMPONENTS as N_SINGLE
 from usdhair.shading.artist import eval_components, glint_shift
 from usdhair.shading.dual import N_COMPONENTS, VOLUME_DIFFUSE, VOLUME_TRANSMISSION
+from usdhair.shading.dual_tables import axis
 from usdhair.shading.frame import fiber_angles
 from usdhair.shading.ms_tables import (
     N_DEPTH,
@@ -47,17 +48,6 @@ COS2_FLOOR = 1e-2
 
 
 @njit(cache=True, fastmath=False)
-def _axis(x, n):
-    """(i, frac) of x ∈ [0, n − 1], clamped (NaN → 0)."""
-    if not x > 0.0:
-        return 0, 0.0
-    if x >= n - 1:
-        return n - 2, 1.0
-    i = int(x)
-    return i, x - i
-
-
-@njit(cache=True, fastmath=False)
 def slab_coordinates(n_front, n_behind):
     """(j, fj, d, fd): the thickness node and the relative-depth bin coordinates (linear
     between bin centres) of a point with these expected crossings, clamped to the table."""
@@ -72,15 +62,15 @@ def slab_coordinates(n_front, n_behind):
             break
     total = max(n_front, 0.0) + max(n_behind, 0.0)
     s = max(n_front, 0.0) / total if total > 0.0 else 0.5
-    d, fd = _axis(depth_bin_x(s) * N_DEPTH - 0.5, N_DEPTH)
+    d, fd = axis(depth_bin_x(s) * N_DEPTH - 0.5, N_DEPTH)
     return j, fj, d, fd
 
 
 @njit(cache=True, fastmath=False)
 def lookup(table, set_index, cls, ti, fi, ta, fa, tb, fb, theta_r, phi_abs, channel):
     """Multilinear read of radiance[set, cls, θi, T, s, θr, |φ|, channel]."""
-    r, fr = _axis((theta_r + HALF_PI) / PI * (N_THETA_R - 1), N_THETA_R)
-    k, fk = _axis(phi_abs / PI * (N_PHI - 1), N_PHI)
+    r, fr = axis((theta_r + HALF_PI) / PI * (N_THETA_R - 1), N_THETA_R)
+    k, fk = axis(phi_abs / PI * (N_PHI - 1), N_PHI)
     acc = 0.0
     for e1 in range(2):
         w1 = fi if e1 else 1.0 - fi
@@ -127,7 +117,7 @@ def shade_point(
         out[VOLUME_TRANSMISSION, c] = 0.0
     if set_index < 0:
         return
-    ti, fi = _axis((theta_i + HALF_PI) / PI * (N_THETA_I - 1), N_THETA_I)
+    ti, fi = axis((theta_i + HALF_PI) / PI * (N_THETA_I - 1), N_THETA_I)
     ta, fa, tb, fb = slab_coordinates(n_front, n_behind)
     phi_abs = abs(phi)
     back_scale = max(float(q[L.VD_SCALE]), 0.0)
