@@ -463,3 +463,27 @@ def test_a_ctrl_c_that_usd_swallows_still_stops_the_render(shot, capsys, monkeyp
     assert code == 130 and "interrupted; no image was written" in err, err
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
     assert_pair_untouched(shot)
+
+
+def test_a_ctrl_c_inside_a_callback_is_not_printed_as_a_traceback(monkeypatch):
+    """numba's compiler calls back into Python through ctypes, where a KeyboardInterrupt
+    cannot propagate and Python prints it as an ignored exception with a traceback (seen
+    with a cold kernel cache); the guard drops that print and raises at the next check."""
+    import ctypes
+
+    from usdhair.pipeline.interrupts import CtrlC
+
+    printed = []   # what Python's hook would have printed
+    monkeypatch.setattr(sys, "unraisablehook", printed.append)
+    guard = CtrlC()
+    guard.arm()
+    try:
+        callback = ctypes.CFUNCTYPE(None)(lambda: os.kill(os.getpid(), signal.SIGINT) or time.sleep(0.5))
+        callback()
+        with pytest.raises(KeyboardInterrupt):
+            guard.check()
+    finally:
+        guard.release()
+    assert printed == []
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert sys.unraisablehook == printed.append

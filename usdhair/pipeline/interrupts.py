@@ -4,30 +4,41 @@ USD swallows a KeyboardInterrupt raised while its C++ imports a Python module (`
 as a stage opens), and the render then ran on for as long as its samples took. ``CTRL_C``
 remembers the signal and :meth:`CtrlC.check` raises it again at the next safe point (after the
 stage opens, after the sync, after every pass). It is disarmed before publishing, whose own
-guard takes over (rendering/publish.py).
+guard takes over (rendering/publish.py). Where the interrupt lands in a callback that
+cannot raise (numba's compiler calls back into Python through ctypes), Python would print it
+as an ignored exception with a traceback; while armed, those ignored KeyboardInterrupts are
+dropped silently, since :meth:`CtrlC.check` raises them again.
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 
 
 class CtrlC:
     def __init__(self):
         self.caught = False
         self.previous = None
+        self.previous_hook = None
 
     def arm(self):
         self.caught = False
         try:
             if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not ignored
                 self.previous = signal.signal(signal.SIGINT, self._handle)
+                self.previous_hook, sys.unraisablehook = sys.unraisablehook, self._unraisable
         except ValueError:  # not the main thread
             pass
 
     def _handle(self, signum, frame):
         self.caught = True
         raise KeyboardInterrupt
+
+    def _unraisable(self, unraisable):
+        if self.caught and isinstance(unraisable.exc_value, KeyboardInterrupt):
+            return  # remembered: check() raises it at the next safe point
+        (self.previous_hook or sys.__unraisablehook__)(unraisable)
 
     def check(self):
         if self.caught:
@@ -37,6 +48,8 @@ class CtrlC:
         if self.previous is not None:
             signal.signal(signal.SIGINT, self.previous)
             self.previous = None
+        if self.previous_hook is not None:
+            sys.unraisablehook, self.previous_hook = self.previous_hook, None
 
     def disarm(self):
         self.release()
