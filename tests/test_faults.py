@@ -473,7 +473,7 @@ def test_a_ctrl_c_inside_a_callback_is_not_printed_as_a_traceback(monkeypatch):
 
     from usdhair.pipeline.interrupts import CtrlC
 
-    printed = []   # what Python's hook would have printed
+    printed = []  # what Python's hook would have printed
     monkeypatch.setattr(sys, "unraisablehook", printed.append)
     guard = CtrlC()
     guard.arm()
