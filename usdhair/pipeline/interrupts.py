@@ -23,6 +23,8 @@ class CtrlC:
         self.previous_hook = None
 
     def arm(self):
+        if self.previous is not None:
+            return  # already armed: keep a Ctrl-C it caught for the next check
         self.caught = False
         try:
             if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not ignored
