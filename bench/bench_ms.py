@@ -144,21 +144,22 @@ def path_reference_cached(setup, look, spp_total, cache_dir):
     ), images
 
 
-def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir):
+def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, methods=("dual", "transport")):
     import bench_error as BE
     import error_lib as E
 
     cache_dir.mkdir(parents=True, exist_ok=True)
     print(
         f"== grooms x lights x looks, {resolution}^2, against the path tracer ({ref_spp} spp, 2 seeds, 64 bounces); "
-        f"dual and transport at {spp} spp x 2 seeds, exact shadows; energies over hair pixels (sum of RGB), "
+        f"{', '.join(methods)} at {spp} spp x 2 seeds, exact shadows; energies over hair pixels (sum of RGB), "
         f"block rRMSE of 8x8 means of the beauty (both noises removed); time = seconds per pass"
     )
-    print(
-        "| setup | look af(0) | vD+vT dual | vD+vT transport | beauty dual | beauty transport | block rRMSE dual |"
-        " block rRMSE transport | s/pass path / dual / transport | tables s |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    head = ["setup", "look af(0)"]
+    for key in ("vD+vT", "beauty", "block rRMSE"):
+        head += [f"{key} {m}" for m in methods]
+    head += ["s/pass path / " + " / ".join(methods), "prepare s " + " / ".join(methods)]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
     rows = []
     for groom in grooms:
         for light in lights:
@@ -166,13 +167,13 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir):
                 setup = BE.Setup(groom, light, resolution)
                 scale_transmission(setup.stage, GROOM_LOOKS[look])
                 setup.dual(1, 0, ms="dual")
-                t = setup.session._prepared.dual_tables
+                t = setup.session._prepared.shading.get("dual").tables
                 mid = t.af.shape[1] // 2
                 af0 = float(t.af[0, mid].max())
                 ref, _ = path_reference_cached(setup, look, ref_spp, cache_dir)
                 path_pass = ref.seconds / ref_spp
                 res = {}
-                for ms in ("dual", "transport"):
+                for ms in methods:
                     t0 = time.perf_counter()
                     setup.dual(1, 9, ms=ms)  # prepare (tables) outside the pass timing
                     tables_s = time.perf_counter() - t0
@@ -192,17 +193,17 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir):
                         mine.block_variance["beauty"] + ref.block_variance["beauty"],
                     )["rrmse_c"]
                     res[ms] = dict(ms=ms_e, beauty=beauty_e, block=block, secs=secs, tables=tables_s)
-                d, tr = res["dual"], res["transport"]
-                print(
-                    f"| {groom}/{light} | {look} {af0:.2f} | {d['ms']:+.1%} | {tr['ms']:+.1%} | {d['beauty']:+.1%} | "
-                    f"{tr['beauty']:+.1%} | {d['block']:.3f} | {tr['block']:.3f} | {path_pass:.3f} / {d['secs']:.3f} / "
-                    f"{tr['secs']:.3f} | {tr['tables']:.1f} |",
-                    flush=True,
-                )
+                cells = [f"{groom}/{light}", f"{look} {af0:.2f}"]
+                cells += [f"{res[m]['ms']:+.1%}" for m in methods]
+                cells += [f"{res[m]['beauty']:+.1%}" for m in methods]
+                cells += [f"{res[m]['block']:.3f}" for m in methods]
+                cells += [" / ".join([f"{path_pass:.3f}"] + [f"{res[m]['secs']:.3f}" for m in methods])]
+                cells += [" / ".join(f"{res[m]['tables']:.1f}" for m in methods)]
+                print("| " + " | ".join(cells) + " |", flush=True)
                 rows.append((groom, light, look, af0, res, path_pass))
                 setup.close()
                 setup.stage.GetRootLayer().Reload()  # the layer is shared by the next Stage.Open
-    for ms in ("dual", "transport"):
+    for ms in methods:
         e_ms = np.array([r[4][ms]["ms"] for r in rows])
         e_b = np.array([r[4][ms]["beauty"] for r in rows])
         blk = np.array([r[4][ms]["block"] for r in rows])
@@ -211,11 +212,20 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir):
             f"beauty {e_b.min():+.1%} … {e_b.max():+.1%} (within ±5 %: {np.mean(np.abs(e_b) <= 0.05):.0%}); "
             f"block rRMSE median {np.median(blk):.3f}"
         )
-    ratio = np.array([r[4]["transport"]["block"] / max(r[4]["dual"]["block"], 1e-9) for r in rows])
-    print(
-        f"  block rRMSE transport/dual: median {np.median(ratio):.2f}, max {ratio.max():.2f}; "
-        f"at most half of dual's in {np.mean(ratio <= 0.5):.0%} of setups"
-    )
+    for ms in methods:
+        if ms == "dual":
+            continue
+        ratio = (
+            np.array([r[4][ms]["block"] / max(r[4]["dual"]["block"], 1e-9) for r in rows])
+            if "dual" in methods
+            else None
+        )
+        if ratio is not None:
+            print(
+                f"  block rRMSE {ms}/dual: median {np.median(ratio):.2f}, max {ratio.max():.2f}; "
+                f"at most half of dual's in {np.mean(ratio <= 0.5):.0%} of setups"
+            )
+    return rows
 
 
 def main():
@@ -239,6 +249,7 @@ def main():
     parser.add_argument("--grooms", default=",".join(GROOMS))
     parser.add_argument("--lights", default=",".join(LIGHTS))
     parser.add_argument("--looks", default=",".join(GROOM_LOOKS))
+    parser.add_argument("--methods", default="dual,transport,traced", help="grooms: estimators compared")
     parser.add_argument(
         "--cache",
         type=pathlib.Path,
@@ -261,6 +272,7 @@ def main():
                 args.lights.split(","),
                 args.looks.split(","),
                 args.cache,
+                tuple(args.methods.split(",")),
             )
         else:
             raise SystemExit(f"unknown section {name!r}")

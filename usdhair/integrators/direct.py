@@ -105,6 +105,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
     from usdhair.integrators.sampling import pass_key
 
     key = pass_key(options.seed, sample_index, 0)
+    traced = _traced_lights(prepared, options)
     image_pixels = rays.pixels[pixels] if rays.pixels is not None else pixels.astype(np.int64)
     for li in range(len(prepared.lights)):
         u = pixel_uniforms(key, image_pixels, 2 * li, 2)
@@ -140,6 +141,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                 sigma2[:n_hair],
                 direct[:n_hair],
                 lines,
+                drop_ms=li in traced,
             )
             if len(mesh_px):
                 _shade_mesh(
@@ -152,6 +154,34 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                     weight[n_hair:],
                     log_tf[n_hair:],
                 )
+    if traced:
+        from usdhair.integrators import light_tracing
+
+        with Timer(stats, "ms_traced"):
+            photons = options.ms_photons or camera_model.width * camera_model.height
+            light_tracing.render_pass(
+                prepared,
+                camera_model,
+                film,
+                sample_index,
+                options.seed,
+                photons,
+                sorted(traced),
+                flat=options.curve_shape == "flat",
+            )
+
+
+def _traced_lights(prepared, options):
+    """Lights whose multiple scattering ``--ms traced`` takes from light tracing (the others,
+    local lights inside the scene's bounds, keep dual scattering)."""
+    if options.ms != "traced" or prepared.shading.get("dual") is None:
+        return set()
+    from usdhair.integrators import light_tracing
+
+    if prepared.ms_sphere is None:
+        prepared.ms_sphere = light_tracing.scene_sphere(prepared.scene)
+    centre, radius = prepared.ms_sphere
+    return {li for li in range(len(prepared.lights)) if light_tracing.supported(prepared.lights, li, centre, radius)}
 
 
 def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):
@@ -161,7 +191,9 @@ def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):
     film.add_unique("diffuse", pixels, color * (1.0 / math.pi) * weight * cos * tf)
 
 
-def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, direct_fraction, lines=None):
+def _shade_hair(
+    prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, direct_fraction, lines=None, drop_ms=False
+):
     """Each hair point shaded by its curve's model (``usdhair.shading.models``); with
     ``--ms transport`` the dual model's curves take their multiple scattering from the
     transport tables (``lines``: the expected crossings of each point's light line)."""
@@ -207,4 +239,6 @@ def _shade_hair(prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, di
             w = w * tf[sel]
         px = pixels[sel]
         for c, name in enumerate(model.components):
+            if drop_ms and model.name == "dual" and name in ("volumeDiffuse", "volumeTransmission"):
+                continue  # --ms traced: light tracing brings this light's multiple scattering
             film.add_unique(name, px, comps[:, c, :] * w)

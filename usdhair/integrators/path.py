@@ -450,7 +450,7 @@ class _Shading:
 
 
 @dataclass
-class _Vertices:
+class Vertices:
     """Alive paths (compact): their pixel, throughput, classification, and current hit."""
 
     pixel: np.ndarray  # (K,) int64
@@ -469,7 +469,7 @@ class _Vertices:
     wr: np.ndarray  # (K, 3) float64, toward the previous vertex
 
     def take(self, sel):
-        return _Vertices(**{name: value[sel] for name, value in self.__dict__.items()})
+        return Vertices(**{name: value[sel] for name, value in self.__dict__.items()})
 
 
 def _offset_scale(position):
@@ -497,9 +497,9 @@ def _axis_offsets(hits, sel, wr, flat):
     return radius * hits.normal[sel].astype(np.float64)
 
 
-def _vertices_from_hits(hits, sel, directions, pixel, throughput, first_mesh, backward, flat):
+def vertices_from_hits(hits, sel, directions, pixel, throughput, first_mesh, backward, flat):
     wr = -np.asarray(directions[sel], np.float64)
-    return _Vertices(
+    return Vertices(
         pixel=pixel,
         throughput=throughput,
         first_mesh=first_mesh,
@@ -652,7 +652,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
     shading = _Shading.from_prepared(prepared)
     k = len(hit_pixels)
     flat = options.curve_shape == "flat"
-    v = _vertices_from_hits(
+    v = vertices_from_hits(
         hits,
         hit_pixels,
         rays.directions,
@@ -762,7 +762,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats, path
         hit = np.nonzero(nxt.kind != trace.KIND_MISS)[0]
         if len(hit) == 0:
             break
-        v = _vertices_from_hits(
+        v = vertices_from_hits(
             nxt,
             hit,
             wi.astype(np.float32),

@@ -8,8 +8,9 @@ from dataclasses import dataclass, field
 
 # Multiple-scattering estimators of the artist model under the default integrator:
 # 'dual' Zinke's dual scattering (usdhair.shading.dual), 'transport' tabulated transport
-# per parameter set (usdhair.shading.ms_tables, ms_transport).
-MS_METHODS = ("dual", "transport")
+# per parameter set (usdhair.shading.ms_tables, ms_transport), 'traced' light tracing
+# through the scene (usdhair.integrators.light_tracing).
+MS_METHODS = ("dual", "transport", "traced")
 
 
 @dataclass
@@ -27,6 +28,7 @@ class RenderOptions:
     shadows: str = "ribbons"  # shadow method (usdhair.embree.shadows.METHODS, docs/shadows.md)
     dual_tables: object = None  # shading.dual.TableSettings to measure table convergence; None: defaults
     ms: str = "dual"  # artist multiple-scattering estimator (MS_METHODS, docs/multiple_scattering.md)
+    ms_photons: int = 0  # --ms traced: photons per light and pass; 0: one per pixel
 
     def __post_init__(self):
         if self.spp < 1:
@@ -39,6 +41,8 @@ class RenderOptions:
             raise ValueError(f"shadows must be one of {', '.join(METHODS)}")
         if self.ms not in MS_METHODS:
             raise ValueError(f"ms must be one of {', '.join(MS_METHODS)}")
+        if int(self.ms_photons) < 0:
+            raise ValueError("ms_photons must be at least 0")
 
 
 class RenderResult(dict):
