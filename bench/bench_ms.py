@@ -144,6 +144,17 @@ def path_reference_cached(setup, look, spp_total, cache_dir):
     ), images
 
 
+def _apply_variant(label):
+    """'photons:gather' / 'photons:camera' / 'photons' (default split): exploration of
+    where the final gather reads the photon map; returns the RenderOptions.ms value."""
+    from usdhair.integrators import final_gather
+
+    method, _, variant = label.partition(":")
+    final_gather.VT_AT_CAMERA = variant in ("", "camera")
+    final_gather.VD_AT_CAMERA = variant == "camera"
+    return method
+
+
 def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, methods=("dual", "transport")):
     import bench_error as BE
     import error_lib as E
@@ -173,7 +184,8 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 ref, _ = path_reference_cached(setup, look, ref_spp, cache_dir)
                 path_pass = ref.seconds / ref_spp
                 res = {}
-                for ms in methods:
+                for ms_label in methods:
+                    ms = _apply_variant(ms_label)
                     t0 = time.perf_counter()
                     setup.dual(1, 9, ms=ms)  # prepare (tables) outside the pass timing
                     tables_s = time.perf_counter() - t0
@@ -192,7 +204,7 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                         ref.block_values["beauty"],
                         mine.block_variance["beauty"] + ref.block_variance["beauty"],
                     )["rrmse_c"]
-                    res[ms] = dict(ms=ms_e, beauty=beauty_e, block=block, secs=secs, tables=tables_s)
+                    res[ms_label] = dict(ms=ms_e, beauty=beauty_e, block=block, secs=secs, tables=tables_s)
                 cells = [f"{groom}/{light}", f"{look} {af0:.2f}"]
                 cells += [f"{res[m]['ms']:+.1%}" for m in methods]
                 cells += [f"{res[m]['beauty']:+.1%}" for m in methods]

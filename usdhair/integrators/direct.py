@@ -154,34 +154,65 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                     weight[n_hair:],
                     log_tf[n_hair:],
                 )
-    if traced:
+    if not traced:
+        return
+    flat = options.curve_shape == "flat"
+    if options.ms == "splat":
         from usdhair.integrators import light_tracing
 
-        with Timer(stats, "ms_traced"):
-            photons = options.ms_photons or camera_model.width * camera_model.height
+        with Timer(stats, "ms_splat"):
+            count = options.ms_photons or camera_model.width * camera_model.height
             light_tracing.render_pass(
-                prepared,
-                camera_model,
-                film,
-                sample_index,
-                options.seed,
-                photons,
-                sorted(traced),
-                flat=options.curve_shape == "flat",
+                prepared, camera_model, film, sample_index, options.seed, count, sorted(traced), flat=flat
             )
+        return
+    from usdhair.integrators import final_gather
+
+    photon_map = _photon_map(prepared, options, sorted(traced), stats)
+    with Timer(stats, "ms_gather"):
+        final_gather.render_pass(
+            prepared,
+            photon_map,
+            hits,
+            hair_px,
+            rays.directions,
+            film,
+            pass_key(options.seed, sample_index, 1),
+            rays.pixels,
+            sorted(traced),
+            flat=flat,
+        )
+
+
+def _photon_map(prepared, options, lights, stats):
+    """The frame's photon map, built on first use and kept while the lights, the shading
+    table and the photon count are the ones it was built for."""
+    from usdhair.integrators import photon_map as pmap
+
+    count = options.ms_photons or pmap.DEFAULT_PHOTONS
+    key = (id(prepared.lights), id(prepared.shading), tuple(lights), count, options.seed)
+    cached = prepared.ms_photon_map
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    with Timer(stats, "ms_photon_map"):
+        built = pmap.build(prepared, lights, count, options.seed, flat=options.curve_shape == "flat")
+    prepared.ms_photon_map = (key, built)
+    return built
 
 
 def _traced_lights(prepared, options):
-    """Lights whose multiple scattering ``--ms traced`` takes from light tracing (the others,
-    local lights inside the scene's bounds, keep dual scattering)."""
-    if options.ms != "traced" or prepared.shading.get("dual") is None:
+    """Lights whose multiple scattering ``--ms splat`` / ``photons`` take from the photons
+    (the others, local lights inside the scene's bounds, keep dual scattering)."""
+    if options.ms not in ("splat", "photons") or prepared.shading.get("dual") is None:
         return set()
-    from usdhair.integrators import light_tracing
+    from usdhair.integrators import photons
 
     if prepared.ms_sphere is None:
-        prepared.ms_sphere = light_tracing.scene_sphere(prepared.scene)
+        prepared.ms_sphere = photons.scene_sphere(prepared.scene)
     centre, radius = prepared.ms_sphere
-    return {li for li in range(len(prepared.lights)) if light_tracing.supported(prepared.lights, li, centre, radius)}
+    return {
+        li for li in range(len(prepared.lights)) if photons.supported(prepared.lights, li, centre, radius)
+    }
 
 
 def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):

@@ -8,9 +8,10 @@ from dataclasses import dataclass, field
 
 # Multiple-scattering estimators of the artist model under the default integrator:
 # 'dual' Zinke's dual scattering (usdhair.shading.dual), 'transport' tabulated transport
-# per parameter set (usdhair.shading.ms_tables, ms_transport), 'traced' light tracing
-# through the scene (usdhair.integrators.light_tracing).
-MS_METHODS = ("dual", "transport", "traced")
+# per parameter set (usdhair.shading.ms_tables, ms_transport), 'splat' light tracing with
+# camera connections (usdhair.integrators.light_tracing), 'photons' a final gather over a
+# photon map (usdhair.integrators.final_gather, photon_map).
+MS_METHODS = ("dual", "transport", "splat", "photons")
 
 
 @dataclass
@@ -28,7 +29,7 @@ class RenderOptions:
     shadows: str = "ribbons"  # shadow method (usdhair.embree.shadows.METHODS, docs/shadows.md)
     dual_tables: object = None  # shading.dual.TableSettings to measure table convergence; None: defaults
     ms: str = "dual"  # artist multiple-scattering estimator (MS_METHODS, docs/multiple_scattering.md)
-    ms_photons: int = 0  # --ms traced: photons per light and pass; 0: one per pixel
+    ms_photons: int = 0  # photons per light (splat: per pass, 0: one per pixel; photons: per frame, 0: default)
 
     def __post_init__(self):
         if self.spp < 1:

@@ -48,7 +48,8 @@ class Prepared:
     shadows: object = None  # shadow method (usdhair.embree.shadows), made by _prepare
     ms_tables: object = None  # ms_tables.TransportTables of the dual sets (options.ms == 'transport')
     ms_lines: object = None  # integrators.ms_lines.LightLines (options.ms == 'transport')
-    ms_sphere: object = None  # (centre, radius) of the scene, light tracing's emitter (options.ms == 'traced')
+    ms_sphere: object = None  # (centre, radius) of the scene, the photons' emitter (ms 'splat' / 'photons')
+    ms_photon_map: object = None  # (key, photon_map.PhotonMap) of the frame (ms 'photons')
 
 
 def _is_shading_property(path) -> bool:
