@@ -111,6 +111,13 @@ def cmd_render(args) -> int:
     return command.run(args)
 
 
+_OUTPUTS_UNDER_HELP = (
+    "refuse, before rendering, any output (RenderProduct, -o, --checkpoint, PNG preview) that "
+    "would land outside DIR once '..' and symlinks are resolved (default: $USDHAIR_OUTPUTS_UNDER; "
+    "the flag wins)"
+)
+
+
 def _add_pipeline_arguments(r):
     r.add_argument("-n", "--count", type=_positive_int, help="husk form: render COUNT frames from -f START")
     r.add_argument("-i", "--increment", type=_finite_float, help="husk form: frame step (default 1)")
@@ -125,6 +132,7 @@ def _add_pipeline_arguments(r):
         metavar="SET=NAME",
         help="select a variant on every prim with that variant set (repeatable)",
     )
+    r.add_argument("--outputs-under", metavar="DIR", help=_OUTPUTS_UNDER_HELP)
     r.add_argument(
         "--workers",
         type=_positive_int,
@@ -179,6 +187,11 @@ def wedge_parser():
         "--scheduler", metavar="tcp://HOST:PORT", help="render on this Dask cluster (docs/farm.md)"
     )
     p.add_argument("--tiles", type=_positive_int, default=1, help="split each wedge into about N tiles")
+    p.add_argument(
+        "--outputs-under",
+        metavar="DIR",
+        help="refuse to write outside DIR (default: $USDHAIR_OUTPUTS_UNDER; the flag wins)",
+    )
     p.add_argument("-q", "--quiet", action="store_true")
     return p
 
@@ -193,7 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "-o",
         "--output",
-        help="EXR path (default: the render product name, else <stage>.exr); "
+        help="EXR path (default: each RenderProduct's productName, a relative one under the "
+        "stage's folder; else <stage>.exr); "
         "$F, $F2...$F9 and #### become the --frame number, zero-padded",
     )
     r.add_argument("--camera", help="camera prim path (default: the render settings camera)")

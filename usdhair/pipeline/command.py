@@ -14,7 +14,7 @@ import sys
 import time
 
 from usdhair.errors import UsageError
-from usdhair.pipeline import checks, outputs, sequence
+from usdhair.pipeline import checks, confinement, outputs, sequence
 from usdhair.pipeline import frames as frames_mod
 from usdhair.pipeline import products as products_mod
 from usdhair.pipeline.interrupts import CTRL_C
@@ -79,6 +79,7 @@ def plan_from_args(args, stage, frame_list):
         )
     except sequence.PlanError as error:
         raise UsageError(str(error)) from None
+    confinement.refuse_outside(outputs_root(args), _plan_targets(args, stage, jobs))
     inputs = checks.input_files(stage, frame_list[0])
     checks.check_inputs_kept(inputs, [("checkpoint", args.checkpoint)])
     for job in jobs:
@@ -86,6 +87,29 @@ def plan_from_args(args, stage, frame_list):
             checks.check_outputs(out.path, out.preview, args.checkpoint)
             checks.check_inputs_kept(inputs, [("output", out.path), ("preview", out.preview)])
     return jobs
+
+
+def outputs_root(args):
+    """The ``confinement.Root`` of --outputs-under / $USDHAIR_OUTPUTS_UNDER, or None."""
+    return confinement.root_from(getattr(args, "outputs_under", None))
+
+
+def _plan_targets(args, stage, jobs):
+    """Every file of the plan with the error naming where its path came from."""
+    stage_file = stage.GetRootLayer().identifier
+    targets = []
+    for job in jobs:
+        for out in job.outputs:
+            if out.product.path:
+                error = confinement.product_error(stage_file, out.product)
+            elif args.output:
+                error = confinement.named(f"-o {args.output!r}")
+            else:
+                error = confinement.named(
+                    f"the default output {out.product.name!r} (no -o, no RenderProduct)"
+                )
+            targets += [(out.path, error), (out.preview, error)]
+    return targets
 
 
 def header(args, stats, frame, product):
@@ -175,6 +199,14 @@ def run(args) -> int:
         farm_mod.check_args(args)
     if frame_list is not None and len(frame_list) > 1 and args.checkpoint:
         raise UsageError("--checkpoint holds one frame's film: render one frame with it")
+    # Before any check that probes or creates a directory: nothing may touch one outside.
+    confinement.refuse_outside(
+        outputs_root(args),
+        [
+            (args.output, confinement.named(f"-o {args.output!r}")),
+            (args.checkpoint, confinement.named(f"--checkpoint {args.checkpoint!r}")),
+        ],
+    )
     if args.output:
         checks.check_outputs(
             args.output, None if args.no_preview else sequence.preview_name(args.output), args.checkpoint
@@ -419,12 +451,19 @@ def wedge_main(args) -> int:
 
         farm_mod.check_args(args)
     out_dir = args.output_dir or os.path.splitext(args.stage)[0] + "_wedge"
+    root = outputs_root(args)
+    where = confinement.named(f"-o {out_dir!r}" if args.output_dir else f"the wedge directory {out_dir!r}")
+    confinement.refuse_outside(root, [(out_dir, where)])  # before check_outputs probes it
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise UsageError(f"{out_dir}: -o must be a directory, this is a file")
     checks.check_outputs(os.path.join(out_dir, "wedge.exr"), None, None)
     settings = [wedge.parse_set(text, args.prim) for text in args.set]
     stage = open_for_render(args)
     wedges = wedge.plan(stage, settings, args.zip)
+    files = [os.path.join(out_dir, f"wedge_{k:03d}.exr") for k in range(len(wedges))]
+    confinement.refuse_outside(
+        root, [(path, where) for path in [*files, os.path.join(out_dir, "contact.png")]]
+    )
     frame = args.frame
     if frame is None:
         frame, reason = frames_mod.default_time(stage)
@@ -434,7 +473,7 @@ def wedge_main(args) -> int:
     def publish(k, images, stats):
         for warning in stats["warnings"]:
             print(f"usdhair: warning: {warning}", file=sys.stderr)
-        path = os.path.join(out_dir, f"wedge_{k:03d}.exr")
+        path = files[k]
         metadata = {
             "usdhair:stage": os.path.abspath(args.stage),
             "usdhair:wedge": labels[k],

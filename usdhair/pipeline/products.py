@@ -3,11 +3,13 @@
 Each RenderProduct is its own file holding exactly the layers its ``orderedVars`` name
 (beauty and depth in every file, as ``usdhair render`` always writes them). A RenderVar
 whose ``sourceName`` the renderer does not produce is an error naming the RenderVar, not
-a layer silently missing from the file.
+a layer silently missing from the file. A relative ``productName`` writes under the stage's
+folder (``usdhair.usd.stage_paths``), the base ``validate`` describes.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 
@@ -16,6 +18,11 @@ class Product:
     path: str  # the RenderProduct prim ("" for the implicit product of -o)
     name: str  # productName (frame tokens not yet expanded)
     layers: list | None = None  # component layers its RenderVars name; None: no RenderVars
+    folder: str = ""  # what a relative name is joined to ("": the working directory)
+
+    def target(self, name: str) -> str:
+        """The file ``name`` (this product's name, tokens expanded) writes."""
+        return os.path.join(self.folder, name)  # an absolute name stays as it is
 
 
 def _file(stage):
@@ -67,6 +74,7 @@ def read_products(stage, time=None) -> list[Product]:
     whose ``sourceName`` is not a layer the renderer makes."""
     from usdhair.errors import SceneError
     from usdhair.rendering import film
+    from usdhair.usd import stage_paths
 
     from pxr import Usd, UsdRender
 
@@ -75,6 +83,7 @@ def read_products(stage, time=None) -> list[Product]:
         return []
     when = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
     known = known_sources()
+    folder = stage_paths.stage_folder(stage) or ""
     products = []
     for product_path in settings.GetProductsRel().GetForwardedTargets():
         product = UsdRender.Product(stage.GetPrimAtPath(product_path))
@@ -107,7 +116,7 @@ def read_products(stage, time=None) -> list[Product]:
             if source in film.COMPONENTS and source not in layers:
                 layers.append(source)
         name = product.GetProductNameAttr().Get(when)
-        products.append(Product(str(product_path), str(name) if name else "", layers))
+        products.append(Product(str(product_path), str(name) if name else "", layers, folder))
     return products
 
 

@@ -67,7 +67,7 @@ def make_plan(frames, products, *, output=None, stage_path="", preview=True) -> 
     for frame in frames:
         job = Job(frame)
         for product, all_layers in targets:
-            path = tokens.expand(product.name, frame)
+            path = product.target(tokens.expand(product.name, frame))
             key = os.path.abspath(path)
             if key in seen:
                 raise PlanError(f"{path!r} would be written twice ({seen[key]} and {product.path or '-o'})")

@@ -9,6 +9,7 @@ import os
 
 import numpy as np
 
+from usdhair.usd import stage_paths
 from usdhair.usd.scene import quiet_usd_stderr
 from usdhair.usd.validation.checks import Check
 from usdhair.usd.validation.findings import Finding, TimeSelection, attr_finding, attr_layer, root_layer
@@ -347,22 +348,11 @@ def check_transforms(check: Check, stage: Usd.Stage, times: TimeSelection) -> li
 WRITABLE_PRODUCT_EXTENSIONS = (".exr",)  # the renderer writes OpenEXR (and a PNG preview beside)
 
 
-def _stage_folder(stage: Usd.Stage) -> str | None:
-    path = stage.GetRootLayer().realPath
-    return os.path.dirname(os.path.abspath(path)) if path else None
-
-
-def _outside(folder: str, path: str) -> bool:
-    """Whether ``path`` (absolute) lies outside the directory tree ``folder``."""
-    path, folder = os.path.normpath(path), os.path.normpath(folder)
-    return os.path.commonpath([path, folder]) != folder
-
-
 def check_products(check: Check, stage: Usd.Stage, times: TimeSelection) -> list[Finding]:
     """Render products the render settings name: a format the renderer cannot write is an
     error; an absolute productName, or one that leaves the stage's folder tree, a warning.
     Relative names resolve against the stage's folder."""
-    folder = _stage_folder(stage)
+    folder = stage_paths.stage_folder(stage)
     findings, seen = [], set()
     for settings in traverse(stage):
         if not settings.IsA(UsdRender.Settings):
@@ -412,12 +402,12 @@ def _product_findings(check, product, folder, times) -> list[Finding]:
                     name_attr,
                     "AbsoluteProductName",
                     f"productName '{name}' is absolute: the render writes there, wherever the stage is "
-                    "(-o or --outputs-under override it)",
+                    "(-o replaces it; --outputs-under DIR refuses it outside DIR)",
                     code,
                     severity="warning",
                 )
             )
-        elif folder is not None and _outside(folder, os.path.join(folder, name)):
+        elif folder is not None and stage_paths.outside(folder, os.path.join(folder, name)):
             findings.append(
                 attr_finding(
                     check,
@@ -438,7 +428,7 @@ def check_asset_paths(check: Check, stage: Usd.Stage, times: TimeSelection) -> l
     """Sublayers, references and payloads that leave the stage's folder tree (absolute or
     ``../`` paths), per layer that authors them: a stage that reaches outside its folder
     is not self-contained, and may read what its author did not mean to ship."""
-    folder = _stage_folder(stage)
+    folder = stage_paths.stage_folder(stage)
     if folder is None:
         return []
     findings = []
@@ -447,7 +437,7 @@ def check_asset_paths(check: Check, stage: Usd.Stage, times: TimeSelection) -> l
             continue
         for asset in sorted(set(layer.GetCompositionAssetDependencies())):
             resolved = layer.ComputeAbsolutePath(asset)
-            if not resolved or "://" in resolved or _outside(folder, os.path.abspath(resolved)):
+            if not resolved or "://" in resolved or stage_paths.outside(folder, os.path.abspath(resolved)):
                 where = "absolute" if os.path.isabs(asset) else "relative"
                 findings.append(
                     Finding(
