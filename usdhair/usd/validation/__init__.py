@@ -13,7 +13,8 @@ The renderer calls :func:`check_stage` on what it is about to render; the comman
 
 Modules: ``findings`` (the records and where an opinion lives), ``values`` (the hair
 parameters a check reads), ``checks`` (one function per check), ``fixers``, ``registry``
-(``CHECKS``, registration, ``check_stage``) and ``cli``.
+(``CHECKS``, registration, ``check_stage``), ``variants`` (every combination of variant
+selections, for ``--all-variants``) and ``cli``.
 """
 
 from usdhair.usd.hair_schema import hair_params

@@ -130,9 +130,14 @@ def root_layer(stage: Usd.Stage) -> str:
 
 
 def prim_layer(prim: Usd.Prim, info_key: str | None = None) -> str:
-    """The strongest layer with a spec for ``prim`` (holding ``info_key``, if given)."""
+    """The strongest layer with a spec for ``prim`` (holding ``info_key``, if given). A
+    session-layer spec that holds no such info is passed over: it carries what a command
+    selected (``--variant``, ``validate --all-variants``), not an opinion in a file."""
     stack = prim.GetPrimStack()
+    session = prim.GetStage().GetSessionLayer()
     for spec in stack:
+        if info_key is None and spec.layer == session:
+            continue
         if info_key is None or spec.HasInfo(info_key):
             return spec.layer.identifier
     return stack[0].layer.identifier if stack else root_layer(prim.GetStage())
