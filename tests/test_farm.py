@@ -3,6 +3,7 @@ LocalCluster of worker processes too, with a worker killed mid-job, and a resubm
 job renders only what is missing. Tiny images and few curves: the file runs in well
 under a minute."""
 
+import json
 import os
 import signal
 
@@ -96,6 +97,22 @@ def test_two_workers_three_frames_four_tiles_equal_the_single_process_render(sta
         assert same_images(got[frame], reference[frame]), frame
 
 
+def test_threads_reach_the_workers(stage_file, client):
+    """-j N is numba's thread count in every task on the workers (numba keeps it per
+    thread, so a later job without -j gets the worker's whole pool back)."""
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba sees one thread here: -j 1 would not be told apart")
+    for threads, expected in ((1, 1), (None, numba.config.NUMBA_NUM_THREADS)):
+        got = []
+        spec = farm.JobSpec(str(stage_file), OPTIONS, threads=threads)
+        farm.render_jobs(
+            client, spec, FRAMES, SIZE, 2, lambda frame, images, stats, got=got: got.append(stats)
+        )
+        assert len(got) == len(FRAMES) and {stats["threads"] for stats in got} == {expected}, threads
+
+
 def test_a_worker_killed_mid_job_still_gives_identical_frames(stage_file, reference, client):
     spec = farm.JobSpec(str(stage_file), {**OPTIONS, "seed": 7})
     pids = client.run(os.getpid)
@@ -142,10 +159,14 @@ def test_the_command_line_on_a_local_cluster(stage_file, reference, tmp_path, ca
         1,
         "--tiles",
         2,
+        "-j",
+        1,
+        "--json",
     ]
-    code, _, err = run(argv, capsys)
+    code, out, err = run(argv, capsys)
     assert code == 0, err
     assert np.array_equal(output.read_exr(tmp_path / "f.0002.exr")["beauty"], reference[2.0]["beauty"])
+    assert json.loads(out)["threads"] == 1  # -j reached the worker
 
 
 def test_a_resubmitted_job_renders_only_the_missing_frames(stage_file, reference, tmp_path, capsys, client):

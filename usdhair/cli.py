@@ -282,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-j",
         "--threads",
         type=_threads,
-        help="threads for the numba kernels (default: every core numba sees)",
+        help="threads for the numba kernels, here and in every farm task (default: every core numba sees)",
     )
     r.add_argument(
         "-v",

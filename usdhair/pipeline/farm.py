@@ -36,6 +36,7 @@ class JobSpec:
     variants: tuple = ()  # ((SET, NAME), ...)
     integrator: str = "dual"
     path_options: dict = field(default_factory=dict)
+    threads: int | None = None  # -j N: numba's thread count in each task (None: the worker's)
 
     def key(self) -> str:
         text = json.dumps(asdict(self), sort_keys=True, default=str)
@@ -113,13 +114,34 @@ def render_task(spec: JobSpec, frame, window, edits=()):
     (``((prim, attribute, value), ...)``): (images, stats), or ``Invalid``."""
     from usdhair.errors import ValidationFailed
 
+    threads, warning = use_threads(spec.threads)  # before the session: its sync runs kernels too
     session = _session(spec)
     _apply_edits(spec, session, tuple(edits))
     session.options.time = frame
     try:
-        return _render(spec, session, window)
+        images, stats = _render(spec, session, window)
     except ValidationFailed as failure:  # the findings, which the exception would not carry back
         return Invalid(str(failure), [finding.format() for finding in failure.findings])
+    stats["threads"] = threads
+    if warning:
+        stats["warnings"] = [*stats["warnings"], warning]
+    return images, stats
+
+
+def use_threads(wanted):
+    """Set numba's thread count for this task's thread (numba keeps it per thread, and a
+    Dask worker runs tasks in its own threads) to ``wanted`` (-j N; None: every thread this
+    worker's numba has), at most what it has; (the count in use, a warning when it had to
+    be lowered, or None)."""
+    import numba
+
+    most = numba.config.NUMBA_NUM_THREADS
+    numba.set_num_threads(min(int(wanted or most), most))  # a thread keeps the last task's count
+    if not wanted:
+        return most, None
+    if wanted > most:
+        return most, f"-j {wanted}: a worker's numba has {most} threads; it used {most}"
+    return int(wanted), None
 
 
 @dataclass
@@ -291,4 +313,5 @@ def spec_from_args(args, aovs) -> JobSpec:
         tuple(wedge.parse_variant(v) for v in args.variant or ()),
         args.integrator,
         path_options,
+        getattr(args, "threads", None),
     )
