@@ -167,3 +167,23 @@ def test_lands_inside_resolves_dotdot_and_symlinks(tmp_path):
     )  # a prefix is not a parent
     assert confinement.root_from(None, environ={}) is None
     assert confinement.root_from(None, environ={confinement.ENV: ""}) is None
+
+
+def test_a_farm_render_is_refused_before_the_cluster_starts(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    stage = shot(tmp_path, str(tmp_path / "elsewhere" / "photo.exr"))
+    argv = ["render", stage, *FAST, "--workers", 1, "--tiles", 2, "--outputs-under", tmp_path / "shot"]
+    code, _, err = run(argv, capsys)
+    refused(code, err, "/Render/beauty", "productName", tmp_path / "shot")
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_turntable_frames_outside_the_variable_are_refused(tmp_path, capsys, monkeypatch):
+    stage = shot(tmp_path, "renders/beauty.exr")
+    monkeypatch.setenv(confinement.ENV, str(tmp_path / "shot"))
+    frames = tmp_path / "tt.####.png"
+    code, _, err = run(
+        ["turntable", stage, "--frames", 2, "--spp", 1, "--width", 16, "-o", frames, "-q"], capsys
+    )
+    refused(code, err, "-o", confinement.ENV)
+    assert list(tmp_path.glob("tt.*")) == []

@@ -120,6 +120,11 @@ def turntable_parser() -> argparse.ArgumentParser:
     parser.add_argument("--spp", type=_positive_int, default=16, help="samples per pixel (default 16)")
     parser.add_argument("--width", type=_positive_int, default=512, help="image width (default 512)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--outputs-under",
+        metavar="DIR",
+        help="refuse frames that would land outside DIR (default: $USDHAIR_OUTPUTS_UNDER; the flag wins)",
+    )
     parser.add_argument("-q", "--quiet", action="store_true")
     return parser
 
@@ -138,6 +143,7 @@ def turntable_main(argv) -> int:
     from usdhair.lookdev import staging as staging_mod
     from usdhair.lookdev.live import view_resolution
     from usdhair.lookdev.look_layer import LookLayer
+    from usdhair.pipeline.confinement import named, refuse_outside, root_from
     from usdhair.rendering import output
     from usdhair.rendering.options import RenderOptions
     from usdhair.rendering.output import working_space
@@ -150,6 +156,8 @@ def turntable_main(argv) -> int:
         )
     if not args.output.lower().endswith(".png"):
         raise OutputError("turntable frames are PNG: end the path with .png", file=args.output)
+    frames = [frame_path(args.output, index + 1) for index in range(args.frames)]
+    refuse_outside(root_from(args.outputs_under), [(path, named(f"-o {args.output!r}")) for path in frames])
     directory = os.path.dirname(os.path.abspath(args.output))
     if not os.path.isdir(directory):
         raise OutputError("directory does not exist", file=directory)
@@ -172,7 +180,7 @@ def turntable_main(argv) -> int:
         for index in range(args.frames):
             stage_rig.set_view(yaw0 + 360.0 * index / args.frames, pitch, distance)
             beauty = session.render()["beauty"]
-            path = frame_path(args.output, index + 1)
+            path = frames[index]
             output.write_preview(
                 path, beauty[..., :3], alpha=beauty[..., 3], source_colorspace=working_space()
             )
