@@ -3,12 +3,12 @@ writes must land inside DIR.
 
 A stage is untrusted input: its ``productName`` can be absolute, climb out with ``..`` or
 pass through a symlink. With a root set, each output (RenderProduct files and their PNG
-previews, ``-o``, ``--checkpoint``, wedge files) is resolved the way the file system will
+previews, ``-o``, ``--checkpoint``, wedge and turntable files) is resolved the way the file system will
 resolve it (``os.path.realpath``: ``..`` and every symlink, the file's own included) and
 refused when it falls outside the root, before anything is written (before
 ``rendering.publish.check_target`` probes a directory too). ``usdhair render`` (one
-process or a farm, whose outputs the client publishes) and ``usdhair wedge`` all go
-through ``refuse_outside``. The flag wins over the variable; an empty variable is unset.
+process or a farm, whose outputs the client publishes), ``usdhair wedge`` and ``usdhair
+turntable`` all go through ``refuse_outside``. The flag wins over the variable; an empty variable is unset.
 """
 
 from __future__ import annotations
