@@ -144,15 +144,28 @@ def path_reference_cached(setup, look, spp_total, cache_dir):
     ), images
 
 
+def _half_spread(a, b, pixels):
+    """Relative standard error of the vD+vT energy of the mean of two independent renders
+    (|Sa − Sb| / (Sa + Sb), a one-pair estimate: indicative)."""
+    sums = []
+    for img in (a, b):
+        sums.append(sum(float(pixels.values(img, aov).sum()) for aov in ("volumeDiffuse", "volumeTransmission")))
+    return abs(sums[0] - sums[1]) / max(sums[0] + sums[1], 1e-30)
+
+
 def _apply_variant(label):
     """'photons:gather' / 'photons:camera' / 'photons' (default split): exploration of
     where the final gather reads the photon map; returns the RenderOptions.ms value."""
     from usdhair.integrators import final_gather
+    from usdhair.integrators import photon_map as pmap
 
-    method, _, variant = label.partition(":")
+    label, _, count = label.partition("#")
+    method, _, rest = label.partition(":")
+    variant, _, cells = rest.partition("@")
     final_gather.VT_AT_CAMERA = variant in ("", "camera")
     final_gather.VD_AT_CAMERA = variant == "camera"
-    return method
+    pmap.GRID_CELLS = int(cells) if cells else 48
+    return method, int(count) if count else 0
 
 
 def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, methods=("dual", "transport")):
@@ -181,16 +194,17 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 t = setup.session._prepared.shading.get("dual").tables
                 mid = t.af.shape[1] // 2
                 af0 = float(t.af[0, mid].max())
-                ref, _ = path_reference_cached(setup, look, ref_spp, cache_dir)
+                ref, ref_images = path_reference_cached(setup, look, ref_spp, cache_dir)
+                ref_spread = _half_spread(ref_images[0], ref_images[1], setup.pixels)
                 path_pass = ref.seconds / ref_spp
                 res = {}
                 for ms_label in methods:
-                    ms = _apply_variant(ms_label)
+                    ms, photon_count = _apply_variant(ms_label)
                     t0 = time.perf_counter()
-                    setup.dual(1, 9, ms=ms)  # prepare (tables) outside the pass timing
+                    setup.dual(1, 9, ms=ms, ms_photons=photon_count)  # prepare (tables) outside the pass timing
                     tables_s = time.perf_counter() - t0
-                    a = setup.dual(spp, 3, ms=ms)
-                    b = setup.dual(spp, 4, ms=ms)
+                    a = setup.dual(spp, 3, ms=ms, ms_photons=photon_count)
+                    b = setup.dual(spp, 4, ms=ms, ms_photons=photon_count)
                     secs = (BE.render_seconds(a) + BE.render_seconds(b)) / (2 * spp)
                     mine = BE.Reference(a, b, setup.pixels, setup.blocks, ms, spp, 0.0)
                     ms_e = (
@@ -199,14 +213,15 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                         ref.values["volumeDiffuse"].sum() + ref.values["volumeTransmission"].sum(), 1e-30
                     ) - 1
                     beauty_e = mine.values["beauty"].sum() / max(ref.values["beauty"].sum(), 1e-30) - 1
+                    ms_se = math.hypot(_half_spread(a, b, setup.pixels), ref_spread)
                     block = E.compare(
                         mine.block_values["beauty"],
                         ref.block_values["beauty"],
                         mine.block_variance["beauty"] + ref.block_variance["beauty"],
                     )["rrmse_c"]
-                    res[ms_label] = dict(ms=ms_e, beauty=beauty_e, block=block, secs=secs, tables=tables_s)
+                    res[ms_label] = dict(ms=ms_e, se=ms_se, beauty=beauty_e, block=block, secs=secs, tables=tables_s)
                 cells = [f"{groom}/{light}", f"{look} {af0:.2f}"]
-                cells += [f"{res[m]['ms']:+.1%}" for m in methods]
+                cells += [f"{res[m]['ms']:+.1%} ±{2 * res[m]['se']:.1%}" for m in methods]
                 cells += [f"{res[m]['beauty']:+.1%}" for m in methods]
                 cells += [f"{res[m]['block']:.3f}" for m in methods]
                 cells += [" / ".join([f"{path_pass:.3f}"] + [f"{res[m]['secs']:.3f}" for m in methods])]

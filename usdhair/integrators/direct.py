@@ -190,9 +190,10 @@ def _photon_map(prepared, options, lights, stats):
     from usdhair.integrators import photon_map as pmap
 
     count = options.ms_photons or pmap.DEFAULT_PHOTONS
-    key = (id(prepared.lights), id(prepared.shading), tuple(lights), count, options.seed)
+    # The objects themselves, not their id(): a freed table's id can come back.
+    key = (prepared.lights, prepared.shading, tuple(lights), count, options.seed, pmap.GRID_CELLS)
     cached = prepared.ms_photon_map
-    if cached is not None and cached[0] == key:
+    if cached is not None and all(a is b or a == b for a, b in zip(cached[0], key)):
         return cached[1]
     with Timer(stats, "ms_photon_map"):
         built = pmap.build(prepared, lights, count, options.seed, flat=options.curve_shape == "flat")

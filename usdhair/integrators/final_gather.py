@@ -8,7 +8,7 @@ next hit y (``path.trace_leaving``). The light y sends back toward x is
 - its direct light: one sample per light, exact visibility, y's own fiber function (a
   mesh: Lambert), filed as volumeDiffuse when y scatters it backward (|φ| < π/2, always
   for a mesh), else volumeTransmission, as the path tracer files its second vertex;
-- every higher order from the photon map (``photon_map.lookup``, evaluated with y's own
+- every higher order from the photon map (``_map_estimate``, evaluated with y's own
   fiber function and tangent): volumeDiffuse when the photon had scattered backward or
   off a mesh, or y turns it back.
 
@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit, prange
 
 from usdhair.embree import trace
+from usdhair.hashing import mix64_py
 from usdhair.integrators import photon_map as pmap
 from usdhair.integrators import photons
 from usdhair.integrators.path import trace_leaving, vertices_from_hits
@@ -45,14 +46,24 @@ DUAL_INDEX = next(i for i, m in enumerate(MODELS) if m.name == "dual")
 DIM_SAMPLE = 0
 DIM_LOOKUP = 4
 DIM_LIGHT = 8
+# Light that reaches x by forward scattering arrives from about the light's direction, where
+# the normalized set's lobes at x rarely send their samples: a share GUIDE_FRACTION of the
+# directions is drawn in a cone of GUIDE_HALF_ANGLE about a distant light's direction,
+# combined with the set's own sampler by the one-sample balance heuristic (Veach 1997).
+# Only when volumeTransmission goes through the gather (VT_AT_CAMERA False).
+GUIDE_FRACTION = 0.5
+GUIDE_HALF_ANGLE = math.radians(30.0)
+MESH_KEY = 0x3E5A  # the key of a mesh vertex's continuation: a hash of the pass's key and this
 DIM_CAMERA_LOOKUP = 4  # (shares the map jitter numbers: x and y are different points)
 # volumeTransmission from the map at the camera vertex itself (True) or through the gather.
 VT_AT_CAMERA = True
 VD_AT_CAMERA = False
+# y's direct light from the map's first-event photons (True) or one light sample per light.
+DIRECT_FROM_MAP = False
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _camera_weights(set_rows, rho, curve_set, ms, curve, wi, wr, tangent, pdf, out_d, out_t):
+def camera_weights(set_rows, rho, curve_set, ms, curve, wi, wr, tangent, pdf, out_d, out_t):
     """Camera vertex: f cos θi / pdf for volumeDiffuse (with the sB / wB remap) and for
     volumeTransmission, each times its color and scale."""
     for k in prange(wi.shape[0]):
@@ -103,6 +114,122 @@ def _split_kernel(value, wi, wr, tangent, backward, out_d, out_t, rows):
                 out_t[k, c] += value[j, c]
 
 
+@njit(cache=True, fastmath=False, parallel=True)
+def _map_kernel(
+    grid,
+    dims,
+    start,
+    inv_area,
+    direction,
+    flux,
+    backward,
+    direct,
+    set_rows,
+    rho,
+    curve_set,
+    curve,
+    points,
+    wo,
+    tangent,
+    u,
+    k_max,
+    turn_back,
+    with_direct,
+    want_d,
+    want_t,
+    out_d,
+    out_t,
+):
+    """Σ over up to k_max records of each query's jittered voxel of Φ f′s_norm(ωp → ωo)
+    cos θ(ωp) · n_v / (k A_v), with the query curve's set (photon_map's estimate), into
+    volumeDiffuse (the photon's class, or with ``turn_back`` the query point turning the
+    light back, |φ| < π/2) or volumeTransmission; ``want_d`` / ``want_t`` pick the classes."""
+    for q in prange(points.shape[0]):
+        for c in range(3):
+            out_d[q, c] = 0.0
+            out_t[q, c] = 0.0
+        s = curve_set[curve[q]]
+        # Without ``with_direct`` the draws that land on first-event records (light straight
+        # from the light) count zero: still an unbiased sum over the voxel's other records.
+        if s < 0:
+            continue
+        px, py, pz = points[q, 0], points[q, 1], points[q, 2]
+        v = pmap.voxel_of(px, py, pz, grid, dims, u[q, 0] - 0.5, u[q, 1] - 0.5, u[q, 2] - 0.5)
+        if v < 0 or inv_area[v] == 0.0:
+            v = pmap.voxel_of(px, py, pz, grid, dims, 0.0, 0.0, 0.0)
+            if v < 0 or inv_area[v] == 0.0:
+                continue
+        first, count = start[v], start[v + 1] - start[v]
+        if count == 0:
+            continue
+        k = min(count, k_max)
+        weight = inv_area[v] * count / k
+        p = set_rows[s]
+        shift = glint_shift(curve[q], GLINT_SEED, p[L.G_VARIATION])
+        f = np.empty(3)
+        for j in range(k):
+            if count <= k_max:
+                r = first + j
+            else:
+                r = first + min(int((j + u[q, 3]) * count / k), count - 1)
+            if direct[r] and not with_direct:
+                continue
+            theta_i, theta_r, phi = fiber_angles(direction[r], wo[q], tangent[q])
+            diffuse = backward[r] or (turn_back and abs(phi) < HALF_PI)
+            if (diffuse and not want_d) or (not diffuse and not want_t):
+                continue
+            if not artist_norm_eval(theta_i, theta_r, phi, p, shift, rho, s, f):
+                continue
+            cos = longitudinal_cos(direction[r], tangent[q]) * weight
+            if diffuse:
+                for c in range(3):
+                    out_d[q, c] += f[c] * cos * flux[r, c]
+            else:
+                for c in range(3):
+                    out_t[q, c] += f[c] * cos * flux[r, c]
+
+
+def _map_estimate(maps, data, curve, points, wo, tangent, u, turn_back, with_direct, want_d, want_t):
+    """The maps' light toward ``wo`` at points on the dual model's curves (every light's
+    map summed): (vD, vT) (K, 3)."""
+    n = len(points)
+    out_d = np.zeros((n, 3))
+    out_t = np.zeros((n, 3))
+    for photon_map in maps or ():
+        if n == 0 or not photon_map.records:
+            continue
+        one_d = np.empty((n, 3))
+        one_t = np.empty((n, 3))
+        _map_kernel(
+            photon_map.grid,
+            photon_map.dims,
+            photon_map.start,
+            photon_map.inv_area,
+            photon_map.direction,
+            photon_map.flux,
+            photon_map.backward,
+            photon_map.direct,
+            data.set_rows,
+            data.rho,
+            data.curve_set,
+            curve,
+            np.ascontiguousarray(points, np.float64),
+            np.ascontiguousarray(wo, np.float64),
+            np.ascontiguousarray(tangent, np.float64),
+            np.ascontiguousarray(u, np.float64),
+            pmap.LOOKUP_PHOTONS,
+            turn_back,
+            with_direct,
+            want_d,
+            want_t,
+            one_d,
+            one_t,
+        )
+        out_d += one_d
+        out_t += one_t
+    return out_d, out_t
+
+
 def _scatter_at(prepared, vy, model, rows, wi):
     """f(wi → vy.wr) cos θi of y's model at ``rows`` (hair with a scatter function)."""
     out = np.zeros((len(rows), 3))
@@ -143,18 +270,27 @@ def render_pass(prepared, photon_map, hits, hair_px, directions, film, key, imag
         flat,
     )
     pixels = image_pixels[sel] if image_pixels is not None else sel.astype(np.int64)
-    u = uniforms(key, pixels, 0, DIM_LIGHT + 2 * len(prepared.lights))
-    dual_model = MODELS[DUAL_INDEX]
-    wi, _, pdf, _ = dual_model.path.sample(data, v.item, v.wr, v.tangent, v.h, u[:, DIM_SAMPLE:DIM_LOOKUP])
+    dim_guide = DIM_LIGHT + 2 * len(prepared.lights)
+    u = uniforms(key, pixels, 0, dim_guide + 3)
+    wi, pdf = _sample_camera_vertex(prepared, data, v, u[:, DIM_SAMPLE:DIM_LOOKUP], u[:, dim_guide:], lights)
     weight_d = np.zeros((n, 3))
     weight_t = np.zeros((n, 3))
     ms = np.ascontiguousarray(data.ms, np.float64)
-    _camera_weights(
+    camera_weights(
         data.set_rows, data.rho, data.curve_set, ms, v.item, wi, v.wr, v.tangent, pdf, weight_d, weight_t
     )
     if VT_AT_CAMERA or VD_AT_CAMERA:
         if photon_map is not None:
-            _at_camera(prepared, photon_map, v, u[:, DIM_CAMERA_LOOKUP:DIM_LIGHT], ms, film, VD_AT_CAMERA, VT_AT_CAMERA)
+            _at_camera(
+                prepared,
+                photon_map,
+                v,
+                u[:, DIM_CAMERA_LOOKUP:DIM_LIGHT],
+                ms,
+                film,
+                VD_AT_CAMERA,
+                VT_AT_CAMERA,
+            )
         if VT_AT_CAMERA:
             weight_t[:] = 0.0
         if VD_AT_CAMERA:
@@ -172,23 +308,115 @@ def render_pass(prepared, photon_map, hits, hair_px, directions, film, key, imag
         nxt,
         hit,
         wi[live].astype(np.float32),
-        live[hit],
+        pixels[live[hit]],  # the image pixel: what the mesh continuation's numbers are keyed by
         np.ones((len(hit), 3)),
         np.zeros(len(hit), bool),
         np.zeros(len(hit), bool),
         flat,
     )
     uy = u[live[hit]]
-    m = len(hit)
+    light_d, light_t = _light_toward(prepared, photon_map, vy, uy, lights)
+    # A mesh at y continues one Lambert bounce: the light the hair sends onto the head.
+    mesh_rows = np.nonzero(vy.kind == trace.KIND_MESH)[0]
+    if len(mesh_rows):
+        vm = vy.take(mesh_rows)
+        um = uniforms(
+            np.uint64(mix64_py(int(key) + MESH_KEY)), vm.pixel, 0, DIM_LIGHT + 2 * len(prepared.lights)
+        )
+        normal = vm.normal.copy()
+        flip = np.einsum("ij,ij->i", normal, vm.wr) < 0.0
+        normal[flip] *= -1.0
+        wz = np.empty((len(mesh_rows), 3))
+        photons.cosine_directions(normal, um[:, :2], wz)
+        own = np.full(len(mesh_rows), -1, np.int32)
+        nz = trace_leaving(prepared.embree, vm.origin, wz, own, vm.radius, vm.tangent, vm.offset)
+        zhit = np.nonzero(nz.kind == trace.KIND_HAIR)[0]
+        if len(zhit):
+            vz = vertices_from_hits(
+                nz,
+                zhit,
+                wz.astype(np.float32),
+                vm.pixel[zhit],
+                np.ones((len(zhit), 3)),
+                np.zeros(len(zhit), bool),
+                np.zeros(len(zhit), bool),
+                flat,
+            )
+            z_d, z_t = _light_toward(prepared, photon_map, vz, um[zhit], lights, meshes=False)
+            albedo = prepared.triangle_color[vm.item[zhit]].astype(np.float64)
+            light_d[mesh_rows[zhit]] += albedo * (z_d + z_t)  # (color/π) cos / (cos/π)
+    px = vl.pixel[hit]
+    film.add_unique("volumeDiffuse", px, weight_d[live[hit]] * light_d)
+    film.add_unique("volumeTransmission", px, weight_t[live[hit]] * light_t)
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _cone_kernel(axes, cos_max, u, out):
+    """Uniform directions in the cone about ``axes[j]``, j drawn from u[:, 0]."""
+    g = axes.shape[0]
+    for k in prange(u.shape[0]):
+        j = min(int(u[k, 0] * g), g - 1)
+        cos_t = 1.0 - u[k, 1] * (1.0 - cos_max)
+        sin_t = math.sqrt(max(0.0, 1.0 - cos_t * cos_t))
+        phi = 2.0 * math.pi * u[k, 2]
+        ax, ay, az = axes[j, 0], axes[j, 1], axes[j, 2]
+        sign = 1.0 if az >= 0.0 else -1.0
+        a = -1.0 / (sign + az)
+        b = ax * ay * a
+        c, s = math.cos(phi) * sin_t, math.sin(phi) * sin_t
+        out[k, 0] = (1.0 + sign * ax * ax * a) * c + b * s + ax * cos_t
+        out[k, 1] = sign * b * c + (sign + ay * ay * a) * s + ay * cos_t
+        out[k, 2] = -sign * ax * c - ay * s + az * cos_t
+
+
+def _guide_axes(prepared, lights):
+    """Unit directions toward the distant lights among ``lights`` (G, 3)."""
+    table = prepared.lights
+    axes = [
+        table.frames[li, 3].astype(np.float64) for li in lights if int(table.kinds[li]) == lights_mod.DISTANT
+    ]
+    axes = [a / np.linalg.norm(a) for a in axes if np.linalg.norm(a) > 0.0]
+    return np.array(axes, np.float64).reshape(-1, 3)
+
+
+def _sample_camera_vertex(prepared, data, v, u_set, u_guide, lights):
+    """x's gather directions and their mixture pdf (the set's sampler; with distant lights,
+    a GUIDE_FRACTION share from cones about them)."""
+    dual_model = MODELS[DUAL_INDEX]
+    wi, _, pdf, _ = dual_model.path.sample(data, v.item, v.wr, v.tangent, v.h, u_set)
+    axes = _guide_axes(prepared, lights) if not VT_AT_CAMERA else np.zeros((0, 3))
+    if len(axes) == 0 or GUIDE_FRACTION <= 0.0:
+        return wi, pdf
+    guided = np.nonzero(u_guide[:, 0] < GUIDE_FRACTION)[0]
+    if len(guided):
+        rescaled = u_guide[guided].copy()
+        rescaled[:, 0] = np.minimum(rescaled[:, 0] / GUIDE_FRACTION, np.nextafter(1.0, 0.0))
+        out = np.empty((len(guided), 3))
+        _cone_kernel(axes, math.cos(GUIDE_HALF_ANGLE), rescaled[:, :3], out)
+        wi[guided] = out
+    pdf_set = dual_model.path.pdf(data, v.item, wi, v.wr, v.tangent, v.h)
+    cone = 1.0 / (2.0 * math.pi * (1.0 - math.cos(GUIDE_HALF_ANGLE)))
+    inside = (wi @ axes.T) >= math.cos(GUIDE_HALF_ANGLE)
+    pdf_guide = cone * inside.mean(axis=1)
+    return wi, (1.0 - GUIDE_FRACTION) * pdf_set + GUIDE_FRACTION * pdf_guide
+
+
+def _light_toward(prepared, photon_map, vy, uy, lights, meshes=True):
+    """The light vertices ``vy`` send back along their ``wr`` (a Vertices batch of bounce
+    hits): one light sample per light with exact visibility (hair: the fiber's own
+    function, split by whether it turns the light back; meshes: Lambert, diffuse) plus, on
+    the dual model's curves, every higher order from the photon map. (vD, vT) (K, 3)."""
+    shading = prepared.shading
+    data = shading.data[DUAL_INDEX]
+    m = len(vy.kind)
     model = np.full(m, -1, np.int64)
     is_hair = vy.kind == trace.KIND_HAIR
     model[is_hair] = shading.curve_model[vy.item[is_hair]]
     has_scatter = np.array([mm.path.scatter is not None for mm in MODELS] + [False])
     hair_rows = np.nonzero(is_hair & has_scatter[model])[0]
-    mesh_rows = np.nonzero(vy.kind == trace.KIND_MESH)[0]
+    mesh_rows = np.nonzero(vy.kind == trace.KIND_MESH)[0] if meshes else np.zeros(0, np.int64)
     light_d = np.zeros((m, 3))
     light_t = np.zeros((m, 3))
-    # 1. y's direct light.
     table = prepared.lights
     for li in lights:
         wl, dist, lw = lights_mod.sample_light(
@@ -196,7 +424,10 @@ def render_pass(prepared, photon_map, hits, hair_px, directions, film, key, imag
         )
         wl = wl.astype(np.float64)
         lw = lw.astype(np.float64)
-        cand = np.nonzero(np.any(lw > 0.0, axis=1))[0]
+        lit = np.any(lw > 0.0, axis=1) & (is_hair | (vy.kind == trace.KIND_MESH) if meshes else is_hair)
+        if DIRECT_FROM_MAP:
+            lit &= model != DUAL_INDEX  # the map brings the dual curves' direct light
+        cand = np.nonzero(lit)[0]
         if len(cand) == 0:
             continue
         own_y = np.where(vy.kind[cand] == trace.KIND_HAIR, vy.item[cand], -1)
@@ -218,63 +449,39 @@ def render_pass(prepared, photon_map, hits, hair_px, directions, film, key, imag
             normal[flip] *= -1.0
             cos = np.maximum(np.einsum("ij,ij->i", normal, wl[rows]), 0.0)
             light_d[rows] += prepared.triangle_color[vy.item[rows]] / PI * cos[:, None] * lw[rows]
-    # 2. every higher order from the photon map.
-    if photon_map is not None and len(hair_rows):
-        record, scale = pmap.lookup(photon_map, vy.position[hair_rows], uy[hair_rows, DIM_LOOKUP:DIM_LIGHT])
-        q_idx, slot = np.nonzero(record >= 0)
-        if len(q_idx):
-            rec = record[q_idx, slot]
-            rows = hair_rows[q_idx]
-            wp = photon_map.direction[rec]
-            # Evaluate y's fiber function for each (query, record) pair, then sum per query.
-            expanded = vy.take(rows)
-            f = _scatter_at(prepared, expanded, model[rows], np.arange(len(rows)), wp)
-            value = f * photon_map.flux[rec] * scale[q_idx][:, None]
-            acc_d = np.zeros((len(rows), 3))
-            acc_t = np.zeros((len(rows), 3))
-            _split_kernel(
-                value,
-                wp,
-                expanded.wr,
-                expanded.tangent,
-                photon_map.backward[rec],
-                acc_d,
-                acc_t,
-                np.arange(len(rows)),
-            )
-            np.add.at(light_d, rows, acc_d)
-            np.add.at(light_t, rows, acc_t)
-    px = vl.pixel[hit]
-    film.add_unique("volumeDiffuse", px, weight_d[live[hit]] * light_d)
-    film.add_unique("volumeTransmission", px, weight_t[live[hit]] * light_t)
+    rows = np.nonzero(model == DUAL_INDEX)[0]
+    if len(rows):
+        map_d, map_t = _map_estimate(
+            photon_map,
+            data,
+            vy.item[rows],
+            vy.position[rows],
+            vy.wr[rows],
+            vy.tangent[rows],
+            uy[rows, DIM_LOOKUP:DIM_LIGHT],
+            True,
+            DIRECT_FROM_MAP,
+            True,
+            True,
+        )
+        light_d[rows] += map_d
+        light_t[rows] += map_t
+    return light_d, light_t
 
 
 def _at_camera(prepared, photon_map, v, u, ms, film, diffuse, transmission):
     """volumeDiffuse and/or volumeTransmission of the camera vertices ``v`` straight from
-    the map, through x's own fiber function."""
-    record, scale = pmap.lookup(photon_map, v.position, u)
-    q_idx, slot = np.nonzero(record >= 0)
-    if len(q_idx) == 0:
-        return
-    rec = record[q_idx, slot]
-    bwd = photon_map.backward[rec]
-    keep = (bwd & diffuse) | (~bwd & transmission)
-    q_idx, rec, bwd = q_idx[keep], rec[keep], bwd[keep]
-    if len(q_idx) == 0:
-        return
-    expanded = v.take(q_idx)
-    model = np.full(len(q_idx), DUAL_INDEX, np.int64)
-    wp = photon_map.direction[rec]
-    f = _scatter_at(prepared, expanded, model, np.arange(len(q_idx)), wp)
-    value = f * photon_map.flux[rec] * scale[q_idx][:, None]
-    q = ms[v.item[q_idx]]
-    color_t = np.maximum(q[:, L.VT_COLOR : L.VT_COLOR + 3], 0.0) * np.maximum(q[:, L.VT_SCALE], 0.0)[:, None]
-    color_d = np.maximum(q[:, L.VD_COLOR : L.VD_COLOR + 3], 0.0) * np.maximum(q[:, L.VD_SCALE], 0.0)[:, None]
-    for name, rows_sel, color in (("volumeDiffuse", bwd, color_d), ("volumeTransmission", ~bwd, color_t)):
-        idx = np.nonzero(rows_sel)[0]
-        if len(idx) == 0:
-            continue
-        acc = np.zeros((len(v.pixel), 3))
-        np.add.at(acc, q_idx[idx], value[idx] * color[idx])
-        rows = np.nonzero(np.any(acc > 0.0, axis=1))[0]
-        film.add_unique(name, v.pixel[rows], acc[rows])
+    the map, through x's own fiber function, times their color and scale."""
+    data = prepared.shading.data[DUAL_INDEX]
+    map_d, map_t = _map_estimate(
+        photon_map, data, v.item, v.position, v.wr, v.tangent, u, False, False, diffuse, transmission
+    )
+    q = ms[v.item]
+    for name, value, color, scale in (
+        ("volumeDiffuse", map_d, L.VD_COLOR, L.VD_SCALE),
+        ("volumeTransmission", map_t, L.VT_COLOR, L.VT_SCALE),
+    ):
+        value = value * np.maximum(q[:, color : color + 3], 0.0) * np.maximum(q[:, scale], 0.0)[:, None]
+        rows = np.nonzero(np.any(value > 0.0, axis=1))[0]
+        if len(rows):
+            film.add_unique(name, v.pixel[rows], value[rows])

@@ -54,6 +54,7 @@ class PhotonVertex(NamedTuple):
     flux: np.ndarray  # (K, 3) float64
     backward: np.ndarray  # (K,) bool: an earlier event scattered backward or off a mesh
     model: np.ndarray  # (K,) int64: the hit curve's model (MODELS index), -1: mesh or none
+    light: int  # the light the photons came from
 
 
 def scene_sphere(scene):
@@ -174,6 +175,18 @@ def _mesh_scatter_kernel(normal, arrive, u, out_dir):
         cosine_hemisphere(n, u[k, 0], u[k, 1], out_dir[k])
 
 
+def cosine_directions(normal, u, out):
+    """Cosine-distributed directions about unit ``normal`` (K, 3) from ``u`` (K, 2)."""
+    if len(normal):
+        _cosine_kernel(np.ascontiguousarray(normal, np.float64), np.ascontiguousarray(u, np.float64), out)
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _cosine_kernel(normal, u, out):
+    for k in prange(normal.shape[0]):
+        cosine_hemisphere(normal[k], u[k, 0], u[k, 1], out[k])
+
+
 @njit(cache=True, fastmath=False, parallel=True)
 def _cos_kernel(w, tangent, out):
     for k in prange(w.shape[0]):
@@ -240,7 +253,7 @@ def trace_photons(
             model = np.full(len(hit), -1, np.int64)
             hair = v.kind == trace.KIND_HAIR
             model[hair] = shading.curve_model[v.item[hair]]
-            on_vertex(PhotonVertex(events, v, v.throughput, v.backward, model))
+            on_vertex(PhotonVertex(events, v, v.throughput, v.backward, model, li))
             events += 1
             if events >= max_events:
                 break
