@@ -149,7 +149,9 @@ def _half_spread(a, b, pixels):
     (|Sa − Sb| / (Sa + Sb), a one-pair estimate: indicative)."""
     sums = []
     for img in (a, b):
-        sums.append(sum(float(pixels.values(img, aov).sum()) for aov in ("volumeDiffuse", "volumeTransmission")))
+        sums.append(
+            sum(float(pixels.values(img, aov).sum()) for aov in ("volumeDiffuse", "volumeTransmission"))
+        )
     return abs(sums[0] - sums[1]) / max(sums[0] + sums[1], 1e-30)
 
 
@@ -201,7 +203,9 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 for ms_label in methods:
                     ms, photon_count = _apply_variant(ms_label)
                     t0 = time.perf_counter()
-                    setup.dual(1, 9, ms=ms, ms_photons=photon_count)  # prepare (tables) outside the pass timing
+                    setup.dual(
+                        1, 9, ms=ms, ms_photons=photon_count
+                    )  # prepare (tables) outside the pass timing
                     tables_s = time.perf_counter() - t0
                     a = setup.dual(spp, 3, ms=ms, ms_photons=photon_count)
                     b = setup.dual(spp, 4, ms=ms, ms_photons=photon_count)
@@ -219,7 +223,9 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                         ref.block_values["beauty"],
                         mine.block_variance["beauty"] + ref.block_variance["beauty"],
                     )["rrmse_c"]
-                    res[ms_label] = dict(ms=ms_e, se=ms_se, beauty=beauty_e, block=block, secs=secs, tables=tables_s)
+                    res[ms_label] = dict(
+                        ms=ms_e, se=ms_se, beauty=beauty_e, block=block, secs=secs, tables=tables_s
+                    )
                 cells = [f"{groom}/{light}", f"{look} {af0:.2f}"]
                 cells += [f"{res[m]['ms']:+.1%} ±{2 * res[m]['se']:.1%}" for m in methods]
                 cells += [f"{res[m]['beauty']:+.1%}" for m in methods]

@@ -4,7 +4,6 @@ agreement with the path tracer on a small groom, and the artist guarantees
 
 import numpy as np
 import pytest
-
 from conftest import build_sheet_stage
 
 MS_AOVS = ("volumeDiffuse", "volumeTransmission")
@@ -65,7 +64,9 @@ def test_colors_and_scales_act_on_their_component_only():
             }
         )
     )
-    np.testing.assert_allclose(edited["volumeTransmission"], 0.5 * base["volumeTransmission"], rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(
+        edited["volumeTransmission"], 0.5 * base["volumeTransmission"], rtol=1e-5, atol=1e-7
+    )
     for c, k in enumerate((0.25, 0.5, 1.0)):
         np.testing.assert_allclose(
             edited["volumeDiffuse"][..., c], k * base["volumeDiffuse"][..., c], rtol=1e-5, atol=1e-7
@@ -169,7 +170,11 @@ def test_multiple_scattering_invariant_to_the_sets_overall_scale(factor):
     [
         {"hair:specular:scale": 1e3, "hair:transmission:scale": 1e3, "hair:specular:roughness": 1e-3},
         {"hair:transmission:scale": 0.0, "hair:subspecular:scale": 0.0, "hair:glints:scale": 0.0},
-        {"hair:specular:angularOffset": 1.5, "hair:transmission:spread": 1e-3, "hair:volumeDiffuse:roughness": 1e-3},
+        {
+            "hair:specular:angularOffset": 1.5,
+            "hair:transmission:spread": 1e-3,
+            "hair:volumeDiffuse:roughness": 1e-3,
+        },
     ],
 )
 def test_supernatural_looks_stay_finite_and_bounded(look):
@@ -222,6 +227,8 @@ def test_small_groom_photons_against_path_tracer(tt_factor, tolerance):
     path = np.mean(energy["path"])
     ratio = np.mean(energy["photons"]) / path
     noise = abs(energy["path"][0] - energy["path"][1]) / (2 * path)
-    print(f"tt x{tt_factor}: photons/path {ratio:.3f}, dual/path {energy['dual'] / path:.3f}, path noise {noise:.3f}")
+    print(
+        f"tt x{tt_factor}: photons/path {ratio:.3f}, dual/path {energy['dual'] / path:.3f}, path noise {noise:.3f}"
+    )
     assert abs(ratio - 1.0) < tolerance, (ratio, noise)
     assert abs(np.log(ratio)) < abs(np.log(energy["dual"] / path))

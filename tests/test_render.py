@@ -346,7 +346,7 @@ def test_render_prints_validation_warnings_and_renders_anyway(tmp_path):
     path = tmp_path / "backward.usda"
     build_sheet_stage(path, look={"hair:glints:scale": 2.0}).Save()  # backward-dominated set
     out = tmp_path / "backward.exr"
-    proc = run_cli("render", path, "-o", out, "--spp", 1, "--no-preview")
+    proc = run_cli("render", path, "-o", out, "--spp", 1, "--no-preview", "--ms", "dual")
     assert proc.returncode == 0, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if "DualScatteringFidelity" in line]
     assert len(lines) == 1 and lines[0].startswith("usdhair: warning: validation: ")

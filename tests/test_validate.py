@@ -629,7 +629,7 @@ def _backward_dominated(prim, prefix="hair:"):
 def test_backward_dominated_multiple_scattering_set_warns():
     stage = make_stage()
     _backward_dominated(hair(stage))
-    found = by(check_stage(stage), "usdhair:DualScatteringFidelity")
+    found = by(check_stage(stage, ms_estimator="dual"), "usdhair:DualScatteringFidelity")
     assert [(f.severity, f.code, f.prim_path) for f in found] == [
         ("warning", "BackwardDominatedMultipleScattering", HAIR)
     ]
@@ -644,6 +644,8 @@ def test_dual_fidelity_describes_dual_scattering_only():
     _backward_dominated(hair(stage))
     assert len(by(check_stage(stage, ms_estimator="dual"), "usdhair:DualScatteringFidelity")) == 1
     assert by(check_stage(stage, ms_estimator="transport"), "usdhair:DualScatteringFidelity") == []
+    assert by(check_stage(stage, ms_estimator="photons"), "usdhair:DualScatteringFidelity") == []
+    assert by(check_stage(stage), "usdhair:DualScatteringFidelity") == []  # the default: photons
 
 
 def test_dual_fidelity_reads_the_multiple_scattering_set_only():
@@ -652,11 +654,11 @@ def test_dual_fidelity_reads_the_multiple_scattering_set_only():
     _backward_dominated(prim)
     _unlink(prim)
     prim.GetAttribute("hair:ms:transmission:scale").Set(2.0)  # the fallbacks are forward-dominated
-    assert by(check_stage(stage), "usdhair:DualScatteringFidelity") == []
+    assert by(check_stage(stage, ms_estimator="dual"), "usdhair:DualScatteringFidelity") == []
     _backward_dominated(prim, "hair:ms:")
-    assert len(by(check_stage(stage), "usdhair:DualScatteringFidelity")) == 1
+    assert len(by(check_stage(stage, ms_estimator="dual"), "usdhair:DualScatteringFidelity")) == 1
     prim.GetAttribute("hair:multipleScattering:enable").Set(False)
-    assert by(check_stage(stage), "usdhair:DualScatteringFidelity") == []
+    assert by(check_stage(stage, ms_estimator="dual"), "usdhair:DualScatteringFidelity") == []
 
 
 def test_dual_fidelity_counts_the_curves_a_primvar_makes_backward_dominated():
@@ -666,7 +668,7 @@ def test_dual_fidelity_counts_the_curves_a_primvar_makes_backward_dominated():
         "hair:transmission:scale", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform
     )
     primvar.Set([0.02, 2.0])  # the second curve keeps the (forward-dominated) fallback look
-    found = by(check_stage(stage), "usdhair:DualScatteringFidelity")
+    found = by(check_stage(stage, ms_estimator="dual"), "usdhair:DualScatteringFidelity")
     assert len(found) == 1 and "1 of 2 curves" in found[0].message
 
 

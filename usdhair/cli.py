@@ -17,6 +17,25 @@ from usdhair.errors import UsageError
 _MAX_PIXELS = 64_000_000
 
 
+def _add_ms_arguments(parser):
+    from usdhair.rendering.options import DEFAULT_MS, MS_METHODS
+
+    parser.add_argument(
+        "--ms",
+        choices=MS_METHODS,
+        default=DEFAULT_MS,
+        help="artist multiple-scattering estimator of the default integrator (docs/multiple_scattering.md; "
+        f"default {DEFAULT_MS}; dual: dual scattering, the fast preview)",
+    )
+    parser.add_argument(
+        "--ms-photons",
+        type=_non_negative_int,
+        default=0,
+        metavar="N",
+        help="photons per light: --ms photons per frame (0: 100000), splat per pass (0: one per pixel)",
+    )
+
+
 def _resolution(text):
     try:
         w, h = text.lower().split("x")
@@ -180,6 +199,7 @@ def wedge_parser():
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("-f", "--frame", type=_finite_float, help="one time code (default: startTimeCode)")
     p.add_argument("--shadows", choices=("ribbons", "exact", "vertex", "voxel"), default="ribbons")
+    _add_ms_arguments(p)
     p.add_argument("--curve-shape", choices=("round", "flat"), default="round")
     p.add_argument("--skip-invalid", action="store_true")
     p.add_argument("--workers", type=_positive_int, help="render on a local Dask cluster (docs/farm.md)")
@@ -235,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="ribbons",
         help="how shadow paths through hair are computed (docs/shadows.md; default ribbons)",
     )
+    _add_ms_arguments(r)
     r.add_argument(
         "--integrator",
         choices=("dual", "path"),

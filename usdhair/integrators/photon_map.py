@@ -1,24 +1,19 @@
-"""A map of the light that reaches the hair after at least one scattering event.
+"""Maps of the light that reaches the hair, one per light, built once per frame.
 
-Built once per frame from the photons of ``photons.trace_photons`` (``build``): every
-photon arriving at a hair vertex after its first event is a record of its arriving
-direction, flux and class (volumeDiffuse when an earlier event scattered backward or off a
-mesh), binned in a voxel grid over the hair. With A_v the hair area (width × length) in
+Every photon of ``photons.trace_photons`` arriving at a hair vertex is a record of its
+arriving direction, flux, class (volumeDiffuse when an earlier event scattered backward
+or off a mesh) and whether it is the photon's first event (light straight from the
+light), binned in a voxel grid over the hair (``GRID_CELLS`` along its longest extent; a
+distant light's grid follows its direction). With A_v the hair area (width × length) in
 voxel v and θp the photon's longitudinal angle on the fiber it hit, the incident
-radiance there is L_i(ω) dω ≈ Σ_p Φ_p δ(ω − ωp) / (A_v cos θp) (fibers are hit in
-proportion to their projected width, w · cos θ per unit length), so the light a fiber at y
-in voxel v scatters toward ωo is
+radiance there is L_i(ω) dω ≈ Σ_p Φ_p δ(ω − ωp) / (A_v cos θp), fibers being hit in
+proportion to their projected width, so a fiber at y in voxel v scatters toward ωo
 
     L_o(y, ωo) ≈ (1 / A_v) Σ_p Φ_p f(ωp → ωo) cos θ_y(ωp) / cos θp,
 
-evaluated with y's own fiber function and tangent (``lookup`` draws ``LOOKUP_PHOTONS``
-records of the voxel and returns them for the caller to evaluate). The voxel of a query is
-jittered by up to half a voxel, which blends neighbouring voxels (a tent filter on
-average) instead of showing the grid; a jitter that leaves the hair falls back to
-the point's own voxel (an empty neighbour is no information, not darkness). Density estimation is biased by the voxel size; the
-final gather (``final_gather``) reads the map one bounce away from the camera, where that
-blur is averaged again by the camera vertex's lobes. docs/multiple_scattering.md measures
-the grid and photon counts.
+evaluated by the final gather (``final_gather``) with y's own fiber function and
+tangent. The estimate is biased by the voxel's blur: docs/multiple_scattering.md
+measures it.
 """
 
 from __future__ import annotations
@@ -37,7 +32,9 @@ from usdhair.shading.models import MODELS
 
 DEFAULT_PHOTONS = 100_000  # per light and frame
 GRID_CELLS = 48  # voxels along the hair's longest extent
-ALONG_LIGHT_REFINE = 1  # a distant light's cells this many times thinner along it (4 measured: more noise, no less bias)
+ALONG_LIGHT_REFINE = (
+    1  # a distant light's cells this many times thinner along it (4 measured: more noise, no less bias)
+)
 LOOKUP_PHOTONS = 16  # records drawn per query
 MIN_COS = 0.05  # floor of cos θp: a photon grazing its fiber would weigh without bound
 AREA_SAMPLES = 4  # points per voxel length of a curve segment when the hair area is binned

@@ -122,6 +122,7 @@ def header(args, stats, frame, product):
         "usdhair:curveShape": args.curve_shape,
         "usdhair:shadows": args.shadows,
         "usdhair:integrator": args.integrator,
+        "usdhair:ms": args.ms,
         **(
             {"usdhair:mis": "off" if args.no_mis else "on", "usdhair:maxBounces": args.max_bounces}
             if args.integrator == "path"
@@ -166,6 +167,8 @@ def render_options(args, aovs, progress=None):
         curve_shape=args.curve_shape,
         skip_invalid=args.skip_invalid,
         shadows=args.shadows,
+        ms=args.ms,
+        ms_photons=args.ms_photons,
         progress=progress,
     )
 
@@ -177,7 +180,8 @@ def _print_settings(args, stage, jobs):
     more = f" and {len(jobs) - 1} more frame(s)" if len(jobs) > 1 else ""
     print(
         f"usdhair: rendering {args.stage} to {jobs[0].outputs[0].path}{more}: {width}x{height}, "
-        f"{args.spp} spp, integrator {args.integrator}, shadows {args.shadows}, seed {args.seed}, "
+        f"{args.spp} spp, integrator {args.integrator}, ms {args.ms}, shadows {args.shadows}, "
+        f"seed {args.seed}, "
         f"{args.threads or 'all'} threads",
         file=sys.stderr,
     )
@@ -527,6 +531,8 @@ def _wedges_here(args, stage, wedges, frame, publish) -> int:
         curve_shape=args.curve_shape,
         skip_invalid=args.skip_invalid,
         shadows=args.shadows,
+        ms=args.ms,
+        ms_photons=args.ms_photons,
     )
     with RenderSession(stage, options) as session:
         for k, edits in enumerate(wedges):

@@ -300,6 +300,8 @@ def spec_from_args(args, aovs) -> JobSpec:
         "curve_shape": args.curve_shape,
         "skip_invalid": args.skip_invalid,
         "shadows": args.shadows,
+        "ms": args.ms,
+        "ms_photons": args.ms_photons,
     }
     path_options = (
         {"max_bounces": args.max_bounces, "rr_start": args.rr_start, "mis": not args.no_mis}

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 # camera connections (usdhair.integrators.light_tracing), 'photons' a final gather over a
 # photon map (usdhair.integrators.final_gather, photon_map).
 MS_METHODS = ("dual", "transport", "splat", "photons")
+DEFAULT_MS = "photons"
 
 
 @dataclass
@@ -28,8 +29,10 @@ class RenderOptions:
     progress: object = None  # callable(done, total) or None
     shadows: str = "ribbons"  # shadow method (usdhair.embree.shadows.METHODS, docs/shadows.md)
     dual_tables: object = None  # shading.dual.TableSettings to measure table convergence; None: defaults
-    ms: str = "dual"  # artist multiple-scattering estimator (MS_METHODS, docs/multiple_scattering.md)
-    ms_photons: int = 0  # photons per light (splat: per pass, 0: one per pixel; photons: per frame, 0: default)
+    ms: str = DEFAULT_MS  # artist multiple-scattering estimator (MS_METHODS, docs/multiple_scattering.md)
+    ms_photons: int = (
+        0  # photons per light (splat: per pass, 0: one per pixel; photons: per frame, 0: default)
+    )
 
     def __post_init__(self):
         if self.spp < 1:

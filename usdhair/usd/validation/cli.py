@@ -24,6 +24,15 @@ def _parser() -> argparse.ArgumentParser:
         "it render wrong: usdhair's validators plus every stock USD validator.",
     )
     parser.add_argument("stage", help="USD file to check")
+    from usdhair.rendering.options import DEFAULT_MS, MS_METHODS
+
+    parser.add_argument(
+        "--ms",
+        choices=MS_METHODS,
+        default=DEFAULT_MS,
+        help=f"the multiple-scattering estimator the renders will use (default {DEFAULT_MS}); "
+        "dual adds dual scattering's forward-fraction warning",
+    )
     parser.add_argument(
         "--json", action="store_true", help="print a JSON object {findings, summary[, fixed]}"
     )
@@ -98,7 +107,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         with quiet_usd_stderr():
             if args.fix:
                 fixed = apply_fixes(stage, args.frame)
-            findings = check_stage(stage, time=args.frame, asset_severity=args.outside_assets)
+            findings = check_stage(
+                stage, time=args.frame, asset_severity=args.outside_assets, ms_estimator=args.ms
+            )
     except Tf.ErrorException as exc:  # e.g. the fixed layer could not be saved
         print(f"error: {args.stage}: {tf_error_reason(exc)}", file=sys.stderr)
         return 2
@@ -138,7 +149,9 @@ def _all_variants(args, stage) -> int:
     try:
         with quiet_usd_stderr():
             for selection in combinations:
-                findings = check_stage(stage, time=args.frame, asset_severity=args.outside_assets)
+                findings = check_stage(
+                    stage, time=args.frame, asset_severity=args.outside_assets, ms_estimator=args.ms
+                )
                 results.append((selection, findings))
     except Tf.ErrorException as exc:
         print(f"error: {args.stage}: {tf_error_reason(exc)}", file=sys.stderr)

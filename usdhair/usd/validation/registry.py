@@ -401,7 +401,7 @@ def check_stage(
     stock: bool = True,
     for_render: bool = False,
     asset_severity: str = "warning",
-    ms_estimator: str = "dual",
+    ms_estimator: str | None = None,
 ) -> list[Finding]:
     """Validate what is about to be rendered; returns findings sorted errors first.
 
@@ -414,10 +414,15 @@ def check_stage(
     for_render: leave out the checks a render performs itself (reading the scene).
     asset_severity: the severity of asset paths that leave the stage's folder tree
            ('info', 'warning' or 'error').
-    ms_estimator: the multiple-scattering estimator the render uses (RenderOptions.ms);
-           the forward-fraction warning describes dual scattering's measured error only,
-           so it is left out for the others (docs/multiple_scattering.md).
+    ms_estimator: the multiple-scattering estimator the render uses (RenderOptions.ms;
+           None: the default, ``photons``); the forward-fraction warning describes dual
+           scattering's measured error only, so it runs for ``dual`` alone
+           (docs/multiple_scattering.md).
     """
+    if ms_estimator is None:
+        from usdhair.rendering.options import DEFAULT_MS
+
+        ms_estimator = DEFAULT_MS
     if asset_severity not in SEVERITIES:
         raise ValueError(f"asset_severity must be one of {SEVERITIES}, not {asset_severity!r}")
     checks = [
