@@ -183,7 +183,8 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
     head = ["setup", "look af(0)"]
     for key in ("vD+vT", "beauty", "block rRMSE"):
         head += [f"{key} {m}" for m in methods]
-    head += ["s/pass path / " + " / ".join(methods), "prepare s " + " / ".join(methods)]
+    head += ["s/pass path / " + " / ".join(methods), "speed-up at equal noise " + " / ".join(methods)]
+    head += ["one-time s " + " / ".join(methods)]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     rows = []
@@ -198,7 +199,9 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 af0 = float(t.af[0, mid].max())
                 ref, ref_images = path_reference_cached(setup, look, ref_spp, cache_dir)
                 ref_spread = _half_spread(ref_images[0], ref_images[1], setup.pixels)
-                path_pass = ref.seconds / ref_spp
+                # Path seconds per pass measured here (a cached reference has none): 4 passes.
+                timing = setup.path(4, 7)
+                path_pass = BE.render_seconds(timing) / 4
                 res = {}
                 for ms_label in methods:
                     ms, photon_count = _apply_variant(ms_label)
@@ -209,7 +212,8 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                     tables_s = time.perf_counter() - t0
                     a = setup.dual(spp, 3, ms=ms, ms_photons=photon_count)
                     b = setup.dual(spp, 4, ms=ms, ms_photons=photon_count)
-                    secs = (BE.render_seconds(a) + BE.render_seconds(b)) / (2 * spp)
+                    once = sum(r.stats["phases"].get("ms_photon_map", 0.0) for r in (a, b)) / 2
+                    secs = (BE.render_seconds(a) + BE.render_seconds(b) - 2 * once) / (2 * spp)
                     mine = BE.Reference(a, b, setup.pixels, setup.blocks, ms, spp, 0.0)
                     ms_e = (
                         mine.values["volumeDiffuse"].sum() + mine.values["volumeTransmission"].sum()
@@ -223,15 +227,28 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                         ref.block_values["beauty"],
                         mine.block_variance["beauty"] + ref.block_variance["beauty"],
                     )["rrmse_c"]
+                    # At equal noise (both unbiased to within the error columns): the path
+                    # tracer's variance x time per pass over this estimator's.
+                    speed = (ref.sigma2_rel["beauty"] * path_pass) / max(
+                        mine.sigma2_rel["beauty"] * secs, 1e-30
+                    )
                     res[ms_label] = dict(
-                        ms=ms_e, se=ms_se, beauty=beauty_e, block=block, secs=secs, tables=tables_s
+                        ms=ms_e,
+                        se=ms_se,
+                        beauty=beauty_e,
+                        block=block,
+                        secs=secs,
+                        tables=tables_s,
+                        once=once,
+                        speed=speed,
                     )
                 cells = [f"{groom}/{light}", f"{look} {af0:.2f}"]
                 cells += [f"{res[m]['ms']:+.1%} ±{2 * res[m]['se']:.1%}" for m in methods]
                 cells += [f"{res[m]['beauty']:+.1%}" for m in methods]
                 cells += [f"{res[m]['block']:.3f}" for m in methods]
                 cells += [" / ".join([f"{path_pass:.3f}"] + [f"{res[m]['secs']:.3f}" for m in methods])]
-                cells += [" / ".join(f"{res[m]['tables']:.1f}" for m in methods)]
+                cells += [" / ".join(f"{res[m]['speed']:.1f}x" for m in methods)]
+                cells += [" / ".join(f"{res[m]['once']:.2f}" for m in methods)]
                 print("| " + " | ".join(cells) + " |", flush=True)
                 rows.append((groom, light, look, af0, res, path_pass))
                 setup.close()
@@ -244,6 +261,13 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
             f"  {ms}: vD+vT energy {e_ms.min():+.1%} … {e_ms.max():+.1%} (within ±10 %: {np.mean(np.abs(e_ms) <= 0.1):.0%}); "
             f"beauty {e_b.min():+.1%} … {e_b.max():+.1%} (within ±5 %: {np.mean(np.abs(e_b) <= 0.05):.0%}); "
             f"block rRMSE median {np.median(blk):.3f}"
+        )
+    for ms in methods:
+        sp = np.array([r[4][ms]["speed"] for r in rows])
+        once = np.array([r[4][ms]["once"] for r in rows])
+        print(
+            f"  {ms}: speed-up over the path tracer at equal beauty noise median {np.median(sp):.1f}x "
+            f"({sp.min():.1f}-{sp.max():.1f}x); one-time {once.min():.2f}-{once.max():.2f} s"
         )
     for ms in methods:
         if ms == "dual":
