@@ -142,6 +142,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                 direct[:n_hair],
                 lines,
                 drop_ms=li in traced,
+                photon_ms=options.ms == "photons",
             )
             if len(mesh_px):
                 _shade_mesh(
@@ -204,7 +205,12 @@ def _photon_map(prepared, options, lights, stats):
 def _traced_lights(prepared, options):
     """Lights whose multiple scattering ``--ms splat`` / ``photons`` take from the photons
     (the others, local lights inside the scene's bounds, keep dual scattering)."""
-    if options.ms not in ("splat", "photons") or prepared.shading.get("dual") is None:
+    if options.ms == "splat" and prepared.shading.get("dual") is None:
+        return set()
+    gathered = ("dual", "physical") if options.ms == "photons" else ()
+    if options.ms not in ("splat", "photons") or (
+        options.ms == "photons" and all(prepared.shading.get(name) is None for name in gathered)
+    ):
         return set()
     from usdhair.integrators import photons
 
@@ -224,7 +230,19 @@ def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):
 
 
 def _shade_hair(
-    prepared, film, hits, pixels, wi, wr, weight, log_tf, sigma2, direct_fraction, lines=None, drop_ms=False
+    prepared,
+    film,
+    hits,
+    pixels,
+    wi,
+    wr,
+    weight,
+    log_tf,
+    sigma2,
+    direct_fraction,
+    lines=None,
+    drop_ms=False,
+    photon_ms=False,
 ):
     """Each hair point shaded by its curve's model (``usdhair.shading.models``); with
     ``--ms transport`` the dual model's curves take their multiple scattering from the
@@ -267,7 +285,9 @@ def _shade_hair(
         else:
             comps = model.shade(shading.data[index], points)
         w = scaled[sel]
-        if not model.reads_shadow_terms:
+        if drop_ms and photon_ms and model.name == "physical":
+            w = w * direct_fraction[sel][:, None]  # the photons bring what crossed other hair
+        elif not model.reads_shadow_terms:
             w = w * tf[sel]
         px = pixels[sel]
         for c, name in enumerate(model.components):

@@ -42,6 +42,9 @@ from usdhair.shading.models import MODELS
 
 HALF_PI = 0.5 * math.pi
 DUAL_INDEX = next(i for i, m in enumerate(MODELS) if m.name == "dual")
+# Models whose camera hits get their multiple scattering from the gather: the artist model
+# with multiple scattering on and the physical model (their fibre functions, every order).
+GATHERED = tuple(i for i, m in enumerate(MODELS) if m.name in ("dual", "physical"))
 # Hash dimensions (the pass's gather key): x's sample (4), map jitter (4), then 2 per light.
 DIM_SAMPLE = 0
 DIM_LOOKUP = 4
@@ -251,13 +254,18 @@ def _scatter_at(prepared, vy, model, rows, wi):
 def render_pass(prepared, photon_map, hits, hair_px, directions, film, key, image_pixels, lights, flat=False):
     """Add the multiple scattering of the camera hits ``hair_px`` (film pixels; ``hits``
     and ``directions`` indexed by them) to ``film``'s volumeDiffuse / volumeTransmission."""
-    data = prepared.shading.data[DUAL_INDEX]
-    if data is None or len(hair_px) == 0:
-        return
     shading = prepared.shading
-    sel = hair_px[shading.curve_model[hits.item[hair_px]] == DUAL_INDEX]
-    if len(sel) == 0:
-        return
+    for index in GATHERED:
+        if shading.data[index] is None or len(hair_px) == 0:
+            continue
+        sel = hair_px[shading.curve_model[hits.item[hair_px]] == index]
+        if len(sel):
+            _gather(prepared, index, photon_map, hits, sel, directions, film, key, image_pixels, lights, flat)
+
+
+def _gather(prepared, index, photon_map, hits, sel, directions, film, key, image_pixels, lights, flat):
+    """The final gather of the camera hits ``sel`` of model ``index`` (see the module doc)."""
+    data = prepared.shading.data[index]
     n = len(sel)
     v = vertices_from_hits(
         hits,
@@ -272,14 +280,30 @@ def render_pass(prepared, photon_map, hits, hair_px, directions, film, key, imag
     pixels = image_pixels[sel] if image_pixels is not None else sel.astype(np.int64)
     dim_guide = DIM_LIGHT + 2 * len(prepared.lights)
     u = uniforms(key, pixels, 0, dim_guide + 3)
-    wi, pdf = _sample_camera_vertex(prepared, data, v, u[:, DIM_SAMPLE:DIM_LOOKUP], u[:, dim_guide:], lights)
-    weight_d = np.zeros((n, 3))
-    weight_t = np.zeros((n, 3))
-    ms = np.ascontiguousarray(data.ms, np.float64)
-    camera_weights(
-        data.set_rows, data.rho, data.curve_set, ms, v.item, wi, v.wr, v.tangent, pdf, weight_d, weight_t
-    )
-    if VT_AT_CAMERA or VD_AT_CAMERA:
+    if index != DUAL_INDEX:
+        # Another model (physical): its own sampler and function, no artist adjustments.
+        model = MODELS[index]
+        wi, weight, _, _ = model.path.sample(data, v.item, v.wr, v.tangent, v.h, u[:, DIM_SAMPLE:DIM_LOOKUP])
+        weight_d = np.where(np.isfinite(weight) & (weight >= 0.0), weight, 0.0)
+        weight_t = weight_d.copy()
+        if photon_map:
+            _, map_t = map_estimate_model(
+                prepared, index, photon_map, v, u[:, DIM_CAMERA_LOOKUP:DIM_LIGHT], False, False, False, True
+            )
+            rows = np.nonzero(np.any(map_t > 0.0, axis=1))[0]
+            film.add_unique("volumeTransmission", v.pixel[rows], map_t[rows])
+        weight_t[:] = 0.0
+    else:
+        wi, pdf = _sample_camera_vertex(
+            prepared, data, v, u[:, DIM_SAMPLE:DIM_LOOKUP], u[:, dim_guide:], lights
+        )
+        weight_d = np.zeros((n, 3))
+        weight_t = np.zeros((n, 3))
+        ms = np.ascontiguousarray(data.ms, np.float64)
+        camera_weights(
+            data.set_rows, data.rho, data.curve_set, ms, v.item, wi, v.wr, v.tangent, pdf, weight_d, weight_t
+        )
+    if index == DUAL_INDEX and (VT_AT_CAMERA or VD_AT_CAMERA):
         if photon_map is not None:
             _at_camera(
                 prepared,
@@ -401,6 +425,84 @@ def _sample_camera_vertex(prepared, data, v, u_set, u_guide, lights):
     return wi, (1.0 - GUIDE_FRACTION) * pdf_set + GUIDE_FRACTION * pdf_guide
 
 
+@njit(cache=True, fastmath=False, parallel=True)
+def _draw_kernel(grid, dims, start, inv_area, points, u, k_max, record, scale):
+    """Per query: up to k_max records of its jittered voxel (−1: none) and the weight
+    n_v / k / A_v each carries (the draw of ``_map_kernel``, for models evaluated outside)."""
+    for q in prange(points.shape[0]):
+        for j in range(k_max):
+            record[q, j] = -1
+        scale[q] = 0.0
+        px, py, pz = points[q, 0], points[q, 1], points[q, 2]
+        v = pmap.voxel_of(px, py, pz, grid, dims, u[q, 0] - 0.5, u[q, 1] - 0.5, u[q, 2] - 0.5)
+        if v < 0 or inv_area[v] == 0.0:
+            v = pmap.voxel_of(px, py, pz, grid, dims, 0.0, 0.0, 0.0)
+            if v < 0 or inv_area[v] == 0.0:
+                continue
+        first, count = start[v], start[v + 1] - start[v]
+        if count == 0:
+            continue
+        k = min(count, k_max)
+        for j in range(k):
+            if count <= k_max:
+                record[q, j] = first + j
+            else:
+                record[q, j] = first + min(int((j + u[q, 3]) * count / k), count - 1)
+        scale[q] = inv_area[v] * count / k
+
+
+def map_estimate_model(prepared, index, maps, v, u, turn_back, with_direct, want_d, want_t):
+    """``_map_estimate`` for vertices ``v`` of any model with a fibre function (its batch
+    ``scatter``): (vD, vT) (K, 3)."""
+    n = len(v.kind)
+    out_d = np.zeros((n, 3))
+    out_t = np.zeros((n, 3))
+    model = MODELS[index]
+    data = prepared.shading.data[index]
+    for photon_map in maps or ():
+        if n == 0 or not photon_map.records:
+            continue
+        record = np.empty((n, pmap.LOOKUP_PHOTONS), np.int64)
+        scale = np.empty(n)
+        _draw_kernel(
+            photon_map.grid,
+            photon_map.dims,
+            photon_map.start,
+            photon_map.inv_area,
+            np.ascontiguousarray(v.position, np.float64),
+            np.ascontiguousarray(u, np.float64),
+            pmap.LOOKUP_PHOTONS,
+            record,
+            scale,
+        )
+        q, slot = np.nonzero(record >= 0)
+        rec = record[q, slot]
+        keep = with_direct | ~photon_map.direct[rec]
+        q, rec = q[keep], rec[keep]
+        if len(q) == 0:
+            continue
+        wp = photon_map.direction[rec]
+        f = model.path.scatter(data, v.item[q], wp, v.wr[q], v.tangent[q], v.h[q])
+        cos = np.minimum(np.linalg.norm(np.cross(wp, v.tangent[q]), axis=1), 1.0)
+        value = f * (cos * scale[q])[:, None] * photon_map.flux[rec]
+        value = np.where(np.isfinite(value) & (value >= 0.0), value, 0.0)
+        if turn_back:
+            acc_d = np.zeros((len(q), 3))
+            acc_t = np.zeros((len(q), 3))
+            _split_kernel(
+                value, wp, v.wr[q], v.tangent[q], photon_map.backward[rec], acc_d, acc_t, np.arange(len(q))
+            )
+        else:  # the class is the photon's own
+            bwd = photon_map.backward[rec][:, None]
+            acc_d = np.where(bwd, value, 0.0)
+            acc_t = np.where(bwd, 0.0, value)
+        if want_d:
+            np.add.at(out_d, q, acc_d)
+        if want_t:
+            np.add.at(out_t, q, acc_t)
+    return out_d, out_t
+
+
 def _light_toward(prepared, photon_map, vy, uy, lights, meshes=True):
     """The light vertices ``vy`` send back along their ``wr`` (a Vertices batch of bounce
     hits): one light sample per light with exact visibility (hair: the fiber's own
@@ -449,6 +551,24 @@ def _light_toward(prepared, photon_map, vy, uy, lights, meshes=True):
             normal[flip] *= -1.0
             cos = np.maximum(np.einsum("ij,ij->i", normal, wl[rows]), 0.0)
             light_d[rows] += prepared.triangle_color[vy.item[rows]] / PI * cos[:, None] * lw[rows]
+    for index in GATHERED:
+        if index == DUAL_INDEX or shading.data[index] is None:
+            continue
+        rows = np.nonzero(model == index)[0]
+        if len(rows):
+            map_d, map_t = map_estimate_model(
+                prepared,
+                index,
+                photon_map,
+                vy.take(rows),
+                uy[rows, DIM_LOOKUP:DIM_LIGHT],
+                True,
+                DIRECT_FROM_MAP,
+                True,
+                True,
+            )
+            light_d[rows] += map_d
+            light_t[rows] += map_t
     rows = np.nonzero(model == DUAL_INDEX)[0]
     if len(rows):
         map_d, map_t = _map_estimate(
