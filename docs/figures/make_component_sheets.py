@@ -425,7 +425,9 @@ def render_sheet(sheet: Sheet):
     editor = Editor(stage.GetPrimAtPath(HAIR))
     editor.apply(sheet.edits)
     results = []
-    with RenderSession(stage, RenderOptions(spp=SPP, resolution=(TILE, TILE))) as session:
+    # Dual scattering (--ms dual), where every multiple-scattering control, the densities
+    # included, acts; docs/components.md says what changes under the photons default.
+    with RenderSession(stage, RenderOptions(spp=SPP, resolution=(TILE, TILE), ms="dual")) as session:
         for row in sheet.rows:
             flat = None
             if row.flat:
