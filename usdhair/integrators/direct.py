@@ -169,7 +169,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
         return
     from usdhair.integrators import final_gather
 
-    photon_map = _photon_map(prepared, options, sorted(traced), stats)
+    photon_map = _photon_map(prepared, options, sorted(traced), stats, camera_model)
     with Timer(stats, "ms_gather"):
         final_gather.render_pass(
             prepared,
@@ -185,12 +185,12 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
         )
 
 
-def _photon_map(prepared, options, lights, stats):
+def _photon_map(prepared, options, lights, stats, camera_model):
     """The frame's photon map, built on first use and kept while the lights, the shading
     table and the photon count are the ones it was built for."""
     from usdhair.integrators import photon_map as pmap
 
-    count = options.ms_photons or pmap.DEFAULT_PHOTONS
+    count = options.ms_photons or pmap.default_photons(camera_model.width, camera_model.height)
     # The objects themselves, not their id(): a freed table's id can come back.
     key = (prepared.lights, prepared.shading, tuple(lights), count, options.seed, pmap.GRID_CELLS)
     cached = prepared.ms_photon_map

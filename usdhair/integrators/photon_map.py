@@ -30,7 +30,11 @@ from usdhair.rendering import lights as lights_mod
 from usdhair.shading.frame import longitudinal_cos
 from usdhair.shading.models import MODELS
 
-DEFAULT_PHOTONS = 100_000  # per light and frame
+# Photons per light and frame: PHOTONS_PER_PIXEL of the image, within [MIN, MAX] (the
+# 27-setup measurement used 100 000 at 128², about 6 per pixel; docs/multiple_scattering.md).
+PHOTONS_PER_PIXEL = 6
+MIN_PHOTONS = 2_000
+MAX_PHOTONS = 300_000
 GRID_CELLS = 48  # voxels along the hair's longest extent
 ALONG_LIGHT_REFINE = (
     1  # a distant light's cells this many times thinner along it (4 measured: more noise, no less bias)
@@ -39,6 +43,11 @@ LOOKUP_PHOTONS = 16  # records drawn per query
 MIN_COS = 0.05  # floor of cos θp: a photon grazing its fiber would weigh without bound
 AREA_SAMPLES = 4  # points per voxel length of a curve segment when the hair area is binned
 MAP_SEED_PASS = -1  # the map's photons are keyed as pass -1 of the render's seed
+
+
+def default_photons(width, height):
+    """The photon count per light of a ``width`` × ``height`` image."""
+    return int(min(max(PHOTONS_PER_PIXEL * int(width) * int(height), MIN_PHOTONS), MAX_PHOTONS))
 
 
 class PhotonMap(NamedTuple):
