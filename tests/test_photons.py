@@ -217,7 +217,10 @@ def test_small_groom_photons_against_path_tracer(tt_factor, tolerance):
     stage = _small_groom(tt_factor)
     energy = {}
     with RenderSession(
-        stage, RenderOptions(spp=8, resolution=(24, 24), validate=False, shadows="exact", ms="photons")
+        stage,
+        RenderOptions(
+            spp=8, resolution=(24, 24), validate=False, shadows="exact", ms="photons", ms_photons=100_000
+        ),
     ) as session:
         for seed in (0, 1):
             session.options.seed = seed
@@ -252,7 +255,10 @@ def test_physical_model_gets_its_multiple_scattering_from_the_photons():
         if prim.IsA(UsdGeom.BasisCurves):
             prim.GetAttribute("hair:model").Set("physical")
     with RenderSession(
-        stage, RenderOptions(spp=8, resolution=(24, 24), validate=False, shadows="exact", ms="photons")
+        stage,
+        RenderOptions(
+            spp=8, resolution=(24, 24), validate=False, shadows="exact", ms="photons", ms_photons=100_000
+        ),
     ) as session:
         path = []
         for seed in (0, 1):

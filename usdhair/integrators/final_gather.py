@@ -41,6 +41,9 @@ from usdhair.shading.lobes import PI
 from usdhair.shading.models import MODELS
 
 HALF_PI = 0.5 * math.pi
+# Hair Volume Diffuse roughness floor of the remap: narrower would put the backscatter's
+# energy into a sliver no sample finds (the estimate stays unbiased, its variance does not).
+MIN_BACK_WIDTH = 0.1
 DUAL_INDEX = next(i for i, m in enumerate(MODELS) if m.name == "dual")
 # Models whose camera hits get their multiple scattering from the gather: the artist model
 # with multiple scattering on and the physical model (their fibre functions, every order).
@@ -88,7 +91,7 @@ def camera_weights(set_rows, rho, curve_set, ms, curve, wi, wr, tangent, pdf, ou
         for c in range(3):
             out_t[k, c] = f[c] * scale * max(float(q[L.VT_COLOR + c]), 0.0)
         offset = float(q[L.VD_OFFSET])
-        width = float(q[L.VD_ROUGHNESS])
+        width = max(float(q[L.VD_ROUGHNESS]), MIN_BACK_WIDTH)
         jacobian = 1.0
         if offset != 0.0 or width != 1.0:
             if not width > 0.0:

@@ -23,13 +23,14 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from usdhair.integrators import photons
+from usdhair.integrators import final_gather, photons
 from usdhair.shading import layout as L
 from usdhair.shading.artist import GLINT_SEED, artist_norm_eval, glint_shift
 from usdhair.shading.frame import fiber_angles, longitudinal_cos
 from usdhair.shading.models import MODELS
 
 HALF_PI = 0.5 * math.pi
+MIN_BACK_WIDTH = final_gather.MIN_BACK_WIDTH  # the same remap floor as the final gather
 DUAL_INDEX = next(i for i, m in enumerate(MODELS) if m.name == "dual")
 
 
@@ -131,7 +132,7 @@ def _dual_connect_kernel(set_rows, rho, curve_set, ms, curve, wi, wr, tangent, b
         jacobian = 1.0
         if backward[k]:
             offset = float(q[L.VD_OFFSET])
-            width = float(q[L.VD_ROUGHNESS])
+            width = max(float(q[L.VD_ROUGHNESS]), MIN_BACK_WIDTH)
             if offset != 0.0 or width != 1.0:
                 if not width > 0.0:
                     continue

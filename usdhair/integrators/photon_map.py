@@ -33,7 +33,7 @@ from usdhair.shading.models import MODELS
 # Photons per light and frame: PHOTONS_PER_PIXEL of the image, within [MIN, MAX] (the
 # 27-setup measurement used 100 000 at 128², about 6 per pixel; docs/multiple_scattering.md).
 PHOTONS_PER_PIXEL = 6
-MIN_PHOTONS = 2_000
+MIN_PHOTONS = 20_000
 MAX_PHOTONS = 300_000
 GRID_CELLS = 48  # voxels along the hair's longest extent
 ALONG_LIGHT_REFINE = (

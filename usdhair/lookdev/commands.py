@@ -55,6 +55,15 @@ def lookdev_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--width", type=_positive_int, default=512, help="view width in pixels (default 512)")
     parser.add_argument("--no-browser", action="store_true", help="print the URL, do not open a browser")
+    from usdhair.rendering.options import DEFAULT_MS, MS_METHODS
+
+    parser.add_argument(
+        "--ms",
+        choices=MS_METHODS,
+        default=DEFAULT_MS,
+        help=f"multiple-scattering estimator (default {DEFAULT_MS}, as usdhair render; dual: the instant "
+        "preview, no photon map rebuilt per edit)",
+    )
     return parser
 
 
@@ -71,7 +80,7 @@ def lookdev_main(argv) -> int:
     look_path = args.look or default_look_path(args.stage)
     if not os.path.isdir(os.path.dirname(os.path.abspath(look_path))):
         raise OutputError("the look layer's directory does not exist", file=look_path)
-    view = LiveView(stage, look_path=look_path, spp=args.spp, width=args.width)
+    view = LiveView(stage, look_path=look_path, spp=args.spp, width=args.width, ms=args.ms)
     token = secrets.token_urlsafe(24)
     app, _ = build_app(view, look_path, token)
     sock = listen(args.host, args.port)

@@ -59,6 +59,7 @@ class LiveView:
         width: int = 512,
         seed: int = 0,
         shadows: str = "ribbons",
+        ms: str | None = None,
     ):
         from usdhair.rendering.options import RenderOptions
         from usdhair.rendering.session import RenderSession
@@ -74,6 +75,8 @@ class LiveView:
         self.options = RenderOptions(
             spp=1, seed=seed, resolution=self.resolution, camera=CAMERA, skip_invalid=True, shadows=shadows
         )
+        if ms is not None:
+            self.options.ms = ms  # --ms dual: the instant preview (no photon map per edit)
         self.session = RenderSession(stage, self.options)
         self._cond = threading.Condition(threading.RLock())
         self._count_lock = threading.Lock()
