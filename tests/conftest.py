@@ -115,3 +115,25 @@ def typical_artist_row(dtype=np.float64):
     p[L.G_COLOR : L.G_COLOR + 3] = (0.62, 0.38, 0.2)
     p[L.G_SCALE], p[L.G_SPREAD], p[L.G_ANGLE], p[L.G_VARIATION] = 1.5, d(6), d(35), d(45)
     return p
+
+
+def build_small_groom(tt_factor=1.0, black_head=False):
+    """The 300-strand straight groom, its own lights off, one distant key from the front
+    (3, 1 degree), glint variation off, Transmission scale × ``tt_factor``; with
+    ``black_head`` the head reflects nothing (no mesh bounce light)."""
+    from usdhair import groom
+
+    from pxr import Vt
+
+    stage = groom.build_groom_stage("straight", 300, seed=0)
+    for prim in list(stage.Traverse()):
+        if prim.HasAPI(UsdLux.LightAPI):
+            prim.SetActive(False)
+        elif prim.IsA(UsdGeom.BasisCurves):
+            scale = prim.GetAttribute("hair:transmission:scale")
+            scale.Set(float(scale.Get()) * tt_factor)
+            prim.CreateAttribute("hair:glints:variation", scale.GetTypeName()).Set(0.0)
+        elif black_head and prim.IsA(UsdGeom.Mesh):
+            UsdGeom.Mesh(prim).GetDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0)]))
+    groom.define_distant_light(stage, "/TestKey", (0.0, 0.25, 1.0), 3.0, angle=1.0)
+    return stage

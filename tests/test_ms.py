@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 import test_dual as td
-from conftest import build_sheet_stage
+from conftest import build_sheet_stage, build_small_groom
 
 from usdhair.shading import layout as L
 from usdhair.shading import ms_tables, ms_transport
@@ -343,22 +343,7 @@ def test_bad_ms_option_is_refused():
 
 
 def _small_groom(tt_factor):
-    from usdhair import groom
-
-    from pxr import Gf, UsdGeom, UsdLux, Vt
-
-    stage = groom.build_groom_stage("straight", 300, seed=0)
-    for prim in list(stage.Traverse()):
-        if prim.HasAPI(UsdLux.LightAPI):
-            prim.SetActive(False)
-        elif prim.IsA(UsdGeom.BasisCurves):
-            scale = prim.GetAttribute("hair:transmission:scale")
-            scale.Set(float(scale.Get()) * tt_factor)
-            prim.CreateAttribute("hair:glints:variation", scale.GetTypeName()).Set(0.0)
-        elif prim.IsA(UsdGeom.Mesh):  # a black head: neither estimator has mesh bounce light
-            UsdGeom.Mesh(prim).GetDisplayColorAttr().Set(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0)]))
-    groom.define_distant_light(stage, "/TestKey", (0.0, 0.25, 1.0), 3.0, angle=1.0)
-    return stage
+    return build_small_groom(tt_factor, black_head=True)  # neither estimator has mesh bounce light
 
 
 # Measured on this groom (300 strands, 24², front light, black head; path 2 × 48 spp, 64

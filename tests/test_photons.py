@@ -4,7 +4,7 @@ agreement with the path tracer on a small groom, and the artist guarantees
 
 import numpy as np
 import pytest
-from conftest import build_sheet_stage
+from conftest import build_sheet_stage, build_small_groom
 
 MS_AOVS = ("volumeDiffuse", "volumeTransmission")
 OTHER_AOVS = ("specular", "transmission", "subspecular", "glints", "diffuse")
@@ -188,20 +188,7 @@ def test_supernatural_looks_stay_finite_and_bounded(look):
 
 
 def _small_groom(tt_factor):
-    from usdhair import groom
-
-    from pxr import UsdGeom, UsdLux
-
-    stage = groom.build_groom_stage("straight", 300, seed=0)
-    for prim in list(stage.Traverse()):
-        if prim.HasAPI(UsdLux.LightAPI):
-            prim.SetActive(False)
-        elif prim.IsA(UsdGeom.BasisCurves):
-            scale = prim.GetAttribute("hair:transmission:scale")
-            scale.Set(float(scale.Get()) * tt_factor)
-            prim.CreateAttribute("hair:glints:variation", scale.GetTypeName()).Set(0.0)
-    groom.define_distant_light(stage, "/TestKey", (0.0, 0.25, 1.0), 3.0, angle=1.0)
-    return stage
+    return build_small_groom(tt_factor)
 
 
 # Measured on this groom (300 strands, lit head, 24², front light, path 2 × 48 spp with

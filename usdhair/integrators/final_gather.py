@@ -120,6 +120,32 @@ def _split_kernel(value, wi, wr, tangent, backward, out_d, out_t, rows):
                 out_t[k, c] += value[j, c]
 
 
+@njit(cache=True, fastmath=False)
+def _voxel_draw(grid, dims, start, inv_area, point, u, k_max):
+    """The records a query reads: (first, count, k drawn, weight n_v / (k A_v)) of its
+    voxel jittered by up to half a cell (u[0:3]); a jitter out of the hair falls back to the
+    point's own voxel (an empty neighbour is no information, not darkness)."""
+    px, py, pz = point[0], point[1], point[2]
+    v = pmap.voxel_of(px, py, pz, grid, dims, u[0] - 0.5, u[1] - 0.5, u[2] - 0.5)
+    if v < 0 or inv_area[v] == 0.0:
+        v = pmap.voxel_of(px, py, pz, grid, dims, 0.0, 0.0, 0.0)
+        if v < 0 or inv_area[v] == 0.0:
+            return 0, 0, 0, 0.0
+    first, count = start[v], start[v + 1] - start[v]
+    if count == 0:
+        return first, 0, 0, 0.0
+    k = min(count, k_max)
+    return first, count, k, inv_area[v] * count / k
+
+
+@njit(cache=True, fastmath=False)
+def _drawn_record(first, count, k, j, u):
+    """Record j of a stratified draw of k out of count (all of them when count == k)."""
+    if count == k:
+        return first + j
+    return first + min(int((j + u) * count / k), count - 1)
+
+
 @njit(cache=True, fastmath=False, parallel=True)
 def _map_kernel(
     grid,
@@ -159,25 +185,14 @@ def _map_kernel(
         # from the light) count zero: still an unbiased sum over the voxel's other records.
         if s < 0:
             continue
-        px, py, pz = points[q, 0], points[q, 1], points[q, 2]
-        v = pmap.voxel_of(px, py, pz, grid, dims, u[q, 0] - 0.5, u[q, 1] - 0.5, u[q, 2] - 0.5)
-        if v < 0 or inv_area[v] == 0.0:
-            v = pmap.voxel_of(px, py, pz, grid, dims, 0.0, 0.0, 0.0)
-            if v < 0 or inv_area[v] == 0.0:
-                continue
-        first, count = start[v], start[v + 1] - start[v]
-        if count == 0:
+        first, count, k, weight = _voxel_draw(grid, dims, start, inv_area, points[q], u[q], k_max)
+        if k == 0:
             continue
-        k = min(count, k_max)
-        weight = inv_area[v] * count / k
         p = set_rows[s]
         shift = glint_shift(curve[q], GLINT_SEED, p[L.G_VARIATION])
         f = np.empty(3)
         for j in range(k):
-            if count <= k_max:
-                r = first + j
-            else:
-                r = first + min(int((j + u[q, 3]) * count / k), count - 1)
+            r = _drawn_record(first, count, k, j, u[q, 3])
             if direct[r] and not with_direct:
                 continue
             theta_i, theta_r, phi = fiber_angles(direction[r], wo[q], tangent[q])
@@ -435,23 +450,10 @@ def _draw_kernel(grid, dims, start, inv_area, points, u, k_max, record, scale):
     for q in prange(points.shape[0]):
         for j in range(k_max):
             record[q, j] = -1
-        scale[q] = 0.0
-        px, py, pz = points[q, 0], points[q, 1], points[q, 2]
-        v = pmap.voxel_of(px, py, pz, grid, dims, u[q, 0] - 0.5, u[q, 1] - 0.5, u[q, 2] - 0.5)
-        if v < 0 or inv_area[v] == 0.0:
-            v = pmap.voxel_of(px, py, pz, grid, dims, 0.0, 0.0, 0.0)
-            if v < 0 or inv_area[v] == 0.0:
-                continue
-        first, count = start[v], start[v + 1] - start[v]
-        if count == 0:
-            continue
-        k = min(count, k_max)
+        first, count, k, weight = _voxel_draw(grid, dims, start, inv_area, points[q], u[q], k_max)
+        scale[q] = weight
         for j in range(k):
-            if count <= k_max:
-                record[q, j] = first + j
-            else:
-                record[q, j] = first + min(int((j + u[q, 3]) * count / k), count - 1)
-        scale[q] = inv_area[v] * count / k
+            record[q, j] = _drawn_record(first, count, k, j, u[q, 3])
 
 
 def map_estimate_model(prepared, index, maps, v, u, turn_back, with_direct, want_d, want_t):
