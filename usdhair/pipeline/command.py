@@ -519,21 +519,10 @@ def wedge_main(args) -> int:
 def _wedges_here(args, stage, wedges, frame, publish) -> int:
     from usdhair.errors import SceneError, ValidationFailed
     from usdhair.pipeline import wedge
-    from usdhair.rendering.options import RenderOptions
     from usdhair.rendering.session import RenderSession
 
-    options = RenderOptions(
-        spp=args.spp,
-        seed=args.seed,
-        resolution=args.resolution,
-        camera=args.camera,
-        time=frame,
-        curve_shape=args.curve_shape,
-        skip_invalid=args.skip_invalid,
-        shadows=args.shadows,
-        ms=args.ms,
-        ms_photons=args.ms_photons,
-    )
+    options = render_options(args, None)
+    options.time = frame
     with RenderSession(stage, options) as session:
         for k, edits in enumerate(wedges):
             wedge.apply(stage, edits)
