@@ -191,32 +191,30 @@ def _photon_map(prepared, options, lights, stats, camera_model):
     from usdhair.integrators import photon_map as pmap
 
     count = options.ms_photons or pmap.default_photons(camera_model.width, camera_model.height)
-    # The objects themselves, not their id(): a freed table's id can come back.
-    key = (prepared.lights, prepared.shading, tuple(lights), count, options.seed, pmap.GRID_CELLS)
+    # The tables themselves (compared by identity), not their id(): a freed table's id can
+    # come back.
+    tables = (prepared.lights, prepared.shading)
+    settings = (tuple(lights), count, options.seed, pmap.GRID_CELLS)
     cached = prepared.ms_photon_map
-    if cached is not None and all(a is b or a == b for a, b in zip(cached[0], key)):
-        return cached[1]
+    if cached is not None:
+        (old_tables, old_settings), built = cached
+        if all(a is b for a, b in zip(old_tables, tables)) and old_settings == settings:
+            return built
     with Timer(stats, "ms_photon_map"):
         built = pmap.build(prepared, lights, count, options.seed, flat=options.curve_shape == "flat")
-    prepared.ms_photon_map = (key, built)
+    prepared.ms_photon_map = ((tables, settings), built)
     return built
 
 
 def _traced_lights(prepared, options):
     """Lights whose multiple scattering ``--ms splat`` / ``photons`` take from the photons
     (the others, local lights inside the scene's bounds, keep dual scattering)."""
-    if options.ms == "splat" and prepared.shading.get("dual") is None:
-        return set()
-    gathered = ("dual", "physical") if options.ms == "photons" else ()
-    if options.ms not in ("splat", "photons") or (
-        options.ms == "photons" and all(prepared.shading.get(name) is None for name in gathered)
-    ):
+    served = {"splat": ("dual",), "photons": ("dual", "physical")}.get(options.ms, ())
+    if all(prepared.shading.get(name) is None for name in served):
         return set()
     from usdhair.integrators import photons
 
-    if prepared.ms_sphere is None:
-        prepared.ms_sphere = photons.scene_sphere(prepared.scene)
-    centre, radius = prepared.ms_sphere
+    centre, radius = photons.emitter_sphere(prepared)
     return {
         li for li in range(len(prepared.lights)) if photons.supported(prepared.lights, li, centre, radius)
     }

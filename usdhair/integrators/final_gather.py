@@ -68,6 +68,22 @@ VD_AT_CAMERA = False
 DIRECT_FROM_MAP = False
 
 
+@njit(cache=True, fastmath=False)
+def backscatter_remap(theta_i, theta_r, q):
+    """(moved, θr, Jacobian) of the Hair Volume Diffuse offset sB and roughness wB (floored
+    at MIN_BACK_WIDTH) in a curve's ``ms`` row ``q``: the half angle θh becomes
+    (θh − sB)/wB and the lobe is divided by wB (the same energy); Jacobian 0 when the
+    remapped θr leaves the sphere. Not moved (θr as given, 1) at sB = 0, wB = 1."""
+    offset = float(q[L.VD_OFFSET])
+    width = max(float(q[L.VD_ROUGHNESS]), MIN_BACK_WIDTH)
+    if offset == 0.0 and width == 1.0:
+        return False, theta_r, 1.0
+    theta_r = 2.0 * (0.5 * (theta_i + theta_r) - offset) / width - theta_i
+    if abs(theta_r) >= HALF_PI:
+        return True, theta_r, 0.0
+    return True, theta_r, 1.0 / width
+
+
 @njit(cache=True, fastmath=False, parallel=True)
 def camera_weights(set_rows, rho, curve_set, ms, curve, wi, wr, tangent, pdf, out_d, out_t):
     """Camera vertex: f cos θi / pdf for volumeDiffuse (with the sB / wB remap) and for
@@ -90,16 +106,9 @@ def camera_weights(set_rows, rho, curve_set, ms, curve, wi, wr, tangent, pdf, ou
         scale = max(float(q[L.VT_SCALE]), 0.0) * cos_i / pdf[k]
         for c in range(3):
             out_t[k, c] = f[c] * scale * max(float(q[L.VT_COLOR + c]), 0.0)
-        offset = float(q[L.VD_OFFSET])
-        width = max(float(q[L.VD_ROUGHNESS]), MIN_BACK_WIDTH)
-        jacobian = 1.0
-        if offset != 0.0 or width != 1.0:
-            if not width > 0.0:
-                continue
-            theta_r = 2.0 * (0.5 * (theta_i + theta_r) - offset) / width - theta_i
-            jacobian = 1.0 / width
-            if abs(theta_r) >= HALF_PI or not artist_norm_eval(theta_i, theta_r, phi, p, shift, rho, s, f):
-                continue
+        moved, theta_r, jacobian = backscatter_remap(theta_i, theta_r, q)
+        if jacobian == 0.0 or (moved and not artist_norm_eval(theta_i, theta_r, phi, p, shift, rho, s, f)):
+            continue
         scale = max(float(q[L.VD_SCALE]), 0.0) * jacobian * cos_i / pdf[k]
         for c in range(3):
             out_d[k, c] = f[c] * scale * max(float(q[L.VD_COLOR + c]), 0.0)

@@ -29,8 +29,6 @@ from usdhair.shading.artist import GLINT_SEED, artist_norm_eval, glint_shift
 from usdhair.shading.frame import fiber_angles, longitudinal_cos
 from usdhair.shading.models import MODELS
 
-HALF_PI = 0.5 * math.pi
-MIN_BACK_WIDTH = final_gather.MIN_BACK_WIDTH  # the same remap floor as the final gather
 DUAL_INDEX = next(i for i, m in enumerate(MODELS) if m.name == "dual")
 
 
@@ -129,18 +127,8 @@ def _dual_connect_kernel(set_rows, rho, curve_set, ms, curve, wi, wr, tangent, b
         q = ms[curve[k]]
         theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
         f = np.empty(3)
-        jacobian = 1.0
         if backward[k]:
-            offset = float(q[L.VD_OFFSET])
-            width = max(float(q[L.VD_ROUGHNESS]), MIN_BACK_WIDTH)
-            if offset != 0.0 or width != 1.0:
-                if not width > 0.0:
-                    continue
-                theta_h = (0.5 * (theta_i + theta_r) - offset) / width
-                theta_r = 2.0 * theta_h - theta_i
-                jacobian = 1.0 / width
-                if abs(theta_r) >= HALF_PI:
-                    continue
+            _, theta_r, jacobian = final_gather.backscatter_remap(theta_i, theta_r, q)
             scale = max(float(q[L.VD_SCALE]), 0.0) * jacobian
             color = L.VD_COLOR
         else:

@@ -76,6 +76,14 @@ def scene_sphere(scene):
     return centre, float(np.linalg.norm(hi - lo)) * 0.5 * 1.0001
 
 
+def emitter_sphere(prepared):
+    """``scene_sphere`` of the prepared scene, computed once per Prepared (every pass and
+    every map of the frame emits from it)."""
+    if prepared.ms_sphere is None:
+        prepared.ms_sphere = scene_sphere(prepared.scene)
+    return prepared.ms_sphere
+
+
 def supported(table, index, centre, radius):
     """Whether light ``index`` can be emitted toward the scene (local lights outside it)."""
     kind = int(table.kinds[index])
@@ -220,7 +228,7 @@ def trace_photons(
 ):
     """Emit ``count`` photons from each light in ``lights`` and walk them; ``on_vertex``
     (a ``PhotonVertex``) sees every hit before it scatters."""
-    centre, radius = scene_sphere(prepared.scene)
+    centre, radius = emitter_sphere(prepared)
     if not radius > 0.0 or count <= 0:
         return
     shading = prepared.shading
