@@ -155,8 +155,17 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                     weight[n_hair:],
                     log_tf[n_hair:],
                 )
-    if not traced:
-        return
+    if traced:
+        _multiple_scattering(
+            prepared, camera_model, film, sample_index, options, stats, hits, hair_px, rays, traced
+        )
+
+
+def _multiple_scattering(
+    prepared, camera_model, film, sample_index, options, stats, hits, hair_px, rays, traced
+):
+    """The multiple scattering of the lights in ``traced`` by ``--ms splat`` / ``photons``
+    (the camera hits ``hair_px`` of this pass; dual scattering's share was dropped)."""
     flat = options.curve_shape == "flat"
     if options.ms == "splat":
         from usdhair.integrators import light_tracing
@@ -168,6 +177,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
             )
         return
     from usdhair.integrators import final_gather
+    from usdhair.integrators.sampling import pass_key
 
     photon_map = _photon_map(prepared, options, sorted(traced), stats, camera_model)
     with Timer(stats, "ms_gather"):
