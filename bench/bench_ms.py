@@ -156,14 +156,16 @@ def _half_spread(a, b, pixels):
 
 
 def _apply_variant(label):
-    """'photons:gather' / 'photons:camera' / 'photons' (default split): exploration of
-    where the final gather reads the photon map; returns the RenderOptions.ms value."""
+    """'photons' (knot radiance), 'gather' (final gather, volumeTransmission at the camera
+    vertex), 'gather:full' (both components gathered), 'gather:camera' (both read at the
+    camera vertex), each optionally '@CELLS' (map voxels) and '#PHOTONS' (per light):
+    exploration of where the map is read; returns (RenderOptions.ms, photon count)."""
     from usdhair.integrators import final_gather
     from usdhair.integrators import photon_map as pmap
 
     label, _, count = label.partition("#")
-    method, _, rest = label.partition(":")
-    variant, _, cells = rest.partition("@")
+    label, _, cells = label.partition("@")
+    method, _, variant = label.partition(":")
     final_gather.VT_AT_CAMERA = variant in ("", "camera")
     final_gather.VD_AT_CAMERA = variant == "camera"
     pmap.GRID_CELLS = int(cells) if cells else 48
@@ -184,6 +186,7 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
     for key in ("vD+vT", "beauty", "block rRMSE"):
         head += [f"{key} {m}" for m in methods]
     head += ["s/pass path / " + " / ".join(methods), "speed-up at equal noise " + " / ".join(methods)]
+    head += [f"speed-up at equal error ({spp} spp) " + " / ".join(methods)]
     head += ["one-time s " + " / ".join(methods)]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
@@ -199,7 +202,9 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 af0 = float(t.af[0, mid].max())
                 ref, ref_images = path_reference_cached(setup, look, ref_spp, cache_dir)
                 ref_spread = _half_spread(ref_images[0], ref_images[1], setup.pixels)
-                # Path seconds per pass measured here (a cached reference has none): 4 passes.
+                # Path seconds per pass measured here (a cached reference has none): 4 passes,
+                # after one that loads its kernels.
+                setup.path(1, 7)
                 timing = setup.path(4, 7)
                 path_pass = BE.render_seconds(timing) / 4
                 res = {}
@@ -212,7 +217,14 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                     tables_s = time.perf_counter() - t0
                     a = setup.dual(spp, 3, ms=ms, ms_photons=photon_count)
                     b = setup.dual(spp, 4, ms=ms, ms_photons=photon_count)
-                    once = sum(r.stats["phases"].get("ms_photon_map", 0.0) for r in (a, b)) / 2
+                    once = (
+                        sum(
+                            r.stats["phases"].get(phase, 0.0)
+                            for r in (a, b)
+                            for phase in ("ms_photon_map", "ms_knot_cache")
+                        )
+                        / 2
+                    )
                     secs = (BE.render_seconds(a) + BE.render_seconds(b) - 2 * once) / (2 * spp)
                     mine = BE.Reference(a, b, setup.pixels, setup.blocks, ms, spp, 0.0)
                     ms_e = (
@@ -232,6 +244,22 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                     speed = (ref.sigma2_rel["beauty"] * path_pass) / max(
                         mine.sigma2_rel["beauty"] * secs, 1e-30
                     )
+                    # At equal error: the per-pixel mean squared error of one render of spp
+                    # passes against the reference (the reference's own variance removed),
+                    # bias and the map's per-frame noise included, against the path tracer's
+                    # sigma^2 / M, which has no bias.
+                    ref_beauty = ref.values["beauty"]
+                    mse = np.mean(
+                        [
+                            float(np.mean((setup.pixels.values(img, "beauty") - ref_beauty) ** 2))
+                            for img in (a, b)
+                        ]
+                    )
+                    mse_rel = (
+                        max(mse - ref.variance["beauty"], 1e-12) / max(float(ref_beauty.mean()), 1e-30) ** 2
+                    )
+                    path_passes = ref.sigma2_rel["beauty"] / mse_rel
+                    speed_error = path_passes * path_pass / (spp * secs)
                     res[ms_label] = dict(
                         ms=ms_e,
                         se=ms_se,
@@ -241,6 +269,7 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                         tables=tables_s,
                         once=once,
                         speed=speed,
+                        speed_error=speed_error,
                     )
                 cells = [f"{groom}/{light}", f"{look} {af0:.2f}"]
                 cells += [f"{res[m]['ms']:+.1%} ±{2 * res[m]['se']:.1%}" for m in methods]
@@ -248,6 +277,7 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 cells += [f"{res[m]['block']:.3f}" for m in methods]
                 cells += [" / ".join([f"{path_pass:.3f}"] + [f"{res[m]['secs']:.3f}" for m in methods])]
                 cells += [" / ".join(f"{res[m]['speed']:.1f}x" for m in methods)]
+                cells += [" / ".join(f"{res[m]['speed_error']:.1f}x" for m in methods)]
                 cells += [" / ".join(f"{res[m]['once']:.2f}" for m in methods)]
                 print("| " + " | ".join(cells) + " |", flush=True)
                 rows.append((groom, light, look, af0, res, path_pass))
@@ -264,10 +294,14 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
         )
     for ms in methods:
         sp = np.array([r[4][ms]["speed"] for r in rows])
+        se = np.array([r[4][ms]["speed_error"] for r in rows])
         once = np.array([r[4][ms]["once"] for r in rows])
+        path4 = np.array([4 * r[5] for r in rows])
         print(
             f"  {ms}: speed-up over the path tracer at equal beauty noise median {np.median(sp):.1f}x "
-            f"({sp.min():.1f}-{sp.max():.1f}x); one-time {once.min():.2f}-{once.max():.2f} s"
+            f"({sp.min():.1f}-{sp.max():.1f}x); at equal error ({spp} spp) median {np.median(se):.1f}x "
+            f"({se.min():.1f}-{se.max():.1f}x); one-time {once.min():.2f}-{once.max():.2f} s, "
+            f"{np.median(once / path4):.2f}x a 4-spp path render (median, max {np.max(once / path4):.2f}x)"
         )
     for ms in methods:
         if ms == "dual":

@@ -1,6 +1,6 @@
-"""The photon estimators of multiple scattering (``--ms photons``, ``--ms splat``):
-agreement with the path tracer on a small groom, and the artist guarantees
-(docs/multiple_scattering.md)."""
+"""The photon estimators of multiple scattering (``--ms photons``, ``--ms gather``,
+``--ms splat``): agreement with the path tracer on a small groom, and the artist
+guarantees (docs/multiple_scattering.md)."""
 
 import numpy as np
 import pytest
@@ -8,6 +8,9 @@ from conftest import build_sheet_stage, build_small_groom
 
 MS_AOVS = ("volumeDiffuse", "volumeTransmission")
 OTHER_AOVS = ("specular", "transmission", "subspecular", "glints", "diffuse")
+# The estimators reading the photon map: per strand knot toward the camera (the default)
+# and through a one-bounce final gather.
+MAP_READERS = ("photons", "gather")
 
 
 def _render(stage, ms="photons", spp=2, resolution=(32, 32), **kw):
@@ -28,7 +31,7 @@ def _sheet(**look):
 
 
 def test_photons_sum_to_beauty_and_bring_both_components():
-    for ms in ("photons", "splat"):
+    for ms in MAP_READERS + ("splat",):
         images = _render(_sheet(), ms=ms)
         names = MS_AOVS + OTHER_AOVS
         total = sum(images[n][..., :3].astype(np.float64) for n in names if n in images)
@@ -38,31 +41,35 @@ def test_photons_sum_to_beauty_and_bring_both_components():
             assert np.all(np.isfinite(images[name])) and images[name].min() >= 0
 
 
-def test_photons_replace_dual_scattering_only_in_the_multiple_scattering():
+@pytest.mark.parametrize("ms", MAP_READERS)
+def test_photons_replace_dual_scattering_only_in_the_multiple_scattering(ms):
     dual = _render(_sheet(), ms="dual")
-    photons = _render(_sheet(), ms="photons")
+    photons = _render(_sheet(), ms=ms)
     for name in ("specular", "transmission", "subspecular", "glints"):
         np.testing.assert_array_equal(dual[name], photons[name])
     assert not np.array_equal(dual["volumeDiffuse"], photons["volumeDiffuse"])
 
 
-def test_volume_diffuse_scale_zero_removes_only_it():
-    base = _render(_sheet())
-    off = _render(_sheet(**{"hair:volumeDiffuse:scale": 0.0}))
+@pytest.mark.parametrize("ms", MAP_READERS)
+def test_volume_diffuse_scale_zero_removes_only_it(ms):
+    base = _render(_sheet(), ms=ms)
+    off = _render(_sheet(**{"hair:volumeDiffuse:scale": 0.0}), ms=ms)
     assert base["volumeDiffuse"].sum() > 0 and off["volumeDiffuse"].max() == 0
     for name in ("volumeTransmission",) + OTHER_AOVS:
         np.testing.assert_array_equal(base[name], off[name])
 
 
-def test_colors_and_scales_act_on_their_component_only():
-    base = _render(_sheet())
+@pytest.mark.parametrize("ms", MAP_READERS)
+def test_colors_and_scales_act_on_their_component_only(ms):
+    base = _render(_sheet(), ms=ms)
     edited = _render(
         _sheet(
             **{
                 "hair:volumeTransmission:scale": 0.5,
                 "hair:volumeDiffuse:color": (0.25, 0.5, 1.0),
             }
-        )
+        ),
+        ms=ms,
     )
     np.testing.assert_allclose(
         edited["volumeTransmission"], 0.5 * base["volumeTransmission"], rtol=1e-5, atol=1e-7
@@ -75,11 +82,14 @@ def test_colors_and_scales_act_on_their_component_only():
         np.testing.assert_array_equal(base[name], edited[name])
 
 
+@pytest.mark.parametrize("ms", MAP_READERS)
 @pytest.mark.parametrize("offset, width", [(0.15, 1.0), (0.0, 2.0)])
-def test_volume_diffuse_offset_and_roughness_change_only_it(offset, width):
-    base = _render(_sheet(), spp=4)
+def test_volume_diffuse_offset_and_roughness_change_only_it(offset, width, ms):
+    base = _render(_sheet(), spp=4, ms=ms)
     edited = _render(
-        _sheet(**{"hair:volumeDiffuse:angularOffset": offset, "hair:volumeDiffuse:roughness": width}), spp=4
+        _sheet(**{"hair:volumeDiffuse:angularOffset": offset, "hair:volumeDiffuse:roughness": width}),
+        spp=4,
+        ms=ms,
     )
     for name in ("volumeTransmission",) + OTHER_AOVS:
         np.testing.assert_array_equal(base[name], edited[name])
@@ -131,8 +141,9 @@ def test_volume_diffuse_offset_moves_and_roughness_widens_the_backscatter():
     np.testing.assert_array_equal(base_t, moved_t)  # volumeTransmission untouched
 
 
-def test_unlinked_set_equal_to_the_single_set_is_bit_identical():
-    linked = _render(_sheet())
+@pytest.mark.parametrize("ms", MAP_READERS)
+def test_unlinked_set_equal_to_the_single_set_is_bit_identical(ms):
+    linked = _render(_sheet(), ms=ms)
     look = {"hair:multipleScattering:linked": False}
     from pxr import Usd
 
@@ -144,13 +155,14 @@ def test_unlinked_set_equal_to_the_single_set_is_bit_identical():
             twin = prim.GetAttribute("hair:ms:" + name[len("hair:") :])
             if twin and twin.IsValid():
                 twin.Set(prop.Get(Usd.TimeCode.Default()))
-    unlinked = _render(stage)
+    unlinked = _render(stage, ms=ms)
     for name in MS_AOVS + OTHER_AOVS:
         np.testing.assert_array_equal(linked[name], unlinked[name])
 
 
+@pytest.mark.parametrize("ms", MAP_READERS)
 @pytest.mark.parametrize("factor", [4.0, 0.05])
-def test_multiple_scattering_invariant_to_the_sets_overall_scale(factor):
+def test_multiple_scattering_invariant_to_the_sets_overall_scale(factor, ms):
     def stage_with(scale):
         stage = _sheet(**{"hair:multipleScattering:linked": False})
         prim = stage.GetPrimAtPath("/World/Hair")
@@ -159,8 +171,8 @@ def test_multiple_scattering_invariant_to_the_sets_overall_scale(factor):
             attr.Set(float(attr.Get()) * scale)
         return stage
 
-    base = _render(stage_with(1.0))
-    scaled = _render(stage_with(factor))
+    base = _render(stage_with(1.0), ms=ms)
+    scaled = _render(stage_with(factor), ms=ms)
     for name in MS_AOVS:
         np.testing.assert_allclose(scaled[name], base[name], rtol=2e-4, atol=1e-6)
 
@@ -177,9 +189,10 @@ def test_multiple_scattering_invariant_to_the_sets_overall_scale(factor):
         },
     ],
 )
-def test_supernatural_looks_stay_finite_and_bounded(look):
-    base = _render(_sheet())
-    images = _render(_sheet(**look))
+@pytest.mark.parametrize("ms", MAP_READERS)
+def test_supernatural_looks_stay_finite_and_bounded(look, ms):
+    base = _render(_sheet(), ms=ms)
+    images = _render(_sheet(**look), ms=ms)
     for name in MS_AOVS:
         assert np.all(np.isfinite(images[name])) and images[name].min() >= 0, name
     # The set is normalized: its multiple scattering can neither explode nor vanish.
@@ -195,8 +208,9 @@ def _small_groom(tt_factor):
 # 3-4 % noise): photons/path 0.87 (Transmission × 0.12) and 0.94 (its own look), dual
 # 0.27 and 0.57. A sparse groom is where the map's blur shows most
 # (docs/multiple_scattering.md, "Known bias"): the bound is ±15 %, and closer than dual.
+@pytest.mark.parametrize("ms", MAP_READERS)
 @pytest.mark.parametrize("tt_factor, tolerance", [(0.12, 0.15), (1.0, 0.15)])
-def test_small_groom_photons_against_path_tracer(tt_factor, tolerance):
+def test_small_groom_photons_against_path_tracer(tt_factor, tolerance, ms):
     from usdhair.integrators import path as pathtrace
     from usdhair.rendering.options import RenderOptions
     from usdhair.rendering.session import RenderSession
@@ -205,9 +219,7 @@ def test_small_groom_photons_against_path_tracer(tt_factor, tolerance):
     energy = {}
     with RenderSession(
         stage,
-        RenderOptions(
-            spp=8, resolution=(24, 24), validate=False, shadows="exact", ms="photons", ms_photons=100_000
-        ),
+        RenderOptions(spp=8, resolution=(24, 24), validate=False, shadows="exact", ms=ms, ms_photons=100_000),
     ) as session:
         for seed in (0, 1):
             session.options.seed = seed
@@ -221,7 +233,7 @@ def test_small_groom_photons_against_path_tracer(tt_factor, tolerance):
     ratio = np.mean(energy["photons"]) / path
     noise = abs(energy["path"][0] - energy["path"][1]) / (2 * path)
     print(
-        f"tt x{tt_factor}: photons/path {ratio:.3f}, dual/path {energy['dual'] / path:.3f}, path noise {noise:.3f}"
+        f"tt x{tt_factor}: {ms}/path {ratio:.3f}, dual/path {energy['dual'] / path:.3f}, path noise {noise:.3f}"
     )
     assert abs(ratio - 1.0) < tolerance, (ratio, noise)
     assert abs(np.log(ratio)) < abs(np.log(energy["dual"] / path))
@@ -262,3 +274,90 @@ def test_physical_model_gets_its_multiple_scattering_from_the_photons():
     ratio = photons / np.mean(path)
     print(f"physical: photons/path {ratio:.3f}, path noise {abs(path[0] - path[1]) / sum(path):.3f}")
     assert 0.85 < ratio < 1.15, ratio
+
+
+def _knot_profile(offset, width, theta_i=0.3):
+    """volumeDiffuse of one knot (tangent +y) lit by one backward photon record from θi,
+    over the camera's θr at φ = 0 (orthographic views), through ``knot_radiance``."""
+    from types import SimpleNamespace
+
+    from usdhair.embree.shadows import CurveKnots
+    from usdhair.integrators.knot_radiance import KnotRadiance
+    from usdhair.integrators.photon_map import PhotonMap
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.session import RenderSession
+    from usdhair.shading import layout as L
+
+    with RenderSession(
+        _sheet(), RenderOptions(spp=1, resolution=(8, 8), validate=False, ms="dual")
+    ) as session:
+        session.render()
+        data = session.prepared.shading.get("dual")
+    ms = np.array(data.ms, np.float64)
+    ms[:, L.VD_OFFSET] = offset
+    ms[:, L.VD_ROUGHNESS] = width
+    data = SimpleNamespace(set_rows=data.set_rows, rho=data.rho, curve_set=data.curve_set, ms=ms)
+    # One voxel of unit area around the origin holding one record per class.
+    grid = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [-0.5, -0.5, -0.5]])
+    wi = [np.cos(theta_i), np.sin(theta_i), 0.0]
+    photon_map = PhotonMap(
+        grid,
+        np.array([1, 1, 1]),
+        np.array([0, 2]),
+        np.array([wi, wi]),
+        np.ones((2, 3)),
+        np.array([True, False]),
+        np.array([False, False]),
+        np.ones(1),
+        1,
+        2,
+        0,
+    )
+    knots = CurveKnots(
+        np.zeros((2, 3), np.float32),
+        np.tile(np.float32([0, 1, 0]), (2, 1)),
+        np.full(2, 0.01, np.float32),
+        np.zeros(2, np.int32),
+        np.zeros(1, np.int32),
+    )
+    theta_r = np.linspace(-1.5, 1.5, 301)
+    diffuse, transmission = [], []
+    for t in theta_r:
+        to_world = np.eye(4)
+        to_world[:3, 2] = [np.cos(t), np.sin(t), 0.0]  # the camera's +z: toward it
+        camera = SimpleNamespace(to_world=to_world, orthographic=True)
+        radiance = KnotRadiance(None, [photon_map], data, camera, knots)
+        radiance.require(np.zeros(1, np.int64))
+        vd, vt = radiance.lookup(np.zeros(1, np.int64), np.array([0.5]))
+        diffuse.append(vd.max())
+        transmission.append(vt.max())
+    return theta_r, np.array(diffuse), np.array(transmission)
+
+
+def test_knot_radiance_offset_moves_and_roughness_widens_the_backscatter():
+    theta, base, base_t = _knot_profile(0.0, 1.0)
+    _, moved, moved_t = _knot_profile(0.1, 1.0)
+    _, wide, _ = _knot_profile(0.0, 1.5)
+    m0, s0 = _moments(theta, base)
+    m1, _ = _moments(theta, moved)
+    _, s2 = _moments(theta, wide)
+    assert base.max() > 0 and base_t.max() > 0
+    assert m1 - m0 == pytest.approx(0.2, abs=0.03)  # θh by sB: θr by 2 sB
+    assert s2 / s0 == pytest.approx(1.5, rel=0.15)
+    np.testing.assert_array_equal(base_t, moved_t)  # volumeTransmission untouched
+
+
+def test_knot_radiance_is_computed_once_per_camera_and_reused():
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.session import RenderSession
+
+    options = RenderOptions(spp=2, resolution=(32, 32), validate=False, shadows="exact")
+    with RenderSession(_sheet(), options) as session:
+        first = session.render()
+        (_, radiance) = session.prepared.ms_knot_radiance
+        computed = radiance.knots_computed
+        assert 0 < computed <= len(radiance.knots.item)
+        again = session.render()
+        assert session.prepared.ms_knot_radiance[1] is radiance and radiance.knots_computed == computed
+        for name in MS_AOVS:
+            np.testing.assert_array_equal(first[name], again[name])

@@ -27,14 +27,17 @@ shading arrays, so a parameter edit re-shades without re-reading geometry or reb
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
 from usdhair.rendering import lights as lights_mod
-from usdhair.rendering.options import Timer
+from usdhair.rendering.options import PHOTON_MAP_METHODS, Timer
 from usdhair.shading.artist import GLINT_SEED
 from usdhair.shading.interface import ShadingPoints
 from usdhair.shading.models import MODELS
+
+_DUAL_INDEX = next(i for i, m in enumerate(MODELS) if m.name == "dual")
 
 
 def _cos_theta(wi, tangent):
@@ -142,7 +145,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                 direct[:n_hair],
                 lines,
                 drop_ms=li in traced,
-                photon_ms=options.ms == "photons",
+                photon_ms=options.ms in PHOTON_MAP_METHODS,
             )
             if len(mesh_px):
                 _shade_mesh(
@@ -180,6 +183,10 @@ def _multiple_scattering(
     from usdhair.integrators.sampling import pass_key
 
     photon_map = _photon_map(prepared, options, sorted(traced), stats, camera_model)
+    models = final_gather.GATHERED
+    if options.ms == "photons":
+        _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats)
+        models = tuple(i for i in models if i != final_gather.DUAL_INDEX)
     with Timer(stats, "ms_gather"):
         final_gather.render_pass(
             prepared,
@@ -192,7 +199,41 @@ def _multiple_scattering(
             rays.pixels,
             sorted(traced),
             flat=flat,
+            models=models,
         )
+
+
+def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats):
+    """volumeDiffuse / volumeTransmission of the dual model's camera hits from the map's
+    light toward the camera per strand knot (``knot_radiance``; its knots computed under
+    the one-time phase ``ms_knot_cache``), kept on ``prepared`` while the map, the shading
+    table and the camera are the ones it was made for."""
+    from usdhair.integrators.knot_radiance import KnotRadiance
+
+    data = prepared.shading.get("dual")
+    if data is None or len(hair_px) == 0:
+        return
+    sel = hair_px[prepared.shading.curve_model[hits.item[hair_px]] == _DUAL_INDEX]
+    if len(sel) == 0:
+        return
+    camera = (camera_model.to_world.tobytes(), camera_model.orthographic)
+    cached = prepared.ms_knot_radiance
+    radiance = None
+    if cached is not None:
+        (old_map, old_data, old_camera), radiance = cached
+        if not (old_map is photon_map and old_data is data and old_camera == camera):
+            # The scene's knots stay while the Prepared does.
+            radiance = KnotRadiance(prepared.scene, photon_map, data, camera_model, radiance.knots)
+    if radiance is None:
+        start = time.perf_counter()
+        radiance = KnotRadiance(prepared.scene, photon_map, data, camera_model)
+        stats.add("ms_knot_cache", time.perf_counter() - start)
+    prepared.ms_knot_radiance = ((photon_map, data, camera), radiance)
+    stats.add("ms_knot_cache", radiance.require(hits.segment[sel]))
+    with Timer(stats, "ms_knots"):
+        vd, vt = radiance.lookup(hits.segment[sel], hits.u[sel])
+        film.add_unique("volumeDiffuse", sel, vd)
+        film.add_unique("volumeTransmission", sel, vt)
 
 
 def _photon_map(prepared, options, lights, stats, camera_model):
@@ -219,7 +260,9 @@ def _photon_map(prepared, options, lights, stats, camera_model):
 def _traced_lights(prepared, options):
     """Lights whose multiple scattering ``--ms splat`` / ``photons`` take from the photons
     (the others, local lights inside the scene's bounds, keep dual scattering)."""
-    served = {"splat": ("dual",), "photons": ("dual", "physical")}.get(options.ms, ())
+    served = {"splat": ("dual",), "photons": ("dual", "physical"), "gather": ("dual", "physical")}.get(
+        options.ms, ()
+    )
     if all(prepared.shading.get(name) is None for name in served):
         return set()
     from usdhair.integrators import photons

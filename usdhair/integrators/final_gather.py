@@ -278,11 +278,24 @@ def _scatter_at(prepared, vy, model, rows, wi):
     return out
 
 
-def render_pass(prepared, photon_map, hits, hair_px, directions, film, key, image_pixels, lights, flat=False):
+def render_pass(
+    prepared,
+    photon_map,
+    hits,
+    hair_px,
+    directions,
+    film,
+    key,
+    image_pixels,
+    lights,
+    flat=False,
+    models=GATHERED,
+):
     """Add the multiple scattering of the camera hits ``hair_px`` (film pixels; ``hits``
-    and ``directions`` indexed by them) to ``film``'s volumeDiffuse / volumeTransmission."""
+    and ``directions`` indexed by them) on curves of ``models`` (indices in GATHERED) to
+    ``film``'s volumeDiffuse / volumeTransmission."""
     shading = prepared.shading
-    for index in GATHERED:
+    for index in models:
         if shading.data[index] is None or len(hair_px) == 0:
             continue
         sel = hair_px[shading.curve_model[hits.item[hair_px]] == index]

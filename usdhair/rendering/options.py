@@ -9,9 +9,11 @@ from dataclasses import dataclass, field
 # Multiple-scattering estimators of the artist model under the default integrator:
 # 'dual' Zinke's dual scattering (usdhair.shading.dual), 'transport' tabulated transport
 # per parameter set (usdhair.shading.ms_tables, ms_transport), 'splat' light tracing with
-# camera connections (usdhair.integrators.light_tracing), 'photons' a final gather over a
-# photon map (usdhair.integrators.final_gather, photon_map).
-MS_METHODS = ("dual", "transport", "splat", "photons")
+# camera connections (usdhair.integrators.light_tracing), 'photons' the photon map read
+# once per strand knot toward the camera (usdhair.integrators.knot_radiance, photon_map),
+# 'gather' a one-bounce final gather over the same map (usdhair.integrators.final_gather).
+MS_METHODS = ("dual", "transport", "splat", "photons", "gather")
+PHOTON_MAP_METHODS = ("photons", "gather")
 DEFAULT_MS = "photons"
 
 

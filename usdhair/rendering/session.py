@@ -49,7 +49,8 @@ class Prepared:
     ms_tables: object = None  # ms_tables.TransportTables of the dual sets (options.ms == 'transport')
     ms_lines: object = None  # integrators.ms_lines.LightLines (options.ms == 'transport')
     ms_sphere: object = None  # (centre, radius) of the scene, the photons' emitter (ms 'splat' / 'photons')
-    ms_photon_map: object = None  # (key, photon_map.PhotonMap) of the frame (ms 'photons')
+    ms_photon_map: object = None  # (key, photon_map.PhotonMap) of the frame (ms 'photons', 'gather')
+    ms_knot_radiance: object = None  # (key, knot_radiance.KnotRadiance) of the camera (ms 'photons')
 
 
 def _is_shading_property(path) -> bool:

@@ -1,0 +1,239 @@
+"""Multiple scattering toward the camera, read from the photon map once per strand knot
+(``--ms photons``, the default).
+
+For every knot (segment end, ``embree.shadows.curve_knots``) a camera hit needs, the
+light the photon map brings to the fiber there is scattered toward the camera with the
+knot's own tangent and its curve's normalized multiple-scattering set:
+
+    L_o(ωo) = Σ_v w_v (1 / A_v) Σ_p Φ_p f′s_norm(ωp → ωo) cos θ(ωp),
+
+over the 2 × 2 × 2 voxels around the knot with trilinear weights w_v (renormalized over
+the voxels that hold hair: an empty neighbour is no information, not darkness), every
+record of each voxel except the photons' first events (the pass's direct light is
+exact). That is the expectation of reading the map at the camera vertex with a voxel
+jittered by up to half a cell, so it has that estimate's bias (the voxel blur, measured
+in docs/multiple_scattering.md) and none of its noise. Records are filed as the path
+tracer files the camera vertex: volumeDiffuse when an earlier event of the photon
+scattered backward or off a mesh, else volumeTransmission; Hair Volume Diffuse /
+Transmission color and scale multiply, and volumeDiffuse takes the sB / wB remap of
+``final_gather.backscatter_remap``. A camera hit reads its segment's two knots, linear in
+u, so a pass costs a lookup and the map is read once per visible knot and camera.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numba import njit, prange
+
+from usdhair.embree.shadows import curve_knots
+from usdhair.integrators.final_gather import backscatter_remap
+from usdhair.shading import layout as L
+from usdhair.shading.artist import GLINT_SEED, artist_norm_eval, glint_shift
+from usdhair.shading.frame import fiber_angles, longitudinal_cos
+
+
+@njit(cache=True, fastmath=False)
+def _trilinear(grid, dims, inv_area, px, py, pz, voxels, weights):
+    """The up-to-8 voxels about a point that hold hair and their trilinear weights,
+    renormalized to sum 1; returns how many (0: no hair about the point)."""
+    ci = grid[0, 0] * px + grid[0, 1] * py + grid[0, 2] * pz - grid[3, 0] - 0.5
+    cj = grid[1, 0] * px + grid[1, 1] * py + grid[1, 2] * pz - grid[3, 1] - 0.5
+    ck = grid[2, 0] * px + grid[2, 1] * py + grid[2, 2] * pz - grid[3, 2] - 0.5
+    i0, j0, k0 = math.floor(ci), math.floor(cj), math.floor(ck)
+    fi, fj, fk = ci - i0, cj - j0, ck - k0
+    n = 0
+    total = 0.0
+    for corner in range(8):
+        i = int(i0) + (corner & 1)
+        j = int(j0) + ((corner >> 1) & 1)
+        k = int(k0) + ((corner >> 2) & 1)
+        if i < 0 or j < 0 or k < 0 or i >= dims[0] or j >= dims[1] or k >= dims[2]:
+            continue
+        v = (k * dims[1] + j) * dims[0] + i
+        if inv_area[v] == 0.0:
+            continue
+        w = (
+            (fi if corner & 1 else 1.0 - fi)
+            * (fj if corner & 2 else 1.0 - fj)
+            * (fk if corner & 4 else 1.0 - fk)
+        )
+        if w <= 0.0:
+            continue
+        voxels[n] = v
+        weights[n] = w
+        total += w
+        n += 1
+    for m in range(n):
+        weights[m] /= total
+    return n
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _knot_kernel(
+    grid,
+    dims,
+    start,
+    inv_area,
+    direction,
+    flux,
+    backward,
+    direct,
+    set_rows,
+    rho,
+    curve_set,
+    ms,
+    knot_item,
+    knot_position,
+    knot_tangent,
+    todo,
+    eye,
+    view,
+    orthographic,
+    out_d,
+    out_t,
+):
+    """Add one map's volumeDiffuse / volumeTransmission toward the camera at the knots
+    ``todo`` (module doc), times their colors and scales."""
+    for j in prange(todo.shape[0]):
+        q = todo[j]
+        curve = knot_item[q]
+        s = curve_set[curve]
+        if s < 0:
+            continue
+        px, py, pz = knot_position[q, 0], knot_position[q, 1], knot_position[q, 2]
+        wo = np.empty(3)
+        if orthographic:
+            wo[0], wo[1], wo[2] = view[0], view[1], view[2]
+        else:
+            wo[0], wo[1], wo[2] = eye[0] - px, eye[1] - py, eye[2] - pz
+            norm = math.sqrt(wo[0] * wo[0] + wo[1] * wo[1] + wo[2] * wo[2])
+            if not norm > 0.0:
+                continue
+            for c in range(3):
+                wo[c] /= norm
+        voxels = np.empty(8, np.int64)
+        weights = np.empty(8)
+        n = _trilinear(grid, dims, inv_area, px, py, pz, voxels, weights)
+        if n == 0:
+            continue
+        p = set_rows[s]
+        row = ms[curve]
+        shift = glint_shift(curve, GLINT_SEED, p[L.G_VARIATION])
+        tangent = knot_tangent[q]
+        f = np.empty(3)
+        acc_d = np.zeros(3)
+        acc_t = np.zeros(3)
+        for m in range(n):
+            v = voxels[m]
+            scale = weights[m] * inv_area[v]
+            for r in range(start[v], start[v + 1]):
+                if direct[r]:
+                    continue
+                theta_i, theta_r, phi = fiber_angles(direction[r], wo, tangent)
+                cos = longitudinal_cos(direction[r], tangent) * scale
+                if backward[r]:
+                    moved, theta_r, jacobian = backscatter_remap(theta_i, theta_r, row)
+                    if jacobian == 0.0:
+                        continue
+                    if not artist_norm_eval(theta_i, theta_r, phi, p, shift, rho, s, f):
+                        continue
+                    for c in range(3):
+                        acc_d[c] += f[c] * cos * jacobian * flux[r, c]
+                else:
+                    if not artist_norm_eval(theta_i, theta_r, phi, p, shift, rho, s, f):
+                        continue
+                    for c in range(3):
+                        acc_t[c] += f[c] * cos * flux[r, c]
+        vd_scale = max(float(row[L.VD_SCALE]), 0.0)
+        vt_scale = max(float(row[L.VT_SCALE]), 0.0)
+        for c in range(3):
+            out_d[q, c] += acc_d[c] * vd_scale * max(float(row[L.VD_COLOR + c]), 0.0)
+            out_t[q, c] += acc_t[c] * vt_scale * max(float(row[L.VT_COLOR + c]), 0.0)
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _interpolate(knot_d, knot_t, first, u, out_d, out_t):
+    for k in prange(first.shape[0]):
+        a = first[k]
+        f = min(1.0, max(0.0, u[k]))
+        for c in range(3):
+            out_d[k, c] = (1.0 - f) * knot_d[a, c] + f * knot_d[a + 1, c]
+            out_t[k, c] = (1.0 - f) * knot_t[a, c] + f * knot_t[a + 1, c]
+
+
+class KnotRadiance:
+    """The photon maps' multiple scattering toward one camera, per strand knot, computed
+    the first time a camera hit needs a knot (a render pays for the visible groom once)."""
+
+    def __init__(self, scene, maps, data, camera_model, knots=None):
+        self.knots = knots if knots is not None else curve_knots(scene)
+        self.maps = [m for m in maps or () if m.records]
+        self.data = data
+        to_world = np.asarray(camera_model.to_world, np.float64)
+        self.eye = np.ascontiguousarray(to_world[:3, 3])
+        view = to_world[:3, 2]  # the camera looks down its −z: +z points back toward it
+        self.view = np.ascontiguousarray(view / max(float(np.linalg.norm(view)), 1e-300))
+        self.orthographic = bool(camera_model.orthographic)
+        n = len(self.knots.item)
+        self.done = np.zeros(n, np.bool_)
+        self.diffuse = np.zeros((n, 3))
+        self.transmission = np.zeros((n, 3))
+        self.knots_computed = 0
+
+    def require(self, segment) -> float:
+        """Compute the knots of ``segment`` (camera hits' segments) not computed yet;
+        returns the seconds spent computing (0 when every knot was there)."""
+        first = self.knots.segment_knot[segment].astype(np.int64)
+        needed = np.unique(np.concatenate([first, first + 1]))
+        todo = needed[~self.done[needed]]
+        if len(todo) == 0:
+            return 0.0
+        start = time.perf_counter()
+        data = self.data
+        ms = np.ascontiguousarray(data.ms, np.float64)
+        position = np.ascontiguousarray(self.knots.position, np.float64)
+        tangent = np.ascontiguousarray(self.knots.tangent, np.float64)
+        for photon_map in self.maps:
+            _knot_kernel(
+                photon_map.grid,
+                photon_map.dims,
+                photon_map.start,
+                photon_map.inv_area,
+                photon_map.direction,
+                photon_map.flux,
+                photon_map.backward,
+                photon_map.direct,
+                data.set_rows,
+                data.rho,
+                data.curve_set,
+                ms,
+                self.knots.item,
+                position,
+                tangent,
+                todo,
+                self.eye,
+                self.view,
+                self.orthographic,
+                self.diffuse,
+                self.transmission,
+            )
+        self.done[todo] = True
+        self.knots_computed += len(todo)
+        return time.perf_counter() - start
+
+    def lookup(self, segment, u):
+        """(volumeDiffuse, volumeTransmission) (K, 3) of camera hits on ``segment`` at
+        ``u`` (their knots computed by ``require``)."""
+        n = len(segment)
+        out_d = np.zeros((n, 3))
+        out_t = np.zeros((n, 3))
+        if n == 0:
+            return out_d, out_t
+        first = self.knots.segment_knot[segment].astype(np.int64)
+        if not (self.done[first].all() and self.done[first + 1].all()):
+            raise RuntimeError("KnotRadiance.lookup before require")
+        _interpolate(self.diffuse, self.transmission, first, np.asarray(u, np.float64), out_d, out_t)
+        return out_d, out_t
