@@ -104,7 +104,7 @@ def test_session_rerenders_a_parameter_edit_without_rebuilding_geometry():
         embree = session.prepared.embree
         stage.GetPrimAtPath("/World/Hair").GetAttribute("hair:specular:scale").Set(0.0)
         second = session.render()
-        assert session.syncs == {"geometry": 1, "params": 1}
+        assert session.syncs["geometry"] == 1 and session.syncs["params"] == 1
         assert session.prepared.embree is embree  # same BVH
         assert first["specular"].max() > 0 and second["specular"].max() == 0
         np.testing.assert_array_equal(first["transmission"], second["transmission"])
@@ -114,8 +114,9 @@ def test_session_rerenders_a_parameter_edit_without_rebuilding_geometry():
                 for p in stage.GetPrimAtPath("/World/Hair").GetAttribute("points").Get()
             ]
         )
-        session.render()
-        assert session.syncs["geometry"] == 2
+        session.render()  # moved points, the same curves: the Embree scene refitted
+        assert session.syncs["geometry"] == 1 and session.syncs["refit"] == 1
+        assert session.prepared.embree is embree
 
 
 def run_cli(*args, **kw):

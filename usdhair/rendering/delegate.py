@@ -17,6 +17,7 @@ class RenderDelegate:
         self.shadow_ribbons = False
         self.embree = None
         self._curve_geometry = {}  # prim path -> geom id
+        self._built = None  # (curves, meshes) of the scene populate built from (refit compares)
         self.triangle_color = np.zeros((0, 3), np.float32)
 
     def populate(self, scene) -> None:
@@ -49,6 +50,36 @@ class RenderDelegate:
             np.concatenate(colors).astype(np.float32) if colors else np.zeros((0, 3), np.float32)
         )
         self.embree.commit()
+        self._built = (list(scene.curves), list(scene.meshes))
+
+    def refit(self, scene) -> bool:
+        """Give the Embree scene ``scene``'s curve points and widths when everything else
+        is what it was built from (the same curves prims, segments and basis, the same
+        meshes and colors); then re-commit only if some points moved and return True.
+        False (nothing touched) when anything else differs: call :meth:`populate`."""
+        if self.embree is None or self._built is None:
+            return False
+        curves, meshes = self._built
+        if len(curves) != len(scene.curves) or len(meshes) != len(scene.meshes):
+            return False
+        for old, new in zip(curves, scene.curves):
+            if not _same_topology(old, new):
+                return False
+        for old, new in zip(meshes, scene.meshes):
+            if not _same_mesh(old, new):
+                return False
+        moved = [
+            new
+            for old, new in zip(curves, scene.curves)
+            if not (np.array_equal(old.points, new.points) and np.array_equal(old.radii, new.radii))
+        ]
+        for batch in moved:
+            if batch.prim_path in self._curve_geometry:
+                self.update_points(batch, commit=False)
+        if moved:
+            self.embree.commit()
+        self._built = (list(scene.curves), list(meshes))
+        return True
 
     def ensure_shadow_ribbons(self) -> None:
         """Give the Embree scene its ribbon BVH for shadow rays (shared control points),
@@ -57,13 +88,38 @@ class RenderDelegate:
         if self.embree is not None:
             self.embree.enable_shadow_ribbons()
 
-    def update_points(self, batch) -> None:
-        """New positions for a curves prim whose topology did not change (re-commit only)."""
+    def update_points(self, batch, *, commit: bool = True) -> None:
+        """New positions for a curves prim whose topology did not change (re-commit only;
+        ``commit=False`` leaves the commit to the caller, once for several prims)."""
         gid = self._curve_geometry[batch.prim_path]
         self.embree.update_curves(gid, batch.points, batch.radii)
-        self.embree.commit()
+        if commit:
+            self.embree.commit()
 
     def close(self) -> None:
         if self.embree is not None:
             self.embree.close()
             self.embree = None
+        self._built = None
+
+
+def _same_topology(old, new) -> bool:
+    """Whether curves batch ``new`` can take ``old``'s Embree geometry (points may move)."""
+    return (
+        old.prim_path == new.prim_path
+        and old.basis == new.basis
+        and old.points.shape == new.points.shape
+        and np.array_equal(old.segment_index, new.segment_index)
+        and np.array_equal(old.segment_item, new.segment_item)
+    )
+
+
+def _same_mesh(old, new) -> bool:
+    """Whether mesh batch ``new`` is ``old`` as built (meshes are not refitted)."""
+    return (
+        old.prim_path == new.prim_path
+        and old.tri_offset == new.tri_offset
+        and np.array_equal(old.vertices, new.vertices)
+        and np.array_equal(old.indices, new.indices)
+        and np.array_equal(old.color, new.color)
+    )

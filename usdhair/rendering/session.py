@@ -1,22 +1,29 @@
-"""A render session: Hydra's sync / commit / execute, kept open for look-dev.
+"""A render session: Hydra's sync / commit / execute, kept open for look-dev and frames.
 
-- **sync** reads the stage: geometry, camera, lights and settings when geometry changed;
-  only the shading parameters when only ``hair:`` attributes (or their ``primvars:hair:``
-  overrides) changed. A ``Usd.Notice.ObjectsChanged`` listener tells the two apart.
-- **commit** rebuilds the Embree scene (only after a geometry change) and each shading
-  model's data (``usdhair.shading.models``): dual-scattering tables per distinct parameter
-  set (cached, so an edit rebuilds only the sets it changed), physical-model constants.
+- **sync** does what the edits since the last render need, in the spirit of Hydra's dirty
+  bits: a ``Usd.Notice.ObjectsChanged`` listener sorts every changed path into kinds of
+  work (``usdhair.rendering.changes``), and a changed ``RenderOptions`` field adds its own.
+  A camera, light or render-settings edit re-reads only that part of the stage; a
+  ``hair:`` parameter (or its ``primvars:hair:`` override) only the parameters; a new
+  time or moved curve points read the frame again and refit the Embree scene when the
+  topology is the same; anything else is the full sync (docs/rendering.md, "The session").
+- **commit** builds the Embree scene (``RenderDelegate``) and the prepared tables: each
+  shading model's data (``usdhair.shading.models``: dual-scattering tables per distinct
+  parameter set, cached), the light table and the shadow method (``Prepared``); a light
+  edit rebuilds only the light table and what was built from it.
 - **execute** (``render``) runs an integrator's sample passes (``usdhair.integrators``:
   the default ``DirectIntegrator`` or ``PathIntegrator``) into a fresh film.
 
     session = RenderSession(stage, RenderOptions(spp=4))
     images = session.render()
     prim.GetAttribute("hair:specular:roughness").Set(12.0)
-    images = session.render()   # re-shades; no geometry read, no BVH rebuild
+    images = session.render()   # re-reads the parameters only; same Embree scene
+    session.syncs               # {'geometry': 1, 'params': 1, 'prepare': 2, ...}
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from dataclasses import dataclass
@@ -26,10 +33,16 @@ import numpy as np
 from usdhair.errors import SceneError, ValidationFailed
 from usdhair.integrators import checkpoint as checkpoint_mod
 from usdhair.integrators.direct import DirectIntegrator
+from usdhair.rendering import changes
 from usdhair.rendering import film as film_mod
 from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.options import RenderOptions, RenderResult, Stats
 from usdhair.shading import models
+
+# The kinds of work ``RenderSession.syncs`` counts: a full read with a new Embree scene
+# ("geometry") or with the old one refitted ("refit"), a re-read of the camera, the
+# lights, the settings or the parameters alone, and a rebuild of the prepared tables.
+SYNC_KINDS = ("geometry", "refit", "camera", "lights", "settings", "params", "prepare")
 
 
 @dataclass
@@ -52,14 +65,11 @@ class Prepared:
     ms_photon_map: object = None  # (key, photon_map.PhotonMap) of the frame (ms 'photons')
 
 
-def _is_shading_property(path) -> bool:
-    if not path.IsPropertyPath():
-        return False
-    name = path.name
-    return name.startswith("hair:") or name.startswith("primvars:hair:")
-
-
 class RenderSession:
+    """One stage kept open across renders; each ``render()`` first does only the work the
+    edits since the last one need (``usdhair.rendering.changes``: the dirty kinds, and
+    ``syncs``: how many times each kind of work was done)."""
+
     def __init__(self, stage, options: RenderOptions | None = None):
         from pxr import Tf, Usd
 
@@ -68,28 +78,32 @@ class RenderSession:
         self.scene = None
         self.findings = []
         self.warnings = []
+        self._notes = {"validation": [], "scene": [], "lights": []}  # warnings by source
         self._delegate = None
         self._prepared = None
         self._model_cache = {}  # shading models' caches across commits (dual: its TableCache)
-        self._geometry_dirty = True
-        self._params_dirty = True
-        self._synced_time = None  # options.time of the last geometry sync
+        self._dirty = {changes.GEOMETRY}
+        self._changed_prims = set()  # prims of camera / light / settings edits (to validate)
+        self._known = changes.Known()
+        self._skipped = set()  # prims validation left out at the last full sync
+        self._synced_options = None  # a copy of the options of the last sync
         self._listener = Tf.Notice.Register(Usd.Notice.ObjectsChanged, self._on_objects_changed, stage)
-        self.syncs = {"geometry": 0, "params": 0}
+        self.syncs = {kind: 0 for kind in SYNC_KINDS}
 
     # -- change tracking ---------------------------------------------------------------
     def _on_objects_changed(self, notice, sender):
-        changed = list(notice.GetResyncedPaths()) + list(notice.GetChangedInfoOnlyPaths())
-        for path in changed:
-            if _is_shading_property(path):
-                self._params_dirty = True
-            else:
-                self._geometry_dirty = True
+        edits = [(path, None) for path in notice.GetResyncedPaths()]
+        edits += [(path, notice.GetChangedFields(path)) for path in notice.GetChangedInfoOnlyPaths()]
+        for path, fields in edits:
+            kinds = changes.classify(self.stage, path, self._known, fields)
+            if kinds & {changes.CAMERA, changes.LIGHTS, changes.SETTINGS}:
+                self._changed_prims.add(path.GetPrimPath())
+            self._dirty |= kinds
 
     def invalidate(self, geometry: bool = True) -> None:
-        if geometry:
-            self._geometry_dirty = True
-        self._params_dirty = True
+        """Redo the next sync in full (``geometry``) or rebuild the prepared tables. Not
+        needed after a stage edit or an options change: both are tracked."""
+        self._dirty.add(changes.GEOMETRY if geometry else changes.PREPARE)
 
     # -- sync + commit -----------------------------------------------------------------
     def _time(self):
@@ -97,8 +111,9 @@ class RenderSession:
 
         return Usd.TimeCode.Default() if self.options.time is None else Usd.TimeCode(self.options.time)
 
-    def _validate(self):
+    def _validate(self, prims=None):
         """Run the usdhair checks on the frame about to be rendered; return prims to skip.
+        ``prims``: check only those (and the stage-wide camera and light checks).
 
         The stock USD validators are left to ``usdhair validate``: their stage-hygiene
         errors (no defaultPrim, no metersPerUnit) do not stop a render."""
@@ -107,7 +122,12 @@ class RenderSession:
         from usdhair.usd import validation as validate
 
         findings = validate.check_stage(
-            self.stage, time=self.options.time, stock=False, for_render=True, ms_estimator=self.options.ms
+            self.stage,
+            time=self.options.time,
+            prims=prims,
+            stock=False,
+            for_render=True,
+            ms_estimator=self.options.ms,
         )
         self.findings = findings
         errors = [f for f in findings if f.severity == "error"]
@@ -118,59 +138,144 @@ class RenderSession:
                 file=self.stage.GetRootLayer().identifier,
             )
         skipped = validate.prims_to_skip(findings)
+        notes = self._notes["validation"] = []
         for finding in findings:
             if finding.severity == "warning":  # shown, never blocking (usdhair validate: all)
-                self.warnings.append("validation: " + finding.format().removeprefix("warning: "))
+                notes.append("validation: " + finding.format().removeprefix("warning: "))
         for finding in errors:
             action = "skipped" if finding.prim_path in skipped else "clamped"
-            self.warnings.append(f"skip-invalid ({action}): {finding.format()}")
+            notes.append(f"skip-invalid ({action}): {finding.format()}")
         return skipped
 
+    def _narrow_edits_valid(self) -> bool:
+        """Whether the camera / light / settings prims edited pass validation (the
+        stage-wide camera and light checks included); any error sends the sync down the
+        full path, which reports it as a first render would."""
+        if not self.options.validate:
+            return True
+        from usdhair.usd import validation as validate
+
+        prims = [self.stage.GetPrimAtPath(p) for p in self._changed_prims]
+        prims = [p for p in prims if p and p.IsActive()]
+        findings = validate.check_stage(
+            self.stage,
+            time=self.options.time,
+            prims=prims,
+            stock=False,
+            for_render=True,
+            ms_estimator=self.options.ms,
+        )
+        return not any(f.severity == "error" for f in findings)
+
+    def _pending(self) -> set:
+        """The kinds of work due: the stage edits seen and the options changed."""
+        dirty = set(self._dirty)
+        if self._synced_options is not None:
+            dirty |= changes.option_kinds(self._synced_options, self.options)
+        if self.scene is None or self._delegate is None:
+            dirty.add(changes.GEOMETRY)
+        narrow = {changes.CAMERA, changes.LIGHTS, changes.SETTINGS}
+        if dirty & narrow and not dirty & {changes.GEOMETRY, changes.POINTS, changes.TIME}:
+            if not self._narrow_edits_valid():
+                dirty.add(changes.GEOMETRY)
+        return dirty
+
     def sync(self, stats: Stats | None = None) -> None:
-        from usdhair.usd import scene as scene_mod
-
+        """Bring the scene, the Embree scene and the prepared tables up to the stage and
+        the options, doing only the work the pending kinds need (docs/rendering.md)."""
         stats = stats if stats is not None else Stats()
-
+        dirty = self._pending()
         t0 = time.perf_counter()
-        if self.options.time != self._synced_time:
-            self._geometry_dirty = True  # another frame: anything may be animated
-        if self._geometry_dirty:
-            self._synced_time = self.options.time
-            self.warnings = []
-            skipped = self._validate()
-            self.scene = scene_mod.extract_scene(
-                self.stage,
-                self._time(),
-                camera_path=self.options.camera,
-                skip=skipped,
-                warnings=self.warnings,
-            )
-            stats.add("sync", time.perf_counter() - t0)
-            t1 = time.perf_counter()
-            if self._delegate is None:
-                from usdhair.rendering.delegate import RenderDelegate
-
-                self._delegate = RenderDelegate(self.options.curve_shape)
-            self._delegate.populate(self.scene)
-            stats.add("bvh", time.perf_counter() - t1)
-            self.syncs["geometry"] += 1
-            self._prepared = None
-        elif self._params_dirty:
-            # Validation ran at the geometry sync; edited values are clamped to the
-            # schema's hard limits by params.py, with a warning each.
-            self.warnings = [w for w in self.warnings if w.startswith(("skip-invalid", "validation"))]
-            self.scene.params = scene_mod.extract_params(
-                self.stage, self.scene, self._time(), warnings=self.warnings
-            )
-            stats.add("sync", time.perf_counter() - t0)
-            self.syncs["params"] += 1
-            self._prepared = None
-        self._geometry_dirty = False
-        self._params_dirty = False
-        if self._prepared is None:
+        if dirty & {changes.GEOMETRY, changes.POINTS, changes.TIME}:
+            self._sync_scene(stats, refit=changes.GEOMETRY not in dirty)
+        else:
+            self._sync_parts(dirty, stats, t0)
+        if self._prepared is None or changes.PREPARE in dirty:
             t2 = time.perf_counter()
             self._prepared = self._prepare()
             stats.add("tables", time.perf_counter() - t2)
+            self.syncs["prepare"] += 1
+        self._dirty = set()
+        self._changed_prims = set()
+        self._synced_options = dataclasses.replace(self.options)
+        self.warnings = [*self._notes["validation"], *self._notes["scene"], *self._notes["lights"]]
+
+    def _sync_scene(self, stats, *, refit):
+        """Read the whole frame again; keep the Embree scene when only points moved and
+        ``refit`` allows it (``RenderDelegate.refit``), else build a new one."""
+        from usdhair.usd import scene as scene_mod
+
+        t0 = time.perf_counter()
+        self._notes = {"validation": [], "scene": [], "lights": []}
+        self._skipped = self._validate()
+        scene = scene_mod.extract_scene(
+            self.stage,
+            self._time(),
+            camera_path=self.options.camera,
+            skip=self._skipped,
+            warnings=self._notes["scene"],
+            light_warnings=self._notes["lights"],
+        )
+        stats.add("sync", time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        delegate = self._delegate
+        if delegate is not None and delegate.curve_shape != self.options.curve_shape:
+            delegate.close()
+            delegate = self._delegate = None
+        if delegate is None:
+            from usdhair.rendering.delegate import RenderDelegate
+
+            delegate = self._delegate = RenderDelegate(self.options.curve_shape)
+        if refit and delegate.refit(scene):
+            self.syncs["refit"] += 1
+        else:
+            delegate.populate(scene)
+            self.syncs["geometry"] += 1
+        stats.add("bvh", time.perf_counter() - t1)
+        self.scene = scene
+        self._known = changes.Known.from_scene(scene)
+        self._prepared = None
+
+    def _sync_parts(self, dirty, stats, t0):
+        """Re-read only the settings, the camera, the lights or the parameters, in the
+        frame (``Scene.origin``) of the last full read: no geometry, no new BVH."""
+        from usdhair.usd import scene as scene_mod
+
+        scene = self.scene
+        time_code = self._time()
+        if changes.SETTINGS in dirty:
+            settings = scene_mod.extract_settings(self.stage, time_code)
+            if settings.camera_path != scene.settings.camera_path:
+                dirty = dirty | {changes.CAMERA}
+            scene.settings = settings
+            self.syncs["settings"] += 1
+        if changes.CAMERA in dirty:
+            scene.camera = scene_mod.extract_camera(
+                self.stage,
+                time_code,
+                origin=scene.origin,
+                camera_path=self.options.camera,
+                settings=scene.settings,
+                skip=self._skipped,
+            )
+            self.syncs["camera"] += 1
+        if changes.LIGHTS in dirty:
+            notes = self._notes["lights"] = []
+            scene.lights = scene_mod.extract_lights(
+                self.stage, time_code, origin=scene.origin, skip=self._skipped, warnings=notes
+            )
+            self.syncs["lights"] += 1
+            if self._prepared is not None and not dirty & {changes.PARAMS, changes.PREPARE}:
+                self._prepare_lights(self._prepared)
+        if changes.PARAMS in dirty:
+            # Validation ran at the full sync; edited values are clamped to the schema's
+            # hard limits by params.py, with a warning each.
+            notes = self._notes["scene"] = []
+            scene.params = scene_mod.extract_params(self.stage, scene, time_code, warnings=notes)
+            self.syncs["params"] += 1
+            self._prepared = None
+        self._known = changes.Known.from_scene(scene)
+        stats.add("sync", time.perf_counter() - t0)
 
     def _prepare(self) -> Prepared:
         scene = self.scene
@@ -204,6 +309,24 @@ class RenderSession:
                 shadows_mod.ShadowTables(curve_shadow_set, af_table, beta2_table),
             )
         return prepared
+
+    def _prepare_lights(self, prepared) -> None:
+        """A light edit: the light table and what was built from it (the shadow method's
+        per-light caches, the transport lines, the photon map); the shading tables and
+        the Embree scene stay."""
+        prepared.lights = lights_mod.build_light_table(self.scene.lights)
+        prepared.shadows = self._make_shadows(prepared, self.options.shadows)
+        prepared.ms_photon_map = None
+        if prepared.ms_lines is not None:
+            from usdhair.embree import shadows as shadows_mod
+            from usdhair.integrators.ms_lines import LightLines
+
+            prepared.ms_lines = LightLines(
+                self._delegate.embree,
+                self.scene,
+                prepared.lights,
+                shadows_mod.ShadowTables(prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table),
+            )
 
     def _make_shadows(self, prepared, method, **method_options):
         from usdhair.embree import shadows as shadows_mod

@@ -329,7 +329,9 @@ def tf_error_reason(error) -> str:
 # --------------------------------------------------------------------------------------
 # Extraction
 # --------------------------------------------------------------------------------------
-def extract_scene(stage, time=None, *, camera_path=None, prims=None, skip=(), warnings=None) -> Scene:
+def extract_scene(
+    stage, time=None, *, camera_path=None, prims=None, skip=(), warnings=None, light_warnings=None
+) -> Scene:
     """Read everything the renderer needs from ``stage`` at ``time``.
 
     Args:
@@ -341,6 +343,8 @@ def extract_scene(stage, time=None, *, camera_path=None, prims=None, skip=(), wa
             (lights, cameras and settings still come from the whole stage).
         skip: prim paths left out with their subtrees (e.g. prims that failed validation).
         warnings: optional list; warnings are appended to it as well as to ``Scene.warnings``.
+        light_warnings: optional list the lights' warnings go to instead (a session
+            re-reads the lights alone and replaces them: ``extract_lights``).
 
     Raises:
         SceneError: input the renderer cannot use, naming file, prim and attribute.
@@ -378,12 +382,8 @@ def extract_scene(stage, time=None, *, camera_path=None, prims=None, skip=(), wa
         meshes.append(batch)
         tri_offset += batch.indices.shape[0]
 
-    lights = []
-    for prim in found.lights:
-        light = _read_light(prim, time, xforms, file, collected)
-        if light is not None:
-            light.to_world[:3, 3] -= origin
-            lights.append(light)
+    lights_collected = collected if light_warnings is None else light_warnings
+    lights = _read_lights(found.lights, time, xforms, file, lights_collected, origin)
 
     params = _params.read_params_bulk(curve_prims, time, warnings=collected)
     return Scene(
@@ -423,6 +423,53 @@ def extract_params(stage, scene: Scene, time=None, *, warnings=None) -> _params.
             )
         pairs.append((prim, batch.curve_count))
     return _params.read_params_bulk(pairs, time, warnings=warnings)
+
+
+def extract_camera(stage, time=None, *, origin, camera_path=None, settings=None, skip=()) -> Camera | None:
+    """Re-read only the render camera (a camera edit), in the frame of a scene extracted
+    before: its position is relative to that scene's ``origin``, so the curves, meshes and
+    the BVH built from them stay valid. ``settings`` (default: read again) name the
+    settings' camera; ``camera_path`` and ``skip`` as in ``extract_scene``."""
+    from pxr import UsdGeom
+
+    time = _params.time_code(time)
+    file = _stage_file(stage)
+    if settings is None:
+        settings = _read_render_settings(stage, time, file)
+    found = _traverse(stage, time, None, skip)
+    prim = _choose_camera(stage, camera_path, settings, found.cameras, file)
+    if prim is None:
+        return None
+    camera = _read_camera(prim, time, UsdGeom.XformCache(time), file)
+    camera.to_world[:3, 3] -= np.asarray(origin, np.float64)
+    return camera
+
+
+def extract_lights(stage, time=None, *, origin, skip=(), warnings=None) -> list:
+    """Re-read only the lights (a light edit), relative to an earlier scene's ``origin``;
+    their warnings (unsupported types) go to ``warnings``."""
+    from pxr import UsdGeom
+
+    time = _params.time_code(time)
+    found = _traverse(stage, time, None, skip)
+    collected = [] if warnings is None else warnings
+    xforms = UsdGeom.XformCache(time)
+    return _read_lights(found.lights, time, xforms, _stage_file(stage), collected, origin)
+
+
+def extract_settings(stage, time=None) -> RenderSettings:
+    """Re-read only the render settings (a RenderSettings / Product / Var edit)."""
+    return _read_render_settings(stage, _params.time_code(time), _stage_file(stage))
+
+
+def _read_lights(prims, time, xforms, file, warnings, origin) -> list:
+    lights = []
+    for prim in prims:
+        light = _read_light(prim, time, xforms, file, warnings)
+        if light is not None:
+            light.to_world[:3, 3] -= origin
+            lights.append(light)
+    return lights
 
 
 def _stage_file(stage) -> str:
