@@ -32,11 +32,11 @@ EDITS = (
 )
 
 
-def measure(view, apply, *args):
+def measure(view, apply, *args, full_sync=False):
     syncs = dict(view.session.syncs)
     cpu = time.process_time()
     start = time.perf_counter()
-    view.change(apply, *args)
+    view.change(_full_sync if full_sync else apply, *((view, apply, *args) if full_sync else args))
     generation = view.generation
     view.wait_for(1, generation=generation, timeout=1800)
     first = time.perf_counter() - start
@@ -49,19 +49,25 @@ def measure(view, apply, *args):
         "full": round(full, 3),
         "full_cpu": round(cpu, 3),
         "first_batch_phases": {k: round(v, 3) for k, v in view.first_phases.items()},
-        "geometry_syncs": after["geometry"] - syncs["geometry"],
-        "param_syncs": after["params"] - syncs["params"],
+        "work": {kind: n - syncs[kind] for kind, n in after.items() if n != syncs[kind]},
     }
 
 
-def bench_stage(path, width, spp, repeat):
+def _full_sync(view, apply, *args):
+    """The edit, then a forced full sync: what every light or camera edit cost before the
+    session tracked them (validation, the stage read again, a new Embree scene)."""
+    apply(*args)
+    view.session.invalidate()
+
+
+def bench_stage(path, width, spp, repeat, ms=None, full_sync=False):
     from usdhair.lookdev.live import LiveView
     from usdhair.usd.scene import open_stage
 
     stage = open_stage(path)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        view = LiveView(stage, look_path=os.path.join(tmp, "look.usda"), spp=spp, width=width)
+        view = LiveView(stage, look_path=os.path.join(tmp, "look.usda"), spp=spp, width=width, ms=ms)
         try:
             view.wait_for(1, timeout=1800)
             first = time.perf_counter() - start
@@ -87,10 +93,17 @@ def bench_stage(path, width, spp, repeat):
                 rows.append(
                     (
                         "light rig",
-                        measure(view, view.staging.set_rig, "lookdev:left" if r % 2 == 0 else "stage"),
+                        measure(
+                            view,
+                            view.staging.set_rig,
+                            "lookdev:left" if r % 2 == 0 else "stage",
+                            full_sync=full_sync,
+                        ),
                     )
                 )
-                rows.append(("camera orbit", measure(view, view.staging.orbit, 20.0, 0.0)))
+                rows.append(
+                    ("camera orbit", measure(view, view.staging.orbit, 20.0, 0.0, full_sync=full_sync))
+                )
                 for kind, row in rows[-4:]:  # progress, for long runs
                     print(
                         f"# {os.path.basename(path)} {kind}: {json.dumps(row)}", file=sys.stderr, flush=True
@@ -109,6 +122,14 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--strands", type=int, default=20000)
     parser.add_argument("--skip-groom", action="store_true", help="only the bundled example(s)")
+    parser.add_argument(
+        "--ms", choices=("dual", "transport", "splat", "photons"), help="as usdhair lookdev --ms"
+    )
+    parser.add_argument(
+        "--full-sync",
+        action="store_true",
+        help="force a full sync after each light and camera edit (the cost before change tracking)",
+    )
     parser.add_argument(
         "--stage", action="append", help="stage to measure (repeatable; default examples/straight.usda)"
     )
@@ -136,12 +157,12 @@ def main(argv=None) -> int:
             )
             stages = stages + [groom]
         for path in stages:
-            result = bench_stage(path, args.width, args.spp, args.repeat)
+            result = bench_stage(path, args.width, args.spp, args.repeat, args.ms, args.full_sync)
             results.append(result)
             print(json.dumps(result), flush=True)
     print(
         "\nstage                       edit                  first (s)        full (s)         "
-        "full CPU (s)     geometry/param syncs"
+        "full CPU (s)     work"
     )
     for result in results:
         name = f"{result['stage']} ({result['curves']} curves)"
@@ -151,7 +172,7 @@ def main(argv=None) -> int:
             first = " / ".join(f"{r['first']:.2f}" for r in rows)
             full = " / ".join(f"{r['full']:.2f}" for r in rows)
             cpu = " / ".join(f"{r['full_cpu']:.2f}" for r in rows)
-            syncs = " / ".join(f"{r['geometry_syncs']}/{r['param_syncs']}" for r in rows)
+            syncs = " / ".join(",".join(sorted(r["work"])) for r in rows)
             print(f"{'':27s} {kind:21s} {first:16s} {full:16s} {cpu:16s} {syncs}")
     return 0
 
