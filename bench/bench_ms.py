@@ -180,7 +180,7 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
     print(
         f"== grooms x lights x looks, {resolution}^2, against the path tracer ({ref_spp} spp, 2 seeds, 64 bounces); "
         f"{', '.join(methods)} at {spp} spp x 2 seeds, exact shadows; energies over hair pixels (sum of RGB), "
-        f"block rRMSE of 8x8 means of the beauty (both noises removed); time = seconds per pass"
+        f"block rRMSE of 8x8 means of the beauty (both noises removed); time = CPU seconds per pass"
     )
     head = ["setup", "look af(0)"]
     for key in ("vD+vT", "beauty", "block rRMSE"):
@@ -205,8 +205,9 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 # Path seconds per pass measured here (a cached reference has none): 4 passes,
                 # after one that loads its kernels.
                 setup.path(1, 7)
-                timing = setup.path(4, 7)
-                path_pass = BE.render_seconds(timing) / 4
+                c0 = time.process_time()
+                setup.path(4, 7)
+                path_pass = (time.process_time() - c0) / 4
                 res = {}
                 for ms_label in methods:
                     ms, photon_count = _apply_variant(ms_label)
@@ -215,17 +216,22 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                         1, 9, ms=ms, ms_photons=photon_count
                     )  # prepare (tables) outside the pass timing
                     tables_s = time.perf_counter() - t0
-                    a = setup.dual(spp, 3, ms=ms, ms_photons=photon_count)
-                    b = setup.dual(spp, 4, ms=ms, ms_photons=photon_count)
-                    once = (
-                        sum(
-                            r.stats["phases"].get(phase, 0.0)
-                            for r in (a, b)
-                            for phase in ("ms_photon_map", "ms_knot_cache")
-                        )
-                        / 2
-                    )
-                    secs = (BE.render_seconds(a) + BE.render_seconds(b) - 2 * once) / (2 * spp)
+                    # CPU seconds of this process (every thread): the machine is shared, and
+                    # the work a render does is what the ratios compare. A 1-pass render of
+                    # the seed first pays the one-time work (its maps, its knots), then the
+                    # seed's spp passes reuse it.
+                    images, once_cpu, pass_cpu = [], [], []
+                    for seed in (3, 4):
+                        c0 = time.process_time()
+                        setup.dual(1, seed, ms=ms, ms_photons=photon_count)
+                        c1 = time.process_time()
+                        images.append(setup.dual(spp, seed, ms=ms, ms_photons=photon_count))
+                        c2 = time.process_time()
+                        pass_cpu.append((c2 - c1) / spp)
+                        once_cpu.append(max((c1 - c0) - pass_cpu[-1], 0.0))
+                    a, b = images
+                    once = float(np.mean(once_cpu))
+                    secs = float(np.mean(pass_cpu))
                     mine = BE.Reference(a, b, setup.pixels, setup.blocks, ms, spp, 0.0)
                     ms_e = (
                         mine.values["volumeDiffuse"].sum() + mine.values["volumeTransmission"].sum()

@@ -318,6 +318,7 @@ class RenderSession:
         prepared.lights = lights_mod.build_light_table(self.scene.lights)
         prepared.shadows = self._make_shadows(prepared, self.options.shadows)
         prepared.ms_photon_map = None
+        prepared.ms_knot_radiance = None  # read from that map
         if prepared.ms_lines is not None:
             from usdhair.embree import shadows as shadows_mod
             from usdhair.integrators.ms_lines import LightLines
