@@ -34,6 +34,11 @@ from usdhair.shading import layout as L
 from usdhair.shading.artist import GLINT_SEED, artist_norm_eval, glint_shift
 from usdhair.shading.frame import fiber_angles, longitudinal_cos
 
+# Knots on each side, along the same curve, whose map reads a knot averages (tent weights):
+# neighbouring knots read mostly other voxels, so the map's noise drops, at the price of
+# a blur along the strand (docs/multiple_scattering.md measures both).
+ALONG_STRAND = 2
+
 
 @njit(cache=True, fastmath=False)
 def _trilinear(grid, dims, inv_area, px, py, pz, voxels, weights):
@@ -155,6 +160,38 @@ def _knot_kernel(
 
 
 @njit(cache=True, fastmath=False, parallel=True)
+def _smooth_kernel(raw_d, raw_t, item, todo, radius, out_d, out_t):
+    """Tent-weighted mean of each knot in ``todo`` and its ``radius`` neighbours on each
+    side that belong to the same curve."""
+    n = item.shape[0]
+    for j in prange(todo.shape[0]):
+        q = todo[j]
+        total = 0.0
+        acc_d = np.zeros(3)
+        acc_t = np.zeros(3)
+        for d in range(-radius, radius + 1):
+            r = q + d
+            if r < 0 or r >= n or item[r] != item[q]:
+                continue
+            # Stop at a gap: a neighbour past another curve's knot is not on this strand.
+            step = 1 if d > 0 else -1
+            joined = True
+            for t in range(q + step, r, step):
+                if item[t] != item[q]:
+                    joined = False
+            if not joined:
+                continue
+            w = radius + 1.0 - abs(d)
+            total += w
+            for c in range(3):
+                acc_d[c] += w * raw_d[r, c]
+                acc_t[c] += w * raw_t[r, c]
+        for c in range(3):
+            out_d[q, c] = acc_d[c] / total
+            out_t[q, c] = acc_t[c] / total
+
+
+@njit(cache=True, fastmath=False, parallel=True)
 def _interpolate(knot_d, knot_t, first, u, out_d, out_t):
     for k in prange(first.shape[0]):
         a = first[k]
@@ -178,7 +215,10 @@ class KnotRadiance:
         self.view = np.ascontiguousarray(view / max(float(np.linalg.norm(view)), 1e-300))
         self.orthographic = bool(camera_model.orthographic)
         n = len(self.knots.item)
-        self.done = np.zeros(n, np.bool_)
+        self.done = np.zeros(n, np.bool_)  # the map read at the knot (raw)
+        self.smoothed = np.zeros(n, np.bool_)  # averaged along the strand (what hits read)
+        self.raw_diffuse = np.zeros((n, 3))
+        self.raw_transmission = np.zeros((n, 3))
         self.diffuse = np.zeros((n, 3))
         self.transmission = np.zeros((n, 3))
         self.knots_computed = 0
@@ -188,10 +228,31 @@ class KnotRadiance:
         returns the seconds spent computing (0 when every knot was there)."""
         first = self.knots.segment_knot[segment].astype(np.int64)
         needed = np.unique(np.concatenate([first, first + 1]))
-        todo = needed[~self.done[needed]]
-        if len(todo) == 0:
+        needed = needed[~self.smoothed[needed]]
+        if len(needed) == 0:
             return 0.0
         start = time.perf_counter()
+        n = len(self.knots.item)
+        reach = np.unique(
+            np.clip(needed[:, None] + np.arange(-ALONG_STRAND, ALONG_STRAND + 1)[None, :], 0, n - 1)
+        )
+        self._read_map(reach[~self.done[reach]])
+        _smooth_kernel(
+            self.raw_diffuse,
+            self.raw_transmission,
+            self.knots.item,
+            needed,
+            ALONG_STRAND,
+            self.diffuse,
+            self.transmission,
+        )
+        self.smoothed[needed] = True
+        return time.perf_counter() - start
+
+    def _read_map(self, todo):
+        """Every map's light toward the camera at the knots ``todo`` (raw, unsmoothed)."""
+        if len(todo) == 0:
+            return
         data = self.data
         ms = np.ascontiguousarray(data.ms, np.float64)
         position = np.ascontiguousarray(self.knots.position, np.float64)
@@ -217,12 +278,11 @@ class KnotRadiance:
                 self.eye,
                 self.view,
                 self.orthographic,
-                self.diffuse,
-                self.transmission,
+                self.raw_diffuse,
+                self.raw_transmission,
             )
         self.done[todo] = True
         self.knots_computed += len(todo)
-        return time.perf_counter() - start
 
     def lookup(self, segment, u):
         """(volumeDiffuse, volumeTransmission) (K, 3) of camera hits on ``segment`` at
@@ -233,7 +293,7 @@ class KnotRadiance:
         if n == 0:
             return out_d, out_t
         first = self.knots.segment_knot[segment].astype(np.int64)
-        if not (self.done[first].all() and self.done[first + 1].all()):
+        if not (self.smoothed[first].all() and self.smoothed[first + 1].all()):
             raise RuntimeError("KnotRadiance.lookup before require")
         _interpolate(self.diffuse, self.transmission, first, np.asarray(u, np.float64), out_d, out_t)
         return out_d, out_t
