@@ -172,6 +172,24 @@ def _apply_variant(label):
     return method, int(count) if count else 0
 
 
+ONE_TIME_PHASES = ("ms_photon_map", "ms_knot_cache")  # per frame, reported apart from the passes
+
+
+def _pass_seconds(render, seed, passes=2, repeats=3, **options):
+    """Wall seconds per pass of ``render(n, seed, **options)`` (n passes): the least of
+    ``repeats`` runs of ``passes`` passes, after one run that loads the kernels and builds
+    the seed's one-time work; one-time phases excluded."""
+    import bench_error as BE
+
+    render(1, seed, **options)
+    best = math.inf
+    for _ in range(repeats):
+        result = render(passes, seed, **options)
+        once = sum(result.stats["phases"].get(p, 0.0) for p in ONE_TIME_PHASES)
+        best = min(best, (BE.render_seconds(result) - once) / passes)
+    return best
+
+
 def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, methods=("dual", "transport")):
     import bench_error as BE
     import error_lib as E
@@ -180,7 +198,7 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
     print(
         f"== grooms x lights x looks, {resolution}^2, against the path tracer ({ref_spp} spp, 2 seeds, 64 bounces); "
         f"{', '.join(methods)} at {spp} spp x 2 seeds, exact shadows; energies over hair pixels (sum of RGB), "
-        f"block rRMSE of 8x8 means of the beauty (both noises removed); time = CPU seconds per pass"
+        f"block rRMSE of 8x8 means of the beauty (both noises removed); time = seconds per pass (the least of 3 runs)"
     )
     head = ["setup", "look af(0)"]
     for key in ("vD+vT", "beauty", "block rRMSE"):
@@ -202,12 +220,8 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 af0 = float(t.af[0, mid].max())
                 ref, ref_images = path_reference_cached(setup, look, ref_spp, cache_dir)
                 ref_spread = _half_spread(ref_images[0], ref_images[1], setup.pixels)
-                # Path seconds per pass measured here (a cached reference has none): 4 passes,
-                # after one that loads its kernels.
-                setup.path(1, 7)
-                c0 = time.process_time()
-                setup.path(4, 7)
-                path_pass = (time.process_time() - c0) / 4
+                # Path seconds per pass measured here (a cached reference has none).
+                path_pass = _pass_seconds(setup.path, 7)
                 res = {}
                 for ms_label in methods:
                     ms, photon_count = _apply_variant(ms_label)
@@ -216,22 +230,17 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                         1, 9, ms=ms, ms_photons=photon_count
                     )  # prepare (tables) outside the pass timing
                     tables_s = time.perf_counter() - t0
-                    # CPU seconds of this process (every thread): the machine is shared, and
-                    # the work a render does is what the ratios compare. A 1-pass render of
-                    # the seed first pays the one-time work (its maps, its knots), then the
-                    # seed's spp passes reuse it.
-                    images, once_cpu, pass_cpu = [], [], []
+                    # One render of each seed pays its one-time work (maps, knots); the time
+                    # per pass is then the best of a few short renders reusing it (the
+                    # machine is shared: the minimum is what a pass costs undisturbed).
+                    images, once_s = [], []
                     for seed in (3, 4):
-                        c0 = time.process_time()
-                        setup.dual(1, seed, ms=ms, ms_photons=photon_count)
-                        c1 = time.process_time()
+                        first = setup.dual(1, seed, ms=ms, ms_photons=photon_count)
+                        once_s.append(sum(first.stats["phases"].get(p, 0.0) for p in ONE_TIME_PHASES))
                         images.append(setup.dual(spp, seed, ms=ms, ms_photons=photon_count))
-                        c2 = time.process_time()
-                        pass_cpu.append((c2 - c1) / spp)
-                        once_cpu.append(max((c1 - c0) - pass_cpu[-1], 0.0))
                     a, b = images
-                    once = float(np.mean(once_cpu))
-                    secs = float(np.mean(pass_cpu))
+                    once = min(once_s)
+                    secs = _pass_seconds(setup.dual, 4, ms=ms, ms_photons=photon_count)
                     mine = BE.Reference(a, b, setup.pixels, setup.blocks, ms, spp, 0.0)
                     ms_e = (
                         mine.values["volumeDiffuse"].sum() + mine.values["volumeTransmission"].sum()
