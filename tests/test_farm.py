@@ -5,6 +5,7 @@ under a minute."""
 
 import json
 import os
+import re
 import signal
 
 import numpy as np
@@ -57,6 +58,60 @@ def test_tiles_cover_the_image_once():
         assert np.all(cover == 1)
     with pytest.raises(ValueError):
         tiles.merge(4, 4, [((0, 0, 2, 4), {"beauty": np.zeros((4, 2, 4), np.float32)})])
+
+
+def cut(image, windows):
+    """The tiles of ``image`` ({layer: (H, W, C)}) at ``windows``, as ``merge`` takes them."""
+    return [(w, {name: a[w[1] : w[3], w[0] : w[2]].copy() for name, a in image.items()}) for w in windows]
+
+
+def test_merge_puts_every_tile_at_its_window_with_its_layout():
+    """Every pixel distinct, layers of 4, 1 and 3 channels in float32, half and int32: any
+    tile pasted at another place, or a channel or type changed, breaks the equality."""
+    height, width = 19, 29
+    index = np.arange(height * width).reshape(height, width, 1)
+    image = {
+        "beauty": np.concatenate([index + 0.25 * c for c in range(4)], axis=2).astype(np.float32),
+        "depth": (index * 1e-3).astype(np.float16),
+        "id": np.concatenate([index, -index, 7 * index], axis=2).astype(np.int32),
+    }
+    for count in (1, 4, 7, 30, 200):
+        windows = tiles.split(width, height, count)
+        merged = tiles.merge(width, height, cut(image, windows))
+        assert same_images(image, merged), count
+        assert all(merged[k].dtype == image[k].dtype for k in image)
+    pieces = cut(image, tiles.split(width, height, 30))
+    size = [(w[2] - w[0], w[3] - w[1]) for w, _ in pieces]
+    i, j = next((i, j) for i in range(len(pieces)) for j in range(i + 1, len(pieces)) if size[i] == size[j])
+    swapped = list(pieces)
+    swapped[i], swapped[j] = (pieces[i][0], pieces[j][1]), (pieces[j][0], pieces[i][1])
+    assert not same_images(image, tiles.merge(width, height, swapped))  # the same tiles, misplaced
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda p: p[:-1], "exactly once"),
+        (lambda p: [*p, p[0]], "exactly once"),
+        (lambda p: [((0, 0, 40, 5), p[0][1]), *p[1:]], "outside the 29x19 image"),
+        (lambda p: [*p[:-1], (p[-1][0], {"beauty": p[-1][1]["beauty"]})], "has layers ['beauty']"),
+        (
+            lambda p: [*p[:-1], (p[-1][0], {**p[-1][1], "beauty": p[-1][1]["beauty"][..., :3]})],
+            "layer 'beauty' is",
+        ),
+        (
+            lambda p: [*p[:-1], (p[-1][0], {**p[-1][1], "depth": p[-1][1]["depth"].astype(np.float64)})],
+            "float64, expected",
+        ),
+        (lambda p: [], "no tiles"),
+    ],
+    ids=["gap", "overlap", "outside", "layers", "channels", "dtype", "none"],
+)
+def test_merge_refuses_tiles_that_do_not_make_the_image(change, message):
+    image = {"beauty": np.ones((19, 29, 4), np.float32), "depth": np.zeros((19, 29, 1), np.float32)}
+    pieces = cut(image, tiles.split(29, 19, 6))
+    with pytest.raises(ValueError, match=re.escape(message)):
+        tiles.merge(29, 19, change(pieces))
 
 
 @pytest.fixture(scope="module")

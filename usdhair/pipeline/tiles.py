@@ -54,26 +54,65 @@ def render_tile(session, window):
     return session.finish_frame(film, stats)
 
 
+# numpy dtype -> OpenImageIO TypeDesc name: the pixel types a layer may have.
+OIIO_TYPES = {
+    "float16": "half",
+    "float32": "float",
+    "float64": "double",
+    "uint8": "uint8",
+    "int8": "int8",
+    "uint16": "uint16",
+    "int16": "int16",
+    "uint32": "uint",
+    "int32": "int",
+}
+
+
 def merge(width: int, height: int, pieces) -> dict:
     """``{layer: (H, W, C)}`` from ``[(window, {layer: (h, w, C)}), ...]`` covering the image.
 
-    Every tile must carry the same layers, and together they must cover each pixel once."""
+    Each layer is assembled in an OpenImageIO ``ImageBuf`` of its own channel count and
+    pixel type, every tile's pixels written at its window (``set_pixels`` on the tile's
+    ROI: an exact copy, once; a tile ImageBuf pasted would copy each pixel twice).
+    Every tile must carry the same layers with the same channels and types, be the size of
+    its window inside the image, and together the tiles must cover each pixel once: else a
+    ValueError naming the tile."""
+    import OpenImageIO as oiio
+
     pieces = list(pieces)
-    layers = None
+    if not pieces:
+        raise ValueError("no tiles to merge")
+    first = pieces[0][1]
+    layers = list(first)
+    for name in layers:
+        if first[name].ndim != 3 or first[name].dtype.name not in OIIO_TYPES:
+            raise ValueError(
+                f"layer {name!r}: expected (h, w, C) pixels, got {first[name].shape} {first[name].dtype}"
+            )
+    kinds = {name: (first[name].shape[2], first[name].dtype) for name in layers}
+    types = {name: oiio.TypeDesc(OIIO_TYPES[dtype.name]) for name, (_, dtype) in kinds.items()}
+    buffers = {
+        name: oiio.ImageBuf(oiio.ImageSpec(width, height, kinds[name][0], types[name])) for name in layers
+    }
     covered = np.zeros((height, width), np.int32)
-    out = {}
     for window, images in pieces:
-        x0, y0, x1, y1 = window
-        if layers is None:
-            layers = list(images)
-            out = {
-                name: np.zeros((height, width, images[name].shape[2]), images[name].dtype) for name in layers
-            }
+        x0, y0, x1, y1 = (int(v) for v in window)
+        if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
+            raise ValueError(f"tile {window} is outside the {width}x{height} image")
         if list(images) != layers:
             raise ValueError(f"tile {window} has layers {list(images)}, not {layers}")
         for name in layers:
-            out[name][y0:y1, x0:x1] = images[name]
+            pixels, (channels, dtype) = images[name], kinds[name]
+            if pixels.shape != (y1 - y0, x1 - x0, channels) or pixels.dtype != dtype:
+                raise ValueError(
+                    f"tile {window}: layer {name!r} is {pixels.shape} {pixels.dtype}, "
+                    f"expected {(y1 - y0, x1 - x0, channels)} {dtype}"
+                )
+            # The shape is checked first: OpenImageIO reads the array as the ROI says.
+            roi = oiio.ROI(x0, x1, y0, y1, 0, 1, 0, channels)
+            if not buffers[name].set_pixels(roi, np.ascontiguousarray(pixels)):
+                raise ValueError(f"tile {window}: layer {name!r}: {buffers[name].geterror()}")
         covered[y0:y1, x0:x1] += 1
-    if layers is None or not np.all(covered == 1):
+    if not np.all(covered == 1):
         raise ValueError("the tiles do not cover the image exactly once")
-    return out
+    return {name: buffers[name].get_pixels(types[name]) for name in layers}
