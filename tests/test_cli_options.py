@@ -10,6 +10,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from usdhair import __version__, cli
@@ -122,6 +123,53 @@ def test_res_and_threads_render(tmp_path, capsys):
     finally:
         numba.set_num_threads(before)
     assert output.read_exr(tmp_path / "x.exr")["beauty"].shape == (10, 20, 4)
+
+
+def test_embree_device_config_string():
+    from usdhair.embree import binding
+
+    assert binding.device_config(None) is None  # Embree's default: every hardware thread
+    assert binding.device_config(1) == b"threads=1"
+    assert binding.device_config(12) == b"threads=12"
+    for bad in (0, -2, 1.5):
+        with pytest.raises(ValueError, match="at least 1"):
+            binding.device_config(bad)
+
+
+# Run in a new process: the render's Embree device is the first, so -j can shape it. The
+# spy records what rtcNewDevice is given; the device is then the library's real one.
+_SPY = """
+import sys
+from usdhair import cli
+from usdhair.embree import binding
+real, seen = binding.library(), []
+class Spy:
+    def __getattr__(self, name):
+        function = getattr(real, name)
+        if name != "rtcNewDevice":
+            return function
+        return lambda config: (seen.append(config), function(config))[1]
+binding.library = Spy
+code = cli.main(sys.argv[1:])
+print("CONFIGS", seen, binding.set_device_threads(1), binding.set_device_threads(None))
+sys.exit(code)
+"""
+
+
+def test_threads_reach_embree_and_render_the_same_image(tmp_path):
+    """-j 1 creates the Embree device with ``threads=1`` (no -j: Embree's default), and the
+    image is the same bit for bit."""
+    configs = {}
+    for name, extra in (("one", ["-j", "1"]), ("default", [])):
+        argv = ["render", str(STAGE), "-o", str(tmp_path / f"{name}.exr"), *FAST, "-q", *extra]
+        proc = subprocess.run([sys.executable, "-c", _SPY, *argv], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        assert "warning" not in proc.stderr, proc.stderr
+        configs[name] = proc.stdout.split("CONFIGS", 1)[1].split()
+    assert configs["one"] == ["[b'threads=1']", "True", "False"]  # a later other count is refused
+    assert configs["default"] == ["[None]", "False", "True"]
+    one, default = output.read_exr(tmp_path / "one.exr"), output.read_exr(tmp_path / "default.exr")
+    assert list(one) == list(default) and all(np.array_equal(one[k], default[k]) for k in one)
 
 
 def test_without_a_terminal_progress_is_plain_lines_and_verbose_2_shows_the_settings(tmp_path, capsys):

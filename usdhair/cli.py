@@ -138,6 +138,16 @@ _OUTPUTS_UNDER_HELP = (
 )
 
 
+def _add_threads_argument(parser):
+    parser.add_argument(
+        "-j",
+        "--threads",
+        type=_threads,
+        help="threads for the numba kernels and Embree's BVH builds, here and in every farm task "
+        "(default: every core)",
+    )
+
+
 def _add_pipeline_arguments(r):
     r.add_argument("-n", "--count", type=_positive_int, help="husk form: render COUNT frames from -f START")
     r.add_argument("-i", "--increment", type=_finite_float, help="husk form: frame step (default 1)")
@@ -300,12 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--no-preview", action="store_true", help="do not write the PNG preview")
     r.add_argument("--json", action="store_true", help="print a machine-readable summary")
-    r.add_argument(
-        "-j",
-        "--threads",
-        type=_threads,
-        help="threads for the numba kernels, here and in every farm task (default: every core numba sees)",
-    )
+    _add_threads_argument(r)
     r.add_argument(
         "-v",
         "--verbose",

@@ -323,6 +323,8 @@ _PROTOTYPES = {
 _lock = threading.RLock()
 _lib = None
 _device = None
+_device_threads = None  # build threads asked for the device not created yet (None: Embree's default)
+_device_config = None  # the config string the device was created with
 _errors: list[str] = []
 _ERROR_FUNC_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p)
 
@@ -355,19 +357,45 @@ def library() -> ctypes.CDLL:
         return _lib
 
 
+def device_config(threads: int | None) -> bytes | None:
+    """``rtcNewDevice``'s config string for ``threads`` build threads (Embree's documented
+    ``threads=N``); None, Embree's default of every hardware thread, for no count."""
+    if threads is None:
+        return None
+    if int(threads) != threads or threads < 1:
+        raise ValueError(f"Embree threads: expected a whole number of at least 1, got {threads!r}")
+    return f"threads={int(threads)}".encode()
+
+
+def set_device_threads(threads: int | None) -> bool:
+    """Ask for the process's device to build with ``threads`` threads (-j N; None: every
+    hardware thread). Embree reads its config once, in ``rtcNewDevice``, so this counts
+    only before the device exists: True if the device has, or will be created with, that
+    count; False if it was created earlier with another one (it keeps that)."""
+    global _device_threads
+    config = device_config(threads)
+    with _lock:
+        if _device is None:
+            _device_threads = threads
+            return True
+        return config == _device_config
+
+
 def device() -> int:
-    """The process's Embree device (created on first use, released at exit by the OS)."""
-    global _device
+    """The process's Embree device (created on first use with the thread count of
+    :func:`set_device_threads`, released at exit by the OS)."""
+    global _device, _device_config
     with _lock:
         if _device is None:
             lib = library()
-            handle = lib.rtcNewDevice(None)
+            config = device_config(_device_threads)
+            handle = lib.rtcNewDevice(config)
             if not handle:
-                raise EmbreeError("rtcNewDevice failed (unsupported CPU?)")
+                raise EmbreeError(f"rtcNewDevice({config!r}) failed (unsupported CPU?)")
             lib.rtcSetDeviceErrorFunction(handle, ctypes.cast(_error_callback, ctypes.c_void_p), None)
             if not lib.rtcGetDeviceProperty(handle, RTC_DEVICE_PROPERTY_CURVE_GEOMETRY_SUPPORTED):
                 raise EmbreeError("this Embree build has no curve geometry")
-            _device = handle
+            _device, _device_config = handle, config
         return _device
 
 

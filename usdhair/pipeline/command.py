@@ -216,10 +216,7 @@ def run(args) -> int:
             args.output, None if args.no_preview else sequence.preview_name(args.output), args.checkpoint
         )
     checks.check_checkpoint(args)
-    if args.threads:
-        import numba
-
-        numba.set_num_threads(args.threads)
+    _use_threads(args)
     stage = open_for_render(args)
     if args.list_cameras:
         cameras = products_mod.list_cameras(stage)
@@ -372,6 +369,15 @@ def _run_on_farm(args, aovs, jobs, done, t0) -> int:
             farm.close(client, args.scheduler)
     report(args, summaries, written_all, done, t0)
     return 0
+
+
+def _use_threads(args):
+    """-j N before the stage is read: numba's threads and Embree's device's."""
+    from usdhair.pipeline import threads
+
+    warning = threads.use_here(getattr(args, "threads", None))
+    if warning:
+        print(f"usdhair: warning: {warning}", file=sys.stderr)
 
 
 def _add_phases(stats, early):

@@ -131,17 +131,21 @@ def render_task(spec: JobSpec, frame, window, edits=()):
 def use_threads(wanted):
     """Set numba's thread count for this task's thread (numba keeps it per thread, and a
     Dask worker runs tasks in its own threads) to ``wanted`` (-j N; None: every thread this
-    worker's numba has), at most what it has; (the count in use, a warning when it had to
-    be lowered, or None)."""
+    worker's numba has), at most what it has, and ask Embree's device for as many build
+    threads (``pipeline/threads.py``: it counts if this task is the worker's first to build
+    a scene); (the count in use, a warning when one could not be had, or None)."""
     import numba
+
+    from usdhair.pipeline import threads
 
     most = numba.config.NUMBA_NUM_THREADS
     numba.set_num_threads(min(int(wanted or most), most))  # a thread keeps the last task's count
     if not wanted:
         return most, None
-    if wanted > most:
-        return most, f"-j {wanted}: a worker's numba has {most} threads; it used {most}"
-    return int(wanted), None
+    used = min(int(wanted), most)
+    warnings = [f"-j {wanted}: a worker's numba has {most} threads; it used {most}"] if wanted > most else []
+    warnings += [w for w in [threads.use_embree(used)] if w]
+    return used, "; ".join(warnings) or None
 
 
 @dataclass
