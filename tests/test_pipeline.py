@@ -377,6 +377,27 @@ def test_wedge_zip_pairs_values(tmp_path, capsys):
     assert len([n for n in os.listdir(tmp_path / "w") if n.endswith(".exr")]) == 2
 
 
+def test_wedge_takes_threads_like_render(tmp_path, capsys):
+    """-j N on a wedge sets numba's threads as render's does, and the wedges are the same
+    images as without it."""
+    import numba
+
+    build_sheet_stage(tmp_path / "s.usda", resolution=(20, 20))
+    argv = ["wedge", tmp_path / "s.usda", "--set", "hair:specular:roughness=3,20", "--spp", 1, "-q"]
+    before = numba.get_num_threads()
+    try:
+        code, _, err = run([*argv, "-o", tmp_path / "j1", "-j", 1], capsys)
+        assert code == 0, err
+        assert numba.get_num_threads() == 1
+    finally:
+        numba.set_num_threads(before)
+    code, _, err = run([*argv, "-o", tmp_path / "all"], capsys)
+    assert code == 0, err
+    for name in ("wedge_000.exr", "wedge_001.exr"):
+        a, b = output.read_exr(tmp_path / "j1" / name), output.read_exr(tmp_path / "all" / name)
+        assert list(a) == list(b) and all(np.array_equal(a[k], b[k]) for k in a), name
+
+
 # -- bad values of every new flag: one line, exit 2, nothing written ---------------------------
 BAD = [
     ("frame text", ["-f", "abc"], "--frame"),
@@ -424,6 +445,9 @@ WEDGE_BAD = [
         ["--set", "hair:specular:roughness=1,2", "--set", "hair:specular:scale=1", "--zip"],
         "same number of values",
     ),
+    ("threads zero", ["--set", "hair:specular:roughness=1", "-j", "0"], "at least 1"),
+    ("threads too many", ["--set", "hair:specular:roughness=1", "--threads", "100000"], "at most"),
+    ("threads text", ["--set", "hair:specular:roughness=1", "-j", "two"], "-j/--threads"),
 ]
 
 

@@ -218,6 +218,7 @@ def wedge_parser():
         "--scheduler", metavar="tcp://HOST:PORT", help="render on this Dask cluster (docs/farm.md)"
     )
     p.add_argument("--tiles", type=_positive_int, default=1, help="split each wedge into about N tiles")
+    _add_threads_argument(p)
     p.add_argument(
         "--outputs-under",
         metavar="DIR",

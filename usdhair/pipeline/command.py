@@ -468,6 +468,7 @@ def wedge_main(args) -> int:
         raise UsageError(f"{out_dir}: -o must be a directory, this is a file")
     checks.check_outputs(os.path.join(out_dir, "wedge.exr"), None, None)
     settings = [wedge.parse_set(text, args.prim) for text in args.set]
+    _use_threads(args)
     stage = open_for_render(args)
     wedges = wedge.plan(stage, settings, args.zip)
     files = [os.path.join(out_dir, f"wedge_{k:03d}.exr") for k in range(len(wedges))]
