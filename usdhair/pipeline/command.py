@@ -216,10 +216,7 @@ def run(args) -> int:
             args.output, None if args.no_preview else sequence.preview_name(args.output), args.checkpoint
         )
     checks.check_checkpoint(args)
-    if args.threads:
-        import numba
-
-        numba.set_num_threads(args.threads)
+    _use_threads(args)
     stage = open_for_render(args)
     if args.list_cameras:
         cameras = products_mod.list_cameras(stage)
@@ -374,6 +371,15 @@ def _run_on_farm(args, aovs, jobs, done, t0) -> int:
     return 0
 
 
+def _use_threads(args):
+    """-j N before the stage is read: numba's threads and Embree's device's."""
+    from usdhair.pipeline import threads
+
+    warning = threads.use_here(getattr(args, "threads", None))
+    if warning:
+        print(f"usdhair: warning: {warning}", file=sys.stderr)
+
+
 def _add_phases(stats, early):
     """The phases of the sync that ran before the render's clock, first."""
     phases = dict(early)
@@ -462,6 +468,7 @@ def wedge_main(args) -> int:
         raise UsageError(f"{out_dir}: -o must be a directory, this is a file")
     checks.check_outputs(os.path.join(out_dir, "wedge.exr"), None, None)
     settings = [wedge.parse_set(text, args.prim) for text in args.set]
+    _use_threads(args)
     stage = open_for_render(args)
     wedges = wedge.plan(stage, settings, args.zip)
     files = [os.path.join(out_dir, f"wedge_{k:03d}.exr") for k in range(len(wedges))]
