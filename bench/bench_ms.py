@@ -155,6 +155,15 @@ def _half_spread(a, b, pixels):
     return abs(sums[0] - sums[1]) / max(sums[0] + sums[1], 1e-30)
 
 
+def _default_cells():
+    from usdhair.integrators import photon_map as pmap
+
+    return pmap.GRID_CELLS
+
+
+DEFAULT_CELLS = _default_cells()  # the map's voxels when a variant names none
+
+
 def _apply_variant(label):
     """'photons' (knot radiance), 'gather' (final gather, volumeTransmission at the camera
     vertex), 'gather:full' (both components gathered), 'gather:camera' (both read at the
@@ -168,7 +177,7 @@ def _apply_variant(label):
     method, _, variant = label.partition(":")
     final_gather.VT_AT_CAMERA = variant in ("", "camera")
     final_gather.VD_AT_CAMERA = variant == "camera"
-    pmap.GRID_CELLS = int(cells) if cells else 48
+    pmap.GRID_CELLS = int(cells) if cells else DEFAULT_CELLS
     return method, int(count) if count else 0
 
 

@@ -274,3 +274,20 @@ def test_lookdev_rigs_and_orbits_are_light_and_camera_work():
         staging.set_rig("stage")
         session.render()
         assert session.prepared.embree is embree and session.syncs["geometry"] == 1
+
+
+def test_a_camera_edit_keeps_the_photon_map_and_reads_the_knots_again():
+    """The map does not depend on the camera; the knots' light toward it does."""
+    options = {"spp": 1, "seed": 2, "ms": "photons", "ms_photons": 2000}
+    stage = build_sheet_stage(ms=True, head=True, n_curves=12, resolution=(24, 24))
+    with RenderSession(stage, RenderOptions(**options)) as session:
+        session.render()
+        photon_map = session.prepared.ms_photon_map[1]
+        knots = session.prepared.ms_knot_radiance[1]
+        before = dict(session.syncs)
+        UsdGeom.Camera(stage.GetPrimAtPath(CAMERA)).AddRotateZOp().Set(10.0)
+        edited = session.render()
+        assert _work(session, before) == {"camera": 1}
+        assert session.prepared.ms_photon_map[1] is photon_map
+        assert session.prepared.ms_knot_radiance[1] is not knots
+        _same(edited, _fresh(stage, **options))

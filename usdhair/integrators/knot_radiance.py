@@ -124,8 +124,12 @@ def _knot_kernel(
         n = _trilinear(grid, dims, inv_area, px, py, pz, voxels, weights)
         if n == 0:
             continue
-        p = set_rows[s]
         row = ms[curve]
+        vd_scale = max(float(row[L.VD_SCALE]), 0.0)
+        vt_scale = max(float(row[L.VT_SCALE]), 0.0)
+        if vd_scale == 0.0 and vt_scale == 0.0:
+            continue  # Hair Volume Diffuse and Transmission both off: nothing to read
+        p = set_rows[s]
         shift = glint_shift(curve, GLINT_SEED, p[L.G_VARIATION])
         tangent = knot_tangent[q]
         f = np.empty(3)
@@ -152,8 +156,6 @@ def _knot_kernel(
                         continue
                     for c in range(3):
                         acc_t[c] += f[c] * cos * flux[r, c]
-        vd_scale = max(float(row[L.VD_SCALE]), 0.0)
-        vt_scale = max(float(row[L.VT_SCALE]), 0.0)
         for c in range(3):
             out_d[q, c] += acc_d[c] * vd_scale * max(float(row[L.VD_COLOR + c]), 0.0)
             out_t[q, c] += acc_t[c] * vt_scale * max(float(row[L.VT_COLOR + c]), 0.0)

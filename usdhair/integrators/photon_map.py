@@ -11,9 +11,9 @@ proportion to their projected width, so a fiber at y in voxel v scatters toward 
 
     L_o(y, ωo) ≈ (1 / A_v) Σ_p Φ_p f(ωp → ωo) cos θ_y(ωp) / cos θp,
 
-evaluated by the final gather (``final_gather``) with y's own fiber function and
-tangent. The estimate is biased by the voxel's blur: docs/multiple_scattering.md
-measures it.
+evaluated with the fiber function and tangent of y: a strand knot toward the camera
+(``knot_radiance``, the default) or the final gather's next hit (``final_gather``). The
+estimate is biased by the voxel's blur: docs/multiple_scattering.md measures it.
 """
 
 from __future__ import annotations
@@ -30,9 +30,10 @@ from usdhair.rendering import lights as lights_mod
 from usdhair.shading.frame import longitudinal_cos
 from usdhair.shading.models import MODELS
 
-# Photons per light and frame: PHOTONS_PER_PIXEL of the image, within [MIN, MAX] (the
-# 27-setup measurement used 100 000 at 128², about 6 per pixel; docs/multiple_scattering.md).
-PHOTONS_PER_PIXEL = 6
+# Photons per light and frame: PHOTONS_PER_PIXEL of the image, within [MIN, MAX]; 12 per
+# pixel and 64 cells halved the block error of the back-lit furball against 6 and 48, at
+# twice the map's cost (docs/multiple_scattering.md).
+PHOTONS_PER_PIXEL = 12
 MIN_PHOTONS = 20_000
 MAX_PHOTONS = 300_000
 GRID_CELLS = 48  # voxels along the hair's longest extent
