@@ -122,15 +122,7 @@ class RenderSession:
             return set()
         from usdhair.usd import validation as validate
 
-        findings = validate.check_stage(
-            self.stage,
-            time=self.options.time,
-            prims=prims,
-            stock=False,
-            for_render=True,
-            ms_estimator=self.options.ms,
-        )
-        self.findings = findings
+        findings = self.findings = self._render_checks(prims)
         errors = [f for f in findings if f.severity == "error"]
         if errors and not self.options.skip_invalid:
             raise ValidationFailed(
@@ -154,11 +146,16 @@ class RenderSession:
         full path, which reports it as a first render would."""
         if not self.options.validate:
             return True
-        from usdhair.usd import validation as validate
-
         prims = [self.stage.GetPrimAtPath(p) for p in self._changed_prims]
         prims = [p for p in prims if p and p.IsActive()]
-        findings = validate.check_stage(
+        return not any(f.severity == "error" for f in self._render_checks(prims))
+
+    def _render_checks(self, prims=None):
+        """The usdhair checks a render runs (``prims``: only those, with the stage-wide
+        camera and light checks)."""
+        from usdhair.usd import validation as validate
+
+        return validate.check_stage(
             self.stage,
             time=self.options.time,
             prims=prims,
@@ -166,7 +163,6 @@ class RenderSession:
             for_render=True,
             ms_estimator=self.options.ms,
         )
-        return not any(f.severity == "error" for f in findings)
 
     def _pending(self) -> set:
         """The kinds of work due: the stage edits seen and the options changed."""
