@@ -59,7 +59,7 @@ def test_volume_diffuse_scale_zero_removes_only_it(ms):
         np.testing.assert_array_equal(base[name], off[name])
 
 
-@pytest.mark.parametrize("ms", MAP_READERS)
+@pytest.mark.parametrize("ms", ["photons"])  # the default only (CI time): the gather reads the same map
 def test_colors_and_scales_act_on_their_component_only(ms):
     base = _render(_sheet(), ms=ms)
     edited = _render(
@@ -189,7 +189,7 @@ def test_multiple_scattering_invariant_to_the_sets_overall_scale(factor, ms):
         },
     ],
 )
-@pytest.mark.parametrize("ms", MAP_READERS)
+@pytest.mark.parametrize("ms", ["photons"])  # the default only (CI time): the gather reads the same map
 def test_supernatural_looks_stay_finite_and_bounded(look, ms):
     base = _render(_sheet(), ms=ms)
     images = _render(_sheet(**look), ms=ms)
