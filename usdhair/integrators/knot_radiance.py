@@ -93,7 +93,6 @@ def _knot_kernel(
     knot_item,
     knot_position,
     knot_tangent,
-    todo,
     eye,
     view,
     orthographic,
@@ -101,9 +100,8 @@ def _knot_kernel(
     out_t,
 ):
     """Add one map's volumeDiffuse / volumeTransmission toward the camera at the knots
-    ``todo`` (module doc), times their colors and scales."""
-    for j in prange(todo.shape[0]):
-        q = todo[j]
+    (rows: their curve, axis point and tangent; module doc), times their colors and scales."""
+    for q in prange(knot_item.shape[0]):
         curve = knot_item[q]
         s = curve_set[curve]
         if s < 0:
@@ -162,9 +160,10 @@ def _knot_kernel(
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _smooth_kernel(raw_d, raw_t, item, todo, radius, out_d, out_t):
+def _smooth_kernel(values, item, slot, todo, radius):
     """Tent-weighted mean of each knot in ``todo`` and its ``radius`` neighbours on each
-    side that belong to the same curve."""
+    side that belong to the same curve: ``values`` rows (by ``slot``) hold the raw read
+    (0: vD, 1: vT) and receive the mean (2: vD, 3: vT)."""
     n = item.shape[0]
     for j in prange(todo.shape[0]):
         q = todo[j]
@@ -185,22 +184,27 @@ def _smooth_kernel(raw_d, raw_t, item, todo, radius, out_d, out_t):
                 continue
             w = radius + 1.0 - abs(d)
             total += w
+            row = slot[r]
             for c in range(3):
-                acc_d[c] += w * raw_d[r, c]
-                acc_t[c] += w * raw_t[r, c]
+                acc_d[c] += w * values[row, 0, c]
+                acc_t[c] += w * values[row, 1, c]
+        row = slot[q]
         for c in range(3):
-            out_d[q, c] = acc_d[c] / total
-            out_t[q, c] = acc_t[c] / total
+            values[row, 2, c] = acc_d[c] / total
+            values[row, 3, c] = acc_t[c] / total
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _interpolate(knot_d, knot_t, first, u, out_d, out_t):
+def _interpolate(values, slot, first, u, out_d, out_t):
+    """The smoothed knot values (rows 2, 3 of ``values``) linear in u between knots
+    ``first`` and ``first + 1``."""
     for k in prange(first.shape[0]):
-        a = first[k]
+        a = slot[first[k]]
+        b = slot[first[k] + 1]
         f = min(1.0, max(0.0, u[k]))
         for c in range(3):
-            out_d[k, c] = (1.0 - f) * knot_d[a, c] + f * knot_d[a + 1, c]
-            out_t[k, c] = (1.0 - f) * knot_t[a, c] + f * knot_t[a + 1, c]
+            out_d[k, c] = (1.0 - f) * values[a, 2, c] + f * values[b, 2, c]
+            out_t[k, c] = (1.0 - f) * values[a, 3, c] + f * values[b, 3, c]
 
 
 class KnotRadiance:
@@ -216,13 +220,11 @@ class KnotRadiance:
         view = to_world[:3, 2]  # the camera looks down its −z: +z points back toward it
         self.view = np.ascontiguousarray(view / max(float(np.linalg.norm(view)), 1e-300))
         self.orthographic = bool(camera_model.orthographic)
-        n = len(self.knots.item)
-        self.done = np.zeros(n, np.bool_)  # the map read at the knot (raw)
-        self.smoothed = np.zeros(n, np.bool_)  # averaged along the strand (what hits read)
-        self.raw_diffuse = np.zeros((n, 3))
-        self.raw_transmission = np.zeros((n, 3))
-        self.diffuse = np.zeros((n, 3))
-        self.transmission = np.zeros((n, 3))
+        # Per knot its row of ``values`` (−1: not read yet); rows only for knots a camera
+        # hit needed (and their neighbours), so a large groom seen in part stays small.
+        self.slot = np.full(len(self.knots.item), -1, np.int64)
+        self.values = np.zeros((0, 4, 3), np.float32)  # raw vD, raw vT, smoothed vD, smoothed vT
+        self.smoothed = np.zeros(0, np.bool_)
         self.knots_computed = 0
 
     def require(self, segment) -> float:
@@ -230,7 +232,10 @@ class KnotRadiance:
         returns the seconds spent computing (0 when every knot was there)."""
         first = self.knots.segment_knot[segment].astype(np.int64)
         needed = np.unique(np.concatenate([first, first + 1]))
-        needed = needed[~self.smoothed[needed]]
+        rows = self.slot[needed]
+        ready = np.zeros(len(needed), np.bool_)
+        ready[rows >= 0] = self.smoothed[rows[rows >= 0]]
+        needed = needed[~ready]
         if len(needed) == 0:
             return 0.0
         start = time.perf_counter()
@@ -238,27 +243,23 @@ class KnotRadiance:
         reach = np.unique(
             np.clip(needed[:, None] + np.arange(-ALONG_STRAND, ALONG_STRAND + 1)[None, :], 0, n - 1)
         )
-        self._read_map(reach[~self.done[reach]])
-        _smooth_kernel(
-            self.raw_diffuse,
-            self.raw_transmission,
-            self.knots.item,
-            needed,
-            ALONG_STRAND,
-            self.diffuse,
-            self.transmission,
-        )
-        self.smoothed[needed] = True
+        self._read_map(reach[self.slot[reach] < 0])
+        _smooth_kernel(self.values, self.knots.item, self.slot, needed, ALONG_STRAND)
+        self.smoothed[self.slot[needed]] = True
         return time.perf_counter() - start
 
     def _read_map(self, todo):
-        """Every map's light toward the camera at the knots ``todo`` (raw, unsmoothed)."""
+        """Every map's light toward the camera at the knots ``todo`` (raw, unsmoothed),
+        into new rows of ``values``."""
         if len(todo) == 0:
             return
         data = self.data
         ms = np.ascontiguousarray(data.ms, np.float64)
-        position = np.ascontiguousarray(self.knots.position, np.float64)
-        tangent = np.ascontiguousarray(self.knots.tangent, np.float64)
+        item = np.ascontiguousarray(self.knots.item[todo])
+        position = np.ascontiguousarray(self.knots.position[todo], np.float64)
+        tangent = np.ascontiguousarray(self.knots.tangent[todo], np.float64)
+        raw_d = np.zeros((len(todo), 3))
+        raw_t = np.zeros((len(todo), 3))
         for photon_map in self.maps:
             _knot_kernel(
                 photon_map.grid,
@@ -273,17 +274,21 @@ class KnotRadiance:
                 data.rho,
                 data.curve_set,
                 ms,
-                self.knots.item,
+                item,
                 position,
                 tangent,
-                todo,
                 self.eye,
                 self.view,
                 self.orthographic,
-                self.raw_diffuse,
-                self.raw_transmission,
+                raw_d,
+                raw_t,
             )
-        self.done[todo] = True
+        rows = np.zeros((len(todo), 4, 3), np.float32)
+        rows[:, 0] = raw_d
+        rows[:, 1] = raw_t
+        self.slot[todo] = len(self.values) + np.arange(len(todo))
+        self.values = np.concatenate([self.values, rows])
+        self.smoothed = np.concatenate([self.smoothed, np.zeros(len(todo), np.bool_)])
         self.knots_computed += len(todo)
 
     def lookup(self, segment, u):
@@ -295,7 +300,8 @@ class KnotRadiance:
         if n == 0:
             return out_d, out_t
         first = self.knots.segment_knot[segment].astype(np.int64)
-        if not (self.smoothed[first].all() and self.smoothed[first + 1].all()):
+        rows = self.slot[np.concatenate([first, first + 1])]
+        if np.any(rows < 0) or not self.smoothed[rows].all():
             raise RuntimeError("KnotRadiance.lookup before require")
-        _interpolate(self.diffuse, self.transmission, first, np.asarray(u, np.float64), out_d, out_t)
+        _interpolate(self.values, self.slot, first, np.asarray(u, np.float64), out_d, out_t)
         return out_d, out_t
