@@ -486,8 +486,19 @@ def _matrix(xforms, prim) -> np.ndarray:
     return np.array(xforms.GetLocalToWorldTransform(prim), dtype=np.float64).T
 
 
+# Points transformed per chunk: the float64 temporaries of a chunk stay small (a groom of
+# 59 M control points would otherwise hold three 1.4 GB float64 copies at once).
+WORLD_CHUNK = 1 << 16
+
+
 def _to_world(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    return (points.astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]).astype(np.float32)
+    """``points`` through ``matrix`` in float64, rounded to float32, chunk by chunk."""
+    out = np.empty(points.shape, np.float32)
+    linear, offset = matrix[:3, :3].T, matrix[:3, 3]
+    for start in range(0, points.shape[0], WORLD_CHUNK):
+        chunk = slice(start, start + WORLD_CHUNK)
+        out[chunk] = points[chunk].astype(np.float64) @ linear + offset
+    return out
 
 
 def _length_scale(matrix: np.ndarray) -> float:
@@ -628,10 +639,9 @@ class _CurveLayout:
     authored_offset: np.ndarray  # (n,) first authored point of each curve
 
     def expand(self, values: np.ndarray) -> np.ndarray:
-        base = values[self.a]
+        base = values[self.a]  # a fresh array (fancy indexing), safe to write into
         reflect = self.w != 0
         if reflect.any():
-            base = base.copy()
             w = self.w[reflect].reshape((-1,) + (1,) * (values.ndim - 1))
             base[reflect] += w * (values[self.a[reflect]] - values[self.b[reflect]])
         return base
@@ -651,22 +661,27 @@ def _curve_layout(counts: np.ndarray, basis: str, wrap: str) -> _CurveLayout:
     np.cumsum(expanded, out=point_offset[1:])
     authored_offset = np.zeros(n, np.int64)
     np.cumsum(counts[:-1], out=authored_offset[1:])
+    if not periodic:
+        # Built in place, without per-point temporaries: a groom's layout is the peak of
+        # its extraction (the periodic form below holds six int64 arrays per point).
+        a, b, w = _open_indices(counts, pinned, point_offset, authored_offset)
+        return _CurveLayout(
+            order=order,
+            vstep=vstep,
+            periodic=periodic,
+            pinned=pinned,
+            counts=counts,
+            segments=segments,
+            a=a,
+            b=b,
+            w=w,
+            point_offset=point_offset,
+            authored_offset=authored_offset,
+        )
+    # Periodic: local point k % count, the first points repeated after the last.
     curve = np.repeat(np.arange(n), expanded)
     k = np.arange(point_offset[-1]) - point_offset[curve]
-    count = counts[curve]
-    w = np.zeros(k.shape[0], np.float32)
-    if pinned:
-        local = np.clip(k - 1, 0, count - 1)
-        other = local.copy()
-        front, back = k == 0, k == count + 1
-        other[front], other[back] = 1, count[back] - 2
-        w[front | back] = 1.0
-    elif periodic:
-        local = k % count
-        other = local
-    else:
-        local = other = k
-    base = authored_offset[curve]
+    a = authored_offset[curve] + k % counts[curve]
     return _CurveLayout(
         order=order,
         vstep=vstep,
@@ -674,12 +689,34 @@ def _curve_layout(counts: np.ndarray, basis: str, wrap: str) -> _CurveLayout:
         pinned=pinned,
         counts=counts,
         segments=segments,
-        a=base + local,
-        b=base + other,
-        w=w,
+        a=a,
+        b=a,
+        w=np.zeros(a.shape[0], np.float32),
         point_offset=point_offset,
         authored_offset=authored_offset,
     )
+
+
+def _open_indices(counts, pinned, point_offset, authored_offset):
+    """``a``, ``b``, ``w`` of non-periodic curves: the authored points in order; pinned,
+    with a phantom before and after each curve, reflecting its first (last) point about
+    the second (second to last): local point ``clip(k - 1, 0, count - 1)``."""
+    total = int(point_offset[-1])
+    w = np.zeros(total, np.float32)
+    if not pinned:
+        a = np.arange(total, dtype=np.int64)  # expanded == authored
+        return a, a, w
+    a = np.arange(total, dtype=np.int64)
+    a -= np.repeat(point_offset[:-1] - authored_offset + 1, counts + 2)
+    front, back = point_offset[:-1], point_offset[1:] - 1
+    a[front] = authored_offset
+    a[back] = authored_offset + counts - 1
+    b = a.copy()
+    b[front] = authored_offset + 1
+    b[back] = authored_offset + counts - 2
+    w[front] = 1.0
+    w[back] = 1.0
+    return a, b, w
 
 
 def _varying_to_points(layout: _CurveLayout, basis: str, values: np.ndarray) -> np.ndarray:
@@ -731,6 +768,7 @@ def _read_curves(prim, time, xforms, curve_offset, file, origin) -> CurveBatch |
             f"no points at {when} (time-sampled only? render a frame)", **_where(prim, "points", file)
         )
     points = _points_array(points_value, prim, "points", file)
+    del points_value, counts_value  # USD's copies: a large groom's arrays are freed as read
     if counts.shape[0] == 0 and points.shape[0] == 0:
         return None
     if np.any(counts < 1):
@@ -760,28 +798,52 @@ def _read_curves(prim, time, xforms, curve_offset, file, origin) -> CurveBatch |
         )
 
     matrix = _relative(_finite_matrix(xforms, prim, file, time), origin)
-    widths = _read_widths(curves, prim, time, layout, basis, file)
-    radii = np.maximum(layout.expand(widths) * (0.5 * _length_scale(matrix)), 0.0)
-
-    n = counts.shape[0]
-    segments = layout.segments
-    segment_curve = np.repeat(np.arange(n), segments)
-    segment_offset = np.zeros(n, np.int64)
-    np.cumsum(segments[:-1], out=segment_offset[1:])
-    local = np.arange(segment_curve.shape[0]) - segment_offset[segment_curve]
+    # In place and freeing as it goes: the peak of a large groom's extraction is here.
+    radii = layout.expand(_read_widths(curves, prim, time, layout, basis, file))
+    radii *= 0.5 * _length_scale(matrix)
+    radii = np.maximum(radii, 0.0, out=radii).astype(np.float32)
+    world = _to_world(layout.expand(points), matrix)
+    del points
+    segments, point_offset, vstep = layout.segments, layout.point_offset, layout.vstep
+    del layout  # its per-point indices
+    segment_index, segment_item, segment_u0, segment_du = _segment_arrays(
+        segments, point_offset, vstep, curve_offset
+    )
     return CurveBatch(
         prim_path=str(prim.GetPath()),
         basis=basis,
-        points=_to_world(layout.expand(points), matrix),
-        radii=radii.astype(np.float32),
-        segment_index=(layout.point_offset[segment_curve] + local * layout.vstep).astype(np.uint32),
-        segment_item=(segment_curve + curve_offset).astype(np.int32),
-        segment_u0=(local / segments[segment_curve]).astype(np.float32),
-        segment_du=(1.0 / segments[segment_curve]).astype(np.float32),
+        points=world,
+        radii=radii,
+        segment_index=segment_index,
+        segment_item=segment_item,
+        segment_u0=segment_u0,
+        segment_du=segment_du,
         curve_offset=curve_offset,
-        curve_count=n,
-        curve_point_offset=layout.point_offset,
+        curve_count=counts.shape[0],
+        curve_point_offset=point_offset,
     )
+
+
+def _segment_arrays(segments, point_offset, vstep, curve_offset):
+    """Per segment: its first expanded point (uint32), curve (int32, global), and the
+    curve parameter range it covers (u0, du; float32)."""
+    n = segments.shape[0]
+    segment_curve = np.repeat(np.arange(n), segments)
+    segment_offset = np.zeros(n, np.int64)
+    np.cumsum(segments[:-1], out=segment_offset[1:])
+    local = np.arange(segment_curve.shape[0])
+    local -= segment_offset[segment_curve]
+    first = point_offset[segment_curve]
+    first += local * vstep
+    segment_index = first.astype(np.uint32)
+    del first
+    per_curve = segments[segment_curve]
+    segment_u0 = (local / per_curve).astype(np.float32)
+    del local
+    segment_du = (1.0 / per_curve).astype(np.float32)
+    del per_curve
+    segment_curve += curve_offset
+    return segment_index, segment_curve.astype(np.int32), segment_u0, segment_du
 
 
 def _read_widths(curves, prim, time, layout: _CurveLayout, basis, file) -> np.ndarray:
