@@ -72,6 +72,7 @@ RTC_CURVE_FLAG_NEIGHBOR_RIGHT = 1 << 1
 
 RTC_BUILD_QUALITY = {"low": 0, "medium": 1, "high": 2}
 
+RTC_SCENE_FLAG_COMPACT = 1 << 1
 RTC_SCENE_FLAG_ROBUST = 1 << 2
 RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS = 1 << 3
 
@@ -539,6 +540,10 @@ class _Bvh:
         self.table = np.zeros((0, GT_COLUMNS), np.int64)
 
 
+# Scene flags every BVH of an EmbreeScene shares (the filter flag is per BVH).
+_KEPT_FLAGS = RTC_SCENE_FLAG_ROBUST | RTC_SCENE_FLAG_COMPACT
+
+
 class EmbreeScene:
     """Curves and triangle meshes in Embree, built once per :meth:`commit`.
 
@@ -561,7 +566,14 @@ class EmbreeScene:
     were added (``GT_SEGMENT_OFFSET`` + primID; reported by camera hits as ``segment``).
     """
 
-    def __init__(self, *, build_quality: str = "medium", robust: bool = False, shadow_ribbons: bool = False):
+    def __init__(
+        self,
+        *,
+        build_quality: str = "medium",
+        robust: bool = False,
+        shadow_ribbons: bool = False,
+        compact: bool = False,
+    ):
         if build_quality not in RTC_BUILD_QUALITY:
             raise ValueError(f"build_quality must be one of {sorted(RTC_BUILD_QUALITY)}")
         self._lib = library()
@@ -571,11 +583,15 @@ class EmbreeScene:
         flags = RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS
         if robust:
             flags |= RTC_SCENE_FLAG_ROBUST
+        if compact:
+            # Leaves that index the shared control points instead of copying them: a curve
+            # BVH of ~40 bytes per segment instead of ~115 (docs/scale.md), same hits.
+            flags |= RTC_SCENE_FLAG_COMPACT
         quality = RTC_BUILD_QUALITY[build_quality]
         self._build_flags, self._build_quality = flags, quality
         self._main = _Bvh(self._lib, self._device, flags, quality)
         self._ribbons = _Bvh(self._lib, self._device, flags, quality) if shadow_ribbons else None
-        self._meshes = _Bvh(self._lib, self._device, flags & RTC_SCENE_FLAG_ROBUST, quality)
+        self._meshes = _Bvh(self._lib, self._device, flags & _KEPT_FLAGS, quality)
         self._n_segments = 0
         self._committed = False
 
@@ -764,7 +780,7 @@ class EmbreeScene:
         self._require_open()
         if self._ribbons is not None:
             return
-        flags = RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS | (self._build_flags & RTC_SCENE_FLAG_ROBUST)
+        flags = RTC_SCENE_FLAG_FILTER_FUNCTION_IN_ARGUMENTS | (self._build_flags & _KEPT_FLAGS)
         self._ribbons = _Bvh(self._lib, self._device, flags, self._build_quality)
         for geom_id in sorted(self._main.geometries):
             self._mirror_in_ribbons(geom_id)

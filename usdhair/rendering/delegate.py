@@ -8,7 +8,25 @@ per-triangle colors without knowing about geometries.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
+
+# Curve segments above which the Embree BVHs are built compact (leaves index the control
+# points instead of copying them: ~40 bytes a segment instead of ~115, no slower to trace;
+# docs/scale.md). Below it the BVH layout is the one every image so far was rendered with:
+# the compact one finds the same crossings in another order, so shadow sums differ in float
+# rounding. USDHAIR_EMBREE_COMPACT=1 or 0 forces either layout.
+COMPACT_SEGMENTS = 1 << 22
+COMPACT_ENV = "USDHAIR_EMBREE_COMPACT"
+
+
+def compact_bvh(n_segments: int) -> bool:
+    """Whether a scene of ``n_segments`` curve segments gets compact BVHs."""
+    forced = os.environ.get(COMPACT_ENV, "").strip()
+    if forced in ("0", "1"):
+        return forced == "1"
+    return n_segments > COMPACT_SEGMENTS
 
 
 class RenderDelegate:
@@ -24,7 +42,8 @@ class RenderDelegate:
         from usdhair.embree.binding import EmbreeScene
 
         self.close()
-        self.embree = EmbreeScene(shadow_ribbons=self.shadow_ribbons)
+        n_segments = sum(len(batch.segment_index) for batch in scene.curves)
+        self.embree = EmbreeScene(shadow_ribbons=self.shadow_ribbons, compact=compact_bvh(n_segments))
         self._curve_geometry = {}
         for batch in scene.curves:
             if len(batch.segment_index) == 0:

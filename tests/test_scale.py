@@ -1,0 +1,142 @@
+"""Large grooms: the extraction's memory, the chunked transform and the compact BVH
+(docs/scale.md). Each check runs at a small scale; bench/bench_scale.py measures big ones."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+import usdhair  # noqa: F401  (registers the schema first)
+from usdhair.embree import binding as E
+from usdhair.embree import trace
+from usdhair.rendering import delegate as delegate_mod
+from usdhair.usd import scene as S
+
+
+def _reference_layout(counts, basis, wrap):
+    """``a``, ``b``, ``w`` per expanded point, one curve at a time (the definition)."""
+    order, vstep = (2, 1) if basis == "linear" else (4, 3 if basis == "bezier" else 1)
+    periodic = wrap == "periodic"
+    pinned = wrap == "pinned" and basis in ("bspline", "catmullRom")
+    a, b, w = [], [], []
+    start = 0
+    for count in counts:
+        count = int(count)
+        if periodic:
+            local = [k % count for k in range(count + order - vstep)]
+            other, weight = local, [0.0] * len(local)
+        elif pinned:
+            local = [min(max(k - 1, 0), count - 1) for k in range(count + 2)]
+            other = [1] + local[1:-1] + [count - 2]
+            weight = [1.0] + [0.0] * count + [1.0]
+        else:
+            local = other = list(range(count))
+            weight = [0.0] * count
+        a += [start + i for i in local]
+        b += [start + i for i in other]
+        w += weight
+        start += count
+    return np.array(a), np.array(b), np.array(w, np.float32)
+
+
+@pytest.mark.parametrize(
+    "basis,wrap",
+    [
+        ("linear", "nonperiodic"),
+        ("linear", "periodic"),
+        ("bezier", "nonperiodic"),
+        ("bspline", "nonperiodic"),
+        ("bspline", "pinned"),
+        ("bspline", "periodic"),
+        ("catmullRom", "pinned"),
+        ("bezier", "pinned"),  # pinned means nothing for bezier: no phantoms
+    ],
+)
+def test_curve_layout_matches_its_definition(basis, wrap):
+    counts = np.random.default_rng(3).integers(4, 12, size=57).astype(np.int64)
+    if basis == "bezier":
+        counts = 3 * (counts // 3) + (0 if wrap == "periodic" else 1)
+    layout = S._curve_layout(counts, basis, wrap)
+    a, b, w = _reference_layout(counts, basis, wrap)
+    np.testing.assert_array_equal(layout.a, a)
+    np.testing.assert_array_equal(layout.b[w != 0], b[w != 0])  # b is only read there
+    np.testing.assert_array_equal(layout.w, w)
+    assert layout.point_offset[-1] == len(a)
+
+
+def test_chunked_transform_equals_the_whole_array(monkeypatch):
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(10_007, 3)).astype(np.float32) * 40.0
+    matrix = np.eye(4)
+    matrix[:3, :3] = rng.normal(size=(3, 3))
+    matrix[:3, 3] = [1e6, -2.5e5, 3.0]
+    whole = (points.astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]).astype(np.float32)
+    for chunk in (1, 1000, 4096, 1 << 20):
+        monkeypatch.setattr(S, "WORLD_CHUNK", chunk)
+        np.testing.assert_array_equal(S._to_world(points, matrix), whole)
+
+
+def test_extraction_peak_memory_per_control_point(tmp_path):
+    """Extracting a pinned B-spline groom peaks at a bounded multiple of what it keeps
+    (~31 bytes per control point; 124 bytes before the layout and transform were reworked)."""
+    from usdhair import groom
+
+    from pxr import Usd
+
+    stage = groom.build_groom_stage("curly", strands=3000, seed=0)
+    S.extract_scene(stage, Usd.TimeCode.Default())  # warm any caches outside the measure
+    tracemalloc.start()
+    try:
+        scene = S.extract_scene(stage, Usd.TimeCode.Default())
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    points = sum(batch.points.shape[0] for batch in scene.curves)
+    assert peak / points < 90, f"{peak / points:.0f} bytes per control point"
+
+
+def test_compact_bvh_is_chosen_by_size_and_environment(monkeypatch):
+    monkeypatch.delenv(delegate_mod.COMPACT_ENV, raising=False)
+    assert not delegate_mod.compact_bvh(1000)
+    assert delegate_mod.compact_bvh(delegate_mod.COMPACT_SEGMENTS + 1)
+    monkeypatch.setenv(delegate_mod.COMPACT_ENV, "1")
+    assert delegate_mod.compact_bvh(10)
+    monkeypatch.setenv(delegate_mod.COMPACT_ENV, "0")
+    assert not delegate_mod.compact_bvh(10**9)
+
+
+def _scene_of(batch, compact):
+    scene = E.EmbreeScene(compact=compact)
+    scene.add_curves(batch.points, batch.radii, batch.segment_index, batch.basis, "round", batch.segment_item)
+    scene.commit()
+    return scene
+
+
+def test_compact_bvh_finds_the_same_closest_hits():
+    from usdhair import groom
+
+    from pxr import Usd
+
+    stage = groom.build_groom_stage("curly", strands=400, seed=1)
+    batch = S.extract_scene(stage, Usd.TimeCode.Default()).curves[0]
+    rng = np.random.default_rng(2)
+    centre = batch.points.mean(axis=0)
+    span = float(np.ptp(batch.points, axis=0).max())
+    targets = centre + rng.uniform(-0.5, 0.5, size=(20_000, 3)) * span
+    origins = (centre + np.array([0.0, 0.0, 3.0 * span])).astype(np.float32)
+    origins = np.repeat(origins[None], len(targets), axis=0)
+    directions = targets - origins
+    directions = (directions / np.linalg.norm(directions, axis=1, keepdims=True)).astype(np.float32)
+    hits = {}
+    for compact in (False, True):
+        scene = _scene_of(batch, compact)
+        hits[compact] = trace.trace_primary(scene, origins, directions)
+        scene.close()
+    plain, compact = hits[False], hits[True]
+    assert (plain.kind == trace.KIND_HAIR).sum() > 1000
+    same = plain.segment == compact.segment
+    assert same.mean() > 0.999  # a tie between overlapping fibers may go either way
+    np.testing.assert_array_equal(plain.kind, compact.kind)
+    np.testing.assert_allclose(plain.t[same], compact.t[same], rtol=1e-5)
