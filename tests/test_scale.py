@@ -140,3 +140,76 @@ def test_compact_bvh_finds_the_same_closest_hits():
     assert same.mean() > 0.999  # a tie between overlapping fibers may go either way
     np.testing.assert_array_equal(plain.kind, compact.kind)
     np.testing.assert_allclose(plain.t[same], compact.t[same], rtol=1e-5)
+
+
+def test_extracted_vertices_are_read_by_embree_in_place():
+    """An extracted batch's points and radii are views of one (N, 4) array that Embree
+    shares (no copy of the control points); the index and item arrays are shared too."""
+    from usdhair import groom
+
+    from pxr import Usd
+
+    stage = groom.build_groom_stage("curly", strands=50, seed=0)
+    batch = S.extract_scene(stage, Usd.TimeCode.Default()).curves[0]
+    vertices = E.interleaved_vertices(batch.points, batch.radii)
+    assert vertices is not None and vertices.shape == (batch.points.shape[0], 4)
+    scene = _scene_of(batch, compact=False)
+    row = scene.geometry_table[0]
+    assert row[E.GT_VERTEX_PTR] == vertices.ctypes.data
+    assert row[E.GT_INDEX_PTR] == batch.segment_index.ctypes.data
+    assert row[E.GT_ITEM_PTR] == batch.segment_item.ctypes.data
+    scene.close()
+    # Separate arrays (or strided copies) are still copied into Embree's own buffer.
+    assert E.interleaved_vertices(batch.points.copy(), batch.radii.copy()) is None
+
+
+def test_shared_and_copied_vertices_give_the_same_hits_and_updates():
+    from usdhair import groom
+
+    from pxr import Usd
+
+    stage = groom.build_groom_stage("curly", strands=300, seed=4)
+    batch = S.extract_scene(stage, Usd.TimeCode.Default()).curves[0]
+    rng = np.random.default_rng(7)
+    lo, hi = batch.points.min(axis=0), batch.points.max(axis=0)
+    origins = rng.uniform(lo, hi, size=(5000, 3)).astype(np.float32)
+    directions = rng.normal(size=(5000, 3))
+    directions = (directions / np.linalg.norm(directions, axis=1, keepdims=True)).astype(np.float32)
+    shared = E.EmbreeScene(shadow_ribbons=True)
+    shared.add_curves(
+        batch.points, batch.radii, batch.segment_index, batch.basis, "round", batch.segment_item
+    )
+    copied = E.EmbreeScene(shadow_ribbons=True)
+    copied.add_curves(
+        batch.points.copy(), batch.radii.copy(), batch.segment_index, batch.basis, "round", batch.segment_item
+    )
+    for scene in (shared, copied):
+        scene.commit()
+    first = [trace.trace_primary(scene, origins, directions) for scene in (shared, copied)]
+    for a, b in zip(*first):
+        np.testing.assert_array_equal(a, b)
+    # Moved points: an interleaved array is read in place, a plain one copied; the
+    # arrays the shared scene read before are left as they were.
+    before = batch.points.copy()
+    moved = np.empty((batch.points.shape[0], 4), np.float32)
+    moved[:, :3] = batch.points + np.float32(0.01)
+    moved[:, 3] = batch.radii
+    shared.update_curves(0, moved[:, :3], moved[:, 3])
+    assert shared.geometry_table[0, E.GT_VERTEX_PTR] == moved.ctypes.data
+    assert shared.shadow_geometry_table[0, E.GT_VERTEX_PTR] == moved.ctypes.data
+    copied.update_curves(0, moved[:, :3].copy(), moved[:, 3].copy())
+    for scene in (shared, copied):
+        scene.commit()
+    np.testing.assert_array_equal(batch.points, before)
+    second = [trace.trace_primary(scene, origins, directions) for scene in (shared, copied)]
+    for a, b in zip(*second):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(first[0].t, second[0].t)
+    shared.update_curves(0, moved[:, :3].copy(), moved[:, 3].copy())  # shared, given a plain array
+    assert shared.geometry_table[0, E.GT_VERTEX_PTR] != moved.ctypes.data
+    shared.commit()
+    third = trace.trace_primary(shared, origins, directions)
+    for a, b in zip(third, second[1]):
+        np.testing.assert_array_equal(a, b)
+    shared.close()
+    copied.close()

@@ -432,15 +432,61 @@ def aligned_empty(nbytes: int, alignment: int = STRUCT_ALIGNMENT) -> np.ndarray:
 class _Geometry:
     """What a BVH keeps per attached geometry (Embree buffers stay Embree's)."""
 
-    def __init__(self, handle, kind, vertex_view, index_view, item, basis=-1, shape=-1, flags_view=None):
+    def __init__(
+        self,
+        handle,
+        kind,
+        vertex_view,
+        index_view,
+        item,
+        basis=-1,
+        shape=-1,
+        flags_view=None,
+        shared_vertices=False,
+    ):
         self.handle = handle
         self.flags_view = flags_view  # linear curves: Embree's neighbour flags buffer
         self.kind = kind
-        self.vertex_view = vertex_view  # numpy view onto Embree's vertex buffer
-        self.index_view = index_view  # numpy view onto Embree's index buffer
-        self.item = item  # our int32 copy, read by the kernels through its address
+        # Embree's vertex buffer, or the caller's interleaved array it reads in place
+        # (shared_vertices); curves' index buffer and item array are the caller's, kept
+        # alive here (the kernels read them through their addresses).
+        self.vertex_view = vertex_view
+        self.index_view = index_view
+        self.item = item
+        self.shared_vertices = shared_vertices
         self.basis = basis
         self.shape = shape
+
+
+def interleaved_vertices(points, radii):
+    """The (N, 4) float32 array that ``points`` (its first three columns) and ``radii``
+    (its last) are views of, which Embree can read in place; else None (they are copied)."""
+    base = getattr(points, "base", None)
+    if not (
+        isinstance(points, np.ndarray)
+        and isinstance(radii, np.ndarray)
+        and isinstance(base, np.ndarray)
+        and radii.base is base
+        and base.dtype == np.float32
+        and base.ndim == 2
+        and base.shape[1] == 4
+        and base.flags.c_contiguous
+        and base.ctypes.data % STRUCT_ALIGNMENT == 0
+    ):
+        return None
+    n = base.shape[0]
+    if (
+        points.shape != (n, 3)
+        or radii.shape != (n,)
+        or points.dtype != np.float32
+        or radii.dtype != np.float32
+    ):
+        return None
+    if points.ctypes.data != base.ctypes.data or radii.ctypes.data != base.ctypes.data + 12:
+        return None
+    if points.strides != (16, 4) or radii.strides != (16,):
+        return None
+    return base
 
 
 def _as_array(value, dtype, shape, name):
@@ -668,6 +714,11 @@ class EmbreeScene:
         return self._n_segments
 
     @property
+    def compact(self) -> bool:
+        """True when the BVHs are compact (leaves index the control points)."""
+        return bool(self._build_flags & RTC_SCENE_FLAG_COMPACT)
+
+    @property
     def committed(self) -> bool:
         """True when the BVHs reflect every geometry change."""
         return self._committed
@@ -693,10 +744,12 @@ class EmbreeScene:
         if shape not in SHAPE_CODES:
             raise ValueError(f"shape must be one of {sorted(SHAPE_CODES)}, got {shape!r}")
         basis_code, shape_code = BASIS_CODES[basis], SHAPE_CODES[shape]
-        points = _as_array(points, np.float32, (None, 3), "points")
-        radii = _as_array(radii, np.float32, (points.shape[0],), "radii")
+        shared = interleaved_vertices(points, radii)
+        if shared is None:
+            points = _as_array(points, np.float32, (None, 3), "points")
+            radii = _as_array(radii, np.float32, (points.shape[0],), "radii")
         segment_index = _as_array(segment_index, np.uint32, (None,), "segment_index")
-        segment_item = _as_array(segment_item, np.int32, (segment_index.shape[0],), "segment_item").copy()
+        segment_item = _as_array(segment_item, np.int32, (segment_index.shape[0],), "segment_item")
         n_points, n_segments = points.shape[0], segment_index.shape[0]
         span = CONTROL_POINTS_PER_SEGMENT[basis_code]
         if n_segments and int(segment_index.max()) + span > n_points:
@@ -708,13 +761,20 @@ class EmbreeScene:
 
         main = self._main
         handle = main.new_geometry(_CURVE_GEOMETRY_TYPES[(basis_code, shape_code)])
-        vertices = main.new_buffer(
-            handle, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT4, np.float32, (n_points, 4)
-        )
-        vertices[:, :3] = points
-        vertices[:, 3] = radii
-        indices = main.new_buffer(handle, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT, np.uint32, (n_segments,))
-        indices[:] = segment_index
+        if shared is not None:
+            vertices = shared
+            main.share_buffer(handle, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT4, vertices)
+        else:
+            vertices = main.new_buffer(
+                handle, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT4, np.float32, (n_points, 4)
+            )
+            vertices[:, :3] = points
+            vertices[:, 3] = radii
+        if n_segments:
+            indices = segment_index
+            main.share_buffer(handle, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT, indices)
+        else:  # Embree refuses an empty shared buffer
+            indices = main.new_buffer(handle, RTC_BUFFER_TYPE_INDEX, RTC_FORMAT_UINT, np.uint32, (0,))
         flags = None
         if basis_code == BASIS_LINEAR:
             flags = main.new_buffer(handle, RTC_BUFFER_TYPE_FLAGS, RTC_FORMAT_UCHAR, np.uint8, (n_segments,))
@@ -725,7 +785,15 @@ class EmbreeScene:
         self._n_segments += n_segments
         geom_id = main.attach(
             _Geometry(
-                handle, GEOM_KIND_CURVES, vertices, indices, segment_item, basis_code, shape_code, flags
+                handle,
+                GEOM_KIND_CURVES,
+                vertices,
+                indices,
+                segment_item,
+                basis_code,
+                shape_code,
+                flags,
+                shared_vertices=shared is not None,
             ),
             n_segments,
             max_radius,
@@ -757,6 +825,7 @@ class EmbreeScene:
                 source.basis,
                 SHAPE_FLAT,
                 source.flags_view,
+                shared_vertices=source.shared_vertices,
             )
         else:
             copy = ribbons.new_geometry(RTC_GEOMETRY_TYPE_TRIANGLE)
@@ -831,14 +900,30 @@ class EmbreeScene:
         if geometry is None or geometry.kind != GEOM_KIND_CURVES:
             raise ValueError(f"geometry {geom_id} is not a curve geometry of this scene")
         n_points = geometry.vertex_view.shape[0]
-        points = _as_array(points, np.float32, (n_points, 3), "points")
-        radii = _as_array(radii, np.float32, (n_points,), "radii")
-        geometry.vertex_view[:, :3] = points
-        geometry.vertex_view[:, 3] = radii
+        shared = interleaved_vertices(points, radii)
+        if shared is None or shared.shape[0] != n_points:
+            points = _as_array(points, np.float32, (n_points, 3), "points")
+            radii = _as_array(radii, np.float32, (n_points,), "radii")
+            shared = None
+        replaced = None  # a shared geometry reads the new array; the caller's old one is left alone
+        if shared is not None and geometry.shared_vertices:
+            replaced = shared
+        elif geometry.shared_vertices:
+            replaced = np.empty((n_points, 4), np.float32)
+        if replaced is None:
+            geometry.vertex_view[:, :3] = points
+            geometry.vertex_view[:, 3] = radii
+        elif replaced is not shared:
+            replaced[:, :3] = points
+            replaced[:, 3] = radii
         max_radius = float(np.max(radii, initial=0.0, where=np.isfinite(radii)))
         for bvh in (self._main, self._ribbons):
             if bvh is not None:
                 handle = bvh.geometries[geom_id].handle
+                if replaced is not None:
+                    bvh.share_buffer(handle, RTC_BUFFER_TYPE_VERTEX, RTC_FORMAT_FLOAT4, replaced)
+                    bvh.geometries[geom_id].vertex_view = replaced
+                    bvh.table[geom_id, GT_VERTEX_PTR] = replaced.ctypes.data
                 self._lib.rtcUpdateGeometryBuffer(handle, RTC_BUFFER_TYPE_VERTEX, 0)
                 self._lib.rtcCommitGeometry(handle)
                 bvh.set_max_radius(geom_id, max_radius)

@@ -88,6 +88,8 @@ class CurveBatch:
         basis: ``'linear'`` | ``'bezier'`` | ``'bspline'`` | ``'catmullRom'``.
         points: (N, 3) float32 world-space control points, expanded for the wrap mode.
         radii: (N,) float32 world-space radius (width / 2) at each expanded point.
+            Extracted, both are views of one (N, 4) array (x, y, z, r), which Embree
+            reads in place (``binding.interleaved_vertices``): do not modify them.
         segment_index: (S,) uint32 index into ``points`` of each segment's first control
             point (the segment uses 2 points for linear, 4 for cubic).
         segment_item: (S,) int32 global curve index (across all batches) of each segment.
@@ -491,9 +493,9 @@ def _matrix(xforms, prim) -> np.ndarray:
 WORLD_CHUNK = 1 << 16
 
 
-def _to_world(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """``points`` through ``matrix`` in float64, rounded to float32, chunk by chunk."""
-    out = np.empty(points.shape, np.float32)
+def _to_world(points: np.ndarray, matrix: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``points`` through ``matrix`` in float64, rounded to float32 (into ``out``), chunk by chunk."""
+    out = np.empty(points.shape, np.float32) if out is None else out
     linear, offset = matrix[:3, :3].T, matrix[:3, 3]
     for start in range(0, points.shape[0], WORLD_CHUNK):
         chunk = slice(start, start + WORLD_CHUNK)
@@ -799,10 +801,13 @@ def _read_curves(prim, time, xforms, curve_offset, file, origin) -> CurveBatch |
 
     matrix = _relative(_finite_matrix(xforms, prim, file, time), origin)
     # In place and freeing as it goes: the peak of a large groom's extraction is here.
+    # Points and radii are views of one (N, 4) array, the layout Embree reads in place.
     radii = layout.expand(_read_widths(curves, prim, time, layout, basis, file))
     radii *= 0.5 * _length_scale(matrix)
-    radii = np.maximum(radii, 0.0, out=radii).astype(np.float32)
-    world = _to_world(layout.expand(points), matrix)
+    vertices = np.empty((radii.shape[0], 4), np.float32)
+    vertices[:, 3] = np.maximum(radii, 0.0, out=radii)
+    del radii
+    _to_world(layout.expand(points), matrix, out=vertices[:, :3])
     del points
     segments, point_offset, vstep = layout.segments, layout.point_offset, layout.vstep
     del layout  # its per-point indices
@@ -812,8 +817,8 @@ def _read_curves(prim, time, xforms, curve_offset, file, origin) -> CurveBatch |
     return CurveBatch(
         prim_path=str(prim.GetPath()),
         basis=basis,
-        points=world,
-        radii=radii,
+        points=vertices[:, :3],
+        radii=vertices[:, 3],
         segment_index=segment_index,
         segment_item=segment_item,
         segment_u0=segment_u0,
