@@ -213,3 +213,19 @@ def test_shared_and_copied_vertices_give_the_same_hits_and_updates():
         np.testing.assert_array_equal(a, b)
     shared.close()
     copied.close()
+
+
+def test_unique_rows_agrees_with_numpy():
+    from usdhair.shading import dual
+
+    rng = np.random.default_rng(9)
+    uniform = np.repeat(rng.normal(size=(1, 7)), 500, axis=0)
+    mixed = rng.integers(0, 3, size=(500, 7)).astype(np.float64)
+    signed = np.zeros((4, 2))
+    signed[2, 1] = -0.0
+    for keys in (uniform, mixed, signed, uniform[:1]):
+        got = dual.unique_rows(keys)
+        want = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1].reshape(-1))
+        np.testing.assert_array_equal(got[2], want[2])

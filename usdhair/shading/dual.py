@@ -134,6 +134,18 @@ def _weighted_kmeans(points, weights, k):
     return label
 
 
+def unique_rows(keys):
+    """``np.unique(keys, axis=0, return_inverse=True, return_counts=True)``, at once when
+    every row is bitwise the first (a groom of one look: sorting 1 M rows took seconds)."""
+    keys = np.ascontiguousarray(keys)
+    if len(keys) and keys.ndim == 2:
+        words = keys.view(np.uint8).reshape(len(keys), -1)
+        if np.array_equal(words, np.broadcast_to(words[0], words.shape)):
+            return keys[:1].copy(), np.zeros(len(keys), np.intp), np.array([len(keys)])
+    unique, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    return unique, inverse.reshape(-1), counts
+
+
 def assign_sets(ms_single, ms, max_sets=64):
     """One table set per distinct multiple-scattering set of the scene.
 
@@ -159,8 +171,7 @@ def assign_sets(ms_single, ms, max_sets=64):
     keys = np.concatenate(
         [ms_single[enabled], ms[enabled, L.MS_BACKWARD_DENSITY : L.MS_BACKWARD_DENSITY + 1]], axis=1
     )
-    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    unique, inverse, _ = unique_rows(keys)
     if len(unique) > max_sets:
         cells, cell_of_key, counts = np.unique(
             np.round(_features(unique)), axis=0, return_inverse=True, return_counts=True

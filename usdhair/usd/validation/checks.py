@@ -401,6 +401,7 @@ def _forward_fraction(row_bytes: bytes, db: float) -> float:
 def check_dual_fidelity(check: Check, prim: Usd.Prim, times: TimeSelection) -> list[Finding]:
     """A multiple-scattering set whose normalized function sends most energy backward, where
     dual scattering under-estimates the multiple scattering several times over."""
+    from usdhair.shading import dual
     from usdhair.shading import layout as L
     from usdhair.usd import params as params_mod
 
@@ -427,7 +428,7 @@ def check_dual_fidelity(check: Check, prim: Usd.Prim, times: TimeSelection) -> l
             ],
             axis=1,
         )
-        unique, curves = np.unique(keys, axis=0, return_counts=True)
+        unique, _, curves = dual.unique_rows(keys)
         worst, affected = 1.0, 0
         for key, n in zip(unique, curves):
             af = _forward_fraction(np.ascontiguousarray(key[:-1]).tobytes(), float(key[-1]))
