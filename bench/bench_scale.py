@@ -5,15 +5,17 @@ kept in ``--dir`` and reused) and renders it at 640x480 in a fresh process (so t
 resident memory is that render's alone), timing the phases: sync (validation and
 extraction), bvh (the camera BVH and the ribbon BVH for shadow rays), tables (shading
 tables, lights, shadow method; the ribbon BVH's build is moved from here to bvh) and
-render (the sample passes, the photon map of ``--ms photons`` included).
+render (the sample passes, the photon map of ``--ms photons`` included; its share is
+printed apart).
 
     .venv/bin/python bench/bench_scale.py                               # 50k and 200k strands
     .venv/bin/python bench/bench_scale.py --strands 1000000 --ms dual
     .venv/bin/python bench/bench_scale.py --strands 200000 --ms photons dual
 
 Prints a Markdown table (docs/scale.md): strands, control points, segments, peak RSS,
-seconds per phase, BVH seconds per million segments (both BVHs together) and strands per
-GiB of peak memory. ``USDHAIR_EMBREE_COMPACT`` (0/1) is passed through to the render.
+seconds per phase, BVH seconds per million segments (both BVHs together; in brackets the
+CPU seconds of all threads, which a loaded machine inflates less) and strands per GiB of
+peak memory. ``USDHAIR_EMBREE_COMPACT`` (0/1) is passed through to the render.
 The machine is shared: the load average at the start of each render is printed with it.
 """
 
@@ -52,19 +54,26 @@ def render_child(stage_path: str, ms: str, spp: int, width: int, height: int, sh
     """Render once in this process and return the measurements (run by ``--child``)."""
     import usdhair  # noqa: F401  (registers the schema first)
     from usdhair.embree import binding
+    from usdhair.rendering.delegate import RenderDelegate
     from usdhair.rendering.options import RenderOptions
     from usdhair.rendering.session import RenderSession
     from usdhair.usd.scene import open_stage
 
     ribbons = {"seconds": 0.0}
-    enable = binding.EmbreeScene.enable_shadow_ribbons
+    bvh_cpu = {"seconds": 0.0}  # CPU seconds of every thread: less at the mercy of the load
 
-    def timed_enable(scene):
-        started = time.perf_counter()
-        enable(scene)
-        ribbons["seconds"] += time.perf_counter() - started
+    def timed(method, wall=None):
+        def run(self, *args):
+            started, cpu = time.perf_counter(), time.process_time()
+            method(self, *args)
+            bvh_cpu["seconds"] += time.process_time() - cpu
+            if wall is not None:
+                wall["seconds"] += time.perf_counter() - started
 
-    binding.EmbreeScene.enable_shadow_ribbons = timed_enable
+        return run
+
+    binding.EmbreeScene.enable_shadow_ribbons = timed(binding.EmbreeScene.enable_shadow_ribbons, ribbons)
+    RenderDelegate.populate = timed(RenderDelegate.populate)
     options = RenderOptions(spp=spp, resolution=(width, height), ms=ms, shadows=shadows)
     started = time.perf_counter()
     with RenderSession(open_stage(stage_path), options) as session:
@@ -83,6 +92,7 @@ def render_child(stage_path: str, ms: str, spp: int, width: int, height: int, sh
         "compact": compact,
         "phases": phases,
         "ribbon_seconds": ribbons["seconds"],
+        "bvh_cpu_seconds": bvh_cpu["seconds"],
         "seconds": time.perf_counter() - started,
         "peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0,
     }
@@ -110,10 +120,12 @@ def measure(stage: pathlib.Path, ms: str, args) -> dict:
 def row(ms: str, m: dict, load: float) -> str:
     p, peak = m["phases"], m["peak_rss"] / GIB
     bvh_per_m = p["bvh"] / (m["segments"] / 1e6)
+    cpu_per_m = m.get("bvh_cpu_seconds", float("nan")) / (m["segments"] / 1e6)
     return (
         f"| {m['strands']:,} | {m['points'] / 1e6:.1f} M | {m['segments'] / 1e6:.1f} M | {ms} | "
         f"{'yes' if m['compact'] else 'no'} | {peak:.2f} | {p.get('sync', 0):.1f} | {p['bvh']:.1f} | "
-        f"{p.get('tables', 0):.1f} | {p.get('render', 0):.1f} | {bvh_per_m:.2f} | "
+        f"{p.get('tables', 0):.1f} | {p.get('render', 0):.1f} | {p.get('ms_photon_map', 0):.1f} | "
+        f"{bvh_per_m:.2f} ({cpu_per_m:.2f} CPU) | "
         f"{m['strands'] / peak:,.0f} | {load:.1f} |"
     )
 
@@ -135,9 +147,9 @@ def main(argv=None) -> int:
         return 0
     print(
         "| Strands | CVs | Segments | --ms | Compact BVH | Peak RSS (GiB) | Sync (s) | BVH (s) | "
-        "Tables (s) | Render (s) | BVH s / M segments | Strands per GiB | Load |"
+        "Tables (s) | Render (s) | of which photon map (s) | BVH s / M segments (CPU s) | Strands per GiB | Load |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for strands in args.strands:
         stage = groom_path(args.dir, strands)
         for ms in args.ms:
