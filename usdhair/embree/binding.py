@@ -517,6 +517,15 @@ def interleaved_vertices(points, radii):
     return base
 
 
+def flat_control_points(points, radii) -> np.ndarray:
+    """The (4 N,) float32 x, y, z, r buffer the curve kernels read: a view of the
+    interleaved array when ``points`` and ``radii`` are its views (no copy), else a copy."""
+    shared = interleaved_vertices(points, radii)
+    if shared is not None:
+        return shared.reshape(-1)
+    return np.ascontiguousarray(np.column_stack([points, radii]).astype(np.float32).ravel())
+
+
 def _as_array(value, dtype, shape, name):
     array = np.ascontiguousarray(value, dtype=dtype)
     if array.ndim != len(shape) or any(want not in (None, got) for want, got in zip(shape, array.shape)):

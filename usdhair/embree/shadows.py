@@ -207,7 +207,7 @@ class CurveKnots(NamedTuple):
 
 
 def _flat_vertices(batch):
-    return np.ascontiguousarray(np.column_stack([batch.points, batch.radii]).astype(np.float32).ravel())
+    return embree_mod.flat_control_points(batch.points, batch.radii)
 
 
 def _traced_batches(scene):

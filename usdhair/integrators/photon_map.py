@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from usdhair.embree.binding import BASIS_CODES, BASIS_LINEAR
+from usdhair.embree.binding import BASIS_CODES, BASIS_LINEAR, flat_control_points
 from usdhair.embree.trace import eval_segment
 from usdhair.integrators import photons
 from usdhair.rendering import lights as lights_mod
@@ -43,6 +43,7 @@ ALONG_LIGHT_REFINE = (
 LOOKUP_PHOTONS = 16  # records drawn per query
 MIN_COS = 0.05  # floor of cos θp: a photon grazing its fiber would weigh without bound
 AREA_SAMPLES = 4  # points per voxel length of a curve segment when the hair area is binned
+BOUNDS_CHUNK = 1 << 16  # points projected at a time when the grid's bounds are found
 MAP_SEED_PASS = -1  # the map's photons are keyed as pass -1 of the render's seed
 
 
@@ -136,9 +137,10 @@ def _grid(scene, cells, toward=None):
     for batch in scene.curves:
         if len(batch.points):
             r = float(batch.radii.max()) if len(batch.radii) else 0.0
-            q = batch.points.astype(np.float64) @ axes.T
-            lo = np.minimum(lo, q.min(axis=0) - r)
-            hi = np.maximum(hi, q.max(axis=0) + r)
+            for first in range(0, len(batch.points), BOUNDS_CHUNK):  # no copy of every point
+                q = batch.points[first : first + BOUNDS_CHUNK].astype(np.float64) @ axes.T
+                lo = np.minimum(lo, q.min(axis=0) - r)
+                hi = np.maximum(hi, q.max(axis=0) + r)
     extent = float(np.max(hi - lo)) if np.all(np.isfinite(lo)) else 0.0
     if not extent > 0.0:
         return None
@@ -156,9 +158,7 @@ def hair_area(scene, grid, dims):
     for batch in scene.curves:
         if len(batch.segment_index) == 0:
             continue
-        vertices = np.ascontiguousarray(
-            np.concatenate([batch.points, batch.radii[:, None]], axis=1).astype(np.float32).ravel()
-        )
+        vertices = flat_control_points(batch.points, batch.radii)  # in place when it can be
         basis = BASIS_CODES.get(batch.basis, BASIS_LINEAR)
         _area_kernel(vertices, batch.segment_index.astype(np.int64), basis, grid, dims, area)
     return area
