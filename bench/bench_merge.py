@@ -19,17 +19,7 @@ import time
 import numpy as np
 
 from usdhair.pipeline import tiles
-
-COMPONENTS = (
-    "specular",
-    "transmission",
-    "subspecular",
-    "glints",
-    "volumeDiffuse",
-    "volumeTransmission",
-    "residual",
-    "diffuse",
-)
+from usdhair.rendering.film import COMPONENTS
 
 
 def numpy_merge(width, height, pieces):
