@@ -37,8 +37,6 @@ from usdhair.shading.artist import GLINT_SEED
 from usdhair.shading.interface import ShadingPoints
 from usdhair.shading.models import MODELS
 
-_DUAL_INDEX = next(i for i, m in enumerate(MODELS) if m.name == "dual")
-
 
 def _cos_theta(wi, tangent):
     """cos θi = |ωi × u|, the longitudinal cosine of the hair measure (docs/model.md).
@@ -208,27 +206,26 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
     light toward the camera per strand knot (``knot_radiance``; its knots computed under
     the one-time phase ``ms_knot_cache``), kept on ``prepared`` while the map, the shading
     table and the camera are the ones it was made for."""
+    from usdhair.integrators.final_gather import DUAL_INDEX
     from usdhair.integrators.knot_radiance import KnotRadiance
 
     data = prepared.shading.get("dual")
     if data is None or len(hair_px) == 0:
         return
-    sel = hair_px[prepared.shading.curve_model[hits.item[hair_px]] == _DUAL_INDEX]
+    sel = hair_px[prepared.shading.curve_model[hits.item[hair_px]] == DUAL_INDEX]
     if len(sel) == 0:
         return
-    camera = (camera_model.to_world.tobytes(), camera_model.orthographic)
+    key = (photon_map, data, (camera_model.to_world.tobytes(), camera_model.orthographic))
     cached = prepared.ms_knot_radiance
-    radiance = None
-    if cached is not None:
-        (old_map, old_data, old_camera), radiance = cached
-        if not (old_map is photon_map and old_data is data and old_camera == camera):
-            # The scene's knots stay while the Prepared does.
-            radiance = KnotRadiance(prepared.scene, photon_map, data, camera_model, radiance.knots)
-    if radiance is None:
+    fresh = cached is None or not (
+        cached[0][0] is key[0] and cached[0][1] is key[1] and cached[0][2] == key[2]
+    )
+    if fresh:
         start = time.perf_counter()
-        radiance = KnotRadiance(prepared.scene, photon_map, data, camera_model)
+        knots = cached[1].knots if cached is not None else None  # the scene's knots stay with the Prepared
+        prepared.ms_knot_radiance = (key, KnotRadiance(prepared.scene, photon_map, data, camera_model, knots))
         stats.add("ms_knot_cache", time.perf_counter() - start)
-    prepared.ms_knot_radiance = ((photon_map, data, camera), radiance)
+    radiance = prepared.ms_knot_radiance[1]
     stats.add("ms_knot_cache", radiance.require(hits.segment[sel]))
     with Timer(stats, "ms_knots"):
         vd, vt = radiance.lookup(hits.segment[sel], hits.u[sel])
