@@ -34,6 +34,7 @@ import numpy as np
 from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.options import PHOTON_MAP_METHODS, Timer
 from usdhair.shading.artist import GLINT_SEED
+from usdhair.shading.dual import dual_direct_only
 from usdhair.shading.interface import ShadingPoints
 from usdhair.shading.models import MODELS
 
@@ -330,6 +331,9 @@ def _shade_hair(
                 points.direct_fraction,
                 GLINT_SEED,
             )
+        elif drop_ms and model.name == "dual":
+            # The photons bring this light's multiple scattering: shade the direct lobes only.
+            comps = model.shade(dual_direct_only(shading.data[index]), points)
         else:
             comps = model.shade(shading.data[index], points)
         w = scaled[sel]

@@ -432,6 +432,12 @@ def _prepare(params, curves, context):
     )
 
 
+def dual_direct_only(data):
+    """``data`` with every curve's table set off: ``shade`` then returns the four direct
+    components and zero volume terms (when another estimator brings the multiple scattering)."""
+    return data._replace(curve_set=np.full_like(data.curve_set, -1))
+
+
 def _shade(data, points):
     return shade(
         points.wi,
