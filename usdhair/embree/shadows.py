@@ -66,6 +66,9 @@ DEFAULT_VOXEL_START = 1.0
 # Tf from the expected crossings N: 'poisson', the mean of Π āf over a Poisson number of
 # crossings, exp(-Σ n (1 - āf)); or 'mean', Π āf at the mean count, exp(Σ n log āf).
 DEFAULT_VOXEL_TRANSMITTANCE = "poisson"
+# A walk asked only whether it crosses any hair stops at its first crossing: log Tf <= 0
+# is always below this cutoff.
+FIRST_CROSSING_CUTOFF = 1.0
 _FIELD_CHANNELS = 7  # crossings density n, n(1 - af) x 3, n beta2 x 3 (per length)
 
 
@@ -156,7 +159,22 @@ class ExactShadows:
         self.log_tf_cutoff = float(log_tf_cutoff)
         self.build_seconds = {}
 
-    def trace(self, light_index: int, query: ShadowQuery) -> ShadowResult:
+    def trace(self, light_index: int, query: ShadowQuery, visibility_only=None) -> ShadowResult:
+        """The shadow paths of ``query``; rows where ``visibility_only`` (R,) is True need
+        only ``blocked`` and ``direct``: their walks end at the first hair crossed (their
+        ``log_tf``, ``sigma2`` and ``crossings`` are then partial)."""
+        if visibility_only is not None and np.any(visibility_only):
+            result = _empty_result(len(query.origins))
+            for rows, cutoff in (
+                (np.nonzero(visibility_only)[0], FIRST_CROSSING_CUTOFF),
+                (np.nonzero(~visibility_only)[0], self.log_tf_cutoff),
+            ):
+                if len(rows):
+                    _take(self._walk(_subset(query, rows), cutoff), rows, result)
+            return result
+        return self._walk(query, self.log_tf_cutoff)
+
+    def _walk(self, query: ShadowQuery, cutoff: float) -> ShadowResult:
         paths = trace.shadow_paths(
             self.embree,
             query.origins,
@@ -166,7 +184,7 @@ class ExactShadows:
             self.tables.item_set,
             self.tables.af,
             self.tables.beta2,
-            self.log_tf_cutoff,
+            cutoff,
             ribbons=self.ribbons,
         )
         return ShadowResult(
@@ -371,15 +389,16 @@ class VertexCacheShadows:
             self.build_seconds[key] = self.build_seconds.get(key, 0.0) + (time.perf_counter() - start)
         return paths
 
-    def trace(self, light_index: int, query: ShadowQuery) -> ShadowResult:
+    def trace(self, light_index: int, query: ShadowQuery, visibility_only=None) -> ShadowResult:
         n = len(query.origins)
         on_hair = query.segment >= 0
         if light_anchor(self.lights, light_index) is None or not on_hair.any():
-            return self.fallback.trace(light_index, query)
+            return self.fallback.trace(light_index, query, visibility_only)
         result = _empty_result(n)
         rest = np.nonzero(~on_hair)[0]
         if len(rest):
-            _take(self.fallback.trace(light_index, _subset(query, rest)), rest, result)
+            only = None if visibility_only is None else visibility_only[rest]
+            _take(self.fallback.trace(light_index, _subset(query, rest), only), rest, result)
         rows = np.nonzero(on_hair)[0]
         first = self.knots.segment_knot[query.segment[rows]]
         paths = self.knot_paths(light_index, np.unique(np.concatenate([first, first + 1])))
@@ -732,9 +751,9 @@ class VoxelShadows:
             )
         return result
 
-    def trace(self, light_index: int, query: ShadowQuery) -> ShadowResult:
+    def trace(self, light_index: int, query: ShadowQuery, visibility_only=None) -> ShadowResult:
         if light_anchor(self.lights, light_index) is None:
-            return self.fallback.trace(light_index, query)
+            return self.fallback.trace(light_index, query, visibility_only)
         result = self.march(light_index, query.origins, query.directions, query.tfar)
         result.blocked[:] = trace.mesh_occlusion(self.embree, query.origins, query.directions, query.tfar)
         return result

@@ -108,6 +108,13 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
 
     key = pass_key(options.seed, sample_index, 0)
     traced = _traced_lights(prepared, options)
+    # Hair points whose multiple scattering the photons bring for a traced light need only
+    # whether their shadow ray crosses hair (the direct lobes' directFraction), not Tf.
+    served = np.zeros(len(pixels), np.bool_)
+    if traced:
+        from usdhair.integrators.final_gather import GATHERED
+
+        served[:n_hair] = np.isin(prepared.shading.curve_model[hits.item[hair_px]], GATHERED)
     image_pixels = rays.pixels[pixels] if rays.pixels is not None else pixels.astype(np.int64)
     for li in range(len(prepared.lights)):
         u = pixel_uniforms(key, image_pixels, 2 * li, 2)
@@ -120,7 +127,9 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
         tfar = np.where(live, np.maximum(dist * (1.0 - 1e-4), 0.0), 0.0).astype(np.float32)
         with Timer(stats, "shadow"):
             shadow = prepared.shadows.trace(
-                li, ShadowQuery(origin.astype(np.float32), wi, tfar, exclude, segment, along)
+                li,
+                ShadowQuery(origin.astype(np.float32), wi, tfar, exclude, segment, along),
+                visibility_only=served if li in traced else None,
             )
             blocked, log_tf, sigma2, direct = (shadow.blocked, shadow.log_tf, shadow.sigma2, shadow.direct)
         stats.shadow_rays += int(live.sum())
