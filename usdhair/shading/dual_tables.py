@@ -46,6 +46,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from usdhair import precomputed
 from usdhair.shading import layout as L
 from usdhair.shading.artist import N_COMPONENTS, G, lobe_offset_width, lobe_weight, m_prime, n_prime
 from usdhair.shading.lobes import COS2_THETA_D_FLOOR, PI, SQRT_TWO_PI, floored_width, inv_cos2_theta_d
@@ -402,12 +403,19 @@ _LOBE_NORM = {}
 
 
 def lobe_norm_table(n_theta=NORM_N_THETA, n_t=NORM_N_T, n_sigma=NORM_N_SIGMA):
-    """log Z on the (θi, t, log σ) grid; computed once per process and shape."""
+    """log Z on the (θi, t, log σ) grid; computed once per shape and kept on disk with the
+    kernels (``usdhair.precomputed``), so a render process reads it instead of 2 s of
+    quadrature."""
     key = (n_theta, n_t, n_sigma)
     if key not in _LOBE_NORM:
-        out = np.empty(key)
-        gl_x, gl_w = gauss_legendre(GL_ORDER_THETA)
-        _lobe_norm_kernel(gl_x, gl_w, out)
+
+        def compute():
+            out = np.empty(key)
+            gl_x, gl_w = gauss_legendre(GL_ORDER_THETA)
+            _lobe_norm_kernel(gl_x, gl_w, out)
+            return out
+
+        out = precomputed.load_or_compute("lobe_norm", key, compute)
         out.setflags(write=False)
         _LOBE_NORM[key] = out
     return _LOBE_NORM[key]
