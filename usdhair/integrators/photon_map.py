@@ -31,8 +31,9 @@ from usdhair.shading.frame import longitudinal_cos
 from usdhair.shading.models import MODELS
 
 # Photons per light and frame: PHOTONS_PER_PIXEL of the image, within [MIN, MAX]; 12 per
-# pixel and 64 cells halved the block error of the back-lit furball against 6 and 48, at
-# twice the map's cost (docs/multiple_scattering.md).
+# pixel brought the back-lit furball's block error under half of dual scattering's (6 did
+# not), at twice the map's cost; 64 cells instead of 48 measured worse
+# (docs/multiple_scattering.md).
 PHOTONS_PER_PIXEL = 12
 MIN_PHOTONS = 20_000
 MAX_PHOTONS = 300_000
