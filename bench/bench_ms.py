@@ -6,6 +6,7 @@ Usage (from the repository root):
     .venv/bin/python bench/bench_ms.py --section slab --azimuth 90   # lit as the canonical slabs are
     .venv/bin/python bench/bench_ms.py --section build     # one-time cost of the transport tables
     .venv/bin/python bench/bench_ms.py --section grooms    # groom x light x look vs the path reference
+    .venv/bin/python bench/bench_ms.py --section once      # photons' one-time work vs a 4-spp path render
 
 Sections:
 - slab:   dual scattering (``--ms dual``) and the tabulated transport (``--ms transport``)
@@ -16,7 +17,9 @@ Sections:
 - build:  the transport tables' cost per set against photons, and their noise (two seeds);
 - grooms: bench_error's groom x light setups (error_lib metrics over hair pixels) with looks of
           three forward fractions: volumeDiffuse + volumeTransmission energy, beauty energy,
-          8x8-block rRMSE of the beauty, against a path-traced reference, and the time of each.
+          8x8-block rRMSE of the beauty, against a path-traced reference, and the time of each;
+- once:   the photon estimator's one-time work per frame (maps + knots) against the time of a
+          4-spp path render of the same setup, at several resolutions (no reference needed).
 """
 
 import argparse
@@ -343,6 +346,44 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
     return rows
 
 
+def section_once(resolutions, grooms, lights, look="own"):
+    """The photon estimator's one-time work (maps + knots of a frame) against the time of a
+    4-spp path render of the same setup, per resolution (no reference needed): the least of
+    two seeds for the one-time work, the least of three 2-pass path renders per pass."""
+    import bench_error as BE
+
+    print(
+        f"== one-time work of --ms photons (maps + knots) against a 4-spp path render, look '{look}', "
+        "exact shadows; least of 2 seeds / of 3 path runs"
+    )
+    print("| setup | " + " | ".join(f"{r}² one-time s / 4-spp path s / ratio" for r in resolutions) + " |")
+    print("|" + "---|" * (1 + len(resolutions)))
+    ratios = {r: [] for r in resolutions}
+    for groom in grooms:
+        for light in lights:
+            cells = [f"{groom}/{light}"]
+            for resolution in resolutions:
+                setup = BE.Setup(groom, light, resolution)
+                scale_transmission(setup.stage, GROOM_LOOKS[look])
+                setup.dual(1, 0, ms="photons")  # kernels and tables loaded
+                once = min(
+                    sum(setup.dual(1, seed, ms="photons").stats["phases"].get(p, 0.0) for p in ONE_TIME_PHASES)
+                    for seed in (3, 4)
+                )
+                path4 = 4 * _pass_seconds(setup.path, 7)
+                ratios[resolution].append(once / path4)
+                cells.append(f"{once:.2f} / {path4:.2f} / {once / path4:.2f}x")
+                setup.close()
+                setup.stage.GetRootLayer().Reload()
+            print("| " + " | ".join(cells) + " |", flush=True)
+    for resolution in resolutions:
+        r = np.array(ratios[resolution])
+        print(
+            f"  {resolution}^2: one-time / 4-spp path render median {np.median(r):.2f}x "
+            f"({r.min():.2f}-{r.max():.2f}x), at most 1x in {np.mean(r <= 1.0):.0%} of setups"
+        )
+
+
 def main():
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -361,6 +402,9 @@ def main():
         "--ref-spp", type=int, default=256, help="path reference passes (two seeds, half each)"
     )
     parser.add_argument("--spp", type=int, default=16, help="dual / transport passes per seed (two seeds)")
+    parser.add_argument(
+        "--once-resolutions", default="128,256,512", help="once: image sizes (square) compared"
+    )
     parser.add_argument("--grooms", default=",".join(GROOMS))
     parser.add_argument("--lights", default=",".join(LIGHTS))
     parser.add_argument("--looks", default=",".join(GROOM_LOOKS))
@@ -376,6 +420,10 @@ def main():
     for name in args.section.split(","):
         if name == "slab":
             section_slab(args.photons, args.table_photons, args.azimuth)
+        elif name == "once":
+            section_once(
+                [int(r) for r in args.once_resolutions.split(",")], args.grooms.split(","), args.lights.split(",")
+            )
         elif name == "build":
             section_build()
         elif name == "grooms":
