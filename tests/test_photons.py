@@ -313,7 +313,7 @@ def _knot_profile(offset, width, theta_i=0.3):
         2,
         0,
     )
-    knots = CurveKnots(
+    knots = CurveKnots.from_arrays(
         np.zeros((2, 3), np.float32),
         np.tile(np.float32([0, 1, 0]), (2, 1)),
         np.full(2, 0.01, np.float32),

@@ -213,15 +213,70 @@ def _eval_points(vertices, first, basis, u, position, tangent, radius):
         radius[k] = r
 
 
-class CurveKnots(NamedTuple):
+class CurveKnots:
     """The ends of every curve segment, numbered so that segment s runs from knot
-    ``segment_knot[s]`` (u = 0) to knot ``segment_knot[s] + 1`` (u = 1)."""
+    ``segment_knot[s]`` (u = 0) to knot ``segment_knot[s] + 1`` (u = 1).
 
-    position: np.ndarray  # (K, 3) float32 on the curve's axis
-    tangent: np.ndarray  # (K, 3) float32 unit, root -> tip
-    radius: np.ndarray  # (K,) float32
-    item: np.ndarray  # (K,) int32 curve
-    segment_knot: np.ndarray  # (S,) int32, S = EmbreeScene.n_segments
+    Kept small (12 bytes per knot: its curve and where it sits, plus 4 per segment) and
+    evaluated on demand by ``points``: a 1 M-strand groom has 57 M knots, of which a render
+    reads the few the camera sees. ``from_arrays`` holds given points instead (tests)."""
+
+    def __init__(self, item, segment_knot, knot_segment=None, batches=(), arrays=None):
+        self.item = item  # (K,) int32 curve
+        self.segment_knot = segment_knot  # (S,) int32, S = EmbreeScene.n_segments
+        # (K,) int32: the global segment a knot starts (s), or ends (~s) when it is the last
+        # knot of its run of segments.
+        self._knot_segment = knot_segment
+        self._batches = batches  # per batch: (first global segment, CurvesBatch)
+        self._arrays = arrays  # (position, tangent, radius) when given
+
+    @classmethod
+    def from_arrays(cls, position, tangent, radius, item, segment_knot):
+        arrays = (
+            np.asarray(position, np.float32),
+            np.asarray(tangent, np.float32),
+            np.asarray(radius, np.float32),
+        )
+        return cls(np.asarray(item, np.int32), np.asarray(segment_knot, np.int32), arrays=arrays)
+
+    def __len__(self):
+        return len(self.item)
+
+    def points(self, knots):
+        """(position (k, 3), unit root-to-tip tangent (k, 3), radius (k,)) float32 of the
+        knots ``knots`` on their curve's axis."""
+        knots = np.asarray(knots, np.int64)
+        if self._arrays is not None:
+            return tuple(np.ascontiguousarray(a[knots]) for a in self._arrays)
+        position = np.empty((len(knots), 3), np.float32)
+        tangent = np.empty((len(knots), 3), np.float32)
+        radius = np.empty(len(knots), np.float32)
+        code = self._knot_segment[knots]
+        at_end = code < 0
+        segment = np.where(at_end, ~code, code).astype(np.int64)
+        offsets = np.array([first for first, _ in self._batches], np.int64)
+        which = np.searchsorted(offsets, segment, side="right") - 1
+        for b in np.unique(which):
+            rows = np.nonzero(which == b)[0]
+            first, batch = self._batches[b]
+            local = segment[rows] - first
+            u = at_end[rows].astype(np.float64)
+            p, t, r = (
+                np.empty((len(rows), 3), np.float32),
+                np.empty((len(rows), 3), np.float32),
+                np.empty(len(rows), np.float32),
+            )
+            _eval_points(
+                _flat_vertices(batch),
+                np.asarray(batch.segment_index, np.int64)[local],
+                embree_mod.BASIS_CODES[batch.basis],
+                u,
+                p,
+                t,
+                r,
+            )
+            position[rows], tangent[rows], radius[rows] = p, t, r
+        return position, tangent, radius
 
 
 def _flat_vertices(batch):
@@ -235,58 +290,41 @@ def _traced_batches(scene):
 
 def curve_knots(scene) -> CurveKnots:
     """Segment-end knots of every curve of ``scene`` in the Embree segment numbering."""
-    positions, tangents, radii, items, knots = [], [], [], [], []
+    items, knots, codes, batches = [], [], [], []
     n_knots = 0
+    n_segments = 0
     for batch in _traced_batches(scene):
         item = np.asarray(batch.segment_item, np.int32)
-        u0 = np.asarray(batch.segment_u0, np.float64)
-        du = np.asarray(batch.segment_du, np.float64)
+        u0 = np.asarray(batch.segment_u0, np.float32)
+        du = np.asarray(batch.segment_du, np.float32)
         n = len(item)
         # A segment continues the previous one when both are of one curve and meet in u.
         joined = np.zeros(n, np.bool_)
-        joined[1:] = (item[1:] == item[:-1]) & np.isclose(u0[1:], u0[:-1] + du[:-1], atol=1e-5)
-        run = np.cumsum(~joined) - 1  # curves (runs) begun before each segment
-        start = np.arange(n) + run  # knot at u = 0 of each segment
+        joined[1:] = item[1:] == item[:-1]
+        reached = u0[:-1] + du[:-1]
+        joined[1:] &= np.abs(u0[1:] - reached) <= 1e-5 + 1e-5 * np.abs(reached)  # np.isclose's rule
+        del reached
+        start = np.cumsum(~joined, dtype=np.int64)  # runs begun up to each segment, 1-based
+        start += np.arange(-1, n - 1, dtype=np.int64)  # knot at u = 0 of each segment
         ends = np.nonzero(np.append(~joined[1:], True))[0]  # last segment of each run
+        del joined
         count = n + len(ends)
-        first = np.concatenate([batch.segment_index, batch.segment_index[ends]]).astype(np.int64)
-        u = np.concatenate([np.zeros(n), np.ones(len(ends))])
-        where = np.concatenate([start, start[ends] + 1])
-        position = np.empty((len(first), 3), np.float32)
-        tangent = np.empty((len(first), 3), np.float32)
-        radius = np.empty(len(first), np.float32)
-        _eval_points(
-            _flat_vertices(batch), first, embree_mod.BASIS_CODES[batch.basis], u, position, tangent, radius
-        )
-        batch_position = np.empty((count, 3), np.float32)
-        batch_tangent = np.empty((count, 3), np.float32)
-        batch_tangent[where] = tangent
-        batch_radius = np.empty(count, np.float32)
         batch_item = np.empty(count, np.int32)
-        batch_position[where] = position
-        batch_radius[where] = radius
-        batch_item[where] = np.concatenate([item, item[ends]])
-        positions.append(batch_position)
-        tangents.append(batch_tangent)
-        radii.append(batch_radius)
+        batch_code = np.empty(count, np.int32)
+        batch_item[start] = item
+        batch_code[start] = np.arange(n_segments, n_segments + n, dtype=np.int32)
+        batch_item[start[ends] + 1] = item[ends]
+        batch_code[start[ends] + 1] = ~(ends.astype(np.int32) + np.int32(n_segments))
         items.append(batch_item)
-        knots.append((start + n_knots).astype(np.int32))
+        codes.append(batch_code)
+        start += n_knots
+        knots.append(start.astype(np.int32))
+        batches.append((n_segments, batch))
         n_knots += count
-    if not positions:
-        return CurveKnots(
-            np.zeros((0, 3), np.float32),
-            np.zeros((0, 3), np.float32),
-            np.zeros(0, np.float32),
-            np.zeros(0, np.int32),
-            np.zeros(0, np.int32),
-        )
-    return CurveKnots(
-        np.concatenate(positions),
-        np.concatenate(tangents),
-        np.concatenate(radii),
-        np.concatenate(items),
-        np.concatenate(knots),
-    )
+        n_segments += n
+    if not items:
+        return CurveKnots(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32))
+    return CurveKnots(np.concatenate(items), np.concatenate(knots), np.concatenate(codes), tuple(batches))
 
 
 def _light_side(points, tangents, radius, directions):
@@ -364,9 +402,9 @@ class VertexCacheShadows:
         if len(todo):
             start = time.perf_counter()
             knots = self.knots
-            position = knots.position[todo]
+            position, tangent, radius = knots.points(todo)
             directions, distance = _aim(anchor, position)
-            origins = _light_side(position, knots.tangent[todo], knots.radius[todo], directions)
+            origins = _light_side(position, tangent, radius, directions)
             walked = trace.shadow_paths(
                 self.embree,
                 origins,

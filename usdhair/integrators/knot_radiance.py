@@ -222,7 +222,7 @@ class KnotRadiance:
         self.orthographic = bool(camera_model.orthographic)
         # Per knot its row of ``values`` (−1: not read yet); rows only for knots a camera
         # hit needed (and their neighbours), so a large groom seen in part stays small.
-        self.slot = np.full(len(self.knots.item), -1, np.int64)
+        self.slot = np.full(len(self.knots.item), -1, np.int32)
         self.values = np.zeros((0, 4, 3), np.float32)  # raw vD, raw vT, smoothed vD, smoothed vT
         self.smoothed = np.zeros(0, np.bool_)
         self.knots_computed = 0
@@ -256,8 +256,9 @@ class KnotRadiance:
         data = self.data
         ms = np.ascontiguousarray(data.ms, np.float64)
         item = np.ascontiguousarray(self.knots.item[todo])
-        position = np.ascontiguousarray(self.knots.position[todo], np.float64)
-        tangent = np.ascontiguousarray(self.knots.tangent[todo], np.float64)
+        position, tangent, _ = self.knots.points(todo)
+        position = np.ascontiguousarray(position, np.float64)
+        tangent = np.ascontiguousarray(tangent, np.float64)
         raw_d = np.zeros((len(todo), 3))
         raw_t = np.zeros((len(todo), 3))
         for photon_map in self.maps:
