@@ -229,3 +229,43 @@ def test_unique_rows_agrees_with_numpy():
         np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_array_equal(got[1], want[1].reshape(-1))
         np.testing.assert_array_equal(got[2], want[2])
+
+
+def test_curve_knots_are_small_and_evaluated_where_they_are_read():
+    """Knots keep 12 bytes each plus 4 per segment (not their points: 57 M knots at 1 M
+    strands), and ``points`` gives each knot the curve's axis at its segment's end, across
+    batches of different bases."""
+    from types import SimpleNamespace
+
+    from usdhair import groom
+    from usdhair.embree.shadows import curve_knots
+
+    from pxr import Usd
+
+    batches = []
+    for style, seed in (("curly", 3), ("straight", 4)):
+        stage = groom.build_groom_stage(style, strands=60, seed=seed)
+        batches += S.extract_scene(stage, Usd.TimeCode.Default()).curves
+    scene = SimpleNamespace(curves=batches)
+    knots = curve_knots(scene)
+    n_segments = sum(len(b.segment_index) for b in batches)
+    assert knots.nbytes <= 12 * len(knots) + 4 * n_segments
+    # Segment s of batch b runs from knot segment_knot[s] (u = 0) to the next (u = 1).
+    offset = 0
+    for batch in batches:
+        vertices = E.flat_control_points(batch.points, batch.radii)
+        basis = E.BASIS_CODES[batch.basis]
+        for s in np.random.default_rng(5).choice(len(batch.segment_index), 40, replace=False):
+            first = knots.segment_knot[offset + s]
+            position, tangent, radius = knots.points([first, first + 1])
+            for end, u in enumerate((0.0, 1.0)):
+                px, py, pz, tx, ty, tz, r = trace.eval_segment(
+                    vertices, int(batch.segment_index[s]), basis, u
+                )
+                np.testing.assert_allclose(position[end], [px, py, pz], rtol=1e-6, atol=1e-6)
+                np.testing.assert_allclose(
+                    tangent[end], np.array([tx, ty, tz]) / np.linalg.norm([tx, ty, tz]), atol=1e-5
+                )
+                assert radius[end] == np.float32(r)
+            assert knots.item[first] == knots.item[first + 1] == batch.segment_item[s]
+        offset += len(batch.segment_index)

@@ -242,6 +242,12 @@ class CurveKnots:
     def __len__(self):
         return len(self.item)
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes held (the groom's own control points, which ``points`` reads, excluded)."""
+        held = [self.item, self.segment_knot, self._knot_segment, *(self._arrays or ())]
+        return sum(a.nbytes for a in held if a is not None)
+
     def points(self, knots):
         """(position (k, 3), unit root-to-tip tangent (k, 3), radius (k,)) float32 of the
         knots ``knots`` on their curve's axis."""
