@@ -168,16 +168,17 @@ DEFAULT_CELLS = _default_cells()  # the map's voxels when a variant names none
 
 
 def _apply_variant(label):
-    """'photons' (knot radiance), 'gather' (final gather, volumeTransmission at the camera
+    """'photons' (knot radiance; 'photons:mean' without pooling the voxels' areas), 'gather' (final gather, volumeTransmission at the camera
     vertex), 'gather:full' (both components gathered), 'gather:camera' (both read at the
     camera vertex), each optionally '@CELLS' (map voxels) and '#PHOTONS' (per light):
     exploration of where the map is read; returns (RenderOptions.ms, photon count)."""
-    from usdhair.integrators import final_gather
+    from usdhair.integrators import final_gather, knot_radiance
     from usdhair.integrators import photon_map as pmap
 
     label, _, count = label.partition("#")
     label, _, cells = label.partition("@")
     method, _, variant = label.partition(":")
+    knot_radiance.POOLED_AREA = variant != "mean"  # photons:mean, each voxel's density averaged
     final_gather.VT_AT_CAMERA = variant in ("", "camera")
     final_gather.VD_AT_CAMERA = variant == "camera"
     pmap.GRID_CELLS = int(cells) if cells else DEFAULT_CELLS
@@ -202,6 +203,28 @@ def _pass_seconds(render, seed, passes=2, repeats=3, **options):
     return best
 
 
+def mesh_pixels(setup, passes=16):
+    """error_lib.Pixels of the pixels where every camera sample hits a mesh (the head)."""
+    import error_lib as E
+
+    from usdhair.embree import trace
+    from usdhair.rendering.camera import CameraModel
+
+    n = setup.resolution
+    session = setup.session
+    camera = CameraModel.from_scene_camera(
+        session.scene.camera, n, n, session.scene.settings.pixel_aspect_ratio
+    )
+    mesh = np.zeros(n * n)
+    for s in range(passes):
+        rays = camera.generate(s, passes, 12345)
+        hits = trace.trace_primary(
+            session.prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar
+        )
+        mesh += hits.kind == trace.KIND_MESH
+    return E.Pixels((mesh == passes).reshape(n, n))
+
+
 def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, methods=("dual", "transport")):
     import bench_error as BE
     import error_lib as E
@@ -213,11 +236,12 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
         f"block rRMSE of 8x8 means of the beauty (both noises removed); time = seconds per pass (the least of 3 runs)"
     )
     head = ["setup", "look af(0)"]
-    for key in ("vD+vT", "beauty", "block rRMSE"):
+    for key in ("vD+vT", "beauty", "head beauty", "block rRMSE"):
         head += [f"{key} {m}" for m in methods]
     head += ["s/pass path / " + " / ".join(methods), "speed-up at equal noise " + " / ".join(methods)]
     head += [f"speed-up at equal error ({spp} spp) " + " / ".join(methods)]
     head += ["one-time s " + " / ".join(methods)]
+    head += [f"relative MSE ({spp} spp) " + " / ".join(methods)]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     rows = []
@@ -232,6 +256,8 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 af0 = float(t.af[0, mid].max())
                 ref, ref_images = path_reference_cached(setup, look, ref_spp, cache_dir)
                 ref_spread = _half_spread(ref_images[0], ref_images[1], setup.pixels)
+                head = mesh_pixels(setup)
+                ref_head = sum(float(head.values(img, "beauty").sum()) for img in ref_images)
                 # Path seconds per pass measured here (a cached reference has none).
                 path_pass = _pass_seconds(setup.path, 7)
                 res = {}
@@ -287,7 +313,15 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                     )
                     path_passes = ref.sigma2_rel["beauty"] / mse_rel
                     speed_error = path_passes * path_pass / (spp * secs)
+                    # The head's pixels: its direct light, the hair's shadow on it and the
+                    # light the hair scatters onto it (hair-to-mesh transport).
+                    head_e = (
+                        sum(float(head.values(img, "beauty").sum()) for img in (a, b)) / max(ref_head, 1e-30)
+                        - 1
+                    )
                     res[ms_label] = dict(
+                        mse=mse_rel,
+                        head=head_e,
                         ms=ms_e,
                         se=ms_se,
                         beauty=beauty_e,
@@ -301,11 +335,13 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 cells = [f"{groom}/{light}", f"{look} {af0:.2f}"]
                 cells += [f"{res[m]['ms']:+.1%} ±{2 * res[m]['se']:.1%}" for m in methods]
                 cells += [f"{res[m]['beauty']:+.1%}" for m in methods]
+                cells += [f"{res[m]['head']:+.1%}" for m in methods]
                 cells += [f"{res[m]['block']:.3f}" for m in methods]
                 cells += [" / ".join([f"{path_pass:.3f}"] + [f"{res[m]['secs']:.3f}" for m in methods])]
                 cells += [" / ".join(f"{res[m]['speed']:.1f}x" for m in methods)]
                 cells += [" / ".join(f"{res[m]['speed_error']:.1f}x" for m in methods)]
                 cells += [" / ".join(f"{res[m]['once']:.2f}" for m in methods)]
+                cells += [" / ".join(f"{res[m]['mse']:.2e}" for m in methods)]
                 print("| " + " | ".join(cells) + " |", flush=True)
                 rows.append((groom, light, look, af0, res, path_pass))
                 setup.close()
@@ -314,10 +350,11 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
         e_ms = np.array([r[4][ms]["ms"] for r in rows])
         e_b = np.array([r[4][ms]["beauty"] for r in rows])
         blk = np.array([r[4][ms]["block"] for r in rows])
+        e_h = np.array([r[4][ms]["head"] for r in rows])
         print(
             f"  {ms}: vD+vT energy {e_ms.min():+.1%} … {e_ms.max():+.1%} (within ±10 %: {np.mean(np.abs(e_ms) <= 0.1):.0%}); "
             f"beauty {e_b.min():+.1%} … {e_b.max():+.1%} (within ±5 %: {np.mean(np.abs(e_b) <= 0.05):.0%}); "
-            f"block rRMSE median {np.median(blk):.3f}"
+            f"block rRMSE median {np.median(blk):.3f}; head pixels' beauty {e_h.min():+.1%} … {e_h.max():+.1%}"
         )
     for ms in methods:
         sp = np.array([r[4][ms]["speed"] for r in rows])
@@ -367,7 +404,9 @@ def section_once(resolutions, grooms, lights, look="own"):
                 scale_transmission(setup.stage, GROOM_LOOKS[look])
                 setup.dual(1, 0, ms="photons")  # kernels and tables loaded
                 once = min(
-                    sum(setup.dual(1, seed, ms="photons").stats["phases"].get(p, 0.0) for p in ONE_TIME_PHASES)
+                    sum(
+                        setup.dual(1, seed, ms="photons").stats["phases"].get(p, 0.0) for p in ONE_TIME_PHASES
+                    )
                     for seed in (3, 4)
                 )
                 path4 = 4 * _pass_seconds(setup.path, 7)
@@ -422,7 +461,9 @@ def main():
             section_slab(args.photons, args.table_photons, args.azimuth)
         elif name == "once":
             section_once(
-                [int(r) for r in args.once_resolutions.split(",")], args.grooms.split(","), args.lights.split(",")
+                [int(r) for r in args.once_resolutions.split(",")],
+                args.grooms.split(","),
+                args.lights.split(","),
             )
         elif name == "build":
             section_build()

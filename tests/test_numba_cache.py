@@ -113,3 +113,44 @@ def test_a_symlinked_lookalike_is_not_followed(tmp_path):
     os.utime(link, (hours_ago, hours_ago), follow_symlinks=False)
     _import_with_cache_base(base)
     assert link.is_symlink() and (target / "data.txt").read_text() == "keep me"
+
+
+class _Terminal:
+    def __init__(self, tty):
+        self.tty, self.text = tty, ""
+
+    def isatty(self):
+        return self.tty
+
+    def write(self, text):
+        self.text += text
+
+    def flush(self):
+        pass
+
+
+def test_the_first_run_notice_is_one_line_on_a_terminal_only_while_kernels_are_missing(tmp_path, monkeypatch):
+    empty = tmp_path / "cache"
+    empty.mkdir()
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(empty))
+    terminal, pipe = _Terminal(True), _Terminal(False)
+    assert numba_cache.first_run_notice(terminal) and terminal.text.count("\n") == 1
+    assert "compiling" in terminal.text and str(empty) in terminal.text
+    assert not numba_cache.first_run_notice(pipe) and pipe.text == ""  # logs and pipes unchanged
+    # Once the renderer's kernels are in the cache, nothing is said.
+    (empty / "embree_0").mkdir()
+    (empty / "embree_0" / "trace._primary_kernel-263.py311.nbi").write_bytes(b"")
+    again = _Terminal(True)
+    assert not numba_cache.first_run_notice(again) and again.text == ""
+
+
+def test_this_checkouts_kernels_count_as_cached_after_a_render():
+    import numpy as np
+
+    from usdhair.embree import binding, trace
+
+    scene = binding.EmbreeScene()
+    scene.commit()
+    trace.trace_primary(scene, np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32))
+    scene.close()
+    assert numba_cache.kernels_cached()

@@ -125,9 +125,12 @@ def _settle_options(args):
 
 
 def cmd_render(args) -> int:
+    from usdhair import numba_cache
     from usdhair.pipeline import command
 
     _settle_options(args)
+    if not args.quiet:
+        numba_cache.first_run_notice(sys.stderr)
     return command.run(args)
 
 

@@ -121,3 +121,32 @@ def configure() -> pathlib.Path:
     if config is not None:  # numba already imported: its config read the old value
         config.CACHE_DIR = str(directory)
     return directory
+
+
+# A kernel every render compiles (the camera rays' closest-hit loop): its index file in the
+# cache says the renderer's kernels were compiled for these sources.
+_SENTINEL = "trace._primary_kernel-*.nbi"
+
+
+def kernels_cached(directory: pathlib.Path | None = None) -> bool:
+    """Whether the renderer's kernels are already compiled into this sources' cache."""
+    directory = pathlib.Path(directory or os.environ.get("NUMBA_CACHE_DIR") or cache_dir())
+    try:
+        return any(directory.glob(f"*/{_SENTINEL}")) or any(directory.glob(_SENTINEL))
+    except OSError:
+        return False
+
+
+def first_run_notice(stream) -> bool:
+    """One line on ``stream`` (a terminal only: logs and pipes stay as they were) when the
+    kernels must be compiled first; returns whether it was written."""
+    isatty = getattr(stream, "isatty", None)
+    if kernels_cached() or not (isatty and isatty()):
+        return False
+    directory = os.environ.get("NUMBA_CACHE_DIR") or cache_dir()
+    stream.write(
+        "usdhair: compiling the renderer's kernels for this version, once "
+        f"(1-2 minutes on 2 cores; kept in {directory})\n"
+    )
+    stream.flush()
+    return True

@@ -38,6 +38,11 @@ from usdhair.shading.frame import fiber_angles, longitudinal_cos
 # neighbouring knots read mostly other voxels, so the map's noise drops, at the price of
 # a blur along the strand (docs/multiple_scattering.md measures both).
 ALONG_STRAND = 2
+# The voxels about a knot pooled: their records over their summed hair area (trilinear
+# weights on both), rather than each voxel's density averaged. A voxel holding a few
+# strand tips has little area and few records: alone it reads one record over a tiny
+# area (a firefly); pooled, it adds little of either (docs/multiple_scattering.md).
+POOLED_AREA = True
 
 
 @njit(cache=True, fastmath=False)
@@ -96,6 +101,7 @@ def _knot_kernel(
     eye,
     view,
     orthographic,
+    pooled,
     out_d,
     out_t,
 ):
@@ -133,9 +139,14 @@ def _knot_kernel(
         f = np.empty(3)
         acc_d = np.zeros(3)
         acc_t = np.zeros(3)
+        area = 0.0
         for m in range(n):
             v = voxels[m]
-            scale = weights[m] * inv_area[v]
+            if pooled:
+                scale = weights[m]
+                area += weights[m] / inv_area[v]
+            else:
+                scale = weights[m] * inv_area[v]
             for r in range(start[v], start[v + 1]):
                 if direct[r]:
                     continue
@@ -154,9 +165,10 @@ def _knot_kernel(
                         continue
                     for c in range(3):
                         acc_t[c] += f[c] * cos * flux[r, c]
+        norm = 1.0 / area if pooled else 1.0
         for c in range(3):
-            out_d[q, c] += acc_d[c] * vd_scale * max(float(row[L.VD_COLOR + c]), 0.0)
-            out_t[q, c] += acc_t[c] * vt_scale * max(float(row[L.VT_COLOR + c]), 0.0)
+            out_d[q, c] += acc_d[c] * norm * vd_scale * max(float(row[L.VD_COLOR + c]), 0.0)
+            out_t[q, c] += acc_t[c] * norm * vt_scale * max(float(row[L.VT_COLOR + c]), 0.0)
 
 
 @njit(cache=True, fastmath=False, parallel=True)
@@ -281,6 +293,7 @@ class KnotRadiance:
                 self.eye,
                 self.view,
                 self.orthographic,
+                POOLED_AREA,
                 raw_d,
                 raw_t,
             )
