@@ -204,7 +204,8 @@ def _pass_seconds(render, seed, passes=2, repeats=3, **options):
 
 
 def mesh_pixels(setup, passes=16):
-    """error_lib.Pixels of the pixels where every camera sample hits a mesh (the head)."""
+    """error_lib.Pixels of the pixels where every camera sample hits a mesh (the head), and
+    those of their 4 neighbours."""
     import error_lib as E
 
     from usdhair.embree import trace
@@ -222,7 +223,16 @@ def mesh_pixels(setup, passes=16):
             session.prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar
         )
         mesh += hits.kind == trace.KIND_MESH
-    return E.Pixels((mesh == passes).reshape(n, n))
+    only = (mesh == passes).reshape(n, n)
+    # One pixel in from the head's outline: a render's own samples there may find hair.
+    inner = only.copy()
+    inner[1:] &= only[:-1]
+    inner[:-1] &= only[1:]
+    inner[:, 1:] &= only[:, :-1]
+    inner[:, :-1] &= only[:, 1:]
+    inner[[0, -1], :] = False
+    inner[:, [0, -1]] = False
+    return E.Pixels(inner)
 
 
 def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, methods=("dual", "transport")):
