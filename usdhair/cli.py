@@ -275,7 +275,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--integrator",
         choices=("dual", "path"),
         default="dual",
-        help="dual: the default integrator (direct light traced, multiple scattering by --ms); path: the path-traced reference",
+        help=(
+            "dual: the default integrator (direct light traced, multiple scattering by --ms); "
+            "path: the path-traced reference"
+        ),
     )
     r.add_argument(
         "--max-bounces",

@@ -303,14 +303,20 @@ def _scatter(prepared, v, model, u):
         if len(rows) == 0:
             continue
         data = shading.data[index]
-        d, _, pdf, bwd = m.path.sample(
+        d, sampled, pdf, bwd = m.path.sample(
             data, v.item[rows], arrive[rows], v.tangent[rows], v.h[rows], u[rows, :4]
         )
-        f = m.path.scatter(data, v.item[rows], arrive[rows], d, v.tangent[rows], v.h[rows])
-        cos = np.empty(len(rows))
-        _cos_kernel(d, v.tangent[rows], cos)
         ok = (pdf > 0.0) & np.isfinite(pdf)
-        w = np.where(ok[:, None], f * cos[:, None] / np.where(ok, pdf, 1.0)[:, None], 0.0)
+        if m.path.light_side_normalized:
+            # Normalized on the light side: the arriving direction, not the drawn one.
+            f = m.path.scatter(data, v.item[rows], arrive[rows], d, v.tangent[rows], v.h[rows])
+            cos = np.empty(len(rows))
+            _cos_kernel(d, v.tangent[rows], cos)
+            w = np.where(ok[:, None], f * cos[:, None] / np.where(ok, pdf, 1.0)[:, None], 0.0)
+        else:
+            # The sampler's f(drawn, arriving) cos / pdf, h on the arriving ray as measured
+            # (f with the two swapped is another function for an asymmetric fiber: Chiang's).
+            w = np.where(ok[:, None], sampled, 0.0)
         weight[rows] = np.where(np.isfinite(w) & (w >= 0.0), w, 0.0)
         new_dir[rows] = d
         back_event[rows] = bwd

@@ -489,5 +489,7 @@ MODEL = ShadingModel(
     shade=_shade,
     reads_shadow_terms=True,
     crossings=_crossings,
-    path=PathKernels(artist.COMPONENT_NAMES, artist.path_lobes, _scatter, _sample, _pdf),
+    path=PathKernels(
+        artist.COMPONENT_NAMES, artist.path_lobes, _scatter, _sample, _pdf, light_side_normalized=True
+    ),
 )

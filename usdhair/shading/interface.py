@@ -48,13 +48,20 @@ class PathKernels(NamedTuple):
     ``sample(data, curve, wr, tangent, h, u (K, 4)) -> (wi, weight, pdf, backward)``
     draws ωi with weight f cos θi / pdf, pdf per solid angle (0: no sample) and whether
     it scattered backward (|φ| < π/2); ``pdf(data, curve, wi, wr, tangent, h) -> (K,)``.
-    The last three are None for a model whose paths end at the camera's vertex."""
+    The last three are None for a model whose paths end at the camera's vertex.
+
+    ``light_side_normalized``: ``scatter`` divides by an albedo of the light side's
+    inclination (θ of ``wi``; the artist's normalized set). A photon, whose light side is
+    the direction it arrived from, then weighs its drawn direction by ``scatter(arriving,
+    drawn)``; any other model's photon takes the sampler's own weight, which holds the
+    fiber offset h on the arriving ray, as the hit measured it."""
 
     components: tuple
     lobes: Callable
     scatter: Callable | None = None
     sample: Callable | None = None
     pdf: Callable | None = None
+    light_side_normalized: bool = False
 
 
 @dataclass(frozen=True)
