@@ -12,7 +12,10 @@ by ≈ 7 % (0.94–1.07), so 10 % and 25 % (≈ 3.5 σ). The default integrator'
 multiple scattering is known to be low under side light (bench, 96² px, 8 seeds: median
 0.77 of Mitsuba's at this light, 0.58–1.06 over the nine lights) and its map's noise is large
 (0.38–0.86 per seed here): the test only asks that it is there and bounded (0.3–1.5 of
-Mitsuba's, mean of two seeds) and that the beauty is within 15 %. ≈ 40 s warm.
+Mitsuba's, mean of two seeds) and that the beauty is within 15 %. The cause is the photon
+walk's scattering weight (docs/physical.md); with the bench's probe of the fix
+(``--photon-weight sampler``) it reads 0.73–1.02 per seed here, so once fixed the bound can
+tighten. ≈ 40 s warm.
 """
 
 import pathlib
