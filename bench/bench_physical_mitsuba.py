@@ -213,38 +213,6 @@ def mitsuba_render(mi, scene, spp, seed):
 # --------------------------------------------------------------------------- usdhair
 
 
-def use_sampler_weight_for_photons():
-    """Probe (``--photon-weight sampler``), not a fix: replace, in this process, the weight
-    usdhair's photon walk gives a physical-model fibre event by the model's own sampler weight.
-
-    ``usdhair.integrators.photons._scatter`` draws ωi given ωr = the photon's arriving
-    direction (h measured against it), then weighs it with ``path.scatter(wi=arriving,
-    wr=drawn)``: the fibre function with the two directions exchanged, at the same h, which for
-    Chiang's model (h and γo belong to ωr) is not the density it sampled; one photon of
-    side-above seed 0 gets a weight of 458. The sampler's own weight f(ωi = drawn, ωr = arriving)
-    cos θi / pdf is the reversed path's. Other models keep usdhair's weight."""
-    from usdhair.integrators import photons
-    from usdhair.shading.models import MODELS
-
-    original = photons._scatter
-    physical = [i for i, m in enumerate(MODELS) if m.name == "physical"]
-
-    def scatter(prepared, v, model, u):
-        new_dir, weight, back_event = original(prepared, v, model, u)
-        for index in physical:
-            rows = np.nonzero(model == index)[0]
-            if len(rows):
-                data = prepared.shading.data[index]
-                d, w, _, _ = MODELS[index].path.sample(
-                    data, v.item[rows], v.wr[rows], v.tangent[rows], v.h[rows], u[rows, :4]
-                )
-                new_dir[rows] = d
-                weight[rows] = np.where(np.isfinite(w) & (w >= 0.0), w, 0.0)
-        return new_dir, weight, back_event
-
-    photons._scatter = scatter
-
-
 class Ours:
     """One session per light: the default integrator and the path tracer, each per seed."""
 
@@ -432,8 +400,6 @@ def run(args):
     curve_file = pathlib.Path(tempfile.mkdtemp(prefix="bench_physical_mitsuba_")) / "hair.txt"
     write_curves(points, widths, curve_file)
     names = args.lights.split(",") if args.lights else list(LIGHTS)
-    if args.photon_weight == "sampler":
-        use_sampler_weight_for_photons()
     reused = np.load(args.reuse) if args.reuse else None
     results = {}
     print(HEADER, flush=True)
@@ -474,7 +440,7 @@ def print_tables(args, results):
         f"Groom: straight, {args.strands} strands, no head mesh, {args.resolution}² px. "
         f"usdhair default {args.default_spp} spp × {args.default_seeds} seeds"
         f"{f' (--ms-photons {args.ms_photons})' if args.ms_photons else ''}"
-        f"{' (photon weight: the sampler, a probe)' if args.photon_weight == 'sampler' else ''}; path ({PATH_BOUNCES} events) "
+        f"; path ({PATH_BOUNCES} events) "
         f"{args.path_spp} spp × {args.seeds}; Mitsuba path {args.mitsuba_spp} spp × {args.seeds}, "
         f"Mitsuba max_depth 2 {args.mitsuba_d2_spp} spp × {args.seeds}. ± one standard deviation (seeds)."
     )
@@ -516,13 +482,6 @@ def main(argv=None):
     parser.add_argument("--save", default="", help="write every image to this .npz")
     parser.add_argument(
         "--reuse", default="", help="take Mitsuba's and the path tracer's renders from this --save'd run"
-    )
-    parser.add_argument(
-        "--photon-weight",
-        choices=("usdhair", "sampler"),
-        default="usdhair",
-        help="sampler: probe the photon walk with the physical sampler's own weight "
-        "(use_sampler_weight_for_photons)",
     )
     parser.add_argument("--load", default="", help="print the tables of a --save'd run (same other options)")
     args = parser.parse_args(argv)
