@@ -41,7 +41,19 @@ Usage (from the repository root):
 Prints a markdown table: per look, depth and side, the Monte Carlo's radiance (R G B),
 photons / MC and path / MC of vD + vT per channel with their noise (± one standard error
 from ``--seeds`` independent renders, each a new slab realization and photon map),
-single-scattering render / MC, vD fraction, and the render times.
+single-scattering render / MC, vD share, the edge effect of the finite slab, and the
+seconds per render.
+
+Measured at commit 651307c (default arguments, ``--mc-photons 2000000``, 34 min on the
+shared 2-core machine): over the 48 channel-cases with MC radiance above 1e-3 (3 looks,
+depths 0.5 / 2 / 12, top and bottom), photons / MC 0.929-1.073 (83 % within 5 %, all
+within 10 %; median |deviation| 2.4 %); path / MC 0.686-1.081 (42 % within 5 %). The path
+tracer's distance from the MC is the real fibres' own correlations, which the
+statistical medium does not have: at depth 0.5, bottom, af(0) 0.28, path / MC rises
+0.78 / 0.83 / 0.89 / 0.93 (R) with ℓ/r = 20 / 40 / 80 / 160 (``--radius-ratio``), photons /
+MC 0.96 / 0.96 / 0.99 / 0.99; so photons / path, the estimator against the transport in
+the same fibres, is 1.16-1.18 (R G B) at ℓ/r = 40 there. A second light (``--light=-40,80``,
+depth 2, af(0) 0.28 and 0.83, both sides): photons / MC 0.989-1.022, path / MC 0.880-1.027.
 """
 
 from __future__ import annotations

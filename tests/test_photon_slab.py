@@ -23,9 +23,13 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
 import bench_photon_slab as bps  # noqa: E402
 import test_dual as td  # noqa: E402
 
-# Measured (bench_photon_slab.py, 2 seeds x 400 000 photons, 4 spp, 32^2; see the commit):
-# photons / MC of vD + vT at depth 2 within TOLERANCE of 1 per channel; one render here
-# (200 000 photons, 24^2, 2 spp) has a standard error of about 1-2 % per channel.
+# Measured (bench_photon_slab.py, 2 renders x 400 000 photons, 4 spp, 32^2, light +20/60 deg):
+# photons / MC of vD + vT at depth 2 is 0.975-1.025 per channel over the three looks and
+# both sides (standard errors 0.3-1.8 %); the renders here (one, 200 000 photons, 2 spp,
+# 24^2, fixed seeds) read 1.001-1.014 with the MC's 0.1-1.2 %. The tolerance is the
+# largest measured deviation plus about 3 standard errors of one render. Mutations it
+# catches (measured): knots reading the photons' first events read 3.9-11x; volumeDiffuse
+# and volumeTransmission swapped give a vD share of 0.18 against the MC's 0.83.
 TOLERANCE = 0.06
 VD_SHARE_TOLERANCE = 0.05  # vD / (vD + vT) of the brightest channel, absolute
 
