@@ -356,7 +356,7 @@ def test_knot_radiance_is_computed_once_per_camera_and_reused():
         first = session.render()
         (_, radiance) = session.prepared.ms_knot_radiance
         computed = radiance.knots_computed
-        assert 0 < computed <= len(radiance.knots.item)
+        assert 0 < computed <= len(radiance.knots)
         again = session.render()
         assert session.prepared.ms_knot_radiance[1] is radiance and radiance.knots_computed == computed
         for name in MS_AOVS:

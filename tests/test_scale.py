@@ -232,9 +232,9 @@ def test_unique_rows_agrees_with_numpy():
 
 
 def test_curve_knots_are_small_and_evaluated_where_they_are_read():
-    """Knots keep 12 bytes each plus 4 per segment (not their points: 57 M knots at 1 M
-    strands), and ``points`` gives each knot the curve's axis at its segment's end, across
-    batches of different bases."""
+    """Knots keep 4 bytes per segment (not their points or curves: 57 M knots at 1 M
+    strands), and ``points`` / ``items`` give each knot the curve's axis at its segment's end
+    and its curve, across batches of different bases."""
     from types import SimpleNamespace
 
     from usdhair import groom
@@ -249,7 +249,7 @@ def test_curve_knots_are_small_and_evaluated_where_they_are_read():
     scene = SimpleNamespace(curves=batches)
     knots = curve_knots(scene)
     n_segments = sum(len(b.segment_index) for b in batches)
-    assert knots.nbytes <= 12 * len(knots) + 4 * n_segments
+    assert knots.nbytes <= 4 * n_segments
     # Segment s of batch b runs from knot segment_knot[s] (u = 0) to the next (u = 1).
     offset = 0
     for batch in batches:
@@ -267,5 +267,5 @@ def test_curve_knots_are_small_and_evaluated_where_they_are_read():
                     tangent[end], np.array([tx, ty, tz]) / np.linalg.norm([tx, ty, tz]), atol=1e-5
                 )
                 assert radius[end] == np.float32(r)
-            assert knots.item[first] == knots.item[first + 1] == batch.segment_item[s]
+            assert list(knots.items([first, first + 1])) == [batch.segment_item[s]] * 2
         offset += len(batch.segment_index)

@@ -217,18 +217,16 @@ class CurveKnots:
     """The ends of every curve segment, numbered so that segment s runs from knot
     ``segment_knot[s]`` (u = 0) to knot ``segment_knot[s] + 1`` (u = 1).
 
-    Kept small (12 bytes per knot: its curve and where it sits, plus 4 per segment) and
-    evaluated on demand by ``points``: a 1 M-strand groom has 57 M knots, of which a render
-    reads the few the camera sees. ``from_arrays`` holds given points instead (tests)."""
+    Only ``segment_knot`` is kept (4 bytes per segment): a knot's segment, curve and point
+    are derived from it and the groom's own arrays when asked for (``items``, ``points``),
+    since a 1 M-strand groom has 57 M knots and a render reads the few the camera sees.
+    ``from_arrays`` holds given knots instead (tests)."""
 
-    def __init__(self, item, segment_knot, knot_segment=None, batches=(), arrays=None):
-        self.item = item  # (K,) int32 curve
+    def __init__(self, segment_knot, n_knots, batches=(), arrays=None):
         self.segment_knot = segment_knot  # (S,) int32, S = EmbreeScene.n_segments
-        # (K,) int32: the global segment a knot starts (s), or ends (~s) when it is the last
-        # knot of its run of segments.
-        self._knot_segment = knot_segment
+        self.n_knots = int(n_knots)
         self._batches = batches  # per batch: (first global segment, CurvesBatch)
-        self._arrays = arrays  # (position, tangent, radius) when given
+        self._arrays = arrays  # (position, tangent, radius, item) when given
 
     @classmethod
     def from_arrays(cls, position, tangent, radius, item, segment_knot):
@@ -236,47 +234,65 @@ class CurveKnots:
             np.asarray(position, np.float32),
             np.asarray(tangent, np.float32),
             np.asarray(radius, np.float32),
+            np.asarray(item, np.int32),
         )
-        return cls(np.asarray(item, np.int32), np.asarray(segment_knot, np.int32), arrays=arrays)
+        return cls(np.asarray(segment_knot, np.int32), len(arrays[3]), arrays=arrays)
 
     def __len__(self):
-        return len(self.item)
+        return self.n_knots
 
     @property
     def nbytes(self) -> int:
-        """Bytes held (the groom's own control points, which ``points`` reads, excluded)."""
-        held = [self.item, self.segment_knot, self._knot_segment, *(self._arrays or ())]
-        return sum(a.nbytes for a in held if a is not None)
+        """Bytes held (the groom's own arrays, which the queries read, excluded)."""
+        return self.segment_knot.nbytes + sum(a.nbytes for a in self._arrays or ())
+
+    def _where(self, knots):
+        """(global segment, u ∈ {0, 1}) of each knot: the segment it starts, else (the last
+        knot of a run of joined segments) the one it ends."""
+        knots = np.asarray(knots, np.int64)
+        segment = np.searchsorted(self.segment_knot, knots, side="right") - 1
+        at_end = self.segment_knot[segment] != knots
+        return segment, at_end
+
+    def _locate(self, segment):
+        offsets = np.array([first for first, _ in self._batches], np.int64)
+        return np.searchsorted(offsets, segment, side="right") - 1
+
+    def items(self, knots):
+        """(k,) int32 curve of each knot."""
+        if self._arrays is not None:
+            return np.ascontiguousarray(self._arrays[3][np.asarray(knots, np.int64)])
+        segment, _ = self._where(knots)
+        which = self._locate(segment)
+        out = np.empty(len(segment), np.int32)
+        for b in np.unique(which):
+            rows = np.nonzero(which == b)[0]
+            first, batch = self._batches[b]
+            out[rows] = np.asarray(batch.segment_item)[segment[rows] - first]
+        return out
 
     def points(self, knots):
         """(position (k, 3), unit root-to-tip tangent (k, 3), radius (k,)) float32 of the
         knots ``knots`` on their curve's axis."""
         knots = np.asarray(knots, np.int64)
         if self._arrays is not None:
-            return tuple(np.ascontiguousarray(a[knots]) for a in self._arrays)
+            return tuple(np.ascontiguousarray(a[knots]) for a in self._arrays[:3])
         position = np.empty((len(knots), 3), np.float32)
         tangent = np.empty((len(knots), 3), np.float32)
         radius = np.empty(len(knots), np.float32)
-        code = self._knot_segment[knots]
-        at_end = code < 0
-        segment = np.where(at_end, ~code, code).astype(np.int64)
-        offsets = np.array([first for first, _ in self._batches], np.int64)
-        which = np.searchsorted(offsets, segment, side="right") - 1
+        segment, at_end = self._where(knots)
+        which = self._locate(segment)
         for b in np.unique(which):
             rows = np.nonzero(which == b)[0]
             first, batch = self._batches[b]
-            local = segment[rows] - first
-            u = at_end[rows].astype(np.float64)
-            p, t, r = (
-                np.empty((len(rows), 3), np.float32),
-                np.empty((len(rows), 3), np.float32),
-                np.empty(len(rows), np.float32),
-            )
+            p = np.empty((len(rows), 3), np.float32)
+            t = np.empty((len(rows), 3), np.float32)
+            r = np.empty(len(rows), np.float32)
             _eval_points(
                 _flat_vertices(batch),
-                np.asarray(batch.segment_index, np.int64)[local],
+                np.asarray(batch.segment_index, np.int64)[segment[rows] - first],
                 embree_mod.BASIS_CODES[batch.basis],
-                u,
+                at_end[rows].astype(np.float64),
                 p,
                 t,
                 r,
@@ -296,7 +312,7 @@ def _traced_batches(scene):
 
 def curve_knots(scene) -> CurveKnots:
     """Segment-end knots of every curve of ``scene`` in the Embree segment numbering."""
-    items, knots, codes, batches = [], [], [], []
+    knots, batches = [], []
     n_knots = 0
     n_segments = 0
     for batch in _traced_batches(scene):
@@ -311,26 +327,16 @@ def curve_knots(scene) -> CurveKnots:
         joined[1:] &= np.abs(u0[1:] - reached) <= 1e-5 + 1e-5 * np.abs(reached)  # np.isclose's rule
         del reached
         start = np.cumsum(~joined, dtype=np.int64)  # runs begun up to each segment, 1-based
-        start += np.arange(-1, n - 1, dtype=np.int64)  # knot at u = 0 of each segment
-        ends = np.nonzero(np.append(~joined[1:], True))[0]  # last segment of each run
-        del joined
-        count = n + len(ends)
-        batch_item = np.empty(count, np.int32)
-        batch_code = np.empty(count, np.int32)
-        batch_item[start] = item
-        batch_code[start] = np.arange(n_segments, n_segments + n, dtype=np.int32)
-        batch_item[start[ends] + 1] = item[ends]
-        batch_code[start[ends] + 1] = ~(ends.astype(np.int32) + np.int32(n_segments))
-        items.append(batch_item)
-        codes.append(batch_code)
-        start += n_knots
+        runs = int(start[-1]) if n else 0
+        start += np.arange(-1, n - 1, dtype=np.int64) + n_knots  # knot at u = 0 of each segment
         knots.append(start.astype(np.int32))
+        del start, joined
         batches.append((n_segments, batch))
-        n_knots += count
+        n_knots += n + runs  # every run of segments ends in one more knot
         n_segments += n
-    if not items:
-        return CurveKnots(np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32))
-    return CurveKnots(np.concatenate(items), np.concatenate(knots), np.concatenate(codes), tuple(batches))
+    if not knots:
+        return CurveKnots(np.zeros(0, np.int32), 0)
+    return CurveKnots(np.concatenate(knots), n_knots, tuple(batches))
 
 
 def _light_side(points, tangents, radius, directions):
@@ -403,7 +409,7 @@ class VertexCacheShadows:
             raise ValueError("a dome light has no fixed direction to cache")
         paths = self._paths.get(light_index)
         if paths is None:
-            paths = self._paths[light_index] = _KnotPaths(len(self.knots.item))
+            paths = self._paths[light_index] = _KnotPaths(len(self.knots))
         todo = np.nonzero(~paths.done)[0] if needed is None else needed[~paths.done[needed]]
         if len(todo):
             start = time.perf_counter()
@@ -416,7 +422,7 @@ class VertexCacheShadows:
                 origins,
                 directions,
                 distance * (1.0 - 1e-4),
-                knots.item[todo],
+                knots.items(todo),
                 self.tables.item_set,
                 self.tables.af,
                 self.tables.beta2,

@@ -172,47 +172,51 @@ def _knot_kernel(
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _smooth_kernel(values, item, slot, todo, radius):
+def _smooth_kernel(values, ids, rows, items, todo, radius):
     """Tent-weighted mean of each knot in ``todo`` and its ``radius`` neighbours on each
-    side that belong to the same curve: ``values`` rows (by ``slot``) hold the raw read
-    (0: vD, 1: vT) and receive the mean (2: vD, 3: vT)."""
-    n = item.shape[0]
+    side that belong to the same curve. ``ids`` (sorted), ``rows``, ``items``: the knots read
+    so far, their row of ``values`` and their curve (every neighbour of ``todo`` is among
+    them); ``values`` rows hold the raw read (0: vD, 1: vT) and receive the mean (2: vD, 3: vT)."""
+    n = ids.shape[0]
     for j in prange(todo.shape[0]):
         q = todo[j]
+        at = np.searchsorted(ids, q)
+        own = items[at]
+        # The run of knots about q on its curve: a neighbour past another curve's knot is
+        # not on this strand.
+        lo = 0
+        while (
+            lo < radius and at - lo - 1 >= 0 and ids[at - lo - 1] == q - lo - 1 and items[at - lo - 1] == own
+        ):
+            lo += 1
+        hi = 0
+        while (
+            hi < radius and at + hi + 1 < n and ids[at + hi + 1] == q + hi + 1 and items[at + hi + 1] == own
+        ):
+            hi += 1
         total = 0.0
         acc_d = np.zeros(3)
         acc_t = np.zeros(3)
-        for d in range(-radius, radius + 1):
-            r = q + d
-            if r < 0 or r >= n or item[r] != item[q]:
-                continue
-            # Stop at a gap: a neighbour past another curve's knot is not on this strand.
-            step = 1 if d > 0 else -1
-            joined = True
-            for t in range(q + step, r, step):
-                if item[t] != item[q]:
-                    joined = False
-            if not joined:
-                continue
+        for d in range(-lo, hi + 1):
             w = radius + 1.0 - abs(d)
             total += w
-            row = slot[r]
+            row = rows[at + d]
             for c in range(3):
                 acc_d[c] += w * values[row, 0, c]
                 acc_t[c] += w * values[row, 1, c]
-        row = slot[q]
+        row = rows[at]
         for c in range(3):
             values[row, 2, c] = acc_d[c] / total
             values[row, 3, c] = acc_t[c] / total
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _interpolate(values, slot, first, u, out_d, out_t):
-    """The smoothed knot values (rows 2, 3 of ``values``) linear in u between knots
-    ``first`` and ``first + 1``."""
-    for k in prange(first.shape[0]):
-        a = slot[first[k]]
-        b = slot[first[k] + 1]
+def _interpolate(values, row_a, row_b, u, out_d, out_t):
+    """The smoothed knot values (rows 2, 3 of ``values``) linear in u between rows
+    ``row_a`` (the segment's u = 0 knot) and ``row_b`` (u = 1)."""
+    for k in prange(row_a.shape[0]):
+        a = row_a[k]
+        b = row_b[k]
         f = min(1.0, max(0.0, u[k]))
         for c in range(3):
             out_d[k, c] = (1.0 - f) * values[a, 2, c] + f * values[b, 2, c]
@@ -232,32 +236,44 @@ class KnotRadiance:
         view = to_world[:3, 2]  # the camera looks down its −z: +z points back toward it
         self.view = np.ascontiguousarray(view / max(float(np.linalg.norm(view)), 1e-300))
         self.orthographic = bool(camera_model.orthographic)
-        # Per knot its row of ``values`` (−1: not read yet); rows only for knots a camera
-        # hit needed (and their neighbours), so a large groom seen in part stays small.
-        self.slot = np.full(len(self.knots.item), -1, np.int32)
+        # The knots read so far (sorted ids), their row of ``values`` and their curve: only
+        # knots a camera hit needed and their neighbours, so a large groom seen in part
+        # stays small (nothing is kept per knot of the groom).
+        self.ids = np.zeros(0, np.int64)
+        self.rows = np.zeros(0, np.int64)
+        self.items = np.zeros(0, np.int32)
         self.values = np.zeros((0, 4, 3), np.float32)  # raw vD, raw vT, smoothed vD, smoothed vT
         self.smoothed = np.zeros(0, np.bool_)
         self.knots_computed = 0
+
+    def _rows_of(self, knots):
+        """Rows of ``values`` of ``knots`` (−1 where not read)."""
+        out = np.full(len(knots), -1, np.int64)
+        if len(self.ids):
+            at = np.minimum(np.searchsorted(self.ids, knots), len(self.ids) - 1)
+            found = self.ids[at] == knots
+            out[found] = self.rows[at[found]]
+        return out
 
     def require(self, segment) -> float:
         """Compute the knots of ``segment`` (camera hits' segments) not computed yet;
         returns the seconds spent computing (0 when every knot was there)."""
         first = self.knots.segment_knot[segment].astype(np.int64)
         needed = np.unique(np.concatenate([first, first + 1]))
-        rows = self.slot[needed]
+        rows = self._rows_of(needed)
         ready = np.zeros(len(needed), np.bool_)
         ready[rows >= 0] = self.smoothed[rows[rows >= 0]]
         needed = needed[~ready]
         if len(needed) == 0:
             return 0.0
         start = time.perf_counter()
-        n = len(self.knots.item)
+        n = len(self.knots)
         reach = np.unique(
             np.clip(needed[:, None] + np.arange(-ALONG_STRAND, ALONG_STRAND + 1)[None, :], 0, n - 1)
         )
-        self._read_map(reach[self.slot[reach] < 0])
-        _smooth_kernel(self.values, self.knots.item, self.slot, needed, ALONG_STRAND)
-        self.smoothed[self.slot[needed]] = True
+        self._read_map(reach[self._rows_of(reach) < 0])
+        _smooth_kernel(self.values, self.ids, self.rows, self.items, needed, ALONG_STRAND)
+        self.smoothed[self._rows_of(needed)] = True
         return time.perf_counter() - start
 
     def _read_map(self, todo):
@@ -267,7 +283,7 @@ class KnotRadiance:
             return
         data = self.data
         ms = np.ascontiguousarray(data.ms, np.float64)
-        item = np.ascontiguousarray(self.knots.item[todo])
+        item = self.knots.items(todo)
         position, tangent, _ = self.knots.points(todo)
         position = np.ascontiguousarray(position, np.float64)
         tangent = np.ascontiguousarray(tangent, np.float64)
@@ -297,11 +313,15 @@ class KnotRadiance:
                 raw_d,
                 raw_t,
             )
-        rows = np.zeros((len(todo), 4, 3), np.float32)
-        rows[:, 0] = raw_d
-        rows[:, 1] = raw_t
-        self.slot[todo] = len(self.values) + np.arange(len(todo))
-        self.values = np.concatenate([self.values, rows])
+        new_rows = np.zeros((len(todo), 4, 3), np.float32)
+        new_rows[:, 0] = raw_d
+        new_rows[:, 1] = raw_t
+        ids = np.concatenate([self.ids, np.asarray(todo, np.int64)])
+        order = np.argsort(ids, kind="stable")
+        self.ids = ids[order]
+        self.rows = np.concatenate([self.rows, len(self.values) + np.arange(len(todo))])[order]
+        self.items = np.concatenate([self.items, item])[order]
+        self.values = np.concatenate([self.values, new_rows])
         self.smoothed = np.concatenate([self.smoothed, np.zeros(len(todo), np.bool_)])
         self.knots_computed += len(todo)
 
@@ -314,8 +334,13 @@ class KnotRadiance:
         if n == 0:
             return out_d, out_t
         first = self.knots.segment_knot[segment].astype(np.int64)
-        rows = self.slot[np.concatenate([first, first + 1])]
-        if np.any(rows < 0) or not self.smoothed[rows].all():
+        row_a = self._rows_of(first)
+        row_b = self._rows_of(first + 1)
+        if (
+            np.any(row_a < 0)
+            or np.any(row_b < 0)
+            or not (self.smoothed[row_a].all() and self.smoothed[row_b].all())
+        ):
             raise RuntimeError("KnotRadiance.lookup before require")
-        _interpolate(self.values, self.slot, first, np.asarray(u, np.float64), out_d, out_t)
+        _interpolate(self.values, row_a, row_b, np.asarray(u, np.float64), out_d, out_t)
         return out_d, out_t
