@@ -9,13 +9,10 @@ the reference; its multiple scattering is its path render minus its ``max_depth`
 Tolerances, from the noise measured at this size (three seeds each): the path tracer's
 beauty over Mitsuba's scatters by ≈ 3 % per seed (0.97–1.03) and its multiple scattering
 by ≈ 7 % (0.94–1.07), so 10 % and 25 % (≈ 3.5 σ). The default integrator's photon
-multiple scattering is known to be low under side light (bench, 96² px, 8 seeds: median
-0.77 of Mitsuba's at this light, 0.58–1.06 over the nine lights) and its map's noise is large
-(0.38–0.86 per seed here): the test only asks that it is there and bounded (0.3–1.5 of
-Mitsuba's, mean of two seeds) and that the beauty is within 15 %. The cause is the photon
-walk's scattering weight (docs/physical.md); with the bench's probe of the fix
-(``--photon-weight sampler``) it reads 0.73–1.02 per seed here, so once fixed the bound can
-tighten. ≈ 40 s warm.
+multiple scattering reads 0.73–1.02 of Mitsuba's per seed here (its map's noise at 48²:
+27 648 photons), so the mean of two seeds is asked to be within 0.7–1.3 and the beauty within
+8 %; before the photon walk's weight was fixed (docs/physical.md) it read 0.38–0.86 per seed.
+≈ 40 s warm.
 """
 
 import pathlib
@@ -77,5 +74,5 @@ def test_path_tracer_matches_mitsuba(renders):
 
 def test_default_integrator_has_bounded_multiple_scattering(renders):
     ratio = renders["default_ms"] / renders["mitsuba_ms"]
-    assert 0.3 < ratio < 1.5, ratio
-    assert renders["default"] / renders["mitsuba"] == pytest.approx(1.0, abs=0.15)
+    assert 0.7 < ratio < 1.3, ratio
+    assert renders["default"] / renders["mitsuba"] == pytest.approx(1.0, abs=0.08)
