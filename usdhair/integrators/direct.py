@@ -68,115 +68,235 @@ class DirectIntegrator:
 
 
 def render_pass(prepared, camera_model, film, sample_index, options, stats):
-    """Trace and shade one sample for every pixel, adding into ``film``."""
-    from usdhair.embree import trace
+    """Trace and shade one sample for every pixel, adding into ``film``.
+
+    With a re-shade cache on ``prepared`` (``Prepared.reshade``,
+    ``usdhair.rendering.reshade``) the pass's primary hits, light samples and shadow rows
+    kept from an earlier render are read instead of traced when they still hold; the
+    shading always runs. Fresh and kept data go through the same arrays, so a re-shaded
+    pass equals a traced one bit for bit."""
     from usdhair.embree.shadows import ShadowQuery
+    from usdhair.hashing import pixel_uniforms
+    from usdhair.integrators.sampling import pass_key
+    from usdhair.rendering import reshade
+
+    cache = prepared.reshade
+    pass_id = (int(sample_index), int(options.spp), int(options.seed))
+    record = None
+    if cache is not None:
+        cache.bind(prepared.embree, reshade.camera_key(camera_model))
+        record = cache.lookup(pass_id)
+    if record is None:
+        record = _trace_primary(prepared, camera_model, sample_index, options, stats)
+        if cache is not None:
+            cache.count("primary_traced")
+            cache.store(pass_id, record)
+    else:
+        cache.count("primary_reused")
+    film.add_coverage(record.pixels, record.depth)
+    hits, n_hair, pixels = record.hits, record.n_hair, record.pixels
+    if len(pixels) == 0 or len(prepared.lights) == 0:
+        return
+    pos = hits.position
+    wr = -record.directions
+    # Shading normal of meshes faces the viewer; hair uses its tangent.
+    normal = hits.normal.copy()
+    flip = np.einsum("ij,ij->i", normal, wr) < 0
+    normal[flip] *= -1
+    exclude = np.full(len(pixels), -1, np.int32)
+    exclude[:n_hair] = hits.item[:n_hair]
+    # Where each hair hit sits on its curve (the vertex-cached shadow method interpolates).
+    segment = np.full(len(pixels), -1, np.int32)
+    segment[:n_hair] = hits.segment[:n_hair]
+    along = np.zeros(len(pixels), np.float32)
+    along[:n_hair] = hits.u[:n_hair]
+    # Light samples are keyed by the pixel's index in the full image, so a tile of the
+    # image (usdhair.pipeline.tiles) draws exactly the numbers the whole image does.
+    key = pass_key(options.seed, sample_index, 0)
+    # A multiple-scattering preview (RenderSession ms_preview) shades every light as dual
+    # scattering does, from full shadow walks, while the photon map is not built.
+    traced = set() if prepared.ms_preview else _traced_lights(prepared, options)
+    # Hair points whose multiple scattering the photons bring for a traced light need only
+    # whether their shadow ray crosses hair (the direct lobes' directFraction), not Tf;
+    # unless the session keeps full walks for a preview (Prepared.walk_in_full).
+    served = np.zeros(len(pixels), np.bool_)
+    if traced and not prepared.walk_in_full:
+        from usdhair.integrators.final_gather import GATHERED
+
+        served[:n_hair] = np.isin(prepared.shading.curve_model[hits.item[:n_hair]], GATHERED)
+    for li in range(len(prepared.lights)):
+        kept = record.lights.get(li)
+        fingerprint = reshade.light_fingerprint(prepared.lights, li) if cache is not None else None
+        if kept is not None and kept.fingerprint == fingerprint:
+            wi, dist, weight = kept.wi, kept.dist, kept.weight
+            cache.count("lights_reused")
+        else:
+            u = pixel_uniforms(key, record.image_pixels, 2 * li, 2)
+            with Timer(stats, "lights"):
+                wi, dist, weight = lights_mod.sample_light(prepared.lights, li, pos, u)
+            if cache is not None:
+                cache.count("lights_sampled")
+            if kept is not None and not (np.array_equal(wi, kept.wi) and np.array_equal(dist, kept.dist)):
+                kept = None  # the light aims elsewhere: its shadows are walked again
+        origin, tfar, live = _shadow_rays(pos, wi, dist, weight, normal, hits.radius, n_hair)
+        query = ShadowQuery(origin, wi, tfar, exclude, segment, along)
+        with Timer(stats, "shadow"):
+            shadow, lines, walked = _shadow_paths(
+                prepared, li, query, served if li in traced else None, kept, n_hair, stats
+            )
+        stats.shadow_rays += int(live[walked].sum())
+        if cache is not None:
+            cache.count("shadow_rows_traced", len(walked))
+            cache.count("shadow_rows_reused", len(pixels) - len(walked))
+            if kept is None or len(walked) or kept.fingerprint != fingerprint:
+                cache.store_light(
+                    pass_id,
+                    li,
+                    reshade.LightRecord(
+                        fingerprint,
+                        wi,
+                        dist,
+                        weight,
+                        shadow,
+                        ~served if li in traced else np.ones(len(pixels), np.bool_),
+                        reshade.shadow_method_key(prepared.shadows),
+                        _crossing_tables(prepared),
+                        lines,
+                    ),
+                )
+        visible = (~shadow.blocked) & live
+        weight = weight * visible[:, None]
+        with Timer(stats, "shade"):
+            _shade_hair(
+                prepared,
+                film,
+                pixels[:n_hair],
+                hits.item[:n_hair],
+                hits.tangent[:n_hair],
+                hits.h[:n_hair],
+                wi[:n_hair],
+                wr[:n_hair],
+                weight[:n_hair],
+                shadow.log_tf[:n_hair],
+                shadow.sigma2[:n_hair],
+                shadow.direct[:n_hair],
+                lines,
+                drop_ms=li in traced,
+                photon_ms=options.ms in PHOTON_MAP_METHODS,
+            )
+            if len(pixels) > n_hair:
+                _shade_mesh(
+                    prepared,
+                    film,
+                    pixels[n_hair:],
+                    hits.item[n_hair:],
+                    wi[n_hair:],
+                    normal[n_hair:],
+                    weight[n_hair:],
+                    shadow.log_tf[n_hair:],
+                )
+    if traced:
+        _multiple_scattering(prepared, camera_model, film, sample_index, options, stats, record, traced)
+
+
+def _trace_primary(prepared, camera_model, sample_index, options, stats):
+    """The pass's camera rays traced: a ``reshade.PassRecord`` of the hit rows, hair first."""
+    from usdhair.embree import trace
+    from usdhair.rendering import reshade
 
     rays = camera_model.generate(sample_index, options.spp, options.seed)
     with Timer(stats, "trace"):
         hits = trace.trace_primary(prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar)
     stats.camera_rays += len(rays.origins)
     hit_pixels = np.nonzero(hits.kind != 0)[0]
-    film.add_coverage(hit_pixels, hits.t[hit_pixels] * rays.depth_scale[hit_pixels])
-    if len(hit_pixels) == 0 or len(prepared.lights) == 0:
-        return
     hair = hits.kind[hit_pixels] == trace.KIND_HAIR
-    hair_px = hit_pixels[hair]
-    mesh_px = hit_pixels[~hair]
-    pixels = np.concatenate([hair_px, mesh_px])
-    n_hair = len(hair_px)
-    pos = hits.position[pixels]
-    wr = -rays.directions[pixels]
-    # Shading normal of meshes faces the viewer; hair uses its tangent.
-    normal = hits.normal[pixels].copy()
-    flip = np.einsum("ij,ij->i", normal, wr) < 0
-    normal[flip] *= -1
-    exclude = np.full(len(pixels), -1, np.int32)
-    exclude[:n_hair] = hits.item[hair_px]
-    # Shadow rays leave the surface a little: hair along the ray to the light (its own
-    # fiber is excluded anyway), meshes along their normal.
+    pixels = np.concatenate([hit_pixels[hair], hit_pixels[~hair]])
+    return reshade.PassRecord(
+        pixels=pixels,
+        n_hair=int(hair.sum()),
+        hits=trace.Hits(*(np.ascontiguousarray(field[pixels]) for field in hits)),
+        directions=np.ascontiguousarray(rays.directions[pixels]),
+        image_pixels=rays.pixels[pixels] if rays.pixels is not None else pixels.astype(np.int64),
+        depth=hits.t[pixels] * rays.depth_scale[pixels],
+    )
+
+
+def _shadow_rays(pos, wi, dist, weight, normal, radius, n_hair):
+    """Origins, ``tfar`` and liveness of the shadow rays toward one light's samples.
+
+    Shadow rays leave the surface a little: hair along the ray to the light (its own
+    fiber is excluded anyway), meshes along their normal."""
     scale = np.maximum(np.abs(pos).max(axis=1), 1.0) * 1e-5
-    # Where each hair hit sits on its curve (the vertex-cached shadow method interpolates).
-    segment = np.full(len(pixels), -1, np.int32)
-    segment[:n_hair] = hits.segment[hair_px]
-    along = np.zeros(len(pixels), np.float32)
-    along[:n_hair] = hits.u[hair_px]
-    # Light samples are keyed by the pixel's index in the full image, so a tile of the
-    # image (usdhair.pipeline.tiles) draws exactly the numbers the whole image does.
-    from usdhair.hashing import pixel_uniforms
-    from usdhair.integrators.sampling import pass_key
+    origin = pos.copy()
+    origin[:n_hair] += wi[:n_hair] * (radius[:n_hair] * 1e-2 + scale[:n_hair])[:, None]
+    origin[n_hair:] += normal[n_hair:] * (scale[n_hair:] * 10.0)[:, None]
+    live = np.any(weight > 0, axis=1)
+    tfar = np.where(live, np.maximum(dist * (1.0 - 1e-4), 0.0), 0.0).astype(np.float32)
+    return origin.astype(np.float32), tfar, live
 
-    key = pass_key(options.seed, sample_index, 0)
-    traced = _traced_lights(prepared, options)
-    # Hair points whose multiple scattering the photons bring for a traced light need only
-    # whether their shadow ray crosses hair (the direct lobes' directFraction), not Tf.
-    served = np.zeros(len(pixels), np.bool_)
-    if traced:
-        from usdhair.integrators.final_gather import GATHERED
 
-        served[:n_hair] = np.isin(prepared.shading.curve_model[hits.item[hair_px]], GATHERED)
-    image_pixels = rays.pixels[pixels] if rays.pixels is not None else pixels.astype(np.int64)
-    for li in range(len(prepared.lights)):
-        u = pixel_uniforms(key, image_pixels, 2 * li, 2)
-        with Timer(stats, "lights"):
-            wi, dist, weight = lights_mod.sample_light(prepared.lights, li, pos, u)
-        origin = pos.copy()
-        origin[:n_hair] += wi[:n_hair] * (hits.radius[hair_px] * 1e-2 + scale[:n_hair])[:, None]
-        origin[n_hair:] += normal[n_hair:] * (scale[n_hair:] * 10.0)[:, None]
-        live = np.any(weight > 0, axis=1)
-        tfar = np.where(live, np.maximum(dist * (1.0 - 1e-4), 0.0), 0.0).astype(np.float32)
-        with Timer(stats, "shadow"):
-            shadow = prepared.shadows.trace(
-                li,
-                ShadowQuery(origin.astype(np.float32), wi, tfar, exclude, segment, along),
-                visibility_only=served if li in traced else None,
+def _crossing_tables(prepared):
+    return (prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table)
+
+
+def _shadow_paths(prepared, li, query, visibility_only, kept, n_hair, stats):
+    """``(ShadowResult, lines, rows walked)`` for light ``li``: the rows of ``kept`` (a
+    ``reshade.LightRecord`` or None) that still hold, the others walked now.
+
+    A kept row holds when it was asked in the same mode (``visibility_only``) by the same
+    shadow method, and, walked in full, read the same crossing tables."""
+    from usdhair.embree.shadows import ShadowQuery, ShadowResult
+    from usdhair.rendering import reshade
+
+    n = len(query.origins)
+    full = np.ones(n, np.bool_) if visibility_only is None else ~visibility_only
+    tables = _crossing_tables(prepared)
+    method = reshade.shadow_method_key(prepared.shadows)
+    same = kept is not None and kept.method == method
+    same_tables = same and reshade.same_tables(kept.tables, tables)
+    if not same:
+        walked = np.arange(n)
+        shadow = prepared.shadows.trace(li, query, visibility_only=visibility_only)
+    else:
+        walked = np.nonzero((kept.full != full) | (full & (not same_tables)))[0]
+        shadow = kept.shadow
+        if len(walked):
+            shadow = ShadowResult(*(np.array(a) for a in kept.shadow))
+            only = None if visibility_only is None else visibility_only[walked]
+            part = prepared.shadows.trace(
+                li, ShadowQuery(*(np.ascontiguousarray(a[walked]) for a in query)), visibility_only=only
             )
-            blocked, log_tf, sigma2, direct = (shadow.blocked, shadow.log_tf, shadow.sigma2, shadow.direct)
-        stats.shadow_rays += int(live.sum())
-        lines = None
-        if prepared.ms_lines is not None and n_hair:
+            for target, source in zip(shadow, part):
+                target[walked] = source
+    lines = None
+    if prepared.ms_lines is not None and n_hair:
+        if same_tables and kept.lines is not None:
+            lines = kept.lines
+        else:
             with Timer(stats, "ms_lines"):  # --ms transport: expected crossings both ways
-                lines = prepared.ms_lines.crossings(li, origin[:n_hair], wi[:n_hair], tfar[:n_hair])
-        visible = (~blocked) & live
-        weight = weight * visible[:, None]
-        with Timer(stats, "shade"):
-            _shade_hair(
-                prepared,
-                film,
-                hits,
-                hair_px,
-                wi[:n_hair],
-                wr[:n_hair],
-                weight[:n_hair],
-                log_tf[:n_hair],
-                sigma2[:n_hair],
-                direct[:n_hair],
-                lines,
-                drop_ms=li in traced,
-                photon_ms=options.ms in PHOTON_MAP_METHODS,
-            )
-            if len(mesh_px):
-                _shade_mesh(
-                    prepared,
-                    film,
-                    hits,
-                    mesh_px,
-                    wi[n_hair:],
-                    normal[n_hair:],
-                    weight[n_hair:],
-                    log_tf[n_hair:],
+                lines = prepared.ms_lines.crossings(
+                    li, query.origins[:n_hair], query.directions[:n_hair], query.tfar[:n_hair]
                 )
-    if traced:
-        _multiple_scattering(
-            prepared, camera_model, film, sample_index, options, stats, hits, hair_px, rays, traced
-        )
+    return shadow, lines, walked
 
 
-def _multiple_scattering(
-    prepared, camera_model, film, sample_index, options, stats, hits, hair_px, rays, traced
-):
+class _RowFilm:
+    """The film seen through a pass's rows: row ``r`` adds to film pixel ``pixels[r]``."""
+
+    def __init__(self, film, pixels):
+        self.film = film
+        self.pixels = pixels
+
+    def add_unique(self, name, rows, values):
+        self.film.add_unique(name, self.pixels[rows], values)
+
+    def add(self, name, rows, values):
+        self.film.add(name, self.pixels[rows], values)
+
+
+def _multiple_scattering(prepared, camera_model, film, sample_index, options, stats, record, traced):
     """The multiple scattering of the lights in ``traced`` by ``--ms splat`` / ``photons``
-    (the camera hits ``hair_px`` of this pass; dual scattering's share was dropped)."""
+    (the hair rows of the pass ``record``; dual scattering's share was dropped)."""
     flat = options.curve_shape == "flat"
     if options.ms == "splat":
         from usdhair.integrators import light_tracing
@@ -192,6 +312,8 @@ def _multiple_scattering(
 
     photon_map = _photon_map(prepared, options, sorted(traced), stats, camera_model)
     models = final_gather.GATHERED
+    hits, hair_px = record.hits, np.arange(record.n_hair)
+    film = _RowFilm(film, record.pixels)  # the gathers index the pass's rows
     if options.ms == "photons":
         _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats)
         models = tuple(i for i in models if i != final_gather.DUAL_INDEX)
@@ -201,10 +323,10 @@ def _multiple_scattering(
             photon_map,
             hits,
             hair_px,
-            rays.directions,
+            record.directions,
             film,
             pass_key(options.seed, sample_index, 1),
-            rays.pixels,
+            record.image_pixels,
             sorted(traced),
             flat=flat,
             models=models,
@@ -280,8 +402,8 @@ def _traced_lights(prepared, options):
     }
 
 
-def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):
-    color = prepared.triangle_color[hits.item[pixels]]
+def _shade_mesh(prepared, film, pixels, triangle, wi, normal, weight, log_tf):
+    color = prepared.triangle_color[triangle]
     cos = np.maximum(np.einsum("ij,ij->i", wi, normal), 0.0)[:, None]
     tf = np.exp(log_tf)
     film.add_unique("diffuse", pixels, color * (1.0 / math.pi) * weight * cos * tf)
@@ -290,8 +412,10 @@ def _shade_mesh(prepared, film, hits, pixels, wi, normal, weight, log_tf):
 def _shade_hair(
     prepared,
     film,
-    hits,
     pixels,
+    curve,
+    tangent,
+    h,
     wi,
     wr,
     weight,
@@ -307,9 +431,6 @@ def _shade_hair(
     transport tables (``lines``: the expected crossings of each point's light line)."""
     if len(pixels) == 0:
         return
-    curve = hits.item[pixels]
-    tangent = hits.tangent[pixels]
-    h = hits.h[pixels]
     cos_i = _cos_theta(wi, tangent)
     scaled = weight * cos_i[:, None]
     shading = prepared.shading

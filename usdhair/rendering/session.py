@@ -36,7 +36,8 @@ from usdhair.integrators.direct import DirectIntegrator
 from usdhair.rendering import changes
 from usdhair.rendering import film as film_mod
 from usdhair.rendering import lights as lights_mod
-from usdhair.rendering.options import RenderOptions, RenderResult, Stats
+from usdhair.rendering import reshade as reshade_mod
+from usdhair.rendering.options import PHOTON_MAP_METHODS, RenderOptions, RenderResult, Stats
 from usdhair.shading import models
 
 # The kinds of work ``RenderSession.syncs`` counts: a full read with a new Embree scene
@@ -64,6 +65,10 @@ class Prepared:
     ms_sphere: object = None  # (centre, radius) of the scene, the photons' emitter (ms 'splat' / 'photons')
     ms_photon_map: object = None  # (key, photon_map.PhotonMap) of the frame (ms 'photons', 'gather')
     ms_knot_radiance: object = None  # (key, knot_radiance.KnotRadiance) of the camera (ms 'photons')
+    reshade: object = None  # reshade.ReshadeCache of the session (None: every pass traced)
+    ms_preview: bool = False  # this render: the photon map's lights shaded as dual scattering
+    walk_in_full: bool = False  # hair shadow rows walked in full even where photons serve them
+    previewed: bool = False  # a preview was rendered since the photon map was last dropped
 
 
 class RenderSession:
@@ -71,7 +76,19 @@ class RenderSession:
     edits since the last one need (``usdhair.rendering.changes``: the dirty kinds, and
     ``syncs``: how many times each kind of work was done)."""
 
-    def __init__(self, stage, options: RenderOptions | None = None):
+    def __init__(
+        self,
+        stage,
+        options: RenderOptions | None = None,
+        *,
+        reshade_bytes: int = reshade_mod.DEFAULT_BYTES,
+        ms_preview: bool = False,
+    ):
+        """``reshade_bytes``: the bound of the re-shade cache (0: none, every pass
+        traced; ``session.reshade.limit_bytes`` changes it later). ``ms_preview``: with
+        ``--ms photons`` / ``gather``, the first render after the photon map was dropped
+        shades its lights as ``--ms dual`` does (from kept full shadow walks) instead of
+        building the map; the next render builds it (look-dev's first image)."""
         from pxr import Tf, Usd
 
         self.stage = stage
@@ -90,6 +107,9 @@ class RenderSession:
         self._synced_options = None  # a copy of the options of the last sync
         self._listener = Tf.Notice.Register(Usd.Notice.ObjectsChanged, self._on_objects_changed, stage)
         self.syncs = {kind: 0 for kind in SYNC_KINDS}
+        self.reshade = reshade_mod.ReshadeCache(reshade_bytes) if reshade_bytes > 0 else None
+        self.ms_preview = bool(ms_preview)
+        self._reshade_counts = None  # the cache's counts when the current frame began
 
     # -- change tracking ---------------------------------------------------------------
     def _on_objects_changed(self, notice, sender):
@@ -232,6 +252,8 @@ class RenderSession:
         self.scene = scene
         self._known = changes.Known.from_scene(scene)
         self._prepared = None
+        if self.reshade is not None:
+            self.reshade.clear()  # hits of the old geometry
 
     def _sync_parts(self, dirty, stats, t0):
         """Re-read only the settings, the camera, the lights or the parameters, in the
@@ -292,6 +314,8 @@ class RenderSession:
             beta2_table=beta2_table,
         )
         prepared.shadows = self._make_shadows(prepared, self.options.shadows)
+        prepared.reshade = self.reshade
+        prepared.walk_in_full = self.ms_preview and self.options.ms in PHOTON_MAP_METHODS
         dual_data = shading.get("dual")
         if self.options.ms == "transport" and dual_data is not None:
             from usdhair.embree import shadows as shadows_mod
@@ -315,6 +339,7 @@ class RenderSession:
         prepared.shadows = self._make_shadows(prepared, self.options.shadows)
         prepared.ms_photon_map = None
         prepared.ms_knot_radiance = None  # read from that map
+        prepared.previewed = False
         if prepared.ms_lines is not None:
             from usdhair.embree import shadows as shadows_mod
             from usdhair.integrators.ms_lines import LightLines
@@ -359,6 +384,15 @@ class RenderSession:
         from usdhair.rendering.camera import CameraModel
 
         self.sync(stats)
+        prepared = self._prepared
+        prepared.ms_preview = (
+            self.ms_preview
+            and self.options.ms in PHOTON_MAP_METHODS
+            and prepared.ms_photon_map is None
+            and not prepared.previewed
+        )
+        prepared.previewed = prepared.previewed or prepared.ms_preview
+        self._reshade_counts = dict(self.reshade.counts) if self.reshade is not None else None
         scene = self.scene
         if scene.camera is None:
             raise SceneError(
@@ -395,7 +429,15 @@ class RenderSession:
             "lights": len(scene.lights),
             "syncs": dict(self.syncs),
             "warnings": list(self.warnings),
+            "ms_preview": bool(self._prepared.ms_preview),
         }
+        if self.reshade is not None:
+            start = self._reshade_counts or dict.fromkeys(self.reshade.counts, 0)
+            stats_summary["reshade"] = {
+                **{name: n - start[name] for name, n in self.reshade.counts.items()},
+                "bytes": self.reshade.nbytes,
+                "passes": len(self.reshade),
+            }
         return RenderResult(film.images(aovs), {**stats_summary, **summary})
 
     def render(
@@ -473,5 +515,5 @@ def render(stage_or_path, **options) -> RenderResult:
         if isinstance(stage_or_path, (str, bytes)) or hasattr(stage_or_path, "__fspath__")
         else stage_or_path
     )
-    with RenderSession(stage, RenderOptions(**options)) as session:
-        return session.render()
+    with RenderSession(stage, RenderOptions(**options), reshade_bytes=0) as session:
+        return session.render()  # one render: nothing to keep
