@@ -151,6 +151,10 @@ class ReshadeCache:
     def __len__(self) -> int:
         return len(self._passes)
 
+    def passes(self):
+        """The kept ``PassRecord``s (tests, reports)."""
+        return iter(list(self._passes.values()))
+
     def clear(self) -> None:
         """Forget every pass (the geometry was read again)."""
         self._passes = {}

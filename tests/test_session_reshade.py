@@ -1,0 +1,239 @@
+"""The re-shade cache (issue 12): after a shading edit the session shades the passes it
+kept (primary hits, light samples, shadow rows) instead of tracing them, and the image
+equals a from-scratch render of the edited stage bit for bit (same seed and spp).
+
+What each edit walks again (docs/rendering.md, "The session"): nothing, unless the edit
+changed the crossing tables (``item_set``, ``af``, ``beta2``) and a row was walked in
+full (meshes, Kajiya-Kay and every row under ``--ms dual``), or a row changed its walk
+mode (a model change under ``--ms photons``)."""
+
+import numpy as np
+import pytest
+from conftest import build_sheet_stage
+
+from usdhair.rendering.options import RenderOptions
+from usdhair.rendering.reshade import HIT_ROW_BYTES, LIGHT_ROW_BYTES
+from usdhair.rendering.session import RenderSession
+
+from pxr import Gf, UsdGeom, UsdLux
+
+HAIR = "/World/Hair"
+KEY = "/World/Key"
+DUAL = {"spp": 2, "seed": 5, "ms": "dual"}
+PHOTONS = {"spp": 2, "seed": 5, "ms": "photons", "ms_photons": 2000}
+
+
+def _fresh(stage, **options):
+    """The from-scratch render of ``stage`` as it is now (no cache)."""
+    with RenderSession(stage, RenderOptions(**options), reshade_bytes=0) as session:
+        return session.render()
+
+
+def _same(a, b):
+    assert set(a) == set(b)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def _tables(session):
+    p = session.prepared
+    return (p.curve_shadow_set.copy(), p.af_table.copy(), p.beta2_table.copy())
+
+
+def _same_tables(a, b):
+    return all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def _rows(session):
+    """(hair rows, mesh rows) over the kept passes."""
+    records = list(session.reshade.passes())
+    hair = sum(r.n_hair for r in records)
+    return hair, sum(len(r.pixels) for r in records) - hair
+
+
+def _session(stage, options, **kwargs):
+    session = RenderSession(stage, RenderOptions(**options), **kwargs)
+    first = session.render()
+    assert first["beauty"].max() > 0
+    assert first.stats["camera_rays"] > 0 and first.stats["reshade"]["primary_traced"] == options["spp"]
+    return session
+
+
+def _stage(head=True, unlinked=False):
+    look = {"hair:multipleScattering:linked": False} if unlinked else None
+    return build_sheet_stage(ms=True, head=head, n_curves=12, resolution=(32, 32), look=look)
+
+
+# (name, value, unlinked): one kind of shading edit each.
+EDITS = {
+    "single set, unlinked": ("hair:specular:roughness", 12.0, True),
+    "single set, linked": ("hair:specular:roughness", 12.0, False),
+    "linked colour": ("hair:transmission:color", Gf.Vec3f(0.3, 0.5, 0.9), False),
+    "multiple-scattering only": ("hair:multipleScattering:forwardDensity", 0.5, False),
+    "multiple-scattering set": ("hair:ms:specular:roughness", 9.0, True),
+    "model: physical": ("hair:model", "physical", False),
+    "model: kajiyaKay": ("hair:model", "kajiyaKay", False),
+}
+
+
+@pytest.mark.parametrize("options", [DUAL, PHOTONS], ids=["dual", "photons"])
+@pytest.mark.parametrize("edit", list(EDITS))
+def test_a_shading_edit_reshades_the_kept_passes(edit, options):
+    name, value, unlinked = EDITS[edit]
+    stage = _stage(unlinked=unlinked)
+    with _session(stage, options) as session:
+        before = _tables(session)
+        hair_rows, mesh_rows = _rows(session)
+        assert mesh_rows > 0 and hair_rows > 0  # the backdrop is seen: meshes take the full walk
+        stage.GetPrimAtPath(HAIR).GetAttribute(name).Set(value)
+        edited = session.render()
+        stats = edited.stats
+        tables_kept = _same_tables(before, _tables(session))
+        assert stats["camera_rays"] == 0 and stats["reshade"]["primary_traced"] == 0
+        assert stats["reshade"]["primary_reused"] == options["spp"]
+        assert stats["reshade"]["lights_sampled"] == 0
+        walked = stats["reshade"]["shadow_rows_traced"]
+        model_change = name == "hair:model"
+        if options["ms"] == "dual":
+            # Every row is a full walk: walked again exactly when the tables changed.
+            assert walked == (0 if tables_kept else hair_rows + mesh_rows)
+        elif model_change:
+            # Physical stays served by the photons (visibility rows kept); Kajiya-Kay curves
+            # now take the full walk: every hair row walked again, the mesh rows too when
+            # the tables changed.
+            expected_hair = hair_rows if value == "kajiyaKay" else 0
+            assert walked == expected_hair + (0 if tables_kept else mesh_rows)
+        else:
+            # Hair rows are visibility-only: they hold across any parameter edit.
+            assert walked == (0 if tables_kept else mesh_rows)
+        if walked == 0:
+            assert stats["shadow_rays"] == 0
+        _same(edited, _fresh(stage, **options))
+        # Which edits keep the tables (what docs/rendering.md states).
+        assert tables_kept == (edit in ("single set, unlinked", "multiple-scattering only"))
+
+
+def test_a_second_edit_after_a_walk_reuses_the_new_rows():
+    stage = _stage()
+    with _session(stage, DUAL) as session:
+        prim = stage.GetPrimAtPath(HAIR)
+        prim.GetAttribute("hair:specular:roughness").Set(12.0)
+        session.render()
+        prim.GetAttribute("hair:multipleScattering:forwardDensity").Set(0.4)
+        edited = session.render()
+        assert edited.stats["reshade"]["shadow_rows_traced"] == 0 and edited.stats["camera_rays"] == 0
+        _same(edited, _fresh(stage, **DUAL))
+
+
+def test_a_scene_without_meshes_and_exact_shadows():
+    options = {**DUAL, "shadows": "exact"}
+    stage = _stage(head=False)
+    with _session(stage, options) as session:
+        assert _rows(session)[1] == 0
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:multipleScattering:forwardDensity").Set(0.5)
+        edited = session.render()
+        assert edited.stats["camera_rays"] == 0 and edited.stats["shadow_rays"] == 0
+        _same(edited, _fresh(stage, **options))
+
+
+@pytest.mark.parametrize("shadows", ["vertex", "voxel"])
+def test_cached_shadow_methods_reshade_too(shadows):
+    options = {**DUAL, "shadows": shadows}
+    stage = _stage()
+    with _session(stage, options) as session:
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:specular:roughness").Set(12.0)
+        edited = session.render()
+        assert edited.stats["camera_rays"] == 0
+        _same(edited, _fresh(stage, **options))
+
+
+def test_a_light_intensity_edit_keeps_hits_and_shadows():
+    stage = _stage()
+    with _session(stage, PHOTONS) as session:
+        UsdLux.DistantLight(stage.GetPrimAtPath(KEY)).GetIntensityAttr().Set(5.0)
+        edited = session.render()
+        counts = edited.stats["reshade"]
+        assert edited.stats["camera_rays"] == 0 and counts["lights_sampled"] == PHOTONS["spp"]
+        assert counts["shadow_rows_traced"] == 0  # the samples aim at the same points
+        _same(edited, _fresh(stage, **PHOTONS))
+        # A light that turns: the hits are kept, every shadow row is walked again.
+        light = UsdGeom.Xformable(stage.GetPrimAtPath(KEY))
+        light.GetOrderedXformOps()[0].Set(Gf.Quatf(Gf.Rotation(Gf.Vec3d(0, 1, 0), 20).GetQuat()))
+        turned = session.render()
+        assert turned.stats["camera_rays"] == 0
+        assert turned.stats["reshade"]["shadow_rows_traced"] == sum(_rows(session))
+        _same(turned, _fresh(stage, **PHOTONS))
+
+
+def test_a_camera_edit_traces_again():
+    stage = _stage()
+    with _session(stage, DUAL) as session:
+        UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).AddRotateZOp().Set(10.0)
+        edited = session.render()
+        assert edited.stats["reshade"]["primary_traced"] == DUAL["spp"]
+        assert len(session.reshade) == DUAL["spp"]  # the old view's passes are gone
+        _same(edited, _fresh(stage, **DUAL))
+
+
+def test_other_samples_are_traced_and_kept():
+    """A pass is keyed by its index, count and seed: a new seed is traced (look-dev's
+    refinement batches), then kept beside the first."""
+    stage = _stage()
+    with _session(stage, DUAL) as session:
+        session.options.seed = 6
+        other = session.render()
+        assert other.stats["reshade"]["primary_traced"] == DUAL["spp"]
+        assert len(session.reshade) == 2 * DUAL["spp"]
+        _same(other, _fresh(stage, **{**DUAL, "seed": 6}))
+
+
+def test_the_bound_falls_back_to_tracing():
+    stage = _stage()
+    with _session(stage, DUAL) as probe:
+        one_pass = max(r.nbytes + sum(light.nbytes for light in r.lights.values()) for r in probe.reshade.passes())
+        hair, mesh = _rows(probe)
+        # The stated sizes are what a record holds.
+        assert probe.reshade.nbytes == (hair + mesh) * (HIT_ROW_BYTES + LIGHT_ROW_BYTES)
+    limit = one_pass  # room for one pass of the two
+    with _session(stage, DUAL, reshade_bytes=limit) as session:
+        assert len(session.reshade) == 1 and session.reshade.nbytes <= limit
+        assert session.reshade.counts["over_bound"] >= 1
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:multipleScattering:forwardDensity").Set(0.5)
+        edited = session.render()
+        counts = edited.stats["reshade"]
+        assert counts["primary_reused"] == 1 and counts["primary_traced"] == 1
+        assert edited.stats["camera_rays"] > 0 and counts["over_bound"] >= 1
+        _same(edited, _fresh(stage, **DUAL))
+    with _session(stage, DUAL, reshade_bytes=1) as nothing:  # no pass fits: all traced
+        nothing.render()
+        assert len(nothing.reshade) == 0
+    with RenderSession(stage, RenderOptions(**DUAL), reshade_bytes=0) as off:
+        assert off.reshade is None
+        _same(off.render(), _fresh(stage, **DUAL))
+
+
+def test_the_multiple_scattering_preview_then_the_photon_map():
+    """ms_preview: the first render after the photon map was dropped is the --ms dual
+    image (from kept full walks), the next the photon-map image; both bit for bit."""
+    stage = _stage()
+    with RenderSession(stage, RenderOptions(**PHOTONS), ms_preview=True) as session:
+        preview = session.render()
+        assert preview.stats["ms_preview"] and "ms_photon_map" not in preview.stats["phases"]
+        _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
+        full = session.render()
+        assert not full.stats["ms_preview"] and "ms_photon_map" in full.stats["phases"]
+        assert full.stats["camera_rays"] == 0 and full.stats["reshade"]["shadow_rows_traced"] == 0
+        _same(full, _fresh(stage, **PHOTONS))
+        # A multiple-scattering edit (tables kept): a preview with no walk, then the map.
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:multipleScattering:forwardDensity").Set(0.5)
+        preview = session.render()
+        assert preview.stats["ms_preview"] and preview.stats["shadow_rays"] == 0
+        assert preview.stats["camera_rays"] == 0
+        _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
+        _same(session.render(), _fresh(stage, **PHOTONS))
+        # A linked edit changes the tables: the preview walks the rows again.
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:specular:roughness").Set(12.0)
+        preview = session.render()
+        assert preview.stats["ms_preview"] and preview.stats["reshade"]["shadow_rows_traced"] > 0
+        _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
+        _same(session.render(), _fresh(stage, **PHOTONS))
