@@ -190,7 +190,9 @@ def test_other_samples_are_traced_and_kept():
 def test_the_bound_falls_back_to_tracing():
     stage = _stage()
     with _session(stage, DUAL) as probe:
-        one_pass = max(r.nbytes + sum(light.nbytes for light in r.lights.values()) for r in probe.reshade.passes())
+        one_pass = max(
+            r.nbytes + sum(light.nbytes for light in r.lights.values()) for r in probe.reshade.passes()
+        )
         hair, mesh = _rows(probe)
         # The stated sizes are what a record holds.
         assert probe.reshade.nbytes == (hair + mesh) * (HIT_ROW_BYTES + LIGHT_ROW_BYTES)

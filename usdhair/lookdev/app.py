@@ -269,6 +269,7 @@ class LookdevApp:
                                 "spp": frame.spp,
                                 "target": frame.target_spp,
                                 "seconds": frame.seconds,
+                                "preview": frame.preview,
                                 "aov": frame.aov,
                                 "warnings": frame.warnings[:5],
                                 "error": self.view.error,

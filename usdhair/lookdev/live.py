@@ -9,7 +9,11 @@ re-read (see docs/lookdev.md for what each edit costs today).
 
 Refinement: batches of 1, 1, 2, then 4 samples, each a ``session.render()`` with its
 own seed, averaged with weights equal to their sample counts, up to ``spp`` samples.
-Batches stay small because a change waits for the batch in flight.
+Batches stay small because a change waits for the batch in flight. The session keeps
+each batch's traced passes (its re-shade cache), so after a shading edit the same
+batches only shade again; with ``--ms photons`` the first batch after the photon map was
+dropped is the session's dual-scattering preview (``ms_preview``), replaced, not
+averaged, once the map's batches arrive.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ class Frame:
     seconds: float  # since the change that started this generation
     aov: str
     warnings: list = field(default_factory=list)
+    preview: bool = False  # the multiple scattering is dual scattering's until the photon map is built
 
 
 def curve_prims(stage) -> list[str]:
@@ -77,7 +82,7 @@ class LiveView:
         )
         if ms is not None:
             self.options.ms = ms  # --ms dual: the instant preview (no photon map per edit)
-        self.session = RenderSession(stage, self.options)
+        self.session = RenderSession(stage, self.options, ms_preview=True)
         self._cond = threading.Condition(threading.RLock())
         self._count_lock = threading.Lock()
         self._waiting = 0  # changes queued behind the batch in flight
@@ -123,6 +128,7 @@ class LiveView:
         self._sum = None
         self._spp_done = 0
         self._batch = 0
+        self._previewed = False  # the sum holds preview batches
         self._started = time.perf_counter()
 
     def set_aov(self, aov: str) -> None:
@@ -174,8 +180,11 @@ class LiveView:
         weighted = {
             name: image.astype(np.float64) * batch for name, image in images.items() if name != "depth"
         }
-        if self._sum is None:
-            self._sum = weighted
+        preview = bool(images.stats.get("ms_preview"))
+        if self._sum is None or (self._previewed and not preview):
+            self._sum = weighted  # the first batch, or the photon map's replacing a preview
+            self._spp_done = 0
+            self._previewed = preview
         else:
             for name, image in weighted.items():
                 self._sum[name] += image
@@ -202,6 +211,7 @@ class LiveView:
             seconds=time.perf_counter() - self._started,
             aov=self.aov,
             warnings=getattr(self, "_warnings", []),
+            preview=self._previewed,
         )
         self._notify()
 

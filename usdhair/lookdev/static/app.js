@@ -227,7 +227,8 @@ function connect() {
       document.body.dataset.generation = lastMeta.generation;
       document.body.dataset.spp = lastMeta.spp;
       $("status").textContent = `${lastMeta.aov}: ${lastMeta.spp}/${lastMeta.target} spp, ` +
-        `${lastMeta.seconds.toFixed(2)} s since the last change`;
+        `${lastMeta.seconds.toFixed(2)} s since the last change` +
+        (lastMeta.preview ? " (preview: dual-scattering multiple scattering, photon map building)" : "");
       $("info").textContent = (lastMeta.warnings || []).join("\n");
       if (lastMeta.error) showMessage(lastMeta.error);
     }
