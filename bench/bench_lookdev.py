@@ -5,9 +5,13 @@ the same ``LiveView`` the web app uses (so through ``RenderSession``'s public AP
         [--strands 20000] [--skip-groom] [--stage examples/straight.usda ...]
 
 For each stage: the first render, then per kind of edit (single-scattering parameter,
-multiple-scattering parameter, light rig, camera orbit) the wall time from the change
-to the first image and to the full image, and how many geometry / parameter syncs the
-session ran (a geometry sync re-reads the stage and rebuilds the BVH). Each edit is made
+multiple-scattering parameter, light intensity, light rig, camera orbit) the wall time
+from the change to the first image, to the first image whose multiple scattering is the
+photon map's (``first_exact``: the first may be the session's dual-scattering preview)
+and to the full image, how many geometry / parameter syncs the session ran (a geometry
+sync re-reads the stage and rebuilds the BVH), and what the first batch traced (camera
+rays, shadow rows walked again: the re-shade cache, usdhair/rendering/reshade.py). After
+the last edit, the re-shade cache's memory in total, per spp and per megapixel. Each edit is made
 after the previous one has converged, so no batch is in flight. ``--repeat`` repeats
 every edit with alternating values to show the noise of this shared machine. Targets
 (issue 12, 20k strands at 512x512): single-scattering edit <= 0.25 s to 1 spp and <= 2 s
@@ -38,18 +42,66 @@ def measure(view, apply, *args, full_sync=False):
     start = time.perf_counter()
     view.change(_full_sync if full_sync else apply, *((view, apply, *args) if full_sync else args))
     generation = view.generation
-    view.wait_for(1, generation=generation, timeout=1800)
+    frame = view.wait_for(1, generation=generation, timeout=1800)
     first = time.perf_counter() - start
+    preview = frame.preview
+    first_exact = first
+    deadline = time.monotonic() + 1800
+    while frame.preview and time.monotonic() < deadline:  # the photon map's first batch
+        time.sleep(0.005)
+        frame = view.frame
+        if frame.generation >= generation and not frame.preview:
+            first_exact = time.perf_counter() - start
     view.wait_for(generation=generation, timeout=1800)
     full = time.perf_counter() - start
     cpu = time.process_time() - cpu
     after = view.session.syncs
+    work = view.first_work
     return {
         "first": round(first, 3),
+        "first_preview": preview,
+        "first_exact": round(first_exact, 3),
         "full": round(full, 3),
         "full_cpu": round(cpu, 3),
         "first_batch_phases": {k: round(v, 3) for k, v in view.first_phases.items()},
+        "first_batch_traced": {
+            "camera_rays": work.get("camera_rays"),
+            "shadow_rays": work.get("shadow_rays"),
+            "shadow_rows_walked": (work.get("reshade") or {}).get("shadow_rows_traced"),
+        },
         "work": {kind: n - syncs[kind] for kind, n in after.items() if n != syncs[kind]},
+    }
+
+
+def _scale_a_light(view, factor):
+    """Multiply the intensity of the first active light by ``factor`` (a light edit that
+    keeps the samples' directions: the shadow rows stay)."""
+    from pxr import UsdLux
+
+    for prim in view.stage.Traverse():
+        if prim.HasAPI(UsdLux.LightAPI):
+            attr = UsdLux.LightAPI(prim).GetIntensityAttr()
+            attr.Set(float(attr.Get() or 1.0) * factor)
+            return
+
+
+def cache_memory(view):
+    """The re-shade cache's bytes, in total, per spp and per megapixel of one spp."""
+    cache = view.session.reshade
+    if cache is None:
+        return None
+    width, height = view.resolution
+    spp = sum(1 for _ in cache.passes())
+    rows = sum(len(r.pixels) for r in cache.passes())
+    per_spp = cache.nbytes / max(spp, 1)
+    return {
+        "bytes": cache.nbytes,
+        "passes": spp,
+        "hit_rows_per_pass": round(rows / max(spp, 1)),
+        "lights": len(view.session.prepared.lights),
+        "mb_per_spp": round(per_spp / 1e6, 2),
+        "mb_per_spp_per_megapixel": round(per_spp / 1e6 / (width * height / 1e6), 1),
+        "limit_bytes": cache.limit_bytes,
     }
 
 
@@ -91,6 +143,9 @@ def bench_stage(path, width, spp, repeat, ms=None, full_sync=False):
                 for kind, name, values in EDITS:
                     rows.append((kind, measure(view, view.look.set, prim, name, values[r % 2])))
                 rows.append(
+                    ("light intensity", measure(view, _scale_a_light, view, 1.5 if r % 2 == 0 else 1 / 1.5))
+                )
+                rows.append(
                     (
                         "light rig",
                         measure(
@@ -104,12 +159,13 @@ def bench_stage(path, width, spp, repeat, ms=None, full_sync=False):
                 rows.append(
                     ("camera orbit", measure(view, view.staging.orbit, 20.0, 0.0, full_sync=full_sync))
                 )
-                for kind, row in rows[-4:]:  # progress, for long runs
+                for kind, row in rows[-5:]:  # progress, for long runs
                     print(
                         f"# {os.path.basename(path)} {kind}: {json.dumps(row)}", file=sys.stderr, flush=True
                     )
             for kind, row in rows:
                 result["edits"].setdefault(kind, []).append(row)
+            result["reshade_memory"] = cache_memory(view)
         finally:
             view.close()
     return result
@@ -161,7 +217,7 @@ def main(argv=None) -> int:
             results.append(result)
             print(json.dumps(result), flush=True)
     print(
-        "\nstage                       edit                  first (s)        full (s)         "
+        "\nstage                       edit                  first (s)        exact (s)        full (s)         "
         "full CPU (s)     work"
     )
     for result in results:
@@ -169,11 +225,13 @@ def main(argv=None) -> int:
         fr = result["first_render"]
         print(f"{name:27s} first render          {fr['first']:<16} {fr['full']:<16}")
         for kind, rows in result["edits"].items():
-            first = " / ".join(f"{r['first']:.2f}" for r in rows)
+            first = " / ".join(f"{r['first']:.2f}{'p' if r['first_preview'] else ''}" for r in rows)
+            exact = " / ".join(f"{r['first_exact']:.2f}" for r in rows)
             full = " / ".join(f"{r['full']:.2f}" for r in rows)
             cpu = " / ".join(f"{r['full_cpu']:.2f}" for r in rows)
             syncs = " / ".join(",".join(sorted(r["work"])) for r in rows)
-            print(f"{'':27s} {kind:21s} {first:16s} {full:16s} {cpu:16s} {syncs}")
+            print(f"{'':27s} {kind:21s} {first:16s} {exact:16s} {full:16s} {cpu:16s} {syncs}")
+        print(f"{'':27s} re-shade cache: {json.dumps(result.get('reshade_memory'))}")
     return 0
 
 

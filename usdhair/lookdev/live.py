@@ -92,6 +92,7 @@ class LiveView:
         self._restart()
         self.frame: Frame | None = None
         self.first_phases: dict = {}  # session phases of the first batch after the last change
+        self.first_work: dict = {}  # its rays traced and re-shade counts
         self.error: str | None = None
         self._version = 0
         self._thread = threading.Thread(target=self._run, name="usdhair-lookdev", daemon=True)
@@ -190,6 +191,7 @@ class LiveView:
                 self._sum[name] += image
         if self._batch == 0:  # what the session did for the change (sync, bvh, tables, render)
             self.first_phases = dict(images.stats.get("phases", {}))
+            self.first_work = {k: images.stats.get(k) for k in ("camera_rays", "shadow_rays", "reshade")}
         self._spp_done += batch
         self._batch += 1
         self._warnings = list(images.stats.get("warnings", []))
