@@ -252,7 +252,8 @@ def _run_local(args, stage, aovs, jobs, done, t0):
         if shown is not None:
             shown(done, total)
 
-    session = RenderSession(stage, render_options(args, aovs, progress))
+    # Frames re-read the scene (a new time): no pass is shaded twice, nothing to keep.
+    session = RenderSession(stage, render_options(args, aovs, progress), reshade_bytes=0)
     summaries, written_all = [], []
     job = None
     try:

@@ -19,8 +19,7 @@ row still holds is decided by content, not by which edit was made
 Memory is bounded by ``limit_bytes`` (``DEFAULT_BYTES``): a pass or light record that
 does not fit is not kept, and that pass is traced again each render (``counts``
 ``over_bound``). Per hit row a pass keeps ``HIT_ROW_BYTES`` and per light
-``LIGHT_ROW_BYTES``: at full coverage one spp of one light at one megapixel is about
-143 MB.
+``LIGHT_ROW_BYTES``: at full coverage one spp of one light at one megapixel is 155 MB.
 """
 
 from __future__ import annotations
