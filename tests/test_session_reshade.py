@@ -73,6 +73,7 @@ EDITS = {
     "multiple-scattering set": ("hair:ms:specular:roughness", 9.0, True),
     "model: physical": ("hair:model", "physical", False),
     "model: kajiyaKay": ("hair:model", "kajiyaKay", False),
+    "multiple scattering off": ("hair:multipleScattering:enable", False, False),
 }
 
 
@@ -93,19 +94,16 @@ def test_a_shading_edit_reshades_the_kept_passes(edit, options):
         assert stats["reshade"]["primary_reused"] == options["spp"]
         assert stats["reshade"]["lights_sampled"] == 0
         walked = stats["reshade"]["shadow_rows_traced"]
-        model_change = name == "hair:model"
+        # Curves leaving the models the photons serve (dual, physical) take the full walk.
+        leaves_photons = edit in ("model: kajiyaKay", "multiple scattering off")
         if options["ms"] == "dual":
             # Every row is a full walk: walked again exactly when the tables changed.
             assert walked == (0 if tables_kept else hair_rows + mesh_rows)
-        elif model_change:
-            # Physical stays served by the photons (visibility rows kept); Kajiya-Kay curves
-            # now take the full walk: every hair row walked again, the mesh rows too when
-            # the tables changed.
-            expected_hair = hair_rows if value == "kajiyaKay" else 0
-            assert walked == expected_hair + (0 if tables_kept else mesh_rows)
         else:
-            # Hair rows are visibility-only: they hold across any parameter edit.
-            assert walked == (0 if tables_kept else mesh_rows)
+            # Hair rows the photons serve are visibility-only: they hold across any
+            # parameter edit (physical stays served); rows that leave them are walked
+            # again, and the mesh rows when the tables changed.
+            assert walked == (hair_rows if leaves_photons else 0) + (0 if tables_kept else mesh_rows)
         if walked == 0:
             assert stats["shadow_rays"] == 0
         _same(edited, _fresh(stage, **options))

@@ -440,6 +440,8 @@ def _shade_hair(
         sel = np.nonzero(which == index)[0]
         if len(sel) == 0:
             continue
+        if len(sel) == len(which):
+            sel = slice(None)  # every point: views, not copies (the same values)
         points = ShadingPoints(
             wi[sel], wr[sel], tangent[sel], h[sel], curve[sel], log_tf[sel], sigma2[sel], direct_fraction[sel]
         )
