@@ -291,3 +291,25 @@ def test_a_camera_edit_keeps_the_photon_map_and_reads_the_knots_again():
         assert session.prepared.ms_photon_map[1] is photon_map
         assert session.prepared.ms_knot_radiance[1] is not knots
         _same(edited, _fresh(stage, **options))
+
+
+def test_a_map_seed_keeps_one_photon_map_across_batch_seeds():
+    """A progressive view renders each batch with its own seed; with ``ms_map_seed`` the
+    photon map is built once and the passes still draw their own samples; without it each
+    seed has its own map (same seed, same image)."""
+    options = {"spp": 1, "seed": 2, "ms": "photons", "ms_photons": 2000}
+    stage = build_sheet_stage(ms=True, head=True, n_curves=12, resolution=(24, 24))
+    with RenderSession(stage, RenderOptions(**options, ms_map_seed=2)) as session:
+        first = session.render()
+        photon_map = session.prepared.ms_photon_map[1]
+        session.options.seed = 7
+        later = session.render()
+        assert session.prepared.ms_photon_map[1] is photon_map
+        assert not np.array_equal(first["beauty"], later["beauty"])  # new samples
+        _same(first, _fresh(stage, **options))  # the map's seed is the render's: a plain render
+    with RenderSession(stage, RenderOptions(**options)) as session:
+        session.render()
+        photon_map = session.prepared.ms_photon_map[1]
+        session.options.seed = 7
+        session.render()
+        assert session.prepared.ms_photon_map[1] is not photon_map

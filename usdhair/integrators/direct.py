@@ -374,14 +374,15 @@ def _photon_map(prepared, options, lights, stats, camera_model):
     # The tables themselves (compared by identity), not their id(): a freed table's id can
     # come back.
     tables = (prepared.lights, prepared.shading)
-    settings = (tuple(lights), count, options.seed, pmap.GRID_CELLS)
+    seed = options.seed if options.ms_map_seed is None else int(options.ms_map_seed)
+    settings = (tuple(lights), count, seed, pmap.GRID_CELLS)
     cached = prepared.ms_photon_map
     if cached is not None:
         (old_tables, old_settings), built = cached
         if all(a is b for a, b in zip(old_tables, tables)) and old_settings == settings:
             return built
     with Timer(stats, "ms_photon_map"):
-        built = pmap.build(prepared, lights, count, options.seed, flat=options.curve_shape == "flat")
+        built = pmap.build(prepared, lights, count, seed, flat=options.curve_shape == "flat")
     prepared.ms_photon_map = ((tables, settings), built)
     return built
 

@@ -78,7 +78,13 @@ class LiveView:
         self.aov = "beauty"
         self.resolution = view_resolution(stage, width)
         self.options = RenderOptions(
-            spp=1, seed=seed, resolution=self.resolution, camera=CAMERA, skip_invalid=True, shadows=shadows
+            spp=1,
+            seed=seed,
+            resolution=self.resolution,
+            camera=CAMERA,
+            skip_invalid=True,
+            shadows=shadows,
+            ms_map_seed=seed,  # one photon map for every batch (each batch has its own seed)
         )
         if ms is not None:
             self.options.ms = ms  # --ms dual: the instant preview (no photon map per edit)

@@ -43,6 +43,7 @@ OPTION_KINDS = {
     "aovs": None,
     "progress": None,
     "ms_photons": None,  # the photon map is keyed by its count (integrators/direct.py)
+    "ms_map_seed": None,  # ... and by its seed
     "camera": CAMERA,
     "time": TIME,
     "shadows": PREPARE,

@@ -35,6 +35,9 @@ class RenderOptions:
     ms_photons: int = (
         0  # photons per light (splat: per pass, 0: one per pixel; photons: per frame, 0: default)
     )
+    # The photon map's seed (None: the render's): a progressive view that renders each batch
+    # with its own seed keeps one map for all of them instead of building one per batch.
+    ms_map_seed: int | None = None
 
     def __post_init__(self):
         if self.spp < 1:
