@@ -59,6 +59,29 @@ def test_volume_diffuse_scale_zero_removes_only_it(ms):
         np.testing.assert_array_equal(base[name], off[name])
 
 
+@pytest.mark.parametrize("ms", MAP_READERS)
+def test_a_look_with_no_volume_light_builds_no_photon_map(ms):
+    """Hair Volume Diffuse and Transmission both at 0 (scale or colour): nothing to estimate,
+    no map, and the same image as with the map (whose volume terms it would zero)."""
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.session import RenderSession
+
+    for look in (
+        {"hair:volumeDiffuse:scale": 0.0, "hair:volumeTransmission:scale": 0.0},
+        {"hair:volumeDiffuse:color": (0.0, 0.0, 0.0), "hair:volumeTransmission:scale": 0.0},
+    ):
+        stage = _sheet(**look)
+        options = RenderOptions(spp=2, resolution=(32, 32), validate=False, ms=ms, shadows="exact")
+        with RenderSession(stage, options) as session:
+            dark = session.render()
+            assert session.prepared.ms_photon_map is None
+        assert dark["volumeDiffuse"].max() == 0 and dark["volumeTransmission"].max() == 0
+        lit = _render(_sheet(**{k: v for k, v in look.items() if k.endswith("Transmission:scale")}), ms=ms)
+        assert lit["volumeDiffuse"].sum() > 0  # the same sheet with its backscatter on needs the map
+        for name in ("specular", "transmission", "subspecular", "glints"):
+            np.testing.assert_array_equal(dark[name], lit[name])
+
+
 @pytest.mark.parametrize("ms", ["photons"])  # the default only (CI time): the gather reads the same map
 def test_colors_and_scales_act_on_their_component_only(ms):
     base = _render(_sheet(), ms=ms)

@@ -438,6 +438,19 @@ def dual_direct_only(data):
     return data._replace(curve_set=np.full_like(data.curve_set, -1))
 
 
+def dual_has_volume_light(data) -> bool:
+    """Whether any curve of ``data`` shows multiple scattering: a table set and a Hair
+    Volume Diffuse or Transmission whose colour × scale is not black (a look with both at 0
+    needs no estimator of it)."""
+    on = data.curve_set >= 0
+    if not on.any():
+        return False
+    ms = data.ms[on]
+    diffuse = (ms[:, L.VD_SCALE] > 0) & (ms[:, L.VD_COLOR : L.VD_COLOR + 3].max(axis=1) > 0)
+    transmission = (ms[:, L.VT_SCALE] > 0) & (ms[:, L.VT_COLOR : L.VT_COLOR + 3].max(axis=1) > 0)
+    return bool(np.any(diffuse | transmission))
+
+
 def _shade(data, points):
     return shade(
         points.wi,
