@@ -113,7 +113,10 @@ def measure(stage: pathlib.Path, ms: str, args) -> dict:
         "--shadows",
         args.shadows,
     ]
-    done = subprocess.run(command, check=True, capture_output=True, text=True)
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:  # say why: the child's own last words
+        tail = "\n".join(done.stderr.strip().splitlines()[-15:])
+        raise SystemExit(f"render of {stage} with --ms {ms} failed (exit {done.returncode}):\n{tail}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
