@@ -326,8 +326,9 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                     # The head's pixels: its direct light, the hair's shadow on it and the
                     # light the hair scatters onto it (hair-to-mesh transport).
                     head_e = (
-                        sum(float(head.values(img, "beauty").sum()) for img in (a, b)) / max(ref_head, 1e-30)
-                        - 1
+                        sum(float(head.values(img, "beauty").sum()) for img in (a, b)) / ref_head - 1
+                        if ref_head > 0
+                        else math.nan  # the head is not seen (hidden by the hair, or none)
                     )
                     res[ms_label] = dict(
                         mse=mse_rel,
@@ -345,7 +346,7 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
                 cells = [f"{groom}/{light}", f"{look} {af0:.2f}"]
                 cells += [f"{res[m]['ms']:+.1%} ±{2 * res[m]['se']:.1%}" for m in methods]
                 cells += [f"{res[m]['beauty']:+.1%}" for m in methods]
-                cells += [f"{res[m]['head']:+.1%}" for m in methods]
+                cells += ["–" if math.isnan(res[m]["head"]) else f"{res[m]['head']:+.1%}" for m in methods]
                 cells += [f"{res[m]['block']:.3f}" for m in methods]
                 cells += [" / ".join([f"{path_pass:.3f}"] + [f"{res[m]['secs']:.3f}" for m in methods])]
                 cells += [" / ".join(f"{res[m]['speed']:.1f}x" for m in methods)]
@@ -360,7 +361,7 @@ def section_grooms(resolution, ref_spp, spp, grooms, lights, looks, cache_dir, m
         e_ms = np.array([r[4][ms]["ms"] for r in rows])
         e_b = np.array([r[4][ms]["beauty"] for r in rows])
         blk = np.array([r[4][ms]["block"] for r in rows])
-        e_h = np.array([r[4][ms]["head"] for r in rows])
+        e_h = np.array([r[4][ms]["head"] for r in rows if not math.isnan(r[4][ms]["head"])] or [math.nan])
         print(
             f"  {ms}: vD+vT energy {e_ms.min():+.1%} … {e_ms.max():+.1%} (within ±10 %: {np.mean(np.abs(e_ms) <= 0.1):.0%}); "
             f"beauty {e_b.min():+.1%} … {e_b.max():+.1%} (within ±5 %: {np.mean(np.abs(e_b) <= 0.05):.0%}); "
