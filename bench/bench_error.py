@@ -167,6 +167,7 @@ class Setup:
             RenderOptions(
                 spp=1, seed=LADDER_SEED, resolution=(resolution, resolution), validate=False, shadows="exact"
             ),
+            reshade_bytes=0,  # every pass traced: these renders are timed
         )
         self.session.render()  # sync, BVH, tables outside every timing
         self.mask = E.hair_mask(self.session, resolution, resolution)

@@ -110,7 +110,7 @@ def bench_example(path, res, spp, repeat):
         opts.resolution = (res, res)
     if spp:
         opts.spp = spp
-    with RenderSession(stage, opts) as session:
+    with RenderSession(stage, opts, reshade_bytes=0) as session:  # timed: every pass traced
         session.render()  # extraction, BVH, tables, compile
         t_on, on = best_render(session, repeat)
         set_multiple_scattering(stage, False)

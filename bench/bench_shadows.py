@@ -202,7 +202,7 @@ def bench_scene(spec, light_names, method_specs, resolution, spp, seed, repeat=1
         aovs=["beauty", "volumeTransmission", "volumeDiffuse"],
     )
     rows = []
-    with RenderSession(stage, options) as session:
+    with RenderSession(stage, options, reshade_bytes=0) as session:  # timed: every pass traced
         for light_name in light_names:
             for name, prim in bench_lights.items():
                 prim.SetActive(name == light_name)
