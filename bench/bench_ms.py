@@ -208,21 +208,8 @@ def mesh_pixels(setup, passes=16):
     those of their 4 neighbours."""
     import error_lib as E
 
-    from usdhair.embree import trace
-    from usdhair.rendering.camera import CameraModel
-
     n = setup.resolution
-    session = setup.session
-    camera = CameraModel.from_scene_camera(
-        session.scene.camera, n, n, session.scene.settings.pixel_aspect_ratio
-    )
-    mesh = np.zeros(n * n)
-    for s in range(passes):
-        rays = camera.generate(s, passes, 12345)
-        hits = trace.trace_primary(
-            session.prepared.embree, rays.origins, rays.directions, rays.tnear, rays.tfar
-        )
-        mesh += hits.kind == trace.KIND_MESH
+    _, mesh = E.hit_counts(setup.session, n, n, passes)
     only = (mesh == passes).reshape(n, n)
     # One pixel in from the head's outline: a render's own samples there may find hair.
     inner = only.copy()

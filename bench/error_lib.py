@@ -120,8 +120,8 @@ def black_meshes(stage):
                 attr.Set(value)
 
 
-def hair_mask(session, width: int, height: int, passes: int = 16) -> np.ndarray:
-    """(H*W,) bool: pixels where ≥ half of ``passes`` camera samples hit hair and none a mesh."""
+def hit_counts(session, width: int, height: int, passes: int = 16):
+    """(hair, mesh): (H*W,) how many of ``passes`` camera samples per pixel hit each."""
     from usdhair.embree import trace
     from usdhair.rendering.camera import CameraModel
 
@@ -137,6 +137,12 @@ def hair_mask(session, width: int, height: int, passes: int = 16) -> np.ndarray:
         )
         hair += hits.kind == trace.KIND_HAIR
         mesh += hits.kind == trace.KIND_MESH
+    return hair, mesh
+
+
+def hair_mask(session, width: int, height: int, passes: int = 16) -> np.ndarray:
+    """(H*W,) bool: pixels where ≥ half of ``passes`` camera samples hit hair and none a mesh."""
+    hair, mesh = hit_counts(session, width, height, passes)
     return (hair >= 0.5 * passes) & (mesh == 0)
 
 
