@@ -296,7 +296,6 @@ def slab_radiance_mc(
     for v in range(n_views):
         theta_o[v] = math.asin(views[v, 0])
         az_o[v] = math.atan2(views[v, 2], views[v, 1])
-    n_bins = phi_pdf.shape[1]
     d = np.empty(3)
     finite = half_width < np.inf
     w2 = 2.0 * half_width
@@ -354,35 +353,16 @@ def slab_radiance_mc(
                     if kind > 0:
                         lateral[v, lat, c] += weight[c] * f[c] * k
             # scatter: td.slab_monte_carlo's proposal and weight
-            pick = np.random.random()
-            lobe = 4
-            acc = 0.0
-            for x in range(4):
-                acc += lobe_prob[x]
-                if pick < acc:
-                    lobe = x
-                    break
-            if lobe < 4:
-                theta_out = 2.0 * (alphas[lobe] + betas[lobe] * np.random.standard_normal()) - theta_in
-                b = min(max(np.searchsorted(phi_cdf[lobe], np.random.random()) - 1, 0), n_bins - 1)
-                abs_phi = (b + np.random.random()) * math.pi / n_bins
-            else:
-                theta_out = (np.random.random() - 0.5) * math.pi
-                abs_phi = np.random.random() * math.pi
-            if abs(theta_out) >= 0.5 * math.pi:
+            ok, theta_out, phi, pdf = td.propose_direction(
+                theta_in, lobe_prob, alphas, betas, phi_pdf, phi_cdf
+            )
+            if not ok:
                 break
-            phi = abs_phi if np.random.random() < 0.5 else -abs_phi
-            pdf = (1.0 - lobe_prob[:4].sum()) / (2.0 * math.pi * math.pi)
-            b = min(int(abs_phi / math.pi * n_bins), n_bins - 1)
-            for x in range(4):
-                t = (0.5 * (theta_in + theta_out) - alphas[x]) / betas[x]
-                theta_pdf = 0.5 * math.exp(-0.5 * t * t) / (betas[x] * math.sqrt(2.0 * math.pi))
-                pdf += lobe_prob[x] * theta_pdf * phi_pdf[x, b]
             artist.eval_total(theta_in, theta_out, phi, p, 0.0, f)
             co = math.cos(theta_out)
             for c in range(3):
                 weight[c] *= f[c] * co * co / pdf * norm
-            if abs_phi < 0.5 * math.pi:
+            if abs(phi) < 0.5 * math.pi:
                 backward = True
             azimuth = az_in + phi
             d[0], d[1], d[2] = math.sin(theta_out), co * math.cos(azimuth), co * math.sin(azimuth)

@@ -571,6 +571,39 @@ def _lerp_uniform(values, x):
 
 
 @njit(cache=True, fastmath=False)
+def propose_direction(theta_in, lobe_prob, alphas, betas, phi_pdf, phi_cdf):
+    """One draw of the slab walk's proposal: a lobe by ``lobe_prob`` (Gaussian θh about its
+    offset, tabulated |φ|), else uniform; returns (ok, θout, φ, pdf); ok False when θout
+    falls outside [−π/2, π/2] (the proposal's lost mass)."""
+    n_bins = phi_pdf.shape[1]
+    pick = np.random.random()
+    lobe = 4
+    acc = 0.0
+    for x in range(4):
+        acc += lobe_prob[x]
+        if pick < acc:
+            lobe = x
+            break
+    if lobe < 4:
+        theta_out = 2.0 * (alphas[lobe] + betas[lobe] * np.random.standard_normal()) - theta_in
+        b = min(max(np.searchsorted(phi_cdf[lobe], np.random.random()) - 1, 0), n_bins - 1)
+        abs_phi = (b + np.random.random()) * math.pi / n_bins
+    else:
+        theta_out = (np.random.random() - 0.5) * math.pi
+        abs_phi = np.random.random() * math.pi
+    if abs(theta_out) >= 0.5 * math.pi:
+        return False, theta_out, 0.0, 0.0
+    phi = abs_phi if np.random.random() < 0.5 else -abs_phi
+    pdf = (1.0 - lobe_prob[:4].sum()) / (2.0 * math.pi * math.pi)
+    b = min(int(abs_phi / math.pi * n_bins), n_bins - 1)
+    for x in range(4):
+        t = (0.5 * (theta_in + theta_out) - alphas[x]) / betas[x]
+        theta_pdf = 0.5 * math.exp(-0.5 * t * t) / (betas[x] * math.sqrt(2.0 * math.pi))  # dθr = 2 dθh
+        pdf += lobe_prob[x] * theta_pdf * phi_pdf[x, b]
+    return True, theta_out, phi, pdf
+
+
+@njit(cache=True, fastmath=False)
 def slab_monte_carlo(p, rho_max, n_photons, depth, wi, lobe_prob, phi_pdf, phi_cdf, seed):
     """Energy leaving a slab z ∈ [−depth, 0] of fibers along +x (unit optical depth per unit
     length across the fibers, σt(ω) = cos θ), lit from direction ``wi`` (wi_z > 0):
@@ -587,7 +620,6 @@ def slab_monte_carlo(p, rho_max, n_photons, depth, wi, lobe_prob, phi_pdf, phi_c
     betas = np.empty(4)
     for x in range(4):
         alphas[x], betas[x] = artist.lobe_offset_width(p, x)
-    n_bins = phi_pdf.shape[1]
     d = np.empty(3)
     for _ in range(n_photons):
         d[0], d[1], d[2] = -wi[0], -wi[1], -wi[2]
@@ -603,32 +635,9 @@ def slab_monte_carlo(p, rho_max, n_photons, depth, wi, lobe_prob, phi_pdf, phi_c
                 break
             events += 1
             theta_in = math.atan2(-d[0], math.sqrt(d[1] ** 2 + d[2] ** 2))
-            pick = np.random.random()
-            lobe = 4
-            acc = 0.0
-            for x in range(4):
-                acc += lobe_prob[x]
-                if pick < acc:
-                    lobe = x
-                    break
-            if lobe < 4:
-                theta_out = 2.0 * (alphas[lobe] + betas[lobe] * np.random.standard_normal()) - theta_in
-                b = min(max(np.searchsorted(phi_cdf[lobe], np.random.random()) - 1, 0), n_bins - 1)
-                abs_phi = (b + np.random.random()) * math.pi / n_bins
-            else:
-                theta_out = (np.random.random() - 0.5) * math.pi
-                abs_phi = np.random.random() * math.pi
-            if abs(theta_out) >= 0.5 * math.pi:
+            ok, theta_out, phi, pdf = propose_direction(theta_in, lobe_prob, alphas, betas, phi_pdf, phi_cdf)
+            if not ok:
                 break  # outside the sphere: the proposal's lost mass, no contribution
-            phi = abs_phi if np.random.random() < 0.5 else -abs_phi
-            pdf = (1.0 - lobe_prob[:4].sum()) / (2.0 * math.pi * math.pi)
-            b = min(int(abs_phi / math.pi * n_bins), n_bins - 1)
-            for x in range(4):
-                t = (0.5 * (theta_in + theta_out) - alphas[x]) / betas[x]
-                theta_pdf = (
-                    0.5 * math.exp(-0.5 * t * t) / (betas[x] * math.sqrt(2.0 * math.pi))
-                )  # dθr = 2 dθh
-                pdf += lobe_prob[x] * theta_pdf * phi_pdf[x, b]
             artist.eval_total(theta_in, theta_out, phi, p, v * (2.0 * np.random.random() - 1.0), f)
             co = math.cos(theta_out)
             norm = 1.0 / _lerp_uniform(rho_max, theta_in)
