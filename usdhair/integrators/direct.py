@@ -34,7 +34,7 @@ import numpy as np
 from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.options import PHOTON_MAP_METHODS, Timer
 from usdhair.shading.artist import GLINT_SEED
-from usdhair.shading.dual import dual_direct_only, dual_has_volume_light
+from usdhair.shading.dual import dual_direct_only
 from usdhair.shading.interface import ShadingPoints
 from usdhair.shading.models import MODELS
 
@@ -397,7 +397,7 @@ def _traced_lights(prepared, options):
         name
         for name in served
         if prepared.shading.get(name) is not None
-        and (name != "dual" or dual_has_volume_light(prepared.shading.get(name)))
+        and (name != "dual" or prepared.shading.get(name).volume_light)
     ]
     if not needs:
         return set()  # no curve whose multiple scattering shows: no photons

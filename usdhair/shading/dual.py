@@ -399,6 +399,9 @@ class DualData(NamedTuple):
     tables: DualTables
     set_rows: np.ndarray  # (m, SINGLE_SIZE) float64: the sets' rows (the path tracer's f′s_norm)
     rho: np.ndarray  # (m, n_theta) float64: their max_rgb ρ(θ)
+    # Whether any curve shows multiple scattering (``shows_volume_light``), once per
+    # prepare: the integrator asks every pass whether it needs the photons.
+    volume_light: bool
 
 
 def _claims(params):
@@ -429,6 +432,7 @@ def _prepare(params, curves, context):
         tables,
         np.ascontiguousarray(tables.rows, np.float64),
         np.ascontiguousarray(tables.rho_max, np.float64),
+        shows_volume_light(params.ms, curve_set),
     )
 
 
@@ -438,14 +442,14 @@ def dual_direct_only(data):
     return data._replace(curve_set=np.full_like(data.curve_set, -1))
 
 
-def dual_has_volume_light(data) -> bool:
-    """Whether any curve of ``data`` shows multiple scattering: a table set and a Hair
-    Volume Diffuse or Transmission whose colour × scale is not black (a look with both at 0
-    needs no estimator of it)."""
-    on = data.curve_set >= 0
+def shows_volume_light(ms, curve_set) -> bool:
+    """Whether any curve shows multiple scattering: a table set (``curve_set`` ≥ 0) and a
+    Hair Volume Diffuse or Transmission whose colour × scale is not black in its ``ms`` row
+    (a look with both at 0 needs no estimator of it)."""
+    on = np.asarray(curve_set) >= 0
     if not on.any():
         return False
-    ms = data.ms[on]
+    ms = ms[on]
     diffuse = (ms[:, L.VD_SCALE] > 0) & (ms[:, L.VD_COLOR : L.VD_COLOR + 3].max(axis=1) > 0)
     transmission = (ms[:, L.VT_SCALE] > 0) & (ms[:, L.VT_COLOR : L.VT_COLOR + 3].max(axis=1) > 0)
     return bool(np.any(diffuse | transmission))
