@@ -246,53 +246,46 @@ class CurveKnots:
         """Bytes held (the groom's own arrays, which the queries read, excluded)."""
         return self.segment_knot.nbytes + sum(a.nbytes for a in self._arrays or ())
 
-    def _where(self, knots):
-        """(global segment, u ∈ {0, 1}) of each knot: the segment it starts, else (the last
-        knot of a run of joined segments) the one it ends."""
+    def _by_batch(self, knots):
+        """Per batch holding some of ``knots``: (their rows in ``knots``, the batch, their
+        segments in it, whether each is its segment's u = 1 end). A knot starts its segment,
+        else (the last knot of a run of joined segments) it ends the one before."""
         knots = np.asarray(knots, np.int64)
         segment = np.searchsorted(self.segment_knot, knots, side="right") - 1
         at_end = self.segment_knot[segment] != knots
-        return segment, at_end
-
-    def _locate(self, segment):
         offsets = np.array([first for first, _ in self._batches], np.int64)
-        return np.searchsorted(offsets, segment, side="right") - 1
+        which = np.searchsorted(offsets, segment, side="right") - 1
+        for b in np.unique(which):
+            rows = np.nonzero(which == b)[0]
+            first, batch = self._batches[b]
+            yield rows, batch, segment[rows] - first, at_end[rows]
 
     def items(self, knots):
         """(k,) int32 curve of each knot."""
         if self._arrays is not None:
             return np.ascontiguousarray(self._arrays[3][np.asarray(knots, np.int64)])
-        segment, _ = self._where(knots)
-        which = self._locate(segment)
-        out = np.empty(len(segment), np.int32)
-        for b in np.unique(which):
-            rows = np.nonzero(which == b)[0]
-            first, batch = self._batches[b]
-            out[rows] = np.asarray(batch.segment_item)[segment[rows] - first]
+        out = np.empty(len(knots), np.int32)
+        for rows, batch, local, _ in self._by_batch(knots):
+            out[rows] = np.asarray(batch.segment_item)[local]
         return out
 
     def points(self, knots):
         """(position (k, 3), unit root-to-tip tangent (k, 3), radius (k,)) float32 of the
         knots ``knots`` on their curve's axis."""
-        knots = np.asarray(knots, np.int64)
         if self._arrays is not None:
-            return tuple(np.ascontiguousarray(a[knots]) for a in self._arrays[:3])
+            return tuple(np.ascontiguousarray(a[np.asarray(knots, np.int64)]) for a in self._arrays[:3])
         position = np.empty((len(knots), 3), np.float32)
         tangent = np.empty((len(knots), 3), np.float32)
         radius = np.empty(len(knots), np.float32)
-        segment, at_end = self._where(knots)
-        which = self._locate(segment)
-        for b in np.unique(which):
-            rows = np.nonzero(which == b)[0]
-            first, batch = self._batches[b]
+        for rows, batch, local, at_end in self._by_batch(knots):
             p = np.empty((len(rows), 3), np.float32)
             t = np.empty((len(rows), 3), np.float32)
             r = np.empty(len(rows), np.float32)
             _eval_points(
                 _flat_vertices(batch),
-                np.asarray(batch.segment_index, np.int64)[segment[rows] - first],
+                np.asarray(batch.segment_index, np.int64)[local],
                 embree_mod.BASIS_CODES[batch.basis],
-                at_end[rows].astype(np.float64),
+                at_end.astype(np.float64),
                 p,
                 t,
                 r,
