@@ -140,9 +140,11 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                 kept = None  # the light aims elsewhere: its shadows are walked again
         origin, tfar, live = _shadow_rays(pos, wi, dist, weight, normal, hits.radius, n_hair)
         query = ShadowQuery(origin, wi, tfar, exclude, segment, along)
+        visibility_only = served if li in traced else None
+        full = np.ones(len(pixels), np.bool_) if visibility_only is None else ~visibility_only
         with Timer(stats, "shadow"):
             shadow, lines, walked = _shadow_paths(
-                prepared, li, query, served if li in traced else None, kept, n_hair, stats
+                prepared, li, query, visibility_only, full, kept, n_hair, stats
             )
         stats.shadow_rays += int(live[walked].sum())
         if cache is not None:
@@ -158,7 +160,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                         dist,
                         weight,
                         shadow,
-                        ~served if li in traced else np.ones(len(pixels), np.bool_),
+                        full,
                         reshade.shadow_method_key(prepared.shadows),
                         _crossing_tables(prepared),
                         lines,
@@ -239,17 +241,16 @@ def _crossing_tables(prepared):
     return (prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table)
 
 
-def _shadow_paths(prepared, li, query, visibility_only, kept, n_hair, stats):
+def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stats):
     """``(ShadowResult, lines, rows walked)`` for light ``li``: the rows of ``kept`` (a
     ``reshade.LightRecord`` or None) that still hold, the others walked now.
 
-    A kept row holds when it was asked in the same mode (``visibility_only``) by the same
-    shadow method, and, walked in full, read the same crossing tables."""
+    A kept row holds when it was asked in the same mode (``full``: not ``visibility_only``)
+    by the same shadow method, and, walked in full, read the same crossing tables."""
     from usdhair.embree.shadows import ShadowQuery, ShadowResult
     from usdhair.rendering import reshade
 
     n = len(query.origins)
-    full = np.ones(n, np.bool_) if visibility_only is None else ~visibility_only
     tables = _crossing_tables(prepared)
     method = reshade.shadow_method_key(prepared.shadows)
     same = kept is not None and kept.method == method
