@@ -710,27 +710,12 @@ def _curve_layout(counts: np.ndarray, basis: str, wrap: str) -> _CurveLayout:
     np.cumsum(expanded, out=point_offset[1:])
     authored_offset = np.zeros(n, np.int64)
     np.cumsum(counts[:-1], out=authored_offset[1:])
-    if not periodic:
+    if periodic:
+        a, b, w = _periodic_indices(counts, point_offset, authored_offset)
+    else:
         # Built in place, without per-point temporaries: a groom's layout is the peak of
-        # its extraction (the periodic form below holds six int64 arrays per point).
+        # its extraction (the periodic form holds six int64 arrays per point).
         a, b, w = _open_indices(counts, pinned, point_offset, authored_offset)
-        return _CurveLayout(
-            order=order,
-            vstep=vstep,
-            periodic=periodic,
-            pinned=pinned,
-            counts=counts,
-            segments=segments,
-            a=a,
-            b=b,
-            w=w,
-            point_offset=point_offset,
-            authored_offset=authored_offset,
-        )
-    # Periodic: local point k % count, the first points repeated after the last.
-    curve = np.repeat(np.arange(n), expanded)
-    k = np.arange(point_offset[-1]) - point_offset[curve]
-    a = authored_offset[curve] + k % counts[curve]
     return _CurveLayout(
         order=order,
         vstep=vstep,
@@ -739,11 +724,21 @@ def _curve_layout(counts: np.ndarray, basis: str, wrap: str) -> _CurveLayout:
         counts=counts,
         segments=segments,
         a=a,
-        b=a,
-        w=np.zeros(a.shape[0], np.float32),
+        b=b,
+        w=w,
         point_offset=point_offset,
         authored_offset=authored_offset,
     )
+
+
+def _periodic_indices(counts, point_offset, authored_offset):
+    """``a``, ``b``, ``w`` of periodic curves: local point k % count, the first points
+    repeated after the last."""
+    n = counts.shape[0]
+    curve = np.repeat(np.arange(n), np.diff(point_offset))
+    k = np.arange(point_offset[-1]) - point_offset[curve]
+    a = authored_offset[curve] + k % counts[curve]
+    return a, a, np.zeros(a.shape[0], np.float32)
 
 
 def _open_indices(counts, pinned, point_offset, authored_offset):
