@@ -6,10 +6,11 @@ the same ``LiveView`` the web app uses (so through ``RenderSession``'s public AP
 
 For each stage: the first render, then per kind of edit (single-scattering parameter,
 multiple-scattering parameter, light intensity, light rig, camera orbit) the wall time
-from the change to the first image, to the first image whose multiple scattering is the
-photon map's (``first_exact``: the first may be the session's dual-scattering preview)
-and to the full image, how many geometry / parameter syncs the session ran (a geometry
-sync re-reads the stage and rebuilds the BVH), and what the first batch traced (camera
+from the change to the first image (``first_image``: the coarse one, one sample per 2x2
+pixels, marked c), to the first full-size 1-spp image (``first``), to the first image
+whose multiple scattering is the photon map's (``first_exact``: the first may be the
+session's dual-scattering preview) and to the full image, how many geometry / parameter syncs the session ran (a geometry
+sync re-reads the stage and rebuilds the BVH), and what the first full batch traced (camera
 rays, shadow rows walked again: the re-shade cache, usdhair/rendering/reshade.py). After
 the last edit, the re-shade cache's memory in total, per spp and per megapixel. Each edit is made
 after the previous one has converged, so no batch is in flight. ``--repeat`` repeats
@@ -38,11 +39,20 @@ EDITS = (
 
 def measure(view, apply, *args, full_sync=False):
     syncs = dict(view.session.syncs)
+    shown = []  # (generation, seconds, coarse) of every frame published
+
+    def record():
+        shown.append((view.frame.generation, time.perf_counter(), view.frame.coarse))
+
+    view.subscribe(record)
     cpu = time.process_time()
     start = time.perf_counter()
     view.change(_full_sync if full_sync else apply, *((view, apply, *args) if full_sync else args))
     generation = view.generation
     frame = view.wait_for(1, generation=generation, timeout=1800)
+    view.unsubscribe(record)
+    image = min(t for g, t, _ in shown if g >= generation) - start  # the coarse one, if any
+    coarse = any(c > 1 for g, _, c in shown if g >= generation)
     first = time.perf_counter() - start
     preview = frame.preview
     first_exact = first
@@ -56,14 +66,17 @@ def measure(view, apply, *args, full_sync=False):
     full = time.perf_counter() - start
     cpu = time.process_time() - cpu
     after = view.session.syncs
-    work = view.first_work
+    work = view.full_work
     return {
+        "first_image": round(image, 3),
+        "coarse": coarse,
+        "first_image_phases": {k: round(v, 3) for k, v in view.first_phases.items()},
         "first": round(first, 3),
         "first_preview": preview,
         "first_exact": round(first_exact, 3),
         "full": round(full, 3),
         "full_cpu": round(cpu, 3),
-        "first_batch_phases": {k: round(v, 3) for k, v in view.first_phases.items()},
+        "first_batch_phases": {k: round(v, 3) for k, v in view.full_phases.items()},
         "first_batch_traced": {
             "camera_rays": work.get("camera_rays"),
             "shadow_rays": work.get("shadow_rays"),
@@ -217,20 +230,21 @@ def main(argv=None) -> int:
             results.append(result)
             print(json.dumps(result), flush=True)
     print(
-        "\nstage                       edit                  first (s)        exact (s)        full (s)         "
-        "full CPU (s)     work"
+        "\nstage                       edit                  image (s)        first (s)        exact (s)        "
+        "full (s)         full CPU (s)     work"
     )
     for result in results:
         name = f"{result['stage']} ({result['curves']} curves)"
         fr = result["first_render"]
         print(f"{name:27s} first render          {fr['first']:<16} {fr['full']:<16}")
         for kind, rows in result["edits"].items():
+            image = " / ".join(f"{r['first_image']:.2f}{'c' if r['coarse'] else ''}" for r in rows)
             first = " / ".join(f"{r['first']:.2f}{'p' if r['first_preview'] else ''}" for r in rows)
             exact = " / ".join(f"{r['first_exact']:.2f}" for r in rows)
             full = " / ".join(f"{r['full']:.2f}" for r in rows)
             cpu = " / ".join(f"{r['full_cpu']:.2f}" for r in rows)
             syncs = " / ".join(",".join(sorted(r["work"])) for r in rows)
-            print(f"{'':27s} {kind:21s} {first:16s} {exact:16s} {full:16s} {cpu:16s} {syncs}")
+            print(f"{'':27s} {kind:21s} {image:16s} {first:16s} {exact:16s} {full:16s} {cpu:16s} {syncs}")
         print(f"{'':27s} re-shade cache: {json.dumps(result.get('reshade_memory'))}")
     return 0
 

@@ -327,3 +327,42 @@ def test_saved_look_loads_back_and_undo_of_a_load_is_empty(sheet_file, tmp_path)
     # The saved text holds the edits only, over the source as its sublayer.
     text = open(path).read()
     assert "@sheet.usda@" in text and text.count("hair:") == 2
+
+
+def test_a_change_shows_a_coarse_image_first(sheet_file):
+    """The first frames of a change are the coarse ones (one sample per 4x4, then per 2x2
+    pixels, shown at full size, spp 0); the first full batch replaces them, and a shading
+    edit re-shades the kept coarse passes instead of tracing them again."""
+    from usdhair.lookdev.live import LiveView
+    from usdhair.usd.scene import open_stage
+
+    view = LiveView(open_stage(sheet_file), spp=2, width=32, coarse=(4, 2))
+    frames = []
+    view.subscribe(lambda: frames.append((view.frame, view.image())))  # in the worker, under its lock
+    try:
+        view.wait_for()
+        frames.clear()
+        view.change(view.look.set, view.prims[0], ROUGHNESS, 20.0)
+        generation = view.generation
+        view.wait_for(generation=generation)
+        mine = [(f, image) for f, image in frames if f.generation == generation]
+        assert [f.coarse for f, _ in mine[:2]] == [4, 2] and mine[0][0].spp == mine[1][0].spp == 0
+        assert all(f.coarse == 1 and f.spp >= 1 for f, _ in mine[2:]) and mine[-1][0].spp == 2
+        coarse = view.session.reshade.counts  # the coarse pass of the edit came from the cache
+        assert coarse["primary_reused"] > 0
+        assert view.first_work["camera_rays"] == 0
+        width, height = view.resolution
+        image = mine[1][1]
+        assert image.shape[:2] == (height, width) and image.max() > 0
+        assert np.array_equal(image[0::2, 0::2], image[1::2, 1::2])  # 2x2 blocks
+        assert np.array_equal(mine[0][1][0::4, 0::4], mine[0][1][3::4, 3::4])  # 4x4 blocks
+        assert not np.array_equal(mine[-1][1][0::2, 0::2], mine[-1][1][1::2, 1::2])
+    finally:
+        view.close()
+
+
+def test_coarse_factors_follow_the_view_width():
+    from usdhair.lookdev.live import coarse_factors
+
+    assert coarse_factors(512) == (4, 2) and coarse_factors(1024) == (8, 4, 2)
+    assert coarse_factors(256) == (2,) and coarse_factors(255) == () and coarse_factors(32) == ()

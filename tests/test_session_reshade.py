@@ -237,3 +237,26 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         assert preview.stats["ms_preview"] and preview.stats["reshade"]["shadow_rows_traced"] > 0
         _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
         _same(session.render(), _fresh(stage, **PHOTONS))
+
+
+def test_a_preview_on_request_and_one_per_resolution():
+    """``render(preview=True)`` shades as --ms dual even with the photon map built (look-dev's
+    coarse first image); the automatic preview is once per resolution, and the passes of
+    both sizes of one view stay in the cache side by side."""
+    stage = _stage()
+    with RenderSession(stage, RenderOptions(**PHOTONS), ms_preview=True) as session:
+        session.options.resolution = (24, 24)
+        coarse = session.render(preview=True)
+        assert coarse.stats["ms_preview"] and coarse["beauty"].shape[:2] == (24, 24)
+        _same(coarse, _fresh(stage, **{**PHOTONS, "ms": "dual", "resolution": (24, 24)}))
+        session.options.resolution = None
+        full_preview = session.render()  # the full size's own preview: not used up by the coarse one
+        assert full_preview.stats["ms_preview"]
+        _same(full_preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
+        full = session.render()
+        assert not full.stats["ms_preview"] and "ms_photon_map" in full.stats["phases"]
+        assert len(session.reshade) == 2 * PHOTONS["spp"]  # both sizes kept
+        session.options.resolution = (24, 24)
+        again = session.render(preview=True)  # the map is built: still a preview when asked
+        assert again.stats["ms_preview"] and again.stats["camera_rays"] == 0
+        _same(again, coarse)

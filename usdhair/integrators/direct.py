@@ -81,10 +81,10 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
     from usdhair.rendering import reshade
 
     cache = prepared.reshade
-    pass_id = (int(sample_index), int(options.spp), int(options.seed))
+    pass_id = (int(sample_index), int(options.spp), int(options.seed), reshade.pixel_key(camera_model))
     record = None
     if cache is not None:
-        cache.bind(prepared.embree, reshade.camera_key(camera_model))
+        cache.bind(prepared.embree, reshade.view_key(camera_model))
         record = cache.lookup(pass_id)
     if record is None:
         record = _trace_primary(prepared, camera_model, sample_index, options, stats)

@@ -270,6 +270,7 @@ class LookdevApp:
                                 "target": frame.target_spp,
                                 "seconds": frame.seconds,
                                 "preview": frame.preview,
+                                "coarse": frame.coarse,
                                 "aov": frame.aov,
                                 "warnings": frame.warnings[:5],
                                 "error": self.view.error,

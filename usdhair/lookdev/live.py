@@ -7,11 +7,16 @@ flight, applies the change under the same lock and restarts the refinement. Rend
 go through ``RenderSession`` only: the session's change tracking decides what is
 re-read (see docs/lookdev.md for what each edit costs today).
 
-Refinement: batches of 1, 1, 2, then 4 samples, each a ``session.render()`` with its
-own seed, averaged with weights equal to their sample counts, up to ``spp`` samples.
-Batches stay small because a change waits for the batch in flight. The session keeps
-each batch's traced passes (its re-shade cache), so after a shading edit the same
-batches only shade again; with ``--ms photons`` the first batch after the photon map was
+Refinement: first coarse images, each one sample per f × f pixels shown enlarged, f
+halving from the largest that keeps ``COARSE_PIXELS`` across (``coarse_factors``: 4 then 2
+for a 512-pixel view), their multiple scattering a dual-scattering preview: what a
+viewport's start resolution is in Cycles or the negative AA levels of Arnold's
+progressive render. Then batches of 1, 1, 2, then 4 samples at full size, each a
+``session.render()`` with its own seed, averaged with weights equal to their sample
+counts, up to ``spp`` samples; the first full batch replaces the coarse image. Batches
+stay small because a change waits for the batch in flight. The session keeps each
+batch's traced passes (its re-shade cache), so after a shading edit the same batches
+only shade again; with ``--ms photons`` the first full batch after the photon map was
 dropped is the session's dual-scattering preview (``ms_preview``), replaced, not
 averaged, once the map's batches arrive.
 """
@@ -31,6 +36,7 @@ from usdhair.lookdev.look_layer import LookLayer
 from usdhair.lookdev.staging import CAMERA, Staging
 
 BATCHES = (1, 1, 2, 4)  # the last size repeats
+COARSE_PIXELS = 128  # the first coarse image is at least this many pixels across
 _SEED_STRIDE = 1_000_003  # batch k renders with seed + k * stride: distinct samples
 log = logging.getLogger("usdhair.lookdev")
 
@@ -46,6 +52,7 @@ class Frame:
     aov: str
     warnings: list = field(default_factory=list)
     preview: bool = False  # the multiple scattering is dual scattering's until the photon map is built
+    coarse: int = 1  # > 1: a coarse image, one sample per coarse x coarse pixels (spp 0)
 
 
 def curve_prims(stage) -> list[str]:
@@ -65,6 +72,7 @@ class LiveView:
         seed: int = 0,
         shadows: str = "ribbons",
         ms: str | None = None,
+        coarse: tuple | None = None,
     ):
         from usdhair.rendering.options import RenderOptions
         from usdhair.rendering.session import RenderSession
@@ -77,6 +85,8 @@ class LiveView:
         self.seed = int(seed)
         self.aov = "beauty"
         self.resolution = view_resolution(stage, width)
+        # The coarse images' factors (): none); default from the view's width.
+        self.coarse = coarse_factors(self.resolution[0]) if coarse is None else tuple(int(f) for f in coarse)
         self.options = RenderOptions(
             spp=1,
             seed=seed,
@@ -99,6 +109,8 @@ class LiveView:
         self.frame: Frame | None = None
         self.first_phases: dict = {}  # session phases of the first batch after the last change
         self.first_work: dict = {}  # its rays traced and re-shade counts
+        self.full_phases: dict = {}  # the same of the first full-size batch
+        self.full_work: dict = {}
         self.error: str | None = None
         self._version = 0
         self._thread = threading.Thread(target=self._run, name="usdhair-lookdev", daemon=True)
@@ -136,6 +148,10 @@ class LiveView:
         self._spp_done = 0
         self._batch = 0
         self._previewed = False  # the sum holds preview batches
+        self._coarse_images = None  # the change's latest coarse image, until a full batch
+        self._coarse_done = 0  # coarse images rendered since the change
+        self._coarse_factor = 1
+        self._coarse_preview = False  # its multiple scattering is dual scattering's
         self._started = time.perf_counter()
 
     def set_aov(self, aov: str) -> None:
@@ -145,7 +161,7 @@ class LiveView:
             raise UsdHairError(f"unknown AOV {aov!r}; choose from beauty, {', '.join(COMPONENTS)}")
         with self._cond:
             self.aov = aov
-            if self._sum is not None:  # same samples, another layer: no re-render
+            if self._sum is not None or self._coarse_images is not None:  # same samples: no re-render
                 self._publish()
 
     def subscribe(self, callback) -> None:
@@ -165,7 +181,10 @@ class LiveView:
                 if self._stopped:
                     return
                 try:
-                    self._render_batch()
+                    if self._sum is None and self._coarse_done < len(self.coarse):
+                        self._render_coarse(self.coarse[self._coarse_done])
+                    else:
+                        self._render_batch()
                     self.error = None
                 except Exception as error:  # shown in the page; the next change retries
                     if not isinstance(error, UsdHairError):
@@ -178,6 +197,31 @@ class LiveView:
                     self._spp_done = self.target_spp
                     self._notify()
             time.sleep(0)  # let a waiting change take the lock
+
+    def _render_coarse(self, c: int):
+        """A coarse image of the change: 1 sample per c x c block, each block's value
+        repeated over its pixels (not averaged into the refinement)."""
+        width, height = self.resolution
+        self._coarse_done += 1
+        self.options.spp = 1
+        self.options.seed = self.seed
+        self.options.resolution = (-(-width // c), -(-height // c))
+        try:
+            images = self.session.render(preview=True)
+        finally:
+            self.options.resolution = self.resolution
+        self._coarse_images = {
+            name: np.repeat(np.repeat(image, c, axis=0), c, axis=1)[:height, :width]
+            for name, image in images.items()
+            if name != "depth"
+        }
+        self._coarse_preview = bool(images.stats.get("ms_preview"))
+        self._coarse_factor = c
+        self._warnings = list(images.stats.get("warnings", []))
+        if self._coarse_done == 1:  # the change's first image: what it cost
+            self.first_phases = dict(images.stats.get("phases", {}))
+            self.first_work = {k: images.stats.get(k) for k in ("camera_rays", "shadow_rays", "reshade")}
+        self._publish()
 
     def _render_batch(self):
         batch = min(BATCHES[min(self._batch, len(BATCHES) - 1)], self.target_spp - self._spp_done)
@@ -195,16 +239,22 @@ class LiveView:
         else:
             for name, image in weighted.items():
                 self._sum[name] += image
-        if self._batch == 0:  # what the session did for the change (sync, bvh, tables, render)
-            self.first_phases = dict(images.stats.get("phases", {}))
-            self.first_work = {k: images.stats.get(k) for k in ("camera_rays", "shadow_rays", "reshade")}
+        if self._batch == 0:  # what the first full batch cost (sync, bvh, ...; for benchmarks)
+            self.full_phases = dict(images.stats.get("phases", {}))
+            self.full_work = {k: images.stats.get(k) for k in ("camera_rays", "shadow_rays", "reshade")}
+            if self._coarse_images is None:  # no coarse image: this was the change's first
+                self.first_phases, self.first_work = self.full_phases, self.full_work
+        self._coarse_images = None
         self._spp_done += batch
         self._batch += 1
         self._warnings = list(images.stats.get("warnings", []))
         self._publish()
 
     def image(self, aov: str | None = None) -> np.ndarray:
-        """The current accumulated (H, W, C) float32 image of ``aov``."""
+        """The current accumulated (H, W, C) float32 image of ``aov`` (the coarse first
+        image until the first full batch)."""
+        if self._sum is None and self._coarse_images is not None:
+            return self._coarse_images[aov or self.aov].astype(np.float32)
         return (self._sum[aov or self.aov] / max(self._spp_done, 1)).astype(np.float32)
 
     def _publish(self):
@@ -219,7 +269,8 @@ class LiveView:
             seconds=time.perf_counter() - self._started,
             aov=self.aov,
             warnings=getattr(self, "_warnings", []),
-            preview=self._previewed,
+            preview=self._previewed if self._sum is not None else self._coarse_preview,
+            coarse=self._coarse_factor if self._sum is None else 1,
         )
         self._notify()
 
@@ -254,6 +305,18 @@ class LiveView:
             self._cond.notify_all()
         self._thread.join(timeout=30)
         self.session.close()
+
+
+def coarse_factors(width: int) -> tuple:
+    """The coarse images' factors for a view ``width`` pixels across: powers of two, from
+    the largest that keeps ``COARSE_PIXELS`` across down to 2 (512: (4, 2); under 256:
+    none). Each costs about 1/f² of a full-size sample."""
+    factors = []
+    f = 2
+    while width // f >= COARSE_PIXELS:
+        factors.append(f)
+        f *= 2
+    return tuple(reversed(factors))
 
 
 def view_resolution(stage, width: int) -> tuple[int, int]:

@@ -1,9 +1,10 @@
 """The re-shade cache: what a sample pass traced, kept so that a shading edit runs only
 the shading kernels again (issue 12).
 
-One entry per sample pass, keyed by the camera, the pass (index, count, seed) and the
-Embree scene: the primary hits of the pass (hit rows only, hair first) and, per light,
-the light sample (``wi``, distance, weight) and its shadow-path result. Whether a kept
+One entry per sample pass, keyed by the pass (index, count, seed, pixel grid), for one
+view (the camera without its pixel grid) of one Embree scene: the primary hits of the
+pass (hit rows only, hair first) and, per light, the light sample (``wi``, distance,
+weight) and its shadow-path result. Whether a kept
 row still holds is decided by content, not by which edit was made
 (``usdhair.integrators.direct.render_pass`` asks):
 
@@ -83,8 +84,10 @@ class PassRecord:
         return int(sum(np.asarray(a).nbytes for a in arrays))
 
 
-def camera_key(camera_model) -> tuple:
-    """What a ``CameraModel``'s rays depend on, hashable."""
+def view_key(camera_model) -> tuple:
+    """What a ``CameraModel``'s rays depend on apart from the pixel grid, hashable: the
+    view the cache serves (one view can be rendered at several sizes, e.g. look-dev's
+    coarse first image)."""
     c = camera_model
     return (
         np.asarray(c.to_world, np.float64).tobytes(),
@@ -95,10 +98,13 @@ def camera_key(camera_model) -> tuple:
         float(c.offset_y),
         float(c.near),
         float(c.far),
-        int(c.width),
-        int(c.height),
-        None if c.window is None else tuple(int(v) for v in c.window),
     )
+
+
+def pixel_key(camera_model) -> tuple:
+    """The pixel grid of a ``CameraModel``: part of every pass's key."""
+    c = camera_model
+    return (int(c.width), int(c.height), None if c.window is None else tuple(int(v) for v in c.window))
 
 
 def light_fingerprint(lights, index: int) -> bytes:
@@ -160,9 +166,9 @@ class ReshadeCache:
         self._nbytes = 0
 
     def bind(self, embree, camera: tuple) -> None:
-        """Serve passes of the Embree scene ``embree`` seen by ``camera`` (a
-        ``camera_key``) only: another scene or camera clears the cache, so passes of a view
-        left behind never hold memory the current view needs."""
+        """Serve passes of the Embree scene ``embree`` seen by ``camera`` (a ``view_key``)
+        only: another scene or view clears the cache, so passes of a view left behind never
+        hold memory the current view needs."""
         view = self._view
         if view is None or view[0] is not embree or view[1] != camera:
             self.clear()

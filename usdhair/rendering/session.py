@@ -68,7 +68,9 @@ class Prepared:
     reshade: object = None  # reshade.ReshadeCache of the session (None: every pass traced)
     ms_preview: bool = False  # this render: the photon map's lights shaded as dual scattering
     walk_in_full: bool = False  # hair shadow rows walked in full even where photons serve them
-    previewed: bool = False  # a preview was rendered since the photon map was last dropped
+    # The resolutions a preview was rendered at since the photon map was last dropped (each
+    # view size gets one preview image: look-dev's coarse first image and its full one).
+    previewed: set = dataclasses.field(default_factory=set)
 
 
 class RenderSession:
@@ -339,7 +341,7 @@ class RenderSession:
         prepared.shadows = self._make_shadows(prepared, self.options.shadows)
         prepared.ms_photon_map = None
         prepared.ms_knot_radiance = None  # read from that map
-        prepared.previewed = False
+        prepared.previewed = set()
         if prepared.ms_lines is not None:
             from usdhair.embree import shadows as shadows_mod
             from usdhair.integrators.ms_lines import LightLines
@@ -379,19 +381,17 @@ class RenderSession:
         """The arrays and Embree scene of the last sync (what an integrator reads)."""
         return self._prepared
 
-    def begin_frame(self, stats: Stats):
-        """Sync, check there is a camera, and return the frame's ``CameraModel``."""
+    def begin_frame(self, stats: Stats, *, preview: bool = False):
+        """Sync, check there is a camera, and return the frame's ``CameraModel``.
+
+        ``preview``: with ``--ms photons`` / ``gather``, shade this frame's multiple
+        scattering as ``--ms dual`` does whatever the photon map's state (a quick look:
+        look-dev's coarse first image); without it a session made with ``ms_preview``
+        previews only the first frame of each resolution after the map was dropped."""
         from usdhair.rendering.camera import CameraModel
 
         self.sync(stats)
         prepared = self._prepared
-        prepared.ms_preview = (
-            self.ms_preview
-            and self.options.ms in PHOTON_MAP_METHODS
-            and prepared.ms_photon_map is None
-            and not prepared.previewed
-        )
-        prepared.previewed = prepared.previewed or prepared.ms_preview
         self._reshade_counts = dict(self.reshade.counts) if self.reshade is not None else None
         scene = self.scene
         if scene.camera is None:
@@ -409,6 +409,13 @@ class RenderSession:
                 prim=scene.settings.settings_path,
                 attribute="resolution",
             )
+        size = (int(width), int(height))
+        photon_map = self.options.ms in PHOTON_MAP_METHODS
+        prepared.ms_preview = photon_map and (
+            preview or (self.ms_preview and prepared.ms_photon_map is None and size not in prepared.previewed)
+        )
+        if prepared.ms_preview:
+            prepared.previewed.add(size)
         return CameraModel.from_scene_camera(scene.camera, width, height, scene.settings.pixel_aspect_ratio)
 
     def finish_frame(self, film, stats: Stats, **summary) -> RenderResult:
@@ -441,7 +448,7 @@ class RenderSession:
         return RenderResult(film.images(aovs), {**stats_summary, **summary})
 
     def render(
-        self, integrator=None, *, spp=None, checkpoint=None, resume=False, checkpoint_every=0
+        self, integrator=None, *, spp=None, checkpoint=None, resume=False, checkpoint_every=0, preview=False
     ) -> RenderResult:
         """Render the frame with ``integrator`` (``usdhair.integrators.base.Integrator``;
         default: the dual-scattering ``DirectIntegrator``).
@@ -450,13 +457,14 @@ class RenderSession:
         is written to every ``checkpoint_every`` passes (0: only at the end); with
         ``resume`` and an existing checkpoint its film is continued (its seed, resolution
         and integrator settings must match, else ValueError). Checkpoints need an
-        integrator whose passes do not depend on the total (``resumable``)."""
+        integrator whose passes do not depend on the total (``resumable``). ``preview``:
+        see ``begin_frame``."""
         integrator = integrator if integrator is not None else DirectIntegrator()
         if checkpoint is not None and not integrator.resumable:
             raise ValueError(f"the {integrator.name} integrator cannot continue a checkpointed film")
         spp = int(self.options.spp if spp is None else spp)
         stats = Stats()
-        camera_model = self.begin_frame(stats)
+        camera_model = self.begin_frame(stats, preview=preview)
         width, height = camera_model.width, camera_model.height
         film = None
         if checkpoint is not None:

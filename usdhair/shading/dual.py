@@ -275,6 +275,9 @@ def shade_point(
         out[VOLUME_TRANSMISSION, c] = forward_color * scattered[c] * df * fs[c]
 
 
+SHADE_CHUNK = 256  # shading points per parallel task
+
+
 @njit(cache=True, fastmath=False, parallel=True)
 def shade_kernel(
     wi, wr, tangent, curve, single, ms, curve_set, tables, log_tf, sigma2_f, direct_fraction, seed
@@ -282,31 +285,34 @@ def shade_kernel(
     """Unchecked batch kernel behind ``shade`` (callable from other numba code)."""
     k_count = wi.shape[0]
     out = np.empty((k_count, N_COMPONENTS, 3), dtype=np.float32)
-    for k in prange(k_count):
+    # Points in chunks, so each chunk allocates its work space once (not once a point).
+    n_chunks = (k_count + SHADE_CHUNK - 1) // SHADE_CHUNK
+    for b in prange(n_chunks):
         scratch = np.empty((N_SINGLE, 3))
         point = np.empty((N_COMPONENTS, 3))
-        row = curve[k]
-        p = single[row]
-        theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
-        shift = glint_shift(row, seed, p[L.G_VARIATION])
-        shade_point(
-            theta_i,
-            theta_r,
-            phi,
-            p,
-            shift,
-            ms[row],
-            curve_set[row],
-            tables,
-            log_tf[k],
-            sigma2_f[k],
-            float(direct_fraction[k]),
-            scratch,
-            point,
-        )
-        for x in range(N_COMPONENTS):
-            for c in range(3):
-                out[k, x, c] = point[x, c]
+        for k in range(b * SHADE_CHUNK, min(k_count, (b + 1) * SHADE_CHUNK)):
+            row = curve[k]
+            p = single[row]
+            theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
+            shift = glint_shift(row, seed, p[L.G_VARIATION])
+            shade_point(
+                theta_i,
+                theta_r,
+                phi,
+                p,
+                shift,
+                ms[row],
+                curve_set[row],
+                tables,
+                log_tf[k],
+                sigma2_f[k],
+                float(direct_fraction[k]),
+                scratch,
+                point,
+            )
+            for x in range(N_COMPONENTS):
+                for c in range(3):
+                    out[k, x, c] = point[x, c]
     return out
 
 

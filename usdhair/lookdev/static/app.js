@@ -226,9 +226,11 @@ function connect() {
       document.body.dataset.frameVersion = lastMeta.version;
       document.body.dataset.generation = lastMeta.generation;
       document.body.dataset.spp = lastMeta.spp;
-      $("status").textContent = `${lastMeta.aov}: ${lastMeta.spp}/${lastMeta.target} spp, ` +
+      const size = lastMeta.coarse > 1 ? `coarse (1 sample per ${lastMeta.coarse}x${lastMeta.coarse} pixels)`
+        : `${lastMeta.spp}/${lastMeta.target} spp`;
+      $("status").textContent = `${lastMeta.aov}: ${size}, ` +
         `${lastMeta.seconds.toFixed(2)} s since the last change` +
-        (lastMeta.preview ? " (preview: dual-scattering multiple scattering, photon map building)" : "");
+        (lastMeta.preview ? " (preview: dual-scattering multiple scattering)" : "");
       $("info").textContent = (lastMeta.warnings || []).join("\n");
       if (lastMeta.error) showMessage(lastMeta.error);
     }
