@@ -45,6 +45,7 @@ so compare ratios within a run (the load average is printed). Writes a markdown 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -147,6 +148,9 @@ def git_state() -> str:
     return head + (" + uncommitted changes in usdhair/" if dirty else "")
 
 
+PHOTONS = "photons (default estimator, exact shadows)"
+
+
 def render_seconds(result) -> float:
     return float(result.stats["phases"].get("render", 0.0))
 
@@ -165,10 +169,16 @@ class Setup:
         self.session = RenderSession(
             self.stage,
             RenderOptions(
-                spp=1, seed=LADDER_SEED, resolution=(resolution, resolution), validate=False, shadows="exact"
+                spp=1,
+                seed=LADDER_SEED,
+                resolution=(resolution, resolution),
+                validate=False,
+                shadows="exact",
+                ms="dual",  # this session is dual scattering's; photons() has its own
             ),
             reshade_bytes=0,  # every pass traced: these renders are timed
         )
+        self._photon_session = None
         self.session.render()  # sync, BVH, tables outside every timing
         self.mask = E.hair_mask(self.session, resolution, resolution)
         self.pixels = E.Pixels(self.mask.reshape(resolution, resolution))
@@ -186,6 +196,16 @@ class Setup:
         o.spp, o.seed = spp, seed
         return self.session.render()
 
+    def photons(self, spp, seed):
+        """A render with the default estimator (``--ms photons``, exact shadows) from a
+        session of its own, so its photon map of ``seed`` is built once and kept."""
+        if self._photon_session is None:
+            options = dataclasses.replace(self.session.options, ms="photons")
+            self._photon_session = RenderSession(self.stage, options, reshade_bytes=0)
+        o = self._photon_session.options
+        o.spp, o.seed = spp, seed
+        return self._photon_session.render()
+
     def path(self, spp, seed, path_options=PATH_OPTIONS, checkpoint=None):
         self.session.options.seed = seed
         return self.session.render(
@@ -197,6 +217,8 @@ class Setup:
 
     def close(self):
         self.session.close()
+        if self._photon_session is not None:
+            self._photon_session.close()
 
 
 class Reference:
@@ -357,8 +379,9 @@ def section_dual_vs_path(setup, args, rows, summary):
     path_ref = path_reference(setup, args)
     dual_ref = dual_reference(setup, args, "dual (exact shadows)", shadows="exact")
     # Path and dual ladders interleaved, so both see the same machine load.
-    dual_rows, ladder = {}, {"path": [], "dual": []}
-    for spp in sorted(set(args.path_spp) | set(args.dual_spp)):
+    dual_rows, ladder = {}, {"path": [], "dual": [], "photons": []}
+    photon_once = 0.0
+    for spp in sorted(set(args.path_spp) | set(args.dual_spp) | set(args.photon_spp)):
         if spp in args.path_spp:
             result = setup.path(spp, LADDER_SEED)
             seconds = render_seconds(result)
@@ -389,7 +412,24 @@ def section_dual_vs_path(setup, args, rows, summary):
             )
             ladder["dual"].append(r)
             dual_rows[spp] = r
-    rows.extend(ladder["path"] + ladder["dual"])
+        if spp in args.photon_spp:
+            result = setup.photons(spp, LADDER_SEED)
+            phases = result.stats["phases"]
+            once = float(phases.get("ms_photon_map", 0.0) + phases.get("ms_knot_cache", 0.0))
+            photon_once = max(photon_once, once)  # the first render of the seed builds the map
+            ladder["photons"].append(
+                row(
+                    "dual_vs_path",
+                    setup,
+                    PHOTONS,
+                    spp,
+                    render_seconds(result) - once,
+                    path_ref.label,
+                    path_ref.errors(result, setup.pixels),
+                    one_time_seconds=once,
+                )
+            )
+    rows.extend(ladder["path"] + ladder["dual"] + ladder["photons"])
     floor = bias_floor(setup, dual_ref, path_ref)
     trunc = truncation(setup, args) if args.truncation_spp else {}
     head = head_bounce(setup, args) if args.head_spp else {}
@@ -414,6 +454,8 @@ def section_dual_vs_path(setup, args, rows, summary):
         "dual_reference": dual_ref.label,
         "path_s_per_spp": path_per_spp,
         "dual_s_per_spp": dual_per_spp,
+        "photons_s_per_spp": per_spp_cost(ladder["photons"]) if ladder["photons"] else None,
+        "photons_one_time_seconds": photon_once,
         "path_sigma2_rel": path_ref.sigma2_rel,
         "dual_sigma2_rel": dual_ref.sigma2_rel,
         "bias_floor": floor,
@@ -715,9 +757,56 @@ def report(rows, summary, meta):
                 f"{fmt(e1.get('beauty', {}).get('path_spp'))} | "
                 f"{fmt(e1.get('beauty', {}).get('speedup'))} | {sp4} |"
             )
+        photon_rows = {
+            (r["setup"], r["spp"]): r
+            for r in rows
+            if r["section"] == "dual_vs_path" and r["config"] == PHOTONS
+        }
+        if photon_rows:
+            lines += [
+                "",
+                "### The photon estimator (the default) against the path reference",
+                "",
+                "One-time: the frame's photon map and knots (built by the first render of a seed). "
+                "Path spp for the same error: the passes after which the path tracer's noise "
+                "(σ²/spp) equals the photons' error at N spp (16, or the most below) against the "
+                "path reference (bias and the map's noise included); speed-up: that path time "
+                "over the photons' N passes, without and with the one-time.",
+                "",
+                "| setup | spp | one-time s | photons s/spp | beauty rRMSE photons / dual "
+                "| path spp for it | speed-up at equal error (passes / with one-time) |",
+                "|---|---|---|---|---|---|---|",
+            ]
+            for name, s in dvp.items():
+                ladder = sorted(spp for (setup_name, spp) in photon_rows if setup_name == name and spp <= 16)
+                if not ladder or not s.get("photons_s_per_spp"):
+                    continue
+                spp = ladder[-1]
+                r = photon_rows[(name, spp)]
+                d = next(
+                    (
+                        x
+                        for x in rows
+                        if x["section"] == "dual_vs_path"
+                        and x["setup"] == name
+                        and x["spp"] == spp
+                        and x["config"] == "dual (exact shadows)"
+                    ),
+                    None,
+                )
+                error = r["errors"]["beauty"]["rrmse_c"]
+                path_spp = E.spp_for_error(s["path_sigma2_rel"]["beauty"], error) if error > 0 else math.inf
+                path_time = path_spp * s["path_s_per_spp"]
+                passes = spp * s["photons_s_per_spp"]
+                once = s["photons_one_time_seconds"]
+                lines.append(
+                    f"| {name} | {spp} | {fmt(once)} | {fmt(s['photons_s_per_spp'])} | {fmt(error)} / "
+                    f"{fmt(d['errors']['beauty']['rrmse_c']) if d else '–'} | {fmt(path_spp)} | "
+                    f"{fmt(path_time / passes)} / {fmt(path_time / (passes + once))} |"
+                )
         lines += [
             "",
-            "### Error against time, per setup (dual vs path)",
+            "### Error against time, per setup (dual and photons vs path)",
             "",
             "rRMSE: per-pixel RMSE / mean of the reference, the reference's own noise "
             "removed. 'vs path ref' is bias + noise, 'vs dual ref' noise alone.",
@@ -879,10 +968,14 @@ def plot(rows, summary, meta, path):
                 continue
             name = f"{groom}/{lights[li]}"
             mine = [r for r in rows if r["section"] == "dual_vs_path" and r["setup"] == name]
+            info = summary["dual_vs_path"][name]
             cost = {
-                "path": summary["dual_vs_path"][name]["path_s_per_spp"],
-                "dual (exact shadows)": summary["dual_vs_path"][name]["dual_s_per_spp"],
+                "path": info["path_s_per_spp"],
+                "dual (exact shadows)": info["dual_s_per_spp"],
+                PHOTONS: info.get("photons_s_per_spp") or 0.0,
             }
+            # The photons' x includes the frame's one-time map and knots: a frame costs both.
+            offset = {PHOTONS: info.get("photons_one_time_seconds", 0.0)}
             for config, key, aov, style, label in (
                 ("path", "errors", "beauty", "o-C3", "path vs path ref"),
                 ("path", "errors", "volumeDiffuse", "o:C3", "path vs path ref, volumeDiffuse"),
@@ -895,11 +988,13 @@ def plot(rows, summary, meta, path):
                     "dual vs path ref, volumeDiffuse",
                 ),
                 ("dual (exact shadows)", "own", "beauty", "s--C2", "dual vs dual ref (noise)"),
+                (PHOTONS, "errors", "beauty", "^-C1", "photons (default) vs path ref, one-time included"),
+                (PHOTONS, "errors", "volumeDiffuse", "^:C1", "photons vs path ref, volumeDiffuse"),
             ):
                 # x: spp × the setup's median cost per pass, so one render slowed by other
                 # jobs does not bend a curve (the tables keep each render's own seconds).
                 pts = [
-                    (r["spp"] * cost[config], r[key][aov]["rrmse_c"])
+                    (offset.get(config, 0.0) + r["spp"] * cost[config], r[key][aov]["rrmse_c"])
                     for r in mine
                     if r["config"] == config and r[key][aov]["rrmse_c"] > 0
                 ]
@@ -1022,6 +1117,7 @@ def parse_args(argv=None):
     p.add_argument("--dual-ref-spp", type=int, default=None, help="dual reference spp per seed")
     p.add_argument("--path-spp", type=int, nargs="+", default=None)
     p.add_argument("--dual-spp", type=int, nargs="+", default=None)
+    p.add_argument("--photon-spp", type=int, nargs="+", default=None, help="[] (empty): no photon ladder")
     p.add_argument("--compare-spp", type=int, default=None, help="spp of the same-samples sections")
     p.add_argument("--truncation-spp", type=int, default=None, help="0: skip the bounce check")
     p.add_argument("--head-spp", type=int, default=None, help="0: skip the head-bounce check")
@@ -1052,6 +1148,7 @@ def parse_args(argv=None):
         dual_ref_spp=32 if quick else 256,
         path_spp=[1, 2, 4, 8] if quick else [1, 2, 4, 8, 16, 32, 64],
         dual_spp=[1, 2, 4, 8] if quick else [1, 2, 4, 8, 16, 32, 64],
+        photon_spp=[1, 2, 4, 8] if quick else [1, 2, 4, 8, 16, 32, 64],
         compare_spp=2 if quick else 4,
         truncation_spp=1 if quick else 2,
         head_spp=2 if quick else 16,
