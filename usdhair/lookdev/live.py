@@ -210,11 +210,7 @@ class LiveView:
             images = self.session.render(preview=True)
         finally:
             self.options.resolution = self.resolution
-        self._coarse_images = {
-            name: np.repeat(np.repeat(image, c, axis=0), c, axis=1)[:height, :width]
-            for name, image in images.items()
-            if name != "depth"
-        }
+        self._coarse_images = {name: image for name, image in images.items() if name != "depth"}
         self._coarse_preview = bool(images.stats.get("ms_preview"))
         self._coarse_factor = c
         self._warnings = list(images.stats.get("warnings", []))
@@ -254,16 +250,30 @@ class LiveView:
         """The current accumulated (H, W, C) float32 image of ``aov`` (the coarse first
         image until the first full batch)."""
         if self._sum is None and self._coarse_images is not None:
-            return self._coarse_images[aov or self.aov].astype(np.float32)
+            return self._enlarged(self._coarse_images[aov or self.aov].astype(np.float32))
         return (self._sum[aov or self.aov] / max(self._spp_done, 1)).astype(np.float32)
 
+    def _enlarged(self, image: np.ndarray) -> np.ndarray:
+        """A coarse image at the view's size: each block of pixels shows its sample."""
+        c = self._coarse_factor
+        width, height = self.resolution
+        return np.repeat(np.repeat(image, c, axis=0), c, axis=1)[:height, :width]
+
+    def _display_png(self) -> bytes:
+        """The PNG of the shown image; a coarse one goes through the display transform at
+        its own size, then is enlarged (the transform costs per pixel)."""
+        if self._sum is None and self._coarse_images is not None:
+            small = self._coarse_images[self.aov][..., :3]
+            return frames.encode_png(self._enlarged(frames.to_display(small)))
+        return frames.encode_png(frames.to_display(self.image()[..., :3]))
+
     def _publish(self):
-        rgb = self.image()[..., :3]
+        png = self._display_png()
         self._version += 1
         self.frame = Frame(
             version=self._version,
             generation=self._generation,
-            png=frames.encode_png(frames.to_display(rgb)),
+            png=png,
             spp=self._spp_done,
             target_spp=self.target_spp,
             seconds=time.perf_counter() - self._started,
