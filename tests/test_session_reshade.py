@@ -12,7 +12,7 @@ import pytest
 from conftest import build_sheet_stage
 
 from usdhair.rendering.options import RenderOptions
-from usdhair.rendering.reshade import HIT_ROW_BYTES, LIGHT_ROW_BYTES
+from usdhair.rendering.reshade import CROSSING_BYTES, HIT_ROW_BYTES, LIGHT_ROW_BYTES, RECORD_BYTES
 from usdhair.rendering.session import RenderSession
 
 from pxr import Gf, UsdGeom, UsdLux
@@ -94,16 +94,22 @@ def test_a_shading_edit_reshades_the_kept_passes(edit, options):
         assert stats["reshade"]["primary_reused"] == options["spp"]
         assert stats["reshade"]["lights_sampled"] == 0
         walked = stats["reshade"]["shadow_rows_traced"]
+        replayed = stats["reshade"]["shadow_rows_replayed"]
         # Curves leaving the models the photons serve (dual, physical) take the full walk.
         leaves_photons = edit in ("model: kajiyaKay", "multiple scattering off")
         if options["ms"] == "dual":
-            # Every row is a full walk: walked again exactly when the tables changed.
-            assert walked == (0 if tables_kept else hair_rows + mesh_rows)
+            # Every row is a full walk: summed again exactly when the tables changed, from
+            # its recorded crossings (a walk only where the record cannot tell).
+            assert walked + replayed == (0 if tables_kept else hair_rows + mesh_rows)
+            assert replayed > walked or tables_kept
         else:
             # Hair rows the photons serve are visibility-only: they hold across any
             # parameter edit (physical stays served); rows that leave them are walked
-            # again, and the mesh rows when the tables changed.
-            assert walked == (hair_rows if leaves_photons else 0) + (0 if tables_kept else mesh_rows)
+            # again, and the mesh rows summed again when the tables changed.
+            mode_changed = hair_rows if leaves_photons else 0
+            assert walked >= mode_changed
+            assert walked + replayed == mode_changed + (0 if tables_kept else mesh_rows)
+            assert tables_kept or replayed > 0
         if walked == 0:
             assert stats["shadow_rays"] == 0
         _same(edited, _fresh(stage, **options))
@@ -193,7 +199,12 @@ def test_the_bound_falls_back_to_tracing():
         )
         hair, mesh = _rows(probe)
         # The stated sizes are what a record holds.
-        assert probe.reshade.nbytes == (hair + mesh) * (HIT_ROW_BYTES + LIGHT_ROW_BYTES)
+        lights = [light for r in probe.reshade.passes() for light in r.lights.values()]
+        crossings = sum(len(light.crossings.items) for light in lights)
+        assert crossings > 0
+        assert probe.reshade.nbytes == (hair + mesh) * (HIT_ROW_BYTES + LIGHT_ROW_BYTES) + (
+            crossings * CROSSING_BYTES + len(lights) * RECORD_BYTES
+        )
     limit = one_pass  # room for one pass of the two
     with _session(stage, DUAL, reshade_bytes=limit) as session:
         assert len(session.reshade) == 1 and session.reshade.nbytes <= limit
@@ -231,10 +242,11 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         assert preview.stats["camera_rays"] == 0
         _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
         _same(session.render(), _fresh(stage, **PHOTONS))
-        # A linked edit changes the tables: the preview walks the rows again.
+        # A linked edit changes the tables: the preview sums the rows' recorded crossings again.
         stage.GetPrimAtPath(HAIR).GetAttribute("hair:specular:roughness").Set(12.0)
         preview = session.render()
-        assert preview.stats["ms_preview"] and preview.stats["reshade"]["shadow_rows_traced"] > 0
+        counts = preview.stats["reshade"]
+        assert preview.stats["ms_preview"] and counts["shadow_rows_replayed"] > counts["shadow_rows_traced"]
         _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
         _same(session.render(), _fresh(stage, **PHOTONS))
 

@@ -600,3 +600,59 @@ def test_every_method_renders_and_the_default_is_measured(small_groom):
         # Every estimate is a shadow: the image stays close to the exact one overall.
         ratio = image["beauty"].sum() / reference.sum()
         assert 0.8 < ratio < 1.2, (method, ratio)
+
+
+# --- replaying recorded crossings -------------------------------------------------------------
+def test_replayed_crossings_equal_a_walk_with_the_new_tables(monkeypatch):
+    """A walk's record (crossings in walk order) summed with other tables equals walking
+    with them, bit for bit, wherever the replay says it can; it cannot exactly where the
+    old tables stopped a walk early and the new ones would not, or the record overflowed."""
+    rng = np.random.default_rng(4)
+    curves = [
+        [tuple(rng.uniform(-1, 1, 3)), tuple(rng.uniform(-1, 1, 3)), tuple(rng.uniform(-1, 1, 3))]
+        for _ in range(400)
+    ]
+    batch = _batch(curves)
+    wall = [(-3, -3, -1.5), (3, -3, -1.5), (0, 3, -1.5)]  # a blocker behind the hair for some rays
+    scene = _embree([batch], triangles=wall)
+    n = 3000
+    origins = rng.uniform(-1.2, 1.2, (n, 3)).astype(np.float32)
+    directions = rng.normal(size=(n, 3)).astype(np.float32)
+    item_set = rng.integers(0, 2, len(curves)).astype(np.int32)
+    theta = np.linspace(-1, 1, 9)[None, :, None]
+    dark = np.clip(0.3 + 0.2 * theta + np.array([0.0, 0.05, 0.1]), 0.01, 1.0) * np.ones((2, 1, 1))
+    dark[1] *= 0.7
+    light = np.clip(dark * 2.0, 0.0, 1.0)
+    beta2 = np.full((2, 9, 3), 0.01) + 0.001 * theta
+    cutoff = -6.0  # stops the walks through many fibres
+    first, record = T.shadow_paths(
+        scene, origins, directions, 6.0, -1, item_set, dark, beta2, cutoff, record=True
+    )
+    assert (record.state == T.RECORD_STOPPED).any() and (record.state == T.RECORD_COMPLETE).any()
+    assert first.blocked.any()
+    # The record replayed with its own tables is the walk.
+    same, ok = T.replay_crossings(record, item_set, dark, beta2, cutoff)
+    assert ok.all()
+    for a, b in zip(same, first):
+        np.testing.assert_array_equal(a, b)
+    for tables, other_sets in ((light, item_set), (dark * 0.5, 1 - item_set)):
+        walked = T.shadow_paths(scene, origins, directions, 6.0, -1, other_sets, tables, beta2 * 2, cutoff)
+        replayed, ok = T.replay_crossings(record, other_sets, tables, beta2 * 2, cutoff)
+        for a, b in zip(replayed, walked):
+            np.testing.assert_array_equal(a[ok], b[ok])
+        # Exactly the rows the old tables stopped and the new would walk on are refused.
+        assert not ok[record.state == T.RECORD_COMPLETE].size or ok[record.state == T.RECORD_COMPLETE].all()
+        if tables is light:
+            assert (~ok).any()  # lighter tables walk further
+        else:
+            assert ok.all()  # darker ones stop earlier, within the record
+    # A record narrower than the walk: missing, and refused.
+    monkeypatch.setattr(T, "RECORD_WIDTH", 2)
+    narrow, small = T.shadow_paths(
+        scene, origins, directions, 6.0, -1, item_set, dark, beta2, cutoff, record=True
+    )
+    missing = small.state == T.RECORD_MISSING
+    np.testing.assert_array_equal(missing, first.n_cross > 2)
+    _, ok = T.replay_crossings(small, item_set, dark, beta2, cutoff)
+    assert not ok[missing].any() and ok[~missing].all()
+    scene.close()

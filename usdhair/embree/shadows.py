@@ -174,8 +174,25 @@ class ExactShadows:
             return result
         return self._walk(query, self.log_tf_cutoff)
 
+    def trace_recorded(self, light_index: int, query: ShadowQuery):
+        """Full walks of ``query`` and the record of their crossings: ``(ShadowResult,
+        trace.CrossingRecord)``, for ``replay`` with other crossing tables."""
+        paths, record = self._paths(query, self.log_tf_cutoff, record=True)
+        return _result(paths), record
+
+    def replay(self, record, tables: ShadowTables):
+        """``(ShadowResult, ok)`` of the recorded walks with ``tables``: what walking them
+        again would give, bit for bit, where ``ok``; the other rows must be walked."""
+        paths, ok = trace.replay_crossings(
+            record, tables.item_set, tables.af, tables.beta2, self.log_tf_cutoff
+        )
+        return _result(paths), ok
+
     def _walk(self, query: ShadowQuery, cutoff: float) -> ShadowResult:
-        paths = trace.shadow_paths(
+        return _result(self._paths(query, cutoff))
+
+    def _paths(self, query: ShadowQuery, cutoff: float, record=False):
+        return trace.shadow_paths(
             self.embree,
             query.origins,
             query.directions,
@@ -186,14 +203,18 @@ class ExactShadows:
             self.tables.beta2,
             cutoff,
             ribbons=self.ribbons,
+            record=record,
         )
-        return ShadowResult(
-            paths.blocked,
-            paths.log_tf,
-            paths.sigma2,
-            (paths.n_cross == 0).astype(np.float32),
-            paths.n_cross.astype(np.float32),
-        )
+
+
+def _result(paths) -> ShadowResult:
+    return ShadowResult(
+        paths.blocked,
+        paths.log_tf,
+        paths.sigma2,
+        (paths.n_cross == 0).astype(np.float32),
+        paths.n_cross.astype(np.float32),
+    )
 
 
 # --- curve knots (segment ends) ---------------------------------------------------------------

@@ -128,6 +128,28 @@ class ShadowPaths(NamedTuple):
     n_cross: np.ndarray  # (R,) int32: hair crossings counted
 
 
+# What a walk's record of its crossings says about the ray (CrossingRecord.state).
+RECORD_MISSING = 0  # not recorded (more crossings than the record holds): walk it again
+RECORD_COMPLETE = 1  # every crossing to the end of the walk (tfar or the blocker)
+RECORD_STOPPED = 2  # the crossings up to the early stop (Tf under the cutoff)
+RECORD_WIDTH = 32  # crossings a record keeps per ray (the 20k-strand groom: p99 30, mean 2-7)
+
+
+class CrossingRecord(NamedTuple):
+    """The crossings of R shadow walks, in the order the walks met them (CSR): what a walk
+    summed, so other crossing tables can be summed again without walking (``replay_crossings``)."""
+
+    offsets: np.ndarray  # (R + 1,) int64: ray r's crossings are offsets[r] .. offsets[r + 1]
+    items: np.ndarray  # (N,) int32 fiber of each crossing
+    theta: np.ndarray  # (N,) float32 its theta_k
+    state: np.ndarray  # (R,) int8 RECORD_*
+    blocked: np.ndarray  # (R,) bool: the walk ended on an opaque blocker
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in self))
+
+
 # --- curve evaluation -------------------------------------------------------------------------
 @njit(cache=True, fastmath=False)
 def basis_weights(basis, u):
@@ -483,7 +505,8 @@ C_N_CROSS = 17  # crossings counted
 C_ACC = 18  # address of float64[ACC_WORDS]: log_tf[3], sigma2[3], cutoff, tnear
 C_TERMINATED = 19  # 1 once Tf fell below the cutoff (the filter accepted a hit to stop)
 C_MESHES_OPAQUE = 20  # 0: walk through triangles (hair-only transmittance)
-C_WORDS = 21
+C_REC_THETA = 21  # address of the crossings' theta (float32, capacity): what a replay reads
+C_WORDS = 22
 ACC_CUTOFF = 6
 ACC_TNEAR = 7  # the ray's tnear: the excluded fiber's chord is measured from it
 ACC_WORDS = 8
@@ -565,8 +588,10 @@ def _shadow_hit(ctx, geom, prim, t, dx, dy, dz, ngx, ngy, ngz, u):
     rec_t[slot] = t
     ctx[C_COUNT] = count + 1
     ctx[C_N_CROSS] += 1
-    # theta_k = asin(D . T); tables on [-pi/2, pi/2] (docs/model.md, dual scattering).
-    theta = math.asin(sine_along)
+    # theta_k = asin(D . T); tables on [-pi/2, pi/2] (docs/model.md, dual scattering). Kept
+    # to float32, so a replay of the recorded crossings (replay_crossings) sums exactly this.
+    theta = float(np.float32(math.asin(sine_along)))
+    carray(address_as_pointer(ctx[C_REC_THETA], np.float32), (capacity,))[slot] = theta
     s = 0
     if 0 <= item < ctx[C_N_ITEMS]:
         s = carray(address_as_pointer(ctx[C_ITEM_SET], np.int32), (ctx[C_N_ITEMS],))[item]
@@ -637,9 +662,13 @@ def _shadow_kernel(
     log_tf,
     sigma2,
     n_cross,
+    record_items,
+    record_theta,
+    record_state,
 ):
     n_rays = origins.shape[0]
     n_chunks = (n_rays + CHUNK_RAYS - 1) // CHUNK_RAYS
+    width = record_items.shape[1]  # 0: no record kept
     for chunk in prange(n_chunks):
         block = _scratch(_BLOCK_BYTES)
         f32 = block[:_RAY_BYTES].view(np.float32)
@@ -650,6 +679,7 @@ def _shadow_kernel(
         ctx32 = block[_CTX_OFFSET:].view(np.uint32)
         rec_item = np.empty(capacity, np.int32)
         rec_t = np.empty(capacity, np.float32)
+        rec_theta = np.empty(capacity, np.float32)
         acc = np.zeros(ACC_WORDS, np.float64)
         ray_address = block.ctypes.data
         args32[0] = RTC_RAY_QUERY_FLAG_INCOHERENT
@@ -667,6 +697,7 @@ def _shadow_kernel(
         ctx[C_N_THETA] = af.shape[1]
         ctx[C_REC_ITEM] = rec_item.ctypes.data
         ctx[C_REC_T] = rec_t.ctypes.data
+        ctx[C_REC_THETA] = rec_theta.ctypes.data
         ctx[C_CAPACITY] = capacity
         ctx[C_ACC] = acc.ctypes.data
         ctx[C_MESHES_OPAQUE] = meshes_opaque
@@ -676,6 +707,8 @@ def _shadow_kernel(
             for c in range(3):
                 log_tf[r, c] = 0.0
                 sigma2[r, c] = 0.0
+            if width:
+                record_state[r] = RECORD_COMPLETE  # an empty ray: no crossing, as walked
             ok, ox, oy, oz, dx, dy, dz = _load_ray(f32, u32, origins, directions, tnear, tfar, r)
             if not ok:
                 continue
@@ -696,6 +729,15 @@ def _shadow_kernel(
             for c in range(3):
                 log_tf[r, c] = acc[c]
                 sigma2[r, c] = acc[3 + c]
+            if width:
+                count = ctx[C_COUNT]
+                if count > width or count > capacity:
+                    record_state[r] = RECORD_MISSING  # the ring no longer holds them all
+                else:
+                    for k in range(count):
+                        record_items[r, k] = rec_item[k]
+                        record_theta[r, k] = rec_theta[k]
+                    record_state[r] = RECORD_STOPPED if ctx[C_TERMINATED] else RECORD_COMPLETE
 
 
 # Embree's flat-curve intersector ignores hits closer to the ray origin than about two
@@ -735,8 +777,12 @@ def shadow_paths(
     max_crossings=DEFAULT_MAX_CROSSINGS,
     ribbons=None,
     meshes_opaque=True,
-) -> ShadowPaths:
-    """Walk every shadow ray to ``tfar`` and sum what its hair crossings do to the light.
+    record=False,
+):
+    """Walk every shadow ray to ``tfar`` and sum what its hair crossings do to the light:
+    a ``ShadowPaths``; with ``record``, ``(ShadowPaths, CrossingRecord)``, the crossings
+    met (up to ``RECORD_WIDTH`` a ray) so that other tables can be summed again by
+    ``replay_crossings`` without walking.
 
     For each ray: any mesh hit sets ``blocked``. Each hair crossing k contributes, at
     ``theta_k = asin(clamp(D.T_k, -1, 1))`` (D the unit ray direction, T_k the fiber's
@@ -811,6 +857,10 @@ def shadow_paths(
         origins, tnear, tfar = _back_off_for_ribbons(table, origins, directions, tnear, tfar)
     else:
         handle, table = scene.handle, scene.main_geometry_table
+    width = RECORD_WIDTH if record else 0
+    record_items = np.empty((n_rays, width), np.int32)
+    record_theta = np.empty((n_rays, width), np.float32)
+    record_state = np.empty(n_rays if record else 0, np.int8)
     _shadow_kernel(
         embree.function_address("rtcOccluded1"),
         _shadow_filter.address,
@@ -828,9 +878,86 @@ def shadow_paths(
         int(max_crossings),
         int(bool(meshes_opaque)),
         *result,
+        record_items,
+        record_theta,
+        record_state,
     )
     embree.check_errors("rtcOccluded1")
-    return result
+    if not record:
+        return result
+    lengths = np.where(record_state == RECORD_MISSING, 0, np.minimum(result.n_cross, width))
+    offsets = np.zeros(n_rays + 1, np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    keep = np.arange(width)[None, :] < lengths[:, None]
+    crossings = CrossingRecord(
+        offsets, record_items[keep], record_theta[keep], record_state, result.blocked.copy()
+    )
+    return result, crossings
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _replay_kernel(offsets, items, theta, state, blocked_walked, item_set, af, beta2, cutoff, out):
+    """Sum the recorded crossings with these tables in the walk's order and stop where the
+    walk would (``_shadow_hit``); ok[r] False where the record cannot tell (see caller)."""
+    blocked, log_tf, sigma2, n_cross, ok = out
+    n_sets, n_theta = af.shape[0], af.shape[1]
+    n_items = item_set.shape[0]
+    for r in prange(state.shape[0]):
+        acc = np.zeros(6)
+        stopped = False
+        count = 0
+        for k in range(offsets[r], offsets[r + 1]):
+            item = items[k]
+            s = item_set[item] if 0 <= item < n_items else 0
+            s = min(max(s, 0), n_sets - 1)
+            below = True
+            for c in range(3):
+                acc[c] += math.log(max(table_lookup(af, s, n_theta, float(theta[k]), c), LOG_FLOOR))
+                acc[3 + c] += table_lookup(beta2, s, n_theta, float(theta[k]), c)
+                below = below and acc[c] < cutoff
+            count += 1
+            if below:
+                stopped = True
+                break
+        # A record that the walk stopped early holds nothing past that stop: if these
+        # tables would walk on, only a walk can say what comes next.
+        ok[r] = state[r] == RECORD_COMPLETE or (state[r] == RECORD_STOPPED and stopped)
+        blocked[r] = blocked_walked[r] and not stopped
+        n_cross[r] = count
+        for c in range(3):
+            log_tf[r, c] = acc[c]
+            sigma2[r, c] = acc[3 + c]
+
+
+def replay_crossings(record: CrossingRecord, item_set, af_table, beta2_table, log_tf_cutoff):
+    """``(ShadowPaths, ok)``: the walks of ``record`` summed again with these tables, equal
+    bit for bit to walking them (same crossings, same order, same early stop) where ``ok``
+    (R,) is True; elsewhere (not recorded, or stopped early by the old tables but not by
+    these) the rows must be walked."""
+    n = len(record.state)
+    out = (
+        np.empty(n, np.bool_),
+        np.empty((n, 3), np.float32),
+        np.empty((n, 3), np.float32),
+        np.empty(n, np.int32),
+        np.empty(n, np.bool_),
+    )
+    item_set = np.ascontiguousarray(item_set, np.int32).reshape(-1)
+    if item_set.size == 0:
+        item_set = np.zeros(1, np.int32)
+    _replay_kernel(
+        record.offsets,
+        record.items,
+        record.theta,
+        record.state,
+        record.blocked,
+        item_set,
+        np.ascontiguousarray(af_table, np.float64),
+        np.ascontiguousarray(beta2_table, np.float64),
+        float(log_tf_cutoff),
+        out,
+    )
+    return ShadowPaths(*out[:4]), out[4]
 
 
 # --- opaque blockers only ---------------------------------------------------------------------

@@ -143,14 +143,15 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
         visibility_only = served if li in traced else None
         full = np.ones(len(pixels), np.bool_) if visibility_only is None else ~visibility_only
         with Timer(stats, "shadow"):
-            shadow, lines, walked = _shadow_paths(
-                prepared, li, query, visibility_only, full, kept, n_hair, stats
+            shadow, lines, walked, crossings, replayed = _shadow_paths(
+                prepared, li, query, visibility_only, full, kept, n_hair, stats, cache is not None
             )
         stats.shadow_rays += int(live[walked].sum())
         if cache is not None:
             cache.count("shadow_rows_traced", len(walked))
-            cache.count("shadow_rows_reused", len(pixels) - len(walked))
-            if kept is None or len(walked) or kept.fingerprint != fingerprint:
+            cache.count("shadow_rows_replayed", len(replayed))
+            cache.count("shadow_rows_reused", len(pixels) - len(walked) - len(replayed))
+            if kept is None or len(walked) or len(replayed) or kept.fingerprint != fingerprint:
                 cache.store_light(
                     pass_id,
                     li,
@@ -164,6 +165,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                         reshade.shadow_method_key(prepared.shadows),
                         _crossing_tables(prepared),
                         lines,
+                        crossings,
                     ),
                 )
         visible = (~shadow.blocked) & live
@@ -241,13 +243,18 @@ def _crossing_tables(prepared):
     return (prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table)
 
 
-def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stats):
-    """``(ShadowResult, lines, rows walked)`` for light ``li``: the rows of ``kept`` (a
-    ``reshade.LightRecord`` or None) that still hold, the others walked now.
+def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stats, record):
+    """``(ShadowResult, lines, rows walked, crossings, rows replayed)`` for light ``li``:
+    the rows of ``kept`` (a ``reshade.LightRecord`` or None) that still hold, the others
+    walked now or, when only the crossing tables changed, summed again from the crossings
+    the kept walk recorded (``ExactShadows.replay``: the same result bit for bit, no walk).
 
     A kept row holds when it was asked in the same mode (``full``: not ``visibility_only``)
-    by the same shadow method, and, walked in full, read the same crossing tables."""
-    from usdhair.embree.shadows import ShadowQuery, ShadowResult
+    by the same shadow method, and, walked in full, read the same crossing tables.
+    ``record``: keep the crossings of the full walks (``crossings``, a
+    ``trace.CrossingRecord`` over the rows, or None) for a later replay."""
+    from usdhair.embree import trace as trace_mod
+    from usdhair.embree.shadows import ShadowResult
     from usdhair.rendering import reshade
 
     n = len(query.origins)
@@ -255,20 +262,31 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
     method = reshade.shadow_method_key(prepared.shadows)
     same = kept is not None and kept.method == method
     same_tables = same and reshade.same_tables(kept.tables, tables)
+    recording = record and hasattr(prepared.shadows, "replay")
+    crossings = kept.crossings if same and recording else None
     if not same:
-        walked = np.arange(n)
-        shadow = prepared.shadows.trace(li, query, visibility_only=visibility_only)
+        redo = np.arange(n)
+        shadow = _empty_shadow(n)
     else:
-        walked = np.nonzero((kept.full != full) | (full & (not same_tables)))[0]
-        shadow = kept.shadow
-        if len(walked):
-            shadow = ShadowResult(*(np.array(a) for a in kept.shadow))
-            only = None if visibility_only is None else visibility_only[walked]
-            part = prepared.shadows.trace(
-                li, ShadowQuery(*(np.ascontiguousarray(a[walked]) for a in query)), visibility_only=only
-            )
+        redo = np.nonzero((kept.full != full) | (full & (not same_tables)))[0]
+        shadow = kept.shadow if len(redo) == 0 else ShadowResult(*(np.array(a) for a in kept.shadow))
+    replayed = np.zeros(0, np.int64)
+    if len(redo) and crossings is not None:
+        # Rows walked in full before and now, whose tables changed: sum their crossings again.
+        candidates = redo[full[redo] & kept.full[redo] & (crossings.state[redo] != trace_mod.RECORD_MISSING)]
+        if len(candidates):
+            part, ok = prepared.shadows.replay(_record_rows(crossings, candidates), prepared.shadows.tables)
+            replayed = candidates[ok]
             for target, source in zip(shadow, part):
-                target[walked] = source
+                target[replayed] = source[ok]
+            redo = np.setdiff1d(redo, replayed, assume_unique=True)
+    walked = redo
+    if len(walked):
+        fresh, fresh_crossings = _walk_rows(prepared, li, query, visibility_only, walked, recording)
+        for target, source in zip(shadow, fresh):
+            target[walked] = source
+        if recording:
+            crossings = _merge_records(crossings, n, walked, fresh_crossings)
     lines = None
     if prepared.ms_lines is not None and n_hair:
         if same_tables and kept.lines is not None:
@@ -278,7 +296,102 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
                 lines = prepared.ms_lines.crossings(
                     li, query.origins[:n_hair], query.directions[:n_hair], query.tfar[:n_hair]
                 )
-    return shadow, lines, walked
+    return shadow, lines, walked, crossings, replayed
+
+
+def _empty_shadow(n):
+    from usdhair.embree.shadows import ShadowResult
+
+    return ShadowResult(
+        np.zeros(n, np.bool_),
+        np.zeros((n, 3), np.float32),
+        np.zeros((n, 3), np.float32),
+        np.ones(n, np.float32),
+        np.zeros(n, np.float32),
+    )
+
+
+def _walk_rows(prepared, li, query, visibility_only, rows, recording):
+    """The shadow walks of ``rows`` of ``query`` (visibility-only where asked); with
+    ``recording``, also the crossing record of those rows (full walks recorded, the
+    visibility-only ones marked missing)."""
+    from usdhair.embree.shadows import ShadowQuery
+
+    sub = ShadowQuery(*(np.ascontiguousarray(a[rows]) for a in query))
+    only = None if visibility_only is None else visibility_only[rows]
+    if not recording:
+        return prepared.shadows.trace(li, sub, visibility_only=only), None
+    full_rows = np.arange(len(rows)) if only is None else np.nonzero(~only)[0]
+    result = _empty_shadow(len(rows))
+    if only is not None and only.any():
+        vis = np.nonzero(only)[0]
+        part = prepared.shadows.trace(
+            li,
+            ShadowQuery(*(np.ascontiguousarray(a[vis]) for a in sub)),
+            visibility_only=np.ones(len(vis), bool),
+        )
+        for target, source in zip(result, part):
+            target[vis] = source
+    record = None
+    if len(full_rows):
+        part, record = prepared.shadows.trace_recorded(
+            li, ShadowQuery(*(np.ascontiguousarray(a[full_rows]) for a in sub))
+        )
+        for target, source in zip(result, part):
+            target[full_rows] = source
+    return result, _merge_records(None, len(rows), full_rows, record)
+
+
+def _record_rows(record, rows):
+    """The ``trace.CrossingRecord`` of ``rows`` (in that order)."""
+    from usdhair.embree import trace as trace_mod
+
+    lengths = record.offsets[rows + 1] - record.offsets[rows]
+    offsets = np.zeros(len(rows) + 1, np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    take = np.repeat(record.offsets[rows] - offsets[:-1], lengths) + np.arange(offsets[-1])
+    return trace_mod.CrossingRecord(
+        offsets, record.items[take], record.theta[take], record.state[rows], record.blocked[rows]
+    )
+
+
+def _missing_record(n):
+    from usdhair.embree import trace as trace_mod
+
+    return trace_mod.CrossingRecord(
+        np.zeros(n + 1, np.int64),
+        np.zeros(0, np.int32),
+        np.zeros(0, np.float32),
+        np.full(n, trace_mod.RECORD_MISSING, np.int8),
+        np.zeros(n, np.bool_),
+    )
+
+
+def _merge_records(base, n, rows, part):
+    """A record of ``n`` rows: ``part``'s (a record of ``rows``, in that order; None:
+    missing) on ``rows``, ``base``'s (None: missing) elsewhere."""
+    from usdhair.embree import trace as trace_mod
+
+    base = base if base is not None else _missing_record(n)
+    if len(rows) == 0:
+        return base
+    part = part if part is not None else _missing_record(len(rows))
+    is_part = np.zeros(n, np.bool_)
+    is_part[rows] = True
+    position = np.zeros(n, np.int64)
+    position[rows] = np.arange(len(rows))
+    lengths = np.where(is_part, np.diff(part.offsets)[position], np.diff(base.offsets))
+    starts = np.where(is_part, part.offsets[:-1][position] + len(base.items), base.offsets[:-1])
+    offsets = np.zeros(n + 1, np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    take = np.repeat(starts - offsets[:-1], lengths) + np.arange(offsets[-1])
+    return trace_mod.CrossingRecord(
+        offsets,
+        np.concatenate([base.items, part.items])[take],
+        np.concatenate([base.theta, part.theta])[take],
+        np.where(is_part, part.state[position], base.state),
+        np.where(is_part, part.blocked[position], base.blocked),
+    )
 
 
 class _RowFilm:

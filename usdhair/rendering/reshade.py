@@ -20,7 +20,9 @@ row still holds is decided by content, not by which edit was made
 Memory is bounded by ``limit_bytes`` (``DEFAULT_BYTES``): a pass or light record that
 does not fit is not kept, and that pass is traced again each render (``counts``
 ``over_bound``). Per hit row a pass keeps ``HIT_ROW_BYTES`` and per light
-``LIGHT_ROW_BYTES``: at full coverage one spp of one light at one megapixel is 155 MB.
+``LIGHT_ROW_BYTES``, plus ``CROSSING_BYTES`` per hair crossing its full walks recorded
+(``LightRecord.crossings``) and ``RECORD_BYTES`` per light record: at full coverage one
+spp of one light at one megapixel is 165 MB before the crossings.
 """
 
 from __future__ import annotations
@@ -34,13 +36,16 @@ DEFAULT_BYTES = 1 << 30  # 1 GiB: 16 spp of a 512 x 512 view with two lights, fu
 # The Embree hit fields (61 bytes), the ray direction, the image pixel, the film pixel, depth.
 HIT_ROW_BYTES = 61 + 12 + 8 + 8 + 4
 # wi, distance, weight; blocked, log Tf, sigma2, directFraction, crossings; the walk's mode.
-LIGHT_ROW_BYTES = 12 + 4 + 12 + 1 + 12 + 12 + 4 + 4 + 1
+LIGHT_ROW_BYTES = 12 + 4 + 12 + 1 + 12 + 12 + 4 + 4 + 1 + 10  # + the record's offset, state, blocked
+CROSSING_BYTES = 4 + 4  # a recorded crossing: its fiber and theta
+RECORD_BYTES = 8  # a crossing record's last offset
 COUNTS = (
     "primary_traced",  # passes whose camera rays were traced
     "primary_reused",  # passes whose hits came from the cache
     "lights_sampled",  # (pass, light) light samples drawn
     "lights_reused",  # (pass, light) light samples kept
     "shadow_rows_traced",  # shadow rows walked
+    "shadow_rows_replayed",  # shadow rows summed again from their recorded crossings
     "shadow_rows_reused",  # shadow rows kept
     "over_bound",  # records not kept: the bound was reached
 )
@@ -59,10 +64,21 @@ class LightRecord:
     method: tuple  # shadow_method_key of the method that walked them
     tables: tuple  # (item_set, af, beta2) the full walks read
     lines: tuple | None = None  # --ms transport: the light lines' crossings of the hair rows
+    # embree.trace.CrossingRecord of the rows walked in full (None: the method keeps none):
+    # an edit that changes only the crossing tables sums them again instead of walking.
+    crossings: tuple | None = None
 
     @property
     def nbytes(self) -> int:
-        arrays = [self.wi, self.dist, self.weight, self.full, *self.shadow, *(self.lines or ())]
+        arrays = [
+            self.wi,
+            self.dist,
+            self.weight,
+            self.full,
+            *self.shadow,
+            *(self.lines or ()),
+            *(self.crossings or ()),
+        ]
         return int(sum(np.asarray(a).nbytes for a in arrays))
 
 
