@@ -124,6 +124,8 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
         from usdhair.integrators.final_gather import GATHERED
 
         served[:n_hair] = np.isin(prepared.shading.curve_model[hits.item[:n_hair]], GATHERED)
+        # Under --ms photons the surface map brings a mesh point's light that crossed hair.
+        served[n_hair:] = options.ms == "photons"
     for li in range(len(prepared.lights)):
         kept = record.lights.get(li)
         fingerprint = reshade.light_fingerprint(prepared.lights, li) if cache is not None else None
@@ -196,6 +198,8 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                     normal[n_hair:],
                     weight[n_hair:],
                     shadow.log_tf[n_hair:],
+                    shadow.direct[n_hair:],
+                    None if visibility_only is None else visibility_only[n_hair:],
                 )
     if traced:
         _multiple_scattering(prepared, camera_model, film, sample_index, options, stats, record, traced)
@@ -317,6 +321,8 @@ def _multiple_scattering(prepared, camera_model, film, sample_index, options, st
     film = _RowFilm(film, record.pixels)  # the gathers index the pass's rows
     if options.ms == "photons":
         _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats)
+        with Timer(stats, "ms_surface"):
+            _surface_light(prepared, record, film)
         models = tuple(i for i in models if i != final_gather.DUAL_INDEX)
     with Timer(stats, "ms_gather"):
         final_gather.render_pass(
@@ -366,6 +372,44 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
         film.add_unique("volumeTransmission", sel, vt)
 
 
+def _surface_light(prepared, record, film):
+    """The light the surface photon map brings to the pass's mesh hits (what crossed hair
+    or bounced off a mesh before; their direct light is visibility-only): Lambert ρ E / π
+    into ``diffuse`` (``surface_photons``)."""
+    from usdhair.integrators import surface_photons
+
+    surface = prepared.ms_photon_map[2] if prepared.ms_photon_map is not None else None
+    n_hair = record.n_hair
+    rows = np.arange(n_hair, len(record.pixels))
+    if surface is None or surface.records == 0 or len(rows) == 0:
+        return
+    hits = record.hits
+    normal = hits.normal[n_hair:].astype(np.float64)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-30)[:, None]
+    wr = -record.directions[n_hair:].astype(np.float64)
+    normal *= np.where(np.einsum("ij,ij->i", normal, wr) < 0.0, -1.0, 1.0)[:, None]
+    e = surface_photons.irradiance(surface, hits.position[n_hair:], normal)
+    color = prepared.triangle_color[hits.item[n_hair:]]
+    film.add_unique("diffuse", rows, (color * e * (1.0 / math.pi)).astype(np.float32))
+
+
+def _surface_map(prepared, records, maps):
+    """The ``surface_photons.SurfaceMap`` of the mesh records ``records`` of one build, its
+    radius from their count, the meshes' area and the hair maps' voxel size."""
+    from usdhair.integrators import surface_photons
+
+    if not records:
+        return None
+    position, normal, flux = (np.concatenate([r[i] for r in records]) for i in range(3))
+    voxel = min((1.0 / float(np.linalg.norm(m.grid[0])) for m in maps), default=0.0)
+    if not voxel > 0.0:
+        from usdhair.integrators import photons
+
+        voxel = photons.emitter_sphere(prepared)[1] / 24.0
+    radius = surface_photons.choose_radius(len(position), surface_photons.mesh_area(prepared.scene), voxel)
+    return surface_photons.build(position, normal, flux, radius)
+
+
 def _photon_map(prepared, options, lights, stats, camera_model):
     """The frame's photon map, built on first use and kept while the lights, the shading
     table and the photon count are the ones it was built for."""
@@ -379,12 +423,15 @@ def _photon_map(prepared, options, lights, stats, camera_model):
     settings = (tuple(lights), count, seed, pmap.GRID_CELLS)
     cached = prepared.ms_photon_map
     if cached is not None:
-        (old_tables, old_settings), built = cached
+        (old_tables, old_settings), built = cached[0], cached[1]
         if all(a is b for a, b in zip(old_tables, tables)) and old_settings == settings:
             return built
+    records = []
     with Timer(stats, "ms_photon_map"):
-        built = pmap.build(prepared, lights, count, seed, flat=options.curve_shape == "flat")
-    prepared.ms_photon_map = ((tables, settings), built)
+        built = pmap.build(prepared, lights, count, seed, flat=options.curve_shape == "flat", surface=records)
+        surface = _surface_map(prepared, records, built)
+    # The third entry: the surface map of the same photons' mesh arrivals (_surface_light).
+    prepared.ms_photon_map = ((tables, settings), built, surface)
     return built
 
 
@@ -410,10 +457,15 @@ def _traced_lights(prepared, options):
     }
 
 
-def _shade_mesh(prepared, film, pixels, triangle, wi, normal, weight, log_tf):
+def _shade_mesh(prepared, film, pixels, triangle, wi, normal, weight, log_tf, direct_fraction, served=None):
+    """Lambert under the hair's Tf; rows ``served`` (the surface photon map brings their
+    light that crossed hair) under ``direct_fraction`` instead (1: no hair on the shadow
+    ray, 0: some), as the path tracer's next-event estimation sees it."""
     color = prepared.triangle_color[triangle]
     cos = np.maximum(np.einsum("ij,ij->i", wi, normal), 0.0)[:, None]
     tf = np.exp(log_tf)
+    if served is not None:
+        tf = np.where(served[:, None], direct_fraction[:, None], tf)
     film.add_unique("diffuse", pixels, color * (1.0 / math.pi) * weight * cos * tf)
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit, prange
 
 from usdhair.embree.binding import BASIS_CODES, BASIS_LINEAR, flat_control_points
-from usdhair.embree.trace import eval_segment
+from usdhair.embree.trace import KIND_MESH, eval_segment
 from usdhair.integrators import photons
 from usdhair.rendering import lights as lights_mod
 from usdhair.shading.frame import longitudinal_cos
@@ -165,9 +165,11 @@ def hair_area(scene, grid, dims):
     return area
 
 
-def build(prepared, lights, count, seed, cells=None, flat=False) -> list:
+def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -> list:
     """Trace ``count`` photons from each light in ``lights`` and bin what reaches the hair:
-    one ``PhotonMap`` per light (distant lights on a grid that follows them)."""
+    one ``PhotonMap`` per light (distant lights on a grid that follows them). With a list
+    ``surface``, the same photons' mesh arrivals after an earlier event are appended to it
+    as (position, unit normal toward the arrival side, flux) (``surface_photons``)."""
     cells = GRID_CELLS if cells is None else int(cells)
     table = prepared.lights
     grids = {}
@@ -180,6 +182,8 @@ def build(prepared, lights, count, seed, cells=None, flat=False) -> list:
     chunks = {li: [] for li in grids}
 
     def deposit(pv):
+        if surface is not None and pv.events > 0:
+            _collect_mesh_arrivals(pv, surface)
         if pv.light not in grids:
             return
         rows = np.nonzero(scatters[pv.model])[0]  # model -1 reads the trailing False
@@ -196,6 +200,18 @@ def build(prepared, lights, count, seed, cells=None, flat=False) -> list:
 
     photons.trace_photons(prepared, sorted(grids), count, seed, MAP_SEED_PASS, deposit, flat=flat)
     return [_assemble(li, *grids[li], chunks[li], count) for li in sorted(grids)]
+
+
+def _collect_mesh_arrivals(pv, surface):
+    """Append the mesh hits of ``pv`` as surface records (see ``build``)."""
+    rows = np.nonzero(pv.vertices.kind == KIND_MESH)[0]
+    if len(rows) == 0:
+        return
+    v = pv.vertices
+    normal = v.normal[rows]
+    normal = normal / np.maximum(np.linalg.norm(normal, axis=1), 1e-30)[:, None]
+    normal *= np.where(np.einsum("ij,ij->i", normal, v.wr[rows]) < 0.0, -1.0, 1.0)[:, None]
+    surface.append((v.position[rows], normal, pv.flux[rows]))
 
 
 def _assemble(light, grid, dims, area, chunks, count):
