@@ -126,6 +126,9 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
         served[:n_hair] = np.isin(prepared.shading.curve_model[hits.item[:n_hair]], GATHERED)
         # Under --ms photons the surface map brings a mesh point's light that crossed hair.
         served[n_hair:] = options.ms == "photons"
+    # Mesh rows of a traced light under --ms photons: direct light with visibility only
+    # (a walk in full tells it too), the rest from the surface map (_surface_light).
+    mesh_from_map = bool(traced) and options.ms == "photons"
     for li in range(len(prepared.lights)):
         kept = record.lights.get(li)
         fingerprint = reshade.light_fingerprint(prepared.lights, li) if cache is not None else None
@@ -199,7 +202,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                     weight[n_hair:],
                     shadow.log_tf[n_hair:],
                     shadow.direct[n_hair:],
-                    None if visibility_only is None else visibility_only[n_hair:],
+                    mesh_from_map and li in traced,
                 )
     if traced:
         _multiple_scattering(prepared, camera_model, film, sample_index, options, stats, record, traced)
@@ -457,15 +460,15 @@ def _traced_lights(prepared, options):
     }
 
 
-def _shade_mesh(prepared, film, pixels, triangle, wi, normal, weight, log_tf, direct_fraction, served=None):
-    """Lambert under the hair's Tf; rows ``served`` (the surface photon map brings their
+def _shade_mesh(
+    prepared, film, pixels, triangle, wi, normal, weight, log_tf, direct_fraction, from_map=False
+):
+    """Lambert under the hair's Tf; with ``from_map`` (the surface photon map brings the
     light that crossed hair) under ``direct_fraction`` instead (1: no hair on the shadow
     ray, 0: some), as the path tracer's next-event estimation sees it."""
     color = prepared.triangle_color[triangle]
     cos = np.maximum(np.einsum("ij,ij->i", wi, normal), 0.0)[:, None]
-    tf = np.exp(log_tf)
-    if served is not None:
-        tf = np.where(served[:, None], direct_fraction[:, None], tf)
+    tf = direct_fraction[:, None] if from_map else np.exp(log_tf)
     film.add_unique("diffuse", pixels, color * (1.0 / math.pi) * weight * cos * tf)
 
 
