@@ -4,8 +4,8 @@ equals a from-scratch render of the edited stage bit for bit (same seed and spp)
 
 What each edit walks again (docs/rendering.md, "The session"): nothing, unless the edit
 changed the crossing tables (``item_set``, ``af``, ``beta2``) and a row was walked in
-full (meshes, Kajiya-Kay and every row under ``--ms dual``), or a row changed its walk
-mode (a model change under ``--ms photons``)."""
+full (Kajiya-Kay, every row under ``--ms dual``, meshes unless ``--ms photons`` serves
+the light), or a row changed its walk mode (a model change under ``--ms photons``)."""
 
 import numpy as np
 import pytest
@@ -100,10 +100,11 @@ def test_a_shading_edit_reshades_the_kept_passes(edit, options):
             # Every row is a full walk: walked again exactly when the tables changed.
             assert walked == (0 if tables_kept else hair_rows + mesh_rows)
         else:
-            # Hair rows the photons serve are visibility-only: they hold across any
-            # parameter edit (physical stays served); rows that leave them are walked
-            # again, and the mesh rows when the tables changed.
-            assert walked == (hair_rows if leaves_photons else 0) + (0 if tables_kept else mesh_rows)
+            # Hair rows the photons serve and mesh rows (the surface photon map brings
+            # their light through hair) are visibility-only: they hold across any
+            # parameter edit (physical stays served); when the scene leaves the photons
+            # (no curve they serve) every row changes mode and is walked again.
+            assert walked == (hair_rows + mesh_rows if leaves_photons else 0)
         if walked == 0:
             assert stats["shadow_rays"] == 0
         _same(edited, _fresh(stage, **options))
