@@ -304,7 +304,8 @@ class _RowFilm:
 
 def _multiple_scattering(prepared, camera_model, film, sample_index, options, stats, record, traced):
     """The multiple scattering of the lights in ``traced`` by ``--ms splat`` / ``photons``
-    (the hair rows of the pass ``record``; dual scattering's share was dropped)."""
+    (the hair rows of the pass ``record``; dual scattering's share was dropped), and under
+    ``photons`` the surface map's light on its mesh rows."""
     flat = options.curve_shape == "flat"
     if options.ms == "splat":
         from usdhair.integrators import light_tracing
@@ -396,9 +397,9 @@ def _surface_light(prepared, record, film):
     film.add_unique("diffuse", rows, (color * e * (1.0 / math.pi)).astype(np.float32))
 
 
-def _surface_map(prepared, records, maps):
-    """The ``surface_photons.SurfaceMap`` of the mesh records ``records`` of one build, its
-    radius from their count, the meshes' area and the hair maps' voxel size."""
+def _surface_map(prepared, records, maps, seed):
+    """The ``surface_photons.SurfaceMap`` of the mesh records ``records`` of one build,
+    its radius from their count, the meshes' area and the hair maps' voxel size."""
     from usdhair.integrators import surface_photons
 
     if not records:
@@ -410,7 +411,8 @@ def _surface_map(prepared, records, maps):
 
         voxel = photons.emitter_sphere(prepared)[1] / 24.0
     radius = surface_photons.choose_radius(len(position), surface_photons.mesh_area(prepared.scene), voxel)
-    return surface_photons.build(position, normal, flux, radius)
+    area = surface_photons.area_samples(prepared.scene, radius, seed)
+    return surface_photons.build(position, normal, flux, *area, radius)
 
 
 def _photon_map(prepared, options, lights, stats, camera_model):
@@ -432,7 +434,7 @@ def _photon_map(prepared, options, lights, stats, camera_model):
     records = []
     with Timer(stats, "ms_photon_map"):
         built = pmap.build(prepared, lights, count, seed, flat=options.curve_shape == "flat", surface=records)
-        surface = _surface_map(prepared, records, built)
+        surface = _surface_map(prepared, records, built, seed)
     # The third entry: the surface map of the same photons' mesh arrivals (_surface_light).
     prepared.ms_photon_map = ((tables, settings), built, surface)
     return built
