@@ -11,31 +11,20 @@ def _plane(rng, n, z=0.3):
 
 
 def test_surface_density_estimate_reads_a_uniform_irradiance():
-    """Records spread uniformly over a plane at irradiance E read E (the area samples
-    normalize the kernel, also at the plane's edge), and nothing from the other side."""
+    """Records spread uniformly over a plane at irradiance E read E (the kernel integrates
+    to one over its disk), and nothing from the other side."""
     from usdhair.integrators import surface_photons as sp
 
     rng = np.random.default_rng(3)
-    n, irradiance, area, n_area = 100_000, 2.5, 4.0, 100_000
+    n, irradiance, area = 100_000, 2.5, 4.0
     up = np.array([0.0, 0.0, 1.0])
-    position, a_position = _plane(rng, n), _plane(rng, n_area)
     radius = sp.choose_radius(n, area, voxel=0.05)
-    surface = sp.build(
-        position,
-        np.tile(up, (n, 1)),
-        np.full((n, 3), irradiance * area / n),
-        a_position,
-        np.tile(up, (n_area, 1)),
-        np.full(n_area, area / n_area),
-        radius,
-    )
+    surface = sp.build(_plane(rng, n), np.tile(up, (n, 1)), np.full((n, 3), irradiance * area / n), radius)
     q = _plane(rng, 4000)
-    q[:2000, :2] *= 0.8  # inside
-    q[2000:, 0] = 1.0 - 0.5 * radius  # at the edge: half the disk is off the plane
+    q[:, :2] *= 0.8  # a radius or more from the plane's edge
     front = sp.irradiance(surface, q, np.tile(up, (len(q), 1)))
     back = sp.irradiance(surface, q, np.tile(-up, (len(q), 1)))
-    assert abs(front[:2000].mean() / irradiance - 1.0) < 0.02  # measured 1.003
-    assert abs(front[2000:].mean() / irradiance - 1.0) < 0.03
+    assert abs(front.mean() / irradiance - 1.0) < 0.02  # measured 1.003
     assert back.max() == 0.0
 
 

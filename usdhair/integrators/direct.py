@@ -397,7 +397,7 @@ def _surface_light(prepared, record, film):
     film.add_unique("diffuse", rows, (color * e * (1.0 / math.pi)).astype(np.float32))
 
 
-def _surface_map(prepared, records, maps, seed):
+def _surface_map(prepared, records, maps):
     """The ``surface_photons.SurfaceMap`` of the mesh records ``records`` of one build,
     its radius from their count, the meshes' area and the hair maps' voxel size."""
     from usdhair.integrators import surface_photons
@@ -411,8 +411,7 @@ def _surface_map(prepared, records, maps, seed):
 
         voxel = photons.emitter_sphere(prepared)[1] / 24.0
     radius = surface_photons.choose_radius(len(position), surface_photons.mesh_area(prepared.scene), voxel)
-    area = surface_photons.area_samples(prepared.scene, radius, seed)
-    return surface_photons.build(position, normal, flux, *area, radius)
+    return surface_photons.build(position, normal, flux, radius)
 
 
 def _photon_map(prepared, options, lights, stats, camera_model):
@@ -434,7 +433,7 @@ def _photon_map(prepared, options, lights, stats, camera_model):
     records = []
     with Timer(stats, "ms_photon_map"):
         built = pmap.build(prepared, lights, count, seed, flat=options.curve_shape == "flat", surface=records)
-        surface = _surface_map(prepared, records, built, seed)
+        surface = _surface_map(prepared, records, built)
     # The third entry: the surface map of the same photons' mesh arrivals (_surface_light).
     prepared.ms_photon_map = ((tables, settings), built, surface)
     return built
