@@ -18,7 +18,9 @@ How the shadow path enters (``ShadingModel.reads_shadow_terms``):
   Hair Volume Diffuse and Hair Volume Transmission from Tf and σ̄f²);
 - artist with multiple scattering off, physical, Kajiya–Kay: the model's single
   scattering × Tf (light attenuated by the hairs it crossed, no multiple scattering);
-- meshes: Lambert with their display color, × Tf (hair shadows fall on the head).
+- meshes: Lambert with their display color, × Tf (hair shadows fall on the head); under
+  ``--ms photons`` with visibility only, the light that crossed hair coming from the
+  surface photon map (``surface_photons``, ``_surface_light``).
 
 The render session (``session.RenderSession``) owns the Embree scene and the prepared
 shading arrays, so a parameter edit re-shades without re-reading geometry or rebuilding.
