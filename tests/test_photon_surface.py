@@ -31,9 +31,10 @@ def test_surface_density_estimate_reads_a_uniform_irradiance():
 def test_backdrop_behind_hair_matches_the_path_tracer():
     """A backdrop behind a lit hair sheet: its diffuse light under --ms photons (visibility-
     only direct light plus the surface map) against the path tracer. Measured at these
-    settings (24², 40 hairs): photons/path 0.97-1.02 over four seeds, the path's own spread
-    ±1.7 %; without the map it reads 0.75 (32²), with the map added to the Tf-attenuated
-    direct light (light through hair counted twice) 1.27-1.28."""
+    settings (24², 40 hairs): photons/path 0.96-1.03 over four seeds (against three path
+    seeds' mean), the path's own spread ±1.7 %; at 32² without the map it reads 0.75, with
+    the map added to the Tf-attenuated direct light (light through hair counted twice)
+    1.27-1.28."""
     from usdhair.integrators import path as pathtrace
     from usdhair.rendering.options import RenderOptions
     from usdhair.rendering.session import RenderSession
