@@ -4,8 +4,8 @@ equals a from-scratch render of the edited stage bit for bit (same seed and spp)
 
 What each edit walks again (docs/rendering.md, "The session"): nothing, unless the edit
 changed the crossing tables (``item_set``, ``af``, ``beta2``) and a row was walked in
-full (meshes, Kajiya-Kay and every row under ``--ms dual``), or a row changed its walk
-mode (a model change under ``--ms photons``)."""
+full (Kajiya-Kay, every row under ``--ms dual``, meshes unless ``--ms photons`` serves
+the light), or a row changed its walk mode (a model change under ``--ms photons``)."""
 
 import numpy as np
 import pytest
@@ -103,13 +103,12 @@ def test_a_shading_edit_reshades_the_kept_passes(edit, options):
             assert walked + replayed == (0 if tables_kept else hair_rows + mesh_rows)
             assert replayed > walked or tables_kept
         else:
-            # Hair rows the photons serve are visibility-only: they hold across any
-            # parameter edit (physical stays served); rows that leave them are walked
-            # again, and the mesh rows summed again when the tables changed.
-            mode_changed = hair_rows if leaves_photons else 0
-            assert walked >= mode_changed
-            assert walked + replayed == mode_changed + (0 if tables_kept else mesh_rows)
-            assert tables_kept or replayed > 0
+            # Hair rows the photons serve and mesh rows (the surface photon map brings
+            # their light through hair) are visibility-only: they hold across any
+            # parameter edit (physical stays served); when the scene leaves the photons
+            # (no curve they serve) every row changes mode and is walked again.
+            assert walked == (hair_rows + mesh_rows if leaves_photons else 0)
+            assert replayed == 0  # no row walked in full both before and after
         if walked == 0:
             assert stats["shadow_rays"] == 0
         _same(edited, _fresh(stage, **options))
