@@ -16,6 +16,9 @@ Prints a Markdown table (docs/scale.md): strands, control points, segments, peak
 seconds per phase, BVH seconds per million segments (both BVHs together; in brackets the
 CPU seconds of all threads, which a loaded machine inflates less) and strands per GiB of
 peak memory. ``USDHAIR_EMBREE_COMPACT`` (0/1) is passed through to the render.
+``--rss-phases`` also prints, per render, the peak resident memory within each phase
+(sampled every 10 ms by a thread; the phase is the innermost instrumented call running),
+to find where the peak happens.
 The machine is shared: the load average at the start of each render is printed with it.
 """
 
@@ -50,7 +53,92 @@ def groom_path(directory: pathlib.Path, strands: int) -> pathlib.Path:
     return path
 
 
-def render_child(stage_path: str, ms: str, spp: int, width: int, height: int, shadows: str) -> dict:
+class PhaseRss:
+    """Peak resident memory per phase: a daemon thread reads ``/proc/self/statm`` every
+    ``interval`` seconds and files the reading under the innermost phase entered through
+    ``wrap`` (``other`` outside them), so a peak is attributed to the call that made it."""
+
+    def __init__(self, interval: float = 0.01):
+        import threading
+
+        self.peaks: dict = {}
+        self.entered: dict = {}  # RSS when each phase was first entered
+        self.records = 0  # photon map records built
+        self.stack = ["other"]
+        self.page = os.sysconf("SC_PAGE_SIZE")
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._sample, args=(interval,), daemon=True)
+        self.thread.start()
+
+    def rss(self) -> int:
+        with open("/proc/self/statm") as statm:
+            return int(statm.read().split()[1]) * self.page
+
+    def _record(self) -> None:
+        name = self.stack[-1]
+        self.peaks[name] = max(self.peaks.get(name, 0), self.rss())
+
+    def _sample(self, interval: float) -> None:
+        while not self.done.wait(interval):
+            self._record()
+
+    def wrap(self, owner, attribute: str, name: str) -> None:
+        """Replace ``owner.attribute`` by a call that runs under phase ``name``."""
+        method = getattr(owner, attribute)
+
+        def run(*args, **kwargs):
+            self._record()
+            self.entered.setdefault(name, self.rss())
+            self.stack.append(name)
+            try:
+                return method(*args, **kwargs)
+            finally:
+                self._record()
+                self.stack.pop()
+
+        setattr(owner, attribute, run)
+
+    def stop(self) -> dict:
+        self.done.set()
+        self.thread.join()
+        return {name: (self.entered.get(name, 0) / GIB, peak / GIB) for name, peak in self.peaks.items()}
+
+
+def instrument_phases() -> PhaseRss:
+    """A ``PhaseRss`` over the calls that make a render's memory: extraction, the BVHs,
+    the tables, the photon walk, the map's assembly and the knots."""
+    from usdhair.embree import binding
+    from usdhair.integrators import knot_radiance, photon_map, photons
+    from usdhair.rendering.delegate import RenderDelegate
+    from usdhair.rendering.session import RenderSession
+    from usdhair.usd import scene
+
+    phases = PhaseRss()
+    phases.wrap(scene, "extract_scene", "sync")
+    phases.wrap(RenderDelegate, "populate", "bvh")
+    phases.wrap(RenderSession, "_prepare", "tables")
+    phases.wrap(binding.EmbreeScene, "enable_shadow_ribbons", "ribbon bvh")
+    phases.wrap(RenderSession, "render", "render")
+    phases.wrap(photon_map, "build", "photon map: set-up")
+    assemble = photon_map._assemble
+
+    def counted(*args):
+        built = assemble(*args)
+        phases.records += built.records
+        return built
+
+    photon_map._assemble = counted
+    phases.wrap(photons, "trace_photons", "photon map: walk")
+    phases.wrap(photon_map, "_assemble", "photon map: assembly")
+    phases.wrap(knot_radiance.KnotRadiance, "require", "knots: require")
+    phases.wrap(knot_radiance.KnotRadiance, "lookup", "knots: lookup")
+    phases.wrap(knot_radiance, "KnotRadiance", "knots: set-up")  # the class last: its methods first
+    return phases
+
+
+def render_child(
+    stage_path: str, ms: str, spp: int, width: int, height: int, shadows: str, rss_phases: bool = False
+) -> dict:
     """Render once in this process and return the measurements (run by ``--child``)."""
     import usdhair  # noqa: F401  (registers the schema first)
     from usdhair.embree import binding
@@ -74,6 +162,7 @@ def render_child(stage_path: str, ms: str, spp: int, width: int, height: int, sh
 
     binding.EmbreeScene.enable_shadow_ribbons = timed(binding.EmbreeScene.enable_shadow_ribbons, ribbons)
     RenderDelegate.populate = timed(RenderDelegate.populate)
+    phases_rss = instrument_phases() if rss_phases else None
     options = RenderOptions(spp=spp, resolution=(width, height), ms=ms, shadows=shadows)
     started = time.perf_counter()
     with RenderSession(open_stage(stage_path), options) as session:
@@ -82,6 +171,7 @@ def render_child(stage_path: str, ms: str, spp: int, width: int, height: int, sh
         segments = embree.n_segments
         compact = embree.compact
     points = sum(batch.points.shape[0] for batch in session.scene.curves)
+    peaks = phases_rss.stop() if phases_rss is not None else None
     phases = dict(result.stats["phases"])
     phases["tables"] = phases.get("tables", 0.0) - ribbons["seconds"]
     phases["bvh"] = phases.get("bvh", 0.0) + ribbons["seconds"]
@@ -95,6 +185,8 @@ def render_child(stage_path: str, ms: str, spp: int, width: int, height: int, sh
         "bvh_cpu_seconds": bvh_cpu["seconds"],
         "seconds": time.perf_counter() - started,
         "peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0,
+        "phase_rss_gib": peaks,
+        "photon_records": phases_rss.records if phases_rss is not None else None,
     }
 
 
@@ -112,6 +204,7 @@ def measure(stage: pathlib.Path, ms: str, args) -> dict:
         args.resolution,
         "--shadows",
         args.shadows,
+        *(["--rss-phases"] if args.rss_phases else []),
     ]
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:  # say why: the child's own last words
@@ -141,11 +234,14 @@ def main(argv=None) -> int:
     parser.add_argument("--resolution", default="640x480")
     parser.add_argument("--shadows", default="ribbons")
     parser.add_argument("--dir", type=pathlib.Path, default=pathlib.Path("/tmp/usdhair_bench_scale"))
+    parser.add_argument("--rss-phases", action="store_true", help="print the peak RSS within each phase")
     parser.add_argument("--child", metavar="STAGE", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     width, height = (int(v) for v in args.resolution.lower().split("x"))
     if args.child:
-        measured = render_child(args.child, args.ms[0], args.spp, width, height, args.shadows)
+        measured = render_child(
+            args.child, args.ms[0], args.spp, width, height, args.shadows, args.rss_phases
+        )
         print(json.dumps(measured))
         return 0
     print(
@@ -157,7 +253,12 @@ def main(argv=None) -> int:
         stage = groom_path(args.dir, strands)
         for ms in args.ms:
             load = os.getloadavg()[0]
-            print(row(ms, measure(stage, ms, args), load), flush=True)
+            measured = measure(stage, ms, args)
+            print(row(ms, measured, load), flush=True)
+            for name, (entered, peak) in (measured.get("phase_rss_gib") or {}).items():
+                print(f"    RSS in {name}: {entered:.2f} GiB at entry, {peak:.2f} GiB peak", flush=True)
+            if measured.get("photon_records") is not None:
+                print(f"    photon map records: {measured['photon_records']:,}", flush=True)
     return 0
 
 
