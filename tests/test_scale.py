@@ -269,3 +269,40 @@ def test_curve_knots_are_small_and_evaluated_where_they_are_read():
                 assert radius[end] == np.float32(r)
             assert list(knots.items([first, first + 1])) == [batch.segment_item[s]] * 2
         offset += len(batch.segment_index)
+
+
+def _reference_segment_knots(item, u0, du, first_knot):
+    """The numpy definition ``curve_knots`` replaced (~25 bytes a segment of temporaries):
+    a segment continues the previous one when of one curve and meeting it in u."""
+    n = len(item)
+    joined = np.zeros(n, np.bool_)
+    joined[1:] = item[1:] == item[:-1]
+    reached = u0[:-1] + du[:-1]
+    joined[1:] &= np.abs(u0[1:] - reached) <= 1e-5 + 1e-5 * np.abs(reached)
+    start = np.cumsum(~joined, dtype=np.int64)
+    runs = int(start[-1]) if n else 0
+    return (start + np.arange(-1, n - 1, dtype=np.int64) + first_knot).astype(np.int32), runs
+
+
+def test_segment_knots_kernel_matches_the_numpy_definition():
+    """The one-pass kernel numbers knots exactly as the array form did: joined runs, a
+    curve split into pieces (a gap in u), a new curve, values at the float32 tolerance."""
+    from usdhair.embree.shadows import _segment_knots
+
+    rng = np.random.default_rng(11)
+    per_curve = rng.integers(1, 9, 500)
+    item = np.repeat(np.arange(500, dtype=np.int32), per_curve)
+    local = np.concatenate([np.arange(k) for k in per_curve])
+    du = (1.0 / np.repeat(per_curve, per_curve)).astype(np.float32)
+    u0 = (local * du).astype(np.float32)
+    gaps = rng.random(len(u0)) < 0.1  # pieces of a curve that do not meet
+    u0[gaps] += np.float32(0.01)
+    near = rng.random(len(u0)) < 0.1  # meeting within, or just outside, the tolerance
+    u0[near] += rng.choice([np.float32(5e-6), np.float32(3e-5)], near.sum())
+    for first_knot in (0, 1234):
+        out = np.empty(len(item), np.int32)
+        runs = _segment_knots(item, u0, du, np.int64(first_knot), out)
+        want, want_runs = _reference_segment_knots(item, u0, du, first_knot)
+        np.testing.assert_array_equal(out, want)
+        assert runs == want_runs
+    assert _segment_knots(item[:0], u0[:0], du[:0], np.int64(0), np.empty(0, np.int32)) == 0

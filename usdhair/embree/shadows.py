@@ -303,33 +303,49 @@ def _traced_batches(scene):
     return [batch for batch in scene.curves if len(batch.segment_index)]
 
 
+@njit(cache=True, fastmath=False)
+def _segment_knots(item, u0, du, first_knot, out):
+    """Knot at u = 0 of each segment into ``out`` (int32), numbering from ``first_knot``;
+    returns how many runs of joined segments there are (each ends in one more knot).
+
+    A segment continues the previous one when both are of one curve and meet in u
+    (np.isclose's rule, in float32 as the arrays are). One pass, nothing allocated: the
+    numpy form of it took ~25 bytes a segment of temporaries (1.4 GB at 1 M strands)."""
+    tol = np.float32(1e-5)
+    runs = 0
+    for s in range(item.shape[0]):
+        joined = False
+        if s > 0 and item[s] == item[s - 1]:
+            reached = u0[s - 1] + du[s - 1]
+            joined = abs(u0[s] - reached) <= tol + tol * abs(reached)
+        if not joined:
+            runs += 1
+        out[s] = first_knot + runs + s - 1
+    return runs
+
+
 def curve_knots(scene) -> CurveKnots:
     """Segment-end knots of every curve of ``scene`` in the Embree segment numbering."""
-    knots, batches = [], []
+    traced = _traced_batches(scene)
+    segment_knot = np.empty(sum(len(batch.segment_item) for batch in traced), np.int32)
+    batches = []
     n_knots = 0
     n_segments = 0
-    for batch in _traced_batches(scene):
-        item = np.asarray(batch.segment_item, np.int32)
-        u0 = np.asarray(batch.segment_u0, np.float32)
-        du = np.asarray(batch.segment_du, np.float32)
-        n = len(item)
-        # A segment continues the previous one when both are of one curve and meet in u.
-        joined = np.zeros(n, np.bool_)
-        joined[1:] = item[1:] == item[:-1]
-        reached = u0[:-1] + du[:-1]
-        joined[1:] &= np.abs(u0[1:] - reached) <= 1e-5 + 1e-5 * np.abs(reached)  # np.isclose's rule
-        del reached
-        start = np.cumsum(~joined, dtype=np.int64)  # runs begun up to each segment, 1-based
-        runs = int(start[-1]) if n else 0
-        start += np.arange(-1, n - 1, dtype=np.int64) + n_knots  # knot at u = 0 of each segment
-        knots.append(start.astype(np.int32))
-        del start, joined
+    for batch in traced:
+        n = len(batch.segment_item)
+        runs = _segment_knots(
+            np.asarray(batch.segment_item, np.int32),
+            np.asarray(batch.segment_u0, np.float32),
+            np.asarray(batch.segment_du, np.float32),
+            np.int64(n_knots),
+            segment_knot[n_segments : n_segments + n],
+        )
         batches.append((n_segments, batch))
-        n_knots += n + runs  # every run of segments ends in one more knot
+        n_knots += n + int(runs)  # every run of segments ends in one more knot
         n_segments += n
-    if not knots:
+    if not batches:
         return CurveKnots(np.zeros(0, np.int32), 0)
-    return CurveKnots(np.concatenate(knots), n_knots, tuple(batches))
+    return CurveKnots(segment_knot, n_knots, tuple(batches))
 
 
 def _light_side(points, tangents, radius, directions):
