@@ -177,7 +177,7 @@ def build(prepared, lights, count, seed, cells=None, flat=False) -> list:
         if grid is not None:
             grids[li] = (grid[0], grid[1], hair_area(prepared.scene, grid[0], grid[1]))
     scatters = np.array([m.path.sample is not None for m in MODELS] + [False])
-    chunks = {li: [] for li in grids}
+    chunks = []  # the records of the light being walked, one tuple per event
 
     def deposit(pv):
         if pv.light not in grids:
@@ -189,40 +189,84 @@ def build(prepared, lights, count, seed, cells=None, flat=False) -> list:
         v = pv.vertices
         cos = np.empty(len(rows))
         _cos_floor_kernel(v.wr[rows], v.tangent[rows], MIN_COS, cos)
-        voxel = np.empty(len(rows), np.int64)
+        voxel = np.empty(len(rows), np.int32)
         _voxels_kernel(v.position[rows], grid, dims, voxel)
         direct = np.full(len(rows), pv.events == 0)
-        chunks[pv.light].append((voxel, v.wr[rows], pv.flux[rows] / cos[:, None], pv.backward[rows], direct))
+        chunks.append((voxel, v.wr[rows], pv.flux[rows] / cos[:, None], pv.backward[rows], direct))
 
-    photons.trace_photons(prepared, sorted(grids), count, seed, MAP_SEED_PASS, deposit, flat=flat)
-    return [_assemble(li, *grids[li], chunks[li], count) for li in sorted(grids)]
+    # One light at a time (its walk does not depend on the others'), each assembled before
+    # the next is walked: only one light's unsorted records are held at once.
+    maps = []
+    for li in sorted(grids):
+        photons.trace_photons(prepared, [li], count, seed, MAP_SEED_PASS, deposit, flat=flat)
+        maps.append(_assemble(li, *grids[li], chunks, count))
+    return maps
+
+
+@njit(cache=True, fastmath=False)
+def _file_records(
+    voxel, direction, flux, backward, direct, cursor, out_direction, out_flux, out_backward, out_direct
+):
+    """Copy one event's records to their voxel's next free rows (``cursor``, advanced),
+    in order: filing the events in order is a stable sort of all records by voxel."""
+    for k in range(voxel.shape[0]):
+        v = voxel[k]
+        if v < 0:
+            continue
+        row = cursor[v]
+        cursor[v] = row + 1
+        for c in range(3):
+            out_direction[row, c] = direction[k, c]
+            out_flux[row, c] = flux[k, c]
+        out_backward[row] = backward[k]
+        out_direct[row] = direct[k]
 
 
 def _assemble(light, grid, dims, area, chunks, count):
-    """Records sorted by voxel (CSR) into a PhotonMap."""
+    """The records of ``chunks`` (emptied as they are filed, so the unsorted and the
+    sorted records are not both held whole) sorted by voxel (CSR) into a PhotonMap: a
+    counting sort, stable in the order the events were deposited."""
     n_vox = int(np.prod(dims))
-    if chunks:
-        voxel = np.concatenate([c[0] for c in chunks])
-        keep = voxel >= 0
-        order = np.argsort(voxel[keep], kind="stable")
-        voxel = voxel[keep][order]
-        fields = [np.concatenate([c[i] for c in chunks])[keep][order] for i in range(1, 5)]
-    else:
-        voxel = np.zeros(0, np.int64)
-        fields = [np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.bool_), np.zeros(0, np.bool_)]
+    counts = np.zeros(n_vox, np.int64)
+    chunk = voxel = None
+    for chunk in chunks:
+        voxel = chunk[0]
+        counts += np.bincount(voxel[voxel >= 0], minlength=n_vox)
+    del chunk, voxel
     start = np.zeros(n_vox + 1, np.int64)
-    np.cumsum(np.bincount(voxel, minlength=n_vox), out=start[1:])
+    np.cumsum(counts, out=start[1:])
+    records = int(start[-1])
+    direction = np.empty((records, 3), np.float64)
+    flux = np.empty((records, 3), np.float64)
+    backward = np.empty(records, np.bool_)
+    direct = np.empty(records, np.bool_)
+    cursor = start[:-1].copy()
+    chunks.reverse()  # filed from the end of the list: each chunk freed once filed
+    while chunks:
+        voxel, wr, weighted, bwd, first = chunks.pop()
+        _file_records(
+            voxel,
+            np.ascontiguousarray(wr, np.float64),
+            np.ascontiguousarray(weighted, np.float64),
+            bwd,
+            first,
+            cursor,
+            direction,
+            flux,
+            backward,
+            direct,
+        )
     inv_area = np.where(area > 0.0, 1.0 / np.where(area > 0.0, area, 1.0), 0.0)
     return PhotonMap(
         np.ascontiguousarray(grid, np.float64),
         dims.astype(np.int64),
         start,
-        np.ascontiguousarray(fields[0], np.float64),
-        np.ascontiguousarray(fields[1], np.float64),
-        fields[2],
-        fields[3],
+        direction,
+        flux,
+        backward,
+        direct,
         inv_area,
         int(count),
-        len(voxel),
+        records,
         int(light),
     )
