@@ -283,7 +283,7 @@ class CurveKnots:
             r = np.empty(len(rows), np.float32)
             _eval_points(
                 _flat_vertices(batch),
-                np.asarray(batch.segment_index, np.int64)[local],
+                np.asarray(batch.segment_index)[local].astype(np.int64),  # not all S of them as int64
                 embree_mod.BASIS_CODES[batch.basis],
                 at_end.astype(np.float64),
                 p,

@@ -161,7 +161,8 @@ def hair_area(scene, grid, dims):
             continue
         vertices = flat_control_points(batch.points, batch.radii)  # in place when it can be
         basis = BASIS_CODES.get(batch.basis, BASIS_LINEAR)
-        _area_kernel(vertices, batch.segment_index.astype(np.int64), basis, grid, dims, area)
+        # segment_index as it is (uint32): an int64 copy was 8 B a segment, per light
+        _area_kernel(vertices, batch.segment_index, basis, grid, dims, area)
     return area
 
 
