@@ -384,3 +384,39 @@ def test_knot_radiance_is_computed_once_per_camera_and_reused():
         assert session.prepared.ms_knot_radiance[1] is radiance and radiance.knots_computed == computed
         for name in MS_AOVS:
             np.testing.assert_array_equal(first[name], again[name])
+
+
+def test_knot_radiance_read_in_chunks_is_bit_identical(monkeypatch):
+    """The map is read READ_CHUNK knots at a time (its transient memory bounded by it):
+    chunks of 7 knots give the knots exactly the values of one chunk of all of them."""
+    from usdhair.integrators import knot_radiance
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.session import RenderSession
+
+    options = RenderOptions(spp=1, resolution=(32, 32), validate=False, shadows="exact")
+    with RenderSession(_sheet(), options) as session:
+        session.render()
+        (_, radiance) = session.prepared.ms_knot_radiance
+    segments = np.arange(radiance.knots.n_segments)
+    values = {}
+    for chunk in (7, 1 << 20):
+        monkeypatch.setattr(knot_radiance, "READ_CHUNK", chunk)
+        fresh = knot_radiance.KnotRadiance(
+            None, radiance.maps, radiance.data, _camera_of(radiance), radiance.knots
+        )
+        fresh.require(segments)
+        values[chunk] = fresh.lookup(segments, np.full(len(segments), 0.3))
+        assert fresh.knots_computed > 7
+    for a, b in zip(values[7], values[1 << 20]):
+        assert np.any(a > 0)
+        np.testing.assert_array_equal(a, b)
+
+
+def _camera_of(radiance):
+    """A camera model with ``radiance``'s eye and view (what KnotRadiance reads of it)."""
+    from types import SimpleNamespace
+
+    to_world = np.eye(4)
+    to_world[:3, 3] = radiance.eye
+    to_world[:3, 2] = radiance.view
+    return SimpleNamespace(to_world=to_world, orthographic=radiance.orthographic)

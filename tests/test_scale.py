@@ -232,9 +232,9 @@ def test_unique_rows_agrees_with_numpy():
 
 
 def test_curve_knots_are_small_and_evaluated_where_they_are_read():
-    """Knots keep 4 bytes per segment (not their points or curves: 57 M knots at 1 M
-    strands), and ``points`` / ``items`` give each knot the curve's axis at its segment's end
-    and its curve, across batches of different bases."""
+    """Knots keep 16 bytes per run of joined segments (about one a curve; not their points
+    or curves: 57 M knots at 1 M strands), and ``points`` / ``items`` give each knot the
+    curve's axis at its segment's end and its curve, across batches of different bases."""
     from types import SimpleNamespace
 
     from usdhair import groom
@@ -248,15 +248,16 @@ def test_curve_knots_are_small_and_evaluated_where_they_are_read():
         batches += S.extract_scene(stage, Usd.TimeCode.Default()).curves
     scene = SimpleNamespace(curves=batches)
     knots = curve_knots(scene)
-    n_segments = sum(len(b.segment_index) for b in batches)
-    assert knots.nbytes <= 4 * n_segments
-    # Segment s of batch b runs from knot segment_knot[s] (u = 0) to the next (u = 1).
+    assert knots.n_segments == sum(len(b.segment_index) for b in batches)
+    n_curves = sum(b.curve_count for b in batches)
+    assert knots.nbytes <= 16 * n_curves
+    # Segment s of batch b runs from knot knot_of(s) (u = 0) to the next (u = 1).
     offset = 0
     for batch in batches:
         vertices = E.flat_control_points(batch.points, batch.radii)
         basis = E.BASIS_CODES[batch.basis]
         for s in np.random.default_rng(5).choice(len(batch.segment_index), 40, replace=False):
-            first = knots.segment_knot[offset + s]
+            first = int(knots.knot_of([offset + s])[0])
             position, tangent, radius = knots.points([first, first + 1])
             for end, u in enumerate((0.0, 1.0)):
                 px, py, pz, tx, ty, tz, r = trace.eval_segment(
@@ -284,25 +285,44 @@ def _reference_segment_knots(item, u0, du, first_knot):
     return (start + np.arange(-1, n - 1, dtype=np.int64) + first_knot).astype(np.int32), runs
 
 
-def test_segment_knots_kernel_matches_the_numpy_definition():
-    """The one-pass kernel numbers knots exactly as the array form did: joined runs, a
-    curve split into pieces (a gap in u), a new curve, values at the float32 tolerance."""
-    from usdhair.embree.shadows import _segment_knots
+def test_curve_knots_number_knots_as_the_numpy_definition():
+    """The runs of ``curve_knots`` number the knots exactly as the array form did, and a
+    knot maps back to its segment and end: joined runs, a curve split into pieces (a gap
+    in u), a new curve, values at the float32 tolerance, two batches."""
+    from types import SimpleNamespace
+
+    from usdhair.embree.shadows import curve_knots
 
     rng = np.random.default_rng(11)
-    per_curve = rng.integers(1, 9, 500)
-    item = np.repeat(np.arange(500, dtype=np.int32), per_curve)
-    local = np.concatenate([np.arange(k) for k in per_curve])
-    du = (1.0 / np.repeat(per_curve, per_curve)).astype(np.float32)
-    u0 = (local * du).astype(np.float32)
-    gaps = rng.random(len(u0)) < 0.1  # pieces of a curve that do not meet
-    u0[gaps] += np.float32(0.01)
-    near = rng.random(len(u0)) < 0.1  # meeting within, or just outside, the tolerance
-    u0[near] += rng.choice([np.float32(5e-6), np.float32(3e-5)], near.sum())
-    for first_knot in (0, 1234):
-        out = np.empty(len(item), np.int32)
-        runs = _segment_knots(item, u0, du, np.int64(first_knot), out)
-        want, want_runs = _reference_segment_knots(item, u0, du, first_knot)
-        np.testing.assert_array_equal(out, want)
-        assert runs == want_runs
-    assert _segment_knots(item[:0], u0[:0], du[:0], np.int64(0), np.empty(0, np.int32)) == 0
+    batches = []
+    for n_curves in (500, 37):
+        per_curve = rng.integers(1, 9, n_curves)
+        item = np.repeat(np.arange(n_curves, dtype=np.int32), per_curve)
+        local = np.concatenate([np.arange(k) for k in per_curve])
+        du = (1.0 / np.repeat(per_curve, per_curve)).astype(np.float32)
+        u0 = (local * du).astype(np.float32)
+        u0[rng.random(len(u0)) < 0.1] += np.float32(0.01)  # pieces of a curve that do not meet
+        near = rng.random(len(u0)) < 0.1  # meeting within, or just outside, the tolerance
+        u0[near] += rng.choice([np.float32(5e-6), np.float32(3e-5)], near.sum())
+        batches.append(
+            SimpleNamespace(
+                segment_index=np.zeros(len(item), np.uint32), segment_item=item, segment_u0=u0, segment_du=du
+            )
+        )
+    knots = curve_knots(SimpleNamespace(curves=batches))
+    want, n_knots = [], 0
+    for batch in batches:
+        numbered, runs = _reference_segment_knots(
+            batch.segment_item, batch.segment_u0, batch.segment_du, n_knots
+        )
+        want.append(numbered)
+        n_knots += len(numbered) + runs
+    want = np.concatenate(want)
+    segments = np.arange(len(want))
+    np.testing.assert_array_equal(knots.knot_of(segments), want)
+    assert len(knots) == n_knots
+    # Every knot back to (segment, end): u = 0 knots of their segment, the rest u = 1 ones.
+    for b, (rows, _, local, at_end) in enumerate(knots._by_batch(np.arange(n_knots))):
+        first = sum(len(x.segment_item) for x in batches[:b])
+        knot = np.arange(n_knots)[rows]
+        np.testing.assert_array_equal(want[first + local] + at_end, knot)

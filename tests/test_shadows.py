@@ -309,7 +309,7 @@ def test_vertex_cache_is_exact_at_the_vertices():
         assert np.array_equal(cached.direct, (exact.n_cross == 0).astype(np.float32))
     # Knots sit on the curve: a segment's u = 1 knot is the next one's u = 0 knot.
     k = cache.knots
-    first = k.segment_knot[rows]
+    first = k.knot_of(rows)
     np.testing.assert_array_equal(first[1:], first[:-1] + 1)
     scene.close()
 

@@ -215,28 +215,45 @@ def _eval_points(vertices, first, basis, u, position, tangent, radius):
 
 class CurveKnots:
     """The ends of every curve segment, numbered so that segment s runs from knot
-    ``segment_knot[s]`` (u = 0) to knot ``segment_knot[s] + 1`` (u = 1).
+    ``knot_of(s)`` (u = 0) to knot ``knot_of(s) + 1`` (u = 1).
 
-    Only ``segment_knot`` is kept (4 bytes per segment): a knot's segment, curve and point
-    are derived from it and the groom's own arrays when asked for (``items``, ``points``),
-    since a 1 M-strand groom has 57 M knots and a render reads the few the camera sees.
-    ``from_arrays`` holds given knots instead (tests)."""
+    Segments are numbered as Embree numbers them; consecutive segments that join (one
+    curve, meeting in u) form a run, and a run of m segments has m + 1 knots, so segment s
+    of run r has knot s + r. Only the runs' first segments are kept (``run_start``, about
+    one a curve: 8 bytes a strand, where a knot per segment took 4 bytes a segment, 0.22 GB
+    at 1 M strands); a knot's segment, curve and point are derived from them and the
+    groom's own arrays when asked for (``items``, ``points``), since a 1 M-strand groom has
+    57 M knots and a render reads the few the camera sees. ``from_arrays`` holds given
+    knots instead (tests)."""
 
-    def __init__(self, segment_knot, n_knots, batches=(), arrays=None):
-        self.segment_knot = segment_knot  # (S,) int32, S = EmbreeScene.n_segments
-        self.n_knots = int(n_knots)
+    def __init__(self, run_start, n_segments, batches=(), arrays=None):
+        self.run_start = np.asarray(run_start, np.int64)  # (R,) first segment of each run, sorted
+        self.n_segments = int(n_segments)  # S = EmbreeScene.n_segments
+        self.n_knots = self.n_segments + len(self.run_start)
+        # First knot of each run (s + r at s = run_start[r]), for a knot's run.
+        self._run_knot = self.run_start + np.arange(len(self.run_start), dtype=np.int64)
         self._batches = batches  # per batch: (first global segment, CurvesBatch)
         self._arrays = arrays  # (position, tangent, radius, item) when given
 
     @classmethod
     def from_arrays(cls, position, tangent, radius, item, segment_knot):
+        """Given knots (``segment_knot[s]``: segment s's u = 0 knot, numbered from 0)."""
         arrays = (
             np.asarray(position, np.float32),
             np.asarray(tangent, np.float32),
             np.asarray(radius, np.float32),
             np.asarray(item, np.int32),
         )
-        return cls(np.asarray(segment_knot, np.int32), len(arrays[3]), arrays=arrays)
+        segment_knot = np.asarray(segment_knot, np.int64)
+        if len(segment_knot) and segment_knot[0] != 0:
+            raise ValueError("segment_knot must number the knots from 0")
+        # A run starts where a segment's knot is not the previous segment's u = 1 knot.
+        begins = np.ones(len(segment_knot), np.bool_)
+        begins[1:] = segment_knot[1:] != segment_knot[:-1] + 1
+        knots = cls(np.nonzero(begins)[0], len(segment_knot), arrays=arrays)
+        if knots.n_knots != len(arrays[3]):
+            raise ValueError(f"{knots.n_knots} knots from segment_knot, {len(arrays[3])} given")
+        return knots
 
     def __len__(self):
         return self.n_knots
@@ -244,15 +261,23 @@ class CurveKnots:
     @property
     def nbytes(self) -> int:
         """Bytes held (the groom's own arrays, which the queries read, excluded)."""
-        return self.segment_knot.nbytes + sum(a.nbytes for a in self._arrays or ())
+        return self.run_start.nbytes + self._run_knot.nbytes + sum(a.nbytes for a in self._arrays or ())
+
+    def knot_of(self, segment) -> np.ndarray:
+        """(k,) int64 knot at u = 0 of each of ``segment`` (its u = 1 knot is the next)."""
+        segment = np.asarray(segment, np.int64)
+        return segment + np.searchsorted(self.run_start, segment, side="right") - 1
 
     def _by_batch(self, knots):
         """Per batch holding some of ``knots``: (their rows in ``knots``, the batch, their
         segments in it, whether each is its segment's u = 1 end). A knot starts its segment,
         else (the last knot of a run of joined segments) it ends the one before."""
         knots = np.asarray(knots, np.int64)
-        segment = np.searchsorted(self.segment_knot, knots, side="right") - 1
-        at_end = self.segment_knot[segment] != knots
+        run = np.searchsorted(self._run_knot, knots, side="right") - 1
+        segment = knots - run
+        run_end = np.append(self.run_start[1:], self.n_segments)[run]  # one past its last segment
+        at_end = segment == run_end
+        segment -= at_end
         offsets = np.array([first for first, _ in self._batches], np.int64)
         which = np.searchsorted(offsets, segment, side="right") - 1
         for b in np.unique(which):
@@ -304,14 +329,15 @@ def _traced_batches(scene):
 
 
 @njit(cache=True, fastmath=False)
-def _segment_knots(item, u0, du, first_knot, out):
-    """Knot at u = 0 of each segment into ``out`` (int32), numbering from ``first_knot``;
-    returns how many runs of joined segments there are (each ends in one more knot).
+def _run_starts(item, u0, du, first_segment, out):
+    """How many runs of joined segments there are, and, when ``out`` has room for them,
+    each run's first segment (numbered from ``first_segment``) into it.
 
     A segment continues the previous one when both are of one curve and meet in u
     (np.isclose's rule, in float32 as the arrays are). One pass, nothing allocated: the
     numpy form of it took ~25 bytes a segment of temporaries (1.4 GB at 1 M strands)."""
     tol = np.float32(1e-5)
+    fill = out.shape[0] > 0
     runs = 0
     for s in range(item.shape[0]):
         joined = False
@@ -319,33 +345,31 @@ def _segment_knots(item, u0, du, first_knot, out):
             reached = u0[s - 1] + du[s - 1]
             joined = abs(u0[s] - reached) <= tol + tol * abs(reached)
         if not joined:
+            if fill:
+                out[runs] = first_segment + s
             runs += 1
-        out[s] = first_knot + runs + s - 1
     return runs
 
 
 def curve_knots(scene) -> CurveKnots:
     """Segment-end knots of every curve of ``scene`` in the Embree segment numbering."""
-    traced = _traced_batches(scene)
-    segment_knot = np.empty(sum(len(batch.segment_item) for batch in traced), np.int32)
-    batches = []
-    n_knots = 0
+    starts, batches = [], []
     n_segments = 0
-    for batch in traced:
-        n = len(batch.segment_item)
-        runs = _segment_knots(
+    for batch in _traced_batches(scene):
+        arrays = (
             np.asarray(batch.segment_item, np.int32),
             np.asarray(batch.segment_u0, np.float32),
             np.asarray(batch.segment_du, np.float32),
-            np.int64(n_knots),
-            segment_knot[n_segments : n_segments + n],
         )
+        runs = _run_starts(*arrays, np.int64(n_segments), np.zeros(0, np.int64))
+        starts.append(np.empty(runs, np.int64))
+        if runs:
+            _run_starts(*arrays, np.int64(n_segments), starts[-1])
         batches.append((n_segments, batch))
-        n_knots += n + int(runs)  # every run of segments ends in one more knot
-        n_segments += n
+        n_segments += len(arrays[0])
     if not batches:
-        return CurveKnots(np.zeros(0, np.int32), 0)
-    return CurveKnots(segment_knot, n_knots, tuple(batches))
+        return CurveKnots(np.zeros(0, np.int64), 0)
+    return CurveKnots(np.concatenate(starts), n_segments, tuple(batches))
 
 
 def _light_side(points, tangents, radius, directions):
@@ -402,9 +426,9 @@ class VertexCacheShadows:
         )
         start = time.perf_counter()
         self.knots = curve_knots(scene)
-        if len(self.knots.segment_knot) != embree.n_segments:
+        if self.knots.n_segments != embree.n_segments:
             raise ValueError(
-                f"{len(self.knots.segment_knot)} curve segments in the scene, "
+                f"{self.knots.n_segments} curve segments in the scene, "
                 f"{embree.n_segments} in the Embree scene"
             )
         self.build_seconds = {"knots": time.perf_counter() - start}
@@ -459,7 +483,7 @@ class VertexCacheShadows:
             only = None if visibility_only is None else visibility_only[rest]
             _take(self.fallback.trace(light_index, _subset(query, rest), only), rest, result)
         rows = np.nonzero(on_hair)[0]
-        first = self.knots.segment_knot[query.segment[rows]]
+        first = self.knots.knot_of(query.segment[rows])
         paths = self.knot_paths(light_index, np.unique(np.concatenate([first, first + 1])))
         log_tf, sigma2, direct, crossings = interpolate_knots(paths, first, query.u[rows])
         result.log_tf[rows] = log_tf

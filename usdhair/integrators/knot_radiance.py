@@ -43,6 +43,7 @@ ALONG_STRAND = 2
 # strand tips has little area and few records: alone it reads one record over a tiny
 # area (a firefly); pooled, it adds little of either (docs/multiple_scattering.md).
 POOLED_AREA = True
+READ_CHUNK = 1 << 16  # knots whose map reads are computed at a time (``KnotRadiance._read_map``)
 
 
 @njit(cache=True, fastmath=False)
@@ -223,6 +224,11 @@ def _interpolate(values, row_a, row_b, u, out_d, out_t):
             out_t[k, c] = (1.0 - f) * values[a, 3, c] + f * values[b, 3, c]
 
 
+def _appended(held, new):
+    """``held`` followed by ``new`` (``new`` itself when nothing is held: no copy)."""
+    return new if len(held) == 0 else np.concatenate([held, new])
+
+
 class KnotRadiance:
     """The photon maps' multiple scattering toward one camera, per strand knot, computed
     the first time a camera hit needs a knot (a render pays for the visible groom once)."""
@@ -258,7 +264,7 @@ class KnotRadiance:
     def require(self, segment) -> float:
         """Compute the knots of ``segment`` (camera hits' segments) not computed yet;
         returns the seconds spent computing (0 when every knot was there)."""
-        first = self.knots.segment_knot[segment].astype(np.int64)
+        first = self.knots.knot_of(segment)
         needed = np.unique(np.concatenate([first, first + 1]))
         rows = self._rows_of(needed)
         ready = np.zeros(len(needed), np.bool_)
@@ -278,51 +284,60 @@ class KnotRadiance:
 
     def _read_map(self, todo):
         """Every map's light toward the camera at the knots ``todo`` (raw, unsmoothed),
-        into new rows of ``values``."""
+        into new rows of ``values``, READ_CHUNK knots at a time: their points, tangents and
+        float64 sums are ~200 bytes a knot while read, and a 1 M-strand groom's first pass
+        reads ~2 M knots."""
         if len(todo) == 0:
             return
         data = self.data
         ms = np.ascontiguousarray(data.ms, np.float64)
-        item = self.knots.items(todo)
-        position, tangent, _ = self.knots.points(todo)
-        position = np.ascontiguousarray(position, np.float64)
-        tangent = np.ascontiguousarray(tangent, np.float64)
-        raw_d = np.zeros((len(todo), 3))
-        raw_t = np.zeros((len(todo), 3))
-        for photon_map in self.maps:
-            _knot_kernel(
-                photon_map.grid,
-                photon_map.dims,
-                photon_map.start,
-                photon_map.inv_area,
-                photon_map.direction,
-                photon_map.flux,
-                photon_map.backward,
-                photon_map.direct,
-                data.set_rows,
-                data.rho,
-                data.curve_set,
-                ms,
-                item,
-                position,
-                tangent,
-                self.eye,
-                self.view,
-                self.orthographic,
-                POOLED_AREA,
-                raw_d,
-                raw_t,
-            )
+        todo = np.asarray(todo, np.int64)
+        item = np.empty(len(todo), np.int32)
         new_rows = np.zeros((len(todo), 4, 3), np.float32)
-        new_rows[:, 0] = raw_d
-        new_rows[:, 1] = raw_t
-        ids = np.concatenate([self.ids, np.asarray(todo, np.int64)])
+        for first in range(0, len(todo), READ_CHUNK):
+            chunk = todo[first : first + READ_CHUNK]
+            part = slice(first, first + len(chunk))
+            item[part] = self.knots.items(chunk)
+            position, tangent, _ = self.knots.points(chunk)
+            position = np.ascontiguousarray(position, np.float64)
+            tangent = np.ascontiguousarray(tangent, np.float64)
+            raw_d = np.zeros((len(chunk), 3))
+            raw_t = np.zeros((len(chunk), 3))
+            for photon_map in self.maps:
+                _knot_kernel(
+                    photon_map.grid,
+                    photon_map.dims,
+                    photon_map.start,
+                    photon_map.inv_area,
+                    photon_map.direction,
+                    photon_map.flux,
+                    photon_map.backward,
+                    photon_map.direct,
+                    data.set_rows,
+                    data.rho,
+                    data.curve_set,
+                    ms,
+                    item[part],
+                    position,
+                    tangent,
+                    self.eye,
+                    self.view,
+                    self.orthographic,
+                    POOLED_AREA,
+                    raw_d,
+                    raw_t,
+                )
+            new_rows[part, 0] = raw_d
+            new_rows[part, 1] = raw_t
+            del position, tangent, raw_d, raw_t
+        ids = _appended(self.ids, todo)
         order = np.argsort(ids, kind="stable")
         self.ids = ids[order]
-        self.rows = np.concatenate([self.rows, len(self.values) + np.arange(len(todo))])[order]
-        self.items = np.concatenate([self.items, item])[order]
-        self.values = np.concatenate([self.values, new_rows])
-        self.smoothed = np.concatenate([self.smoothed, np.zeros(len(todo), np.bool_)])
+        del ids
+        self.rows = _appended(self.rows, len(self.values) + np.arange(len(todo)))[order]
+        self.items = _appended(self.items, item)[order]
+        self.values = _appended(self.values, new_rows)
+        self.smoothed = _appended(self.smoothed, np.zeros(len(todo), np.bool_))
         self.knots_computed += len(todo)
 
     def lookup(self, segment, u):
@@ -333,7 +348,7 @@ class KnotRadiance:
         out_t = np.zeros((n, 3))
         if n == 0:
             return out_d, out_t
-        first = self.knots.segment_knot[segment].astype(np.int64)
+        first = self.knots.knot_of(segment)
         row_a = self._rows_of(first)
         row_b = self._rows_of(first + 1)
         if (
