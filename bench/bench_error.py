@@ -958,7 +958,9 @@ def plot(rows, summary, meta, path):
     setups = list(dict.fromkeys(r["setup"] for r in rows if r["section"] == "dual_vs_path"))
     grooms = list(dict.fromkeys(s.split("/")[0] for s in setups))
     lights = meta["lights"]
-    n_rows = len(grooms) + 1
+    # The bottom row shows the same-samples sections and the models, when they were run.
+    bottom_row = any(r["section"] in ("shadows", "tables") for r in rows) or bool(summary.get("models"))
+    n_rows = len(grooms) + int(bottom_row)
     fig, axes = plt.subplots(n_rows, 3, figsize=(13, 3.3 * n_rows), squeeze=False)
     for gi, groom in enumerate(grooms):
         for li in range(3):
@@ -1030,57 +1032,58 @@ def plot(rows, summary, meta, path):
                 ax.legend(fontsize=6.5, loc="lower left")
             if gi == len(grooms) - 1:
                 ax.set_xlabel("seconds (spp × median s/spp)")
-    bottom = axes[-1]
-    for ax, section, key, xlabel in (
-        (bottom[0], "shadows", "shadow_seconds", "shadow phase s"),
-        (bottom[1], "tables", "build_seconds", "table build s"),
-    ):
-        picked = [r for r in rows if r["section"] == section]
-        configs = list(dict.fromkeys(r["config"] for r in picked))
-        errors = {
-            c: max(r["errors"]["volumeTransmission"]["mre"] for r in picked if r["config"] == c)
-            for c in configs
-        }
-        positive = [e for e in errors.values() if e > 0]
-        zero_at = min(positive) / 10.0 if positive else 1e-6
-        for i, c in enumerate(configs):
-            rs = [r for r in picked if r["config"] == c]
-            x = max(sum(r[key] for r in rs) / len(rs), 1e-6)
-            y = errors[c]
-            ax.loglog(
-                [x],
-                [y if y > 0 else zero_at],
-                "o" if y > 0 else "v",
-                color=f"C{i % 10}",
-                label=c if y > 0 else f"{c} (= reference)",
-            )
-        ax.set_xlabel(f"{xlabel} (mean over setups)")
-        ax.set_ylabel("volumeTransmission MRE (max over setups)")
-        ax.set_title(f"{section} (same samples)", fontsize=10)
+    if bottom_row:
+        bottom = axes[-1]
+        for ax, section, key, xlabel in (
+            (bottom[0], "shadows", "shadow_seconds", "shadow phase s"),
+            (bottom[1], "tables", "build_seconds", "table build s"),
+        ):
+            picked = [r for r in rows if r["section"] == section]
+            configs = list(dict.fromkeys(r["config"] for r in picked))
+            errors = {
+                c: max(r["errors"]["volumeTransmission"]["mre"] for r in picked if r["config"] == c)
+                for c in configs
+            }
+            positive = [e for e in errors.values() if e > 0]
+            zero_at = min(positive) / 10.0 if positive else 1e-6
+            for i, c in enumerate(configs):
+                rs = [r for r in picked if r["config"] == c]
+                x = max(sum(r[key] for r in rs) / len(rs), 1e-6)
+                y = errors[c]
+                ax.loglog(
+                    [x],
+                    [y if y > 0 else zero_at],
+                    "o" if y > 0 else "v",
+                    color=f"C{i % 10}",
+                    label=c if y > 0 else f"{c} (= reference)",
+                )
+            ax.set_xlabel(f"{xlabel} (mean over setups)")
+            ax.set_ylabel("volumeTransmission MRE (max over setups)")
+            ax.set_title(f"{section} (same samples)", fontsize=10)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=6, loc="best")
+        ax = bottom[2]
+        models = summary.get("models", {})
+        for name, m in models.items():
+            for i, (label, v) in enumerate((k, v) for k, v in m.items() if "s_per_spp" in v):
+                spp, noise = zip(*v["noise"])
+                x = [n * v["s_per_spp"] for n in spp] + [v["seconds_at_target"]]
+                ax.loglog(
+                    x,
+                    list(noise) + [meta["target"]],
+                    "-",
+                    color=f"C{i}",
+                    lw=1,
+                    alpha=0.7,
+                    label=label if name == next(iter(models)) else None,
+                )
+                ax.loglog([v["seconds_at_target"]], [meta["target"]], "o", color=f"C{i}", ms=4)
+        ax.axhline(meta["target"], color="k", lw=0.6, ls=":")
+        ax.set_xlabel("seconds")
+        ax.set_ylabel("beauty noise (rRMSE)")
+        ax.set_title("models: noise vs time (dots: equal-error point)", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=6, loc="best")
-    ax = bottom[2]
-    models = summary.get("models", {})
-    for name, m in models.items():
-        for i, (label, v) in enumerate((k, v) for k, v in m.items() if "s_per_spp" in v):
-            spp, noise = zip(*v["noise"])
-            x = [n * v["s_per_spp"] for n in spp] + [v["seconds_at_target"]]
-            ax.loglog(
-                x,
-                list(noise) + [meta["target"]],
-                "-",
-                color=f"C{i}",
-                lw=1,
-                alpha=0.7,
-                label=label if name == next(iter(models)) else None,
-            )
-            ax.loglog([v["seconds_at_target"]], [meta["target"]], "o", color=f"C{i}", ms=4)
-    ax.axhline(meta["target"], color="k", lw=0.6, ls=":")
-    ax.set_xlabel("seconds")
-    ax.set_ylabel("beauty noise (rRMSE)")
-    ax.set_title("models: noise vs time (dots: equal-error point)", fontsize=10)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=6.5, loc="lower left")
+        ax.legend(fontsize=6.5, loc="lower left")
     for ax in axes.flat:
         ax.tick_params(labelsize=7, which="both")
         # Minor-tick labels only on short axes (else they overlap).
