@@ -99,7 +99,8 @@ class ShadowTables(NamedTuple):
     beta2: np.ndarray  # (n_sets, n_theta, 3) β̄f²(θ)
 
 
-def _empty_result(n):
+def empty_result(n):
+    """A ``ShadowResult`` of ``n`` rows that met nothing (the value of an untraced row)."""
     return ShadowResult(
         np.zeros(n, np.bool_),
         np.zeros((n, 3), np.float32),
@@ -164,7 +165,7 @@ class ExactShadows:
         only ``blocked`` and ``direct``: their walks end at the first hair crossed (their
         ``log_tf``, ``sigma2`` and ``crossings`` are then partial)."""
         if visibility_only is not None and np.any(visibility_only):
-            result = _empty_result(len(query.origins))
+            result = empty_result(len(query.origins))
             for rows, cutoff in (
                 (np.nonzero(visibility_only)[0], FIRST_CROSSING_CUTOFF),
                 (np.nonzero(~visibility_only)[0], self.log_tf_cutoff),
@@ -498,7 +499,7 @@ class VertexCacheShadows:
         on_hair = query.segment >= 0
         if light_anchor(self.lights, light_index) is None or not on_hair.any():
             return self.fallback.trace(light_index, query, visibility_only)
-        result = _empty_result(n)
+        result = empty_result(n)
         rest = np.nonzero(~on_hair)[0]
         if len(rest):
             only = None if visibility_only is None else visibility_only[rest]
@@ -835,7 +836,7 @@ class VoxelShadows:
         """The field integrated along rays (no mesh test)."""
         field = self.field(light_index)
         n = len(origins)
-        result = _empty_result(n)
+        result = empty_result(n)
         if n:
             grid = self.grid
             _march(

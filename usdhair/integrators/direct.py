@@ -263,7 +263,7 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
     ``record``: keep the crossings of the full walks (``crossings``, a
     ``trace.CrossingRecord`` over the rows, or None) for a later replay."""
     from usdhair.embree import trace as trace_mod
-    from usdhair.embree.shadows import ShadowResult
+    from usdhair.embree.shadows import ShadowResult, empty_result
     from usdhair.rendering import reshade
 
     n = len(query.origins)
@@ -275,7 +275,7 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
     crossings = kept.crossings if same and recording else None
     if not same:
         redo = np.arange(n)
-        shadow = _empty_shadow(n)
+        shadow = empty_result(n)
     else:
         redo = np.nonzero((kept.full != full) | (full & (not same_tables)))[0]
         shadow = kept.shadow if len(redo) == 0 else ShadowResult(*(np.array(a) for a in kept.shadow))
@@ -308,30 +308,18 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
     return shadow, lines, walked, crossings, replayed
 
 
-def _empty_shadow(n):
-    from usdhair.embree.shadows import ShadowResult
-
-    return ShadowResult(
-        np.zeros(n, np.bool_),
-        np.zeros((n, 3), np.float32),
-        np.zeros((n, 3), np.float32),
-        np.ones(n, np.float32),
-        np.zeros(n, np.float32),
-    )
-
-
 def _walk_rows(prepared, li, query, visibility_only, rows, recording):
     """The shadow walks of ``rows`` of ``query`` (visibility-only where asked); with
     ``recording``, also the crossing record of those rows (full walks recorded, the
     visibility-only ones marked missing)."""
-    from usdhair.embree.shadows import ShadowQuery
+    from usdhair.embree.shadows import ShadowQuery, empty_result
 
     sub = ShadowQuery(*(np.ascontiguousarray(a[rows]) for a in query))
     only = None if visibility_only is None else visibility_only[rows]
     if not recording:
         return prepared.shadows.trace(li, sub, visibility_only=only), None
     full_rows = np.arange(len(rows)) if only is None else np.nonzero(~only)[0]
-    result = _empty_shadow(len(rows))
+    result = empty_result(len(rows))
     if only is not None and only.any():
         vis = np.nonzero(only)[0]
         part = prepared.shadows.trace(
