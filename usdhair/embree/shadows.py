@@ -110,7 +110,8 @@ def empty_result(n):
     )
 
 
-def _take(result: ShadowResult, rows, into: ShadowResult) -> None:
+def put_rows(result: ShadowResult, rows, into: ShadowResult) -> None:
+    """Write ``result`` (a result of ``rows``) into those rows of ``into``."""
     for source, target in zip(result, into):
         target[rows] = source
 
@@ -164,30 +165,42 @@ class ExactShadows:
         """The shadow paths of ``query``; rows where ``visibility_only`` (R,) is True need
         only ``blocked`` and ``direct``: their walks end at the first hair crossed (their
         ``log_tf``, ``sigma2`` and ``crossings`` are then partial)."""
-        if visibility_only is not None and np.any(visibility_only):
-            result = empty_result(len(query.origins))
-            for rows, cutoff in (
-                (np.nonzero(visibility_only)[0], FIRST_CROSSING_CUTOFF),
-                (np.nonzero(~visibility_only)[0], self.log_tf_cutoff),
-            ):
-                if len(rows):
-                    _take(self._walk(_subset(query, rows), cutoff), rows, result)
-            return result
-        return self._walk(query, self.log_tf_cutoff)
+        return self._trace(query, visibility_only, record=False)[0]
 
-    def trace_recorded(self, light_index: int, query: ShadowQuery):
-        """Full walks of ``query`` and the record of their crossings: ``(ShadowResult,
-        trace.CrossingRecord)``, for ``replay`` with other crossing tables."""
-        paths, record = self._paths(query, self.log_tf_cutoff, record=True)
-        return _result(paths), record
+    def trace_recorded(self, light_index: int, query: ShadowQuery, visibility_only=None):
+        """``trace`` and the record of the full walks' crossings: ``(ShadowResult,
+        trace.CrossingRecord)`` over the rows (the visibility-only ones missing), for
+        ``replay`` with other crossing tables."""
+        return self._trace(query, visibility_only, record=True)
 
-    def replay(self, record, tables: ShadowTables):
-        """``(ShadowResult, ok)`` of the recorded walks with ``tables``: what walking them
-        again would give, bit for bit, where ``ok``; the other rows must be walked."""
+    def replay(self, record):
+        """``(ShadowResult, ok)`` of the recorded walks with this method's tables: what
+        walking them again would give, bit for bit, where ``ok``; the other rows must be
+        walked."""
+        tables = self.tables
         paths, ok = trace.replay_crossings(
             record, tables.item_set, tables.af, tables.beta2, self.log_tf_cutoff
         )
         return _result(paths), ok
+
+    def _trace(self, query: ShadowQuery, visibility_only, record: bool):
+        """(ShadowResult, CrossingRecord or None): visibility-only rows walked to their
+        first crossing, the others in full (recorded when ``record``)."""
+        n = len(query.origins)
+        if visibility_only is None or not np.any(visibility_only):
+            paths = self._paths(query, self.log_tf_cutoff, record)
+            return (_result(paths[0]), paths[1]) if record else (_result(paths), None)
+        result = empty_result(n)
+        visible = np.nonzero(visibility_only)[0]
+        full = np.nonzero(~visibility_only)[0]
+        put_rows(_result(self._paths(_subset(query, visible), FIRST_CROSSING_CUTOFF)), visible, result)
+        crossings = None
+        if len(full):
+            paths = self._paths(_subset(query, full), self.log_tf_cutoff, record)
+            if record:
+                paths, crossings = paths
+            put_rows(_result(paths), full, result)
+        return result, (trace.merge_records(None, n, full, crossings) if record else None)
 
     def _walk(self, query: ShadowQuery, cutoff: float) -> ShadowResult:
         return _result(self._paths(query, cutoff))
@@ -503,7 +516,7 @@ class VertexCacheShadows:
         rest = np.nonzero(~on_hair)[0]
         if len(rest):
             only = None if visibility_only is None else visibility_only[rest]
-            _take(self.fallback.trace(light_index, _subset(query, rest), only), rest, result)
+            put_rows(self.fallback.trace(light_index, _subset(query, rest), only), rest, result)
         rows = np.nonzero(on_hair)[0]
         first = self.knots.knot_of(query.segment[rows])
         paths = self.knot_paths(light_index, np.unique(np.concatenate([first, first + 1])))

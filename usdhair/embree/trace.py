@@ -150,6 +150,57 @@ class CrossingRecord(NamedTuple):
         return int(sum(a.nbytes for a in self))
 
 
+def missing_record(n) -> CrossingRecord:
+    """A record of ``n`` rows that holds nothing (every row ``RECORD_MISSING``)."""
+    return CrossingRecord(
+        np.zeros(n + 1, np.int64),
+        np.zeros(0, np.int32),
+        np.zeros(0, np.float32),
+        np.full(n, RECORD_MISSING, np.int8),
+        np.zeros(n, np.bool_),
+    )
+
+
+def _runs(starts, lengths):
+    """(offsets, take): the CSR offsets of runs of ``lengths`` and the flat indices that
+    gather them from ``starts``."""
+    offsets = np.zeros(len(lengths) + 1, np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    return offsets, np.repeat(starts - offsets[:-1], lengths) + np.arange(offsets[-1])
+
+
+def record_rows(record: CrossingRecord, rows) -> CrossingRecord:
+    """The record of ``rows`` of ``record``, in that order."""
+    offsets, take = _runs(record.offsets[rows], record.offsets[rows + 1] - record.offsets[rows])
+    return CrossingRecord(
+        offsets, record.items[take], record.theta[take], record.state[rows], record.blocked[rows]
+    )
+
+
+def merge_records(base, n, rows, part) -> CrossingRecord:
+    """A record of ``n`` rows: ``part``'s (a record of ``rows``, in that order; None:
+    missing) on ``rows``, ``base``'s (None: missing) elsewhere."""
+    base = base if base is not None else missing_record(n)
+    if len(rows) == 0:
+        return base
+    part = part if part is not None else missing_record(len(rows))
+    is_part = np.zeros(n, np.bool_)
+    is_part[rows] = True
+    position = np.zeros(n, np.int64)
+    position[rows] = np.arange(len(rows))
+    offsets, take = _runs(
+        np.where(is_part, part.offsets[:-1][position] + len(base.items), base.offsets[:-1]),
+        np.where(is_part, np.diff(part.offsets)[position], np.diff(base.offsets)),
+    )
+    return CrossingRecord(
+        offsets,
+        np.concatenate([base.items, part.items])[take],
+        np.concatenate([base.theta, part.theta])[take],
+        np.where(is_part, part.state[position], base.state),
+        np.where(is_part, part.blocked[position], base.blocked),
+    )
+
+
 # --- curve evaluation -------------------------------------------------------------------------
 @njit(cache=True, fastmath=False)
 def basis_weights(basis, u):

@@ -263,7 +263,7 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
     ``record``: keep the crossings of the full walks (``crossings``, a
     ``trace.CrossingRecord`` over the rows, or None) for a later replay."""
     from usdhair.embree import trace as trace_mod
-    from usdhair.embree.shadows import ShadowResult, empty_result
+    from usdhair.embree.shadows import ShadowResult, empty_result, put_rows
     from usdhair.rendering import reshade
 
     n = len(query.origins)
@@ -284,18 +284,16 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
         # Rows walked in full before and now, whose tables changed: sum their crossings again.
         candidates = redo[full[redo] & kept.full[redo] & (crossings.state[redo] != trace_mod.RECORD_MISSING)]
         if len(candidates):
-            part, ok = prepared.shadows.replay(_record_rows(crossings, candidates), prepared.shadows.tables)
+            part, ok = prepared.shadows.replay(trace_mod.record_rows(crossings, candidates))
             replayed = candidates[ok]
-            for target, source in zip(shadow, part):
-                target[replayed] = source[ok]
+            put_rows(ShadowResult(*(a[ok] for a in part)), replayed, shadow)
             redo = np.setdiff1d(redo, replayed, assume_unique=True)
     walked = redo
     if len(walked):
         fresh, fresh_crossings = _walk_rows(prepared, li, query, visibility_only, walked, recording)
-        for target, source in zip(shadow, fresh):
-            target[walked] = source
+        put_rows(fresh, walked, shadow)
         if recording:
-            crossings = _merge_records(crossings, n, walked, fresh_crossings)
+            crossings = trace_mod.merge_records(crossings, n, walked, fresh_crossings)
     lines = None
     if prepared.ms_lines is not None and n_hair:
         if same_tables and kept.lines is not None:
@@ -309,86 +307,15 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
 
 
 def _walk_rows(prepared, li, query, visibility_only, rows, recording):
-    """The shadow walks of ``rows`` of ``query`` (visibility-only where asked); with
-    ``recording``, also the crossing record of those rows (full walks recorded, the
-    visibility-only ones marked missing)."""
-    from usdhair.embree.shadows import ShadowQuery, empty_result
+    """(ShadowResult, CrossingRecord or None) of the shadow walks of ``rows`` of ``query``
+    (visibility-only where asked; with ``recording``, the full walks' crossings kept)."""
+    from usdhair.embree.shadows import ShadowQuery
 
     sub = ShadowQuery(*(np.ascontiguousarray(a[rows]) for a in query))
     only = None if visibility_only is None else visibility_only[rows]
-    if not recording:
-        return prepared.shadows.trace(li, sub, visibility_only=only), None
-    full_rows = np.arange(len(rows)) if only is None else np.nonzero(~only)[0]
-    result = empty_result(len(rows))
-    if only is not None and only.any():
-        vis = np.nonzero(only)[0]
-        part = prepared.shadows.trace(
-            li,
-            ShadowQuery(*(np.ascontiguousarray(a[vis]) for a in sub)),
-            visibility_only=np.ones(len(vis), bool),
-        )
-        for target, source in zip(result, part):
-            target[vis] = source
-    record = None
-    if len(full_rows):
-        part, record = prepared.shadows.trace_recorded(
-            li, ShadowQuery(*(np.ascontiguousarray(a[full_rows]) for a in sub))
-        )
-        for target, source in zip(result, part):
-            target[full_rows] = source
-    return result, _merge_records(None, len(rows), full_rows, record)
-
-
-def _record_rows(record, rows):
-    """The ``trace.CrossingRecord`` of ``rows`` (in that order)."""
-    from usdhair.embree import trace as trace_mod
-
-    lengths = record.offsets[rows + 1] - record.offsets[rows]
-    offsets = np.zeros(len(rows) + 1, np.int64)
-    np.cumsum(lengths, out=offsets[1:])
-    take = np.repeat(record.offsets[rows] - offsets[:-1], lengths) + np.arange(offsets[-1])
-    return trace_mod.CrossingRecord(
-        offsets, record.items[take], record.theta[take], record.state[rows], record.blocked[rows]
-    )
-
-
-def _missing_record(n):
-    from usdhair.embree import trace as trace_mod
-
-    return trace_mod.CrossingRecord(
-        np.zeros(n + 1, np.int64),
-        np.zeros(0, np.int32),
-        np.zeros(0, np.float32),
-        np.full(n, trace_mod.RECORD_MISSING, np.int8),
-        np.zeros(n, np.bool_),
-    )
-
-
-def _merge_records(base, n, rows, part):
-    """A record of ``n`` rows: ``part``'s (a record of ``rows``, in that order; None:
-    missing) on ``rows``, ``base``'s (None: missing) elsewhere."""
-    from usdhair.embree import trace as trace_mod
-
-    base = base if base is not None else _missing_record(n)
-    if len(rows) == 0:
-        return base
-    part = part if part is not None else _missing_record(len(rows))
-    is_part = np.zeros(n, np.bool_)
-    is_part[rows] = True
-    position = np.zeros(n, np.int64)
-    position[rows] = np.arange(len(rows))
-    lengths = np.where(is_part, np.diff(part.offsets)[position], np.diff(base.offsets))
-    starts = np.where(is_part, part.offsets[:-1][position] + len(base.items), base.offsets[:-1])
-    offsets = np.zeros(n + 1, np.int64)
-    np.cumsum(lengths, out=offsets[1:])
-    take = np.repeat(starts - offsets[:-1], lengths) + np.arange(offsets[-1])
-    return trace_mod.CrossingRecord(
-        offsets,
-        np.concatenate([base.items, part.items])[take],
-        np.concatenate([base.theta, part.theta])[take],
-        np.where(is_part, part.state[position], base.state),
-        np.where(is_part, part.blocked[position], base.blocked),
-    )
+    if recording:
+        return prepared.shadows.trace_recorded(li, sub, visibility_only=only)
+    return prepared.shadows.trace(li, sub, visibility_only=only), None
 
 
 class _RowFilm:
