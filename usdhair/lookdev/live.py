@@ -148,7 +148,7 @@ class LiveView:
         self._spp_done = 0
         self._batch = 0
         self._previewed = False  # the sum holds preview batches
-        self._coarse_images = None  # the change's latest coarse image, until a full batch
+        self._coarse_images = None  # the change's latest coarse image, shown until a full batch
         self._coarse_done = 0  # coarse images rendered since the change
         self._coarse_factor = 1
         self._coarse_preview = False  # its multiple scattering is dual scattering's
@@ -249,7 +249,7 @@ class LiveView:
     def image(self, aov: str | None = None) -> np.ndarray:
         """The current accumulated (H, W, C) float32 image of ``aov`` (the coarse first
         image until the first full batch)."""
-        if self._sum is None and self._coarse_images is not None:
+        if self._coarse_images is not None:
             return self._enlarged(self._coarse_images[aov or self.aov].astype(np.float32))
         return (self._sum[aov or self.aov] / max(self._spp_done, 1)).astype(np.float32)
 
@@ -262,7 +262,7 @@ class LiveView:
     def _display_png(self) -> bytes:
         """The PNG of the shown image; a coarse one goes through the display transform at
         its own size, then is enlarged (the transform costs per pixel)."""
-        if self._sum is None and self._coarse_images is not None:
+        if self._coarse_images is not None:
             small = self._coarse_images[self.aov][..., :3]
             return frames.encode_png(self._enlarged(frames.to_display(small)))
         return frames.encode_png(frames.to_display(self.image()[..., :3]))
@@ -279,8 +279,8 @@ class LiveView:
             seconds=time.perf_counter() - self._started,
             aov=self.aov,
             warnings=getattr(self, "_warnings", []),
-            preview=self._previewed if self._sum is not None else self._coarse_preview,
-            coarse=self._coarse_factor if self._sum is None else 1,
+            preview=self._coarse_preview if self._coarse_images is not None else self._previewed,
+            coarse=self._coarse_factor if self._coarse_images is not None else 1,
         )
         self._notify()
 
