@@ -361,6 +361,35 @@ def test_a_change_shows_a_coarse_image_first(sheet_file):
         view.close()
 
 
+def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkeypatch):
+    """A kind of change whose first full-size sample last came within FAST_FULL_SECONDS
+    shows that sample first (coarse images would only delay it); the first change of a
+    kind, or one that was slow, starts coarse."""
+    from usdhair.lookdev import live
+    from usdhair.usd.scene import open_stage
+
+    monkeypatch.setattr(live, "FAST_FULL_SECONDS", 3600.0)  # every change counts as fast
+    view = live.LiveView(open_stage(sheet_file), spp=1, width=32, coarse=(4, 2))
+    frames = []
+    view.subscribe(lambda: frames.append(view.frame))
+    try:
+        view.wait_for()
+
+        def first_frames(value):
+            frames.clear()
+            view.change(view.look.set, view.prims[0], ROUGHNESS, value)
+            generation = view.generation
+            view.wait_for(generation=generation)
+            return [f.coarse for f in frames if f.generation == generation]
+
+        assert first_frames(20.0) == [4, 2, 1]  # no parameter edit measured yet
+        assert first_frames(21.0) == [1]  # the last one's full sample was fast
+        monkeypatch.setattr(live, "FAST_FULL_SECONDS", 0.0)  # ... and now counts as slow
+        assert first_frames(22.0) == [4, 2, 1]
+    finally:
+        view.close()
+
+
 def test_coarse_factors_follow_the_view_width():
     from usdhair.lookdev.live import coarse_factors
 

@@ -171,6 +171,8 @@ def _runs(starts, lengths):
 
 def record_rows(record: CrossingRecord, rows) -> CrossingRecord:
     """The record of ``rows`` of ``record``, in that order."""
+    if len(rows) == len(record.state) and np.array_equal(rows, np.arange(len(rows))):
+        return record  # every row in order: the record itself (records are not modified)
     offsets, take = _runs(record.offsets[rows], record.offsets[rows + 1] - record.offsets[rows])
     return CrossingRecord(
         offsets, record.items[take], record.theta[take], record.state[rows], record.blocked[rows]
@@ -954,20 +956,24 @@ def _replay_kernel(offsets, items, theta, state, blocked_walked, item_set, af, b
     n_sets, n_theta = af.shape[0], af.shape[1]
     n_items = item_set.shape[0]
     for r in prange(state.shape[0]):
-        acc = np.zeros(6)
+        # The sums in scalars (float64, the walk's order): no work space to allocate per row.
+        l0 = l1 = l2 = 0.0
+        b0 = b1 = b2 = 0.0
         stopped = False
         count = 0
         for k in range(offsets[r], offsets[r + 1]):
             item = items[k]
             s = item_set[item] if 0 <= item < n_items else 0
             s = min(max(s, 0), n_sets - 1)
-            below = True
-            for c in range(3):
-                acc[c] += math.log(max(table_lookup(af, s, n_theta, float(theta[k]), c), LOG_FLOOR))
-                acc[3 + c] += table_lookup(beta2, s, n_theta, float(theta[k]), c)
-                below = below and acc[c] < cutoff
+            t = float(theta[k])
+            l0 += math.log(max(table_lookup(af, s, n_theta, t, 0), LOG_FLOOR))
+            l1 += math.log(max(table_lookup(af, s, n_theta, t, 1), LOG_FLOOR))
+            l2 += math.log(max(table_lookup(af, s, n_theta, t, 2), LOG_FLOOR))
+            b0 += table_lookup(beta2, s, n_theta, t, 0)
+            b1 += table_lookup(beta2, s, n_theta, t, 1)
+            b2 += table_lookup(beta2, s, n_theta, t, 2)
             count += 1
-            if below:
+            if l0 < cutoff and l1 < cutoff and l2 < cutoff:
                 stopped = True
                 break
         # A record that the walk stopped early holds nothing past that stop: if these
@@ -975,9 +981,8 @@ def _replay_kernel(offsets, items, theta, state, blocked_walked, item_set, af, b
         ok[r] = state[r] == RECORD_COMPLETE or (state[r] == RECORD_STOPPED and stopped)
         blocked[r] = blocked_walked[r] and not stopped
         n_cross[r] = count
-        for c in range(3):
-            log_tf[r, c] = acc[c]
-            sigma2[r, c] = acc[3 + c]
+        log_tf[r, 0], log_tf[r, 1], log_tf[r, 2] = l0, l1, l2
+        sigma2[r, 0], sigma2[r, 1], sigma2[r, 2] = b0, b1, b2
 
 
 def replay_crossings(record: CrossingRecord, item_set, af_table, beta2_table, log_tf_cutoff):

@@ -34,6 +34,7 @@ import time
 import numpy as np
 
 from usdhair.rendering import lights as lights_mod
+from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import PHOTON_MAP_METHODS, Timer
 from usdhair.shading.artist import GLINT_SEED
 from usdhair.shading.dual import dual_direct_only
@@ -145,8 +146,12 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                 cache.count("lights_sampled")
             if kept is not None and not (np.array_equal(wi, kept.wi) and np.array_equal(dist, kept.dist)):
                 kept = None  # the light aims elsewhere: its shadows are walked again
-        origin, tfar, live = _shadow_rays(pos, wi, dist, weight, normal, hits.radius, n_hair)
-        query = ShadowQuery(origin, wi, tfar, exclude, segment, along)
+        live = np.any(weight > 0, axis=1)
+
+        def query(wi=wi, dist=dist, live=live):  # the rays, built only if a row is walked
+            origin, tfar = _shadow_rays(pos, wi, dist, live, normal, hits.radius, n_hair)
+            return ShadowQuery(origin, wi, tfar, exclude, segment, along)
+
         visibility_only = served if li in traced else None
         full = np.ones(len(pixels), np.bool_) if visibility_only is None else ~visibility_only
         with Timer(stats, "shadow"):
@@ -234,8 +239,9 @@ def _trace_primary(prepared, camera_model, sample_index, options, stats):
     )
 
 
-def _shadow_rays(pos, wi, dist, weight, normal, radius, n_hair):
-    """Origins, ``tfar`` and liveness of the shadow rays toward one light's samples.
+def _shadow_rays(pos, wi, dist, live, normal, radius, n_hair):
+    """Origins and ``tfar`` of the shadow rays toward one light's samples (``live``: the
+    samples with weight; the others get ``tfar`` 0).
 
     Shadow rays leave the surface a little: hair along the ray to the light (its own
     fiber is excluded anyway), meshes along their normal."""
@@ -243,16 +249,15 @@ def _shadow_rays(pos, wi, dist, weight, normal, radius, n_hair):
     origin = pos.copy()
     origin[:n_hair] += wi[:n_hair] * (radius[:n_hair] * 1e-2 + scale[:n_hair])[:, None]
     origin[n_hair:] += normal[n_hair:] * (scale[n_hair:] * 10.0)[:, None]
-    live = np.any(weight > 0, axis=1)
     tfar = np.where(live, np.maximum(dist * (1.0 - 1e-4), 0.0), 0.0).astype(np.float32)
-    return origin.astype(np.float32), tfar, live
+    return origin.astype(np.float32), tfar
 
 
 def _crossing_tables(prepared):
     return (prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table)
 
 
-def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stats, record):
+def _shadow_paths(prepared, li, rays, visibility_only, full, kept, n_hair, stats, record):
     """``(ShadowResult, lines, rows walked, crossings, rows replayed)`` for light ``li``:
     the rows of ``kept`` (a ``reshade.LightRecord`` or None) that still hold, the others
     walked now or, when only the crossing tables changed, summed again from the crossings
@@ -261,12 +266,14 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
     A kept row holds when it was asked in the same mode (``full``: not ``visibility_only``)
     by the same shadow method, and, walked in full, read the same crossing tables.
     ``record``: keep the crossings of the full walks (``crossings``, a
-    ``trace.CrossingRecord`` over the rows, or None) for a later replay."""
+    ``trace.CrossingRecord`` over the rows, or None) for a later replay. ``rays()``
+    builds the rows' ``ShadowQuery``, called only when some row must be walked."""
     from usdhair.embree import trace as trace_mod
     from usdhair.embree.shadows import ShadowResult, empty_result, put_rows
     from usdhair.rendering import reshade
 
-    n = len(query.origins)
+    n = len(full)
+    query = None
     tables = _crossing_tables(prepared)
     method = reshade.shadow_method_key(prepared.shadows)
     same = kept is not None and kept.method == method
@@ -278,18 +285,32 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
         shadow = empty_result(n)
     else:
         redo = np.nonzero((kept.full != full) | (full & (not same_tables)))[0]
-        shadow = kept.shadow if len(redo) == 0 else ShadowResult(*(np.array(a) for a in kept.shadow))
+        if len(redo) == 0:
+            shadow = kept.shadow
+        elif len(redo) == n:
+            shadow = empty_result(n)  # every row is summed or walked again: nothing to copy
+        else:
+            shadow = ShadowResult(*(np.array(a) for a in kept.shadow))
     replayed = np.zeros(0, np.int64)
     if len(redo) and crossings is not None:
         # Rows walked in full before and now, whose tables changed: sum their crossings again.
         candidates = redo[full[redo] & kept.full[redo] & (crossings.state[redo] != trace_mod.RECORD_MISSING)]
         if len(candidates):
             part, ok = prepared.shadows.replay(trace_mod.record_rows(crossings, candidates))
-            replayed = candidates[ok]
-            put_rows(ShadowResult(*(a[ok] for a in part)), replayed, shadow)
-            redo = np.setdiff1d(redo, replayed, assume_unique=True)
+            if ok.all():
+                replayed = candidates
+                if len(candidates) == n:
+                    shadow = part  # every row replayed (rows in order): the result itself
+                else:
+                    put_rows(part, replayed, shadow)
+                redo = np.zeros(0, np.int64) if len(candidates) == len(redo) else np.setdiff1d(redo, replayed)
+            else:
+                replayed = candidates[ok]
+                put_rows(ShadowResult(*(a[ok] for a in part)), replayed, shadow)
+                redo = np.setdiff1d(redo, replayed, assume_unique=True)
     walked = redo
     if len(walked):
+        query = rays()
         fresh, fresh_crossings = _walk_rows(prepared, li, query, visibility_only, walked, recording)
         put_rows(fresh, walked, shadow)
         if recording:
@@ -300,6 +321,7 @@ def _shadow_paths(prepared, li, query, visibility_only, full, kept, n_hair, stat
             lines = kept.lines
         else:
             with Timer(stats, "ms_lines"):  # --ms transport: expected crossings both ways
+                query = query if query is not None else rays()
                 lines = prepared.ms_lines.crossings(
                     li, query.origins[:n_hair], query.directions[:n_hair], query.tfar[:n_hair]
                 )
@@ -567,8 +589,7 @@ def _shade_hair(
             w = w * direct_fraction[sel][:, None]  # the photons bring what crossed other hair
         elif not model.reads_shadow_terms:
             w = w * tf[sel]
-        px = pixels[sel]
-        for c, name in enumerate(model.components):
-            if drop_ms and model.name == "dual" and name in ("volumeDiffuse", "volumeTransmission"):
-                continue  # --ms traced: light tracing brings this light's multiple scattering
-            film.add_unique(name, px, comps[:, c, :] * w)
+        # --ms traced: light tracing brings the dual model's multiple scattering of this light.
+        dropped = ("volumeDiffuse", "volumeTransmission") if drop_ms and model.name == "dual" else ()
+        columns = [-1 if name in dropped else COMPONENTS.index(name) for name in model.components]
+        film.add_components(pixels[sel], columns, comps, w)

@@ -24,6 +24,7 @@ averaged, once the map's batches arrive.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -37,6 +38,10 @@ from usdhair.lookdev.staging import CAMERA, Staging
 
 BATCHES = (1, 1, 2, 4)  # the last size repeats
 COARSE_PIXELS = 128  # the first coarse image is at least this many pixels across
+# A change whose kind of work last gave its first full-size sample within this time
+# skips the coarse images: they would only delay that sample (issue 12's first-image
+# target for a shading edit).
+FAST_FULL_SECONDS = 0.25
 _SEED_STRIDE = 1_000_003  # batch k renders with seed + k * stride: distinct samples
 log = logging.getLogger("usdhair.lookdev")
 
@@ -113,6 +118,8 @@ class LiveView:
         self.full_work: dict = {}
         self.error: str | None = None
         self._version = 0
+        self._full_seconds: dict = {}  # kinds of work -> seconds of its last first full batch
+        self._kinds = frozenset()  # the work the current change asked for
         self._thread = threading.Thread(target=self._run, name="usdhair-lookdev", daemon=True)
         self._thread.start()
 
@@ -181,6 +188,8 @@ class LiveView:
                 if self._stopped:
                     return
                 try:
+                    if self._sum is None and self._batch == 0 and self._coarse_done == 0:
+                        self._plan_coarse()
                     if self._sum is None and self._coarse_done < len(self.coarse):
                         self._render_coarse(self.coarse[self._coarse_done])
                     else:
@@ -197,6 +206,13 @@ class LiveView:
                     self._spp_done = self.target_spp
                     self._notify()
             time.sleep(0)  # let a waiting change take the lock
+
+    def _plan_coarse(self):
+        """Before a change's first image: skip the coarse images when this kind of work
+        last gave its first full-size sample within ``FAST_FULL_SECONDS``."""
+        self._kinds = self.session.pending()
+        if self._full_seconds.get(self._kinds, math.inf) <= FAST_FULL_SECONDS:
+            self._coarse_done = len(self.coarse)
 
     def _render_coarse(self, c: int):
         """A coarse image of the change: 1 sample per c x c block, each block's value
@@ -223,7 +239,10 @@ class LiveView:
         batch = min(BATCHES[min(self._batch, len(BATCHES) - 1)], self.target_spp - self._spp_done)
         self.options.spp = batch
         self.options.seed = self.seed + self._batch * _SEED_STRIDE
+        started = time.perf_counter()
         images = self.session.render()
+        if self._batch == 0 and batch == 1:
+            self._full_seconds[self._kinds] = time.perf_counter() - started
         weighted = {
             name: image.astype(np.float64) * batch for name, image in images.items() if name != "depth"
         }

@@ -10,6 +10,7 @@ Beauty is premultiplied over black: background pixels are (0, 0, 0, 0).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 # Canonical order of every component a model can produce (EXR layer order).
 COMPONENTS = (
@@ -35,7 +36,10 @@ class Film:
         self.height = int(height)
         n = self.width * self.height
         self.samples = 0
-        self.components = {name: np.zeros((n, 3), np.float64) for name in COMPONENTS}
+        # One buffer for every component, so a shading point adds all of its components in
+        # one scatter (``add_components``); ``components`` names its (n, 3) views.
+        self._buffer = np.zeros((n, len(COMPONENTS), 3), np.float64)
+        self.components = {name: self._buffer[:, i] for i, name in enumerate(COMPONENTS)}
         self.coverage = np.zeros(n, np.float64)
         self.depth = np.full(n, np.inf, np.float64)
 
@@ -53,6 +57,14 @@ class Film:
         if len(pixels):
             self.components[name][pixels] += values
 
+    def add_components(self, pixels, columns, values, weight) -> None:
+        """``values[:, j] * weight`` added to component ``COMPONENTS[columns[j]]`` of each
+        pixel (K,), every pixel once; a column of −1 is skipped. (K, J, 3) shaded components
+        and their (K, 3) weight in one pass over the rows, as ``add_unique`` of each
+        product would add them."""
+        if len(pixels) and len(columns):
+            _add_weighted(self._buffer, pixels, np.asarray(columns, np.int64), values, weight)
+
     def add_coverage(self, pixels: np.ndarray, depth: np.ndarray) -> None:
         if len(pixels):
             self.coverage[pixels] += 1.0
@@ -67,18 +79,46 @@ class Film:
         ``aovs`` limits the component layers returned (beauty and depth always come)."""
         h, w = self.height, self.width
         scale = 1.0 / max(self.samples, 1)
-        comps = {name: buf * scale for name, buf in self.components.items()}
-        rgb = np.zeros((self.n_pixels, 3), np.float64)
-        for buf in comps.values():
-            rgb += buf
-        alpha = self.coverage * scale
-        beauty = np.concatenate([rgb, alpha[:, None]], axis=1)
+        beauty, layers = _resolve(self._buffer, self.coverage, scale)
         depth = np.where(np.isfinite(self.depth), self.depth, 0.0)
         out = {
-            BEAUTY: beauty.reshape(h, w, 4).astype(np.float32),
+            BEAUTY: beauty.reshape(h, w, 4),
             DEPTH: depth.reshape(h, w, 1).astype(np.float32),
         }
         wanted = COMPONENTS if aovs is None else [a for a in COMPONENTS if a in set(aovs)]
         for name in wanted:
-            out[name] = comps[name].reshape(h, w, 3).astype(np.float32)
+            out[name] = layers[COMPONENTS.index(name)].reshape(h, w, 3)
         return out
+
+
+@njit(cache=True, fastmath=False)
+def _add_weighted(buffer, pixels, columns, values, weight):
+    # The product in the inputs' own precision, then added in float64: what numpy's
+    # ``buffer[pixels] += values * weight`` does, so either path gives the same sums.
+    for k in range(pixels.shape[0]):
+        p = pixels[k]
+        for j in range(columns.shape[0]):
+            col = columns[j]
+            if col < 0:
+                continue
+            for c in range(3):
+                buffer[p, col, c] += values[k, j, c] * weight[k, c]
+
+
+@njit(cache=True, fastmath=False)
+def _resolve(buffer, coverage, scale):
+    """(beauty (n, 4), layers (C, n, 3)) in float32: each component scaled in float64, the
+    beauty their sum in component order (so it is the sum of the layers) and the alpha."""
+    n, n_comp = buffer.shape[0], buffer.shape[1]
+    beauty = np.empty((n, 4), np.float32)
+    layers = np.empty((n_comp, n, 3), np.float32)
+    for p in range(n):
+        for c in range(3):
+            total = 0.0
+            for i in range(n_comp):
+                value = buffer[p, i, c] * scale
+                layers[i, p, c] = value
+                total += value
+            beauty[p, c] = total
+        beauty[p, 3] = coverage[p] * scale
+    return beauty, layers

@@ -186,6 +186,11 @@ class RenderSession:
             ms_estimator=self.options.ms,
         )
 
+    def pending(self) -> frozenset:
+        """The kinds of work (``usdhair.rendering.changes``) the next render will do first:
+        the edits seen and options changed since the last sync."""
+        return frozenset(self._pending())
+
     def _pending(self) -> set:
         """The kinds of work due: the stage edits seen and the options changed."""
         dirty = set(self._dirty)
