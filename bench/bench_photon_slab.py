@@ -59,6 +59,8 @@ depth 2, af(0) 0.28 and 0.83, both sides): photons / MC 0.989-1.022, path / MC 0
 from __future__ import annotations
 
 import argparse
+import glob
+import hashlib
 import math
 import os
 import sys
@@ -416,9 +418,31 @@ class SlabMC:
         return result, {s: lateral[i] for i, s in enumerate(SIDES)}
 
 
+MC_CACHE = None  # a directory for mc_with_noise's results (main's --mc-cache); None: none kept
+
+
+def _mc_key(mc, depth, light, photons, seeds, width):
+    """Hash of an MC run's parameters and of the sources that compute it (this file, the
+    test_dual medium, usdhair's shading): a cached result is reused only while both hold."""
+    digest = hashlib.sha1(repr((mc.row.tobytes(), depth, tuple(light), photons, seeds, width)).encode())
+    files = [os.path.abspath(__file__), td.__file__]
+    files += sorted(glob.glob(os.path.join(ROOT, "usdhair", "shading", "*.py")))
+    for name in files:
+        with open(name, "rb") as handle:
+            digest.update(handle.read())
+    return digest.hexdigest()[:16]
+
+
 def mc_with_noise(mc, depth, light, photons, seeds=2, width=None):
     """Mean and standard error over ``seeds`` independent MC runs of ``photons // seeds``:
-    {side: (mean (3, 3), err (3, 3))}, rows single, vD, vT."""
+    {side: (mean (3, 3), err (3, 3))}, rows single, vD, vT (kept in MC_CACHE when set)."""
+    cached = None
+    if MC_CACHE:
+        os.makedirs(MC_CACHE, exist_ok=True)
+        cached = os.path.join(MC_CACHE, _mc_key(mc, depth, light, photons, seeds, width) + ".npz")
+        if os.path.exists(cached):
+            with np.load(cached) as saved:
+                return {side: (saved[side + "_mean"], saved[side + "_err"]) for side in SIDES}
     runs = []
     for s in range(seeds):
         res, _ = mc.radiance(depth, light, photons // seeds, seed=100 + s, width=width)
@@ -427,6 +451,9 @@ def mc_with_noise(mc, depth, light, photons, seeds=2, width=None):
     for side in SIDES:
         a = np.array([r[side] for r in runs])
         out[side] = (a.mean(axis=0), a.std(axis=0, ddof=1) / math.sqrt(len(a)))
+    if cached:
+        arrays = {f"{side}_{kind}": out[side][i] for side in SIDES for i, kind in enumerate(("mean", "err"))}
+        np.savez(cached, **arrays)
     return out
 
 
@@ -526,7 +553,16 @@ def main(argv=None) -> int:
         "--radius-ratio", type=float, default=RADIUS_RATIO, help="free path over fibre radius"
     )
     parser.add_argument("--light", default=f"{LIGHT[0]:g},{LIGHT[1]:g}", help="inclination,azimuth (degrees)")
+    parser.add_argument(
+        "--mc-cache",
+        default=os.path.join(
+            os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "usdhair", "bench_photon_slab"
+        ),
+        help="directory keeping the MC results between runs ('' for none)",
+    )
     args = parser.parse_args(argv)
+    global MC_CACHE
+    MC_CACHE = args.mc_cache or None
     light = tuple(float(v) for v in args.light.split(","))
     cells_list = [int(c) for c in args.cells.split(",") if c] or [None]
     print(
