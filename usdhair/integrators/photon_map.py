@@ -65,6 +65,11 @@ class PhotonMap(NamedTuple):
     photons: int  # photons emitted by its light
     records: int
     light: int  # the light it holds the photons of
+    # For a local-linear read (``knot_radiance``), in grid coordinates (cells): where each
+    # record arrived, and per voxel the hair area's first and second moments ∫x dA (3) and
+    # ∫x xᵀ dA (xx, yy, zz, xy, xz, yz). None: a map without them (read as a plain density).
+    position: np.ndarray | None = None  # (P, 3) float32
+    moments: np.ndarray | None = None  # (V, 9) float64
 
 
 @njit(cache=True, fastmath=False)
@@ -79,10 +84,11 @@ def voxel_of(x, y, z, grid, dims, ju, jv, jw):
 
 
 @njit(cache=True, fastmath=False)
-def _area_kernel(vertices, segment_index, basis, grid, dims, area):
-    """Add 2 r |dP/du| du of each segment to the voxels it passes, sampled at
-    AREA_SAMPLES points per voxel length (at least AREA_SAMPLES per segment), so a segment
-    longer than a voxel leaves no voxel it crosses without its area."""
+def _area_kernel(vertices, segment_index, basis, grid, dims, area, moments):
+    """Add 2 r |dP/du| du of each segment to the voxels it passes, and that area's first
+    and second moments in grid coordinates to ``moments`` (``PhotonMap.moments``), sampled
+    at AREA_SAMPLES points per voxel length (at least AREA_SAMPLES per segment), so a
+    segment longer than a voxel leaves no voxel it crosses without its area."""
     for s in range(segment_index.shape[0]):
         first = int(segment_index[s])
         length = 0.0
@@ -102,13 +108,30 @@ def _area_kernel(vertices, segment_index, basis, grid, dims, area):
             px, py, pz, dx, dy, dz, r = eval_segment(vertices, first, basis, u)
             v = voxel_of(px, py, pz, grid, dims, 0.0, 0.0, 0.0)
             if v >= 0:
-                area[v] += 2.0 * max(r, 0.0) * np.sqrt(dx * dx + dy * dy + dz * dz) / m
+                a = 2.0 * max(r, 0.0) * np.sqrt(dx * dx + dy * dy + dz * dz) / m
+                area[v] += a
+                gx = grid[0, 0] * px + grid[0, 1] * py + grid[0, 2] * pz - grid[3, 0]
+                gy = grid[1, 0] * px + grid[1, 1] * py + grid[1, 2] * pz - grid[3, 1]
+                gz = grid[2, 0] * px + grid[2, 1] * py + grid[2, 2] * pz - grid[3, 2]
+                moments[v, 0] += a * gx
+                moments[v, 1] += a * gy
+                moments[v, 2] += a * gz
+                moments[v, 3] += a * gx * gx
+                moments[v, 4] += a * gy * gy
+                moments[v, 5] += a * gz * gz
+                moments[v, 6] += a * gx * gy
+                moments[v, 7] += a * gx * gz
+                moments[v, 8] += a * gy * gz
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _voxels_kernel(points, grid, dims, out):
+def _voxels_kernel(points, grid, dims, out, cells):
+    """Voxel of each point (``voxel_of``) and the point in grid coordinates (``cells``)."""
     for k in prange(points.shape[0]):
-        out[k] = voxel_of(points[k, 0], points[k, 1], points[k, 2], grid, dims, 0.0, 0.0, 0.0)
+        x, y, z = points[k, 0], points[k, 1], points[k, 2]
+        out[k] = voxel_of(x, y, z, grid, dims, 0.0, 0.0, 0.0)
+        for a in range(3):
+            cells[k, a] = grid[a, 0] * x + grid[a, 1] * y + grid[a, 2] * z - grid[3, a]
 
 
 @njit(cache=True, fastmath=False, parallel=True)
@@ -155,14 +178,17 @@ def _grid(scene, cells, toward=None):
 
 
 def hair_area(scene, grid, dims):
+    """(A_v (V,), its moments (V, 9)): the hair area in each voxel (``_area_kernel``)."""
     area = np.zeros(int(np.prod(dims)), np.float64)
+    moments = np.zeros((len(area), 9), np.float64)
     for batch in scene.curves:
         if len(batch.segment_index) == 0:
             continue
         vertices = flat_control_points(batch.points, batch.radii)  # in place when it can be
         basis = BASIS_CODES.get(batch.basis, BASIS_LINEAR)
         # segment_index as it is (uint32): an int64 copy was 8 B a segment, per light
-        _area_kernel(vertices, batch.segment_index, basis, grid, dims, area)
+        _area_kernel(vertices, batch.segment_index, basis, grid, dims, area, moments)
+    return area, moments
     return area
 
 
@@ -178,7 +204,7 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
         toward = table.frames[li, 3] if int(table.kinds[li]) == lights_mod.DISTANT else None
         grid = _grid(prepared.scene, cells, toward)
         if grid is not None:
-            grids[li] = (grid[0], grid[1], hair_area(prepared.scene, grid[0], grid[1]))
+            grids[li] = (grid[0], grid[1], *hair_area(prepared.scene, grid[0], grid[1]))
     scatters = np.array([m.path.sample is not None for m in MODELS] + [False])
     chunks = []  # the records of the light being walked, one tuple per event
 
@@ -190,14 +216,15 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
         rows = np.nonzero(scatters[pv.model])[0]  # model -1 reads the trailing False
         if len(rows) == 0:
             return
-        grid, dims, _ = grids[pv.light]
+        grid, dims = grids[pv.light][:2]
         v = pv.vertices
         cos = np.empty(len(rows))
         _cos_floor_kernel(v.wr[rows], v.tangent[rows], MIN_COS, cos)
         voxel = np.empty(len(rows), np.int32)
-        _voxels_kernel(v.position[rows], grid, dims, voxel)
+        cells = np.empty((len(rows), 3), np.float32)
+        _voxels_kernel(v.position[rows], grid, dims, voxel, cells)
         direct = np.full(len(rows), pv.events == 0)
-        chunks.append((voxel, v.wr[rows], pv.flux[rows] / cos[:, None], pv.backward[rows], direct))
+        chunks.append((voxel, v.wr[rows], pv.flux[rows] / cos[:, None], pv.backward[rows], direct, cells))
 
     # One light at a time (its walk does not depend on the others'), each assembled before
     # the next is walked: only one light's unsorted records are held at once.
@@ -210,7 +237,18 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
 
 @njit(cache=True, fastmath=False)
 def _file_records(
-    voxel, direction, flux, backward, direct, cursor, out_direction, out_flux, out_backward, out_direct
+    voxel,
+    direction,
+    flux,
+    backward,
+    direct,
+    cells,
+    cursor,
+    out_direction,
+    out_flux,
+    out_backward,
+    out_direct,
+    out_cells,
 ):
     """Copy one event's records to their voxel's next free rows (``cursor``, advanced),
     in order: filing the events in order is a stable sort of all records by voxel."""
@@ -223,6 +261,7 @@ def _file_records(
         for c in range(3):
             out_direction[row, c] = direction[k, c]
             out_flux[row, c] = flux[k, c]
+            out_cells[row, c] = cells[k, c]
         out_backward[row] = backward[k]
         out_direct[row] = direct[k]
 
@@ -239,7 +278,7 @@ def _collect_mesh_arrivals(pv, surface):
     surface.append((v.position[rows], normal, pv.flux[rows]))
 
 
-def _assemble(light, grid, dims, area, chunks, count):
+def _assemble(light, grid, dims, area, moments, chunks, count):
     """The records of ``chunks`` (emptied as they are filed, so the unsorted and the
     sorted records are not both held whole) sorted by voxel (CSR) into a PhotonMap: a
     counting sort, stable in the order the events were deposited."""
@@ -257,21 +296,24 @@ def _assemble(light, grid, dims, area, chunks, count):
     flux = np.empty((records, 3), np.float64)
     backward = np.empty(records, np.bool_)
     direct = np.empty(records, np.bool_)
+    cells = np.empty((records, 3), np.float32)
     cursor = start[:-1].copy()
     chunks.reverse()  # filed from the end of the list: each chunk freed once filed
     while chunks:
-        voxel, wr, weighted, bwd, first = chunks.pop()
+        voxel, wr, weighted, bwd, first, at = chunks.pop()
         _file_records(
             voxel,
             np.ascontiguousarray(wr, np.float64),
             np.ascontiguousarray(weighted, np.float64),
             bwd,
             first,
+            at,
             cursor,
             direction,
             flux,
             backward,
             direct,
+            cells,
         )
     inv_area = np.where(area > 0.0, 1.0 / np.where(area > 0.0, area, 1.0), 0.0)
     return PhotonMap(
@@ -286,4 +328,6 @@ def _assemble(light, grid, dims, area, chunks, count):
         int(count),
         records,
         int(light),
+        cells,
+        moments,
     )
