@@ -43,14 +43,6 @@ ALONG_STRAND = 2
 # strand tips has little area and few records: alone it reads one record over a tiny
 # area (a firefly); pooled, it adds little of either (docs/multiple_scattering.md).
 POOLED_AREA = True
-# The pooled voxels read as a local-linear fit of the light per hair area, evaluated at the
-# knot, rather than as its mean: the mean of voxels spanning a layer thinner than they are
-# (a groom's lit surface, a thin slab) is the layer's average, the same at its top and its
-# bottom; a linear fit keeps the depth profile (docs/multiple_scattering.md measures it).
-LOCAL_LINEAR = True
-# Added to the hair's position covariance (cells²) before it is inverted: in directions where
-# the pooled hair has no extent (a lone strand) the fit's slope is noise.
-LINEAR_RIDGE = 0.01
 READ_CHUNK = 1 << 16  # knots whose map reads are computed at a time (``KnotRadiance._read_map``)
 
 
@@ -90,46 +82,6 @@ def _trilinear(grid, dims, inv_area, px, py, pz, voxels, weights):
     return n
 
 
-@njit(cache=True, fastmath=False)
-def _linear_read(acc, first, mom, area, at, ridge):
-    """Replace the records' sums ``acc`` (per channel) by the local-linear fit at ``at``.
-
-    With hair area of mean m and covariance S about it (``mom`` / ``area``), a light
-    density ρ(x) = a + b·(x − m) per hair area gives Σ value = a A and Σ value (x − m) =
-    A S b: so a + b·(at − m) from the two sums. Clamped to [0, 2 a]: a linear density that
-    stays non-negative over a layer is at most twice its mean there."""
-    mean = np.empty(3)
-    for a in range(3):
-        mean[a] = mom[a] / area
-    sxx = mom[3] / area - mean[0] * mean[0] + ridge
-    syy = mom[4] / area - mean[1] * mean[1] + ridge
-    szz = mom[5] / area - mean[2] * mean[2] + ridge
-    sxy = mom[6] / area - mean[0] * mean[1]
-    sxz = mom[7] / area - mean[0] * mean[2]
-    syz = mom[8] / area - mean[1] * mean[2]
-    # y = S⁻¹ (at − m) by the adjugate (S symmetric, positive definite with the ridge)
-    c00 = syy * szz - syz * syz
-    c01 = sxz * syz - sxy * szz
-    c02 = sxy * syz - sxz * syy
-    c11 = sxx * szz - sxz * sxz
-    c12 = sxy * sxz - sxx * syz
-    c22 = sxx * syy - sxy * sxy
-    det = sxx * c00 + sxy * c01 + sxz * c02
-    if not det > 0.0:
-        return
-    dx, dy, dz = at[0] - mean[0], at[1] - mean[1], at[2] - mean[2]
-    yx = (c00 * dx + c01 * dy + c02 * dz) / det
-    yy = (c01 * dx + c11 * dy + c12 * dz) / det
-    yz = (c02 * dx + c12 * dy + c22 * dz) / det
-    for c in range(3):
-        slope = (
-            yx * (first[c, 0] - mean[0] * acc[c])
-            + yy * (first[c, 1] - mean[1] * acc[c])
-            + yz * (first[c, 2] - mean[2] * acc[c])
-        )
-        acc[c] = min(max(acc[c] + slope, 0.0), 2.0 * acc[c])
-
-
 @njit(cache=True, fastmath=False, parallel=True)
 def _knot_kernel(
     grid,
@@ -151,17 +103,11 @@ def _knot_kernel(
     view,
     orthographic,
     pooled,
-    position,
-    moments,
-    linear,
-    ridge,
     out_d,
     out_t,
 ):
     """Add one map's volumeDiffuse / volumeTransmission toward the camera at the knots
-    (rows: their curve, axis point and tangent; module doc), times their colors and scales.
-    ``linear`` (pooled only): each component is the local-linear fit at the knot
-    (``_linear_read``) of the records' positions and the voxels' hair-area moments."""
+    (rows: their curve, axis point and tangent; module doc), times their colors and scales."""
     for q in prange(knot_item.shape[0]):
         curve = knot_item[q]
         s = curve_set[curve]
@@ -194,19 +140,12 @@ def _knot_kernel(
         f = np.empty(3)
         acc_d = np.zeros(3)
         acc_t = np.zeros(3)
-        fit = linear and pooled
-        first_d = np.zeros((3, 3))  # [channel, axis]: Σ value · position
-        first_t = np.zeros((3, 3))
-        mom = np.zeros(9)
         area = 0.0
         for m in range(n):
             v = voxels[m]
             if pooled:
                 scale = weights[m]
                 area += weights[m] / inv_area[v]
-                if fit:
-                    for a in range(9):
-                        mom[a] += weights[m] * moments[v, a]
             else:
                 scale = weights[m] * inv_area[v]
             for r in range(start[v], start[v + 1]):
@@ -221,26 +160,12 @@ def _knot_kernel(
                     if not artist_norm_eval(theta_i, theta_r, phi, p, shift, rho, s, f):
                         continue
                     for c in range(3):
-                        value = f[c] * cos * jacobian * flux[r, c]
-                        acc_d[c] += value
-                        if fit:
-                            for a in range(3):
-                                first_d[c, a] += value * position[r, a]
+                        acc_d[c] += f[c] * cos * jacobian * flux[r, c]
                 else:
                     if not artist_norm_eval(theta_i, theta_r, phi, p, shift, rho, s, f):
                         continue
                     for c in range(3):
-                        value = f[c] * cos * flux[r, c]
-                        acc_t[c] += value
-                        if fit:
-                            for a in range(3):
-                                first_t[c, a] += value * position[r, a]
-        if fit and area > 0.0:
-            at = np.empty(3)
-            for a in range(3):
-                at[a] = grid[a, 0] * px + grid[a, 1] * py + grid[a, 2] * pz - grid[3, a]
-            _linear_read(acc_d, first_d, mom, area, at, ridge)
-            _linear_read(acc_t, first_t, mom, area, at, ridge)
+                        acc_t[c] += f[c] * cos * flux[r, c]
         norm = 1.0 / area if pooled else 1.0
         for c in range(3):
             out_d[q, c] += acc_d[c] * norm * vd_scale * max(float(row[L.VD_COLOR + c]), 0.0)
@@ -379,9 +304,6 @@ class KnotRadiance:
             raw_d = np.zeros((len(chunk), 3))
             raw_t = np.zeros((len(chunk), 3))
             for photon_map in self.maps:
-                linear = LOCAL_LINEAR and photon_map.position is not None
-                position_at = photon_map.position if linear else np.zeros((0, 3), np.float32)
-                moments = photon_map.moments if linear else np.zeros((0, 9))
                 _knot_kernel(
                     photon_map.grid,
                     photon_map.dims,
@@ -402,10 +324,6 @@ class KnotRadiance:
                     self.view,
                     self.orthographic,
                     POOLED_AREA,
-                    position_at,
-                    moments,
-                    linear,
-                    LINEAR_RIDGE,
                     raw_d,
                     raw_t,
                 )

@@ -65,11 +65,6 @@ class PhotonMap(NamedTuple):
     photons: int  # photons emitted by its light
     records: int
     light: int  # the light it holds the photons of
-    # For a local-linear read (``knot_radiance``), in grid coordinates (cells): where each
-    # record arrived, and per voxel the hair area's first and second moments ∫x dA (3) and
-    # ∫x xᵀ dA (xx, yy, zz, xy, xz, yz). None: a map without them (read as a plain density).
-    position: np.ndarray | None = None  # (P, 3) float32
-    moments: np.ndarray | None = None  # (V, 9) float64
 
 
 @njit(cache=True, fastmath=False)
@@ -84,11 +79,10 @@ def voxel_of(x, y, z, grid, dims, ju, jv, jw):
 
 
 @njit(cache=True, fastmath=False)
-def _area_kernel(vertices, segment_index, basis, grid, dims, area, moments):
-    """Add 2 r |dP/du| du of each segment to the voxels it passes, and that area's first
-    and second moments in grid coordinates to ``moments`` (``PhotonMap.moments``), sampled
-    at AREA_SAMPLES points per voxel length (at least AREA_SAMPLES per segment), so a
-    segment longer than a voxel leaves no voxel it crosses without its area."""
+def _area_kernel(vertices, segment_index, basis, grid, dims, area):
+    """Add 2 r |dP/du| du of each segment to the voxels it passes, sampled at
+    AREA_SAMPLES points per voxel length (at least AREA_SAMPLES per segment), so a segment
+    longer than a voxel leaves no voxel it crosses without its area."""
     for s in range(segment_index.shape[0]):
         first = int(segment_index[s])
         length = 0.0
@@ -108,30 +102,13 @@ def _area_kernel(vertices, segment_index, basis, grid, dims, area, moments):
             px, py, pz, dx, dy, dz, r = eval_segment(vertices, first, basis, u)
             v = voxel_of(px, py, pz, grid, dims, 0.0, 0.0, 0.0)
             if v >= 0:
-                a = 2.0 * max(r, 0.0) * np.sqrt(dx * dx + dy * dy + dz * dz) / m
-                area[v] += a
-                gx = grid[0, 0] * px + grid[0, 1] * py + grid[0, 2] * pz - grid[3, 0]
-                gy = grid[1, 0] * px + grid[1, 1] * py + grid[1, 2] * pz - grid[3, 1]
-                gz = grid[2, 0] * px + grid[2, 1] * py + grid[2, 2] * pz - grid[3, 2]
-                moments[v, 0] += a * gx
-                moments[v, 1] += a * gy
-                moments[v, 2] += a * gz
-                moments[v, 3] += a * gx * gx
-                moments[v, 4] += a * gy * gy
-                moments[v, 5] += a * gz * gz
-                moments[v, 6] += a * gx * gy
-                moments[v, 7] += a * gx * gz
-                moments[v, 8] += a * gy * gz
+                area[v] += 2.0 * max(r, 0.0) * np.sqrt(dx * dx + dy * dy + dz * dz) / m
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _voxels_kernel(points, grid, dims, out, cells):
-    """Voxel of each point (``voxel_of``) and the point in grid coordinates (``cells``)."""
+def _voxels_kernel(points, grid, dims, out):
     for k in prange(points.shape[0]):
-        x, y, z = points[k, 0], points[k, 1], points[k, 2]
-        out[k] = voxel_of(x, y, z, grid, dims, 0.0, 0.0, 0.0)
-        for a in range(3):
-            cells[k, a] = grid[a, 0] * x + grid[a, 1] * y + grid[a, 2] * z - grid[3, a]
+        out[k] = voxel_of(points[k, 0], points[k, 1], points[k, 2], grid, dims, 0.0, 0.0, 0.0)
 
 
 @njit(cache=True, fastmath=False, parallel=True)
@@ -178,17 +155,14 @@ def _grid(scene, cells, toward=None):
 
 
 def hair_area(scene, grid, dims):
-    """(A_v (V,), its moments (V, 9)): the hair area in each voxel (``_area_kernel``)."""
     area = np.zeros(int(np.prod(dims)), np.float64)
-    moments = np.zeros((len(area), 9), np.float64)
     for batch in scene.curves:
         if len(batch.segment_index) == 0:
             continue
         vertices = flat_control_points(batch.points, batch.radii)  # in place when it can be
         basis = BASIS_CODES.get(batch.basis, BASIS_LINEAR)
         # segment_index as it is (uint32): an int64 copy was 8 B a segment, per light
-        _area_kernel(vertices, batch.segment_index, basis, grid, dims, area, moments)
-    return area, moments
+        _area_kernel(vertices, batch.segment_index, basis, grid, dims, area)
     return area
 
 
@@ -204,7 +178,7 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
         toward = table.frames[li, 3] if int(table.kinds[li]) == lights_mod.DISTANT else None
         grid = _grid(prepared.scene, cells, toward)
         if grid is not None:
-            grids[li] = (grid[0], grid[1], *hair_area(prepared.scene, grid[0], grid[1]))
+            grids[li] = (grid[0], grid[1], hair_area(prepared.scene, grid[0], grid[1]))
     scatters = np.array([m.path.sample is not None for m in MODELS] + [False])
     chunks = []  # the records of the light being walked, one tuple per event
 
@@ -216,15 +190,14 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
         rows = np.nonzero(scatters[pv.model])[0]  # model -1 reads the trailing False
         if len(rows) == 0:
             return
-        grid, dims = grids[pv.light][:2]
+        grid, dims, _ = grids[pv.light]
         v = pv.vertices
         cos = np.empty(len(rows))
         _cos_floor_kernel(v.wr[rows], v.tangent[rows], MIN_COS, cos)
         voxel = np.empty(len(rows), np.int32)
-        cells = np.empty((len(rows), 3), np.float32)
-        _voxels_kernel(v.position[rows], grid, dims, voxel, cells)
+        _voxels_kernel(v.position[rows], grid, dims, voxel)
         direct = np.full(len(rows), pv.events == 0)
-        chunks.append((voxel, v.wr[rows], pv.flux[rows] / cos[:, None], pv.backward[rows], direct, cells))
+        chunks.append((voxel, v.wr[rows], pv.flux[rows] / cos[:, None], pv.backward[rows], direct))
 
     # One light at a time (its walk does not depend on the others'), each assembled before
     # the next is walked: only one light's unsorted records are held at once.
@@ -237,18 +210,7 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
 
 @njit(cache=True, fastmath=False)
 def _file_records(
-    voxel,
-    direction,
-    flux,
-    backward,
-    direct,
-    cells,
-    cursor,
-    out_direction,
-    out_flux,
-    out_backward,
-    out_direct,
-    out_cells,
+    voxel, direction, flux, backward, direct, cursor, out_direction, out_flux, out_backward, out_direct
 ):
     """Copy one event's records to their voxel's next free rows (``cursor``, advanced),
     in order: filing the events in order is a stable sort of all records by voxel."""
@@ -261,7 +223,6 @@ def _file_records(
         for c in range(3):
             out_direction[row, c] = direction[k, c]
             out_flux[row, c] = flux[k, c]
-            out_cells[row, c] = cells[k, c]
         out_backward[row] = backward[k]
         out_direct[row] = direct[k]
 
@@ -278,7 +239,7 @@ def _collect_mesh_arrivals(pv, surface):
     surface.append((v.position[rows], normal, pv.flux[rows]))
 
 
-def _assemble(light, grid, dims, area, moments, chunks, count):
+def _assemble(light, grid, dims, area, chunks, count):
     """The records of ``chunks`` (emptied as they are filed, so the unsorted and the
     sorted records are not both held whole) sorted by voxel (CSR) into a PhotonMap: a
     counting sort, stable in the order the events were deposited."""
@@ -296,24 +257,21 @@ def _assemble(light, grid, dims, area, moments, chunks, count):
     flux = np.empty((records, 3), np.float64)
     backward = np.empty(records, np.bool_)
     direct = np.empty(records, np.bool_)
-    cells = np.empty((records, 3), np.float32)
     cursor = start[:-1].copy()
     chunks.reverse()  # filed from the end of the list: each chunk freed once filed
     while chunks:
-        voxel, wr, weighted, bwd, first, at = chunks.pop()
+        voxel, wr, weighted, bwd, first = chunks.pop()
         _file_records(
             voxel,
             np.ascontiguousarray(wr, np.float64),
             np.ascontiguousarray(weighted, np.float64),
             bwd,
             first,
-            at,
             cursor,
             direction,
             flux,
             backward,
             direct,
-            cells,
         )
     inv_area = np.where(area > 0.0, 1.0 / np.where(area > 0.0, area, 1.0), 0.0)
     return PhotonMap(
@@ -328,6 +286,4 @@ def _assemble(light, grid, dims, area, moments, chunks, count):
         int(count),
         records,
         int(light),
-        cells,
-        moments,
     )
