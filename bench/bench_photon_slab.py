@@ -44,10 +44,13 @@ from ``--seeds`` independent renders, each a new slab realization and photon map
 single-scattering render / MC, vD share, the edge effect of the finite slab, and the
 seconds per render.
 
-Measured at commit 651307c (default arguments, ``--mc-photons 2000000``, 34 min on the
-shared 2-core machine): over the 48 channel-cases with MC radiance above 1e-3 (3 looks,
-depths 0.5 / 2 / 12, top and bottom), photons / MC 0.929-1.073 (83 % within 5 %, all
-within 10 %; median |deviation| 2.4 %); path / MC 0.686-1.081 (42 % within 5 %). The path
+Measured with the estimator of commit 3be4607 (``--no-path --mc-photons 2000000 --seeds 4``,
+15 min on the shared 2-core machine): over the 48 channel-cases with MC radiance above 1e-3
+(3 looks, depths 0.5 / 2 / 12, top and bottom), photons / MC 0.937-1.135 (42 within 5 %, 44
+counting two at 0.950; median |deviation| 2.0 %); the misses are the 12-deep slab's bottom
+(R, a signal of 0.006-0.01 read to ±9-20 %), af(0) 0.28 at depth 0.5, bottom, G B (0.95, 0.94
+± 0.02) and the blue channel at the 12-deep slab's top (0.942-0.950 ± 0.005). At commit
+651307c (2 renders, with path): path / MC 0.686-1.081 (42 % within 5 %). The path
 tracer's distance from the MC is the real fibres' own correlations, which the
 statistical medium does not have: at depth 0.5, bottom, af(0) 0.28, path / MC rises
 0.78 / 0.83 / 0.89 / 0.93 (R) with ℓ/r = 20 / 40 / 80 / 160 (``--radius-ratio``), photons /
@@ -61,6 +64,7 @@ from __future__ import annotations
 import argparse
 import glob
 import hashlib
+import inspect
 import math
 import os
 import sys
@@ -422,12 +426,13 @@ MC_CACHE = None  # a directory for mc_with_noise's results (main's --mc-cache); 
 
 
 def _mc_key(mc, depth, light, photons, seeds, width):
-    """Hash of an MC run's parameters and of the sources that compute it (this file, the
-    test_dual medium, usdhair's shading): a cached result is reused only while both hold."""
+    """Hash of an MC run's parameters and of the code that computes it (the walk and
+    SlabMC here, the test_dual medium, usdhair's shading): a cached result is reused only
+    while both hold; the rest of this file may change."""
     digest = hashlib.sha1(repr((mc.row.tobytes(), depth, tuple(light), photons, seeds, width)).encode())
-    files = [os.path.abspath(__file__), td.__file__]
-    files += sorted(glob.glob(os.path.join(ROOT, "usdhair", "shading", "*.py")))
-    for name in files:
+    digest.update(inspect.getsource(slab_radiance_mc.py_func).encode())
+    digest.update(inspect.getsource(SlabMC).encode())
+    for name in [td.__file__, *sorted(glob.glob(os.path.join(ROOT, "usdhair", "shading", "*.py")))]:
         with open(name, "rb") as handle:
             digest.update(handle.read())
     return digest.hexdigest()[:16]
