@@ -40,7 +40,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, parallel_chunksize, prange
+from numba import njit, prange
 
 from usdhair.shading import artist
 from usdhair.shading import layout as L
@@ -380,23 +380,20 @@ def shade(
     m = tables.A_b.shape[0]
     if n and (curve_set.min() < -1 or curve_set.max() >= m):
         raise IndexError("curve_set refers to a table set that does not exist")
-    # The chunks go to the threads one at a time: the rows come sorted (lit and shadowed
-    # points cost differently), and a static split waits for the slower half.
-    with parallel_chunksize(1):
-        return shade_kernel(
-            wi,
-            wr,
-            tangent,
-            curve,
-            single,
-            ms,
-            curve_set,
-            kernel_tables(tables),
-            log_tf,
-            sigma2_f,
-            direct_fraction,
-            np.int64(seed),
-        )
+    return shade_kernel(
+        wi,
+        wr,
+        tangent,
+        curve,
+        single,
+        ms,
+        curve_set,
+        kernel_tables(tables),
+        log_tf,
+        sigma2_f,
+        direct_fraction,
+        np.int64(seed),
+    )
 
 
 # --- the model (usdhair.shading.interface): artist with multiple scattering on -----------------
