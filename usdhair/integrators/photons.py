@@ -94,63 +94,75 @@ def supported(table, index, centre, radius):
     return float(np.linalg.norm(position - centre)) > radius + extent
 
 
+EMIT_CHUNK = 256  # photons per parallel task of the emission
+
+
 @njit(cache=True, fastmath=False, parallel=True)
 def _emit_kernel(light, key, first, centre, radius, origins, directions, flux):
     """Photon k: origin, direction and flux (zero flux: no photon). See the module doc."""
     n = origins.shape[0]
+    n_chunks = (n + EMIT_CHUNK - 1) // EMIT_CHUNK
+    for chunk in prange(n_chunks):
+        wi = np.empty(3)  # work space once per chunk of photons, not once a photon
+        weight = np.empty(3)
+        for k in range(chunk * EMIT_CHUNK, min(n, (chunk + 1) * EMIT_CHUNK)):
+            _emit_one(light, key, first, centre, radius, origins, directions, flux, k, wi, weight)
+
+
+@njit(cache=True, fastmath=False)
+def _emit_one(light, key, first, centre, radius, origins, directions, flux, k, wi, weight):
+    """Photon k of ``_emit_kernel`` (``wi``, ``weight``: (3,) work space)."""
+    n = origins.shape[0]
     inv_n = 1.0 / n
     kind = light.kind
-    for k in prange(n):
-        u0 = uniform(key, first + k, DIM_EMIT)
-        u1 = uniform(key, first + k, DIM_EMIT + 1)
-        u2 = uniform(key, first + k, DIM_EMIT + 2)
-        u3 = uniform(key, first + k, DIM_EMIT + 3)
-        wi = np.empty(3)
-        weight = np.empty(3)
-        for c in range(3):
-            flux[k, c] = 0.0
-        if kind == lights_mod.DISTANT:
-            ax, ay, az = light.frame[3, 0], light.frame[3, 1], light.frame[3, 2]
-            an = math.sqrt(ax * ax + ay * ay + az * az)
-            if not an > 0.0:
-                continue
-            ax, ay, az = ax / an, ay / an, az / an
-            # Orthonormal basis across the axis, a point on the disk of the sphere's radius.
-            if abs(ax) < 0.9:
-                bx, by, bz = 0.0, az, -ay
-            else:
-                bx, by, bz = -az, 0.0, ax
-            bn = math.sqrt(bx * bx + by * by + bz * bz)
-            bx, by, bz = bx / bn, by / bn, bz / bn
-            cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-            r = radius * math.sqrt(u0)
-            a = 2.0 * math.pi * u1
-            dx, dy = r * math.cos(a), r * math.sin(a)
-            px = centre[0] + dx * bx + dy * cx + 2.0 * radius * ax
-            py = centre[1] + dx * by + dy * cy + 2.0 * radius * ay
-            pz = centre[2] + dx * bz + dy * cz + 2.0 * radius * az
-            lights_mod.sample_one(light, px, py, pz, u2, u3, wi, weight)
-            cos = wi[0] * ax + wi[1] * ay + wi[2] * az
-            area = math.pi * radius * radius
+    u0 = uniform(key, first + k, DIM_EMIT)
+    u1 = uniform(key, first + k, DIM_EMIT + 1)
+    u2 = uniform(key, first + k, DIM_EMIT + 2)
+    u3 = uniform(key, first + k, DIM_EMIT + 3)
+    for c in range(3):
+        flux[k, c] = 0.0
+    if kind == lights_mod.DISTANT:
+        ax, ay, az = light.frame[3, 0], light.frame[3, 1], light.frame[3, 2]
+        an = math.sqrt(ax * ax + ay * ay + az * az)
+        if not an > 0.0:
+            return
+        ax, ay, az = ax / an, ay / an, az / an
+        # Orthonormal basis across the axis, a point on the disk of the sphere's radius.
+        if abs(ax) < 0.9:
+            bx, by, bz = 0.0, az, -ay
         else:
-            # A point on the sphere, the light's own direction sample from there.
-            z = 1.0 - 2.0 * u0
-            s = math.sqrt(max(0.0, 1.0 - z * z))
-            a = 2.0 * math.pi * u1
-            nx, ny, nz = s * math.cos(a), s * math.sin(a), z
-            px = centre[0] + radius * nx
-            py = centre[1] + radius * ny
-            pz = centre[2] + radius * nz
-            lights_mod.sample_one(light, px, py, pz, u2, u3, wi, weight)
-            cos = wi[0] * nx + wi[1] * ny + wi[2] * nz  # the photon enters where wi leaves
-            area = 4.0 * math.pi * radius * radius
-        if not cos > 0.0:
-            continue
-        origins[k, 0], origins[k, 1], origins[k, 2] = px, py, pz
-        directions[k, 0], directions[k, 1], directions[k, 2] = -wi[0], -wi[1], -wi[2]
-        for c in range(3):
-            value = weight[c] * cos * area * inv_n
-            flux[k, c] = value if (value >= 0.0 and value < math.inf) else 0.0
+            bx, by, bz = -az, 0.0, ax
+        bn = math.sqrt(bx * bx + by * by + bz * bz)
+        bx, by, bz = bx / bn, by / bn, bz / bn
+        cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        r = radius * math.sqrt(u0)
+        a = 2.0 * math.pi * u1
+        dx, dy = r * math.cos(a), r * math.sin(a)
+        px = centre[0] + dx * bx + dy * cx + 2.0 * radius * ax
+        py = centre[1] + dx * by + dy * cy + 2.0 * radius * ay
+        pz = centre[2] + dx * bz + dy * cz + 2.0 * radius * az
+        lights_mod.sample_one(light, px, py, pz, u2, u3, wi, weight)
+        cos = wi[0] * ax + wi[1] * ay + wi[2] * az
+        area = math.pi * radius * radius
+    else:
+        # A point on the sphere, the light's own direction sample from there.
+        z = 1.0 - 2.0 * u0
+        s = math.sqrt(max(0.0, 1.0 - z * z))
+        a = 2.0 * math.pi * u1
+        nx, ny, nz = s * math.cos(a), s * math.sin(a), z
+        px = centre[0] + radius * nx
+        py = centre[1] + radius * ny
+        pz = centre[2] + radius * nz
+        lights_mod.sample_one(light, px, py, pz, u2, u3, wi, weight)
+        cos = wi[0] * nx + wi[1] * ny + wi[2] * nz  # the photon enters where wi leaves
+        area = 4.0 * math.pi * radius * radius
+    if not cos > 0.0:
+        return
+    origins[k, 0], origins[k, 1], origins[k, 2] = px, py, pz
+    directions[k, 0], directions[k, 1], directions[k, 2] = -wi[0], -wi[1], -wi[2]
+    for c in range(3):
+        value = weight[c] * cos * area * inv_n
+        flux[k, c] = value if (value >= 0.0 and value < math.inf) else 0.0
 
 
 def emit(table, index, key, count, centre, radius):
