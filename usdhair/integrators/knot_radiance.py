@@ -31,8 +31,8 @@ from numba import njit, prange
 from usdhair.embree.shadows import curve_knots
 from usdhair.integrators.final_gather import backscatter_remap
 from usdhair.shading import layout as L
-from usdhair.shading.artist import GLINT_SEED, artist_norm_eval, glint_shift
-from usdhair.shading.frame import fiber_angles, longitudinal_cos
+from usdhair.shading.artist import GLINT_SEED, glint_shift, norm_eval_terms, set_terms
+from usdhair.shading.frame import incident_angles, longitudinal_cos, view_frame
 
 # Knots on each side, along the same curve, whose map reads a knot averages (tent weights):
 # neighbouring knots read mostly other voxels, so the map's noise drops, at the price of
@@ -44,6 +44,7 @@ ALONG_STRAND = 2
 # area (a firefly); pooled, it adds little of either (docs/multiple_scattering.md).
 POOLED_AREA = True
 READ_CHUNK = 1 << 16  # knots whose map reads are computed at a time (``KnotRadiance._read_map``)
+KERNEL_CHUNK = 64  # knots of a parallel task of ``_knot_kernel`` (sharing its scratch)
 
 
 @njit(cache=True, fastmath=False)
@@ -108,68 +109,132 @@ def _knot_kernel(
 ):
     """Add one map's volumeDiffuse / volumeTransmission toward the camera at the knots
     (rows: their curve, axis point and tangent; module doc), times their colors and scales."""
-    for q in prange(knot_item.shape[0]):
-        curve = knot_item[q]
-        s = curve_set[curve]
-        if s < 0:
-            continue
-        px, py, pz = knot_position[q, 0], knot_position[q, 1], knot_position[q, 2]
-        wo = np.empty(3)
-        if orthographic:
-            wo[0], wo[1], wo[2] = view[0], view[1], view[2]
-        else:
-            wo[0], wo[1], wo[2] = eye[0] - px, eye[1] - py, eye[2] - pz
-            norm = math.sqrt(wo[0] * wo[0] + wo[1] * wo[1] + wo[2] * wo[2])
-            if not norm > 0.0:
-                continue
-            for c in range(3):
-                wo[c] /= norm
+    n_knots = knot_item.shape[0]
+    for chunk in prange((n_knots + KERNEL_CHUNK - 1) // KERNEL_CHUNK):
+        # Scratch shared by the chunk's knots rather than allocated once a knot.
         voxels = np.empty(8, np.int64)
         weights = np.empty(8)
-        n = _trilinear(grid, dims, inv_area, px, py, pz, voxels, weights)
-        if n == 0:
-            continue
-        row = ms[curve]
-        vd_scale = max(float(row[L.VD_SCALE]), 0.0)
-        vt_scale = max(float(row[L.VT_SCALE]), 0.0)
-        if vd_scale == 0.0 and vt_scale == 0.0:
-            continue  # Hair Volume Diffuse and Transmission both off: nothing to read
-        p = set_rows[s]
-        shift = glint_shift(curve, GLINT_SEED, p[L.G_VARIATION])
-        tangent = knot_tangent[q]
-        f = np.empty(3)
-        acc_d = np.zeros(3)
-        acc_t = np.zeros(3)
-        area = 0.0
-        for m in range(n):
-            v = voxels[m]
-            if pooled:
-                scale = weights[m]
-                area += weights[m] / inv_area[v]
-            else:
-                scale = weights[m] * inv_area[v]
-            for r in range(start[v], start[v + 1]):
-                if direct[r]:
+        for q in range(chunk * KERNEL_CHUNK, min((chunk + 1) * KERNEL_CHUNK, n_knots)):
+            _read_knot(
+                q,
+                grid,
+                dims,
+                start,
+                inv_area,
+                direction,
+                flux,
+                backward,
+                direct,
+                set_rows,
+                rho,
+                curve_set,
+                ms,
+                knot_item,
+                knot_position,
+                knot_tangent,
+                eye,
+                view,
+                orthographic,
+                pooled,
+                out_d,
+                out_t,
+                voxels,
+                weights,
+            )
+
+
+@njit(cache=True, fastmath=False)
+def _read_knot(
+    q,
+    grid,
+    dims,
+    start,
+    inv_area,
+    direction,
+    flux,
+    backward,
+    direct,
+    set_rows,
+    rho,
+    curve_set,
+    ms,
+    knot_item,
+    knot_position,
+    knot_tangent,
+    eye,
+    view,
+    orthographic,
+    pooled,
+    out_d,
+    out_t,
+    voxels,
+    weights,
+):
+    """``_knot_kernel`` at knot ``q`` (``voxels``, ``weights``: scratch). What depends
+    only on the knot (its view frame, its set's terms) is computed once for all its records."""
+    curve = knot_item[q]
+    s = curve_set[curve]
+    if s < 0:
+        return
+    px, py, pz = knot_position[q, 0], knot_position[q, 1], knot_position[q, 2]
+    if orthographic:
+        wo = (view[0], view[1], view[2])
+    else:
+        wx, wy, wz = eye[0] - px, eye[1] - py, eye[2] - pz
+        norm = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if not norm > 0.0:
+            return
+        wo = (wx / norm, wy / norm, wz / norm)
+    n = _trilinear(grid, dims, inv_area, px, py, pz, voxels, weights)
+    if n == 0:
+        return
+    row = ms[curve]
+    vd_scale = max(float(row[L.VD_SCALE]), 0.0)
+    vt_scale = max(float(row[L.VT_SCALE]), 0.0)
+    if vd_scale == 0.0 and vt_scale == 0.0:
+        return  # Hair Volume Diffuse and Transmission both off: nothing to read
+    p = set_rows[s]
+    terms = set_terms(p, glint_shift(curve, GLINT_SEED, p[L.G_VARIATION]))
+    tangent = knot_tangent[q]
+    frame = view_frame(wo, tangent)
+    d0 = d1 = d2 = t0 = t1 = t2 = 0.0  # the sums of volumeDiffuse and volumeTransmission
+    area = 0.0
+    for m in range(n):
+        v = voxels[m]
+        if pooled:
+            scale = weights[m]
+            area += weights[m] / inv_area[v]
+        else:
+            scale = weights[m] * inv_area[v]
+        for r in range(start[v], start[v + 1]):
+            if direct[r]:
+                continue
+            theta_i, theta_r, phi = incident_angles(direction[r], frame)
+            cos = longitudinal_cos(direction[r], tangent) * scale
+            if backward[r]:
+                moved, theta_r, jacobian = backscatter_remap(theta_i, theta_r, row)
+                if jacobian == 0.0:
                     continue
-                theta_i, theta_r, phi = fiber_angles(direction[r], wo, tangent)
-                cos = longitudinal_cos(direction[r], tangent) * scale
-                if backward[r]:
-                    moved, theta_r, jacobian = backscatter_remap(theta_i, theta_r, row)
-                    if jacobian == 0.0:
-                        continue
-                    if not artist_norm_eval(theta_i, theta_r, phi, p, shift, rho, s, f):
-                        continue
-                    for c in range(3):
-                        acc_d[c] += f[c] * cos * jacobian * flux[r, c]
-                else:
-                    if not artist_norm_eval(theta_i, theta_r, phi, p, shift, rho, s, f):
-                        continue
-                    for c in range(3):
-                        acc_t[c] += f[c] * cos * flux[r, c]
-        norm = 1.0 / area if pooled else 1.0
-        for c in range(3):
-            out_d[q, c] += acc_d[c] * norm * vd_scale * max(float(row[L.VD_COLOR + c]), 0.0)
-            out_t[q, c] += acc_t[c] * norm * vt_scale * max(float(row[L.VT_COLOR + c]), 0.0)
+                ok, f0, f1, f2 = norm_eval_terms(theta_i, theta_r, phi, terms, rho, s)
+                if not ok:
+                    continue
+                d0 += f0 * cos * jacobian * flux[r, 0]
+                d1 += f1 * cos * jacobian * flux[r, 1]
+                d2 += f2 * cos * jacobian * flux[r, 2]
+            else:
+                ok, f0, f1, f2 = norm_eval_terms(theta_i, theta_r, phi, terms, rho, s)
+                if not ok:
+                    continue
+                t0 += f0 * cos * flux[r, 0]
+                t1 += f1 * cos * flux[r, 1]
+                t2 += f2 * cos * flux[r, 2]
+    norm = 1.0 / area if pooled else 1.0
+    out_d[q, 0] += d0 * norm * vd_scale * max(float(row[L.VD_COLOR]), 0.0)
+    out_d[q, 1] += d1 * norm * vd_scale * max(float(row[L.VD_COLOR + 1]), 0.0)
+    out_d[q, 2] += d2 * norm * vd_scale * max(float(row[L.VD_COLOR + 2]), 0.0)
+    out_t[q, 0] += t0 * norm * vt_scale * max(float(row[L.VT_COLOR]), 0.0)
+    out_t[q, 1] += t1 * norm * vt_scale * max(float(row[L.VT_COLOR + 1]), 0.0)
+    out_t[q, 2] += t2 * norm * vt_scale * max(float(row[L.VT_COLOR + 2]), 0.0)
 
 
 @njit(cache=True, fastmath=False, parallel=True)

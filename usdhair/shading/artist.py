@@ -35,7 +35,8 @@ Pieces for dual scattering (all ``@njit``, scalar, ``lobe`` ∈ {R, TT, TRT, G})
 - ``n_prime(p, lobe, phi, glint_shift)``: N′X(φ) (unit height for every lobe).
 - ``lobe_weight(p, lobe, channel)``: wX for one RGB channel.
 - ``eval_components(theta_i, theta_r, phi, p, glint_shift, out)``: out[X, c] = f′X.
-- ``eval_total(theta_i, theta_r, phi, p, glint_shift, out)``: out[c] = Σ_X f′X.
+- ``eval_total(theta_i, theta_r, phi, p, glint_shift, out)``: out[c] = Σ_X f′X
+  (``set_terms`` + ``eval_total_terms``: the same, the row's share computed once).
 """
 
 import math
@@ -136,16 +137,57 @@ def eval_components(theta_i, theta_r, phi, p, glint_shift, out):
 
 
 @njit(cache=True, fastmath=False)
-def eval_total(theta_i, theta_r, phi, p, glint_shift, out):
-    """out[c] = f′s(θi, θr, φ) = Σ_X f′X (``out`` float array (3,), overwritten)."""
+def set_terms(p, glint_shift):
+    """What f′s of the row ``p`` and a strand's glint shift needs besides the angles, for
+    evaluating one set at many angles (``eval_total_terms``): ``(αR, βR, αTT, βTT, αTRT,
+    βTRT, γTT, γg, Gangle + s, wR, wTT, wTRT, wG)``, widths floored, w RGB 3-tuples."""
+    a_r, b_r = lobe_offset_width(p, R)
+    a_tt, b_tt = lobe_offset_width(p, TT)
+    a_trt, b_trt = lobe_offset_width(p, TRT)
+    return (
+        a_r,
+        b_r,
+        a_tt,
+        b_tt,
+        a_trt,
+        b_trt,
+        floored_width(p[L.TT_SPREAD]),
+        floored_width(p[L.G_SPREAD]),
+        p[L.G_ANGLE] + glint_shift,
+        (lobe_weight(p, R, 0), lobe_weight(p, R, 1), lobe_weight(p, R, 2)),
+        (lobe_weight(p, TT, 0), lobe_weight(p, TT, 1), lobe_weight(p, TT, 2)),
+        (lobe_weight(p, TRT, 0), lobe_weight(p, TRT, 1), lobe_weight(p, TRT, 2)),
+        (lobe_weight(p, G, 0), lobe_weight(p, G, 1), lobe_weight(p, G, 2)),
+    )
+
+
+@njit(cache=True, fastmath=False)
+def eval_total_terms(theta_i, theta_r, phi, terms):
+    """``eval_total`` from a ``set_terms`` tuple, as an RGB tuple: the same operations,
+    with the glints reusing the subspecular's M′ and the subspecular the specular's N′
+    (equal terms)."""
+    a_r, b_r, a_tt, b_tt, a_trt, b_trt, g_tt, g_g, g_center, w_r, w_tt, w_trt, w_g = terms
     theta_h = 0.5 * (theta_i + theta_r)
     inv_c2 = inv_cos2_theta_d(0.5 * (theta_r - theta_i))
-    for c in range(3):
-        out[c] = 0.0
-    for lobe in range(N_COMPONENTS):
-        shape = m_prime(p, lobe, theta_h) * n_prime(p, lobe, phi, glint_shift) * inv_c2
-        for c in range(3):
-            out[c] += lobe_weight(p, lobe, c) * shape
+    a = abs(wrap_angle(phi))
+    n_r = max(math.cos(0.5 * a), 0.0)  # n_prime of R and TRT
+    m_trt = g_unit_height(b_trt, theta_h - a_trt)  # m_prime of TRT and G
+    shape_r = g_unit_height(b_r, theta_h - a_r) * n_r * inv_c2
+    shape_tt = g_unit_height(b_tt, theta_h - a_tt) * g_unit_height(g_tt, PI - a) * inv_c2
+    shape_trt = m_trt * n_r * inv_c2
+    shape_g = m_trt * g_unit_height(g_g, g_center - a) * inv_c2
+    # Summed from 0 in lobe order, as eval_components' lobes are.
+    return (
+        0.0 + w_r[0] * shape_r + w_tt[0] * shape_tt + w_trt[0] * shape_trt + w_g[0] * shape_g,
+        0.0 + w_r[1] * shape_r + w_tt[1] * shape_tt + w_trt[1] * shape_trt + w_g[1] * shape_g,
+        0.0 + w_r[2] * shape_r + w_tt[2] * shape_tt + w_trt[2] * shape_trt + w_g[2] * shape_g,
+    )
+
+
+@njit(cache=True, fastmath=False)
+def eval_total(theta_i, theta_r, phi, p, glint_shift, out):
+    """out[c] = f′s(θi, θr, φ) = Σ_X f′X (``out`` float array (3,), overwritten)."""
+    out[0], out[1], out[2] = eval_total_terms(theta_i, theta_r, phi, set_terms(p, glint_shift))
 
 
 @njit(cache=True, fastmath=False, parallel=True)
@@ -295,17 +337,23 @@ def artist_pdf_angles(theta_i, theta_r, phi, p, shift, prob, mass):
 
 
 @njit(cache=True, fastmath=False)
-def artist_norm_eval(theta_i, theta_r, phi, p, shift, rho_table, set_index, out):
-    """out[c] = f′s_norm = f′s / max_rgb ρ(θi); returns False (out = 0) for a black θi."""
+def norm_eval_terms(theta_i, theta_r, phi, terms, rho_table, set_index):
+    """``artist_norm_eval`` from a ``set_terms`` tuple (one set at many angles):
+    ``(ok, r, g, b)``."""
     rho = rho_at(rho_table, set_index, theta_i)
     if not rho > RHO_TINY:
-        for c in range(3):
-            out[c] = 0.0
-        return False
-    eval_total(theta_i, theta_r, phi, p, shift, out)
-    for c in range(3):
-        out[c] /= rho
-    return True
+        return False, 0.0, 0.0, 0.0
+    r, g, b = eval_total_terms(theta_i, theta_r, phi, terms)
+    return True, r / rho, g / rho, b / rho
+
+
+@njit(cache=True, fastmath=False)
+def artist_norm_eval(theta_i, theta_r, phi, p, shift, rho_table, set_index, out):
+    """out[c] = f′s_norm = f′s / max_rgb ρ(θi); returns False (out = 0) for a black θi."""
+    ok, out[0], out[1], out[2] = norm_eval_terms(
+        theta_i, theta_r, phi, set_terms(p, shift), rho_table, set_index
+    )
+    return ok
 
 
 @njit(cache=True, fastmath=False)

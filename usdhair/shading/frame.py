@@ -33,8 +33,10 @@ PARALLEL_SINE = 1e-6
 
 
 @njit(cache=True, fastmath=False)
-def fiber_angles(wi, wr, u):
-    """``(theta_i, theta_r, phi)`` in radians for 3-vectors ``wi``, ``wr``, ``u``.
+def view_frame(wr, u):
+    """The part of ``fiber_angles`` that depends only on ``wr`` and ``u``, for pairing one
+    viewer with many incident directions (``incident_angles``): a tuple
+    ``(ok, ux, uy, uz, rx, ry, rz, sr, cr, nr, theta_r)``; ok False when ``u`` has no frame.
 
     Computed in float64 whatever the input type: float32 products lose θ near the
     tangent, push θ past π/2 and under/overflow the squares of short or long vectors."""
@@ -43,36 +45,48 @@ def fiber_angles(wi, wr, u):
     uz = np.float64(u[2])
     un = math.sqrt(ux * ux + uy * uy + uz * uz)
     if not (un > 0.0 and un < math.inf):
-        return 0.0, 0.0, 0.0
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     ux /= un
     uy /= un
     uz /= un
-
-    ix = np.float64(wi[0])
-    iy = np.float64(wi[1])
-    iz = np.float64(wi[2])
     rx = np.float64(wr[0])
     ry = np.float64(wr[1])
     rz = np.float64(wr[2])
-
     # Longitudinal: sine along u, cosine as the length of the part across u.
-    si = ix * ux + iy * uy + iz * uz
     sr = rx * ux + ry * uy + rz * uz
-    ci = math.sqrt((iy * uz - iz * uy) ** 2 + (iz * ux - ix * uz) ** 2 + (ix * uy - iy * ux) ** 2)
     cr = math.sqrt((ry * uz - rz * uy) ** 2 + (rz * ux - rx * uz) ** 2 + (rx * uy - ry * ux) ** 2)
-    theta_i = math.atan2(si, ci)
-    theta_r = math.atan2(sr, cr)
-
-    ni = math.sqrt(ix * ix + iy * iy + iz * iz)
     nr = math.sqrt(rx * rx + ry * ry + rz * rz)
+    return True, ux, uy, uz, rx, ry, rz, sr, cr, nr, math.atan2(sr, cr)
+
+
+@njit(cache=True, fastmath=False)
+def incident_angles(wi, frame):
+    """``(theta_i, theta_r, phi)`` of ``wi`` against a ``view_frame``: what
+    ``fiber_angles(wi, wr, u)`` returns, with the viewer's share computed once."""
+    ok, ux, uy, uz, rx, ry, rz, sr, cr, nr, theta_r = frame
+    if not ok:
+        return 0.0, 0.0, 0.0
+    ix = np.float64(wi[0])
+    iy = np.float64(wi[1])
+    iz = np.float64(wi[2])
+    si = ix * ux + iy * uy + iz * uz
+    ci = math.sqrt((iy * uz - iz * uy) ** 2 + (iz * ux - ix * uz) ** 2 + (ix * uy - iy * ux) ** 2)
+    theta_i = math.atan2(si, ci)
+    ni = math.sqrt(ix * ix + iy * iy + iz * iz)
     if ci <= PARALLEL_SINE * ni or cr <= PARALLEL_SINE * nr:
         return theta_i, theta_r, 0.0
-
     # Azimuth difference of the projections (see module docstring).
     sin_phi = ux * (iy * rz - iz * ry) + uy * (iz * rx - ix * rz) + uz * (ix * ry - iy * rx)
     cos_phi = (ix * rx + iy * ry + iz * rz) - si * sr
     phi = wrap_angle(math.atan2(sin_phi, cos_phi))
     return theta_i, theta_r, phi
+
+
+@njit(cache=True, fastmath=False)
+def fiber_angles(wi, wr, u):
+    """``(theta_i, theta_r, phi)`` in radians for 3-vectors ``wi``, ``wr``, ``u`` (float64
+    whatever the input type; ``view_frame``)."""
+    return incident_angles(wi, view_frame(wr, u))
 
 
 @njit(cache=True, fastmath=False)
