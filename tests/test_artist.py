@@ -143,6 +143,29 @@ def test_eval_components_matches_model_formulas():
     np.testing.assert_allclose(total, ours[0].sum(axis=0), rtol=1e-14)
 
 
+def test_eval_total_is_the_components_summed_bit_for_bit():
+    """eval_total (set_terms + eval_total_terms: a row's share computed once, equal lobe
+    terms shared) gives exactly 0 + f′R + f′TT + f′TRT + f′G of eval_components, for
+    float32 and float64 rows, floored widths and angles outside (−π, π]."""
+    rng = np.random.default_rng(11)
+    total = np.empty(3)
+    for dtype in (np.float32, np.float64):
+        for k in range(300):
+            p = default_row().astype(dtype)
+            if k % 3:
+                p = rng.uniform(-0.2, 1.5, L.SINGLE_SIZE).astype(dtype)
+                p[L.R_ROUGHNESS] = 0.0 if k % 5 == 0 else p[L.R_ROUGHNESS]
+            ti, tr = rng.uniform(-math.pi / 2, math.pi / 2, 2)
+            phi, shift = rng.uniform(-4.0, 4.0), rng.uniform(-0.3, 0.3)
+            lobes = scalar(ti, tr, phi, p, shift)
+            artist.eval_total(ti, tr, phi, p, shift, total)
+            for c in range(3):
+                expected = 0.0
+                for lobe in range(artist.N_COMPONENTS):
+                    expected += lobes[lobe, c]
+                assert total[c] == expected, (dtype, k, c)
+
+
 def test_component_names():
     assert artist.COMPONENT_NAMES == ("specular", "transmission", "subspecular", "glints")
     assert [artist.R, artist.TT, artist.TRT, artist.G] == [0, 1, 2, 3]

@@ -412,6 +412,82 @@ def test_knot_radiance_read_in_chunks_is_bit_identical(monkeypatch):
         np.testing.assert_array_equal(a, b)
 
 
+def test_knot_radiance_is_the_per_record_formula_bit_for_bit():
+    """A knot's read (its view frame and its set's lobe terms computed once for all its
+    records) equals the module doc's sum evaluated record by record with ``fiber_angles``
+    and ``artist_norm_eval``, to the last bit."""
+    import math
+
+    from usdhair.integrators import knot_radiance
+    from usdhair.integrators.final_gather import backscatter_remap
+    from usdhair.rendering.options import RenderOptions
+    from usdhair.rendering.session import RenderSession
+    from usdhair.shading import layout as L
+    from usdhair.shading.artist import GLINT_SEED, artist_norm_eval, glint_shift
+    from usdhair.shading.frame import fiber_angles, longitudinal_cos
+
+    options = RenderOptions(spp=1, resolution=(32, 32), validate=False, shadows="exact")
+    with RenderSession(_sheet(), options) as session:
+        session.render()
+        (_, radiance) = session.prepared.ms_knot_radiance
+    data, photon_map = radiance.data, radiance.maps[0]
+    ms = np.ascontiguousarray(data.ms, np.float64)
+    knots = np.arange(0, len(radiance.knots), max(1, len(radiance.knots) // 40))
+    item = radiance.knots.items(knots)
+    position, tangent, _ = (np.ascontiguousarray(a, np.float64) for a in radiance.knots.points(knots))
+    m = photon_map
+    got_d, got_t = np.zeros((len(knots), 3)), np.zeros((len(knots), 3))
+    knot_radiance._knot_kernel(
+        *(m.grid, m.dims, m.start, m.inv_area, m.direction, m.flux, m.backward, m.direct),
+        *(data.set_rows, data.rho, data.curve_set, ms, item, position, tangent),
+        *(radiance.eye, radiance.view, radiance.orthographic, knot_radiance.POOLED_AREA, got_d, got_t),
+    )
+    voxels, weights, f = np.empty(8, np.int64), np.empty(8), np.empty(3)
+    records = 0
+    for q, curve in enumerate(item):
+        s = data.curve_set[curve]
+        if s < 0:  # not a dual-model curve: nothing read
+            assert not got_d[q].any() and not got_t[q].any()
+            continue
+        row, p = ms[curve], data.set_rows[s]
+        if radiance.orthographic:
+            wo = radiance.view.copy()
+        else:
+            wo = radiance.eye - position[q]
+            wo /= math.sqrt(wo[0] * wo[0] + wo[1] * wo[1] + wo[2] * wo[2])
+        n = knot_radiance._trilinear(m.grid, m.dims, m.inv_area, *position[q], voxels, weights)
+        shift = glint_shift(curve, GLINT_SEED, p[L.G_VARIATION])
+        acc = {True: [0.0] * 3, False: [0.0] * 3}  # backward (volumeDiffuse), forward
+        area = 0.0
+        for v, w in zip(voxels[:n], weights[:n]):
+            area += w / m.inv_area[v]
+            scale = w if knot_radiance.POOLED_AREA else w * m.inv_area[v]
+            for r in range(m.start[v], m.start[v + 1]):
+                if m.direct[r]:
+                    continue
+                theta_i, theta_r, phi = fiber_angles(m.direction[r], wo, tangent[q])
+                cos = longitudinal_cos(m.direction[r], tangent[q]) * scale
+                jacobian = 1.0
+                if m.backward[r]:
+                    _, theta_r, jacobian = backscatter_remap(theta_i, theta_r, row)
+                if jacobian == 0.0 or not artist_norm_eval(theta_i, theta_r, phi, p, shift, data.rho, s, f):
+                    continue
+                records += 1
+                for c in range(3):
+                    if m.backward[r]:
+                        acc[True][c] += f[c] * cos * jacobian * m.flux[r, c]
+                    else:
+                        acc[False][c] += f[c] * cos * m.flux[r, c]
+        norm = 1.0 / area if knot_radiance.POOLED_AREA else 1.0
+        for c in range(3):
+            vd = acc[True][c] * norm * max(float(row[L.VD_SCALE]), 0.0) * max(float(row[L.VD_COLOR + c]), 0.0)
+            vt = (
+                acc[False][c] * norm * max(float(row[L.VT_SCALE]), 0.0) * max(float(row[L.VT_COLOR + c]), 0.0)
+            )
+            assert got_d[q, c] == 0.0 + vd and got_t[q, c] == 0.0 + vt, (q, c)
+    assert records > 100 and got_d.max() > 0 and got_t.max() > 0
+
+
 def _camera_of(radiance):
     """A camera model with ``radiance``'s eye and view (what KnotRadiance reads of it)."""
     from types import SimpleNamespace
