@@ -356,93 +356,182 @@ def _primary_kernel(
     segment,
 ):
     n_rays = origins.shape[0]
-    n_chunks = (n_rays + CHUNK_RAYS - 1) // CHUNK_RAYS
+    for chunk in prange((n_rays + CHUNK_RAYS - 1) // CHUNK_RAYS):
+        _primary_rays(
+            chunk * CHUNK_RAYS,
+            min(n_rays, (chunk + 1) * CHUNK_RAYS),
+            intersect,
+            scene,
+            table,
+            origins,
+            directions,
+            tnear,
+            tfar,
+            kind,
+            t_out,
+            item,
+            u_out,
+            h_out,
+            position,
+            tangent,
+            normal,
+            radius,
+            segment,
+        )
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _primary_rays(
+    first,
+    last,
+    intersect,
+    scene,
+    table,
+    origins,
+    directions,
+    tnear,
+    tfar,
+    kind,
+    t_out,
+    item,
+    u_out,
+    h_out,
+    position,
+    tangent,
+    normal,
+    radius,
+    segment,
+):
+    """Closest hits of rays first .. last - 1 (one parallel task of ``_primary_kernel``, or
+    a whole batch of at most CHUNK_RAYS rays on the calling thread)."""
     n_geom = table.shape[0]
-    for chunk in prange(n_chunks):
-        block = _scratch(96)
-        f32 = block.view(np.float32)
-        u32 = block.view(np.uint32)
-        address = block.ctypes.data
-        for r in range(chunk * CHUNK_RAYS, min(n_rays, (chunk + 1) * CHUNK_RAYS)):
-            kind[r] = KIND_MISS
-            t_out[r] = np.inf
-            item[r] = -1
-            u_out[r] = 0.0
-            h_out[r] = 0.0
-            radius[r] = 0.0
-            segment[r] = -1
-            for k in range(3):
-                position[r, k] = 0.0
-                tangent[r, k] = 0.0
-                normal[r, k] = 0.0
-            ok, ox, oy, oz, dx, dy, dz = _load_ray(f32, u32, origins, directions, tnear, tfar, r)
-            if not ok:
-                continue
-            u32[W_GEOM_ID] = INVALID_ID
-            u32[W_INST_ID] = INVALID_ID
-            call_void3(intersect, scene, address, 0)
-            geom = u32[W_GEOM_ID]
-            if geom == INVALID_ID or geom >= n_geom:
-                continue
-            prim = u32[W_PRIM_ID]
-            row = table[geom]
-            if prim >= row[GT_PRIM_COUNT]:
-                continue
-            t = float(f32[W_TFAR])
-            hx, hy, hz = ox + t * dx, oy + t * dy, oz + t * dz
-            ngx, ngy, ngz = float(f32[W_NG]), float(f32[W_NG + 1]), float(f32[W_NG + 2])
-            uu = float(f32[W_U])
-            t_out[r] = t
-            u_out[r] = uu
-            position[r, 0] = hx
-            position[r, 1] = hy
-            position[r, 2] = hz
-            if row[GT_KIND] == GEOM_KIND_TRIANGLES:
-                items = carray(address_as_pointer(row[GT_ITEM_PTR], np.int32), (row[GT_PRIM_COUNT],))
-                kind[r] = KIND_MESH
-                item[r] = items[prim]
-                nx, ny, nz = _normalize(ngx, ngy, ngz)
-                if nx * dx + ny * dy + nz * dz > 0.0:
-                    nx, ny, nz = -nx, -ny, -nz
-                normal[r, 0] = nx
-                normal[r, 1] = ny
-                normal[r, 2] = nz
-                continue
-            vertices, indices, items = _curve_arrays(row)
-            basis = row[GT_BASIS]
-            px, py, pz, tx, ty, tz, rad = eval_segment(vertices, indices[prim], basis, uu)
-            tx, ty, tz = _normalize(tx, ty, tz)
-            ux, uy, uz = _normalize(dx, dy, dz)
-            # b = normalize(D x T): the direction along which h grows.
-            bx, by, bz = _normalize(uy * tz - uz * ty, uz * tx - ux * tz, ux * ty - uy * tx)
-            if row[GT_SHAPE] == SHAPE_ROUND:
-                nx, ny, nz = _normalize(ngx, ngy, ngz)
-                h = nx * bx + ny * by + nz * bz
-            else:
-                # Measured from the true axis, not from Embree's ribbon: the ribbon is made
-                # of chords (4 per segment), so its own v is off by sagitta / r on curved
-                # fibers, and it is 0 for linear ones.
-                if rad > 0.0:
-                    h = ((hx - px) * bx + (hy - py) * by + (hz - pz) * bz) / rad
-                else:
-                    h = float(f32[W_V])
-                h = min(1.0, max(-1.0, h))
-                # w: unit part of -D across the fiber; the round fiber's normal at offset h.
-                along = ux * tx + uy * ty + uz * tz
-                wx, wy, wz = _normalize(-(ux - along * tx), -(uy - along * ty), -(uz - along * tz))
-                c = math.sqrt(max(0.0, 1.0 - h * h))
-                nx, ny, nz = _normalize(h * bx + c * wx, h * by + c * wy, h * bz + c * wz)
-            kind[r] = KIND_HAIR
+    block = _scratch(96)
+    f32 = block.view(np.float32)
+    u32 = block.view(np.uint32)
+    address = block.ctypes.data
+    for r in range(first, last):
+        kind[r] = KIND_MISS
+        t_out[r] = np.inf
+        item[r] = -1
+        u_out[r] = 0.0
+        h_out[r] = 0.0
+        radius[r] = 0.0
+        segment[r] = -1
+        for k in range(3):
+            position[r, k] = 0.0
+            tangent[r, k] = 0.0
+            normal[r, k] = 0.0
+        ok, ox, oy, oz, dx, dy, dz = _load_ray(f32, u32, origins, directions, tnear, tfar, r)
+        if not ok:
+            continue
+        u32[W_GEOM_ID] = INVALID_ID
+        u32[W_INST_ID] = INVALID_ID
+        call_void3(intersect, scene, address, 0)
+        geom = u32[W_GEOM_ID]
+        if geom == INVALID_ID or geom >= n_geom:
+            continue
+        prim = u32[W_PRIM_ID]
+        row = table[geom]
+        if prim >= row[GT_PRIM_COUNT]:
+            continue
+        t = float(f32[W_TFAR])
+        hx, hy, hz = ox + t * dx, oy + t * dy, oz + t * dz
+        ngx, ngy, ngz = float(f32[W_NG]), float(f32[W_NG + 1]), float(f32[W_NG + 2])
+        uu = float(f32[W_U])
+        t_out[r] = t
+        u_out[r] = uu
+        position[r, 0] = hx
+        position[r, 1] = hy
+        position[r, 2] = hz
+        if row[GT_KIND] == GEOM_KIND_TRIANGLES:
+            items = carray(address_as_pointer(row[GT_ITEM_PTR], np.int32), (row[GT_PRIM_COUNT],))
+            kind[r] = KIND_MESH
             item[r] = items[prim]
-            h_out[r] = min(1.0, max(-1.0, h))
-            radius[r] = max(0.0, rad)
-            segment[r] = row[GT_SEGMENT_OFFSET] + prim
-            tangent[r, 0] = tx
-            tangent[r, 1] = ty
-            tangent[r, 2] = tz
+            nx, ny, nz = _normalize(ngx, ngy, ngz)
+            if nx * dx + ny * dy + nz * dz > 0.0:
+                nx, ny, nz = -nx, -ny, -nz
             normal[r, 0] = nx
             normal[r, 1] = ny
             normal[r, 2] = nz
+            continue
+        vertices, indices, items = _curve_arrays(row)
+        basis = row[GT_BASIS]
+        px, py, pz, tx, ty, tz, rad = eval_segment(vertices, indices[prim], basis, uu)
+        tx, ty, tz = _normalize(tx, ty, tz)
+        ux, uy, uz = _normalize(dx, dy, dz)
+        # b = normalize(D x T): the direction along which h grows.
+        bx, by, bz = _normalize(uy * tz - uz * ty, uz * tx - ux * tz, ux * ty - uy * tx)
+        if row[GT_SHAPE] == SHAPE_ROUND:
+            nx, ny, nz = _normalize(ngx, ngy, ngz)
+            h = nx * bx + ny * by + nz * bz
+        else:
+            # Measured from the true axis, not from Embree's ribbon: the ribbon is made
+            # of chords (4 per segment), so its own v is off by sagitta / r on curved
+            # fibers, and it is 0 for linear ones.
+            if rad > 0.0:
+                h = ((hx - px) * bx + (hy - py) * by + (hz - pz) * bz) / rad
+            else:
+                h = float(f32[W_V])
+            h = min(1.0, max(-1.0, h))
+            # w: unit part of -D across the fiber; the round fiber's normal at offset h.
+            along = ux * tx + uy * ty + uz * tz
+            wx, wy, wz = _normalize(-(ux - along * tx), -(uy - along * ty), -(uz - along * tz))
+            c = math.sqrt(max(0.0, 1.0 - h * h))
+            nx, ny, nz = _normalize(h * bx + c * wx, h * by + c * wy, h * bz + c * wz)
+        kind[r] = KIND_HAIR
+        item[r] = items[prim]
+        h_out[r] = min(1.0, max(-1.0, h))
+        radius[r] = max(0.0, rad)
+        segment[r] = row[GT_SEGMENT_OFFSET] + prim
+        tangent[r, 0] = tx
+        tangent[r, 1] = ty
+        tangent[r, 2] = tz
+        normal[r, 0] = nx
+        normal[r, 1] = ny
+        normal[r, 2] = nz
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _primary_rays_all(
+    intersect,
+    scene,
+    table,
+    origins,
+    directions,
+    tnear,
+    tfar,
+    kind,
+    t_out,
+    item,
+    u_out,
+    h_out,
+    position,
+    tangent,
+    normal,
+    radius,
+    segment,
+):
+    _primary_rays(
+        0,
+        origins.shape[0],
+        intersect,
+        scene,
+        table,
+        origins,
+        directions,
+        tnear,
+        tfar,
+        kind,
+        t_out,
+        item,
+        u_out,
+        h_out,
+        position,
+        tangent,
+        normal,
+        radius,
+        segment,
+    )
 
 
 @njit(cache=True, fastmath=False, parallel=True, nogil=True)
@@ -507,7 +596,9 @@ def trace_primary(scene, origins, directions, tnear=0.0, tfar=np.inf) -> Hits:
         radius=np.empty(n_rays, np.float32),
         segment=np.empty(n_rays, np.int32),
     )
-    _primary_kernel(
+    # A batch of one task runs on the calling thread: a parallel launch costs more than it.
+    kernel = _primary_kernel if n_rays > CHUNK_RAYS else _primary_rays_all
+    kernel(
         embree.function_address("rtcIntersect1"),
         scene.handle,
         scene.geometry_table,

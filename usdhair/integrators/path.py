@@ -476,45 +476,152 @@ def _offset_scale(position):
     return np.maximum(np.abs(position).max(axis=1), 1.0) * 1e-5
 
 
-def _ray_origins(hits, sel):
-    """Where a vertex's NEE and bounce rays start: hair at the hit itself (the rays skip the
-    fiber's own tube, ``trace_leaving``), meshes a little above the face."""
-    pos = hits.position[sel].astype(np.float64)
-    out = pos + hits.normal[sel].astype(np.float64) * (_offset_scale(pos) * 10.0)[:, None]
-    hair = hits.kind[sel] == trace.KIND_HAIR
-    out[hair] = pos[hair]
-    return out
+# Batches up to this many rows run on one thread: a parallel launch costs more than the
+# whole batch (on a busy machine one waits milliseconds for the second thread).
+SERIAL_ROWS = 4096
 
 
-def _axis_offsets(hits, sel, wr, flat):
-    """hit − fiber axis, across the fiber (round tubes: r·normal; flat ribbons: h·r·b with
-    b = D × T, the direction along which trace measures h)."""
+@njit(cache=True, fastmath=False)
+def _vertex_row(
+    j,
+    sel,
+    directions,
+    hits,
+    round_offsets,
+    kind,
+    item,
+    h,
+    position,
+    origin,
+    offset,
+    tangent,
+    normal,
+    radius,
+    wr,
+):
+    """Row j of a ``Vertices`` from hit ``sel[j]``, every field at once (no per-field
+    gather and float64 copy): where the rays start (hair at the hit itself, the rays skip
+    the fiber's own tube, ``trace_leaving``; meshes a little above the face) and, for round
+    tubes, the hit's offset from the axis r·normal (flat ribbons: ``_flat_offsets``)."""
+    r = sel[j]
+    kind[j] = hits.kind[r]
+    item[j] = hits.item[r]
+    h[j] = hits.h[r]
+    radius[j] = hits.radius[r]
+    p0, p1, p2 = float(hits.position[r, 0]), float(hits.position[r, 1]), float(hits.position[r, 2])
+    # _offset_scale(position) * 10, in numpy's order of operations (the same bits)
+    scale = max(max(abs(p0), abs(p1), abs(p2)), 1.0) * 1e-5 * 10.0
+    hair = hits.kind[r] == trace.KIND_HAIR
+    for c in range(3):
+        p = float(hits.position[r, c])
+        n = float(hits.normal[r, c])
+        position[j, c] = p
+        origin[j, c] = p if hair else p + n * scale
+        tangent[j, c] = hits.tangent[r, c]
+        normal[j, c] = n
+        wr[j, c] = -float(directions[r, c])
+        if round_offsets:
+            offset[j, c] = radius[j] * n
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _vertex_kernel(
+    sel, directions, hits, round_offsets, kind, item, h, position, origin, offset, tangent, normal, radius, wr
+):
+    for j in prange(sel.shape[0]):
+        _vertex_row(
+            j,
+            sel,
+            directions,
+            hits,
+            round_offsets,
+            kind,
+            item,
+            h,
+            position,
+            origin,
+            offset,
+            tangent,
+            normal,
+            radius,
+            wr,
+        )
+
+
+@njit(cache=True, fastmath=False)
+def _vertex_kernel_serial(
+    sel, directions, hits, round_offsets, kind, item, h, position, origin, offset, tangent, normal, radius, wr
+):
+    for j in range(sel.shape[0]):
+        _vertex_row(
+            j,
+            sel,
+            directions,
+            hits,
+            round_offsets,
+            kind,
+            item,
+            h,
+            position,
+            origin,
+            offset,
+            tangent,
+            normal,
+            radius,
+            wr,
+        )
+
+
+def _flat_offsets(hits, sel, wr):
+    """hit − fiber axis of flat ribbons: h·r·b with b = D × T, the direction along which
+    trace measures h (round tubes: r·normal, ``_vertex_kernel``)."""
     radius = hits.radius[sel].astype(np.float64)[:, None]
-    if flat:
-        b = np.cross(-wr, hits.tangent[sel].astype(np.float64))
-        b /= np.maximum(np.linalg.norm(b, axis=1), 1e-30)[:, None]
-        return hits.h[sel].astype(np.float64)[:, None] * radius * b
-    return radius * hits.normal[sel].astype(np.float64)
+    b = np.cross(-wr, hits.tangent[sel].astype(np.float64))
+    b /= np.maximum(np.linalg.norm(b, axis=1), 1e-30)[:, None]
+    return hits.h[sel].astype(np.float64)[:, None] * radius * b
 
 
 def vertices_from_hits(hits, sel, directions, pixel, throughput, first_mesh, backward, flat):
-    wr = -np.asarray(directions[sel], np.float64)
-    return Vertices(
+    """The ``Vertices`` of hits ``sel`` (indices) of rays ``directions``, carrying the
+    paths' ``pixel``, ``throughput``, ``first_mesh`` and ``backward`` as given."""
+    sel = np.ascontiguousarray(sel, np.int64)
+    k = len(sel)
+    v = Vertices(
         pixel=pixel,
         throughput=throughput,
         first_mesh=first_mesh,
         backward=backward,
-        kind=hits.kind[sel],
-        item=hits.item[sel],
-        h=hits.h[sel].astype(np.float64),
-        position=hits.position[sel].astype(np.float64),
-        origin=_ray_origins(hits, sel),
-        offset=_axis_offsets(hits, sel, wr, flat),
-        tangent=hits.tangent[sel].astype(np.float64),
-        normal=hits.normal[sel].astype(np.float64),
-        radius=hits.radius[sel].astype(np.float64),
-        wr=wr,
+        kind=np.empty(k, hits.kind.dtype),
+        item=np.empty(k, hits.item.dtype),
+        h=np.empty(k),
+        position=np.empty((k, 3)),
+        origin=np.empty((k, 3)),
+        offset=np.empty((k, 3)),
+        tangent=np.empty((k, 3)),
+        normal=np.empty((k, 3)),
+        radius=np.empty(k),
+        wr=np.empty((k, 3)),
     )
+    if k:
+        (_vertex_kernel if k > SERIAL_ROWS else _vertex_kernel_serial)(
+            sel,
+            directions,
+            hits,
+            not flat,
+            v.kind,
+            v.item,
+            v.h,
+            v.position,
+            v.origin,
+            v.offset,
+            v.tangent,
+            v.normal,
+            v.radius,
+            v.wr,
+        )
+    if flat:
+        v.offset = _flat_offsets(hits, sel, v.wr)
+    return v
 
 
 def _exit_distance(directions, tangent, offset, radius):

@@ -26,6 +26,7 @@ from numba import njit, prange
 from usdhair.embree.binding import BASIS_CODES, BASIS_LINEAR, flat_control_points
 from usdhair.embree.trace import KIND_MESH, eval_segment
 from usdhair.integrators import photons
+from usdhair.integrators.path import SERIAL_ROWS
 from usdhair.rendering import lights as lights_mod
 from usdhair.shading.frame import longitudinal_cos
 from usdhair.shading.models import MODELS
@@ -105,16 +106,28 @@ def _area_kernel(vertices, segment_index, basis, grid, dims, area):
                 area[v] += 2.0 * max(r, 0.0) * np.sqrt(dx * dx + dy * dy + dz * dz) / m
 
 
-@njit(cache=True, fastmath=False, parallel=True)
-def _voxels_kernel(points, grid, dims, out):
-    for k in prange(points.shape[0]):
-        out[k] = voxel_of(points[k, 0], points[k, 1], points[k, 2], grid, dims, 0.0, 0.0, 0.0)
+@njit(cache=True, fastmath=False)
+def _record_row(j, rows, wr, tangent, position, flux, grid, dims, voxel, out_wr, out_flux):
+    """Record j of an event, from vertex ``rows[j]``: its voxel, arriving direction and
+    flux / max(cos θp, MIN_COS)."""
+    k = rows[j]
+    voxel[j] = voxel_of(position[k, 0], position[k, 1], position[k, 2], grid, dims, 0.0, 0.0, 0.0)
+    cos = max(longitudinal_cos(wr[k], tangent[k]), MIN_COS)
+    for c in range(3):
+        out_wr[j, c] = wr[k, c]
+        out_flux[j, c] = flux[k, c] / cos
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _cos_floor_kernel(w, tangent, floor, out):
-    for k in prange(w.shape[0]):
-        out[k] = max(longitudinal_cos(w[k], tangent[k]), floor)
+def _records_kernel(rows, wr, tangent, position, flux, grid, dims, voxel, out_wr, out_flux):
+    for j in prange(rows.shape[0]):
+        _record_row(j, rows, wr, tangent, position, flux, grid, dims, voxel, out_wr, out_flux)
+
+
+@njit(cache=True, fastmath=False)
+def _records_kernel_serial(rows, wr, tangent, position, flux, grid, dims, voxel, out_wr, out_flux):
+    for j in range(rows.shape[0]):
+        _record_row(j, rows, wr, tangent, position, flux, grid, dims, voxel, out_wr, out_flux)
 
 
 def _axes(toward):
@@ -192,12 +205,13 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
             return
         grid, dims, _ = grids[pv.light]
         v = pv.vertices
-        cos = np.empty(len(rows))
-        _cos_floor_kernel(v.wr[rows], v.tangent[rows], MIN_COS, cos)
-        voxel = np.empty(len(rows), np.int32)
-        _voxels_kernel(v.position[rows], grid, dims, voxel)
-        direct = np.full(len(rows), pv.events == 0)
-        chunks.append((voxel, v.wr[rows], pv.flux[rows] / cos[:, None], pv.backward[rows], direct))
+        n = len(rows)
+        voxel = np.empty(n, np.int32)
+        wr = np.empty((n, 3))
+        weighted = np.empty((n, 3))
+        kernel = _records_kernel if n > SERIAL_ROWS else _records_kernel_serial
+        kernel(rows, v.wr, v.tangent, v.position, pv.flux, grid, dims, voxel, wr, weighted)
+        chunks.append((voxel, wr, weighted, pv.backward[rows], np.full(n, pv.events == 0)))
 
     # One light at a time (its walk does not depend on the others'), each assembled before
     # the next is walked: only one light's unsorted records are held at once.

@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit, prange
 
 from usdhair.embree import trace
-from usdhair.integrators.path import trace_leaving, vertices_from_hits
+from usdhair.integrators.path import SERIAL_ROWS, trace_leaving, vertices_from_hits
 from usdhair.integrators.sampling import cosine_hemisphere, pass_key, uniform, uniforms
 from usdhair.rendering import lights as lights_mod
 from usdhair.shading.frame import longitudinal_cos
@@ -165,7 +165,24 @@ def _emit_one(light, key, first, centre, radius, origins, directions, flux, k, w
         flux[k, c] = value if (value >= 0.0 and value < math.inf) else 0.0
 
 
+@njit(cache=True, fastmath=False)
+def _compact_emitted(origins, directions, flux, origins32, directions32):
+    """Move the photons with flux to the front (in order), their rays as the float32 Embree
+    traces; returns how many there are."""
+    n = 0
+    for k in range(flux.shape[0]):
+        if flux[k, 0] > 0.0 or flux[k, 1] > 0.0 or flux[k, 2] > 0.0:
+            for c in range(3):
+                origins32[n, c] = origins[k, c]
+                directions32[n, c] = directions[k, c]
+                flux[n, c] = flux[k, c]
+            n += 1
+    return n
+
+
 def emit(table, index, key, count, centre, radius):
+    """The photons of light ``index`` that carry flux: origins and directions (float32,
+    what the walk traces) and flux (float64)."""
     origins = np.zeros((count, 3))
     directions = np.zeros((count, 3))
     flux = np.zeros((count, 3))
@@ -179,20 +196,37 @@ def emit(table, index, key, count, centre, radius):
         directions,
         flux,
     )
-    live = np.nonzero(np.any(flux > 0.0, axis=1))[0]
-    return origins[live], directions[live], flux[live]
+    origins32 = np.empty((count, 3), np.float32)
+    directions32 = np.empty((count, 3), np.float32)
+    n = _compact_emitted(origins, directions, flux, origins32, directions32)
+    return origins32[:n], directions32[:n], flux[:n]
 
 
-@njit(cache=True, fastmath=False, parallel=True)
-def _mesh_scatter_kernel(normal, arrive, u, out_dir):
-    """Cosine-sampled reflection on the side the photon came from (weight = albedo)."""
-    for k in prange(normal.shape[0]):
-        n = np.empty(3)
+@njit(cache=True, fastmath=False)
+def _mesh_scatter_rows(first, last, normal, arrive, u, out_dir):
+    """Cosine-sampled reflection of rows first .. last - 1 on the side the photon came from
+    (weight = albedo)."""
+    n = np.empty(3)  # work space once per batch of rows, not once a row
+    for k in range(first, last):
         side = normal[k, 0] * arrive[k, 0] + normal[k, 1] * arrive[k, 1] + normal[k, 2] * arrive[k, 2]
         sign = 1.0 if side >= 0.0 else -1.0
         for c in range(3):
             n[c] = sign * normal[k, c]
         cosine_hemisphere(n, u[k, 0], u[k, 1], out_dir[k])
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _mesh_scatter_kernel(normal, arrive, u, out_dir):
+    n = normal.shape[0]
+    for chunk in prange((n + EMIT_CHUNK - 1) // EMIT_CHUNK):
+        _mesh_scatter_rows(chunk * EMIT_CHUNK, min(n, (chunk + 1) * EMIT_CHUNK), normal, arrive, u, out_dir)
+
+
+def _mesh_scatter(normal, arrive, u, out_dir):
+    if len(normal) > SERIAL_ROWS:
+        _mesh_scatter_kernel(normal, arrive, u, out_dir)
+    else:
+        _mesh_scatter_rows(0, len(normal), normal, arrive, u, out_dir)
 
 
 def cosine_directions(normal, u, out):
@@ -205,12 +239,6 @@ def cosine_directions(normal, u, out):
 def _cosine_kernel(normal, u, out):
     for k in prange(normal.shape[0]):
         cosine_hemisphere(normal[k], u[k, 0], u[k, 1], out[k])
-
-
-@njit(cache=True, fastmath=False, parallel=True)
-def _cos_kernel(w, tangent, out):
-    for k in prange(w.shape[0]):
-        out[k] = longitudinal_cos(w[k], tangent[k])
 
 
 def unoccluded(prepared, points, radius, own, directions, dist):
@@ -250,26 +278,16 @@ def trace_photons(
             prepared.lights, li, pass_key(seed, sample_index, base), int(count), centre, radius
         )
         ids = np.arange(len(origins), dtype=np.int64)
-        emitted = flux.copy()  # what Russian roulette compares each photon's flux with
+        emitted = flux  # what Russian roulette compares each photon's flux with (never written)
         backward = np.zeros(len(origins), np.bool_)
-        hits = trace.trace_primary(
-            prepared.embree, origins.astype(np.float32), directions.astype(np.float32), 0.0, np.inf
-        )
+        hits = trace.trace_primary(prepared.embree, origins, directions, 0.0, np.inf)
         events = 0
         while True:
             hit = np.nonzero(hits.kind != trace.KIND_MISS)[0]
             if len(hit) == 0:
                 break
-            v = vertices_from_hits(
-                hits,
-                hit,
-                directions.astype(np.float32),
-                ids[hit],
-                flux[hit],
-                backward[hit],
-                backward[hit],
-                flat,
-            )
+            back = backward[hit]
+            v = vertices_from_hits(hits, hit, directions, ids[hit], flux[hit], back, back, flat)
             model = np.full(len(hit), -1, np.int64)
             hair = v.kind == trace.KIND_HAIR
             model[hair] = shading.curve_model[v.item[hair]]
@@ -279,25 +297,124 @@ def trace_photons(
                 break
             u = uniforms(pass_key(seed, sample_index, base + events), v.pixel, DIM_SCATTER, 5)
             new_dir, weight, back_event = _scatter(prepared, v, model, u)
-            flux_v = v.throughput * weight
-            backward_v = v.backward | back_event
-            if events >= RR_START:
-                q = np.minimum((flux_v / np.maximum(emitted[hit], 1e-300)).max(axis=1), 1.0)
-                survive = u[:, DIM_RR - DIM_SCATTER] < q
-                flux_v = np.where(survive[:, None], flux_v / np.where(q > 0, q, 1.0)[:, None], 0.0)
-            alive = np.nonzero(np.any(flux_v > 0.0, axis=1))[0]
-            if len(alive) == 0:
-                break
-            va = v.take(alive)
-            own = np.where(va.kind == trace.KIND_HAIR, va.item, -1).astype(np.int32)
-            directions = new_dir[alive]
-            hits = trace_leaving(
-                prepared.embree, va.origin, directions, own, va.radius, va.tangent, va.offset
+            # Russian roulette and the survivors' next rays, in one pass over the vertices.
+            n = len(hit)
+            nxt = _Next(
+                np.empty((n, 3)),
+                np.empty(n, np.bool_),
+                np.empty((n, 3)),
+                np.empty(n, np.int64),
+                np.empty((n, 3), np.float32),
+                np.empty((n, 3)),
+                np.empty(n),
+                np.empty((n, 3)),
+                np.empty((n, 3)),
+                np.empty(n, np.int32),
             )
-            ids = va.pixel
-            emitted = emitted[hit][alive]
-            flux = flux_v[alive]
-            backward = backward_v[alive]
+            alive = _survivors(
+                v.throughput,
+                weight,
+                v.backward,
+                back_event,
+                emitted[hit],
+                u[:, DIM_RR - DIM_SCATTER],
+                events >= RR_START,
+                v.pixel,
+                new_dir,
+                v.origin,
+                v.radius,
+                v.tangent,
+                v.offset,
+                v.kind,
+                v.item,
+                *nxt,
+            )
+            if alive == 0:
+                break
+            nxt = _Next(*(a[:alive] for a in nxt))
+            directions = nxt.directions
+            hits = trace_leaving(
+                prepared.embree, nxt.origin, directions, nxt.own, nxt.radius, nxt.tangent, nxt.offset
+            )
+            ids, emitted, flux, backward = nxt.ids, nxt.emitted, nxt.flux, nxt.backward
+
+
+class _Next(NamedTuple):
+    """The photons that go on after an event, their state and next rays (``_survivors``)."""
+
+    flux: np.ndarray  # (K, 3) float64
+    backward: np.ndarray  # (K,) bool
+    emitted: np.ndarray  # (K, 3) float64
+    ids: np.ndarray  # (K,) int64
+    directions: np.ndarray  # (K, 3) float32
+    origin: np.ndarray  # (K, 3) float64
+    radius: np.ndarray  # (K,) float64
+    tangent: np.ndarray  # (K, 3) float64
+    offset: np.ndarray  # (K, 3) float64
+    own: np.ndarray  # (K,) int32: the fiber the ray leaves, -1 for a mesh
+
+
+@njit(cache=True, fastmath=False)
+def _survivors(
+    throughput,
+    weight,
+    backward,
+    back_event,
+    emitted,
+    u_rr,
+    roulette,
+    ids,
+    new_dir,
+    origin,
+    radius,
+    tangent,
+    offset,
+    kind,
+    item,
+    out_flux,
+    out_backward,
+    out_emitted,
+    out_ids,
+    out_directions,
+    out_origin,
+    out_radius,
+    out_tangent,
+    out_offset,
+    out_own,
+):
+    """Flux after the event (``roulette``: Russian roulette, survival q = max_rgb of the
+    flux over the emitted flux, ≤ 1, the survivors divided by q); the photons left with
+    flux are written, in order, to the front of the ``out_`` arrays (their count returned)."""
+    n = 0
+    f = np.empty(3)  # one work vector for the whole batch
+    for k in range(throughput.shape[0]):
+        for c in range(3):
+            f[c] = throughput[k, c] * weight[k, c]
+        if roulette:
+            q = max(
+                f[0] / max(emitted[k, 0], 1e-300),
+                f[1] / max(emitted[k, 1], 1e-300),
+                f[2] / max(emitted[k, 2], 1e-300),
+            )
+            q = min(q, 1.0)
+            survive = u_rr[k] < q
+            for c in range(3):
+                f[c] = f[c] / (q if q > 0 else 1.0) if survive else 0.0
+        if not (f[0] > 0.0 or f[1] > 0.0 or f[2] > 0.0):
+            continue
+        for c in range(3):
+            out_flux[n, c] = f[c]
+            out_emitted[n, c] = emitted[k, c]
+            out_directions[n, c] = new_dir[k, c]
+            out_origin[n, c] = origin[k, c]
+            out_tangent[n, c] = tangent[k, c]
+            out_offset[n, c] = offset[k, c]
+        out_backward[n] = backward[k] or back_event[k]
+        out_ids[n] = ids[k]
+        out_radius[n] = radius[k]
+        out_own[n] = item[k] if kind[k] == trace.KIND_HAIR else -1
+        n += 1
+    return n
 
 
 def _scatter(prepared, v, model, u):
@@ -315,28 +432,47 @@ def _scatter(prepared, v, model, u):
         if len(rows) == 0:
             continue
         data = shading.data[index]
-        d, sampled, pdf, bwd = m.path.sample(
-            data, v.item[rows], arrive[rows], v.tangent[rows], v.h[rows], u[rows, :4]
-        )
-        ok = (pdf > 0.0) & np.isfinite(pdf)
+        # Every vertex of one model (the usual case): its arrays as they are, no gathers.
+        every = len(rows) == n
+        item, wr, tangent, h = (x if every else x[rows] for x in (v.item, arrive, v.tangent, v.h))
+        d, sampled, pdf, bwd = m.path.sample(data, item, wr, tangent, h, u[rows, :4])
         if m.path.light_side_normalized:
             # Normalized on the light side: the arriving direction, not the drawn one.
-            f = m.path.scatter(data, v.item[rows], arrive[rows], d, v.tangent[rows], v.h[rows])
-            cos = np.empty(len(rows))
-            _cos_kernel(d, v.tangent[rows], cos)
-            w = np.where(ok[:, None], f * cos[:, None] / np.where(ok, pdf, 1.0)[:, None], 0.0)
+            f = m.path.scatter(data, item, wr, d, tangent, h)
+            _light_side_weight(f, d, tangent, pdf, rows, weight)
         else:
             # The sampler's f(drawn, arriving) cos / pdf, h on the arriving ray as measured
             # (f with the two swapped is another function for an asymmetric fiber: Chiang's).
-            w = np.where(ok[:, None], sampled, 0.0)
-        weight[rows] = np.where(np.isfinite(w) & (w >= 0.0), w, 0.0)
+            _sampled_weight(sampled, pdf, rows, weight)
         new_dir[rows] = d
         back_event[rows] = bwd
     mesh = np.nonzero(v.kind == trace.KIND_MESH)[0]
     if len(mesh):
         d = np.empty((len(mesh), 3))
-        _mesh_scatter_kernel(v.normal[mesh], arrive[mesh], u[mesh, :2], d)
+        _mesh_scatter(v.normal[mesh], arrive[mesh], u[mesh, :2], d)
         new_dir[mesh] = d
         weight[mesh] = prepared.triangle_color[v.item[mesh]]
         back_event[mesh] = True
     return new_dir, weight, back_event
+
+
+@njit(cache=True, fastmath=False)
+def _light_side_weight(f, d, tangent, pdf, rows, weight):
+    """weight[rows[j]] = f cos θ_d / pdf of sample j (0 without a density or where not
+    finite and ≥ 0)."""
+    for j in range(rows.shape[0]):
+        ok = pdf[j] > 0.0 and pdf[j] < math.inf
+        cos = longitudinal_cos(d[j], tangent[j])
+        for c in range(3):
+            w = f[j, c] * cos / pdf[j] if ok else 0.0
+            weight[rows[j], c] = w if (w >= 0.0 and w < math.inf) else 0.0
+
+
+@njit(cache=True, fastmath=False)
+def _sampled_weight(sampled, pdf, rows, weight):
+    """weight[rows[j]] = the sampler's own weight of sample j (0 as in ``_light_side_weight``)."""
+    for j in range(rows.shape[0]):
+        ok = pdf[j] > 0.0 and pdf[j] < math.inf
+        for c in range(3):
+            w = sampled[j, c] if ok else 0.0
+            weight[rows[j], c] = w if (w >= 0.0 and w < math.inf) else 0.0

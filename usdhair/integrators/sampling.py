@@ -35,13 +35,34 @@ def uniform(key, pixel, dim):
     return unit_float(h)
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+SERIAL_UNIFORMS = 4096  # pixels drawn on one thread: a parallel launch would cost more
+
+
 def uniforms(key, pixels, first_dim, n_dims):
     """(K, n_dims) uniform numbers in [0, 1): dimension ``first_dim + j`` of each pixel."""
+    kernel = _uniforms_kernel if len(pixels) > SERIAL_UNIFORMS else _uniforms_serial
+    return kernel(key, pixels, first_dim, n_dims)
+
+
+@njit(cache=True, fastmath=False)
+def _uniform_row(key, pixels, first_dim, out, k):
+    for j in range(out.shape[1]):
+        out[k, j] = uniform(key, pixels[k], first_dim + j)
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _uniforms_kernel(key, pixels, first_dim, n_dims):
     out = np.empty((pixels.shape[0], n_dims))
     for k in prange(pixels.shape[0]):
-        for j in range(n_dims):
-            out[k, j] = uniform(key, pixels[k], first_dim + j)
+        _uniform_row(key, pixels, first_dim, out, k)
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def _uniforms_serial(key, pixels, first_dim, n_dims):
+    out = np.empty((pixels.shape[0], n_dims))
+    for k in range(pixels.shape[0]):
+        _uniform_row(key, pixels, first_dim, out, k)
     return out
 
 

@@ -336,6 +336,20 @@ def artist_sample(wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, w
     """Draw ωi for the normalized set; writes ωi and the weight f′s_norm cos θi / pdf.
 
     Returns (pdf per solid angle, θi, θr, φ); pdf 0 (weight 0) when nothing scatters."""
+    prob = np.empty(N_COMPONENTS)
+    mass = np.empty(N_COMPONENTS)
+    f = np.empty(3)
+    return artist_sample_into(
+        wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, wi_out, weight_out, prob, mass, f
+    )
+
+
+@njit(cache=True, fastmath=False)
+def artist_sample_into(
+    wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, wi_out, weight_out, prob, mass, f
+):
+    """``artist_sample`` with its work space passed in (``prob``, ``mass``: (N_COMPONENTS,),
+    ``f``: (3,)), so a batch allocates it once per chunk of points, not once a point."""
     for c in range(3):
         weight_out[c] = 0.0
         wi_out[c] = -float(wr[c])
@@ -343,8 +357,6 @@ def artist_sample(wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, w
     if not ok:
         return 0.0, 0.0, 0.0, 0.0
     _, theta_r, _ = fiber_angles(wr, wr, tangent)
-    prob = np.empty(N_COMPONENTS)
-    mass = np.empty(N_COMPONENTS)
     if not artist_lobe_table(p, shift, theta_r, rho_table, set_index, prob, mass):
         return 0.0, 0.0, theta_r, 0.0
     # 1. the lobe
@@ -380,7 +392,6 @@ def artist_sample(wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, w
         wi_out[c] = st * uu[c] + ct * (cp * aa[c] - sp * bb[c])
     if not density > 0.0:
         return 0.0, theta_i, theta_r, phi
-    f = np.empty(3)
     artist_norm_eval(theta_i, theta_r, phi, p, shift, rho_table, set_index, f)
     for c in range(3):
         weight_out[c] = f[c] * ct * ct / density  # f cos θi / (density / cos θi)
@@ -454,32 +465,52 @@ def lobes_kernel(single, curve, wi, wr, tangent, seed):
     return out
 
 
-@njit(cache=True, fastmath=False, parallel=True)
-def norm_eval_kernel(set_rows, rho_table, curve_set, curve, wi, wr, tangent, seed):
-    """f′s_norm (K, 3) of each point's set (``curve_set[curve]``, a row of ``set_rows``)."""
-    out = np.empty((wi.shape[0], 3))
-    for k in prange(wi.shape[0]):
+# Points per parallel task of the batch sampler and evaluator; a batch of one task runs on
+# the calling thread (a parallel launch would cost more than it).
+SAMPLE_CHUNK = 256
+
+
+@njit(cache=True, fastmath=False)
+def _norm_eval_rows(first, last, set_rows, rho_table, curve_set, curve, wi, wr, tangent, seed, out):
+    for k in range(first, last):
         s = curve_set[curve[k]]
         p = set_rows[s]
         theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
         artist_norm_eval(
             theta_i, theta_r, phi, p, glint_shift(curve[k], seed, p[L.G_VARIATION]), rho_table, s, out[k]
         )
-    return out
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def norm_sample_kernel(set_rows, rho_table, curve_set, curve, wr, tangent, u, seed):
-    """``artist_sample`` per point: (wi, weight, pdf, backward)."""
-    k_count = wr.shape[0]
-    wi = np.empty((k_count, 3))
-    weight = np.empty((k_count, 3))
-    density = np.empty(k_count)
-    backward = np.empty(k_count, np.bool_)
-    for k in prange(k_count):
+def _norm_eval_parallel(set_rows, rho_table, curve_set, curve, wi, wr, tangent, seed, out):
+    n = wi.shape[0]
+    for chunk in prange((n + SAMPLE_CHUNK - 1) // SAMPLE_CHUNK):
+        first, last = chunk * SAMPLE_CHUNK, min(n, (chunk + 1) * SAMPLE_CHUNK)
+        _norm_eval_rows(first, last, set_rows, rho_table, curve_set, curve, wi, wr, tangent, seed, out)
+
+
+def norm_eval_kernel(set_rows, rho_table, curve_set, curve, wi, wr, tangent, seed):
+    """f′s_norm (K, 3) of each point's set (``curve_set[curve]``, a row of ``set_rows``)."""
+    out = np.empty((wi.shape[0], 3))
+    args = (set_rows, rho_table, curve_set, curve, wi, wr, tangent, seed, out)
+    if wi.shape[0] > SAMPLE_CHUNK:
+        _norm_eval_parallel(*args)
+    else:
+        _norm_eval_rows(0, wi.shape[0], *args)
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def _norm_sample_rows(
+    first, last, set_rows, rho_table, curve_set, curve, wr, tangent, u, seed, wi, weight, density, backward
+):
+    prob = np.empty(N_COMPONENTS)  # work space once per batch of points, not once a point
+    mass = np.empty(N_COMPONENTS)
+    f = np.empty(3)
+    for k in range(first, last):
         s = curve_set[curve[k]]
         p = set_rows[s]
-        d, _, _, phi = artist_sample(
+        d, _, _, phi = artist_sample_into(
             wr[k],
             tangent[k],
             p,
@@ -492,9 +523,51 @@ def norm_sample_kernel(set_rows, rho_table, curve_set, curve, wr, tangent, u, se
             u[k, 3],
             wi[k],
             weight[k],
+            prob,
+            mass,
+            f,
         )
         backward[k] = abs(phi) < HALF_PI
         density[k] = d
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _norm_sample_parallel(
+    set_rows, rho_table, curve_set, curve, wr, tangent, u, seed, wi, weight, density, backward
+):
+    n = wr.shape[0]
+    for chunk in prange((n + SAMPLE_CHUNK - 1) // SAMPLE_CHUNK):
+        first, last = chunk * SAMPLE_CHUNK, min(n, (chunk + 1) * SAMPLE_CHUNK)
+        _norm_sample_rows(
+            first,
+            last,
+            set_rows,
+            rho_table,
+            curve_set,
+            curve,
+            wr,
+            tangent,
+            u,
+            seed,
+            wi,
+            weight,
+            density,
+            backward,
+        )
+
+
+def norm_sample_kernel(set_rows, rho_table, curve_set, curve, wr, tangent, u, seed):
+    """``artist_sample`` per point: (wi, weight, pdf, backward)."""
+    k_count = wr.shape[0]
+    wi = np.empty((k_count, 3))
+    weight = np.empty((k_count, 3))
+    density = np.empty(k_count)
+    backward = np.empty(k_count, np.bool_)
+    args = (set_rows, rho_table, curve_set, curve, wr, tangent, u, seed, wi, weight, density, backward)
+    if k_count > SAMPLE_CHUNK:
+        _norm_sample_parallel(*args)
+    else:
+        _norm_sample_rows(0, k_count, *args)
     return wi, weight, density, backward
 
 
