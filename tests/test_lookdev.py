@@ -362,9 +362,9 @@ def test_a_change_shows_a_coarse_image_first(sheet_file):
 
 
 def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkeypatch):
-    """A kind of change whose first full-size sample last came within FAST_FULL_SECONDS
-    shows that sample first (coarse images would only delay it); the first change of a
-    kind, or one that was slow, starts coarse."""
+    """A kind of change whose first full-size sample has always come within
+    FAST_FULL_SECONDS shows that sample first (coarse images would only delay it); the
+    first change of a kind, or a kind that was once slow, starts coarse."""
     from usdhair.lookdev import live
     from usdhair.usd.scene import open_stage
 
@@ -386,6 +386,9 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
         assert first_frames(21.0) == [1]  # the last one's full sample was fast
         monkeypatch.setattr(live, "FAST_FULL_SECONDS", 0.0)  # ... and now counts as slow
         assert first_frames(22.0) == [4, 2, 1]
+        view._full_seconds[view._kinds] = 7200.0  # a slow change of the kind, remembered
+        monkeypatch.setattr(live, "FAST_FULL_SECONDS", 3600.0)
+        assert first_frames(23.0) == [4, 2, 1]
     finally:
         view.close()
 

@@ -38,8 +38,8 @@ from usdhair.lookdev.staging import CAMERA, Staging
 
 BATCHES = (1, 1, 2, 4)  # the last size repeats
 COARSE_PIXELS = 128  # the first coarse image is at least this many pixels across
-# A change whose kind of work last gave its first full-size sample within this time
-# skips the coarse images: they would only delay that sample (issue 12's first-image
+# A change whose kind of work has always given its first full-size sample within this
+# time skips the coarse images: they would only delay that sample (issue 12's first-image
 # target for a shading edit).
 FAST_FULL_SECONDS = 0.25
 _SEED_STRIDE = 1_000_003  # batch k renders with seed + k * stride: distinct samples
@@ -208,8 +208,8 @@ class LiveView:
             time.sleep(0)  # let a waiting change take the lock
 
     def _plan_coarse(self):
-        """Before a change's first image: skip the coarse images when this kind of work
-        last gave its first full-size sample within ``FAST_FULL_SECONDS``."""
+        """Before a change's first image: skip the coarse images when every change of this
+        kind of work so far gave its first full-size sample within ``FAST_FULL_SECONDS``."""
         self._kinds = self.session.pending()
         if self._full_seconds.get(self._kinds, math.inf) <= FAST_FULL_SECONDS:
             self._coarse_done = len(self.coarse)
@@ -242,7 +242,10 @@ class LiveView:
         started = time.perf_counter()
         images = self.session.render()
         if self._batch == 0 and batch == 1:
-            self._full_seconds[self._kinds] = time.perf_counter() - started
+            # The slowest so far: one kind (``lights``) covers cheap edits (intensity) and
+            # dear ones (a moved light walks its shadows again).
+            seconds = time.perf_counter() - started
+            self._full_seconds[self._kinds] = max(seconds, self._full_seconds.get(self._kinds, 0.0))
         weighted = {
             name: image.astype(np.float64) * batch for name, image in images.items() if name != "depth"
         }
