@@ -389,6 +389,13 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
         view._full_seconds[view._kinds] = 7200.0  # a slow change of the kind, remembered
         monkeypatch.setattr(live, "FAST_FULL_SECONDS", 3600.0)
         assert first_frames(23.0) == [4, 2, 1]
+        # A light edit keeps them however fast the last one was: the next may walk shadows.
+        for _ in range(2):
+            frames.clear()
+            view.change(view.staging.orbit, 10.0, 0.0)
+            generation = view.generation
+            view.wait_for(generation=generation)
+            assert [f.coarse for f in frames if f.generation == generation] == [4, 2, 1]
     finally:
         view.close()
 

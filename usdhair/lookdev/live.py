@@ -35,6 +35,7 @@ from usdhair.errors import UsdHairError
 from usdhair.lookdev import frames
 from usdhair.lookdev.look_layer import LookLayer
 from usdhair.lookdev.staging import CAMERA, Staging
+from usdhair.rendering import changes
 
 BATCHES = (1, 1, 2, 4)  # the last size repeats
 COARSE_PIXELS = 128  # the first coarse image is at least this many pixels across
@@ -208,10 +209,13 @@ class LiveView:
             time.sleep(0)  # let a waiting change take the lock
 
     def _plan_coarse(self):
-        """Before a change's first image: skip the coarse images when every change of this
-        kind of work so far gave its first full-size sample within ``FAST_FULL_SECONDS``."""
+        """Before a change's first image: skip the coarse images for a parameter edit when
+        every one so far gave its first full-size sample within ``FAST_FULL_SECONDS``."""
         self._kinds = self.session.pending()
-        if self._full_seconds.get(self._kinds, math.inf) <= FAST_FULL_SECONDS:
+        # Only a parameter edit re-shades every kept pass; a light or camera edit of the same
+        # kind may be cheap once (intensity) and walk every shadow the next (a moved light).
+        reshade_only = self._kinds == frozenset({changes.PARAMS})
+        if reshade_only and self._full_seconds.get(self._kinds, math.inf) <= FAST_FULL_SECONDS:
             self._coarse_done = len(self.coarse)
 
     def _render_coarse(self, c: int):
