@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import time
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -491,49 +492,6 @@ def _primary_rays(
         normal[r, 2] = nz
 
 
-@njit(cache=True, fastmath=False, nogil=True)
-def _primary_rays_all(
-    intersect,
-    scene,
-    table,
-    origins,
-    directions,
-    tnear,
-    tfar,
-    kind,
-    t_out,
-    item,
-    u_out,
-    h_out,
-    position,
-    tangent,
-    normal,
-    radius,
-    segment,
-):
-    _primary_rays(
-        0,
-        origins.shape[0],
-        intersect,
-        scene,
-        table,
-        origins,
-        directions,
-        tnear,
-        tfar,
-        kind,
-        t_out,
-        item,
-        u_out,
-        h_out,
-        position,
-        tangent,
-        normal,
-        radius,
-        segment,
-    )
-
-
 @njit(cache=True, fastmath=False, parallel=True, nogil=True)
 def _count_kernel(intersect, scene, origins, directions, tnear, tfar, hit):
     # Trace only (no hit evaluation): the cost of Embree alone, for benchmarks.
@@ -597,7 +555,7 @@ def trace_primary(scene, origins, directions, tnear=0.0, tfar=np.inf) -> Hits:
         segment=np.empty(n_rays, np.int32),
     )
     # A batch of one task runs on the calling thread: a parallel launch costs more than it.
-    kernel = _primary_kernel if n_rays > CHUNK_RAYS else _primary_rays_all
+    kernel = _primary_kernel if n_rays > CHUNK_RAYS else partial(_primary_rays, 0, n_rays)
     kernel(
         embree.function_address("rtcIntersect1"),
         scene.handle,
