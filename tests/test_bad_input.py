@@ -726,6 +726,36 @@ def test_ctrl_c_during_render_keeps_the_old_output(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["out.exr", "out.png", "s.usda"]
 
 
+def _a_compiler_that_turns_ctrl_c_into_an_error(*_args, **_kwargs):
+    """What numba's compiler did in CI: a Ctrl-C in the middle of a compile is swallowed there,
+    and the compile then fails with another error ("no compiled object yet")."""
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(1.0)  # the handler runs here
+    except KeyboardInterrupt:
+        pass
+    raise RuntimeError("no compiled object yet for <Library '_primary_kernel'>")
+
+
+@pytest.mark.parametrize("frames", [None, "1-2"])
+def test_ctrl_c_that_a_library_turns_into_another_error_is_still_an_interrupt(
+    tmp_path, outputs, monkeypatch, capsys, frames
+):
+    from usdhair.rendering.session import RenderSession
+
+    stage = write_stage(tmp_path, "s.usda", stage_text())
+    monkeypatch.setattr(RenderSession, "render", _a_compiler_that_turns_ctrl_c_into_an_error)
+    target = outputs / ("frame.####.exr" if frames else "good.exr")
+    extra = ["-f", frames] if frames else []
+    got, _, err = run(["render", stage, "-o", target, "--spp", 1, "-q", *extra], capsys)
+    assert got == 130 and "interrupted" in error_line(err), err
+    assert_untouched(outputs)
+    # The Ctrl-C belonged to that command: the next one's errors are its own again.
+    monkeypatch.setattr(RenderSession, "render", lambda *a, **k: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        cli.main(["render", str(stage), "-o", str(outputs / "good.exr"), "--spp", "1", "-q"])
+
+
 def test_a_failed_png_publish_rolls_the_exr_back(tmp_path, monkeypatch, capsys):
     # Review: the EXR used to stay replaced when the PNG rename failed after it.
     import usdhair.cli as cli

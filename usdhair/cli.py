@@ -384,10 +384,19 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("usdhair: interrupted; no image was written (existing outputs are untouched)", file=sys.stderr)
         return 130
+    except Exception:
+        from usdhair.pipeline.interrupts import CTRL_C
+
+        if not CTRL_C.caught:
+            raise
+        # A library turned the Ctrl-C into another error (see pipeline/interrupts.py).
+        print("usdhair: interrupted; no image was written (existing outputs are untouched)", file=sys.stderr)
+        return 130
     finally:
         from usdhair.pipeline.interrupts import CTRL_C
 
         CTRL_C.release()  # a library caller gets Python's own SIGINT handler back
+        CTRL_C.forget()
 
 
 if __name__ == "__main__":

@@ -264,9 +264,10 @@ def _run_local(args, stage, aovs, jobs, done, t0):
             try:
                 # Read the frame first (a bad stage is one error line, no progress), then
                 # start the progress from the first pass.
-                session.begin_frame(early)
-                progress(0, args.spp)
-                result = render_frame(session, args)
+                with CTRL_C.errors_are_interrupts():
+                    session.begin_frame(early)
+                    progress(0, args.spp)
+                    result = render_frame(session, args)
             except ValueError as error:  # e.g. a checkpoint made with other options
                 raise UsageError(str(error)) from error
             except SceneError as error:

@@ -7,11 +7,14 @@ stage opens, after the sync, after every pass). It is disarmed before publishing
 guard takes over (rendering/publish.py). Where the interrupt lands in a callback that
 cannot raise (numba's compiler calls back into Python through ctypes), Python would print it
 as an ignored exception with a traceback; while armed, those ignored KeyboardInterrupts are
-dropped silently, since :meth:`CtrlC.check` raises them again.
+dropped silently, since :meth:`CtrlC.check` raises them again. Where a library turns the
+interrupt into another error (numba's compiler, stopped mid-compile, fails later with "no
+compiled object yet"), :meth:`CtrlC.errors_are_interrupts` makes that error the Ctrl-C again.
 """
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 
@@ -46,12 +49,26 @@ class CtrlC:
         if self.caught:
             raise KeyboardInterrupt
 
+    @contextlib.contextmanager
+    def errors_are_interrupts(self):
+        """Inside, an exception raised after a caught Ctrl-C becomes a KeyboardInterrupt."""
+        try:
+            yield
+        except Exception as error:
+            if self.caught:
+                raise KeyboardInterrupt from error
+            raise
+
     def release(self):
         if self.previous is not None:
             signal.signal(signal.SIGINT, self.previous)
             self.previous = None
         if self.previous_hook is not None:
             sys.unraisablehook, self.previous_hook = self.previous_hook, None
+
+    def forget(self):
+        """The command is over: a Ctrl-C it caught says nothing about the next one."""
+        self.caught = False
 
     def disarm(self):
         self.release()
