@@ -32,6 +32,7 @@ import math
 import time
 
 import numpy as np
+from numba import njit
 
 from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.film import COMPONENTS
@@ -47,8 +48,21 @@ def _cos_theta(wi, tangent):
 
     The cross product keeps grazing light: √(1 − (ωi·u)²) in float32 rounds to 0 for a
     light within 1e-4 rad of the tangent."""
-    cross = np.cross(wi.astype(np.float64), tangent.astype(np.float64))
-    return np.minimum(np.linalg.norm(cross, axis=1), 1.0).astype(np.float32)
+    out = np.empty(len(wi), np.float32)
+    _cos_theta_kernel(wi, tangent, out)
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def _cos_theta_kernel(wi, tangent, out):
+    # In float64, as np.cross and np.linalg.norm of float64 copies computed it (numba's
+    # float() of a float32 stays float32: np.float64 widens).
+    for k in range(wi.shape[0]):
+        ax, ay, az = np.float64(wi[k, 0]), np.float64(wi[k, 1]), np.float64(wi[k, 2])
+        bx, by, bz = np.float64(tangent[k, 0]), np.float64(tangent[k, 1]), np.float64(tangent[k, 2])
+        cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        norm = math.sqrt(cx * cx + cy * cy + cz * cz)
+        out[k] = norm if not norm > 1.0 else 1.0  # a NaN stays NaN, as np.minimum keeps it
 
 
 class DirectIntegrator:
@@ -146,7 +160,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                 cache.count("lights_sampled")
             if kept is not None and not (np.array_equal(wi, kept.wi) and np.array_equal(dist, kept.dist)):
                 kept = None  # the light aims elsewhere: its shadows are walked again
-        live = np.any(weight > 0, axis=1)
+        live = (weight[:, 0] > 0) | (weight[:, 1] > 0) | (weight[:, 2] > 0)  # np.any(axis=1), cheaper
 
         def query(wi=wi, dist=dist, live=live):  # the rays, built only if a row is walked
             origin, tfar = _shadow_rays(pos, wi, dist, live, normal, hits.radius, n_hair)
@@ -551,7 +565,7 @@ def _shade_hair(
     scaled = weight * cos_i[:, None]
     shading = prepared.shading
     which = shading.curve_model[curve]
-    tf = np.exp(log_tf)
+    tf = None  # exp(log_tf), for models that do not read the shadow terms themselves
     for index, model in enumerate(MODELS):
         sel = np.nonzero(which == index)[0]
         if len(sel) == 0:
@@ -588,6 +602,7 @@ def _shade_hair(
         if drop_ms and photon_ms and model.name == "physical":
             w = w * direct_fraction[sel][:, None]  # the photons bring what crossed other hair
         elif not model.reads_shadow_terms:
+            tf = np.exp(log_tf) if tf is None else tf
             w = w * tf[sel]
         # --ms traced: light tracing brings the dual model's multiple scattering of this light.
         dropped = ("volumeDiffuse", "volumeTransmission") if drop_ms and model.name == "dual" else ()

@@ -66,9 +66,9 @@ class Film:
             _add_weighted(self._buffer, pixels, np.asarray(columns, np.int64), values, weight)
 
     def add_coverage(self, pixels: np.ndarray, depth: np.ndarray) -> None:
+        """One hit more in each pixel (K,), and its depth kept where it is the nearest."""
         if len(pixels):
-            self.coverage[pixels] += 1.0
-            np.minimum.at(self.depth, pixels, depth)
+            _add_coverage(self.coverage, self.depth, pixels, depth)
 
     def end_pass(self) -> None:
         self.samples += 1
@@ -103,6 +103,17 @@ def _add_weighted(buffer, pixels, columns, values, weight):
                 continue
             for c in range(3):
                 buffer[p, col, c] += values[k, j, c] * weight[k, c]
+
+
+@njit(cache=True, fastmath=False)
+def _add_coverage(coverage, nearest, pixels, depth):
+    # np.minimum's rule (a NaN depth wins, a NaN kept stays), without np.minimum.at's cost.
+    for k in range(pixels.shape[0]):
+        p = pixels[k]
+        coverage[p] += 1.0
+        d = float(depth[k])
+        if d < nearest[p] or d != d:
+            nearest[p] = d
 
 
 @njit(cache=True, fastmath=False)
