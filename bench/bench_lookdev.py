@@ -5,7 +5,8 @@ the same ``LiveView`` the web app uses (so through ``RenderSession``'s public AP
         [--strands 20000] [--skip-groom] [--stage examples/straight.usda ...]
 
 For each stage: the first render, then per kind of edit (single-scattering parameter,
-multiple-scattering parameter, light intensity, light rig, camera orbit) the wall time
+multiple-scattering parameter, light intensity, light rig, camera orbit, and a
+single-scattering parameter of the look unlinked) the wall time
 from the change to the first image (``first_image``: the coarse one, one sample per 2x2
 pixels, marked c), to the first full-size 1-spp image (``first``), to the first image
 whose multiple scattering is the photon map's (``first_exact``: the first may be the
@@ -35,6 +36,8 @@ EDITS = (
     ("single-scattering", "hair:specular:roughness", (12.0, 7.0)),
     ("multiple-scattering", "hair:multipleScattering:forwardDensity", (0.5, 0.7)),
 )
+LINKED = "hair:multipleScattering:linked"
+UNLINKED_EDIT = (("hair:specular:roughness", 9.0), ("hair:specular:roughness", 12.0))
 
 
 def measure(view, apply, *args, full_sync=False):
@@ -84,6 +87,12 @@ def measure(view, apply, *args, full_sync=False):
         },
         "work": {kind: n - syncs[kind] for kind, n in after.items() if n != syncs[kind]},
     }
+
+
+def _settled(view, apply, *args):
+    """An edit that is set-up, not measured: made, then waited for until converged."""
+    view.change(apply, *args)
+    view.wait_for(generation=view.generation, timeout=1800)
 
 
 def _scale_a_light(view, factor):
@@ -172,7 +181,14 @@ def bench_stage(path, width, spp, repeat, ms=None, full_sync=False):
                 rows.append(
                     ("camera orbit", measure(view, view.staging.orbit, 20.0, 0.0, full_sync=full_sync))
                 )
-                for kind, row in rows[-5:]:  # progress, for long runs
+                # The look unlinked (not timed): a single-scattering edit then leaves the
+                # multiple-scattering set, its tables and the shadows as they were.
+                _settled(view, view.look.set, prim, LINKED, False)
+                rows.append(
+                    ("single-scattering, unlinked", measure(view, view.look.set, prim, *UNLINKED_EDIT[r % 2]))
+                )
+                _settled(view, view.look.set, prim, LINKED, True)
+                for kind, row in rows[-6:]:  # progress, for long runs
                     print(
                         f"# {os.path.basename(path)} {kind}: {json.dumps(row)}", file=sys.stderr, flush=True
                     )
@@ -230,13 +246,13 @@ def main(argv=None) -> int:
             results.append(result)
             print(json.dumps(result), flush=True)
     print(
-        "\nstage                       edit                  image (s)        first (s)        exact (s)        "
+        "\nstage                       edit                         image (s)        first (s)        exact (s)        "
         "full (s)         full CPU (s)     work"
     )
     for result in results:
         name = f"{result['stage']} ({result['curves']} curves)"
         fr = result["first_render"]
-        print(f"{name:27s} first render          {fr['first']:<16} {fr['full']:<16}")
+        print(f"{name:27s} first render                 {fr['first']:<16} {fr['full']:<16}")
         for kind, rows in result["edits"].items():
             image = " / ".join(f"{r['first_image']:.2f}{'c' if r['coarse'] else ''}" for r in rows)
             first = " / ".join(f"{r['first']:.2f}{'p' if r['first_preview'] else ''}" for r in rows)
@@ -244,7 +260,7 @@ def main(argv=None) -> int:
             full = " / ".join(f"{r['full']:.2f}" for r in rows)
             cpu = " / ".join(f"{r['full_cpu']:.2f}" for r in rows)
             syncs = " / ".join(",".join(sorted(r["work"])) for r in rows)
-            print(f"{'':27s} {kind:21s} {image:16s} {first:16s} {exact:16s} {full:16s} {cpu:16s} {syncs}")
+            print(f"{'':27s} {kind:28s} {image:16s} {first:16s} {exact:16s} {full:16s} {cpu:16s} {syncs}")
         print(f"{'':27s} re-shade cache: {json.dumps(result.get('reshade_memory'))}")
     return 0
 

@@ -12,7 +12,13 @@ import pytest
 from conftest import build_sheet_stage
 
 from usdhair.rendering.options import RenderOptions
-from usdhair.rendering.reshade import CROSSING_BYTES, HIT_ROW_BYTES, LIGHT_ROW_BYTES, RECORD_BYTES
+from usdhair.rendering.reshade import (
+    CROSSING_BYTES,
+    HIT_ROW_BYTES,
+    LIGHT_ROW_BYTES,
+    RECORD_BYTES,
+    VOLUME_ROW_BYTES,
+)
 from usdhair.rendering.session import RenderSession
 
 from pxr import Gf, UsdGeom, UsdLux
@@ -111,6 +117,16 @@ def test_a_shading_edit_reshades_the_kept_passes(edit, options):
             assert replayed == 0  # no row walked in full both before and after
         if walked == 0:
             assert stats["shadow_rays"] == 0
+        # Dual scattering's volume terms are kept where their inputs are (an unlinked
+        # single-set edit): only the direct lobes are shaded again. The photons bring them
+        # otherwise, and none are kept.
+        reused, shaded = stats["reshade"]["volume_reused"], stats["reshade"]["volume_shaded"]
+        if options["ms"] == "photons":
+            assert reused == 0
+        elif edit == "single set, unlinked":
+            assert reused > 0 and shaded == 0
+        else:
+            assert reused == 0
         _same(edited, _fresh(stage, **options))
         # Which edits keep the tables (what docs/rendering.md states).
         assert tables_kept == (edit in ("single set, unlinked", "multiple-scattering only"))
@@ -168,6 +184,28 @@ def test_a_light_intensity_edit_keeps_hits_and_shadows():
         _same(turned, _fresh(stage, **PHOTONS))
 
 
+def test_a_light_colour_edit_under_dual_keeps_the_volume_terms():
+    """The volume terms are shaded before the light's weight: a colour or intensity edit
+    keeps them with the shadows, and a look edit after it finds them still."""
+    stage = _stage(unlinked=True)
+    with _session(stage, DUAL) as session:
+        UsdLux.DistantLight(stage.GetPrimAtPath(KEY)).GetColorAttr().Set(Gf.Vec3f(1.0, 0.6, 0.3))
+        edited = session.render()
+        counts = edited.stats["reshade"]
+        assert counts["lights_sampled"] > 0 and counts["shadow_rows_traced"] == 0
+        assert counts["volume_reused"] > 0 and counts["volume_shaded"] == 0
+        _same(edited, _fresh(stage, **DUAL))
+        # A linked-set edit changes what multiple scattering reads: shaded in full again.
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:ms:transmission:roughness").Set(11.0)
+        again = session.render()
+        assert again.stats["reshade"]["volume_reused"] == 0 and again.stats["reshade"]["volume_shaded"] > 0
+        _same(again, _fresh(stage, **DUAL))
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:glints:color").Set(Gf.Vec3f(0.9, 0.2, 0.2))
+        third = session.render()
+        assert third.stats["reshade"]["volume_reused"] > 0 and third.stats["reshade"]["volume_shaded"] == 0
+        _same(third, _fresh(stage, **DUAL))
+
+
 def test_a_camera_edit_traces_again():
     stage = _stage()
     with _session(stage, DUAL) as session:
@@ -201,8 +239,10 @@ def test_the_bound_falls_back_to_tracing():
         lights = [light for r in probe.reshade.passes() for light in r.lights.values()]
         crossings = sum(len(light.crossings.items) for light in lights)
         assert crossings > 0
+        # Every hair row is the dual model's: its volume terms are kept too.
+        assert sum(len(light.volume[1]) for light in lights) == hair
         assert probe.reshade.nbytes == (hair + mesh) * (HIT_ROW_BYTES + LIGHT_ROW_BYTES) + (
-            crossings * CROSSING_BYTES + len(lights) * RECORD_BYTES
+            crossings * CROSSING_BYTES + len(lights) * RECORD_BYTES + hair * VOLUME_ROW_BYTES
         )
     limit = one_pass  # room for one pass of the two
     with _session(stage, DUAL, reshade_bytes=limit) as session:

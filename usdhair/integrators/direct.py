@@ -38,7 +38,7 @@ from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import PHOTON_MAP_METHODS, Timer
 from usdhair.shading.artist import GLINT_SEED
-from usdhair.shading.dual import dual_direct_only
+from usdhair.shading.dual import VOLUME_DIFFUSE, dual_direct_only
 from usdhair.shading.interface import ShadingPoints
 from usdhair.shading.models import MODELS
 
@@ -173,11 +173,50 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                 prepared, li, query, visibility_only, full, kept, n_hair, stats, cache is not None
             )
         stats.shadow_rays += int(live[walked].sum())
+        # The kept volume terms hold only over the kept shadow rows (the same Tf and σ̄f²).
+        kept_volume = kept.volume if kept is not None and shadow is kept.shadow else None
+        visible = (~shadow.blocked) & live
+        shaded_weight = weight * visible[:, None]
+        with Timer(stats, "shade"):
+            volume = _shade_hair(
+                prepared,
+                film,
+                pixels[:n_hair],
+                hits.item[:n_hair],
+                hits.tangent[:n_hair],
+                hits.h[:n_hair],
+                wi[:n_hair],
+                wr[:n_hair],
+                shaded_weight[:n_hair],
+                shadow.log_tf[:n_hair],
+                shadow.sigma2[:n_hair],
+                shadow.direct[:n_hair],
+                lines,
+                drop_ms=li in traced,
+                photon_ms=options.ms in PHOTON_MAP_METHODS,
+                kept_volume=kept_volume,
+            )
+            if len(pixels) > n_hair:
+                _shade_mesh(
+                    prepared,
+                    film,
+                    pixels[n_hair:],
+                    hits.item[n_hair:],
+                    wi[n_hair:],
+                    normal[n_hair:],
+                    shaded_weight[n_hair:],
+                    shadow.log_tf[n_hair:],
+                    shadow.direct[n_hair:],
+                    mesh_from_map and li in traced,
+                )
         if cache is not None:
             cache.count("shadow_rows_traced", len(walked))
             cache.count("shadow_rows_replayed", len(replayed))
             cache.count("shadow_rows_reused", len(pixels) - len(walked) - len(replayed))
-            if kept is None or len(walked) or len(replayed) or kept.fingerprint != fingerprint:
+            if volume is not None:
+                cache.count("volume_reused" if volume is kept_volume else "volume_shaded")
+            changed = kept is None or len(walked) or len(replayed) or kept.fingerprint != fingerprint
+            if changed or (volume is not None and volume is not kept.volume):
                 cache.store_light(
                     pass_id,
                     li,
@@ -192,40 +231,8 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                         _crossing_tables(prepared),
                         lines,
                         crossings,
+                        volume if volume is not None else kept_volume,
                     ),
-                )
-        visible = (~shadow.blocked) & live
-        weight = weight * visible[:, None]
-        with Timer(stats, "shade"):
-            _shade_hair(
-                prepared,
-                film,
-                pixels[:n_hair],
-                hits.item[:n_hair],
-                hits.tangent[:n_hair],
-                hits.h[:n_hair],
-                wi[:n_hair],
-                wr[:n_hair],
-                weight[:n_hair],
-                shadow.log_tf[:n_hair],
-                shadow.sigma2[:n_hair],
-                shadow.direct[:n_hair],
-                lines,
-                drop_ms=li in traced,
-                photon_ms=options.ms in PHOTON_MAP_METHODS,
-            )
-            if len(pixels) > n_hair:
-                _shade_mesh(
-                    prepared,
-                    film,
-                    pixels[n_hair:],
-                    hits.item[n_hair:],
-                    wi[n_hair:],
-                    normal[n_hair:],
-                    weight[n_hair:],
-                    shadow.log_tf[n_hair:],
-                    shadow.direct[n_hair:],
-                    mesh_from_map and li in traced,
                 )
     if traced:
         _multiple_scattering(prepared, camera_model, film, sample_index, options, stats, record, traced)
@@ -555,12 +562,18 @@ def _shade_hair(
     lines=None,
     drop_ms=False,
     photon_ms=False,
+    kept_volume=None,
 ):
     """Each hair point shaded by its curve's model (``usdhair.shading.models``); with
     ``--ms transport`` the dual model's curves take their multiple scattering from the
-    transport tables (``lines``: the expected crossings of each point's light line)."""
+    transport tables (``lines``: the expected crossings of each point's light line).
+
+    Returns the dual model's volume terms as ``LightRecord.volume`` keeps them, or None.
+    ``kept_volume``: such a pair of an earlier pass over the same rows and shadow path;
+    when its key is the model's, only the direct lobes are shaded (the same values)."""
+    volume = None
     if len(pixels) == 0:
-        return
+        return volume
     cos_i = _cos_theta(wi, tangent)
     scaled = weight * cos_i[:, None]
     shading = prepared.shading
@@ -596,6 +609,16 @@ def _shade_hair(
         elif drop_ms and model.name == "dual":
             # The photons bring this light's multiple scattering: shade the direct lobes only.
             comps = model.shade(dual_direct_only(shading.data[index]), points)
+        elif model.name == "dual":
+            data = shading.data[index]
+            rows = len(points.curve)
+            if kept_volume is not None and kept_volume[0] == data.volume_key and len(kept_volume[1]) == rows:
+                comps = model.shade(dual_direct_only(data), points)
+                comps[:, VOLUME_DIFFUSE:] = kept_volume[1]
+                volume = kept_volume
+            else:
+                comps = model.shade(data, points)
+                volume = (data.volume_key, np.ascontiguousarray(comps[:, VOLUME_DIFFUSE:]))
         else:
             comps = model.shade(shading.data[index], points)
         w = scaled[sel]
@@ -608,3 +631,4 @@ def _shade_hair(
         dropped = ("volumeDiffuse", "volumeTransmission") if drop_ms and model.name == "dual" else ()
         columns = [-1 if name in dropped else COMPONENTS.index(name) for name in model.components]
         film.add_components(pixels[sel], columns, comps, w)
+    return volume

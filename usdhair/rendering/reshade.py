@@ -15,14 +15,19 @@ row still holds is decided by content, not by which edit was made
   colour edit);
 - a shadow row: asked in the same mode (a visibility-only walk, or the full walk) and,
   for a full walk, the same method and crossing tables (``item_set``, ``af``,
-  ``beta2``, compared as arrays); other rows are walked again, only they.
+  ``beta2``, compared as arrays); other rows are walked again, only they;
+- dual scattering's volume terms of a light (``LightRecord.volume``): every shadow row
+  kept and the same multiple-scattering inputs (``DualData.volume_key``: the sets, their
+  tables, the Hair Volume adjustments). A single-scattering edit of an unlinked look or a
+  light's intensity or colour then shades the direct lobes only.
 
 Memory is bounded by ``limit_bytes`` (``DEFAULT_BYTES``): a pass or light record that
 does not fit is not kept, and that pass is traced again each render (``counts``
 ``over_bound``). Per hit row a pass keeps ``HIT_ROW_BYTES`` and per light
 ``LIGHT_ROW_BYTES``, plus ``CROSSING_BYTES`` per hair crossing its full walks recorded
-(``LightRecord.crossings``) and ``RECORD_BYTES`` per light record: at full coverage one
-spp of one light at one megapixel is 165 MB before the crossings.
+(``LightRecord.crossings``), ``RECORD_BYTES`` per light record and ``VOLUME_ROW_BYTES``
+per dual-scattering hair row whose volume terms are kept: at full coverage one spp of one
+light at one megapixel is 165 MB before the crossings and volume terms.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ HIT_ROW_BYTES = 61 + 12 + 8 + 8 + 4
 LIGHT_ROW_BYTES = 12 + 4 + 12 + 1 + 12 + 12 + 4 + 4 + 1 + 10  # + the record's offset, state, blocked
 CROSSING_BYTES = 4 + 4  # a recorded crossing: its fiber and theta
 RECORD_BYTES = 8  # a crossing record's last offset
+VOLUME_ROW_BYTES = 2 * 3 * 4  # volumeDiffuse and volumeTransmission of a dual hair row, float32
 COUNTS = (
     "primary_traced",  # passes whose camera rays were traced
     "primary_reused",  # passes whose hits came from the cache
@@ -48,6 +54,8 @@ COUNTS = (
     "shadow_rows_replayed",  # shadow rows summed again from their recorded crossings
     "shadow_rows_reused",  # shadow rows kept
     "over_bound",  # records not kept: the bound was reached
+    "volume_shaded",  # (pass, light) dual volume terms shaded
+    "volume_reused",  # (pass, light) dual volume terms kept (only the direct lobes shaded)
 )
 
 
@@ -67,6 +75,9 @@ class LightRecord:
     # embree.trace.CrossingRecord of the rows walked in full (None: the method keeps none):
     # an edit that changes only the crossing tables sums them again instead of walking.
     crossings: tuple | None = None
+    # (volume_key, (K, 2, 3) float32): the dual model's volumeDiffuse and volumeTransmission
+    # of its K hair rows, before the light's weight, and the inputs they were shaded from.
+    volume: tuple | None = None
 
     @property
     def nbytes(self) -> int:
@@ -78,6 +89,7 @@ class LightRecord:
             *self.shadow,
             *(self.lines or ()),
             *(self.crossings or ()),
+            *((self.volume[1],) if self.volume is not None else ()),
         ]
         return int(sum(np.asarray(a).nbytes for a in arrays))
 

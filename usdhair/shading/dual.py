@@ -36,6 +36,7 @@ and ``sigma2 = Σ β̄f²(θk)`` from ``dual_tables.shadow_tables`` and sets
 ``direct_fraction = 1`` when no hair was crossed, else 0.
 """
 
+import hashlib
 import math
 from typing import NamedTuple
 
@@ -408,6 +409,9 @@ class DualData(NamedTuple):
     # Whether any curve shows multiple scattering (``shows_volume_light``), once per
     # prepare: the integrator asks every pass whether it needs the photons.
     volume_light: bool
+    # A digest of everything the volume terms read besides the geometry and the shadow
+    # path (``volume_key``): equal keys, equal volume terms (the re-shade cache keeps them).
+    volume_key: bytes = b""
 
 
 def _claims(params):
@@ -439,7 +443,21 @@ def _prepare(params, curves, context):
         np.ascontiguousarray(tables.rows, np.float64),
         np.ascontiguousarray(tables.rho_max, np.float64),
         shows_volume_light(params.ms, curve_set),
+        volume_key(params.ms, curve_set, tables),
     )
+
+
+def volume_key(ms, curve_set, tables) -> bytes:
+    """A digest of what ``shade_point``'s volume terms read per curve and set: the ``ms``
+    rows (the Hair Volume adjustments, the densities), each curve's set and the sets'
+    kernel tables. Not the single-scattering rows: a single-scattering edit of an
+    unlinked look keeps it."""
+    digest = hashlib.blake2b(digest_size=16)
+    for array in (ms, curve_set, *kernel_tables(tables)):
+        array = np.ascontiguousarray(array)
+        digest.update(f"{array.dtype.str}{array.shape}".encode())
+        digest.update(array.tobytes())
+    return digest.digest()
 
 
 def dual_direct_only(data):
