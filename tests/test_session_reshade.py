@@ -206,6 +206,28 @@ def test_a_light_colour_edit_under_dual_keeps_the_volume_terms():
         _same(third, _fresh(stage, **DUAL))
 
 
+@pytest.mark.parametrize(
+    "name, value, kept",
+    [
+        ("hair:specular:roughness", 12.0, True),  # the single set of an unlinked look
+        ("hair:glints:color", Gf.Vec3f(0.9, 0.2, 0.2), True),
+        ("hair:ms:transmission:roughness", 11.0, False),  # the set the photons walk
+        ("hair:volumeDiffuse:scale", 0.5, None),  # the knots read it, not the walk
+    ],
+)
+def test_the_photon_map_outlives_an_edit_that_leaves_its_inputs(name, value, kept):
+    stage = _stage(unlinked=True)
+    with _session(stage, PHOTONS) as session:
+        photon_map, knots = session.prepared.ms_photon_map[1], session.prepared.ms_knot_radiance[1]
+        stage.GetPrimAtPath(HAIR).GetAttribute(name).Set(value)
+        edited = session.render()
+        assert session.syncs["prepare"] == 2
+        assert (session.prepared.ms_photon_map[1] is photon_map) == (kept is not False)
+        assert (session.prepared.ms_knot_radiance[1] is knots) == bool(kept)
+        assert ("ms_photon_map" in edited.stats["phases"]) == (kept is False)
+        _same(edited, _fresh(stage, **PHOTONS))
+
+
 def test_a_camera_edit_traces_again():
     stage = _stage()
     with _session(stage, DUAL) as session:
@@ -274,13 +296,13 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         assert not full.stats["ms_preview"] and "ms_photon_map" in full.stats["phases"]
         assert full.stats["camera_rays"] == 0 and full.stats["reshade"]["shadow_rows_traced"] == 0
         _same(full, _fresh(stage, **PHOTONS))
-        # A multiple-scattering edit (tables kept): a preview with no walk, then the map.
+        # A density edit leaves what the photons walk alone: the map is kept, no preview;
+        # the knots read it again (they read the densities).
         stage.GetPrimAtPath(HAIR).GetAttribute("hair:multipleScattering:forwardDensity").Set(0.5)
-        preview = session.render()
-        assert preview.stats["ms_preview"] and preview.stats["shadow_rays"] == 0
-        assert preview.stats["camera_rays"] == 0
-        _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
-        _same(session.render(), _fresh(stage, **PHOTONS))
+        kept = session.render()
+        assert not kept.stats["ms_preview"] and "ms_photon_map" not in kept.stats["phases"]
+        assert kept.stats["camera_rays"] == 0 and kept.stats["shadow_rays"] == 0
+        _same(kept, _fresh(stage, **PHOTONS))
         # A linked edit changes the tables: the preview sums the rows' recorded crossings again.
         stage.GetPrimAtPath(HAIR).GetAttribute("hair:specular:roughness").Set(12.0)
         preview = session.render()

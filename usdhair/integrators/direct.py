@@ -34,6 +34,7 @@ import time
 import numpy as np
 from numba import njit
 
+from usdhair import digest
 from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import PHOTON_MAP_METHODS, Timer
@@ -431,10 +432,13 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
     sel = hair_px[prepared.shading.curve_model[hits.item[hair_px]] == DUAL_INDEX]
     if len(sel) == 0:
         return
-    key = (photon_map, data, (camera_model.to_world.tobytes(), camera_model.orthographic))
+    # The map itself (identity), what the knots read of the look (a digest: the volume
+    # terms' inputs and the sets' rows; not the single set) and the camera.
+    look = (data.volume_key, digest.of_arrays(data.set_rows, data.rho))
+    key = (photon_map, look, (camera_model.to_world.tobytes(), camera_model.orthographic))
     cached = prepared.ms_knot_radiance
     fresh = cached is None or not (
-        cached[0][0] is key[0] and cached[0][1] is key[1] and cached[0][2] == key[2]
+        cached[0][0] is key[0] and cached[0][1] == key[1] and cached[0][2] == key[2]
     )
     if fresh:
         start = time.perf_counter()
@@ -493,22 +497,21 @@ def _photon_map(prepared, options, lights, stats, camera_model):
     from usdhair.integrators import photon_map as pmap
 
     count = options.ms_photons or pmap.default_photons(camera_model.width, camera_model.height)
-    # The tables themselves (compared by identity), not their id(): a freed table's id can
-    # come back.
-    tables = (prepared.lights, prepared.shading)
+    # What the walk read (a digest: the map may have come over from an earlier Prepared).
+    inputs = prepared.ms_inputs
     seed = options.seed if options.ms_map_seed is None else int(options.ms_map_seed)
     settings = (tuple(lights), count, seed, pmap.GRID_CELLS)
     cached = prepared.ms_photon_map
     if cached is not None:
-        (old_tables, old_settings), built = cached[0], cached[1]
-        if all(a is b for a, b in zip(old_tables, tables)) and old_settings == settings:
+        (old_inputs, old_settings), built = cached[0], cached[1]
+        if old_inputs == inputs and old_settings == settings:
             return built
     records = []
     with Timer(stats, "ms_photon_map"):
         built = pmap.build(prepared, lights, count, seed, flat=options.curve_shape == "flat", surface=records)
         surface = _surface_map(prepared, records, built)
     # The third entry: the surface map of the same photons' mesh arrivals (_surface_light).
-    prepared.ms_photon_map = ((tables, settings), built, surface)
+    prepared.ms_photon_map = ((inputs, settings), built, surface)
     return built
 
 

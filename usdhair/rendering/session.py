@@ -64,6 +64,9 @@ class Prepared:
     ms_lines: object = None  # integrators.ms_lines.LightLines (options.ms == 'transport')
     ms_sphere: object = None  # (centre, radius) of the scene, the photons' emitter (ms 'splat' / 'photons')
     ms_photon_map: object = None  # (key, photon_map.PhotonMap) of the frame (ms 'photons', 'gather')
+    # A digest of what the photon walk reads besides the geometry (photon_inputs): a map
+    # built from equal inputs holds (a parameter edit that leaves them alone keeps it).
+    ms_inputs: bytes = b""
     ms_knot_radiance: object = None  # (key, knot_radiance.KnotRadiance) of the camera (ms 'photons')
     reshade: object = None  # reshade.ReshadeCache of the session (None: every pass traced)
     ms_preview: bool = False  # this render: the photon map's lights shaded as dual scattering
@@ -71,6 +74,31 @@ class Prepared:
     # The resolutions a preview was rendered at since the photon map was last dropped (each
     # view size gets one preview image: look-dev's coarse first image and its full one).
     previewed: set = dataclasses.field(default_factory=set)
+
+
+def photon_inputs(prepared) -> bytes:
+    """A digest of what a photon map reads besides the geometry and its own settings: the
+    walk through the shading table (``ShadingTable.walk_key``), every light and the mesh
+    colours."""
+    from usdhair import digest
+    from usdhair.rendering import reshade
+
+    lights = [reshade.light_fingerprint(prepared.lights, i) for i in range(len(prepared.lights))]
+    walk = prepared.shading.walk_key()
+    return digest.of_arrays(np.frombuffer(walk + b"".join(lights), np.uint8), prepared.triangle_color)
+
+
+def _keep_photons(previous: Prepared, prepared: Prepared) -> None:
+    """A re-prepare on the same geometry (a parameter edit): the photon map, its mesh map
+    and the camera's knot radiance carry over while what they read is unchanged, so an
+    edit of the single-scattering set of an unlinked look re-shades without a new map."""
+    if previous.ms_photon_map is None or previous.embree is not prepared.embree:
+        return
+    if previous.scene is not prepared.scene or previous.ms_inputs != prepared.ms_inputs:
+        return
+    prepared.ms_photon_map = previous.ms_photon_map
+    prepared.ms_sphere = previous.ms_sphere
+    prepared.ms_knot_radiance = previous.ms_knot_radiance  # checked against the data when read
 
 
 class RenderSession:
@@ -210,6 +238,7 @@ class RenderSession:
         stats = stats if stats is not None else Stats()
         dirty = self._pending()
         t0 = time.perf_counter()
+        previous = self._prepared  # what a re-prepare may keep (_keep_photons)
         if dirty & {changes.GEOMETRY, changes.POINTS, changes.TIME}:
             self._sync_scene(stats, refit=changes.GEOMETRY not in dirty)
         else:
@@ -217,6 +246,8 @@ class RenderSession:
         if self._prepared is None or changes.PREPARE in dirty:
             t2 = time.perf_counter()
             self._prepared = self._prepare()
+            if previous is not None and previous is not self._prepared:
+                _keep_photons(previous, self._prepared)
             stats.add("tables", time.perf_counter() - t2)
             self.syncs["prepare"] += 1
         self._dirty = set()
@@ -323,6 +354,7 @@ class RenderSession:
         prepared.shadows = self._make_shadows(prepared, self.options.shadows)
         prepared.reshade = self.reshade
         prepared.walk_in_full = self.ms_preview and self.options.ms in PHOTON_MAP_METHODS
+        prepared.ms_inputs = photon_inputs(prepared) if self.options.ms in PHOTON_MAP_METHODS else b""
         dual_data = shading.get("dual")
         if self.options.ms == "transport" and dual_data is not None:
             from usdhair.embree import shadows as shadows_mod
@@ -344,6 +376,7 @@ class RenderSession:
         the Embree scene stay."""
         prepared.lights = lights_mod.build_light_table(self.scene.lights)
         prepared.shadows = self._make_shadows(prepared, self.options.shadows)
+        prepared.ms_inputs = photon_inputs(prepared) if self.options.ms in PHOTON_MAP_METHODS else b""
         prepared.ms_photon_map = None
         prepared.ms_knot_radiance = None  # read from that map
         prepared.previewed = set()

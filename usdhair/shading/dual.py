@@ -36,13 +36,13 @@ and ``sigma2 = Σ β̄f²(θk)`` from ``dual_tables.shadow_tables`` and sets
 ``direct_fraction = 1`` when no hair was crossed, else 0.
 """
 
-import hashlib
 import math
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
+from usdhair import digest
 from usdhair.shading import artist
 from usdhair.shading import layout as L
 from usdhair.shading.artist import GLINT_SEED, eval_components, glint_shift
@@ -452,12 +452,7 @@ def volume_key(ms, curve_set, tables) -> bytes:
     rows (the Hair Volume adjustments, the densities), each curve's set and the sets'
     kernel tables. Not the single-scattering rows: a single-scattering edit of an
     unlinked look keeps it."""
-    digest = hashlib.blake2b(digest_size=16)
-    for array in (ms, curve_set, *kernel_tables(tables)):
-        array = np.ascontiguousarray(array)
-        digest.update(f"{array.dtype.str}{array.shape}".encode())
-        digest.update(array.tobytes())
-    return digest.digest()
+    return digest.of_arrays(ms, curve_set, *kernel_tables(tables))
 
 
 def dual_direct_only(data):
@@ -531,6 +526,12 @@ MODEL = ShadingModel(
     reads_shadow_terms=True,
     crossings=_crossings,
     path=PathKernels(
-        artist.COMPONENT_NAMES, artist.path_lobes, _scatter, _sample, _pdf, light_side_normalized=True
+        artist.COMPONENT_NAMES,
+        artist.path_lobes,
+        _scatter,
+        _sample,
+        _pdf,
+        light_side_normalized=True,
+        walk_inputs=lambda data: (data.set_rows, data.rho, data.curve_set),
     ),
 )

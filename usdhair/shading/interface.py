@@ -54,7 +54,11 @@ class PathKernels(NamedTuple):
     inclination (θ of ``wi``; the artist's normalized set). A photon, whose light side is
     the direction it arrived from, then weighs its drawn direction by ``scatter(arriving,
     drawn)``; any other model's photon takes the sampler's own weight, which holds the
-    fiber offset h on the arriving ray, as the hit measured it."""
+    fiber offset h on the arriving ray, as the hit measured it.
+
+    ``walk_inputs(data) -> tuple of arrays``: what ``scatter``, ``sample`` and ``pdf`` read
+    (a photon map built from them holds while they are equal); None: every array of
+    ``data``."""
 
     components: tuple
     lobes: Callable
@@ -62,6 +66,7 @@ class PathKernels(NamedTuple):
     sample: Callable | None = None
     pdf: Callable | None = None
     light_side_normalized: bool = False
+    walk_inputs: Callable | None = None
 
 
 @dataclass(frozen=True)

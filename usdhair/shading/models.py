@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from usdhair import digest
 from usdhair.shading import artist, dual, kajiya, physical
 from usdhair.shading.interface import PrepareContext
 
@@ -40,6 +41,20 @@ class ShadingTable:
             if model.name == name:
                 return data
         raise KeyError(f"no shading model called {name!r}")
+
+    def walk_key(self) -> bytes:
+        """A digest of what a photon or path walks through this table (each curve's model
+        and the arrays its light-side kernels read, ``PathKernels.walk_inputs``): equal
+        keys, equal walks."""
+        arrays = [self.curve_model]
+        for model, data in zip(MODELS, self.data):
+            if data is None or model.path.sample is None:
+                arrays.append(None)  # a path that reaches these curves ends there
+            elif model.path.walk_inputs is not None:
+                arrays.extend(model.path.walk_inputs(data))
+            else:
+                arrays.extend(a for a in data if isinstance(a, np.ndarray))
+        return digest.of_arrays(*arrays)
 
     def crossing_tables(self):
         """(curve_row (n,) int32, af (m, n_theta, 3), beta2 (m, n_theta, 3)) float32: the
