@@ -296,11 +296,15 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         assert not full.stats["ms_preview"] and "ms_photon_map" in full.stats["phases"]
         assert full.stats["camera_rays"] == 0 and full.stats["reshade"]["shadow_rows_traced"] == 0
         _same(full, _fresh(stage, **PHOTONS))
-        # A density edit leaves what the photons walk alone: the map is kept, no preview;
-        # the knots read it again (they read the densities).
+        # A density edit leaves what the photons walk alone: the map is kept, but the knots
+        # read the densities: a preview while they are to be read again, then the image.
         stage.GetPrimAtPath(HAIR).GetAttribute("hair:multipleScattering:forwardDensity").Set(0.5)
+        preview = session.render()
+        assert preview.stats["ms_preview"] and preview.stats["shadow_rays"] == 0
+        _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
         kept = session.render()
         assert not kept.stats["ms_preview"] and "ms_photon_map" not in kept.stats["phases"]
+        assert "ms_knot_cache" in kept.stats["phases"]
         assert kept.stats["camera_rays"] == 0 and kept.stats["shadow_rays"] == 0
         _same(kept, _fresh(stage, **PHOTONS))
         # A linked edit changes the tables: the preview sums the rows' recorded crossings again.
@@ -310,6 +314,22 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         assert preview.stats["ms_preview"] and counts["shadow_rows_replayed"] > counts["shadow_rows_traced"]
         _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
         _same(session.render(), _fresh(stage, **PHOTONS))
+
+
+def test_an_orbit_previews_while_the_knots_of_the_new_view_are_read():
+    stage = _stage()
+    with RenderSession(stage, RenderOptions(**PHOTONS), ms_preview=True) as session:
+        assert session.render().stats["ms_preview"]
+        assert not session.render().stats["ms_preview"]
+        UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).AddRotateZOp().Set(10.0)
+        preview = session.render()
+        assert preview.stats["ms_preview"] and "ms_photon_map" not in preview.stats["phases"]
+        _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
+        full = session.render()
+        assert not full.stats["ms_preview"] and "ms_photon_map" not in full.stats["phases"]
+        assert "ms_knot_cache" in full.stats["phases"]
+        _same(full, _fresh(stage, **PHOTONS))
+        assert not session.render().stats["ms_preview"]  # one preview per view
 
 
 def test_a_preview_on_request_and_one_per_resolution():

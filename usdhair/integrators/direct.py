@@ -418,6 +418,30 @@ def _multiple_scattering(prepared, camera_model, film, sample_index, options, st
         )
 
 
+def knot_key(data, camera_model) -> tuple:
+    """What the knot radiance of the dual model's curves reads besides the map: the look
+    (a digest of the volume terms' inputs and the sets' rows; not the single set) and the
+    camera."""
+    look = (data.volume_key, digest.of_arrays(data.set_rows, data.rho))
+    return look, (camera_model.to_world.tobytes(), bool(camera_model.orthographic))
+
+
+def photons_ready(prepared, camera_model, ms: str) -> bool:
+    """Whether a pass under ``--ms photons`` / ``gather`` would find its one-time work
+    done: the photon map and, for ``photons``, the knot radiance of this look and camera."""
+    if prepared.ms_photon_map is None:
+        return False
+    data = prepared.shading.get("dual")
+    if ms != "photons" or data is None:
+        return True
+    cached = prepared.ms_knot_radiance
+    return (
+        cached is not None
+        and cached[0][0] is prepared.ms_photon_map[1]
+        and cached[0][1:] == knot_key(data, camera_model)
+    )
+
+
 def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats):
     """volumeDiffuse / volumeTransmission of the dual model's camera hits from the map's
     light toward the camera per strand knot (``knot_radiance``; its knots computed under
@@ -432,14 +456,9 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
     sel = hair_px[prepared.shading.curve_model[hits.item[hair_px]] == DUAL_INDEX]
     if len(sel) == 0:
         return
-    # The map itself (identity), what the knots read of the look (a digest: the volume
-    # terms' inputs and the sets' rows; not the single set) and the camera.
-    look = (data.volume_key, digest.of_arrays(data.set_rows, data.rho))
-    key = (photon_map, look, (camera_model.to_world.tobytes(), camera_model.orthographic))
+    key = (photon_map, *knot_key(data, camera_model))
     cached = prepared.ms_knot_radiance
-    fresh = cached is None or not (
-        cached[0][0] is key[0] and cached[0][1] == key[1] and cached[0][2] == key[2]
-    )
+    fresh = cached is None or not (cached[0][0] is key[0] and cached[0][1:] == key[1:])
     if fresh:
         start = time.perf_counter()
         knots = cached[1].knots if cached is not None else None  # the scene's knots stay with the Prepared

@@ -71,8 +71,8 @@ class Prepared:
     reshade: object = None  # reshade.ReshadeCache of the session (None: every pass traced)
     ms_preview: bool = False  # this render: the photon map's lights shaded as dual scattering
     walk_in_full: bool = False  # hair shadow rows walked in full even where photons serve them
-    # The resolutions a preview was rendered at since the photon map was last dropped (each
-    # view size gets one preview image: look-dev's coarse first image and its full one).
+    # The (size, look and camera) a preview was rendered for since the photon map was last
+    # dropped (each gets one preview image while the map or its knots are to be built).
     previewed: set = dataclasses.field(default_factory=set)
 
 
@@ -448,13 +448,21 @@ class RenderSession:
                 attribute="resolution",
             )
         size = (int(width), int(height))
-        photon_map = self.options.ms in PHOTON_MAP_METHODS
-        prepared.ms_preview = photon_map and (
-            preview or (self.ms_preview and prepared.ms_photon_map is None and size not in prepared.previewed)
+        camera_model = CameraModel.from_scene_camera(
+            scene.camera, width, height, scene.settings.pixel_aspect_ratio
         )
-        if prepared.ms_preview:
-            prepared.previewed.add(size)
-        return CameraModel.from_scene_camera(scene.camera, width, height, scene.settings.pixel_aspect_ratio)
+        ms = self.options.ms
+        prepared.ms_preview = ms in PHOTON_MAP_METHODS and preview
+        if ms in PHOTON_MAP_METHODS and not preview and self.ms_preview:
+            # One preview per size and view while the map or the knots are still to build.
+            from usdhair.integrators import direct
+
+            dual = prepared.shading.get("dual")
+            token = (size, direct.knot_key(dual, camera_model) if dual is not None else None)
+            if not direct.photons_ready(prepared, camera_model, ms) and token not in prepared.previewed:
+                prepared.ms_preview = True
+                prepared.previewed.add(token)
+        return camera_model
 
     def finish_frame(self, film, stats: Stats, **summary) -> RenderResult:
         """The film's images (the component layers the options or RenderVars ask for)
