@@ -384,6 +384,15 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
 
         assert first_frames(20.0) == [4, 2, 1]  # no parameter edit measured yet
         assert first_frames(21.0) == [1]  # the last one's full sample was fast
+        # An edit that keeps other work (the crossing tables) has a history of its own.
+        density = "hair:multipleScattering:forwardDensity"
+        for expected, value in (([4, 2, 1], 0.6), ([1], 0.7)):
+            frames.clear()
+            view.change(view.look.set, view.prims[0], density, value)
+            generation = view.generation
+            view.wait_for(generation=generation)
+            assert [f.coarse for f in frames if f.generation == generation] == expected
+            assert "crossing tables" in view.session.kept
         monkeypatch.setattr(live, "FAST_FULL_SECONDS", 0.0)  # ... and now counts as slow
         assert first_frames(22.0) == [4, 2, 1]
         view._full_seconds[view._kinds] = 7200.0  # a slow change of the kind, remembered

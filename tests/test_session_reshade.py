@@ -128,6 +128,8 @@ def test_a_shading_edit_reshades_the_kept_passes(edit, options):
         else:
             assert reused == 0
         _same(edited, _fresh(stage, **options))
+        assert ("crossing tables" in session.kept) == tables_kept
+        assert ("volume terms" in session.kept) == (edit == "single set, unlinked")
         # Which edits keep the tables (what docs/rendering.md states).
         assert tables_kept == (edit in ("single set, unlinked", "multiple-scattering only"))
 

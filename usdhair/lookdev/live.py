@@ -211,10 +211,16 @@ class LiveView:
     def _plan_coarse(self):
         """Before a change's first image: skip the coarse images for a parameter edit when
         every one so far gave its first full-size sample within ``FAST_FULL_SECONDS``."""
-        self._kinds = self.session.pending()
+        pending = self.session.pending()
         # Only a parameter edit re-shades every kept pass; a light or camera edit of the same
         # kind may be cheap once (intensity) and walk every shadow the next (a moved light).
-        reshade_only = self._kinds == frozenset({changes.PARAMS})
+        reshade_only = pending == frozenset({changes.PARAMS})
+        if reshade_only:
+            # The sync first (the render would do it): what it kept tells an edit of the
+            # single set of an unlinked look (everything kept) from a linked one.
+            self.session.sync()
+            pending = (pending, self.session.kept)
+        self._kinds = pending
         if reshade_only and self._full_seconds.get(self._kinds, math.inf) <= FAST_FULL_SECONDS:
             self._coarse_done = len(self.coarse)
 

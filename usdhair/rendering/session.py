@@ -88,6 +88,29 @@ def photon_inputs(prepared) -> bytes:
     return digest.of_arrays(np.frombuffer(walk + b"".join(lights), np.uint8), prepared.triangle_color)
 
 
+KEPT_WORK = ("crossing tables", "volume terms", "photon map")
+
+
+def _kept_work(previous, prepared) -> frozenset:
+    """What a re-prepare left valid of the previous tables (``KEPT_WORK``): the shadow
+    paths' crossing tables (kept shadow rows are not summed again), dual scattering's
+    volume terms (only the direct lobes are shaded) and the photon map."""
+    if previous is None or previous is prepared:
+        return frozenset()
+    kept = set()
+    from usdhair.rendering import reshade
+
+    before = (previous.curve_shadow_set, previous.af_table, previous.beta2_table)
+    if reshade.same_tables(before, (prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table)):
+        kept.add("crossing tables")
+    old, new = previous.shading.get("dual"), prepared.shading.get("dual")
+    if old is not None and new is not None and old.volume_key == new.volume_key:
+        kept.add("volume terms")
+    if prepared.ms_photon_map is not None and prepared.ms_photon_map is previous.ms_photon_map:
+        kept.add("photon map")
+    return frozenset(kept)
+
+
 def _keep_photons(previous: Prepared, prepared: Prepared) -> None:
     """A re-prepare on the same geometry (a parameter edit): the photon map, its mesh map
     and the camera's knot radiance carry over while what they read is unchanged, so an
@@ -140,6 +163,8 @@ class RenderSession:
         self.reshade = reshade_mod.ReshadeCache(reshade_bytes) if reshade_bytes > 0 else None
         self.ms_preview = bool(ms_preview)
         self._reshade_counts = None  # the cache's counts when the current frame began
+        # What the last re-prepare left valid (KEPT_WORK); a look-dev view tells edits apart by it.
+        self.kept = frozenset()
 
     # -- change tracking ---------------------------------------------------------------
     def _on_objects_changed(self, notice, sender):
@@ -248,6 +273,7 @@ class RenderSession:
             self._prepared = self._prepare()
             if previous is not None and previous is not self._prepared:
                 _keep_photons(previous, self._prepared)
+            self.kept = _kept_work(previous, self._prepared)
             stats.add("tables", time.perf_counter() - t2)
             self.syncs["prepare"] += 1
         self._dirty = set()
