@@ -364,7 +364,8 @@ def test_a_change_shows_a_coarse_image_first(sheet_file):
 def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkeypatch):
     """A kind of change whose first full-size sample has always come within
     FAST_FULL_SECONDS shows that sample first (coarse images would only delay it); the
-    first change of a kind, or a kind that was once slow, starts coarse."""
+    first change of a kind, or a kind that was once slow, starts coarse. The kind is the
+    work pending and what the sync kept (RenderSession.kept)."""
     from usdhair.lookdev import live
     from usdhair.usd.scene import open_stage
 
@@ -398,7 +399,30 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
         view._full_seconds[view._kinds] = 7200.0  # a slow change of the kind, remembered
         monkeypatch.setattr(live, "FAST_FULL_SECONDS", 3600.0)
         assert first_frames(23.0) == [4, 2, 1]
-        # A light edit keeps them however fast the last one was: the next may walk shadows.
+        # A light's intensity (its samples aim as before) has a record of its own, and a
+        # moved light or rig another: it walks every shadow again.
+        from pxr import UsdLux
+
+        def light_frames(apply, *args):
+            frames.clear()
+            view.change(apply, *args)
+            generation = view.generation
+            view.wait_for(generation=generation)
+            return [f.coarse for f in frames if f.generation == generation]
+
+        def brighter():
+            for prim in view.stage.Traverse():
+                if prim.HasAPI(UsdLux.LightAPI):
+                    attr = UsdLux.LightAPI(prim).GetIntensityAttr()
+                    attr.Set(float(attr.Get() or 1.0) * 1.25)
+                    return
+
+        assert light_frames(brighter) == [4, 2, 1]
+        assert view.session.kept == {"light directions"}
+        assert light_frames(brighter) == [1]
+        assert light_frames(view.staging.set_rig, "lookdev:left") == [4, 2, 1]
+        assert "light directions" not in view.session.kept
+        # A camera edit keeps them however fast the last one was: it traces every pass.
         for _ in range(2):
             frames.clear()
             view.change(view.staging.orbit, 10.0, 0.0)

@@ -176,12 +176,13 @@ def test_a_light_intensity_edit_keeps_hits_and_shadows():
         counts = edited.stats["reshade"]
         assert edited.stats["camera_rays"] == 0 and counts["lights_sampled"] == PHOTONS["spp"]
         assert counts["shadow_rows_traced"] == 0  # the samples aim at the same points
+        assert session.kept == {"light directions"}
         _same(edited, _fresh(stage, **PHOTONS))
         # A light that turns: the hits are kept, every shadow row is walked again.
         light = UsdGeom.Xformable(stage.GetPrimAtPath(KEY))
         light.GetOrderedXformOps()[0].Set(Gf.Quatf(Gf.Rotation(Gf.Vec3d(0, 1, 0), 20).GetQuat()))
         turned = session.render()
-        assert turned.stats["camera_rays"] == 0
+        assert turned.stats["camera_rays"] == 0 and session.kept == frozenset()
         assert turned.stats["reshade"]["shadow_rows_traced"] == sum(_rows(session))
         _same(turned, _fresh(stage, **PHOTONS))
 

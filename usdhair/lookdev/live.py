@@ -209,19 +209,19 @@ class LiveView:
             time.sleep(0)  # let a waiting change take the lock
 
     def _plan_coarse(self):
-        """Before a change's first image: skip the coarse images for a parameter edit when
-        every one so far gave its first full-size sample within ``FAST_FULL_SECONDS``."""
+        """Before a change's first image: skip the coarse images for a parameter or light
+        edit when every one of its kind (the work pending and what the sync kept) so far
+        gave its first full-size sample within ``FAST_FULL_SECONDS``."""
         pending = self.session.pending()
-        # Only a parameter edit re-shades every kept pass; a light or camera edit of the same
-        # kind may be cheap once (intensity) and walk every shadow the next (a moved light).
-        reshade_only = pending == frozenset({changes.PARAMS})
-        if reshade_only:
-            # The sync first (the render would do it): what it kept tells an edit of the
-            # single set of an unlinked look (everything kept) from a linked one.
+        # A parameter or light edit may re-shade every kept pass, or walk every shadow (a
+        # linked set, a moved light): the sync first (the render would do it), and what it
+        # kept tells them apart. A camera edit always traces.
+        reshadable = bool(pending) and pending <= {changes.PARAMS, changes.LIGHTS}
+        if reshadable:
             self.session.sync()
             pending = (pending, self.session.kept)
         self._kinds = pending
-        if reshade_only and self._full_seconds.get(self._kinds, math.inf) <= FAST_FULL_SECONDS:
+        if reshadable and self._full_seconds.get(self._kinds, math.inf) <= FAST_FULL_SECONDS:
             self._coarse_done = len(self.coarse)
 
     def _render_coarse(self, c: int):

@@ -88,7 +88,17 @@ def photon_inputs(prepared) -> bytes:
     return digest.of_arrays(np.frombuffer(walk + b"".join(lights), np.uint8), prepared.triangle_color)
 
 
-KEPT_WORK = ("crossing tables", "volume terms", "photon map")
+KEPT_WORK = ("crossing tables", "volume terms", "photon map", "light directions")
+
+
+def _kept_lights(before, after) -> frozenset:
+    """A light sync: ``light directions`` when every light is sampled as before (only
+    intensities or colours changed), so its shadow rows and volume terms hold."""
+    same = len(before) == len(after) and all(
+        np.array_equal(getattr(before, name), getattr(after, name))
+        for name in ("kinds", "frames", "sizes", "tex_index", "tex_offsets", "tex_pixels")
+    )
+    return frozenset({"light directions"}) if same else frozenset()
 
 
 def _kept_work(previous, prepared) -> frozenset:
@@ -163,7 +173,7 @@ class RenderSession:
         self.reshade = reshade_mod.ReshadeCache(reshade_bytes) if reshade_bytes > 0 else None
         self.ms_preview = bool(ms_preview)
         self._reshade_counts = None  # the cache's counts when the current frame began
-        # What the last re-prepare left valid (KEPT_WORK); a look-dev view tells edits apart by it.
+        # What the last sync left valid (KEPT_WORK); a look-dev view tells edits apart by it.
         self.kept = frozenset()
 
     # -- change tracking ---------------------------------------------------------------
@@ -264,6 +274,8 @@ class RenderSession:
         dirty = self._pending()
         t0 = time.perf_counter()
         previous = self._prepared  # what a re-prepare may keep (_keep_photons)
+        if dirty:
+            self.kept = frozenset()
         if dirty & {changes.GEOMETRY, changes.POINTS, changes.TIME}:
             self._sync_scene(stats, refit=changes.GEOMETRY not in dirty)
         else:
@@ -349,7 +361,9 @@ class RenderSession:
             )
             self.syncs["lights"] += 1
             if self._prepared is not None and not dirty & {changes.PARAMS, changes.PREPARE}:
+                before = self._prepared.lights
                 self._prepare_lights(self._prepared)
+                self.kept = _kept_lights(before, self._prepared.lights)
         if changes.PARAMS in dirty:
             # Validation ran at the full sync; edited values are clamped to the schema's
             # hard limits by params.py, with a warning each.
