@@ -65,6 +65,7 @@ from usdhair.shading.interface import PathKernels, ShadingModel
 from usdhair.shading.lobes import PI, inv_cos2_theta_d
 
 COMPONENT_NAMES = ("specular", "transmission", "subspecular", "glints", "volumeDiffuse", "volumeTransmission")
+SUBSPECULAR, GLINTS = artist.TRT, artist.G  # lobe indices of the single set
 VOLUME_DIFFUSE = 4
 VOLUME_TRANSMISSION = 5
 N_COMPONENTS = 6
@@ -242,7 +243,12 @@ def shade_point(
         fs[c] = 0.0
 
     # Forward scattering: each lobe of the normalized set broadened by σ̄f², keeping its energy.
-    for x in range(N_SINGLE if any_scattered else 0):
+    # The glints share the subspecular's longitudinal lobe: one evaluation of both energies.
+    merge_glints = (
+        t_lobe_alpha[set_index, GLINTS] == t_lobe_alpha[set_index, SUBSPECULAR]
+        and t_lobe_beta[set_index, GLINTS] == t_lobe_beta[set_index, SUBSPECULAR]
+    )
+    for x in range((GLINTS if merge_glints else N_SINGLE) if any_scattered else 0):
         c_x = lobe_center(t_lobe_alpha[set_index, x], theta_i)
         nj, nfj = pole_coordinate(2.0 * c_x - theta_i, n_t)
         beta = t_lobe_beta[set_index, x]
@@ -250,6 +256,10 @@ def shade_point(
             energy = (1.0 - frac) * t_fs_energy[set_index, i, x, c] + frac * t_fs_energy[
                 set_index, i + 1, x, c
             ]
+            if merge_glints and x == SUBSPECULAR:
+                energy += (1.0 - frac) * t_fs_energy[set_index, i, GLINTS, c] + frac * t_fs_energy[
+                    set_index, i + 1, GLINTS, c
+                ]
             if energy > 0.0 and scattered[c] > 0.0:
                 width = lobe_width(math.sqrt(beta * beta + max(float(sigma2_f[c]), 0.0)))
                 fs[c] += normalized_lobe_at(lobe_norm, energy, width, c_x, theta_h, inv_c2, ni, nfi, nj, nfj)
