@@ -410,3 +410,48 @@ def test_shade_checks_its_inputs():
     with pytest.raises(ValueError):
         artist.shade(v, v, v[:1], np.array([0, 0], np.int32), single, 0)
     assert artist.shade(v[:0], v[:0], v[:0], np.zeros(0, np.int32), single, 0).shape == (0, 4, 3)
+
+
+# --- the normalized sampler ----------------------------------------------------------------
+
+
+def test_sampler_weight_and_pdf_are_the_separate_evaluations_bit_for_bit():
+    """artist_sample's one-pass density and f (norm_eval_pdf_terms) give exactly the
+    weight f′s_norm cos θi / pdf and the pdf of artist_norm_eval and artist_pdf's
+    artist_pdf_angles at the drawn angles, over random looks (float32 and float64 rows,
+    zero scales and roughnesses, black ρ), directions, glint shifts and degenerate tangents."""
+    rng = np.random.default_rng(23)
+    n_theta = 90
+    rho = rng.uniform(0.05, 1.0, (2, n_theta))
+    rho[1, : n_theta // 3] = 0.0  # black grazing θi: f = 0, the density stays
+    prob, mass, f = np.empty(4), np.empty(4), np.empty(3)
+    wi, weight = np.empty(3), np.empty(3)
+    checked = black = 0
+    for dtype in (np.float32, np.float64):
+        for look in range(60):
+            p = default_row().astype(dtype)
+            if look % 4:
+                p = rng.uniform(-0.2, 1.5, L.SINGLE_SIZE).astype(dtype)
+                for col in (L.R_ROUGHNESS, L.TT_SCALE, L.G_SCALE, L.TRT_ROUGHNESS):
+                    if rng.random() < 0.2:
+                        p[col] = 0.0
+            s = look % 2
+            for k in range(60):
+                wr = rng.normal(size=3)
+                tangent = rng.normal(size=3) if k % 20 else np.zeros(3)
+                shift = rng.uniform(-0.4, 0.4)
+                u = rng.random(4)
+                pdf, ti, tr, phi = artist.artist_sample(wr, tangent, p, shift, rho, s, *u, wi, weight)
+                expected_pdf, expected_weight = 0.0, np.zeros(3)
+                if artist.artist_lobe_table(p, shift, tr, rho, s, prob, mass) and np.linalg.norm(tangent) > 0:
+                    density = artist.artist_pdf_angles(ti, tr, phi, p, shift, prob, mass)
+                    if density > 0.0:
+                        ok = artist.artist_norm_eval(ti, tr, phi, p, shift, rho, s, f)
+                        black += not ok
+                        ct = math.cos(ti)
+                        expected_weight = f * ct * ct / density
+                        expected_pdf = density / max(ct, 1e-300)
+                        checked += 1
+                assert pdf == expected_pdf, (dtype, look, k)
+                assert np.array_equal(weight, expected_weight), (dtype, look, k)
+    assert checked > 5000 and black > 50

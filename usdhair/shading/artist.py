@@ -162,26 +162,48 @@ def set_terms(p, glint_shift):
 
 
 @njit(cache=True, fastmath=False)
-def eval_total_terms(theta_i, theta_r, phi, terms):
-    """``eval_total`` from a ``set_terms`` tuple, as an RGB tuple: the same operations,
-    with the glints reusing the subspecular's M′ and the subspecular the specular's N′
-    (equal terms)."""
-    a_r, b_r, a_tt, b_tt, a_trt, b_trt, g_tt, g_g, g_center, w_r, w_tt, w_trt, w_g = terms
+def lobe_factors_terms(theta_i, theta_r, phi, terms):
+    """The per-lobe factors of f′s from a ``set_terms`` tuple: ``(M′R, M′TT, M′TRT, N′R, N′TT,
+    N′G, 1/cos²θd)``, each evaluated once (M′G = M′TRT, N′TRT = N′R). ``eval_total_terms`` and
+    ``norm_eval_pdf_terms`` build f and the sampling density from these same values."""
+    a_r, b_r, a_tt, b_tt, a_trt, b_trt, g_tt, g_g, g_center, _, _, _, _ = terms
     theta_h = 0.5 * (theta_i + theta_r)
     inv_c2 = inv_cos2_theta_d(0.5 * (theta_r - theta_i))
     a = abs(wrap_angle(phi))
-    n_r = max(math.cos(0.5 * a), 0.0)  # n_prime of R and TRT
-    m_trt = g_unit_height(b_trt, theta_h - a_trt)  # m_prime of TRT and G
-    shape_r = g_unit_height(b_r, theta_h - a_r) * n_r * inv_c2
-    shape_tt = g_unit_height(b_tt, theta_h - a_tt) * g_unit_height(g_tt, PI - a) * inv_c2
+    return (
+        g_unit_height(b_r, theta_h - a_r),
+        g_unit_height(b_tt, theta_h - a_tt),
+        g_unit_height(b_trt, theta_h - a_trt),
+        max(math.cos(0.5 * a), 0.0),  # n_prime of R and TRT
+        g_unit_height(g_tt, PI - a),
+        g_unit_height(g_g, g_center - a),
+        inv_c2,
+    )
+
+
+@njit(cache=True, fastmath=False)
+def _total_from_factors(factors, terms):
+    """Σ_X wX · M′X · N′X / cos²θd as an RGB tuple, summed from 0 in lobe order as
+    eval_components' lobes are."""
+    m_r, m_tt, m_trt, n_r, n_tt, n_g, inv_c2 = factors
+    _, _, _, _, _, _, _, _, _, w_r, w_tt, w_trt, w_g = terms
+    shape_r = m_r * n_r * inv_c2
+    shape_tt = m_tt * n_tt * inv_c2
     shape_trt = m_trt * n_r * inv_c2
-    shape_g = m_trt * g_unit_height(g_g, g_center - a) * inv_c2
-    # Summed from 0 in lobe order, as eval_components' lobes are.
+    shape_g = m_trt * n_g * inv_c2
     return (
         0.0 + w_r[0] * shape_r + w_tt[0] * shape_tt + w_trt[0] * shape_trt + w_g[0] * shape_g,
         0.0 + w_r[1] * shape_r + w_tt[1] * shape_tt + w_trt[1] * shape_trt + w_g[1] * shape_g,
         0.0 + w_r[2] * shape_r + w_tt[2] * shape_tt + w_trt[2] * shape_trt + w_g[2] * shape_g,
     )
+
+
+@njit(cache=True, fastmath=False)
+def eval_total_terms(theta_i, theta_r, phi, terms):
+    """``eval_total`` from a ``set_terms`` tuple, as an RGB tuple: the same operations,
+    with the glints reusing the subspecular's M′ and the subspecular the specular's N′
+    (equal terms)."""
+    return _total_from_factors(lobe_factors_terms(theta_i, theta_r, phi, terms), terms)
 
 
 @njit(cache=True, fastmath=False)
@@ -348,6 +370,30 @@ def norm_eval_terms(theta_i, theta_r, phi, terms, rho_table, set_index):
 
 
 @njit(cache=True, fastmath=False)
+def norm_eval_pdf_terms(theta_i, theta_r, phi, terms, rho_table, set_index, prob, mass):
+    """``artist_pdf_angles`` and ``norm_eval_terms`` at one (θi, φ) in one pass:
+    ``(density, ok, r, g, b)``. The sampler needs both at the angles it drew; each lobe's
+    M′ and N′ is evaluated once for the two, and every product and sum is the one of those
+    functions, so both results are bit for bit theirs."""
+    factors = lobe_factors_terms(theta_i, theta_r, phi, terms)
+    m_r, m_tt, m_trt, n_r, n_tt, n_g, _ = factors
+    density = 0.0
+    if prob[R] > 0.0:
+        density += prob[R] * m_r * n_r / mass[R]
+    if prob[TT] > 0.0:
+        density += prob[TT] * m_tt * n_tt / mass[TT]
+    if prob[TRT] > 0.0:
+        density += prob[TRT] * m_trt * n_r / mass[TRT]
+    if prob[G] > 0.0:
+        density += prob[G] * m_trt * n_g / mass[G]
+    rho = rho_at(rho_table, set_index, theta_i)
+    if not rho > RHO_TINY:
+        return density, False, 0.0, 0.0, 0.0
+    r, g, b = _total_from_factors(factors, terms)
+    return density, True, r / rho, g / rho, b / rho
+
+
+@njit(cache=True, fastmath=False)
 def artist_norm_eval(theta_i, theta_r, phi, p, shift, rho_table, set_index, out):
     """out[c] = f′s_norm = f′s / max_rgb ρ(θi); returns False (out = 0) for a black θi."""
     ok, out[0], out[1], out[2] = norm_eval_terms(
@@ -386,18 +432,18 @@ def artist_sample(wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, w
     Returns (pdf per solid angle, θi, θr, φ); pdf 0 (weight 0) when nothing scatters."""
     prob = np.empty(N_COMPONENTS)
     mass = np.empty(N_COMPONENTS)
-    f = np.empty(3)
     return artist_sample_into(
-        wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, wi_out, weight_out, prob, mass, f
+        wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, wi_out, weight_out, prob, mass
     )
 
 
 @njit(cache=True, fastmath=False)
 def artist_sample_into(
-    wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, wi_out, weight_out, prob, mass, f
+    wr, tangent, p, shift, rho_table, set_index, u0, u1, u2, u3, wi_out, weight_out, prob, mass
 ):
-    """``artist_sample`` with its work space passed in (``prob``, ``mass``: (N_COMPONENTS,),
-    ``f``: (3,)), so a batch allocates it once per chunk of points, not once a point."""
+    """``artist_sample`` with its work space passed in (``prob``, ``mass``: (N_COMPONENTS,)),
+    so a batch allocates it once per chunk of points, not once a point. The density and f at
+    the drawn angles come from one ``norm_eval_pdf_terms`` (each lobe evaluated once)."""
     for c in range(3):
         weight_out[c] = 0.0
         wi_out[c] = -float(wr[c])
@@ -431,7 +477,9 @@ def artist_sample_into(
         phi = y if u3 < 0.5 else -y
     else:
         phi = 2.0 * math.asin(min(max(2.0 * u2 - 1.0, -1.0), 1.0))
-    density = artist_pdf_angles(theta_i, theta_r, phi, p, shift, prob, mass)
+    density, _, f0, f1, f2 = norm_eval_pdf_terms(
+        theta_i, theta_r, phi, set_terms(p, shift), rho_table, set_index, prob, mass
+    )
     st = math.sin(theta_i)
     ct = math.cos(theta_i)
     cp = math.cos(phi)
@@ -440,9 +488,9 @@ def artist_sample_into(
         wi_out[c] = st * uu[c] + ct * (cp * aa[c] - sp * bb[c])
     if not density > 0.0:
         return 0.0, theta_i, theta_r, phi
-    artist_norm_eval(theta_i, theta_r, phi, p, shift, rho_table, set_index, f)
-    for c in range(3):
-        weight_out[c] = f[c] * ct * ct / density  # f cos θi / (density / cos θi)
+    weight_out[0] = f0 * ct * ct / density  # f cos θi / (density / cos θi)
+    weight_out[1] = f1 * ct * ct / density
+    weight_out[2] = f2 * ct * ct / density
     return density / max(ct, 1e-300), theta_i, theta_r, phi
 
 
@@ -554,7 +602,6 @@ def _norm_sample_rows(
 ):
     prob = np.empty(N_COMPONENTS)  # work space once per batch of points, not once a point
     mass = np.empty(N_COMPONENTS)
-    f = np.empty(3)
     for k in range(first, last):
         s = curve_set[curve[k]]
         p = set_rows[s]
@@ -573,7 +620,6 @@ def _norm_sample_rows(
             weight[k],
             prob,
             mass,
-            f,
         )
         backward[k] = abs(phi) < HALF_PI
         density[k] = d
