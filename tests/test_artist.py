@@ -415,11 +415,31 @@ def test_shade_checks_its_inputs():
 # --- the normalized sampler ----------------------------------------------------------------
 
 
+def lobe_table_per_lobe(p, shift, theta_r, rho, s):
+    """artist_lobe_table's (prob, mass) with every lobe computed on its own (nothing shared
+    between the glints and the subspecular), from the same building blocks."""
+    from usdhair.integrators.sampling import truncated_mass
+
+    half = math.pi / 2
+    prob, mass = np.zeros(4), np.zeros(4)
+    for x in range(4):
+        alpha, beta = artist.lobe_offset_width(p, x)
+        center, width = 2.0 * alpha - theta_r, 2.0 * beta
+        z = truncated_mass((-half - center) / width, (half - center) / width)
+        mass[x] = width * artist.SQRT_TWO_PI * z * artist._azimuthal_mass(p, x, shift)
+        w = max(artist.lobe_weight(p, x, c) for c in range(3))
+        if mass[x] > 0.0 and w > 0.0:
+            prob[x] = w * mass[x] * artist._selection_factor(center, width, z, theta_r, rho, s)
+    total = 0.0 + prob[0] + prob[1] + prob[2] + prob[3]
+    return prob / total if 0.0 < total < math.inf else np.zeros(4), mass
+
+
 def test_sampler_weight_and_pdf_are_the_separate_evaluations_bit_for_bit():
     """artist_sample's one-pass density and f (norm_eval_pdf_terms) give exactly the
     weight f′s_norm cos θi / pdf and the pdf of artist_norm_eval and artist_pdf's
     artist_pdf_angles at the drawn angles, over random looks (float32 and float64 rows,
-    zero scales and roughnesses, black ρ), directions, glint shifts and degenerate tangents."""
+    zero scales and roughnesses, black ρ), directions, glint shifts and degenerate tangents;
+    and the lobe table, which shares work between lobes, is the per-lobe computation's."""
     rng = np.random.default_rng(23)
     n_theta = 90
     rho = rng.uniform(0.05, 1.0, (2, n_theta))
@@ -443,7 +463,10 @@ def test_sampler_weight_and_pdf_are_the_separate_evaluations_bit_for_bit():
                 u = rng.random(4)
                 pdf, ti, tr, phi = artist.artist_sample(wr, tangent, p, shift, rho, s, *u, wi, weight)
                 expected_pdf, expected_weight = 0.0, np.zeros(3)
-                if artist.artist_lobe_table(p, shift, tr, rho, s, prob, mass) and np.linalg.norm(tangent) > 0:
+                ok_table = artist.artist_lobe_table(p, shift, tr, rho, s, prob, mass)
+                expected_prob, expected_mass = lobe_table_per_lobe(p, shift, tr, rho, s)
+                assert np.array_equal(prob, expected_prob) and np.array_equal(mass, expected_mass)
+                if ok_table and np.linalg.norm(tangent) > 0:
                     density = artist.artist_pdf_angles(ti, tr, phi, p, shift, prob, mass)
                     if density > 0.0:
                         ok = artist.artist_norm_eval(ti, tr, phi, p, shift, rho, s, f)

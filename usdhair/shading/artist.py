@@ -292,16 +292,17 @@ def _azimuthal_mass(p, lobe, shift):
 
 
 @njit(cache=True, fastmath=False)
-def _selection_factor(center, width, theta_r, rho_table, set_index):
+def _selection_factor(center, width, z, theta_r, rho_table, set_index):
     """≈ E[cos²θi / (cos²θd ρ(θi))] under the lobe's truncated Gaussian in θi.
 
     Averaged over its mean and mean ± one standard deviation (of the truncated
     distribution, clamped to the sphere): the rest of f′s_norm cos θi that M′X N′X leave
     out, so lobes are picked roughly by the energy they carry. Only efficiency depends on
-    it; floored so that no lobe with energy is starved."""
+    it; floored so that no lobe with energy is starved. ``z``: the Gaussian's mass on the
+    sphere, ``truncated_mass`` of the bounds below (the caller has it already)."""
     a = (-HALF_PI - center) / width
     b = (HALF_PI - center) / width
-    z = max(truncated_mass(a, b), 1e-300)
+    z = max(z, 1e-300)
     pa = math.exp(-0.5 * a * a)
     pb = math.exp(-0.5 * b * b)
     inv = 1.0 / (z * SQRT_TWO_PI)
@@ -323,20 +324,31 @@ def _selection_factor(center, width, theta_r, rho_table, set_index):
 def artist_lobe_table(p, shift, theta_r, rho_table, set_index, prob, mass):
     """Selection probability ``prob[X]`` and ``mass[X]`` = ∫M′X dθi · ∫N′X dφ for outgoing θr.
 
-    Returns False when no lobe carries energy (a black set)."""
+    Returns False when no lobe carries energy (a black set). Each lobe's Gaussian mass on
+    the sphere is computed once for ∫M′X and the selection factor, and the glints, whose M′
+    is the subspecular's (same α, β), reuse TRT's mass and factor: the table is most of a
+    sample's cost, and the values are the ones a separate computation gives."""
     total = 0.0
+    z = 0.0
+    factor_trt = -1.0  # TRT's selection factor once computed (a factor is > 0)
     for x in range(N_COMPONENTS):
         alpha, beta = lobe_offset_width(p, x)
         center = 2.0 * alpha - theta_r
         width = 2.0 * beta
-        m_theta = (
-            width * SQRT_TWO_PI * truncated_mass((-HALF_PI - center) / width, (HALF_PI - center) / width)
-        )
+        if x != G:  # G follows TRT in the loop and keeps its z
+            z = truncated_mass((-HALF_PI - center) / width, (HALF_PI - center) / width)
+        m_theta = width * SQRT_TWO_PI * z
         mass[x] = m_theta * _azimuthal_mass(p, x, shift)
         w = max(lobe_weight(p, x, 0), lobe_weight(p, x, 1), lobe_weight(p, x, 2))
         prob[x] = 0.0
         if mass[x] > 0.0 and w > 0.0:
-            prob[x] = w * mass[x] * _selection_factor(center, width, theta_r, rho_table, set_index)
+            if x == G and factor_trt >= 0.0:
+                factor = factor_trt
+            else:
+                factor = _selection_factor(center, width, z, theta_r, rho_table, set_index)
+            if x == TRT:
+                factor_trt = factor
+            prob[x] = w * mass[x] * factor
         total += prob[x]
     if not (total > 0.0 and total < math.inf):
         for x in range(N_COMPONENTS):
