@@ -187,6 +187,52 @@ def test_a_light_intensity_edit_keeps_hits_and_shadows():
         _same(turned, _fresh(stage, **PHOTONS))
 
 
+def test_a_light_radiance_edit_keeps_the_photon_maps_and_knots():
+    """The maps hold flux per unit radiance: an intensity or colour edit keeps the maps,
+    the mesh map and the knot reads (scaled when read), equal to a fresh render; a light
+    that moves builds them again."""
+    stage = _stage()
+    light = UsdLux.DistantLight(stage.GetPrimAtPath(KEY))
+    with _session(stage, PHOTONS) as session:
+        held = session.prepared.ms_photon_map
+        knots = session.prepared.ms_knot_radiance[1]
+        assert held[2] is not None and held[2].records > 0  # the backdrop's mesh map
+        for attr, value in (
+            (light.GetIntensityAttr(), 5.0),
+            (light.GetColorAttr(), Gf.Vec3f(1.0, 0.6, 0.3)),
+            (light.GetColorAttr(), Gf.Vec3f(0.0, 0.5, 1.0)),  # a zero channel
+        ):
+            attr.Set(value)
+            edited = session.render()
+            assert session.prepared.ms_photon_map is held
+            assert session.prepared.ms_knot_radiance[1] is knots
+            assert not {"ms_photon_map", "ms_knot_cache"} & set(edited.stats["phases"])
+            assert not edited.stats["ms_preview"]
+            _same(edited, _fresh(stage, **PHOTONS))
+        ms = edited["volumeDiffuse"] + edited["volumeTransmission"]
+        assert ms[..., 0].max() == 0 < ms[..., 2].max()  # no red light, none read
+        UsdGeom.Xformable(stage.GetPrimAtPath(KEY)).GetOrderedXformOps()[0].Set(
+            Gf.Quatf(Gf.Rotation(Gf.Vec3d(0, 1, 0), 20).GetQuat())
+        )
+        turned = session.render()
+        assert session.prepared.ms_photon_map is not held
+        assert session.prepared.ms_knot_radiance[1] is not knots
+        assert "ms_photon_map" in turned.stats["phases"]
+        _same(turned, _fresh(stage, **PHOTONS))
+
+
+def test_a_light_radiance_edit_needs_no_preview():
+    """The maps and knots kept by an intensity edit are ready: look-dev's preview is skipped."""
+    stage = _stage()
+    with RenderSession(stage, RenderOptions(**PHOTONS), ms_preview=True) as session:
+        assert session.render().stats["ms_preview"]
+        assert not session.render().stats["ms_preview"]
+        UsdLux.DistantLight(stage.GetPrimAtPath(KEY)).GetIntensityAttr().Set(5.0)
+        edited = session.render()
+        assert not edited.stats["ms_preview"] and "ms_photon_map" not in edited.stats["phases"]
+        _same(edited, _fresh(stage, **PHOTONS))
+
+
 def test_a_light_colour_edit_under_dual_keeps_the_volume_terms():
     """The volume terms are shaded before the light's weight: a colour or intensity edit
     keeps them with the shadows, and a look edit after it finds them still."""

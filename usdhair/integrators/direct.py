@@ -465,9 +465,11 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
         prepared.ms_knot_radiance = (key, KnotRadiance(prepared.scene, photon_map, data, camera_model, knots))
         stats.add("ms_knot_cache", time.perf_counter() - start)
     radiance = prepared.ms_knot_radiance[1]
-    stats.add("ms_knot_cache", radiance.require(hits.segment[sel]))
+    spent = radiance.require(hits.segment[sel])
+    if spent:  # no phase when every knot was read before
+        stats.add("ms_knot_cache", spent)
     with Timer(stats, "ms_knots"):
-        vd, vt = radiance.lookup(hits.segment[sel], hits.u[sel])
+        vd, vt = radiance.lookup(hits.segment[sel], hits.u[sel], prepared.lights.radiance)
         film.add_unique("volumeDiffuse", sel, vd)
         film.add_unique("volumeTransmission", sel, vt)
 
@@ -488,7 +490,7 @@ def _surface_light(prepared, record, film):
     normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-30)[:, None]
     wr = -record.directions[n_hair:].astype(np.float64)
     normal *= np.where(np.einsum("ij,ij->i", normal, wr) < 0.0, -1.0, 1.0)[:, None]
-    e = surface_photons.irradiance(surface, hits.position[n_hair:], normal)
+    e = surface_photons.irradiance(surface, hits.position[n_hair:], normal, prepared.lights.radiance)
     color = prepared.triangle_color[hits.item[n_hair:]]
     film.add_unique("diffuse", rows, (color * e * (1.0 / math.pi)).astype(np.float32))
 
@@ -500,14 +502,14 @@ def _surface_map(prepared, records, maps):
 
     if not records:
         return None
-    position, normal, flux = (np.concatenate([r[i] for r in records]) for i in range(3))
+    position, normal, flux, light = (np.concatenate([r[i] for r in records]) for i in range(4))
     voxel = min((1.0 / float(np.linalg.norm(m.grid[0])) for m in maps), default=0.0)
     if not voxel > 0.0:
         from usdhair.integrators import photons
 
         voxel = photons.emitter_sphere(prepared)[1] / 24.0
     radius = surface_photons.choose_radius(len(position), surface_photons.mesh_area(prepared.scene), voxel)
-    return surface_photons.build(position, normal, flux, radius)
+    return surface_photons.build(position, normal, flux, radius, light)
 
 
 def _photon_map(prepared, options, lights, stats, camera_model):

@@ -219,9 +219,11 @@ def _map_kernel(
                     out_t[q, c] += f[c] * cos * flux[r, c]
 
 
-def _map_estimate(maps, data, curve, points, wo, tangent, u, turn_back, with_direct, want_d, want_t):
+def _map_estimate(
+    maps, data, curve, points, wo, tangent, u, turn_back, with_direct, want_d, want_t, radiance=None
+):
     """The maps' light toward ``wo`` at points on the dual model's curves (every light's
-    map summed): (vD, vT) (K, 3)."""
+    map summed, times its row of ``radiance``: ``photon_map.light_radiance``): (vD, vT) (K, 3)."""
     n = len(points)
     out_d = np.zeros((n, 3))
     out_t = np.zeros((n, 3))
@@ -255,8 +257,9 @@ def _map_estimate(maps, data, curve, points, wo, tangent, u, turn_back, with_dir
             one_d,
             one_t,
         )
-        out_d += one_d
-        out_t += one_t
+        scale = pmap.light_radiance(radiance, photon_map.light)
+        out_d += one_d * scale
+        out_t += one_t * scale
     return out_d, out_t
 
 
@@ -512,6 +515,7 @@ def map_estimate_model(prepared, index, maps, v, u, turn_back, with_direct, want
         f = model.path.scatter(data, v.item[q], wp, v.wr[q], v.tangent[q], v.h[q])
         cos = np.minimum(np.linalg.norm(np.cross(wp, v.tangent[q]), axis=1), 1.0)
         value = f * (cos * scale[q])[:, None] * photon_map.flux[rec]
+        value = value * pmap.light_radiance(prepared.lights.radiance, photon_map.light)
         value = np.where(np.isfinite(value) & (value >= 0.0), value, 0.0)
         if turn_back:
             acc_d = np.zeros((len(q), 3))
@@ -610,6 +614,7 @@ def _light_toward(prepared, photon_map, vy, uy, lights, meshes=True):
             DIRECT_FROM_MAP,
             True,
             True,
+            table.radiance,
         )
         light_d[rows] += map_d
         light_t[rows] += map_t
@@ -621,7 +626,18 @@ def _at_camera(prepared, photon_map, v, u, ms, film, diffuse, transmission):
     the map, through x's own fiber function, times their color and scale."""
     data = prepared.shading.data[DUAL_INDEX]
     map_d, map_t = _map_estimate(
-        photon_map, data, v.item, v.position, v.wr, v.tangent, u, False, False, diffuse, transmission
+        photon_map,
+        data,
+        v.item,
+        v.position,
+        v.wr,
+        v.tangent,
+        u,
+        False,
+        False,
+        diffuse,
+        transmission,
+        prepared.lights.radiance,
     )
     q = ms[v.item]
     for name, value, color, scale in (

@@ -18,6 +18,10 @@ scattered backward or off a mesh, else volumeTransmission; Hair Volume Diffuse /
 Transmission color and scale multiply, and volumeDiffuse takes the sB / wB remap of
 ``final_gather.backscatter_remap``. A camera hit reads its segment's two knots, linear in
 u, so a pass costs a lookup and the map is read once per visible knot and camera.
+
+The maps hold flux per unit radiance (``photon_map``): each map's reads are kept apart
+and ``lookup`` sums them times their light's current radiance, so an intensity or colour
+edit re-uses every knot read.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from numba import njit, prange
 
 from usdhair.embree.shadows import curve_knots
 from usdhair.integrators.final_gather import backscatter_remap
+from usdhair.integrators.photon_map import light_radiance
 from usdhair.shading import layout as L
 from usdhair.shading.artist import GLINT_SEED, glint_shift, norm_eval_terms, set_terms
 from usdhair.shading.frame import incident_angles, longitudinal_cos, view_frame
@@ -242,7 +247,8 @@ def _smooth_kernel(values, ids, rows, items, todo, radius):
     """Tent-weighted mean of each knot in ``todo`` and its ``radius`` neighbours on each
     side that belong to the same curve. ``ids`` (sorted), ``rows``, ``items``: the knots read
     so far, their row of ``values`` and their curve (every neighbour of ``todo`` is among
-    them); ``values`` rows hold the raw read (0: vD, 1: vT) and receive the mean (2: vD, 3: vT)."""
+    them); ``values[row, m]`` (map m) holds the raw read (0: vD, 1: vT) and receives the
+    mean (2: vD, 3: vT): linear in the reads, so scaling a map's records scales its mean."""
     n = ids.shape[0]
     for j in prange(todo.shape[0]):
         q = todo[j]
@@ -260,33 +266,42 @@ def _smooth_kernel(values, ids, rows, items, todo, radius):
             hi < radius and at + hi + 1 < n and ids[at + hi + 1] == q + hi + 1 and items[at + hi + 1] == own
         ):
             hi += 1
-        total = 0.0
         acc_d = np.zeros(3)
         acc_t = np.zeros(3)
-        for d in range(-lo, hi + 1):
-            w = radius + 1.0 - abs(d)
-            total += w
-            row = rows[at + d]
+        for m in range(values.shape[1]):
+            total = 0.0
+            acc_d[:] = 0.0
+            acc_t[:] = 0.0
+            for d in range(-lo, hi + 1):
+                w = radius + 1.0 - abs(d)
+                total += w
+                row = rows[at + d]
+                for c in range(3):
+                    acc_d[c] += w * values[row, m, 0, c]
+                    acc_t[c] += w * values[row, m, 1, c]
+            row = rows[at]
             for c in range(3):
-                acc_d[c] += w * values[row, 0, c]
-                acc_t[c] += w * values[row, 1, c]
-        row = rows[at]
-        for c in range(3):
-            values[row, 2, c] = acc_d[c] / total
-            values[row, 3, c] = acc_t[c] / total
+                values[row, m, 2, c] = acc_d[c] / total
+                values[row, m, 3, c] = acc_t[c] / total
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _interpolate(values, row_a, row_b, u, out_d, out_t):
-    """The smoothed knot values (rows 2, 3 of ``values``) linear in u between rows
-    ``row_a`` (the segment's u = 0 knot) and ``row_b`` (u = 1)."""
+def _interpolate(values, row_a, row_b, u, scale, out_d, out_t):
+    """The smoothed knot values (entries 2, 3 of ``values[row, m]``) linear in u between
+    rows ``row_a`` (the segment's u = 0 knot) and ``row_b`` (u = 1), summed over the maps
+    m times ``scale[m]`` (their light's radiance)."""
     for k in prange(row_a.shape[0]):
         a = row_a[k]
         b = row_b[k]
         f = min(1.0, max(0.0, u[k]))
         for c in range(3):
-            out_d[k, c] = (1.0 - f) * values[a, 2, c] + f * values[b, 2, c]
-            out_t[k, c] = (1.0 - f) * values[a, 3, c] + f * values[b, 3, c]
+            d = 0.0
+            t = 0.0
+            for m in range(values.shape[1]):
+                d += scale[m, c] * ((1.0 - f) * values[a, m, 2, c] + f * values[b, m, 2, c])
+                t += scale[m, c] * ((1.0 - f) * values[a, m, 3, c] + f * values[b, m, 3, c])
+            out_d[k, c] = d
+            out_t[k, c] = t
 
 
 def _appended(held, new):
@@ -313,7 +328,8 @@ class KnotRadiance:
         self.ids = np.zeros(0, np.int64)
         self.rows = np.zeros(0, np.int64)
         self.items = np.zeros(0, np.int32)
-        self.values = np.zeros((0, 4, 3), np.float32)  # raw vD, raw vT, smoothed vD, smoothed vT
+        # Per knot and map: raw vD, raw vT, smoothed vD, smoothed vT (per unit radiance).
+        self.values = np.zeros((0, len(self.maps), 4, 3), np.float32)
         self.smoothed = np.zeros(0, np.bool_)
         self.knots_computed = 0
 
@@ -348,7 +364,7 @@ class KnotRadiance:
         return time.perf_counter() - start
 
     def _read_map(self, todo):
-        """Every map's light toward the camera at the knots ``todo`` (raw, unsmoothed),
+        """Each map's light toward the camera at the knots ``todo`` (raw, unsmoothed),
         into new rows of ``values``, READ_CHUNK knots at a time: their points, tangents and
         float64 sums are ~200 bytes a knot while read, and a 1 M-strand groom's first pass
         reads ~2 M knots."""
@@ -358,7 +374,7 @@ class KnotRadiance:
         ms = np.ascontiguousarray(data.ms, np.float64)
         todo = np.asarray(todo, np.int64)
         item = np.empty(len(todo), np.int32)
-        new_rows = np.zeros((len(todo), 4, 3), np.float32)
+        new_rows = np.zeros((len(todo), len(self.maps), 4, 3), np.float32)
         for first in range(0, len(todo), READ_CHUNK):
             chunk = todo[first : first + READ_CHUNK]
             part = slice(first, first + len(chunk))
@@ -366,9 +382,9 @@ class KnotRadiance:
             position, tangent, _ = self.knots.points(chunk)
             position = np.ascontiguousarray(position, np.float64)
             tangent = np.ascontiguousarray(tangent, np.float64)
-            raw_d = np.zeros((len(chunk), 3))
-            raw_t = np.zeros((len(chunk), 3))
-            for photon_map in self.maps:
+            for m, photon_map in enumerate(self.maps):
+                raw_d = np.zeros((len(chunk), 3))
+                raw_t = np.zeros((len(chunk), 3))
                 _knot_kernel(
                     photon_map.grid,
                     photon_map.dims,
@@ -392,9 +408,10 @@ class KnotRadiance:
                     raw_d,
                     raw_t,
                 )
-            new_rows[part, 0] = raw_d
-            new_rows[part, 1] = raw_t
-            del position, tangent, raw_d, raw_t
+                new_rows[part, m, 0] = raw_d
+                new_rows[part, m, 1] = raw_t
+                del raw_d, raw_t
+            del position, tangent
         ids = _appended(self.ids, todo)
         order = np.argsort(ids, kind="stable")
         self.ids = ids[order]
@@ -405,9 +422,10 @@ class KnotRadiance:
         self.smoothed = _appended(self.smoothed, np.zeros(len(todo), np.bool_))
         self.knots_computed += len(todo)
 
-    def lookup(self, segment, u):
+    def lookup(self, segment, u, radiance=None):
         """(volumeDiffuse, volumeTransmission) (K, 3) of camera hits on ``segment`` at
-        ``u`` (their knots computed by ``require``)."""
+        ``u`` (their knots computed by ``require``), each map times its light's row of
+        ``radiance`` (the light table's (L, 3); None: unit radiance)."""
         n = len(segment)
         out_d = np.zeros((n, 3))
         out_t = np.zeros((n, 3))
@@ -422,5 +440,8 @@ class KnotRadiance:
             or not (self.smoothed[row_a].all() and self.smoothed[row_b].all())
         ):
             raise RuntimeError("KnotRadiance.lookup before require")
-        _interpolate(self.values, row_a, row_b, np.asarray(u, np.float64), out_d, out_t)
+        scale = np.zeros((len(self.maps), 3))
+        for m, photon_map in enumerate(self.maps):
+            scale[m] = light_radiance(radiance, photon_map.light)
+        _interpolate(self.values, row_a, row_b, np.asarray(u, np.float64), scale, out_d, out_t)
         return out_d, out_t

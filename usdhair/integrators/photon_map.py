@@ -14,6 +14,12 @@ proportion to their projected width, so a fiber at y in voxel v scatters toward 
 evaluated with the fiber function and tangent of y: a strand knot toward the camera
 (``knot_radiance``, the default) or the final gather's next hit (``final_gather``). The
 estimate is biased by the voxel's blur: docs/multiple_scattering.md measures it.
+
+The photons are emitted with unit radiance (``photons.emit``): every record holds the flux
+per unit radiance of its light, and a reader multiplies by the light's current radiance
+(``light_radiance``), so an intensity or colour edit keeps the maps (and what was read
+from them) and re-shades without a new walk. Russian roulette then weighs every channel,
+also one the light leaves dark: still unbiased, only such a light's noise differs.
 """
 
 from __future__ import annotations
@@ -59,13 +65,22 @@ class PhotonMap(NamedTuple):
     dims: np.ndarray  # (3,) int64
     start: np.ndarray  # (V + 1,) int64: records of voxel v are start[v] .. start[v + 1]
     direction: np.ndarray  # (P, 3) float64: toward where each photon came from
-    flux: np.ndarray  # (P, 3) float64: Φ / max(cos θp, MIN_COS)
+    flux: np.ndarray  # (P, 3) float64: Φ / max(cos θp, MIN_COS), per unit radiance of its light
     backward: np.ndarray  # (P,) bool
     direct: np.ndarray  # (P,) bool: the photon's first event (light straight from the light)
     inv_area: np.ndarray  # (V,) float64: 1 / A_v, 0 without hair
     photons: int  # photons emitted by its light
     records: int
     light: int  # the light it holds the photons of
+
+
+def light_radiance(radiance, light) -> np.ndarray:
+    """(3,) float64: the radiance a record of light ``light`` is scaled by when read (the
+    maps hold flux per unit radiance): its row of ``radiance`` (the light table's (L, 3)),
+    (1, 1, 1) when None."""
+    if radiance is None:
+        return np.ones(3)
+    return np.asarray(radiance[int(light)], np.float64)
 
 
 @njit(cache=True, fastmath=False)
@@ -183,7 +198,8 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
     """Trace ``count`` photons from each light in ``lights`` and bin what reaches the hair:
     one ``PhotonMap`` per light (distant lights on a grid that follows them). With a list
     ``surface``, the same photons' mesh arrivals after an earlier event are appended to it
-    as (position, unit normal toward the arrival side, flux) (``surface_photons``)."""
+    as (position, unit normal toward the arrival side, flux, light) (``surface_photons``).
+    Fluxes are per unit radiance of their light (module doc)."""
     cells = GRID_CELLS if cells is None else int(cells)
     table = prepared.lights
     grids = {}
@@ -217,7 +233,7 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
     # the next is walked: only one light's unsorted records are held at once.
     maps = []
     for li in sorted(grids):
-        photons.trace_photons(prepared, [li], count, seed, MAP_SEED_PASS, deposit, flat=flat)
+        photons.trace_photons(prepared, [li], count, seed, MAP_SEED_PASS, deposit, flat=flat, unit=True)
         maps.append(_assemble(li, *grids[li], chunks, count))
     return maps
 
@@ -250,7 +266,7 @@ def _collect_mesh_arrivals(pv, surface):
     normal = v.normal[rows]
     normal = normal / np.maximum(np.linalg.norm(normal, axis=1), 1e-30)[:, None]
     normal *= np.where(np.einsum("ij,ij->i", normal, v.wr[rows]) < 0.0, -1.0, 1.0)[:, None]
-    surface.append((v.position[rows], normal, pv.flux[rows]))
+    surface.append((v.position[rows], normal, pv.flux[rows], np.full(len(rows), pv.light, np.int32)))
 
 
 def _assemble(light, grid, dims, area, chunks, count):

@@ -180,14 +180,21 @@ def _compact_emitted(origins, directions, flux, origins32, directions32):
     return n
 
 
-def emit(table, index, key, count, centre, radius):
+UNIT_RADIANCE = np.ones(3, np.float32)
+
+
+def emit(table, index, key, count, centre, radius, unit=False):
     """The photons of light ``index`` that carry flux: origins and directions (float32,
-    what the walk traces) and flux (float64)."""
+    what the walk traces) and flux (float64). With ``unit`` the light's radiance is taken
+    as (1, 1, 1): the flux per unit radiance, which a reader scales by the light's own."""
     origins = np.zeros((count, 3))
     directions = np.zeros((count, 3))
     flux = np.zeros((count, 3))
+    light = lights_mod.one_light(table, index)
+    if unit:
+        light = light._replace(radiance=UNIT_RADIANCE)
     _emit_kernel(
-        lights_mod.one_light(table, index),
+        light,
         key,
         np.int64(0),
         np.asarray(centre, np.float64),
@@ -264,10 +271,19 @@ def unoccluded(prepared, points, radius, own, directions, dist):
 
 
 def trace_photons(
-    prepared, lights, count, seed, sample_index, on_vertex, max_events=DEFAULT_MAX_EVENTS, flat=False
+    prepared,
+    lights,
+    count,
+    seed,
+    sample_index,
+    on_vertex,
+    max_events=DEFAULT_MAX_EVENTS,
+    flat=False,
+    unit=False,
 ):
     """Emit ``count`` photons from each light in ``lights`` and walk them; ``on_vertex``
-    (a ``PhotonVertex``) sees every hit before it scatters."""
+    (a ``PhotonVertex``) sees every hit before it scatters. ``unit``: the flux per unit
+    radiance of each light (``emit``), so the paths do not depend on its radiance."""
     centre, radius = emitter_sphere(prepared)
     if not radius > 0.0 or count <= 0:
         return
@@ -275,7 +291,7 @@ def trace_photons(
     for li in lights:
         base = KEY_STRIDE * (li + 1)
         origins, directions, flux = emit(
-            prepared.lights, li, pass_key(seed, sample_index, base), int(count), centre, radius
+            prepared.lights, li, pass_key(seed, sample_index, base), int(count), centre, radius, unit
         )
         ids = np.arange(len(origins), dtype=np.int64)
         emitted = flux  # what Russian roulette compares each photon's flux with (never written)

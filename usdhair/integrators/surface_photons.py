@@ -4,7 +4,8 @@ Under ``--ms photons`` a camera hit on a mesh takes its direct light with visibi
 only (any hair on the shadow ray blocks it, as the path tracer's next-event estimation
 does) and everything else from here: every photon arriving at a mesh after at least one
 earlier event (scattered by hair, or off a mesh) is a record of its position, the mesh
-normal turned toward the side it arrived from, and its flux Φ. The photons' first events
+normal turned toward the side it arrived from, its flux Φ per unit radiance of its light
+(``photon_map``) and that light, whose radiance scales it when read. The photons' first events
 are the direct light, which the pass computes exactly, so nothing is counted twice.
 
 The irradiance at a mesh point x with normal n (turned toward the viewer) is a density
@@ -48,8 +49,9 @@ class SurfaceMap(NamedTuple):
     start: np.ndarray  # (buckets + 1,) int64: records of bucket b are start[b] .. start[b + 1]
     position: np.ndarray  # (P, 3) float64
     normal: np.ndarray  # (P, 3) float64: unit, on the side the photon arrived from
-    flux: np.ndarray  # (P, 3) float64
+    flux: np.ndarray  # (P, 3) float64: per unit radiance of its light
     records: int
+    light: np.ndarray  # (P,) int64: the light of each record (a row of ``irradiance``'s scale)
 
 
 @njit(cache=True, fastmath=False)
@@ -91,9 +93,9 @@ def choose_radius(records, area, voxel):
     return float(min(max(r, MIN_RADIUS * voxel), MAX_RADIUS * voxel))
 
 
-def build(position, normal, flux, radius):
+def build(position, normal, flux, radius, light=None):
     """A ``SurfaceMap`` of the records (positions, unit normals toward their arrival side,
-    fluxes) with query radius ``radius``."""
+    fluxes, their lights: 0 when None) with query radius ``radius``."""
     position = np.ascontiguousarray(position, np.float64).reshape(-1, 3)
     n = len(position)
     buckets = 1 << max(4, int(math.ceil(math.log2(max(HASH_SLACK * n, 1)))))
@@ -112,11 +114,14 @@ def build(position, normal, flux, radius):
         np.ascontiguousarray(np.asarray(normal, np.float64).reshape(-1, 3)[order]),
         np.ascontiguousarray(np.asarray(flux, np.float64).reshape(-1, 3)[order]),
         n,
+        np.zeros(n, np.int64) if light is None else np.ascontiguousarray(np.asarray(light, np.int64)[order]),
     )
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _irradiance_kernel(points, normals, radius, mask, start, position, normal, flux, min_cos, out):
+def _irradiance_kernel(
+    points, normals, radius, mask, start, position, normal, flux, light, light_scale, min_cos, out
+):
     inv_cell = 1.0 / radius
     r2 = radius * radius
     scale = 2.0 / (math.pi * r2)
@@ -154,17 +159,27 @@ def _irradiance_kernel(points, normals, radius, mask, start, position, normal, f
                         if normal[p, 0] * nx + normal[p, 1] * ny + normal[p, 2] * nz < min_cos:
                             continue
                         w = 1.0 - d2 / r2
-                        e0 += w * flux[p, 0]
-                        e1 += w * flux[p, 1]
-                        e2 += w * flux[p, 2]
+                        li = light[p]
+                        e0 += w * flux[p, 0] * light_scale[li, 0]
+                        e1 += w * flux[p, 1] * light_scale[li, 1]
+                        e2 += w * flux[p, 2] * light_scale[li, 2]
         out[q, 0] = e0 * scale
         out[q, 1] = e1 * scale
         out[q, 2] = e2 * scale
 
 
-def irradiance(surface, points, normals):
+def _scale(surface, radiance):
+    """(L, 3) float64 rows of the records' lights (ones without ``radiance``)."""
+    if radiance is None:
+        lights = int(surface.light.max()) + 1 if len(surface.light) else 1
+        return np.ones((lights, 3))
+    return np.ascontiguousarray(radiance, np.float64).reshape(-1, 3)
+
+
+def irradiance(surface, points, normals, radiance=None):
     """(Q, 3) irradiance at ``points`` whose unit ``normals`` face the side they are seen
-    from: the density estimate of the module doc."""
+    from: the density estimate of the module doc, each record times ``radiance`` (L, 3)
+    of its light (None: unit radiance)."""
     points = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
     out = np.zeros((len(points), 3))
     if surface is None or surface.records == 0 or len(points) == 0:
@@ -178,6 +193,8 @@ def irradiance(surface, points, normals):
         surface.position,
         surface.normal,
         surface.flux,
+        surface.light,
+        _scale(surface, radiance),
         MIN_NORMAL_COS,
         out,
     )

@@ -135,10 +135,12 @@ def pixel_key(camera_model) -> tuple:
     return (int(c.width), int(c.height), None if c.window is None else tuple(int(v) for v in c.window))
 
 
-def light_fingerprint(lights, index: int) -> bytes:
-    """A digest of everything light ``index`` of a ``LightTable`` is sampled from."""
+def light_fingerprint(lights, index: int, radiance: bool = True) -> bytes:
+    """A digest of everything light ``index`` of a ``LightTable`` is sampled from; without
+    ``radiance``, of where its light goes only (the photon maps hold flux per unit radiance)."""
     digest = hashlib.blake2b(digest_size=16)
-    for array in (lights.kinds, lights.radiance, lights.frames, lights.sizes, lights.tex_index):
+    arrays = (lights.kinds, lights.radiance, lights.frames, lights.sizes, lights.tex_index)
+    for array in arrays if radiance else arrays[:1] + arrays[2:]:
         digest.update(np.ascontiguousarray(array[index]).tobytes())
     texture = int(lights.tex_index[index])
     if texture >= 0:

@@ -78,12 +78,14 @@ class Prepared:
 
 def photon_inputs(prepared) -> bytes:
     """A digest of what a photon map reads besides the geometry and its own settings: the
-    walk through the shading table (``ShadingTable.walk_key``), every light and the mesh
-    colours."""
+    walk through the shading table (``ShadingTable.walk_key``), every light but its radiance
+    (the maps hold flux per unit radiance, scaled when read) and the mesh colours."""
     from usdhair import digest
     from usdhair.rendering import reshade
 
-    lights = [reshade.light_fingerprint(prepared.lights, i) for i in range(len(prepared.lights))]
+    lights = [
+        reshade.light_fingerprint(prepared.lights, i, radiance=False) for i in range(len(prepared.lights))
+    ]
     walk = prepared.shading.walk_key()
     return digest.of_arrays(np.frombuffer(walk + b"".join(lights), np.uint8), prepared.triangle_color)
 
@@ -416,10 +418,14 @@ class RenderSession:
         the Embree scene stay."""
         prepared.lights = lights_mod.build_light_table(self.scene.lights)
         prepared.shadows = self._make_shadows(prepared, self.options.shadows)
-        prepared.ms_inputs = photon_inputs(prepared) if self.options.ms in PHOTON_MAP_METHODS else b""
-        prepared.ms_photon_map = None
-        prepared.ms_knot_radiance = None  # read from that map
-        prepared.previewed = set()
+        inputs = photon_inputs(prepared) if self.options.ms in PHOTON_MAP_METHODS else b""
+        if inputs != prepared.ms_inputs or not inputs:
+            # The photons go elsewhere: a new map (a radiance edit keeps it and its knots,
+            # whose reads are scaled by the lights' radiance).
+            prepared.ms_photon_map = None
+            prepared.ms_knot_radiance = None  # read from that map
+            prepared.previewed = set()
+        prepared.ms_inputs = inputs
         if prepared.ms_lines is not None:
             from usdhair.embree import shadows as shadows_mod
             from usdhair.integrators.ms_lines import LightLines
