@@ -211,6 +211,17 @@ def test_a_light_radiance_edit_keeps_the_photon_maps_and_knots():
             _same(edited, _fresh(stage, **PHOTONS))
         ms = edited["volumeDiffuse"] + edited["volumeTransmission"]
         assert ms[..., 0].max() == 0 < ms[..., 2].max()  # no red light, none read
+        # A black light sends no photons (no walk to be multiplied by zero); lit again, its
+        # kept map (per unit radiance) serves it at once.
+        light.GetIntensityAttr().Set(0.0)
+        black = session.render()
+        assert not {"ms_photon_map", "ms_knot_cache"} & set(black.stats["phases"])
+        assert black["volumeDiffuse"].max() == 0.0
+        _same(black, _fresh(stage, **PHOTONS))
+        light.GetIntensityAttr().Set(5.0)
+        relit = session.render()
+        assert session.prepared.ms_photon_map is held and "ms_photon_map" not in relit.stats["phases"]
+        _same(relit, _fresh(stage, **PHOTONS))
         UsdGeom.Xformable(stage.GetPrimAtPath(KEY)).GetOrderedXformOps()[0].Set(
             Gf.Quatf(Gf.Rotation(Gf.Vec3d(0, 1, 0), 20).GetQuat())
         )

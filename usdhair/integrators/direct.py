@@ -553,8 +553,13 @@ def _traced_lights(prepared, options):
     from usdhair.integrators import photons
 
     centre, radius = photons.emitter_sphere(prepared)
+    # A black light sends no photons: the maps hold flux per unit radiance, and its walk
+    # would be multiplied by zero (lighting it again changes this set: a new map).
     return {
-        li for li in range(len(prepared.lights)) if photons.supported(prepared.lights, li, centre, radius)
+        li
+        for li in range(len(prepared.lights))
+        if photons.supported(prepared.lights, li, centre, radius)
+        and float(np.max(prepared.lights.radiance[li])) > 0.0
     }
 
 
