@@ -418,7 +418,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
                     return
 
         assert light_frames(brighter) == [4, 2, 1]
-        assert "light directions" in view.session.kept
+        assert view.session.kept == {"light directions"}
         assert light_frames(brighter) == [1]
         assert light_frames(view.staging.set_rig, "lookdev:left") == [4, 2, 1]
         assert "light directions" not in view.session.kept

@@ -176,7 +176,7 @@ def test_a_light_intensity_edit_keeps_hits_and_shadows():
         counts = edited.stats["reshade"]
         assert edited.stats["camera_rays"] == 0 and counts["lights_sampled"] == PHOTONS["spp"]
         assert counts["shadow_rows_traced"] == 0  # the samples aim at the same points
-        assert session.kept == {"light directions", "photon map"}
+        assert session.kept == {"light directions"}
         _same(edited, _fresh(stage, **PHOTONS))
         # A light that turns: the hits are kept, every shadow row is walked again.
         light = UsdGeom.Xformable(stage.GetPrimAtPath(KEY))

@@ -363,11 +363,9 @@ class RenderSession:
             )
             self.syncs["lights"] += 1
             if self._prepared is not None and not dirty & {changes.PARAMS, changes.PREPARE}:
-                before, held = self._prepared.lights, self._prepared.ms_photon_map
+                before = self._prepared.lights
                 self._prepare_lights(self._prepared)
                 self.kept = _kept_lights(before, self._prepared.lights)
-                if held is not None and self._prepared.ms_photon_map is held:
-                    self.kept |= {"photon map"}  # a radiance edit: flux per unit radiance
         if changes.PARAMS in dirty:
             # Validation ran at the full sync; edited values are clamped to the schema's
             # hard limits by params.py, with a warning each.
