@@ -32,10 +32,11 @@ light at one megapixel is 165 MB before the crossings and volume terms.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from usdhair import digest
 
 DEFAULT_BYTES = 1 << 30  # 1 GiB: 16 spp of a 512 x 512 view with two lights, full coverage
 # The Embree hit fields (61 bytes), the ray direction, the image pixel, the film pixel, depth.
@@ -138,15 +139,13 @@ def pixel_key(camera_model) -> tuple:
 def light_fingerprint(lights, index: int, radiance: bool = True) -> bytes:
     """A digest of everything light ``index`` of a ``LightTable`` is sampled from; without
     ``radiance``, of where its light goes only (the photon maps hold flux per unit radiance)."""
-    digest = hashlib.blake2b(digest_size=16)
-    arrays = (lights.kinds, lights.radiance, lights.frames, lights.sizes, lights.tex_index)
-    for array in arrays if radiance else arrays[:1] + arrays[2:]:
-        digest.update(np.ascontiguousarray(array[index]).tobytes())
+    fields = [lights.kinds, lights.radiance, lights.frames, lights.sizes, lights.tex_index]
+    arrays = [column[index] for column in (fields if radiance else fields[:1] + fields[2:])]
     texture = int(lights.tex_index[index])
     if texture >= 0:
         first, width, height = (int(v) for v in lights.tex_offsets[texture])
-        digest.update(np.ascontiguousarray(lights.tex_pixels[first : first + width * height]).tobytes())
-    return digest.digest()
+        arrays += [lights.tex_offsets[texture, 1:], lights.tex_pixels[first : first + width * height]]
+    return digest.of_arrays(*arrays)
 
 
 def shadow_method_key(shadows) -> tuple:

@@ -96,11 +96,12 @@ KEPT_WORK = ("crossing tables", "volume terms", "photon map", "light directions"
 def _kept_lights(before, after) -> frozenset:
     """A light sync: ``light directions`` when every light is sampled as before (only
     intensities or colours changed), so its shadow rows and volume terms hold."""
-    same = len(before) == len(after) and all(
-        np.array_equal(getattr(before, name), getattr(after, name))
-        for name in ("kinds", "frames", "sizes", "tex_index", "tex_offsets", "tex_pixels")
-    )
-    return frozenset({"light directions"}) if same else frozenset()
+    from usdhair.rendering import reshade
+
+    def directions(table):
+        return [reshade.light_fingerprint(table, i, radiance=False) for i in range(len(table))]
+
+    return frozenset({"light directions"}) if directions(before) == directions(after) else frozenset()
 
 
 def _kept_work(previous, prepared) -> frozenset:
@@ -285,7 +286,7 @@ class RenderSession:
         if self._prepared is None or changes.PREPARE in dirty:
             t2 = time.perf_counter()
             self._prepared = self._prepare()
-            if previous is not None and previous is not self._prepared:
+            if previous is not None:
                 _keep_photons(previous, self._prepared)
             self.kept = _kept_work(previous, self._prepared)
             stats.add("tables", time.perf_counter() - t2)
