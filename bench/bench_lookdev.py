@@ -5,7 +5,7 @@ the same ``LiveView`` the web app uses (so through ``RenderSession``'s public AP
         [--strands 20000] [--skip-groom] [--stage examples/straight.usda ...]
 
 For each stage: the first render, then per kind of edit (single-scattering parameter,
-multiple-scattering parameter, light intensity, light rig, camera orbit, and a
+multiple-scattering parameters (a density, a Hair Volume Diffuse scale), light intensity, light rig, camera orbit, and a
 single-scattering parameter of the look unlinked) the wall time
 from the change to the first image (``first_image``: the coarse one, one sample per 2x2
 pixels, marked c), to the first full-size 1-spp image (``first``), to the first image
@@ -35,6 +35,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EDITS = (
     ("single-scattering", "hair:specular:roughness", (12.0, 7.0)),
     ("multiple-scattering", "hair:multipleScattering:forwardDensity", (0.5, 0.7)),
+    ("Hair Volume Diffuse scale", "hair:volumeDiffuse:scale", (0.8, 1.0)),
 )
 LINKED = "hair:multipleScattering:linked"
 UNLINKED_EDIT = (("hair:specular:roughness", 9.0), ("hair:specular:roughness", 12.0))
@@ -188,7 +189,7 @@ def bench_stage(path, width, spp, repeat, ms=None, full_sync=False):
                     ("single-scattering, unlinked", measure(view, view.look.set, prim, *UNLINKED_EDIT[r % 2]))
                 )
                 _settled(view, view.look.set, prim, LINKED, True)
-                for kind, row in rows[-6:]:  # progress, for long runs
+                for kind, row in rows[-(len(EDITS) + 4) :]:  # progress, for long runs
                     print(
                         f"# {os.path.basename(path)} {kind}: {json.dumps(row)}", file=sys.stderr, flush=True
                     )

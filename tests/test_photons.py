@@ -479,12 +479,11 @@ def test_knot_radiance_is_the_per_record_formula_bit_for_bit():
                     else:
                         acc[False][c] += f[c] * cos * m.flux[r, c]
         norm = 1.0 / area if knot_radiance.POOLED_AREA else 1.0
-        for c in range(3):
-            vd = acc[True][c] * norm * max(float(row[L.VD_SCALE]), 0.0) * max(float(row[L.VD_COLOR + c]), 0.0)
-            vt = (
-                acc[False][c] * norm * max(float(row[L.VT_SCALE]), 0.0) * max(float(row[L.VT_COLOR + c]), 0.0)
+        for c in range(3):  # before the Hair Volume colours and scales (applied when looked up)
+            assert got_d[q, c] == 0.0 + acc[True][c] * norm and got_t[q, c] == 0.0 + acc[False][c] * norm, (
+                q,
+                c,
             )
-            assert got_d[q, c] == 0.0 + vd and got_t[q, c] == 0.0 + vt, (q, c)
     assert records > 100 and got_d.max() > 0 and got_t.max() > 0
 
 

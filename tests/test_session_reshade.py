@@ -272,20 +272,32 @@ def test_a_light_colour_edit_under_dual_keeps_the_volume_terms():
         ("hair:specular:roughness", 12.0, True),  # the single set of an unlinked look
         ("hair:glints:color", Gf.Vec3f(0.9, 0.2, 0.2), True),
         ("hair:ms:transmission:roughness", 11.0, False),  # the set the photons walk
-        ("hair:volumeDiffuse:scale", 0.5, None),  # the knots read it, not the walk
+        # Multiplied when the knots are looked up, or not read by the photons at all:
+        ("hair:volumeDiffuse:scale", 0.5, True),
+        ("hair:volumeDiffuse:color", Gf.Vec3f(0.4, 0.7, 0.9), True),
+        ("hair:multipleScattering:forwardDensity", 0.5, True),
+        ("hair:volumeDiffuse:angularOffset", 4.0, None),  # the knots read it, not the walk
     ],
 )
 def test_the_photon_map_outlives_an_edit_that_leaves_its_inputs(name, value, kept):
     stage = _stage(unlinked=True)
     with _session(stage, PHOTONS) as session:
         photon_map, knots = session.prepared.ms_photon_map[1], session.prepared.ms_knot_radiance[1]
+        before = session.render()
         stage.GetPrimAtPath(HAIR).GetAttribute(name).Set(value)
         edited = session.render()
         assert session.syncs["prepare"] == 2
         assert (session.prepared.ms_photon_map[1] is photon_map) == (kept is not False)
         assert (session.prepared.ms_knot_radiance[1] is knots) == bool(kept)
+        assert ("photon map" in session.kept) == (kept is not False)
+        assert ("knot reads" in session.kept) == bool(kept)
         assert ("ms_photon_map" in edited.stats["phases"]) == (kept is False)
+        assert ("ms_knot_cache" in edited.stats["phases"]) == (not kept)
         _same(edited, _fresh(stage, **PHOTONS))
+        if name.endswith("Density"):  # a dual-scattering control: the photons' image is the same
+            _same(edited, before)
+        elif kept:
+            assert not np.array_equal(edited["beauty"], before["beauty"])
 
 
 def test_a_camera_edit_traces_again():
@@ -356,9 +368,9 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         assert not full.stats["ms_preview"] and "ms_photon_map" in full.stats["phases"]
         assert full.stats["camera_rays"] == 0 and full.stats["reshade"]["shadow_rows_traced"] == 0
         _same(full, _fresh(stage, **PHOTONS))
-        # A density edit leaves what the photons walk alone: the map is kept, but the knots
-        # read the densities: a preview while they are to be read again, then the image.
-        stage.GetPrimAtPath(HAIR).GetAttribute("hair:multipleScattering:forwardDensity").Set(0.5)
+        # A Hair Volume Diffuse offset edit leaves what the photons walk alone: the map is
+        # kept, but the knots read it: a preview while they are read again, then the image.
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:volumeDiffuse:angularOffset").Set(4.0)
         preview = session.render()
         assert preview.stats["ms_preview"] and preview.stats["shadow_rays"] == 0
         _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
@@ -367,6 +379,12 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         assert "ms_knot_cache" in kept.stats["phases"]
         assert kept.stats["camera_rays"] == 0 and kept.stats["shadow_rays"] == 0
         _same(kept, _fresh(stage, **PHOTONS))
+        # A density edit: the photons do not read it, the knots neither: no preview, the image at once.
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:multipleScattering:forwardDensity").Set(0.5)
+        at_once = session.render()
+        assert not at_once.stats["ms_preview"]
+        assert not {"ms_photon_map", "ms_knot_cache"} & set(at_once.stats["phases"])
+        _same(at_once, _fresh(stage, **PHOTONS))
         # A linked edit changes the tables: the preview sums the rows' recorded crossings again.
         stage.GetPrimAtPath(HAIR).GetAttribute("hair:specular:roughness").Set(12.0)
         preview = session.render()

@@ -418,12 +418,19 @@ def _multiple_scattering(prepared, camera_model, film, sample_index, options, st
         )
 
 
+def knot_look(data) -> bytes:
+    """A digest of what a knot read takes of the look besides the map: the sets' rows,
+    their ρ, each curve's set and ``knot_radiance.read_inputs`` (not the single set, the
+    densities or the Hair Volume colours and scales, which it does not read)."""
+    from usdhair.integrators.knot_radiance import read_inputs
+
+    return digest.of_arrays(data.set_rows, data.rho, data.curve_set, *read_inputs(data.ms))
+
+
 def knot_key(data, camera_model) -> tuple:
     """What the knot radiance of the dual model's curves reads besides the map: the look
-    (a digest of the volume terms' inputs and the sets' rows; not the single set) and the
-    camera."""
-    look = (data.volume_key, digest.of_arrays(data.set_rows, data.rho))
-    return look, (camera_model.to_world.tobytes(), bool(camera_model.orthographic))
+    (``knot_look``) and the camera."""
+    return knot_look(data), (camera_model.to_world.tobytes(), bool(camera_model.orthographic))
 
 
 def photons_ready(prepared, camera_model, ms: str) -> bool:
@@ -448,7 +455,7 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
     the one-time phase ``ms_knot_cache``), kept on ``prepared`` while the map, the shading
     table and the camera are the ones it was made for."""
     from usdhair.integrators.final_gather import DUAL_INDEX
-    from usdhair.integrators.knot_radiance import KnotRadiance
+    from usdhair.integrators.knot_radiance import KnotRadiance, volume_tints
 
     data = prepared.shading.get("dual")
     if data is None or len(hair_px) == 0:
@@ -469,7 +476,8 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
     if spent:  # no phase when every knot was read before
         stats.add("ms_knot_cache", spent)
     with Timer(stats, "ms_knots"):
-        vd, vt = radiance.lookup(hits.segment[sel], hits.u[sel], prepared.lights.radiance)
+        tints = volume_tints(data.ms, hits.item[sel])  # the current look's, not the read's
+        vd, vt = radiance.lookup(hits.segment[sel], hits.u[sel], prepared.lights.radiance, tints)
         film.add_unique("volumeDiffuse", sel, vd)
         film.add_unique("volumeTransmission", sel, vt)
 

@@ -14,9 +14,10 @@ exact). That is the expectation of reading the map at the camera vertex with a v
 jittered by up to half a cell, so it has that estimate's bias (the voxel blur, measured
 in docs/multiple_scattering.md) and none of its noise. Records are filed as the path
 tracer files the camera vertex: volumeDiffuse when an earlier event of the photon
-scattered backward or off a mesh, else volumeTransmission; Hair Volume Diffuse /
-Transmission color and scale multiply, and volumeDiffuse takes the sB / wB remap of
-``final_gather.backscatter_remap``. A camera hit reads its segment's two knots, linear in
+scattered backward or off a mesh, else volumeTransmission; volumeDiffuse takes the
+sB / wB remap of ``final_gather.backscatter_remap``, and Hair Volume Diffuse /
+Transmission colour and scale multiply when a hit looks its knots up (``volume_tints``),
+so an edit of them keeps every read. A camera hit reads its segment's two knots, linear in
 u, so a pass costs a lookup and the map is read once per visible knot and camera.
 
 The maps hold flux per unit radiance (``photon_map``): each map's reads are kept apart
@@ -88,6 +89,35 @@ def _trilinear(grid, dims, inv_area, px, py, pz, voxels, weights):
     return n
 
 
+@njit(cache=True, fastmath=False)
+def reads_knot(row):
+    """Whether a curve's knots are read at all: its Hair Volume Diffuse or Transmission
+    scale is above 0 (their colours and scales multiply the reads when looked up)."""
+    return row[L.VD_SCALE] > 0.0 or row[L.VT_SCALE] > 0.0
+
+
+def read_inputs(ms) -> tuple:
+    """What a knot read takes of the curves' ``ms`` rows: the Hair Volume Diffuse offset
+    and roughness (the sB / wB remap) and whether it is read (``reads_knot``). Colours,
+    scales and densities are not in it: a knot read outlives their edits."""
+    ms = np.asarray(ms)
+    reads = (ms[:, L.VD_SCALE] > 0.0) | (ms[:, L.VT_SCALE] > 0.0)
+    return np.ascontiguousarray(ms[:, [L.VD_OFFSET, L.VD_ROUGHNESS]]), reads
+
+
+def volume_tints(ms, curve):
+    """(K, 3) volumeDiffuse and volumeTransmission colour × scale of the curves
+    ``curve`` (negative parts clamped to 0), applied to the knot reads when looked up."""
+    rows = np.asarray(ms, np.float64)[np.asarray(curve)]
+    diffuse = (
+        np.maximum(rows[:, L.VD_COLOR : L.VD_COLOR + 3], 0.0) * np.maximum(rows[:, L.VD_SCALE], 0.0)[:, None]
+    )
+    transmission = (
+        np.maximum(rows[:, L.VT_COLOR : L.VT_COLOR + 3], 0.0) * np.maximum(rows[:, L.VT_SCALE], 0.0)[:, None]
+    )
+    return diffuse, transmission
+
+
 @njit(cache=True, fastmath=False, parallel=True)
 def _knot_kernel(
     grid,
@@ -113,7 +143,8 @@ def _knot_kernel(
     out_t,
 ):
     """Add one map's volumeDiffuse / volumeTransmission toward the camera at the knots
-    (rows: their curve, axis point and tangent; module doc), times their colors and scales."""
+    (rows: their curve, axis point and tangent; module doc), before their colours and
+    scales (``volume_tints``, applied when looked up)."""
     n_knots = knot_item.shape[0]
     for chunk in prange((n_knots + KERNEL_CHUNK - 1) // KERNEL_CHUNK):
         # Scratch shared by the chunk's knots rather than allocated once a knot.
@@ -194,9 +225,7 @@ def _read_knot(
     if n == 0:
         return
     row = ms[curve]
-    vd_scale = max(float(row[L.VD_SCALE]), 0.0)
-    vt_scale = max(float(row[L.VT_SCALE]), 0.0)
-    if vd_scale == 0.0 and vt_scale == 0.0:
+    if not reads_knot(row):
         return  # Hair Volume Diffuse and Transmission both off: nothing to read
     p = set_rows[s]
     terms = set_terms(p, glint_shift(curve, GLINT_SEED, p[L.G_VARIATION]))
@@ -234,12 +263,12 @@ def _read_knot(
                 t1 += f1 * cos * flux[r, 1]
                 t2 += f2 * cos * flux[r, 2]
     norm = 1.0 / area if pooled else 1.0
-    out_d[q, 0] += d0 * norm * vd_scale * max(float(row[L.VD_COLOR]), 0.0)
-    out_d[q, 1] += d1 * norm * vd_scale * max(float(row[L.VD_COLOR + 1]), 0.0)
-    out_d[q, 2] += d2 * norm * vd_scale * max(float(row[L.VD_COLOR + 2]), 0.0)
-    out_t[q, 0] += t0 * norm * vt_scale * max(float(row[L.VT_COLOR]), 0.0)
-    out_t[q, 1] += t1 * norm * vt_scale * max(float(row[L.VT_COLOR + 1]), 0.0)
-    out_t[q, 2] += t2 * norm * vt_scale * max(float(row[L.VT_COLOR + 2]), 0.0)
+    out_d[q, 0] += d0 * norm
+    out_d[q, 1] += d1 * norm
+    out_d[q, 2] += d2 * norm
+    out_t[q, 0] += t0 * norm
+    out_t[q, 1] += t1 * norm
+    out_t[q, 2] += t2 * norm
 
 
 @njit(cache=True, fastmath=False, parallel=True)
@@ -422,10 +451,11 @@ class KnotRadiance:
         self.smoothed = _appended(self.smoothed, np.zeros(len(todo), np.bool_))
         self.knots_computed += len(todo)
 
-    def lookup(self, segment, u, radiance=None):
+    def lookup(self, segment, u, radiance=None, tints=None):
         """(volumeDiffuse, volumeTransmission) (K, 3) of camera hits on ``segment`` at
         ``u`` (their knots computed by ``require``), each map times its light's row of
-        ``radiance`` (the light table's (L, 3); None: unit radiance)."""
+        ``radiance`` (the light table's (L, 3); None: unit radiance), times ``tints``
+        (``volume_tints`` of the hits' curves; None: untinted)."""
         n = len(segment)
         out_d = np.zeros((n, 3))
         out_t = np.zeros((n, 3))
@@ -444,4 +474,7 @@ class KnotRadiance:
         for m, photon_map in enumerate(self.maps):
             scale[m] = light_radiance(radiance, photon_map.light)
         _interpolate(self.values, row_a, row_b, np.asarray(u, np.float64), scale, out_d, out_t)
+        if tints is not None:
+            out_d *= tints[0]
+            out_t *= tints[1]
         return out_d, out_t

@@ -90,7 +90,7 @@ def photon_inputs(prepared) -> bytes:
     return digest.of_arrays(np.frombuffer(walk + b"".join(lights), np.uint8), prepared.triangle_color)
 
 
-KEPT_WORK = ("crossing tables", "volume terms", "photon map", "light directions")
+KEPT_WORK = ("crossing tables", "volume terms", "photon map", "knot reads", "light directions")
 
 
 def _kept_lights(before, after) -> frozenset:
@@ -107,7 +107,7 @@ def _kept_lights(before, after) -> frozenset:
 def _kept_work(previous, prepared) -> frozenset:
     """What a re-prepare left valid of the previous tables (``KEPT_WORK``): the shadow
     paths' crossing tables (kept shadow rows are not summed again), dual scattering's
-    volume terms (only the direct lobes are shaded) and the photon map."""
+    volume terms (only the direct lobes are shaded), the photon map and its knot reads."""
     if previous is None or previous is prepared:
         return frozenset()
     kept = set()
@@ -121,6 +121,12 @@ def _kept_work(previous, prepared) -> frozenset:
         kept.add("volume terms")
     if prepared.ms_photon_map is not None and prepared.ms_photon_map is previous.ms_photon_map:
         kept.add("photon map")
+        knots = prepared.ms_knot_radiance
+        if knots is not None and new is not None:
+            from usdhair.integrators import direct
+
+            if knots[0][1] == direct.knot_look(new):
+                kept.add("knot reads")
     return frozenset(kept)
 
 
