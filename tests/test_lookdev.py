@@ -361,6 +361,44 @@ def test_a_change_shows_a_coarse_image_first(sheet_file):
         view.close()
 
 
+def _coarse_then_full(factors):
+    """The coarse factors of a change's frames, its full-size frames (a preview and the
+    photon map's image after it) counted once."""
+    return [c for i, c in enumerate(factors) if c != 1 or 1 not in factors[:i]]
+
+
+def test_an_edit_in_the_same_view_refines_the_last_looks_preview_then_shows_the_map(sheet_file):
+    """A linked edit under --ms photons: the preview from the last look's knot reads is
+    refined to the target like an image (each a re-shade), then replaced at once by the
+    new map's image with as many samples: the image a view opened on the edited stage shows."""
+    from usdhair.lookdev.live import LiveView
+    from usdhair.usd.scene import open_stage
+
+    def opened():
+        return LiveView(open_stage(sheet_file), spp=4, width=32, coarse=())
+
+    view, fresh = opened(), None
+    frames = []
+    view.subscribe(lambda: frames.append((view.frame, view.image())))
+    try:
+        view.wait_for()
+        frames.clear()
+        view.change(view.look.set, view.prims[0], ROUGHNESS, 20.0)
+        generation = view.generation
+        view.wait_for(generation=generation)
+        mine = [(f, image) for f, image in frames if f.generation == generation]
+        assert [(f.spp, f.preview) for f, _ in mine] == [(1, True), (2, True), (4, True), (4, False)]
+        fresh = opened()
+        fresh.change(fresh.look.set, fresh.prims[0], ROUGHNESS, 20.0)
+        fresh.wait_for(generation=fresh.generation)
+        np.testing.assert_array_equal(mine[-1][1], fresh.image())
+        assert not np.array_equal(mine[-1][1], mine[-2][1])  # the preview was not the map's image
+    finally:
+        view.close()
+        if fresh is not None:
+            fresh.close()
+
+
 def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkeypatch):
     """A kind of change whose first full-size sample has always come within
     FAST_FULL_SECONDS shows that sample first (coarse images would only delay it); the
@@ -381,7 +419,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             view.change(view.look.set, view.prims[0], ROUGHNESS, value)
             generation = view.generation
             view.wait_for(generation=generation)
-            return [f.coarse for f in frames if f.generation == generation]
+            return _coarse_then_full([f.coarse for f in frames if f.generation == generation])
 
         assert first_frames(20.0) == [4, 2, 1]  # no parameter edit measured yet
         assert first_frames(21.0) == [1]  # the last one's full sample was fast
@@ -392,7 +430,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             view.change(view.look.set, view.prims[0], density, value)
             generation = view.generation
             view.wait_for(generation=generation)
-            assert [f.coarse for f in frames if f.generation == generation] == expected
+            assert _coarse_then_full([f.coarse for f in frames if f.generation == generation]) == expected
             assert "crossing tables" in view.session.kept
         monkeypatch.setattr(live, "FAST_FULL_SECONDS", 0.0)  # ... and now counts as slow
         assert first_frames(22.0) == [4, 2, 1]
@@ -408,7 +446,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             view.change(apply, *args)
             generation = view.generation
             view.wait_for(generation=generation)
-            return [f.coarse for f in frames if f.generation == generation]
+            return _coarse_then_full([f.coarse for f in frames if f.generation == generation])
 
         def brighter():
             for prim in view.stage.Traverse():
@@ -428,7 +466,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             view.change(view.staging.orbit, 10.0, 0.0)
             generation = view.generation
             view.wait_for(generation=generation)
-            assert [f.coarse for f in frames if f.generation == generation] == [4, 2, 1]
+            assert _coarse_then_full([f.coarse for f in frames if f.generation == generation]) == [4, 2, 1]
     finally:
         view.close()
 

@@ -369,11 +369,14 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         assert full.stats["camera_rays"] == 0 and full.stats["reshade"]["shadow_rows_traced"] == 0
         _same(full, _fresh(stage, **PHOTONS))
         # A Hair Volume Diffuse offset edit leaves what the photons walk alone: the map is
-        # kept, but the knots read it: a preview while they are read again, then the image.
+        # kept, but the knots read it: a preview from the last look's reads while they are
+        # read again (the same image here: the direct lobes did not change), then the image.
         stage.GetPrimAtPath(HAIR).GetAttribute("hair:volumeDiffuse:angularOffset").Set(4.0)
         preview = session.render()
         assert preview.stats["ms_preview"] and preview.stats["shadow_rays"] == 0
-        _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
+        assert preview.stats["ms_preview_source"] == "previous look"
+        assert not {"ms_photon_map", "ms_knot_cache"} & set(preview.stats["phases"])
+        _same(preview, full)
         kept = session.render()
         assert not kept.stats["ms_preview"] and "ms_photon_map" not in kept.stats["phases"]
         assert "ms_knot_cache" in kept.stats["phases"]
@@ -385,11 +388,24 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         assert not at_once.stats["ms_preview"]
         assert not {"ms_photon_map", "ms_knot_cache"} & set(at_once.stats["phases"])
         _same(at_once, _fresh(stage, **PHOTONS))
-        # A linked edit changes the tables: the preview sums the rows' recorded crossings again.
+        # A linked edit changes what the photons walk: the preview has the new look's direct
+        # lobes and the last look's multiple scattering, nothing built; then the new map's.
         stage.GetPrimAtPath(HAIR).GetAttribute("hair:specular:roughness").Set(12.0)
         preview = session.render()
-        counts = preview.stats["reshade"]
-        assert preview.stats["ms_preview"] and counts["shadow_rows_replayed"] > counts["shadow_rows_traced"]
+        assert preview.stats["ms_preview_source"] == "previous look"
+        assert not {"ms_photon_map", "ms_knot_cache"} & set(preview.stats["phases"])
+        exact = _fresh(stage, **PHOTONS)
+        for name in ("specular", "transmission", "subspecular", "glints"):
+            np.testing.assert_array_equal(preview[name], exact[name], err_msg=name)
+        for name in ("volumeDiffuse", "volumeTransmission", "diffuse"):
+            np.testing.assert_array_equal(preview[name], at_once[name], err_msg=name)
+        assert not np.array_equal(preview["specular"], at_once["specular"])
+        _same(session.render(), exact)
+        # A new view has no reads of an earlier look: the dual-scattering preview.
+        UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).AddRotateZOp().Set(10.0)
+        stage.GetPrimAtPath(HAIR).GetAttribute("hair:specular:roughness").Set(9.0)
+        preview = session.render()
+        assert preview.stats["ms_preview_source"] == "dual"
         _same(preview, _fresh(stage, **{**PHOTONS, "ms": "dual"}))
         _same(session.render(), _fresh(stage, **PHOTONS))
 
@@ -411,9 +427,10 @@ def test_an_orbit_previews_while_the_knots_of_the_new_view_are_read():
 
 
 def test_a_preview_on_request_and_one_per_resolution():
-    """``render(preview=True)`` shades as --ms dual even with the photon map built (look-dev's
-    coarse first image); the automatic preview is once per resolution, and the passes of
-    both sizes of one view stay in the cache side by side."""
+    """``render(preview=True)`` builds nothing (look-dev's coarse first image): --ms dual
+    before the photon map is built, the map's knots once they are read; the automatic
+    preview is once per resolution, and the passes of both sizes of one view stay in the
+    cache side by side."""
     stage = _stage()
     with RenderSession(stage, RenderOptions(**PHOTONS), ms_preview=True) as session:
         session.options.resolution = (24, 24)
@@ -428,6 +445,7 @@ def test_a_preview_on_request_and_one_per_resolution():
         assert not full.stats["ms_preview"] and "ms_photon_map" in full.stats["phases"]
         assert len(session.reshade) == 2 * PHOTONS["spp"]  # both sizes kept
         session.options.resolution = (24, 24)
-        again = session.render(preview=True)  # the map is built: still a preview when asked
-        assert again.stats["ms_preview"] and again.stats["camera_rays"] == 0
-        _same(again, coarse)
+        again = session.render(preview=True)  # the map is built: its knots, nothing built
+        assert again.stats["ms_preview_source"] == "photon map" and again.stats["camera_rays"] == 0
+        assert not {"ms_photon_map", "ms_knot_cache"} & set(again.stats["phases"])
+        _same(again, _fresh(stage, **{**PHOTONS, "resolution": (24, 24)}))

@@ -133,7 +133,9 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
     key = pass_key(options.seed, sample_index, 0)
     # A multiple-scattering preview (RenderSession ms_preview) shades every light as dual
     # scattering does, from full shadow walks, while the photon map is not built.
-    traced = set() if prepared.ms_preview else _traced_lights(prepared, options)
+    # A preview from a built map (``ms_preview_from``) shades as the map's passes do.
+    previews_dual = prepared.ms_preview and prepared.ms_preview_from is None
+    traced = set() if previews_dual else _traced_lights(prepared, options)
     # Hair points whose multiple scattering the photons bring for a traced light need only
     # whether their shadow ray crosses hair (the direct lobes' directFraction), not Tf;
     # unless the session keeps full walks for a preview (Prepared.walk_in_full).
@@ -393,14 +395,19 @@ def _multiple_scattering(prepared, camera_model, film, sample_index, options, st
     from usdhair.integrators import final_gather
     from usdhair.integrators.sampling import pass_key
 
-    photon_map = _photon_map(prepared, options, sorted(traced), stats, camera_model)
+    source = prepared.ms_preview_from if prepared.ms_preview else None
+    if source is not None:  # a preview: a map and knot reads built already, nothing built
+        (_, photon_map, surface), knots = source[1], source[2][1]
+    else:
+        photon_map = _photon_map(prepared, options, sorted(traced), stats, camera_model)
+        surface, knots = prepared.ms_photon_map[2], None
     models = final_gather.GATHERED
     hits, hair_px = record.hits, np.arange(record.n_hair)
     film = _RowFilm(film, record.pixels)  # the gathers index the pass's rows
     if options.ms == "photons":
-        _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats)
+        _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats, knots)
         with Timer(stats, "ms_surface"):
-            _surface_light(prepared, record, film)
+            _surface_light(prepared, record, film, surface)
         models = tuple(i for i in models if i != final_gather.DUAL_INDEX)
     with Timer(stats, "ms_gather"):
         final_gather.render_pass(
@@ -430,7 +437,12 @@ def knot_look(data) -> bytes:
 def knot_key(data, camera_model) -> tuple:
     """What the knot radiance of the dual model's curves reads besides the map: the look
     (``knot_look``) and the camera."""
-    return knot_look(data), (camera_model.to_world.tobytes(), bool(camera_model.orthographic))
+    return knot_look(data), knot_view(camera_model)
+
+
+def knot_view(camera_model) -> tuple:
+    """The camera part of ``knot_key``: the knots are read toward its eye (or view)."""
+    return camera_model.to_world.tobytes(), bool(camera_model.orthographic)
 
 
 def photons_ready(prepared, camera_model, ms: str) -> bool:
@@ -449,11 +461,11 @@ def photons_ready(prepared, camera_model, ms: str) -> bool:
     )
 
 
-def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats):
+def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats, radiance=None):
     """volumeDiffuse / volumeTransmission of the dual model's camera hits from the map's
     light toward the camera per strand knot (``knot_radiance``; its knots computed under
     the one-time phase ``ms_knot_cache``), kept on ``prepared`` while the map, the shading
-    table and the camera are the ones it was made for."""
+    table and the camera are the ones it was made for; ``radiance``: a preview's reads."""
     from usdhair.integrators.final_gather import DUAL_INDEX
     from usdhair.integrators.knot_radiance import KnotRadiance, volume_tints
 
@@ -463,15 +475,20 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
     sel = hair_px[prepared.shading.curve_model[hits.item[hair_px]] == DUAL_INDEX]
     if len(sel) == 0:
         return
-    key = (photon_map, *knot_key(data, camera_model))
-    cached = prepared.ms_knot_radiance
-    fresh = cached is None or not (cached[0][0] is key[0] and cached[0][1:] == key[1:])
-    if fresh:
-        start = time.perf_counter()
-        knots = cached[1].knots if cached is not None else None  # the scene's knots stay with the Prepared
-        prepared.ms_knot_radiance = (key, KnotRadiance(prepared.scene, photon_map, data, camera_model, knots))
-        stats.add("ms_knot_cache", time.perf_counter() - start)
-    radiance = prepared.ms_knot_radiance[1]
+    if radiance is None:
+        key = (photon_map, *knot_key(data, camera_model))
+        cached = prepared.ms_knot_radiance
+        if cached is None or not (cached[0][0] is key[0] and cached[0][1:] == key[1:]):
+            start = time.perf_counter()
+            knots = (
+                cached[1].knots if cached is not None else None
+            )  # the scene's knots stay with the Prepared
+            prepared.ms_knot_radiance = (
+                key,
+                KnotRadiance(prepared.scene, photon_map, data, camera_model, knots),
+            )
+            stats.add("ms_knot_cache", time.perf_counter() - start)
+        radiance = prepared.ms_knot_radiance[1]
     spent = radiance.require(hits.segment[sel])
     if spent:  # no phase when every knot was read before
         stats.add("ms_knot_cache", spent)
@@ -482,13 +499,12 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
         film.add_unique("volumeTransmission", sel, vt)
 
 
-def _surface_light(prepared, record, film):
+def _surface_light(prepared, record, film, surface):
     """The light the surface photon map brings to the pass's mesh hits (what crossed hair
     or bounced off a mesh before; their direct light is visibility-only): Lambert ρ E / π
     into ``diffuse`` (``surface_photons``)."""
     from usdhair.integrators import surface_photons
 
-    surface = prepared.ms_photon_map[2] if prepared.ms_photon_map is not None else None
     n_hair = record.n_hair
     rows = np.arange(n_hair, len(record.pixels))
     if surface is None or surface.records == 0 or len(rows) == 0:

@@ -17,8 +17,10 @@ counts, up to ``spp`` samples; the first full batch replaces the coarse image. B
 stay small because a change waits for the batch in flight. The session keeps each
 batch's traced passes (its re-shade cache), so after a shading edit the same batches
 only shade again; with ``--ms photons`` the first full batch after the photon map was
-dropped is the session's dual-scattering preview (``ms_preview``), replaced, not
-averaged, once the map's batches arrive.
+dropped is the session's preview (``ms_preview``), replaced, not averaged, by the map's
+batches: a dual-scattering one is replaced by the first; one from the last look's knot
+reads (a parameter edit in the same view) costs a re-shade, so it is refined to ``spp``
+first and replaced once the map's batches have as many samples.
 """
 
 from __future__ import annotations
@@ -160,6 +162,11 @@ class LiveView:
         self._coarse_done = 0  # coarse images rendered since the change
         self._coarse_factor = 1
         self._coarse_preview = False  # its multiple scattering is dual scattering's
+        # A preview from the last look's knot reads is refined like the image itself; then
+        # the exact batches (the same seeds: re-shaded) are summed apart, shown once they
+        # have as many samples.
+        self._refine_preview = False
+        self._exact = None  # (sum, spp) of the exact batches while a refined preview is shown
         self._started = time.perf_counter()
 
     def set_aov(self, aov: str) -> None:
@@ -184,7 +191,7 @@ class LiveView:
     def _run(self):
         while True:
             with self._cond:
-                while not self._stopped and (self._waiting or self._spp_done >= self.target_spp):
+                while not self._stopped and (self._waiting or self._converged()):
                     self._cond.wait()
                 if self._stopped:
                     return
@@ -205,6 +212,7 @@ class LiveView:
                         else (f"internal error: {type(error).__name__}: {error}")
                     )
                     self._spp_done = self.target_spp
+                    self._previewed, self._exact = False, None
                     self._notify()
             time.sleep(0)  # let a waiting change take the lock
 
@@ -245,13 +253,20 @@ class LiveView:
             self.first_work = {k: images.stats.get(k) for k in ("camera_rays", "shadow_rays", "reshade")}
         self._publish()
 
+    def _converged(self) -> bool:
+        """Whether the view has its samples: a preview still waits for the exact image."""
+        return self._spp_done >= self.target_spp and not self._previewed
+
     def _render_batch(self):
-        batch = min(BATCHES[min(self._batch, len(BATCHES) - 1)], self.target_spp - self._spp_done)
+        exact_phase = self._exact is not None or (self._previewed and not self._refine_preview)
+        done = (self._exact[1] if self._exact is not None else 0) if exact_phase else self._spp_done
+        batch = max(1, min(BATCHES[min(self._batch, len(BATCHES) - 1)], self.target_spp - done))
         self.options.spp = batch
         self.options.seed = self.seed + self._batch * _SEED_STRIDE
         started = time.perf_counter()
-        images = self.session.render()
-        if self._batch == 0 and batch == 1:
+        images = self.session.render(preview=self._refine_preview)
+        first_of_change = self._sum is None
+        if first_of_change and batch == 1:
             # The slowest so far: one kind (``lights``) covers cheap edits (intensity) and
             # dear ones (a moved light walks its shadows again).
             seconds = time.perf_counter() - started
@@ -260,21 +275,39 @@ class LiveView:
             name: image.astype(np.float64) * batch for name, image in images.items() if name != "depth"
         }
         preview = bool(images.stats.get("ms_preview"))
-        if self._sum is None or (self._previewed and not preview):
-            self._sum = weighted  # the first batch, or the photon map's replacing a preview
-            self._spp_done = 0
-            self._previewed = preview
+        self._batch += 1
+        if self._sum is None:
+            self._sum, self._spp_done, self._previewed = weighted, batch, preview
+            # The last look's reads cost a re-shade: refine them before the map is built.
+            self._refine_preview = images.stats.get("ms_preview_source") == "previous look"
+        elif self._previewed and preview:
+            for name, image in weighted.items():
+                self._sum[name] += image
+            self._spp_done += batch
+        elif self._previewed:
+            # The photon map's batches replace the preview once they have as many samples.
+            if self._exact is None:
+                self._exact = (weighted, batch)
+            else:
+                for name, image in weighted.items():
+                    self._exact[0][name] += image
+                self._exact = (self._exact[0], self._exact[1] + batch)
+            if self._exact[1] < min(self._spp_done, self.target_spp):
+                return  # not shown yet
+            (self._sum, self._spp_done), self._exact, self._previewed = self._exact, None, False
         else:
             for name, image in weighted.items():
                 self._sum[name] += image
-        if self._batch == 0:  # what the first full batch cost (sync, bvh, ...; for benchmarks)
+            self._spp_done += batch
+        if preview and (self._spp_done >= self.target_spp or not self._refine_preview):
+            # The preview is done: the exact batches take its seeds (re-shaded, not traced).
+            self._refine_preview, self._batch = False, 0
+        if first_of_change:  # what the first full batch cost (sync, bvh, ...; for benchmarks)
             self.full_phases = dict(images.stats.get("phases", {}))
             self.full_work = {k: images.stats.get(k) for k in ("camera_rays", "shadow_rays", "reshade")}
             if self._coarse_images is None:  # no coarse image: this was the change's first
                 self.first_phases, self.first_work = self.full_phases, self.full_work
         self._coarse_images = None
-        self._spp_done += batch
-        self._batch += 1
         self._warnings = list(images.stats.get("warnings", []))
         self._publish()
 
@@ -324,7 +357,7 @@ class LiveView:
         self, spp: int | None = None, generation: int | None = None, timeout: float = 120.0
     ) -> Frame:
         """Block until the current generation (or ``generation``) has ``spp`` samples
-        (default: the target); for tests, benchmarks and the turntable."""
+        (default: the target, and not a preview's); for tests, benchmarks and the turntable."""
         deadline = time.monotonic() + timeout
         want = self.target_spp if spp is None else spp
         while time.monotonic() < deadline:
@@ -333,7 +366,8 @@ class LiveView:
             if self.error and self._spp_done >= self.target_spp:
                 raise UsdHairError(self.error)
             if frame is not None and frame.generation >= gen and frame.spp >= min(want, self.target_spp):
-                return frame
+                if spp is not None or not frame.preview:
+                    return frame
             time.sleep(0.005)
         raise TimeoutError(f"no {want}-spp frame within {timeout:g} s")
 

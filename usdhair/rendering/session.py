@@ -69,11 +69,31 @@ class Prepared:
     ms_inputs: bytes = b""
     ms_knot_radiance: object = None  # (key, knot_radiance.KnotRadiance) of the camera (ms 'photons')
     reshade: object = None  # reshade.ReshadeCache of the session (None: every pass traced)
-    ms_preview: bool = False  # this render: the photon map's lights shaded as dual scattering
+    ms_preview: bool = False  # this render: the multiple scattering of a preview (no map built)
+    # The preview's (name, ms_photon_map entry, ms_knot_radiance entry): the current look's
+    # ("photon map") or ``ms_stale``'s ("previous look"); None: the map's lights shaded as
+    # dual scattering.
+    ms_preview_from: object = None
+    # (lights digest, ms_photon_map, ms_knot_radiance) of an earlier look on this geometry,
+    # kept for previews until the current look's map and knots are read (``photon_lights``).
+    ms_stale: object = None
     walk_in_full: bool = False  # hair shadow rows walked in full even where photons serve them
     # The (size, look and camera) a preview was rendered for since the photon map was last
     # dropped (each gets one preview image while the map or its knots are to be built).
     previewed: set = dataclasses.field(default_factory=set)
+
+
+def photon_lights(prepared) -> bytes:
+    """A digest of the lights but their radiance and of the mesh colours: a photon map of
+    an earlier look on the same geometry, with an equal digest, saw the same light paths
+    but for the hair's scattering (the previews of ``ms_stale``)."""
+    from usdhair import digest
+    from usdhair.rendering import reshade
+
+    lights = [
+        reshade.light_fingerprint(prepared.lights, i, radiance=False) for i in range(len(prepared.lights))
+    ]
+    return digest.of_arrays(np.frombuffer(b"".join(lights), np.uint8), prepared.triangle_color)
 
 
 def photon_inputs(prepared) -> bytes:
@@ -134,13 +154,26 @@ def _keep_photons(previous: Prepared, prepared: Prepared) -> None:
     """A re-prepare on the same geometry (a parameter edit): the photon map, its mesh map
     and the camera's knot radiance carry over while what they read is unchanged, so an
     edit of the single-scattering set of an unlinked look re-shades without a new map."""
-    if previous.ms_photon_map is None or previous.embree is not prepared.embree:
+    if previous.embree is not prepared.embree or previous.scene is not prepared.scene:
         return
-    if previous.scene is not prepared.scene or previous.ms_inputs != prepared.ms_inputs:
+    # The last look's map and knot reads stay for the previews while this look's are to be
+    # built or read (a slider moved several times in a row keeps the last one read).
+    prepared.ms_stale = previous.ms_stale
+    if previous.ms_photon_map is not None and previous.ms_knot_radiance is not None:
+        prepared.ms_stale = (photon_lights(previous), previous.ms_photon_map, previous.ms_knot_radiance)
+    if previous.ms_photon_map is None or previous.ms_inputs != prepared.ms_inputs:
         return
     prepared.ms_photon_map = previous.ms_photon_map
     prepared.ms_sphere = previous.ms_sphere
     prepared.ms_knot_radiance = previous.ms_knot_radiance  # checked against the data when read
+
+
+def _preview_name(prepared) -> str | None:
+    """What a preview's multiple scattering came from (``RenderResult.stats``)."""
+    if not prepared.ms_preview:
+        return None
+    source = prepared.ms_preview_from
+    return "dual" if source is None else source[0]
 
 
 class RenderSession:
@@ -505,17 +538,41 @@ class RenderSession:
             scene.camera, width, height, scene.settings.pixel_aspect_ratio
         )
         ms = self.options.ms
-        prepared.ms_preview = ms in PHOTON_MAP_METHODS and preview
-        if ms in PHOTON_MAP_METHODS and not preview and self.ms_preview:
-            # One preview per size and view while the map or the knots are still to build.
+        prepared.ms_preview, prepared.ms_preview_from = False, None
+        if ms in PHOTON_MAP_METHODS:
             from usdhair.integrators import direct
 
-            dual = prepared.shading.get("dual")
-            token = (size, direct.knot_key(dual, camera_model) if dual is not None else None)
-            if not direct.photons_ready(prepared, camera_model, ms) and token not in prepared.previewed:
-                prepared.ms_preview = True
+            ready = direct.photons_ready(prepared, camera_model, ms)
+            if ready and not preview:
+                prepared.ms_stale = None  # the look's own map and knots from now on
+            if not preview and self.ms_preview and not ready:
+                # One preview per size and view while the map or the knots are still to build.
+                dual = prepared.shading.get("dual")
+                token = (size, direct.knot_key(dual, camera_model) if dual is not None else None)
+                preview = token not in prepared.previewed
                 prepared.previewed.add(token)
+            if preview:
+                prepared.ms_preview = True
+                prepared.ms_preview_from = self._preview_source(prepared, camera_model, ready)
         return camera_model
+
+    def _preview_source(self, prepared, camera_model, ready):
+        """The map and knot reads a preview shades its multiple scattering from, built
+        already: this look's (``ready``), else an earlier look's on the same geometry,
+        lights and view (``ms_stale``: measured against dual scattering in
+        docs/lookdev.md), else None (dual scattering)."""
+        from usdhair.integrators import direct
+
+        if self.options.ms != "photons" or prepared.shading.get("dual") is None:
+            return None
+        if ready:
+            return "photon map", prepared.ms_photon_map, prepared.ms_knot_radiance
+        stale = prepared.ms_stale
+        if stale is None or stale[0] != photon_lights(prepared):
+            return None
+        if stale[2][0][2] != direct.knot_view(camera_model):
+            return None
+        return "previous look", stale[1], stale[2]
 
     def finish_frame(self, film, stats: Stats, **summary) -> RenderResult:
         """The film's images (the component layers the options or RenderVars ask for)
@@ -536,6 +593,7 @@ class RenderSession:
             "syncs": dict(self.syncs),
             "warnings": list(self.warnings),
             "ms_preview": bool(self._prepared.ms_preview),
+            "ms_preview_source": _preview_name(self._prepared),
         }
         if self.reshade is not None:
             start = self._reshade_counts or dict.fromkeys(self.reshade.counts, 0)
