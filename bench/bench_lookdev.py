@@ -10,7 +10,8 @@ single-scattering parameter of the look unlinked) the wall time
 from the change to the first image (``first_image``: the coarse one, one sample per 2x2
 pixels, marked c), to the first full-size 1-spp image (``first``), to the first image
 whose multiple scattering is the photon map's (``first_exact``: the first may be the
-session's dual-scattering preview) and to the full image, how many geometry / parameter syncs the session ran (a geometry
+session's preview), to the first image with every sample, a preview's or not
+(``full_any``), and to the full image, how many geometry / parameter syncs the session ran (a geometry
 sync re-reads the stage and rebuilds the BVH), and what the first full batch traced (camera
 rays, shadow rows walked again: the re-shade cache, usdhair/rendering/reshade.py). After
 the last edit, the re-shade cache's memory in total, per spp and per megapixel. Each edit is made
@@ -60,10 +61,15 @@ def measure(view, apply, *args, full_sync=False):
     first = time.perf_counter() - start
     preview = frame.preview
     first_exact = first
+    # The first image with the target's samples, a preview's or not (a preview from the
+    # last look's knot reads is refined to it before the photon map is built).
+    full_any = first if frame.spp >= view.target_spp else None
     deadline = time.monotonic() + 1800
     while frame.preview and time.monotonic() < deadline:  # the photon map's first batch
         time.sleep(0.005)
         frame = view.frame
+        if full_any is None and frame.generation >= generation and frame.spp >= view.target_spp:
+            full_any = time.perf_counter() - start
         if frame.generation >= generation and not frame.preview:
             first_exact = time.perf_counter() - start
     view.wait_for(generation=generation, timeout=1800)
@@ -79,6 +85,7 @@ def measure(view, apply, *args, full_sync=False):
         "first_preview": preview,
         "first_exact": round(first_exact, 3),
         "full": round(full, 3),
+        "full_any": round(full if full_any is None else full_any, 3),
         "full_cpu": round(cpu, 3),
         "first_batch_phases": {k: round(v, 3) for k, v in view.full_phases.items()},
         "first_batch_traced": {

@@ -428,10 +428,20 @@ def _multiple_scattering(prepared, camera_model, film, sample_index, options, st
 def knot_look(data) -> bytes:
     """A digest of what a knot read takes of the look besides the map: the sets' rows,
     their ρ, each curve's set and ``knot_radiance.read_inputs`` (not the single set, the
-    densities or the Hair Volume colours and scales, which it does not read)."""
+    densities or the Hair Volume colours and scales, which it does not read). The last
+    one is kept: a pass asks for it several times (its arrays are not changed in place)."""
     from usdhair.integrators.knot_radiance import read_inputs
 
-    return digest.of_arrays(data.set_rows, data.rho, data.curve_set, *read_inputs(data.ms))
+    arrays = (data.set_rows, data.rho, data.curve_set, data.ms)
+    last = _KNOT_LOOK[0]
+    if last is not None and all(a is b for a, b in zip(last[0], arrays)):
+        return last[1]
+    look = digest.of_arrays(data.set_rows, data.rho, data.curve_set, *read_inputs(data.ms))
+    _KNOT_LOOK[0] = (arrays, look)  # holds the arrays: their ids cannot be reused meanwhile
+    return look
+
+
+_KNOT_LOOK = [None]  # ((the arrays knot_look read), its digest) of the last call
 
 
 def knot_key(data, camera_model) -> tuple:
@@ -489,12 +499,13 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
             )
             stats.add("ms_knot_cache", time.perf_counter() - start)
         radiance = prepared.ms_knot_radiance[1]
-    spent = radiance.require(hits.segment[sel])
+    segment = hits.segment[sel]
+    spent = radiance.require(segment)
     if spent:  # no phase when every knot was read before
         stats.add("ms_knot_cache", spent)
     with Timer(stats, "ms_knots"):
         tints = volume_tints(data.ms, hits.item[sel])  # the current look's, not the read's
-        vd, vt = radiance.lookup(hits.segment[sel], hits.u[sel], prepared.lights.radiance, tints)
+        vd, vt = radiance.lookup(segment, hits.u[sel], prepared.lights.radiance, tints)
         film.add_unique("volumeDiffuse", sel, vd)
         film.add_unique("volumeTransmission", sel, vt)
 

@@ -108,14 +108,16 @@ def read_inputs(ms) -> tuple:
 def volume_tints(ms, curve):
     """(K, 3) volumeDiffuse and volumeTransmission colour × scale of the curves
     ``curve`` (negative parts clamped to 0), applied to the knot reads when looked up."""
-    rows = np.asarray(ms, np.float64)[np.asarray(curve)]
+    ms = np.asarray(ms, np.float64)
+    # Per curve first, then per hit: a groom has fewer curves than a pass has hits.
     diffuse = (
-        np.maximum(rows[:, L.VD_COLOR : L.VD_COLOR + 3], 0.0) * np.maximum(rows[:, L.VD_SCALE], 0.0)[:, None]
+        np.maximum(ms[:, L.VD_COLOR : L.VD_COLOR + 3], 0.0) * np.maximum(ms[:, L.VD_SCALE], 0.0)[:, None]
     )
     transmission = (
-        np.maximum(rows[:, L.VT_COLOR : L.VT_COLOR + 3], 0.0) * np.maximum(rows[:, L.VT_SCALE], 0.0)[:, None]
+        np.maximum(ms[:, L.VT_COLOR : L.VT_COLOR + 3], 0.0) * np.maximum(ms[:, L.VT_SCALE], 0.0)[:, None]
     )
-    return diffuse, transmission
+    curve = np.asarray(curve)
+    return diffuse[curve], transmission[curve]
 
 
 @njit(cache=True, fastmath=False, parallel=True)
@@ -333,6 +335,29 @@ def _interpolate(values, row_a, row_b, u, scale, out_d, out_t):
             out_t[k, c] = t
 
 
+@njit(cache=True, fastmath=False)
+def _row_of(ids, rows, knot):
+    """The row of ``knot`` among the sorted ``ids`` (−1: not read)."""
+    at = np.searchsorted(ids, knot)
+    return rows[at] if at < ids.shape[0] and ids[at] == knot else -1
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _segment_rows(segment, run_start, ids, rows, smoothed, row_a, row_b):
+    """The rows of each segment's two knots (its u = 0 knot: ``CurveKnots.knot_of``) into
+    ``row_a``, ``row_b``; returns how many segments lack a smoothed knot (0: all ready)."""
+    missing = 0
+    for k in prange(segment.shape[0]):
+        first = segment[k] + np.searchsorted(run_start, segment[k], side="right") - 1
+        a = _row_of(ids, rows, first)
+        b = _row_of(ids, rows, first + 1)
+        row_a[k] = a
+        row_b[k] = b
+        if a < 0 or b < 0 or not (smoothed[a] and smoothed[b]):
+            missing += 1
+    return missing
+
+
 def _appended(held, new):
     """``held`` followed by ``new`` (``new`` itself when nothing is held: no copy)."""
     return new if len(held) == 0 else np.concatenate([held, new])
@@ -361,6 +386,7 @@ class KnotRadiance:
         self.values = np.zeros((0, len(self.maps), 4, 3), np.float32)
         self.smoothed = np.zeros(0, np.bool_)
         self.knots_computed = 0
+        self._found = None  # (segment array, its rows) of the last require that read nothing
 
     def _rows_of(self, knots):
         """Rows of ``values`` of ``knots`` (−1 where not read)."""
@@ -371,9 +397,24 @@ class KnotRadiance:
             out[found] = self.rows[at[found]]
         return out
 
+    def _segment_rows(self, segment):
+        """(row_a, row_b, missing) of ``_segment_rows``: one parallel pass, no sort."""
+        segment = np.ascontiguousarray(segment, np.int64)
+        row_a = np.empty(len(segment), np.int64)
+        row_b = np.empty(len(segment), np.int64)
+        run_start = np.ascontiguousarray(self.knots.run_start, np.int64)
+        missing = _segment_rows(segment, run_start, self.ids, self.rows, self.smoothed, row_a, row_b)
+        return row_a, row_b, missing
+
     def require(self, segment) -> float:
         """Compute the knots of ``segment`` (camera hits' segments) not computed yet;
         returns the seconds spent computing (0 when every knot was there)."""
+        if len(segment) == 0:
+            return 0.0
+        found = self._segment_rows(segment)
+        if found[2] == 0:  # a re-shaded pass: every knot read already
+            self._found = (segment, found)  # for its lookup of the same array
+            return 0.0
         first = self.knots.knot_of(segment)
         needed = np.unique(np.concatenate([first, first + 1]))
         rows = self._rows_of(needed)
@@ -461,14 +502,12 @@ class KnotRadiance:
         out_t = np.zeros((n, 3))
         if n == 0:
             return out_d, out_t
-        first = self.knots.knot_of(segment)
-        row_a = self._rows_of(first)
-        row_b = self._rows_of(first + 1)
-        if (
-            np.any(row_a < 0)
-            or np.any(row_b < 0)
-            or not (self.smoothed[row_a].all() and self.smoothed[row_b].all())
-        ):
+        found = self._found
+        self._found = None
+        row_a, row_b, missing = (
+            found[1] if found is not None and found[0] is segment else self._segment_rows(segment)
+        )
+        if missing:
             raise RuntimeError("KnotRadiance.lookup before require")
         scale = np.zeros((len(self.maps), 3))
         for m, photon_map in enumerate(self.maps):
