@@ -38,6 +38,7 @@ from usdhair import digest
 from usdhair.rendering import lights as lights_mod
 from usdhair.rendering.film import COMPONENTS
 from usdhair.rendering.options import PHOTON_MAP_METHODS, Timer
+from usdhair.shading import artist
 from usdhair.shading.artist import GLINT_SEED
 from usdhair.shading.dual import VOLUME_DIFFUSE, dual_direct_only
 from usdhair.shading.interface import ShadingPoints
@@ -671,8 +672,10 @@ def _shade_hair(
                 GLINT_SEED,
             )
         elif drop_ms and model.name == "dual":
-            # The photons bring this light's multiple scattering: shade the direct lobes only.
-            comps = model.shade(dual_direct_only(shading.data[index]), points)
+            # The photons bring this light's multiple scattering: the four direct lobes of
+            # the artist model, times directFraction (0 or 1 here: visibility) in the weight.
+            data = shading.data[index]
+            comps = artist.shade(points.wi, points.wr, points.tangent, points.curve, data.single, GLINT_SEED)
         elif model.name == "dual":
             data = shading.data[index]
             rows = len(points.curve)
@@ -686,13 +689,13 @@ def _shade_hair(
         else:
             comps = model.shade(shading.data[index], points)
         w = scaled[sel]
-        if drop_ms and photon_ms and model.name == "physical":
+        if drop_ms and (photon_ms and model.name == "physical" or model.name == "dual"):
             w = w * direct_fraction[sel][:, None]  # the photons bring what crossed other hair
         elif not model.reads_shadow_terms:
             tf = np.exp(log_tf) if tf is None else tf
             w = w * tf[sel]
         # --ms traced: light tracing brings the dual model's multiple scattering of this light.
-        dropped = ("volumeDiffuse", "volumeTransmission") if drop_ms and model.name == "dual" else ()
-        columns = [-1 if name in dropped else COMPONENTS.index(name) for name in model.components]
+        names = artist.COMPONENT_NAMES if drop_ms and model.name == "dual" else model.components
+        columns = [COMPONENTS.index(name) for name in names]
         film.add_components(pixels[sel], columns, comps, w)
     return volume
