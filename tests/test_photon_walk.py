@@ -53,3 +53,43 @@ def test_photon_map_is_the_same_on_one_thread_and_in_parallel(prepared, monkeypa
     for a, b in zip(parallel[1], serial[1]):
         for x, y in zip(a, b):
             assert np.array_equal(x, y)
+
+
+def test_refined_cells_follow_the_records_a_knot_would_read():
+    """The knots' records estimated from the voxels' counts weighted by their hair area:
+    below REFINE_ABOVE x KNOT_RECORDS the grid stays; above, the cells grow as the cube
+    root of the excess, capped at MAX_REFINE."""
+    from usdhair.integrators import photon_map as P
+
+    area = np.array([1.0, 1.0, 0.0, 2.0])
+
+    def chunks(per_voxel):  # one event's records: voxel v holds per_voxel[v], first events none
+        voxel = np.repeat(np.arange(len(per_voxel), dtype=np.int32), per_voxel)
+        return [(voxel, None, None, None, np.zeros(len(voxel), np.bool_))]
+
+    # 8 knots' voxels of 10 records: 80 per knot, below the threshold.
+    assert P.refined_cells(48, chunks([10, 10, 500, 10]), area) == 48  # the empty-hair voxel does not count
+    per_voxel = P.KNOT_RECORDS  # a knot reads 8 voxels: 8x the target (above REFINE_ABOVE)
+    assert P.refined_cells(48, chunks([per_voxel] * 4), area) == 96  # 2x the cells: 1/8 the records
+    assert P.refined_cells(48, chunks([1000 * per_voxel] * 4), area) == int(48 * P.MAX_REFINE)
+    assert P.refined_cells(48, chunks([5] * 4), np.zeros(4)) == 48  # no hair: nothing to refine
+
+
+def test_a_dense_map_is_binned_finer_with_the_same_records(prepared, monkeypatch):
+    """``refine``: the same records (the walk does not change) on a finer grid, its hair
+    area binned again; the surface map keeps the base grid's cell size."""
+    from usdhair.integrators import photon_map
+
+    coarse = photon_map.build(prepared, [0], 20_000, 3)[0]
+    monkeypatch.setattr(photon_map, "KNOT_RECORDS", 1)  # every map counts as dense
+    monkeypatch.setattr(photon_map, "REFINE_ABOVE", 1.0)
+    fine = photon_map.build(prepared, [0], 20_000, 3, refine=True)[0]
+    assert np.all(fine.dims > coarse.dims) and fine.records == coarse.records > 1000
+    cell = 1.0 / np.linalg.norm(coarse.grid[0])
+    assert fine.base_cell == pytest.approx(cell) and 1.0 / np.linalg.norm(fine.grid[0]) < 0.5 * cell
+    for name in ("flux", "direction"):  # the same records, filed in other voxels
+        assert np.allclose(np.sort(getattr(fine, name), axis=0), np.sort(getattr(coarse, name), axis=0))
+    assert np.isclose(
+        (1.0 / fine.inv_area[fine.inv_area > 0]).sum(), (1.0 / coarse.inv_area[coarse.inv_area > 0]).sum()
+    )
+    assert photon_map.build(prepared, [0], 20_000, 3, refine=False)[0].dims.tolist() == coarse.dims.tolist()

@@ -539,7 +539,7 @@ def _surface_map(prepared, records, maps):
     if not records:
         return None
     position, normal, flux, light = (np.concatenate([r[i] for r in records]) for i in range(4))
-    voxel = min((1.0 / float(np.linalg.norm(m.grid[0])) for m in maps), default=0.0)
+    voxel = min((m.base_cell or 1.0 / float(np.linalg.norm(m.grid[0])) for m in maps), default=0.0)
     if not voxel > 0.0:
         from usdhair.integrators import photons
 
@@ -565,7 +565,15 @@ def _photon_map(prepared, options, lights, stats, camera_model):
             return built
     records = []
     with Timer(stats, "ms_photon_map"):
-        built = pmap.build(prepared, lights, count, seed, flat=options.curve_shape == "flat", surface=records)
+        built = pmap.build(
+            prepared,
+            lights,
+            count,
+            seed,
+            flat=options.curve_shape == "flat",
+            surface=records,
+            refine=options.ms == "photons",  # the knots read the map: records per knot bounded
+        )
         surface = _surface_map(prepared, records, built)
     # The third entry: the surface map of the same photons' mesh arrivals (_surface_light).
     prepared.ms_photon_map = ((inputs, settings), built, surface)

@@ -45,6 +45,16 @@ PHOTONS_PER_PIXEL = 12
 MIN_PHOTONS = 20_000
 MAX_PHOTONS = 300_000
 GRID_CELLS = 48  # voxels along the hair's longest extent
+# A map whose strand knots would read more than REFINE_ABOVE x KNOT_RECORDS records (their
+# 2 x 2 x 2 voxels') is binned on a finer grid that gives them about KNOT_RECORDS: a dense
+# groom or a large image (~950 on 20 000 strands at 512², 60-290 on the bundled grooms at
+# 128², which stay at GRID_CELLS). A knot costs its records, and the finer voxels blur
+# less: on 20 000 straight strands at 256², front light, vD+vT against the path tracer
+# -16 ... -18 % at 48 cells, -8 ... -12 % refined, the knots 13 s -> 3 s
+# (docs/multiple_scattering.md, "Dense grooms").
+KNOT_RECORDS = 128
+REFINE_ABOVE = 3.0
+MAX_REFINE = 4.0  # at most this many times GRID_CELLS
 ALONG_LIGHT_REFINE = (
     1  # a distant light's cells this many times thinner along it (4 measured: more noise, no less bias)
 )
@@ -72,6 +82,9 @@ class PhotonMap(NamedTuple):
     photons: int  # photons emitted by its light
     records: int
     light: int  # the light it holds the photons of
+    # The cell size of the GRID_CELLS grid (the surface map's radius follows it, not a
+    # refined grid's); 0: the grid's own.
+    base_cell: float = 0.0
 
 
 def light_radiance(radiance, light) -> np.ndarray:
@@ -194,12 +207,14 @@ def hair_area(scene, grid, dims):
     return area
 
 
-def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -> list:
+def build(prepared, lights, count, seed, cells=None, flat=False, surface=None, refine=False) -> list:
     """Trace ``count`` photons from each light in ``lights`` and bin what reaches the hair:
     one ``PhotonMap`` per light (distant lights on a grid that follows them). With a list
     ``surface``, the same photons' mesh arrivals after an earlier event are appended to it
     as (position, unit normal toward the arrival side, flux, light) (``surface_photons``).
-    Fluxes are per unit radiance of their light (module doc)."""
+    Fluxes are per unit radiance of their light (module doc). ``refine``: a map whose knots
+    would read more than REFINE_ABOVE × KNOT_RECORDS records is binned on a finer grid
+    (``refined_cells``; the map read per knot, ``knot_radiance``)."""
     cells = GRID_CELLS if cells is None else int(cells)
     table = prepared.lights
     grids = {}
@@ -210,6 +225,7 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
             grids[li] = (grid[0], grid[1], hair_area(prepared.scene, grid[0], grid[1]))
     scatters = np.array([m.path.sample is not None for m in MODELS] + [False])
     chunks = []  # the records of the light being walked, one tuple per event
+    positions = []  # their points, for a finer grid (``refine``)
 
     def deposit(pv):
         if surface is not None and pv.events > 0:
@@ -228,14 +244,53 @@ def build(prepared, lights, count, seed, cells=None, flat=False, surface=None) -
         kernel = _records_kernel if n > SERIAL_ROWS else _records_kernel_serial
         kernel(rows, v.wr, v.tangent, v.position, pv.flux, grid, dims, voxel, wr, weighted)
         chunks.append((voxel, wr, weighted, pv.backward[rows], np.full(n, pv.events == 0)))
+        if refine:
+            positions.append(np.ascontiguousarray(v.position[rows], np.float64))
 
     # One light at a time (its walk does not depend on the others'), each assembled before
     # the next is walked: only one light's unsorted records are held at once.
     maps = []
     for li in sorted(grids):
         photons.trace_photons(prepared, [li], count, seed, MAP_SEED_PASS, deposit, flat=flat, unit=True)
-        maps.append(_assemble(li, *grids[li], chunks, count))
+        grid, dims, area = grids[li]
+        base_cell = 1.0 / float(np.linalg.norm(grid[0]))
+        finer = refined_cells(cells, chunks, area) if refine else cells
+        if finer != cells:
+            toward = table.frames[li, 3] if int(table.kinds[li]) == lights_mod.DISTANT else None
+            grid, dims = _grid(prepared.scene, finer, toward)
+            area = hair_area(prepared.scene, grid, dims)
+            for chunk, points in zip(chunks, positions):
+                _voxels_kernel(points, grid, dims, chunk[0])
+        positions.clear()
+        maps.append(_assemble(li, grid, dims, area, chunks, count)._replace(base_cell=base_cell))
     return maps
+
+
+def refined_cells(cells, chunks, area) -> int:
+    """The cells along the hair's longest extent that give a knot about KNOT_RECORDS
+    records (``cells`` unless it would read more than REFINE_ABOVE times that). A knot's
+    count is estimated as 8 voxels' records, the voxels weighted by their hair area (the
+    knots lie along the hair): 947 against the 1140 measured on 20 000 strands at 512²,
+    288 / 231 against 261 / 234 on straight / curly hair at 128². Records per voxel scale
+    as the cube of the cell size; at most MAX_REFINE × ``cells``."""
+    total = float(area.sum())
+    if not total > 0.0:
+        return cells
+    counts = np.zeros(len(area), np.float64)
+    for chunk in chunks:
+        voxel = chunk[0]
+        counts += np.bincount(voxel[voxel >= 0], minlength=len(area))
+    per_knot = 8.0 * float(counts @ area) / total
+    if not per_knot > REFINE_ABOVE * KNOT_RECORDS:
+        return cells
+    return int(round(cells * min((per_knot / KNOT_RECORDS) ** (1.0 / 3.0), MAX_REFINE)))
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _voxels_kernel(points, grid, dims, voxel):
+    """Each point's voxel on another grid (``voxel_of``), in place."""
+    for k in prange(points.shape[0]):
+        voxel[k] = voxel_of(points[k, 0], points[k, 1], points[k, 2], grid, dims, 0.0, 0.0, 0.0)
 
 
 @njit(cache=True, fastmath=False)
