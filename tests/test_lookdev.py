@@ -337,15 +337,8 @@ def test_a_change_shows_a_coarse_image_first(sheet_file):
     from usdhair.usd.scene import open_stage
 
     view = LiveView(open_stage(sheet_file), spp=2, width=32, coarse=(4, 2))
-    frames = []
-    view.subscribe(lambda: frames.append((view.frame, view.image())))  # in the worker, under its lock
     try:
-        view.wait_for()
-        frames.clear()
-        view.change(view.look.set, view.prims[0], ROUGHNESS, 20.0)
-        generation = view.generation
-        view.wait_for(generation=generation)
-        mine = [(f, image) for f, image in frames if f.generation == generation]
+        mine = _edit_frames(view, 20.0)
         assert [f.coarse for f, _ in mine[:2]] == [4, 2] and mine[0][0].spp == mine[1][0].spp == 0
         assert all(f.coarse == 1 and f.spp >= 1 for f, _ in mine[2:]) and mine[-1][0].spp == 2
         coarse = view.session.reshade.counts  # the coarse pass of the edit came from the cache
@@ -359,6 +352,19 @@ def test_a_change_shows_a_coarse_image_first(sheet_file):
         assert not np.array_equal(mine[-1][1][0::2, 0::2], mine[-1][1][1::2, 1::2])
     finally:
         view.close()
+
+
+def _edit_frames(view, roughness):
+    """(frame, image) of every frame a specular roughness edit publishes, once the view
+    has converged before it (recorded in the worker, under its lock)."""
+    frames = []
+    view.subscribe(lambda: frames.append((view.frame, view.image())))
+    view.wait_for()
+    frames.clear()
+    view.change(view.look.set, view.prims[0], ROUGHNESS, roughness)
+    generation = view.generation
+    view.wait_for(generation=generation)
+    return [(f, image) for f, image in frames if f.generation == generation]
 
 
 def _coarse_then_full(factors):
@@ -378,15 +384,8 @@ def test_an_edit_in_the_same_view_refines_the_last_looks_preview_then_shows_the_
         return LiveView(open_stage(sheet_file), spp=4, width=32, coarse=())
 
     view, fresh = opened(), None
-    frames = []
-    view.subscribe(lambda: frames.append((view.frame, view.image())))
     try:
-        view.wait_for()
-        frames.clear()
-        view.change(view.look.set, view.prims[0], ROUGHNESS, 20.0)
-        generation = view.generation
-        view.wait_for(generation=generation)
-        mine = [(f, image) for f, image in frames if f.generation == generation]
+        mine = _edit_frames(view, 20.0)
         assert [(f.spp, f.preview) for f, _ in mine] == [(1, True), (2, True), (4, True), (4, False)]
         fresh = opened()
         fresh.change(fresh.look.set, fresh.prims[0], ROUGHNESS, 20.0)
