@@ -491,13 +491,10 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
         cached = prepared.ms_knot_radiance
         if cached is None or not (cached[0][0] is key[0] and cached[0][1:] == key[1:]):
             start = time.perf_counter()
-            knots = (
-                cached[1].knots if cached is not None else None
-            )  # the scene's knots stay with the Prepared
-            prepared.ms_knot_radiance = (
-                key,
-                KnotRadiance(prepared.scene, photon_map, data, camera_model, knots),
-            )
+            # The scene's knots stay with the Prepared.
+            knots = cached[1].knots if cached is not None else None
+            radiance = KnotRadiance(prepared.scene, photon_map, data, camera_model, knots)
+            prepared.ms_knot_radiance = (key, radiance)
             stats.add("ms_knot_cache", time.perf_counter() - start)
         radiance = prepared.ms_knot_radiance[1]
     segment = hits.segment[sel]

@@ -83,17 +83,22 @@ class Prepared:
     previewed: set = dataclasses.field(default_factory=set)
 
 
+def _light_paths(prepared) -> bytes:
+    """Every light's fingerprint but its radiance: where the photons start and go."""
+    from usdhair.rendering import reshade
+
+    return b"".join(
+        reshade.light_fingerprint(prepared.lights, i, radiance=False) for i in range(len(prepared.lights))
+    )
+
+
 def photon_lights(prepared) -> bytes:
     """A digest of the lights but their radiance and of the mesh colours: a photon map of
     an earlier look on the same geometry, with an equal digest, saw the same light paths
     but for the hair's scattering (the previews of ``ms_stale``)."""
     from usdhair import digest
-    from usdhair.rendering import reshade
 
-    lights = [
-        reshade.light_fingerprint(prepared.lights, i, radiance=False) for i in range(len(prepared.lights))
-    ]
-    return digest.of_arrays(np.frombuffer(b"".join(lights), np.uint8), prepared.triangle_color)
+    return digest.of_arrays(np.frombuffer(_light_paths(prepared), np.uint8), prepared.triangle_color)
 
 
 def photon_inputs(prepared) -> bytes:
@@ -101,13 +106,9 @@ def photon_inputs(prepared) -> bytes:
     walk through the shading table (``ShadingTable.walk_key``), every light but its radiance
     (the maps hold flux per unit radiance, scaled when read) and the mesh colours."""
     from usdhair import digest
-    from usdhair.rendering import reshade
 
-    lights = [
-        reshade.light_fingerprint(prepared.lights, i, radiance=False) for i in range(len(prepared.lights))
-    ]
     walk = prepared.shading.walk_key()
-    return digest.of_arrays(np.frombuffer(walk + b"".join(lights), np.uint8), prepared.triangle_color)
+    return digest.of_arrays(np.frombuffer(walk + _light_paths(prepared), np.uint8), prepared.triangle_color)
 
 
 KEPT_WORK = ("crossing tables", "volume terms", "photon map", "knot reads", "light directions")
@@ -159,8 +160,9 @@ def _keep_photons(previous: Prepared, prepared: Prepared) -> None:
     # The last look's map and knot reads stay for the previews while this look's are to be
     # built or read (a slider moved several times in a row keeps the last one read).
     prepared.ms_stale = previous.ms_stale
-    if previous.ms_photon_map is not None and previous.ms_knot_radiance is not None:
-        prepared.ms_stale = (photon_lights(previous), previous.ms_photon_map, previous.ms_knot_radiance)
+    knots, built = previous.ms_knot_radiance, previous.ms_photon_map
+    if built is not None and knots is not None and knots[0][0] is built[1]:  # read from that map
+        prepared.ms_stale = (photon_lights(previous), built, knots)
     if previous.ms_photon_map is None or previous.ms_inputs != prepared.ms_inputs:
         return
     prepared.ms_photon_map = previous.ms_photon_map
