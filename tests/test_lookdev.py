@@ -4,6 +4,7 @@ renders in memory. The page in a real browser: tests/test_lookdev_browser.py."""
 
 import hashlib
 import os
+import time
 
 import numpy as np
 import pytest
@@ -363,8 +364,17 @@ def _edit_frames(view, roughness):
     frames.clear()
     view.change(view.look.set, view.prims[0], ROUGHNESS, roughness)
     generation = view.generation
-    view.wait_for(generation=generation)
+    _wait_recorded(view, generation, lambda: [f for f, _ in frames])
     return [(f, image) for f, image in frames if f.generation == generation]
+
+
+def _wait_recorded(view, generation, recorded):
+    """``view.wait_for(generation=...)``, then until the listener has recorded that frame
+    (``recorded()``: the frames seen): the worker publishes a frame, then calls them."""
+    final = view.wait_for(generation=generation)
+    deadline = time.monotonic() + 30
+    while not any(f.version == final.version for f in recorded()) and time.monotonic() < deadline:
+        time.sleep(0.005)
 
 
 def _coarse_then_full(factors):
@@ -417,7 +427,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             frames.clear()
             view.change(view.look.set, view.prims[0], ROUGHNESS, value)
             generation = view.generation
-            view.wait_for(generation=generation)
+            _wait_recorded(view, generation, lambda: frames)
             return _coarse_then_full([f.coarse for f in frames if f.generation == generation])
 
         assert first_frames(20.0) == [4, 2, 1]  # no parameter edit measured yet
@@ -428,7 +438,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             frames.clear()
             view.change(view.look.set, view.prims[0], density, value)
             generation = view.generation
-            view.wait_for(generation=generation)
+            _wait_recorded(view, generation, lambda: frames)
             assert _coarse_then_full([f.coarse for f in frames if f.generation == generation]) == expected
             assert "crossing tables" in view.session.kept
         monkeypatch.setattr(live, "FAST_FULL_SECONDS", 0.0)  # ... and now counts as slow
@@ -444,7 +454,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             frames.clear()
             view.change(apply, *args)
             generation = view.generation
-            view.wait_for(generation=generation)
+            _wait_recorded(view, generation, lambda: frames)
             return _coarse_then_full([f.coarse for f in frames if f.generation == generation])
 
         def brighter():
@@ -464,7 +474,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             frames.clear()
             view.change(view.staging.orbit, 10.0, 0.0)
             generation = view.generation
-            view.wait_for(generation=generation)
+            _wait_recorded(view, generation, lambda: frames)
             assert _coarse_then_full([f.coarse for f in frames if f.generation == generation]) == [4, 2, 1]
     finally:
         view.close()
