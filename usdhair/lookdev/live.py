@@ -258,8 +258,10 @@ class LiveView:
         return self._spp_done >= self.target_spp and not self._previewed
 
     def _render_batch(self):
-        exact_phase = self._exact is not None or (self._previewed and not self._refine_preview)
-        done = (self._exact[1] if self._exact is not None else 0) if exact_phase else self._spp_done
+        if self._previewed and not self._refine_preview:  # the exact batches behind a preview
+            done = self._exact[1] if self._exact is not None else 0
+        else:
+            done = self._spp_done
         batch = max(1, min(BATCHES[min(self._batch, len(BATCHES) - 1)], self.target_spp - done))
         self.options.spp = batch
         self.options.seed = self.seed + self._batch * _SEED_STRIDE
