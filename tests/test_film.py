@@ -50,3 +50,24 @@ def test_resolved_beauty_is_the_sum_of_the_layers():
     assert np.array_equal(images["beauty"][..., :3], total.astype(np.float32).reshape(4, 5, 3))
     assert np.array_equal(images["beauty"][..., 3], (film.coverage * scale).astype(np.float32).reshape(4, 5))
     assert images["specular"].flags.c_contiguous and images["beauty"].dtype == np.float32
+
+
+def test_scatters_on_many_rows_equal_numpy():
+    """Above ``PARALLEL_ROWS`` the scatters run in parallel tasks: each pixel once, so the
+    sums are numpy's ``buffer[pixels] += values`` bit for bit on either side of the bound."""
+    rng = np.random.default_rng(11)
+    width, height = 256, 160
+    for k in (film_mod.PARALLEL_ROWS - 1, film_mod.PARALLEL_ROWS + 3 * film_mod.ROW_CHUNK + 5):
+        pixels, values, weight = _random_rows(rng, k, width * height, 2)
+        film = film_mod.Film(width, height)
+        expected = np.zeros((width * height, 3))
+        film.add_unique("diffuse", pixels, values[:, 0].astype(np.float64))
+        film.add_unique("diffuse", pixels, values[:, 1])  # float32 values
+        expected[pixels] += values[:, 0].astype(np.float64)
+        expected[pixels] += values[:, 1]
+        assert np.array_equal(film.components["diffuse"], expected), k
+        film.add_components(pixels, [0, 1], values, weight)
+        for j in range(2):
+            reference = np.zeros((width * height, 3))
+            reference[pixels] += values[:, j] * weight
+            assert np.array_equal(film.components[film_mod.COMPONENTS[j]], reference), (k, j)

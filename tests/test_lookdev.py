@@ -311,6 +311,12 @@ def test_frames_are_the_preview_png(tmp_path):
 
     decoded = oiio.ImageBuf(str(path)).get_pixels(oiio.UINT8)
     np.testing.assert_array_equal(decoded, display)
+    # A frame large enough for the view to run in parts on several threads: the same.
+    big = (rng.random((frames.PARALLEL_PIXELS // 200 + 8, 200, 3)) * 2.0).astype(np.float32)
+    expected = np.floor(
+        np.clip(output.display_transform(big, source_colorspace=working_space()), 0.0, 1.0) * 255.0 + 0.5
+    ).astype(np.uint8)
+    np.testing.assert_array_equal(frames.to_display(big), expected)
 
 
 def test_saved_look_loads_back_and_undo_of_a_load_is_empty(sheet_file, tmp_path):
@@ -485,3 +491,30 @@ def test_coarse_factors_follow_the_view_width():
 
     assert coarse_factors(512) == (4, 2) and coarse_factors(1024) == (8, 4, 2)
     assert coarse_factors(256) == (2,) and coarse_factors(255) == () and coarse_factors(32) == ()
+
+
+def test_the_view_is_the_sample_weighted_mean_of_its_batches(sheet_file):
+    """The shown image is its batches' images averaged with their sample counts as weights
+    (accumulated in place in float64): batches of 1, 1 and 2 samples, seed + k · stride."""
+    from usdhair.lookdev import live
+    from usdhair.usd.scene import open_stage
+
+    view = live.LiveView(open_stage(sheet_file), spp=4, width=32, coarse=(), ms="dual")
+    try:
+        view.wait_for()
+        shown = {aov: view.image(aov) for aov in ("beauty", "specular")}
+
+        def batches():
+            total = {}
+            for k, n in enumerate((1, 1, 2)):
+                view.options.spp, view.options.seed = n, view.seed + k * live.SEED_STRIDE
+                images = view.session.render()
+                for aov in shown:
+                    total[aov] = total.get(aov, 0.0) + images[aov].astype(np.float64) * n
+            return total
+
+        expected = view.read(batches)
+        for aov, image in shown.items():
+            np.testing.assert_array_equal(image, (expected[aov] / 4).astype(np.float32))
+    finally:
+        view.close()

@@ -284,9 +284,15 @@ def test_the_photon_map_outlives_an_edit_that_leaves_its_inputs(name, value, kep
     with _session(stage, PHOTONS) as session:
         photon_map, knots = session.prepared.ms_photon_map[1], session.prepared.ms_knot_radiance[1]
         before = session.render()
+        found = [record.knot_rows for record in session.reshade.passes()]
         stage.GetPrimAtPath(HAIR).GetAttribute(name).Set(value)
         edited = session.render()
         assert session.syncs["prepare"] == 2
+        # A re-shaded pass reads the knot rows it found before while the knots are kept.
+        records = list(session.reshade.passes())
+        assert all(r.knot_rows[0] is session.prepared.ms_knot_radiance[1] for r in records)
+        assert [r.knot_rows is f for r, f in zip(records, found)] == [bool(kept)] * len(found)
+        assert session.reshade.nbytes == sum(r.total_nbytes for r in records)
         assert (session.prepared.ms_photon_map[1] is photon_map) == (kept is not False)
         assert (session.prepared.ms_knot_radiance[1] is knots) == bool(kept)
         assert ("photon map" in session.kept) == (kept is not False)

@@ -239,7 +239,8 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                     ),
                 )
     if traced:
-        _multiple_scattering(prepared, camera_model, film, sample_index, options, stats, record, traced)
+        keep = (lambda rows: cache.store_knot_rows(pass_id, rows)) if cache is not None else None
+        _multiple_scattering(prepared, camera_model, film, sample_index, options, stats, record, traced, keep)
 
 
 def _trace_primary(prepared, camera_model, sample_index, options, stats):
@@ -379,10 +380,12 @@ class _RowFilm:
         self.film.add(name, self.pixels[rows], values)
 
 
-def _multiple_scattering(prepared, camera_model, film, sample_index, options, stats, record, traced):
+def _multiple_scattering(
+    prepared, camera_model, film, sample_index, options, stats, record, traced, keep=None
+):
     """The multiple scattering of the lights in ``traced`` by ``--ms splat`` / ``photons``
     (the hair rows of the pass ``record``; dual scattering's share was dropped), and under
-    ``photons`` the surface map's light on its mesh rows."""
+    ``photons`` the surface map's light on its mesh rows (``keep``: see ``_knot_radiance``)."""
     flat = options.curve_shape == "flat"
     if options.ms == "splat":
         from usdhair.integrators import light_tracing
@@ -406,7 +409,7 @@ def _multiple_scattering(prepared, camera_model, film, sample_index, options, st
     hits, hair_px = record.hits, np.arange(record.n_hair)
     film = _RowFilm(film, record.pixels)  # the gathers index the pass's rows
     if options.ms == "photons":
-        _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats, knots)
+        _knot_radiance(prepared, camera_model, photon_map, record, film, stats, knots, keep)
         with Timer(stats, "ms_surface"):
             _surface_light(prepared, record, film, surface)
         models = tuple(i for i in models if i != final_gather.DUAL_INDEX)
@@ -472,19 +475,19 @@ def photons_ready(prepared, camera_model, ms: str) -> bool:
     )
 
 
-def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stats, radiance=None):
-    """volumeDiffuse / volumeTransmission of the dual model's camera hits from the map's
-    light toward the camera per strand knot (``knot_radiance``; its knots computed under
-    the one-time phase ``ms_knot_cache``), kept on ``prepared`` while the map, the shading
-    table and the camera are the ones it was made for; ``radiance``: a preview's reads."""
+def _knot_radiance(prepared, camera_model, photon_map, record, film, stats, radiance=None, keep=None):
+    """volumeDiffuse / volumeTransmission of the dual model's camera hits of the pass
+    ``record`` from the map's light toward the camera per strand knot (``knot_radiance``;
+    its knots computed under the one-time phase ``ms_knot_cache``), kept on ``prepared``
+    while the map, the shading table and the camera are the ones it was made for;
+    ``radiance``: a preview's reads. The rows' knots found are handed to ``keep`` (the
+    re-shade cache), and a re-shaded pass reads them from ``record.knot_rows``."""
     from usdhair.integrators.final_gather import DUAL_INDEX
     from usdhair.integrators.knot_radiance import KnotRadiance, volume_tints
 
     data = prepared.shading.get("dual")
-    if data is None or len(hair_px) == 0:
-        return
-    sel = hair_px[prepared.shading.curve_model[hits.item[hair_px]] == DUAL_INDEX]
-    if len(sel) == 0:
+    hits = record.hits
+    if data is None or record.n_hair == 0:
         return
     if radiance is None:
         key = (photon_map, *knot_key(data, camera_model))
@@ -497,13 +500,25 @@ def _knot_radiance(prepared, camera_model, photon_map, hits, hair_px, film, stat
             prepared.ms_knot_radiance = (key, radiance)
             stats.add("ms_knot_cache", time.perf_counter() - start)
         radiance = prepared.ms_knot_radiance[1]
-    segment = hits.segment[sel]
-    spent = radiance.require(segment)
-    if spent:  # no phase when every knot was read before
-        stats.add("ms_knot_cache", spent)
+    models = prepared.shading.curve_model
+    kept = record.knot_rows
+    if kept is not None and kept[0] is radiance and np.array_equal(kept[1], models):
+        sel, rows = kept[2], kept[3:]
+    else:
+        hair = np.arange(record.n_hair)
+        sel = hair[models[hits.item[hair]] == DUAL_INDEX]
+        if len(sel) == 0:
+            return
+        segment = hits.segment[sel]
+        spent = radiance.require(segment)
+        if spent:  # no phase when every knot was read before
+            stats.add("ms_knot_cache", spent)
+        rows = radiance.found_rows(segment)
+        if keep is not None:
+            keep((radiance, models, sel, *rows))
     with Timer(stats, "ms_knots"):
         tints = volume_tints(data.ms, hits.item[sel])  # the current look's, not the read's
-        vd, vt = radiance.lookup(segment, hits.u[sel], prepared.lights.radiance, tints)
+        vd, vt = radiance.lookup(None, hits.u[sel], prepared.lights.radiance, tints, rows=rows)
         film.add_unique("volumeDiffuse", sel, vd)
         film.add_unique("volumeTransmission", sel, vt)
 

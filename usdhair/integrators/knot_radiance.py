@@ -492,16 +492,10 @@ class KnotRadiance:
         self.smoothed = _appended(self.smoothed, np.zeros(len(todo), np.bool_))
         self.knots_computed += len(todo)
 
-    def lookup(self, segment, u, radiance=None, tints=None):
-        """(volumeDiffuse, volumeTransmission) (K, 3) of camera hits on ``segment`` at
-        ``u`` (their knots computed by ``require``), each map times its light's row of
-        ``radiance`` (the light table's (L, 3); None: unit radiance), times ``tints``
-        (``volume_tints`` of the hits' curves; None: untinted)."""
-        n = len(segment)
-        out_d = np.zeros((n, 3))
-        out_t = np.zeros((n, 3))
-        if n == 0:
-            return out_d, out_t
+    def found_rows(self, segment):
+        """(row_a, row_b): the rows of ``values`` of each segment's two knots, once
+        ``require`` has read them. A knot's row never moves, so a re-shaded pass may keep
+        them (``reshade.PassRecord.knot_rows``) for ``lookup``."""
         found = self._found
         self._found = None
         row_a, row_b, missing = (
@@ -509,6 +503,20 @@ class KnotRadiance:
         )
         if missing:
             raise RuntimeError("KnotRadiance.lookup before require")
+        return row_a, row_b
+
+    def lookup(self, segment, u, radiance=None, tints=None, rows=None):
+        """(volumeDiffuse, volumeTransmission) (K, 3) of camera hits on ``segment`` at
+        ``u`` (their knots computed by ``require``), each map times its light's row of
+        ``radiance`` (the light table's (L, 3); None: unit radiance), times ``tints``
+        (``volume_tints`` of the hits' curves; None: untinted). ``rows``: ``found_rows``
+        of ``segment``, found already."""
+        n = len(u)
+        out_d = np.zeros((n, 3))
+        out_t = np.zeros((n, 3))
+        if n == 0:
+            return out_d, out_t
+        row_a, row_b = self.found_rows(segment) if rows is None else rows
         scale = np.zeros((len(self.maps), 3))
         for m, photon_map in enumerate(self.maps):
             scale[m] = light_radiance(radiance, photon_map.light)

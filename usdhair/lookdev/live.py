@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit, prange
 
 from usdhair.errors import UsdHairError
 from usdhair.lookdev import frames
@@ -45,7 +46,7 @@ COARSE_PIXELS = 128  # the first coarse image is at least this many pixels acros
 # time skips the coarse images: they would only delay that sample (issue 12's first-image
 # target for a shading edit).
 FAST_FULL_SECONDS = 0.25
-_SEED_STRIDE = 1_000_003  # batch k renders with seed + k * stride: distinct samples
+SEED_STRIDE = 1_000_003  # batch k renders with seed + k * stride: distinct samples
 log = logging.getLogger("usdhair.lookdev")
 
 
@@ -264,7 +265,7 @@ class LiveView:
             done = self._spp_done
         batch = max(1, min(BATCHES[min(self._batch, len(BATCHES) - 1)], self.target_spp - done))
         self.options.spp = batch
-        self.options.seed = self.seed + self._batch * _SEED_STRIDE
+        self.options.seed = self.seed + self._batch * SEED_STRIDE
         started = time.perf_counter()
         images = self.session.render(preview=self._refine_preview)
         first_of_change = self._sum is None
@@ -273,33 +274,27 @@ class LiveView:
             # dear ones (a moved light walks its shadows again).
             seconds = time.perf_counter() - started
             self._full_seconds[self._kinds] = max(seconds, self._full_seconds.get(self._kinds, 0.0))
-        weighted = {
-            name: image.astype(np.float64) * batch for name, image in images.items() if name != "depth"
-        }
         preview = bool(images.stats.get("ms_preview"))
         self._batch += 1
         if self._sum is None:
-            self._sum, self._spp_done, self._previewed = weighted, batch, preview
+            self._sum, self._spp_done, self._previewed = _new_sum(images, batch), batch, preview
             # The last look's reads cost a re-shade: refine them before the map is built.
             self._refine_preview = images.stats.get("ms_preview_source") == "previous look"
         elif self._previewed and preview:
-            for name, image in weighted.items():
-                self._sum[name] += image
+            _add_to(self._sum, images, batch)
             self._spp_done += batch
         elif self._previewed:
             # The photon map's batches replace the preview once they have as many samples.
             if self._exact is None:
-                self._exact = (weighted, batch)
+                self._exact = (_new_sum(images, batch), batch)
             else:
-                for name, image in weighted.items():
-                    self._exact[0][name] += image
+                _add_to(self._exact[0], images, batch)
                 self._exact = (self._exact[0], self._exact[1] + batch)
             if self._exact[1] < min(self._spp_done, self.target_spp):
                 return  # not shown yet
             (self._sum, self._spp_done), self._exact, self._previewed = self._exact, None, False
         else:
-            for name, image in weighted.items():
-                self._sum[name] += image
+            _add_to(self._sum, images, batch)
             self._spp_done += batch
         if preview and (self._spp_done >= self.target_spp or not self._refine_preview):
             # The preview is done: the exact batches take its seeds (re-shaded, not traced).
@@ -383,6 +378,29 @@ class LiveView:
             self._cond.notify_all()
         self._thread.join(timeout=30)
         self.session.close()
+
+
+def _new_sum(images, batch: int) -> dict:
+    """A new accumulation: each AOV but depth in float64, times its batch's samples."""
+    return {
+        name: np.multiply(image, float(batch), dtype=np.float64)
+        for name, image in images.items()
+        if name != "depth"
+    }
+
+
+def _add_to(total: dict, images, batch: int) -> None:
+    """``total[aov] += images[aov] · batch`` in place (no temporaries: each is 512² × 4 × 8
+    bytes, and a fresh one costs its page faults every batch)."""
+    for name, acc in total.items():
+        _accumulate(acc.reshape(-1), np.ascontiguousarray(images[name]).reshape(-1), float(batch))
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _accumulate(total, image, weight):
+    # float64(image) · weight added in float64: what ``total += image.astype(f8) * w`` adds.
+    for i in prange(total.shape[0]):
+        total[i] += np.float64(image[i]) * weight
 
 
 def coarse_factors(width: int) -> tuple:

@@ -10,7 +10,7 @@ Beauty is premultiplied over black: background pixels are (0, 0, 0, 0).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # Canonical order of every component a model can produce (EXR layer order).
 COMPONENTS = (
@@ -28,6 +28,10 @@ DEPTH = "depth"
 ALPHA = "alpha"
 # RenderVar sourceName spellings that mean the beauty.
 BEAUTY_ALIASES = ("color", "Ci", "beauty", "rgba", "RGBA", "C")
+# Rows below which a scatter runs on the calling thread (a parallel launch costs more),
+# and rows per parallel task above it.
+PARALLEL_ROWS = 16384
+ROW_CHUNK = 4096
 
 
 class Film:
@@ -54,8 +58,18 @@ class Film:
 
     def add_unique(self, name: str, pixels: np.ndarray, values: np.ndarray) -> None:
         """Like ``add`` when every pixel occurs once (one camera sample per pixel per pass)."""
-        if len(pixels):
+        if not len(pixels):
+            return
+        values = np.asarray(values)
+        if values.shape != (len(pixels), 3) or values.dtype not in (np.float32, np.float64):
             self.components[name][pixels] += values
+            return
+        pixels = np.asarray(pixels, np.int64)
+        column = COMPONENTS.index(name)
+        if len(pixels) >= PARALLEL_ROWS:
+            _add_values_parallel(self._buffer, pixels, column, values)
+        else:
+            _add_value_rows(0, len(pixels), self._buffer, pixels, column, values)
 
     def add_components(self, pixels, columns, values, weight) -> None:
         """``values[:, j] * weight`` added to component ``COMPONENTS[columns[j]]`` of each
@@ -63,7 +77,11 @@ class Film:
         and their (K, 3) weight in one pass over the rows, as ``add_unique`` of each
         product would add them."""
         if len(pixels) and len(columns):
-            _add_weighted(self._buffer, pixels, np.asarray(columns, np.int64), values, weight)
+            columns = np.asarray(columns, np.int64)
+            if len(pixels) >= PARALLEL_ROWS:
+                _add_weighted_parallel(self._buffer, pixels, columns, values, weight)
+            else:
+                _add_weighted_rows(0, len(pixels), self._buffer, pixels, columns, values, weight)
 
     def add_coverage(self, pixels: np.ndarray, depth: np.ndarray) -> None:
         """One hit more in each pixel (K,), and its depth kept where it is the nearest."""
@@ -92,10 +110,10 @@ class Film:
 
 
 @njit(cache=True, fastmath=False)
-def _add_weighted(buffer, pixels, columns, values, weight):
+def _add_weighted_rows(first, last, buffer, pixels, columns, values, weight):
     # The product in the inputs' own precision, then added in float64: what numpy's
     # ``buffer[pixels] += values * weight`` does, so either path gives the same sums.
-    for k in range(pixels.shape[0]):
+    for k in range(first, last):
         p = pixels[k]
         for j in range(columns.shape[0]):
             col = columns[j]
@@ -103,6 +121,31 @@ def _add_weighted(buffer, pixels, columns, values, weight):
                 continue
             for c in range(3):
                 buffer[p, col, c] += values[k, j, c] * weight[k, c]
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _add_weighted_parallel(buffer, pixels, columns, values, weight):
+    # Each pixel once: rows on different threads never add to the same pixel.
+    n = pixels.shape[0]
+    for chunk in prange((n + ROW_CHUNK - 1) // ROW_CHUNK):
+        first, last = chunk * ROW_CHUNK, min(n, (chunk + 1) * ROW_CHUNK)
+        _add_weighted_rows(first, last, buffer, pixels, columns, values, weight)
+
+
+@njit(cache=True, fastmath=False)
+def _add_value_rows(first, last, buffer, pixels, column, values):
+    for k in range(first, last):
+        p = pixels[k]
+        for c in range(3):
+            buffer[p, column, c] += values[k, c]
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _add_values_parallel(buffer, pixels, column, values):
+    n = pixels.shape[0]
+    for chunk in prange((n + ROW_CHUNK - 1) // ROW_CHUNK):
+        first, last = chunk * ROW_CHUNK, min(n, (chunk + 1) * ROW_CHUNK)
+        _add_value_rows(first, last, buffer, pixels, column, values)
 
 
 @njit(cache=True, fastmath=False)
@@ -116,14 +159,14 @@ def _add_coverage(coverage, nearest, pixels, depth):
             nearest[p] = d
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, parallel=True)
 def _resolve(buffer, coverage, scale):
     """(beauty (n, 4), layers (C, n, 3)) in float32: each component scaled in float64, the
     beauty their sum in component order (so it is the sum of the layers) and the alpha."""
     n, n_comp = buffer.shape[0], buffer.shape[1]
     beauty = np.empty((n, 4), np.float32)
     layers = np.empty((n_comp, n, 3), np.float32)
-    for p in range(n):
+    for p in prange(n):
         for c in range(3):
             total = 0.0
             for i in range(n_comp):

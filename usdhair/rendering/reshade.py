@@ -106,11 +106,20 @@ class PassRecord:
     image_pixels: np.ndarray  # (R,) int64 full-image pixel of each row (light samples' keys)
     depth: np.ndarray  # (R,) camera-space depth
     lights: dict = field(default_factory=dict)  # light index -> LightRecord
+    # (KnotRadiance, curve models, rows, knot row a, knot row b): the rows the knot reads
+    # served and their knots' rows in that KnotRadiance (``direct._knot_radiance``).
+    knot_rows: tuple | None = None
 
     @property
     def nbytes(self) -> int:
         arrays = [self.pixels, self.directions, self.image_pixels, self.depth, *self.hits]
         return int(sum(np.asarray(a).nbytes for a in arrays))
+
+    @property
+    def total_nbytes(self) -> int:
+        """The pass with its lights and knot rows: what the cache counts for it."""
+        knots = sum(a.nbytes for a in self.knot_rows[2:]) if self.knot_rows is not None else 0
+        return self.nbytes + sum(light.nbytes for light in self.lights.values()) + knots
 
 
 def view_key(camera_model) -> tuple:
@@ -214,10 +223,10 @@ class ReshadeCache:
 
     def store(self, key, record: PassRecord) -> bool:
         """Keep ``record`` (its lights included) if it fits; False: not kept."""
-        nbytes = record.nbytes + sum(light.nbytes for light in record.lights.values())
+        nbytes = record.total_nbytes
         old = self._passes.pop(key, None)
         if old is not None:
-            self._nbytes -= old.nbytes + sum(light.nbytes for light in old.lights.values())
+            self._nbytes -= old.total_nbytes
         if not self._fits(nbytes):
             return False
         self._passes[key] = record
@@ -236,6 +245,22 @@ class ReshadeCache:
             return False
         record.lights[index] = light
         self._nbytes += light.nbytes
+        return True
+
+    def store_knot_rows(self, key, rows: tuple) -> bool:
+        """Keep (or replace) the knot rows (``PassRecord.knot_rows``) of the kept pass ``key``
+        if they fit."""
+        record = self._passes.get(key)
+        if record is None:
+            return False
+        if record.knot_rows is not None:
+            self._nbytes -= sum(a.nbytes for a in record.knot_rows[2:])
+            record.knot_rows = None
+        nbytes = sum(a.nbytes for a in rows[2:])
+        if not self._fits(nbytes):
+            return False
+        record.knot_rows = rows
+        self._nbytes += nbytes
         return True
 
     def count(self, name: str, n: int = 1) -> None:

@@ -157,6 +157,7 @@ def _keep_photons(previous: Prepared, prepared: Prepared) -> None:
     edit of the single-scattering set of an unlinked look re-shades without a new map."""
     if previous.embree is not prepared.embree or previous.scene is not prepared.scene:
         return
+    prepared.ms_sphere = previous.ms_sphere  # the geometry's bounds (50 ms a pass on 20k strands)
     # The last look's map and knot reads stay for the previews while this look's are to be
     # built or read (a slider moved several times in a row keeps the last one read).
     prepared.ms_stale = previous.ms_stale
@@ -166,7 +167,6 @@ def _keep_photons(previous: Prepared, prepared: Prepared) -> None:
     if previous.ms_photon_map is None or previous.ms_inputs != prepared.ms_inputs:
         return
     prepared.ms_photon_map = previous.ms_photon_map
-    prepared.ms_sphere = previous.ms_sphere
     prepared.ms_knot_radiance = previous.ms_knot_radiance  # checked against the data when read
 
 
