@@ -396,6 +396,7 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         _same(at_once, _fresh(stage, **PHOTONS))
         # A linked edit changes what the photons walk: the preview has the new look's direct
         # lobes and the last look's multiple scattering, nothing built; then the new map's.
+        before_tables = _tables(session)
         stage.GetPrimAtPath(HAIR).GetAttribute("hair:specular:roughness").Set(12.0)
         preview = session.render()
         assert preview.stats["ms_preview_source"] == "previous look"
@@ -406,7 +407,17 @@ def test_the_multiple_scattering_preview_then_the_photon_map():
         for name in ("volumeDiffuse", "volumeTransmission", "diffuse"):
             np.testing.assert_array_equal(preview[name], at_once[name], err_msg=name)
         assert not np.array_equal(preview["specular"], at_once["specular"])
-        _same(session.render(), exact)
+        # The photons' passes read only whether a shadow ray crossed hair: the kept full
+        # walks serve them as they are, neither walked nor summed again with the new tables.
+        assert preview.stats["reshade"]["shadow_rows_replayed"] == 0
+        assert preview.stats["reshade"]["shadow_rows_traced"] == 0
+        after = session.render()
+        assert after.stats["reshade"]["shadow_rows_replayed"] == after.stats["shadow_rays"] == 0
+        _same(after, exact)
+        # They stay with the tables they were summed with (a render that reads Tf sums again).
+        lights = [light for r in session.reshade.passes() for light in r.lights.values()]
+        assert lights and all(_same_tables(light.tables, before_tables) for light in lights)
+        assert not _same_tables(_tables(session), before_tables)
         # A new view has no reads of an earlier look: the dual-scattering preview.
         UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).AddRotateZOp().Set(10.0)
         stage.GetPrimAtPath(HAIR).GetAttribute("hair:specular:roughness").Set(9.0)

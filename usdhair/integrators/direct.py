@@ -141,12 +141,17 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
     # whether their shadow ray crosses hair (the direct lobes' directFraction), not Tf;
     # unless the session keeps full walks for a preview (Prepared.walk_in_full).
     served = np.zeros(len(pixels), np.bool_)
-    if traced and not prepared.walk_in_full:
+    if traced:
         from usdhair.integrators.final_gather import GATHERED
 
         served[:n_hair] = np.isin(prepared.shading.curve_model[hits.item[:n_hair]], GATHERED)
         # Under --ms photons the surface map brings a mesh point's light that crossed hair.
         served[n_hair:] = options.ms == "photons"
+    # Under --ms photons a served row reads only whether its shadow ray crossed hair, not
+    # its Tf: kept full walks serve it whatever crossing tables they were summed with.
+    tf_unread = served if options.ms == "photons" else None
+    if prepared.walk_in_full:
+        served = np.zeros(len(pixels), np.bool_)
     # Mesh rows of a traced light under --ms photons: direct light with visibility only
     # (a walk in full tells it too), the rest from the surface map (_surface_light).
     mesh_from_map = bool(traced) and options.ms == "photons"
@@ -173,8 +178,17 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
         visibility_only = served if li in traced else None
         full = np.ones(len(pixels), np.bool_) if visibility_only is None else ~visibility_only
         with Timer(stats, "shadow"):
-            shadow, lines, walked, crossings, replayed = _shadow_paths(
-                prepared, li, query, visibility_only, full, kept, n_hair, stats, cache is not None
+            shadow, lines, walked, crossings, replayed, tables = _shadow_paths(
+                prepared,
+                li,
+                query,
+                visibility_only,
+                full,
+                kept,
+                n_hair,
+                stats,
+                cache is not None,
+                tf_unread if li in traced else None,
             )
         stats.shadow_rays += int(live[walked].sum())
         # The kept volume terms hold only over the kept shadow rows (the same Tf and σ̄f²).
@@ -232,7 +246,7 @@ def render_pass(prepared, camera_model, film, sample_index, options, stats):
                         shadow,
                         full,
                         reshade.shadow_method_key(prepared.shadows),
-                        _crossing_tables(prepared),
+                        tables,
                         lines,
                         crossings,
                         volume if volume is not None else kept_volume,
@@ -283,11 +297,14 @@ def _crossing_tables(prepared):
     return (prepared.curve_shadow_set, prepared.af_table, prepared.beta2_table)
 
 
-def _shadow_paths(prepared, li, rays, visibility_only, full, kept, n_hair, stats, record):
-    """``(ShadowResult, lines, rows walked, crossings, rows replayed)`` for light ``li``:
-    the rows of ``kept`` (a ``reshade.LightRecord`` or None) that still hold, the others
-    walked now or, when only the crossing tables changed, summed again from the crossings
-    the kept walk recorded (``ExactShadows.replay``: the same result bit for bit, no walk).
+def _shadow_paths(prepared, li, rays, visibility_only, full, kept, n_hair, stats, record, tf_unread=None):
+    """``(ShadowResult, lines, rows walked, crossings, rows replayed, tables)`` for light
+    ``li``: the rows of ``kept`` (a ``reshade.LightRecord`` or None) that still hold, the
+    others walked now or, when only the crossing tables changed, summed again from the
+    crossings the kept walk recorded (``ExactShadows.replay``: the same result bit for bit,
+    no walk); ``tables``: the crossing tables the rows were summed with. ``tf_unread``:
+    rows whose Tf and σ̄f² this pass does not read; when they are the only rows a table
+    change would sum again, the kept rows serve as they are (their own tables kept).
 
     A kept row holds when it was asked in the same mode (``full``: not ``visibility_only``)
     by the same shadow method, and, walked in full, read the same crossing tables.
@@ -311,6 +328,16 @@ def _shadow_paths(prepared, li, rays, visibility_only, full, kept, n_hair, stats
         shadow = empty_result(n)
     else:
         redo = np.nonzero((kept.full != full) | (full & (not same_tables)))[0]
+        if len(redo) and tf_unread is not None and np.array_equal(kept.full, full) and tf_unread[redo].all():
+            # A table edit (a linked look) under --ms photons: no row reads the new Tf.
+            return (
+                kept.shadow,
+                kept.lines,
+                redo[:0],
+                kept.crossings if recording else None,
+                redo[:0],
+                kept.tables,
+            )
         if len(redo) == 0:
             shadow = kept.shadow
         elif len(redo) == n:
@@ -351,7 +378,7 @@ def _shadow_paths(prepared, li, rays, visibility_only, full, kept, n_hair, stats
                 lines = prepared.ms_lines.crossings(
                     li, query.origins[:n_hair], query.directions[:n_hair], query.tfar[:n_hair]
                 )
-    return shadow, lines, walked, crossings, replayed
+    return shadow, lines, walked, crossings, replayed, tables
 
 
 def _walk_rows(prepared, li, query, visibility_only, rows, recording):
