@@ -478,3 +478,42 @@ def test_sampler_weight_and_pdf_are_the_separate_evaluations_bit_for_bit():
                 assert pdf == expected_pdf, (dtype, look, k)
                 assert np.array_equal(weight, expected_weight), (dtype, look, k)
     assert checked > 5000 and black > 50
+
+
+@pytest.mark.parametrize("k", [301, 3 * artist.SHADE_ADD_CHUNK + 17])
+def test_shade_add_is_shade_times_the_weight_rows_in_shadow_skipped(k):
+    """``shade_add`` adds what ``shade``'s float32 values times the weight add (the film's
+    ``add_components``), bit for bit, on one thread and in parallel tasks; rows of zero
+    weight add nothing even where the lobes are not finite."""
+    from usdhair.rendering.film import COMPONENTS, Film
+
+    rng = np.random.default_rng(5)
+    wi, wr, tangent = random_batch(k, rng)
+    single = np.stack([default_row() for _ in range(3)])
+    single[2, L.TT_COLOR : L.TT_COLOR + 3] = (2.0, 0.0, 0.5)
+    curve = rng.integers(0, 3, k).astype(np.int32)
+    weight = rng.random((k, 3), dtype=np.float32)
+    weight[::3] = 0.0  # in shadow
+    pixels = rng.permutation(k + 40)[:k]
+    columns = [COMPONENTS.index(name) for name in artist.COMPONENT_NAMES]
+    side = k + 40
+    fused, reference = Film(side, 1), Film(side, 1)
+    reference.add_components(pixels, columns, artist.shade(wi, wr, tangent, curve, single, 3), weight)
+    artist.shade_add(fused.buffer, pixels, columns, wi, wr, tangent, curve, single, 3, weight)
+    assert np.array_equal(fused.buffer, reference.buffer)
+    nan_row = single.copy()
+    nan_row[:, L.R_SCALE] = np.nan  # would poison any row it is shaded for
+    shadowed = Film(side, 1)
+    artist.shade_add(
+        shadowed.buffer,
+        pixels[::3],
+        columns,
+        wi[::3],
+        wr[::3],
+        tangent[::3],
+        curve[::3],
+        nan_row,
+        3,
+        weight[::3],
+    )
+    assert not shadowed.buffer.any()

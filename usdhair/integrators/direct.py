@@ -721,8 +721,24 @@ def _shade_hair(
         elif drop_ms and model.name == "dual":
             # The photons bring this light's multiple scattering: the four direct lobes of
             # the artist model, times directFraction (0 or 1 here: visibility) in the weight.
+            # Rows in shadow add exactly nothing (finite lobes times 0) and are skipped:
+            # most of a dense groom's rows.
             data = shading.data[index]
-            comps = artist.shade(points.wi, points.wr, points.tangent, points.curve, data.single, GLINT_SEED)
+            columns = [COMPONENTS.index(name) for name in artist.COMPONENT_NAMES]
+            w = scaled[sel] * direct_fraction[sel][:, None]
+            artist.shade_add(
+                film.buffer,
+                pixels[sel],
+                columns,
+                points.wi,
+                points.wr,
+                points.tangent,
+                points.curve,
+                data.single,
+                GLINT_SEED,
+                w,
+            )
+            continue
         elif model.name == "dual":
             data = shading.data[index]
             rows = len(points.curve)
@@ -736,13 +752,11 @@ def _shade_hair(
         else:
             comps = model.shade(shading.data[index], points)
         w = scaled[sel]
-        if drop_ms and (photon_ms and model.name == "physical" or model.name == "dual"):
+        if drop_ms and photon_ms and model.name == "physical":
             w = w * direct_fraction[sel][:, None]  # the photons bring what crossed other hair
         elif not model.reads_shadow_terms:
             tf = np.exp(log_tf) if tf is None else tf
             w = w * tf[sel]
-        # --ms traced: light tracing brings the dual model's multiple scattering of this light.
-        names = artist.COMPONENT_NAMES if drop_ms and model.name == "dual" else model.components
-        columns = [COMPONENTS.index(name) for name in names]
+        columns = [COMPONENTS.index(name) for name in model.components]
         film.add_components(pixels[sel], columns, comps, w)
     return volume

@@ -48,6 +48,12 @@ class Film:
         self.depth = np.full(n, np.inf, np.float64)
 
     @property
+    def buffer(self) -> np.ndarray:
+        """The (n, len(COMPONENTS), 3) float64 sums, for kernels that shade straight into
+        the film (``artist.shade_add``)."""
+        return self._buffer
+
+    @property
     def n_pixels(self) -> int:
         return self.width * self.height
 

@@ -251,6 +251,58 @@ def shade(wi, wr, tangent, curve, single, seed):
     return shade_kernel(wi, wr, tangent, curve, single, np.int64(seed))
 
 
+# Rows per parallel task of ``shade_add``; one task runs on the calling thread.
+SHADE_ADD_CHUNK = 2048
+
+
+@njit(cache=True, fastmath=False)
+def _shade_add_rows(first, last, buffer, pixels, columns, wi, wr, tangent, curve, single, seed, weight):
+    lobes = np.empty((N_COMPONENTS, 3), np.float32)  # the float32 values ``shade`` returns
+    for k in range(first, last):
+        if weight[k, 0] == 0 and weight[k, 1] == 0 and weight[k, 2] == 0:
+            continue  # finite lobes times 0 add nothing
+        row = curve[k]
+        p = single[row]
+        theta_i, theta_r, phi = fiber_angles(wi[k], wr[k], tangent[k])
+        eval_components(theta_i, theta_r, phi, p, glint_shift(row, seed, p[L.G_VARIATION]), lobes)
+        px = pixels[k]
+        for j in range(N_COMPONENTS):
+            for c in range(3):
+                buffer[px, columns[j], c] += lobes[j, c] * weight[k, c]
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _shade_add_parallel(buffer, pixels, columns, wi, wr, tangent, curve, single, seed, weight):
+    n = wi.shape[0]
+    for chunk in prange((n + SHADE_ADD_CHUNK - 1) // SHADE_ADD_CHUNK):
+        first, last = chunk * SHADE_ADD_CHUNK, min(n, (chunk + 1) * SHADE_ADD_CHUNK)
+        _shade_add_rows(first, last, buffer, pixels, columns, wi, wr, tangent, curve, single, seed, weight)
+
+
+def shade_add(buffer, pixels, columns, wi, wr, tangent, curve, single, seed, weight):
+    """``buffer[pixels[k], columns[X]] += f′X(row k) · weight[k]`` for the four lobes: what
+    ``shade`` and an accumulation of its values times ``weight`` add (float32 values, the
+    product in the weight's precision), in one pass that skips the rows of zero weight (in
+    shadow) and keeps no per-row array. ``buffer``: (P, C, 3) float64, every pixel once in
+    ``pixels``; ``columns``: (4,) component columns of R, TT, TRT, G."""
+    wi = np.ascontiguousarray(wi, dtype=np.float32)
+    wr = np.ascontiguousarray(wr, dtype=np.float32)
+    tangent = np.ascontiguousarray(tangent, dtype=np.float32)
+    curve = np.ascontiguousarray(curve, dtype=np.int32)
+    single = np.ascontiguousarray(single, dtype=np.float32)
+    pixels = np.ascontiguousarray(pixels, dtype=np.int64)
+    columns = np.ascontiguousarray(columns, dtype=np.int64)
+    weight = np.ascontiguousarray(weight)
+    n = len(wi)
+    if n and (curve.min() < 0 or curve.max() >= single.shape[0]):
+        raise IndexError("curve index out of range of the single-scattering array")
+    args = (buffer, pixels, columns, wi, wr, tangent, curve, single, np.int64(seed), weight)
+    if n > SHADE_ADD_CHUNK:
+        _shade_add_parallel(*args)
+    elif n:
+        _shade_add_rows(0, n, *args)
+
+
 # --- sampling the normalized set f′s_norm = f′s / max_rgb ρ(θi) ------------------------------
 # What the path tracer continues artist paths with (usdhair.shading.dual's model; ρ from the
 # dual tables). One lobe X is picked with probability ∝ max_rgb(CX·IX) · ∫M′X dθi · ∫N′X dφ
