@@ -417,8 +417,9 @@ def test_an_edit_in_the_same_view_refines_the_last_looks_preview_then_shows_the_
 def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkeypatch):
     """A kind of change whose first full-size sample has always come within
     FAST_FULL_SECONDS shows that sample first (coarse images would only delay it); the
-    first change of a kind, or a kind that was once slow, starts coarse. The kind is the
-    work pending and what the sync kept (RenderSession.kept)."""
+    first change of a kind, or a kind that was once slow, starts coarse, unless it only
+    shades again and the last batch's shading was fast. The kind is the work pending and
+    what the sync kept (RenderSession.kept)."""
     from usdhair.lookdev import live
     from usdhair.usd.scene import open_stage
 
@@ -436,11 +437,12 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             _wait_recorded(view, generation, lambda: frames)
             return _coarse_then_full([f.coarse for f in frames if f.generation == generation])
 
-        assert first_frames(20.0) == [4, 2, 1]  # no parameter edit measured yet
+        assert first_frames(20.0) == [4, 2, 1]  # no such edit measured yet (its rows are summed again)
         assert first_frames(21.0) == [1]  # the last one's full sample was fast
-        # An edit that keeps other work (the crossing tables) has a history of its own.
+        # An edit that keeps other work (the crossing tables) has a history of its own; the
+        # first of it only shades again: judged by the last batch's shading phases.
         density = "hair:multipleScattering:forwardDensity"
-        for expected, value in (([4, 2, 1], 0.6), ([1], 0.7)):
+        for expected, value in (([1], 0.6), ([1], 0.7)):
             frames.clear()
             view.change(view.look.set, view.prims[0], density, value)
             generation = view.generation
@@ -470,6 +472,7 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
                     attr.Set(float(attr.Get() or 1.0) * 1.25)
                     return
 
+        monkeypatch.setattr(view, "_shade_seconds", 7200.0)  # a slow shading, last measured
         assert light_frames(brighter) == [4, 2, 1]
         assert view.session.kept == {"light directions"}
         assert light_frames(brighter) == [1]

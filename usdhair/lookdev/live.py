@@ -46,6 +46,8 @@ COARSE_PIXELS = 128  # the first coarse image is at least this many pixels acros
 # time skips the coarse images: they would only delay that sample (issue 12's first-image
 # target for a shading edit).
 FAST_FULL_SECONDS = 0.25
+# The phases of a batch that a re-shade runs again (no tracing, walking or map building).
+SHADING_PHASES = ("shade", "ms_knots", "ms_surface", "ms_gather")
 SEED_STRIDE = 1_000_003  # batch k renders with seed + k * stride: distinct samples
 log = logging.getLogger("usdhair.lookdev")
 
@@ -123,6 +125,7 @@ class LiveView:
         self.error: str | None = None
         self._version = 0
         self._full_seconds: dict = {}  # kinds of work -> seconds of its last first full batch
+        self._shade_seconds = math.inf  # the last full batch's shading phases, per sample
         self._kinds = frozenset()  # the work the current change asked for
         self._thread = threading.Thread(target=self._run, name="usdhair-lookdev", daemon=True)
         self._thread.start()
@@ -220,7 +223,9 @@ class LiveView:
     def _plan_coarse(self):
         """Before a change's first image: skip the coarse images for a parameter or light
         edit when every one of its kind (the work pending and what the sync kept) so far
-        gave its first full-size sample within ``FAST_FULL_SECONDS``."""
+        gave its first full-size sample within ``FAST_FULL_SECONDS``; the first of a kind
+        that only shades again (``_shading_only``) is judged by the shading phases of the
+        last full batch, per sample."""
         pending = self.session.pending()
         # A parameter or light edit may re-shade every kept pass, or walk every shadow (a
         # linked set, a moved light): the sync first (the render would do it), and what it
@@ -230,7 +235,10 @@ class LiveView:
             self.session.sync()
             pending = (pending, self.session.kept)
         self._kinds = pending
-        if reshadable and self._full_seconds.get(self._kinds, math.inf) <= FAST_FULL_SECONDS:
+        seconds = self._full_seconds.get(self._kinds)
+        if seconds is None and reshadable and _shading_only(*pending):
+            seconds = self._shade_seconds  # no such edit yet: a sample's shading, measured
+        if reshadable and (math.inf if seconds is None else seconds) <= FAST_FULL_SECONDS:
             self._coarse_done = len(self.coarse)
 
     def _render_coarse(self, c: int):
@@ -269,6 +277,8 @@ class LiveView:
         started = time.perf_counter()
         images = self.session.render(preview=self._refine_preview)
         first_of_change = self._sum is None
+        phases = images.stats.get("phases", {})
+        self._shade_seconds = sum(phases.get(name, 0.0) for name in SHADING_PHASES) / batch
         if first_of_change and batch == 1:
             # The slowest so far: one kind (``lights``) covers cheap edits (intensity) and
             # dear ones (a moved light walks its shadows again).
@@ -378,6 +388,14 @@ class LiveView:
             self._cond.notify_all()
         self._thread.join(timeout=30)
         self.session.close()
+
+
+def _shading_only(pending, kept) -> bool:
+    """Whether a synced edit re-shades the kept passes without walking or summing a shadow
+    row again: parameters that keep the crossing tables, or light intensities and colours."""
+    if pending == {changes.PARAMS}:
+        return "crossing tables" in kept
+    return pending == {changes.LIGHTS} and "light directions" in kept
 
 
 def _new_sum(images, batch: int) -> dict:
