@@ -437,7 +437,10 @@ def test_a_change_whose_work_was_fast_skips_the_coarse_images(sheet_file, monkey
             _wait_recorded(view, generation, lambda: frames)
             return _coarse_then_full([f.coarse for f in frames if f.generation == generation])
 
-        assert first_frames(20.0) == [4, 2, 1]  # no such edit measured yet (its rows are summed again)
+        # No such edit measured yet: under --ms photons a parameter edit only shades again,
+        # judged by the last batch's shading phases (slow here, then fast).
+        monkeypatch.setattr(view, "_shade_seconds", 7200.0)
+        assert first_frames(20.0) == [4, 2, 1]
         assert first_frames(21.0) == [1]  # the last one's full sample was fast
         # An edit that keeps other work (the crossing tables) has a history of its own; the
         # first of it only shades again: judged by the last batch's shading phases.

@@ -236,7 +236,7 @@ class LiveView:
             pending = (pending, self.session.kept)
         self._kinds = pending
         seconds = self._full_seconds.get(self._kinds)
-        if seconds is None and reshadable and _shading_only(*pending):
+        if seconds is None and reshadable and _shading_only(*pending, self.options.ms == "photons"):
             seconds = self._shade_seconds  # no such edit yet: a sample's shading, measured
         if reshadable and (math.inf if seconds is None else seconds) <= FAST_FULL_SECONDS:
             self._coarse_done = len(self.coarse)
@@ -390,11 +390,12 @@ class LiveView:
         self.session.close()
 
 
-def _shading_only(pending, kept) -> bool:
+def _shading_only(pending, kept, photons: bool) -> bool:
     """Whether a synced edit re-shades the kept passes without walking or summing a shadow
-    row again: parameters that keep the crossing tables, or light intensities and colours."""
+    row again: parameters that keep the crossing tables (any, under ``--ms photons``: its
+    passes read no Tf), or light intensities and colours."""
     if pending == {changes.PARAMS}:
-        return "crossing tables" in kept
+        return photons or "crossing tables" in kept
     return pending == {changes.LIGHTS} and "light directions" in kept
 
 
