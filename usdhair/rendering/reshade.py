@@ -27,7 +27,9 @@ does not fit is not kept, and that pass is traced again each render (``counts``
 ``LIGHT_ROW_BYTES``, plus ``CROSSING_BYTES`` per hair crossing its full walks recorded
 (``LightRecord.crossings``), ``RECORD_BYTES`` per light record and ``VOLUME_ROW_BYTES``
 per dual-scattering hair row whose volume terms are kept: at full coverage one spp of one
-light at one megapixel is 165 MB before the crossings and volume terms.
+light at one megapixel is 165 MB before the crossings and volume terms; under ``--ms
+photons`` a pass also keeps the knot rows of its hair rows (``PassRecord.knot_rows``, 24
+bytes a row).
 """
 
 from __future__ import annotations
