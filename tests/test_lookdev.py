@@ -336,13 +336,15 @@ def test_saved_look_loads_back_and_undo_of_a_load_is_empty(sheet_file, tmp_path)
     assert "@sheet.usda@" in text and text.count("hair:") == 2
 
 
-def test_a_change_shows_a_coarse_image_first(sheet_file):
+def test_a_change_shows_a_coarse_image_first(sheet_file, monkeypatch):
     """The first frames of a change are the coarse ones (one sample per 4x4, then per 2x2
     pixels, shown at full size, spp 0); the first full batch replaces them, and a shading
     edit re-shades the kept coarse passes instead of tracing them again."""
+    from usdhair.lookdev import live
     from usdhair.lookdev.live import LiveView
     from usdhair.usd.scene import open_stage
 
+    monkeypatch.setattr(live, "FAST_FULL_SECONDS", 0.0)  # no change counts as fast
     view = LiveView(open_stage(sheet_file), spp=2, width=32, coarse=(4, 2))
     try:
         mine = _edit_frames(view, 20.0)
