@@ -226,6 +226,18 @@ def shade_kernel(wi, wr, tangent, curve, single, seed):
     return out
 
 
+def contiguous_points(wi, wr, tangent, curve, single):
+    """The shading kernels' inputs as their one compiled specialization takes them:
+    contiguous float32 directions and parameter rows, int32 curve rows."""
+    return (
+        np.ascontiguousarray(wi, dtype=np.float32),
+        np.ascontiguousarray(wr, dtype=np.float32),
+        np.ascontiguousarray(tangent, dtype=np.float32),
+        np.ascontiguousarray(curve, dtype=np.int32),
+        np.ascontiguousarray(single, dtype=np.float32),
+    )
+
+
 def shade(wi, wr, tangent, curve, single, seed):
     """f′X for K shading points: float32 array (K, 4, 3), axis 1 = ``COMPONENT_NAMES``.
 
@@ -234,11 +246,7 @@ def shade(wi, wr, tangent, curve, single, seed):
     curve: (K,) row of each point into ``single`` (n, SINGLE_SIZE); it is also the
     curve index hashed for the glint shift. seed: int, the render's seed.
     Inputs are converted to contiguous float32/int32 (one compiled specialization)."""
-    wi = np.ascontiguousarray(wi, dtype=np.float32)
-    wr = np.ascontiguousarray(wr, dtype=np.float32)
-    tangent = np.ascontiguousarray(tangent, dtype=np.float32)
-    curve = np.ascontiguousarray(curve, dtype=np.int32)
-    single = np.ascontiguousarray(single, dtype=np.float32)
+    wi, wr, tangent, curve, single = contiguous_points(wi, wr, tangent, curve, single)
     k_count = wi.shape[0]
     if wi.shape != (k_count, 3) or wr.shape != (k_count, 3) or tangent.shape != (k_count, 3):
         raise ValueError("wi, wr and tangent must all have shape (K, 3)")
@@ -285,11 +293,7 @@ def shade_add(buffer, pixels, columns, wi, wr, tangent, curve, single, seed, wei
     product in the weight's precision), in one pass that skips the rows of zero weight (in
     shadow) and keeps no per-row array. ``buffer``: (P, C, 3) float64, every pixel once in
     ``pixels``; ``columns``: (4,) component columns of R, TT, TRT, G."""
-    wi = np.ascontiguousarray(wi, dtype=np.float32)
-    wr = np.ascontiguousarray(wr, dtype=np.float32)
-    tangent = np.ascontiguousarray(tangent, dtype=np.float32)
-    curve = np.ascontiguousarray(curve, dtype=np.int32)
-    single = np.ascontiguousarray(single, dtype=np.float32)
+    wi, wr, tangent, curve, single = contiguous_points(wi, wr, tangent, curve, single)
     pixels = np.ascontiguousarray(pixels, dtype=np.int64)
     columns = np.ascontiguousarray(columns, dtype=np.int64)
     weight = np.ascontiguousarray(weight)

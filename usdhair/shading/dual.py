@@ -364,11 +364,7 @@ def shade(
     multiple scattering reads the set's tables, so ``ms_single`` is only checked for
     shape). tables: ``build_tables(set_rows, set_db)``. log_tf, sigma2_f: (K, 3) shadow
     path sums; direct_fraction: (K,). seed: the render's seed (glint shifts)."""
-    wi = np.ascontiguousarray(wi, dtype=np.float32)
-    wr = np.ascontiguousarray(wr, dtype=np.float32)
-    tangent = np.ascontiguousarray(tangent, dtype=np.float32)
-    curve = np.ascontiguousarray(curve, dtype=np.int32)
-    single = np.ascontiguousarray(single, dtype=np.float32)
+    wi, wr, tangent, curve, single = artist.contiguous_points(wi, wr, tangent, curve, single)
     ms = np.ascontiguousarray(ms, dtype=np.float32)
     curve_set = np.ascontiguousarray(curve_set, dtype=np.int32)
     log_tf = np.ascontiguousarray(log_tf, dtype=np.float32)
