@@ -391,7 +391,11 @@ def section_once(resolutions, grooms, lights, look="own"):
         f"== one-time work of --ms photons (maps + knots) against a 4-spp path render, look '{look}', "
         "exact shadows; least of 2 seeds / of 3 path runs"
     )
-    print("| setup | " + " | ".join(f"{r}² one-time s / 4-spp path s / ratio" for r in resolutions) + " |")
+    print(
+        "| setup | "
+        + " | ".join(f"{r}² one-time s (map + knots) / 4-spp path s / ratio" for r in resolutions)
+        + " |"
+    )
     print("|" + "---|" * (1 + len(resolutions)))
     ratios = {r: [] for r in resolutions}
     for groom in grooms:
@@ -401,15 +405,15 @@ def section_once(resolutions, grooms, lights, look="own"):
                 setup = BE.Setup(groom, light, resolution)
                 scale_transmission(setup.stage, GROOM_LOOKS[look])
                 setup.dual(1, 0, ms="photons")  # kernels and tables loaded
-                once = min(
-                    sum(
-                        setup.dual(1, seed, ms="photons").stats["phases"].get(p, 0.0) for p in ONE_TIME_PHASES
-                    )
-                    for seed in (3, 4)
-                )
+                # (map, knots) of the seed with the least one-time work
+                phases = [setup.dual(1, seed, ms="photons").stats["phases"] for seed in (3, 4)]
+                parts = min((tuple(ph.get(p, 0.0) for p in ONE_TIME_PHASES) for ph in phases), key=sum)
+                once = sum(parts)
                 path4 = 4 * _pass_seconds(setup.path, 7)
                 ratios[resolution].append(once / path4)
-                cells.append(f"{once:.2f} / {path4:.2f} / {once / path4:.2f}x")
+                cells.append(
+                    f"{once:.2f} ({parts[0]:.2f} + {parts[1]:.2f}) / {path4:.2f} / {once / path4:.2f}x"
+                )
                 setup.close()
                 setup.stage.GetRootLayer().Reload()
             print("| " + " | ".join(cells) + " |", flush=True)
