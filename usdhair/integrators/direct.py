@@ -532,8 +532,7 @@ def _knot_radiance(prepared, camera_model, photon_map, record, film, stats, radi
     if kept is not None and kept[0] is radiance and np.array_equal(kept[1], models):
         sel, rows = kept[2], kept[3:]
     else:
-        hair = np.arange(record.n_hair)
-        sel = hair[models[hits.item[hair]] == DUAL_INDEX]
+        sel = np.nonzero(models[hits.item[: record.n_hair]] == DUAL_INDEX)[0]
         if len(sel) == 0:
             return
         segment = hits.segment[sel]

@@ -120,8 +120,16 @@ class PassRecord:
     @property
     def total_nbytes(self) -> int:
         """The pass with its lights and knot rows: what the cache counts for it."""
-        knots = sum(a.nbytes for a in self.knot_rows[2:]) if self.knot_rows is not None else 0
-        return self.nbytes + sum(light.nbytes for light in self.lights.values()) + knots
+        return (
+            self.nbytes
+            + sum(light.nbytes for light in self.lights.values())
+            + knot_rows_nbytes(self.knot_rows)
+        )
+
+
+def knot_rows_nbytes(rows: tuple | None) -> int:
+    """The arrays of a ``PassRecord.knot_rows`` entry (its rows and knot rows), or 0."""
+    return 0 if rows is None else int(sum(a.nbytes for a in rows[2:]))
 
 
 def view_key(camera_model) -> tuple:
@@ -255,10 +263,9 @@ class ReshadeCache:
         record = self._passes.get(key)
         if record is None:
             return False
-        if record.knot_rows is not None:
-            self._nbytes -= sum(a.nbytes for a in record.knot_rows[2:])
-            record.knot_rows = None
-        nbytes = sum(a.nbytes for a in rows[2:])
+        self._nbytes -= knot_rows_nbytes(record.knot_rows)
+        record.knot_rows = None
+        nbytes = knot_rows_nbytes(rows)
         if not self._fits(nbytes):
             return False
         record.knot_rows = rows
