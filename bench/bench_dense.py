@@ -22,12 +22,15 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_error as BE  # noqa: E402
 import error_lib as E  # noqa: E402
 
-# name: (REFINE_ABOVE, KNOT_RECORDS)
+# name: (REFINE_ABOVE, KNOT_RECORDS, ALONG_LIGHT_REFINE); None: the defaults
 GRIDS = {
-    "unrefined": (1e9, 128),
-    "256": (1.5, 256),
+    "unrefined": (1e9, 128, 1),
+    "256": (1.5, 256, 1),
     "default": None,
-    "64": (1.5, 64),
+    "64": (1.5, 64, 1),
+    # the default refinement with cells 2 / 4 times thinner along a distant light
+    "along2": ("default", "default", 2),
+    "along4": ("default", "default", 4),
 }
 
 
@@ -80,11 +83,14 @@ def main(argv=None) -> int:
     a, _ = _blocks(paths[0], mask, res)
     b, _ = _blocks(paths[1], mask, res)
     ref_noise2 = ((a - b)[inside] ** 2).mean() / 4  # the variance of the two seeds' mean
-    defaults = (P.REFINE_ABOVE, P.KNOT_RECORDS)
+    defaults = (P.REFINE_ABOVE, P.KNOT_RECORDS, P.ALONG_LIGHT_REFINE)
     print("| grid | seed | vD+vT photons / path | block rRMSE | map (s) | knots (s) |")
     print("|---|---|---|---|---|---|")
     for name in args.grids.split(","):
-        P.REFINE_ABOVE, P.KNOT_RECORDS = GRIDS[name] or defaults
+        chosen = GRIDS[name] or defaults
+        P.REFINE_ABOVE, P.KNOT_RECORDS, P.ALONG_LIGHT_REFINE = (
+            d if c == "default" else c for c, d in zip(chosen, defaults)
+        )
         for seed in (3, 4):
             result = setup.dual(16, seed, ms="photons")
             image = _ms(result)
@@ -99,7 +105,7 @@ def main(argv=None) -> int:
                 f"| {phases.get('ms_photon_map', 0):.2f} | {phases.get('ms_knot_cache', 0):.2f} |",
                 flush=True,
             )
-    P.REFINE_ABOVE, P.KNOT_RECORDS = defaults
+    P.REFINE_ABOVE, P.KNOT_RECORDS, P.ALONG_LIGHT_REFINE = defaults
     setup.close()
     return 0
 

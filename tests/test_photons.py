@@ -244,10 +244,15 @@ def test_small_groom_photons_against_path_tracer(tt_factor, tolerance, ms):
         stage,
         RenderOptions(spp=8, resolution=(24, 24), validate=False, shadows="exact", ms=ms, ms_photons=100_000),
     ) as session:
-        for seed in (0, 1):
+        for seed in (0, 1, 2, 3):
             session.options.seed = seed
-            images = session.render(pathtrace.PathIntegrator(pathtrace.PathOptions(max_bounces=64)), spp=32)
-            energy.setdefault("path", []).append(_energy(images))
+            if seed < 2:
+                images = session.render(
+                    pathtrace.PathIntegrator(pathtrace.PathOptions(max_bounces=64)), spp=32
+                )
+                energy.setdefault("path", []).append(_energy(images))
+            # Four seeds: one gather render's energy varies by ~11 % from seed to seed here
+            # (the map's and the gather's noise; 12 seeds measured), two left 8 % in the mean.
             energy.setdefault("photons", []).append(_energy(session.render()))
         session.options.ms = "dual"
         session.invalidate(geometry=False)

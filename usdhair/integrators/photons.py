@@ -7,8 +7,10 @@ model's own sampler and fiber function, meshes Lambertian, until Russian roulett
 ``max_events`` ends them. The caller sees every vertex (``on_vertex``) before it scatters.
 
 Emission (``count`` photons per light): distant lights from a disk across the scene's
-bounding sphere, facing the light; dome and local lights outside that sphere from points
-on the sphere, each drawing its direction with the light's own sampler
+bounding sphere, facing the light, less the parts of it from which no ray reaches the
+scene (``photon_footprint``: the same density, fewer photons); dome and local lights
+outside that sphere from points on the sphere, each drawing its direction with the
+light's own sampler
 (``lights.sample_one``), flux = area · Li/pdf · cos / N. A local light inside the bounding
 sphere cannot be reached that way: ``supported`` says so and the caller keeps dual
 scattering for it.
@@ -32,6 +34,7 @@ from numba import njit, prange
 
 from usdhair.embree import trace
 from usdhair.integrators.path import SERIAL_ROWS, trace_leaving, vertices_from_hits
+from usdhair.integrators.photon_footprint import FOOTPRINT_CELLS, disk_basis, footprint, photon_count
 from usdhair.integrators.sampling import cosine_hemisphere, pass_key, uniform, uniforms
 from usdhair.rendering import lights as lights_mod
 from usdhair.shading.frame import longitudinal_cos
@@ -98,7 +101,7 @@ EMIT_CHUNK = 256  # photons per parallel task of the emission
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _emit_kernel(light, key, first, centre, radius, origins, directions, flux):
+def _emit_kernel(light, key, first, centre, radius, cells, cell, origins, directions, flux):
     """Photon k: origin, direction and flux (zero flux: no photon). See the module doc."""
     n = origins.shape[0]
     n_chunks = (n + EMIT_CHUNK - 1) // EMIT_CHUNK
@@ -106,12 +109,16 @@ def _emit_kernel(light, key, first, centre, radius, origins, directions, flux):
         wi = np.empty(3)  # work space once per chunk of photons, not once a photon
         weight = np.empty(3)
         for k in range(chunk * EMIT_CHUNK, min(n, (chunk + 1) * EMIT_CHUNK)):
-            _emit_one(light, key, first, centre, radius, origins, directions, flux, k, wi, weight)
+            _emit_one(
+                light, key, first, centre, radius, cells, cell, origins, directions, flux, k, wi, weight
+            )
 
 
 @njit(cache=True, fastmath=False)
-def _emit_one(light, key, first, centre, radius, origins, directions, flux, k, wi, weight):
-    """Photon k of ``_emit_kernel`` (``wi``, ``weight``: (3,) work space)."""
+def _emit_one(light, key, first, centre, radius, cells, cell, origins, directions, flux, k, wi, weight):
+    """Photon k of ``_emit_kernel`` (``wi``, ``weight``: (3,) work space). A distant
+    light's photons leave the disk, or the ``cells`` of its footprint when there are any
+    (``photon_footprint``: cells of side ``cell`` on the square about the disk)."""
     n = origins.shape[0]
     inv_n = 1.0 / n
     kind = light.kind
@@ -122,28 +129,31 @@ def _emit_one(light, key, first, centre, radius, origins, directions, flux, k, w
     for c in range(3):
         flux[k, c] = 0.0
     if kind == lights_mod.DISTANT:
-        ax, ay, az = light.frame[3, 0], light.frame[3, 1], light.frame[3, 2]
-        an = math.sqrt(ax * ax + ay * ay + az * az)
-        if not an > 0.0:
+        ok, axis, across, up = disk_basis(light.frame[3, 0], light.frame[3, 1], light.frame[3, 2])
+        if not ok:
             return
-        ax, ay, az = ax / an, ay / an, az / an
-        # Orthonormal basis across the axis, a point on the disk of the sphere's radius.
-        if abs(ax) < 0.9:
-            bx, by, bz = 0.0, az, -ay
+        ax, ay, az = axis
+        bx, by, bz = across
+        cx, cy, cz = up
+        if cells.shape[0]:
+            # A footprint cell picked by u0, the point in it by u0's remainder and u1.
+            pick = u0 * cells.shape[0]
+            j = min(int(pick), cells.shape[0] - 1)
+            side = FOOTPRINT_CELLS
+            dx = -radius + (cells[j] % side + min(pick - j, 1.0)) * cell
+            dy = -radius + (cells[j] // side + u1) * cell
+            area = cells.shape[0] * cell * cell
         else:
-            bx, by, bz = -az, 0.0, ax
-        bn = math.sqrt(bx * bx + by * by + bz * bz)
-        bx, by, bz = bx / bn, by / bn, bz / bn
-        cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-        r = radius * math.sqrt(u0)
-        a = 2.0 * math.pi * u1
-        dx, dy = r * math.cos(a), r * math.sin(a)
+            # A point on the disk of the sphere's radius.
+            r = radius * math.sqrt(u0)
+            a = 2.0 * math.pi * u1
+            dx, dy = r * math.cos(a), r * math.sin(a)
+            area = math.pi * radius * radius
         px = centre[0] + dx * bx + dy * cx + 2.0 * radius * ax
         py = centre[1] + dx * by + dy * cy + 2.0 * radius * ay
         pz = centre[2] + dx * bz + dy * cz + 2.0 * radius * az
         lights_mod.sample_one(light, px, py, pz, u2, u3, wi, weight)
         cos = wi[0] * ax + wi[1] * ay + wi[2] * az
-        area = math.pi * radius * radius
     else:
         # A point on the sphere, the light's own direction sample from there.
         z = 1.0 - 2.0 * u0
@@ -183,10 +193,21 @@ def _compact_emitted(origins, directions, flux, origins32, directions32):
 UNIT_RADIANCE = np.ones(3, np.float32)
 
 
-def emit(table, index, key, count, centre, radius, unit=False):
+NO_CELLS = np.zeros(0, np.int64)
+
+
+def emit(table, index, key, count, centre, radius, unit=False, scene=None):
     """The photons of light ``index`` that carry flux: origins and directions (float32,
     what the walk traces) and flux (float64). With ``unit`` the light's radiance is taken
-    as (1, 1, 1): the flux per unit radiance, which a reader scales by the light's own."""
+    as (1, 1, 1): the flux per unit radiance, which a reader scales by the light's own.
+    With ``scene``, a distant light emits only over its footprint on it
+    (``photon_footprint``), at the density of ``count`` photons over the disk."""
+    cells, cell = NO_CELLS, 0.0
+    if scene is not None and int(table.kinds[index]) == lights_mod.DISTANT:
+        found = footprint(scene, table.frames[index, 3], table.sizes[index, 0], centre, radius)
+        if found is not None:
+            cells, cell = found
+            count = photon_count(count, cells, cell, radius)
     origins = np.zeros((count, 3))
     directions = np.zeros((count, 3))
     flux = np.zeros((count, 3))
@@ -199,6 +220,8 @@ def emit(table, index, key, count, centre, radius, unit=False):
         np.int64(0),
         np.asarray(centre, np.float64),
         float(radius),
+        cells,
+        float(cell),
         origins,
         directions,
         flux,
@@ -291,7 +314,14 @@ def trace_photons(
     for li in lights:
         base = KEY_STRIDE * (li + 1)
         origins, directions, flux = emit(
-            prepared.lights, li, pass_key(seed, sample_index, base), int(count), centre, radius, unit
+            prepared.lights,
+            li,
+            pass_key(seed, sample_index, base),
+            int(count),
+            centre,
+            radius,
+            unit,
+            prepared.scene,
         )
         ids = np.arange(len(origins), dtype=np.int64)
         emitted = flux  # what Russian roulette compares each photon's flux with (never written)
