@@ -22,8 +22,8 @@ def _prepared(stage, resolution=(32, 32)):
 
 
 def _disk_hits(prepared, light, count, seed, scene):
-    """(hit points projected on the emission plane (K, 2), cell of each, flux reaching
-    the scene per unit radiance, photons emitted) of one emission."""
+    """(the footprint cell each photon that hits left from, the flux of those photons per
+    unit radiance (3,), the photons emitted) of one emission."""
     from usdhair.embree import trace
     from usdhair.integrators import photon_footprint as fp
     from usdhair.integrators import photons
@@ -44,18 +44,17 @@ def _disk_hits(prepared, light, count, seed, scene):
     return ij[:, 1] * fp.FOOTPRINT_CELLS + ij[:, 0], flux[hit].sum(axis=0), len(origins)
 
 
-def _stages():
-    return {
-        "groom with head": build_small_groom(),
-        "catmull-rom sheet": build_sheet_stage(basis="catmullRom", bend=0.8),
-        "linear sheet": build_sheet_stage(basis="linear", light_dir=(0.9, 0.1, 0.4)),
-        "bezier sheet": build_sheet_stage(basis="bezier", n_pts=7, light_dir=(-0.2, 1.0, 0.3)),
-    }
+STAGES = {
+    "groom with head": build_small_groom,
+    "catmull-rom sheet": lambda: build_sheet_stage(basis="catmullRom", bend=0.8),
+    "linear sheet": lambda: build_sheet_stage(basis="linear", light_dir=(0.9, 0.1, 0.4)),
+    "bezier sheet": lambda: build_sheet_stage(basis="bezier", n_pts=7, light_dir=(-0.2, 1.0, 0.3)),
+}
 
 
-@pytest.fixture(scope="module", params=list(_stages()))
+@pytest.fixture(scope="module", params=list(STAGES))
 def session(request):
-    session = _prepared(_stages()[request.param])
+    session = _prepared(STAGES[request.param]())
     yield session
     session.close()
 

@@ -25,12 +25,14 @@ import test_dual as td  # noqa: E402
 
 # Measured (bench_photon_slab.py, 2 renders x 400 000 photons, 4 spp, 32^2, light +20/60 deg):
 # photons / MC of vD + vT at depth 2 is 0.975-1.025 per channel over the three looks and
-# both sides (standard errors 0.3-1.8 %); the renders here (one, 200 000 photons, 2 spp,
-# 24^2, fixed seeds) read 1.001-1.014 with the MC's 0.1-1.2 %. The tolerance is the
-# largest measured deviation plus about 3 standard errors of one render. Mutations it
-# catches (measured): knots reading the photons' first events read 3.9-11x; volumeDiffuse
-# and volumeTransmission swapped give a vD share of 0.18 against the MC's 0.83.
-TOLERANCE = 0.06
+# both sides (standard errors 0.3-1.8 %). The renders here (200 000 photons, 2 spp, 24^2):
+# over 48 seeds af0.30 top reads 1.032 / 1.007 / 1.000 (R G B), one render's spread 1.8 %
+# in R, so the mean of two seeds is taken and the tolerance is that bias plus three of
+# its standard errors (1.3 %). Mutations it catches (measured): knots reading the photons'
+# first events read 3.9-11x; volumeDiffuse and volumeTransmission swapped give a vD share
+# of 0.18 against the MC's 0.83.
+TOLERANCE = 0.075
+SEEDS = (0, 1)
 VD_SHARE_TOLERANCE = 0.05  # vD / (vD + vT) of the brightest channel, absolute
 
 
@@ -92,9 +94,14 @@ def test_photons_match_the_slab_monte_carlo(look, side):
     mean, err = bps.mc_with_noise(mc, depth, bps.LIGHT, 600_000, width=bps.width_for(depth))[side]
     expected = mean[1] + mean[2]
     stage = bps.build_slab_stage(row, depth, seed=0, resolution=(24, 24))
-    single, vd, vt, _ = bps.render_means(
-        stage, side, "photons", spp=2, seed=0, photons=200_000, resolution=(24, 24)
-    )
+    single = vd = vt = 0.0
+    for seed in SEEDS:
+        seed_single, seed_vd, seed_vt, _ = bps.render_means(
+            stage, side, "photons", spp=2, seed=seed, photons=200_000, resolution=(24, 24)
+        )
+        single = single + seed_single / len(SEEDS)
+        vd = vd + seed_vd / len(SEEDS)
+        vt = vt + seed_vt / len(SEEDS)
     ratio = (vd + vt) / expected
     print(
         f"{look} {side}: photons / MC {np.round(ratio, 3)} (MC error {np.round(np.hypot(err[1], err[2]) / expected, 3)})"

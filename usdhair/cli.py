@@ -32,7 +32,7 @@ def _add_ms_arguments(parser):
         type=_non_negative_int,
         default=0,
         metavar="N",
-        help="photons per light: --ms photons per frame (0: 12 per pixel, 20000-300000), splat per pass "
+        help="photons per light: --ms photons per frame (0: 6 per pixel, 20000-300000), splat per pass "
         "(0: one per pixel)",
     )
 

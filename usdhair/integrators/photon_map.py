@@ -37,11 +37,12 @@ from usdhair.rendering import lights as lights_mod
 from usdhair.shading.frame import longitudinal_cos
 from usdhair.shading.models import MODELS
 
-# Photons per light and frame: PHOTONS_PER_PIXEL of the image, within [MIN, MAX]; 12 per
-# pixel brought the back-lit furball's block error under half of dual scattering's (6 did
-# not), at twice the map's cost; 64 cells instead of 48 measured worse
-# (docs/multiple_scattering.md).
-PHOTONS_PER_PIXEL = 12
+# Photons per light and frame: PHOTONS_PER_PIXEL of the image, within [MIN, MAX]. On the 27
+# bundled setups at 128² (docs/multiple_scattering.md, "Photons per pixel"), 6 instead of 12
+# keep every energy and block-error goal, raise the 16-spp error 1.43x (median) and bring
+# the one-time work from 1.11x to 0.68x a 4-spp path render; from 224² up MAX_PHOTONS
+# gives fewer per pixel anyway. 64 cells instead of 48 measured worse.
+PHOTONS_PER_PIXEL = 6
 MIN_PHOTONS = 20_000
 MAX_PHOTONS = 300_000
 GRID_CELLS = 48  # voxels along the hair's longest extent
