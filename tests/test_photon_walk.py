@@ -69,6 +69,8 @@ def test_refined_cells_follow_the_records_a_knot_would_read():
 
     # 8 knots' voxels of 10 records: 80 per knot, below the threshold.
     assert P.refined_cells(48, chunks([10, 10, 500, 10]), area) == 48  # the empty-hair voxel does not count
+    # 320 per knot: 2.5x the target, above REFINE_ABOVE (2): cells x 2.5^(1/3)
+    assert P.refined_cells(48, chunks([40] * 4), area) == round(48 * 2.5 ** (1 / 3))
     per_voxel = P.KNOT_RECORDS  # a knot reads 8 voxels: 8x the target (above REFINE_ABOVE)
     assert P.refined_cells(48, chunks([per_voxel] * 4), area) == 96  # 2x the cells: 1/8 the records
     assert P.refined_cells(48, chunks([1000 * per_voxel] * 4), area) == int(48 * P.MAX_REFINE)

@@ -48,13 +48,14 @@ MAX_PHOTONS = 300_000
 GRID_CELLS = 48  # voxels along the hair's longest extent
 # A map whose strand knots would read more than REFINE_ABOVE x KNOT_RECORDS records (their
 # 2 x 2 x 2 voxels') is binned on a finer grid that gives them about KNOT_RECORDS: a dense
-# groom or a large image (~950 on 20 000 strands at 512², 60-290 on the bundled grooms at
+# groom or a large image (~950 on 20 000 strands at 512², 30-145 on the bundled grooms at
 # 128², which stay at GRID_CELLS). A knot costs its records, and the finer voxels blur
 # less: on 20 000 straight strands at 256², front light, vD+vT against the path tracer
-# -16 ... -18 % at 48 cells, -8 ... -12 % refined, the knots 13 s -> 3 s
-# (docs/multiple_scattering.md, "Dense grooms").
+# -16 ... -18 % at 48 cells, -8 ... -12 % refined, the knots 13 s -> 3 s; front-lit curly
+# hair at 256² (~350 a knot) refined from 2x: knots 1.75 s -> 0.8 s, the same energy
+# (docs/multiple_scattering.md, "Dense grooms", "Photons per pixel").
 KNOT_RECORDS = 128
-REFINE_ABOVE = 3.0
+REFINE_ABOVE = 2.0
 MAX_REFINE = 4.0  # at most this many times GRID_CELLS
 ALONG_LIGHT_REFINE = (
     1  # a distant light's cells this many times thinner along it (4 measured: more noise, no less bias)
