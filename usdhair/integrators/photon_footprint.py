@@ -61,6 +61,17 @@ def _mark_box(lo_x, hi_x, lo_y, hi_y, radius, cell, n, mask):
 
 
 @njit(cache=True, fastmath=False)
+def _boxed(points, k, b, c, centre, lo_x, hi_x, lo_y, hi_y):
+    """The box (lo_x, hi_x, lo_y, hi_y) grown by point k projected on (b, c) about ``centre``."""
+    px = points[k, 0] - centre[0]
+    py = points[k, 1] - centre[1]
+    pz = points[k, 2] - centre[2]
+    x = px * b[0] + py * b[1] + pz * b[2]
+    y = px * c[0] + py * c[1] + pz * c[2]
+    return min(lo_x, x), max(hi_x, x), min(lo_y, y), max(hi_y, y)
+
+
+@njit(cache=True, fastmath=False)
 def _mark_segments(points, radii, segment_index, count, widen, b, c, centre, radius, pad, cell, n, mask):
     """Each segment's control points (``count`` from its first) projected on (b, c) about
     ``centre``, boxed, widened by ``widen`` of the box and by its largest radius + ``pad``."""
@@ -70,13 +81,7 @@ def _mark_segments(points, radii, segment_index, count, widen, b, c, centre, rad
         hi_x = hi_y = -math.inf
         r_max = 0.0
         for k in range(first, first + count):
-            px = points[k, 0] - centre[0]
-            py = points[k, 1] - centre[1]
-            pz = points[k, 2] - centre[2]
-            x = px * b[0] + py * b[1] + pz * b[2]
-            y = px * c[0] + py * c[1] + pz * c[2]
-            lo_x, hi_x = min(lo_x, x), max(hi_x, x)
-            lo_y, hi_y = min(lo_y, y), max(hi_y, y)
+            lo_x, hi_x, lo_y, hi_y = _boxed(points, k, b, c, centre, lo_x, hi_x, lo_y, hi_y)
             r_max = max(r_max, abs(radii[k]))
         grow_x = widen * (hi_x - lo_x) + r_max + pad
         grow_y = widen * (hi_y - lo_y) + r_max + pad
@@ -90,14 +95,7 @@ def _mark_triangles(vertices, indices, b, c, centre, radius, pad, cell, n, mask)
         lo_x = lo_y = math.inf
         hi_x = hi_y = -math.inf
         for k in range(3):
-            v = indices[t, k]
-            px = vertices[v, 0] - centre[0]
-            py = vertices[v, 1] - centre[1]
-            pz = vertices[v, 2] - centre[2]
-            x = px * b[0] + py * b[1] + pz * b[2]
-            y = px * c[0] + py * c[1] + pz * c[2]
-            lo_x, hi_x = min(lo_x, x), max(hi_x, x)
-            lo_y, hi_y = min(lo_y, y), max(hi_y, y)
+            lo_x, hi_x, lo_y, hi_y = _boxed(vertices, indices[t, k], b, c, centre, lo_x, hi_x, lo_y, hi_y)
         _mark_box(lo_x - pad, hi_x + pad, lo_y - pad, hi_y + pad, radius, cell, n, mask)
 
 
